@@ -1,0 +1,219 @@
+"""formation-run SCENARIO: one run of a scenario over DDS, recorded to a bag, with a summary.
+
+Starts the world node, one follower process per follower, the virtual-leader node (virtual-leader
+scenarios) and the recorder; the world waits until all of them are connected, runs the scenario
+(lockstep by default), then every child is stopped cleanly and the bag is summarised.
+Exit code 0 on success, 1 if the run failed (a node crashed, commands were missed in lockstep,
+the bag is incomplete), 2 for bad input (unknown scenario, bad option, unwritable bag directory).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from formation_ctrl import rosenv
+
+MIN_FREE_BYTES = 50 * 1024 * 1024
+
+
+class RunError(RuntimeError):
+    """The run cannot start or failed; the message says why."""
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    from sim_world.scenario import scenario_names
+    parser = argparse.ArgumentParser(
+        prog="formation-run",
+        description="Run a formation scenario over DDS (world, one process per follower, "
+                    "recorder), record it to bags/<run>/ (rosbag2, MCAP) and print a summary.",
+        epilog="Scenarios shipped: " + ", ".join(scenario_names()) +
+               ". DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); the run uses "
+               "its own ROS_DOMAIN_ID unless you set one.")
+    parser.add_argument("scenario", help="scenario name or path to a scenario YAML file")
+    parser.add_argument("--preset", default="",
+                        help="controller preset (NN: engineered [default], literal, true_delta, "
+                             "no_nn; see the scenario's scheme)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                        help="lockstep (deterministic, default) or realtime (wall clock)")
+    parser.add_argument("--bag-dir", default="bags", help="directory for bags (default: bags)")
+    parser.add_argument("--name", default="", help="run name (default: <scenario>_<time>)")
+    parser.add_argument("--t-end", type=float, default=None, help="override the end time (s)")
+    parser.add_argument("--no-record", action="store_true", help="do not record a bag")
+    parser.add_argument("--timeout", type=float, default=600.0,
+                        help="abort the run after this many wall seconds (default 600)")
+    parser.add_argument("--command-timeout", type=float, default=2.0,
+                        help="lockstep: max wait for a step's commands (s, default 2)")
+    parser.add_argument("--no-eval", action="store_true", help="skip the bag summary")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser.parse_args(argv)
+
+
+def check_bag_dir(bag_dir: Path, name: str) -> Path:
+    """The bag path for this run, after checking the directory is writable and has space."""
+    try:
+        bag_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunError(f"cannot create bag directory {bag_dir}: {err.strerror}") from None
+    if not os.access(bag_dir, os.W_OK | os.X_OK):
+        raise RunError(f"bag directory {bag_dir} is not writable")
+    free = shutil.disk_usage(bag_dir).free
+    if free < MIN_FREE_BYTES:
+        raise RunError(f"only {free // 2**20} MiB free in {bag_dir}; need at least "
+                       f"{MIN_FREE_BYTES // 2**20} MiB")
+    path = bag_dir / name
+    if path.exists():
+        raise RunError(f"bag {path} already exists; choose another --name")
+    return path
+
+
+def record_topics(setup) -> list[str]:
+    """Every topic of a run, as 'topic|type' entries for the recorder."""
+    from formation_ctrl.nodes.ros_common import RUN_INFO_TOPIC, SUMMARY_TOPIC
+    topics = ["/clock|rosgraph_msgs/msg/Clock",
+              f"{RUN_INFO_TOPIC}|std_msgs/msg/String", f"{SUMMARY_TOPIC}|std_msgs/msg/String"]
+    for v in setup.world_vehicles:
+        topics += [f"/{v}/pose|geometry_msgs/msg/PoseStamped", f"/{v}/odom|nav_msgs/msg/Odometry"]
+    for r in setup.reference_names:
+        if r not in setup.world_vehicles:
+            topics.append(f"/{r}/pose|geometry_msgs/msg/PoseStamped")
+    for f in setup.follower_names:
+        topics += [f"/{f}/cmd_vel|geometry_msgs/msg/TwistStamped",
+                   f"/{f}/status|msg_defs/msg/FollowerStatus"]
+    return topics
+
+
+def follower_params(setup, name: str, mode: str) -> dict:
+    params = dict(setup.controller_params(name))
+    params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
+                  t_start=float(setup.t_start), sync="exact" if mode == "lockstep" else "latest",
+                  use_sim_time=True)
+    return params
+
+
+def _progress_reader(stream, total: int, quiet: bool) -> threading.Thread:
+    def read() -> None:
+        bar = None
+        if not quiet:
+            from tqdm import tqdm
+            bar = tqdm(total=total, unit="step", desc="run", file=sys.stderr, leave=False)
+        for line in stream:
+            parts = line.split()
+            if len(parts) == 3 and parts[0] == "progress" and bar is not None:
+                bar.update(int(parts[1]) - bar.n)
+        if bar is not None:
+            bar.close()
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    return thread
+
+
+def wait_for_world(group, world, timeout: float) -> int:
+    """Exit code of the world; raises RunError if another node fails first or time runs out."""
+    import subprocess
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return world.proc.wait(timeout=0.2)
+        except subprocess.TimeoutExpired:
+            pass
+        failed = [c for c in group.failed() if c is not world]
+        if failed:
+            tail = failed[0].log_path.read_text().strip().splitlines()[-3:]
+            raise RunError(f"node {failed[0].name} exited with code {failed[0].proc.returncode}"
+                           ":\n  " + "\n  ".join(tail))
+        if time.monotonic() > deadline:
+            raise RunError(f"run did not finish within {timeout} s")
+
+
+def run(args: argparse.Namespace) -> int:
+    from formation_ctrl.cli.processes import ProcessGroup, executable
+    from formation_ctrl.nodes.ros_common import params_file_text
+    from sim_world.scenario import build_setup
+
+    overrides = {} if args.t_end is None else {"t_end": args.t_end}
+    setup = build_setup(args.scenario, args.preset or None, overrides)
+    name = args.name or f"{setup.scenario['name']}_{dt.datetime.now():%Y%m%d_%H%M%S}"
+    bag_path = None if args.no_record else check_bag_dir(Path(args.bag_dir), name)
+
+    work = Path(tempfile.mkdtemp(prefix=f"formation_run_{name}_"))
+    env = dict(os.environ)
+    group = ProcessGroup(work, env)
+    ros = ["--ros-args"]
+    try:
+        for f in setup.follower_names:
+            params = work / f"{f}.yaml"
+            params.write_text(params_file_text(f"/{f}/follower", follower_params(setup, f, args.mode)))
+            group.start(f, [executable("follower"), *ros, "-r", f"__ns:=/{f}", "-r",
+                            "__node:=follower", "--params-file", str(params)])
+        if setup.reference_source is not None:
+            group.start("virtual_leaders", [executable("virtual_leaders"), *ros,
+                                            "-p", f"scenario:={args.scenario}",
+                                            "-p", f"mode:={args.mode}", "-p", "use_sim_time:=true"])
+        if bag_path is not None:
+            rec = work / "recorder.yaml"
+            rec.write_text(params_file_text("/recorder", {
+                "bag_path": str(bag_path), "topics": record_topics(setup),
+                "n_steps": setup.n_steps}))
+            recorder = group.start("recorder", [executable("recorder"), *ros, "--params-file", str(rec)])
+        world_params = {"scenario": str(args.scenario), "preset": args.preset, "mode": args.mode,
+                        "command_timeout": args.command_timeout, "wait_for_recorder": bag_path is not None,
+                        "run_id": name, "progress": True,
+                        "t_end": float(args.t_end) if args.t_end is not None else float("nan")}
+        wp = work / "world.yaml"
+        wp.write_text(params_file_text("/world", world_params))
+        world = group.start("world", [executable("world"), *ros, "--params-file", str(wp)],
+                            stdout_pipe=True)
+        reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
+        world_code = wait_for_world(group, world, args.timeout)
+        reader.join(timeout=2)
+        if bag_path is not None:
+            try:
+                recorder.proc.wait(timeout=30)
+            except Exception:
+                pass
+        crashed = [c.name for c in group.failed() if c is not world]
+        if world_code != 0:
+            tail = world.log_path.read_text().strip().splitlines()[-5:]
+            raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
+        if crashed:
+            raise RunError(f"node(s) failed: {', '.join(crashed)} (logs in {work})")
+    finally:
+        group.stop()
+        if bag_path is not None and bag_path.exists():
+            shutil.copytree(work, bag_path / "logs", dirs_exist_ok=True)
+    if bag_path is None:
+        print(f"run {name}: finished (not recorded)")
+        return 0
+    return summarise(bag_path, setup, args)
+
+
+def summarise(bag_path: Path, setup, args: argparse.Namespace) -> int:
+    """Print the run summary from the bag; non-zero if the bag is incomplete."""
+    from formation_ctrl.cli.summary import summarise_bag
+    return summarise_bag(bag_path, setup, skip_eval=args.no_eval)
+
+
+def main(argv: list[str] | None = None) -> int:
+    rosenv.apply_defaults(domain_id=os.environ.get("ROS_DOMAIN_ID") or 100 + os.getpid() % 100)
+    args = parse_args(argv)
+    from sim_world.scenario import ScenarioError
+    try:
+        return run(args)
+    except (ScenarioError, RunError, FileNotFoundError) as err:
+        print(f"formation-run: {err}", file=sys.stderr)
+        return 2 if not isinstance(err, RunError) or "bag" in str(err).split(":")[0] else 1
+    except KeyboardInterrupt:
+        print("formation-run: interrupted; children stopped, bag closed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

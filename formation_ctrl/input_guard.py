@@ -1,0 +1,72 @@
+"""Validation of every pose a follower receives (ROS-free).
+
+A follower must survive what real links and sensors deliver. :class:`PoseGuard` rejects, with a
+reason, a pose that is non-finite or absurd, has a zero or badly unnormalised quaternion, the
+wrong frame, a stamp going backwards or repeating, a stamp too far in the future, or a jump
+that no vehicle can make in the elapsed time. A slightly unnormalised quaternion (|q| within
+``quat_tolerance`` of 1) is normalised and accepted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_ABS_POSITION = 1e6     # m: anything beyond is absurd for this simulation
+MAX_SPEED = 200.0          # m/s: a jump faster than this between two stamps is rejected
+JUMP_ALLOWANCE = 5.0       # m: slack added to MAX_SPEED * elapsed
+REANCHOR_AFTER = 10        # consecutive jump rejections after which the new position is believed
+
+
+class PoseGuard:
+    """Checks one pose stream (one vehicle seen by one follower)."""
+
+    def __init__(self, name: str, frame_id: str = "map", quat_tolerance: float = 0.1,
+                 max_future_ns: int = 5_000_000_000) -> None:
+        self.name = name
+        self.frame_id = frame_id
+        self.quat_tolerance = quat_tolerance
+        self.max_future_ns = max_future_ns
+        self.last_ns: int | None = None
+        self.last_pose: np.ndarray | None = None
+        self.rejected = 0
+        self.jumps = 0
+
+    def check(self, stamp_ns: int, frame_id: str, pose: np.ndarray
+              ) -> tuple[np.ndarray | None, str | None]:
+        """Return ``(pose, None)`` (normalised) if acceptable, else ``(None, reason)``."""
+        problem = self._problem(stamp_ns, frame_id, pose)
+        if problem:
+            self.rejected += 1
+            return None, problem
+        q = pose[3:7] / np.linalg.norm(pose[3:7])
+        pose = np.concatenate([pose[:3], q])
+        self.last_ns, self.last_pose = stamp_ns, pose
+        return pose, None
+
+    def _problem(self, stamp_ns: int, frame_id: str, pose: np.ndarray) -> str | None:
+        if frame_id != self.frame_id:
+            return f"frame_id '{frame_id}' is not '{self.frame_id}'"
+        if not np.all(np.isfinite(pose)):
+            return "non-finite value"
+        if np.any(np.abs(pose[:3]) > MAX_ABS_POSITION):
+            return f"position beyond {MAX_ABS_POSITION:g} m"
+        norm = float(np.linalg.norm(pose[3:7]))
+        if norm < 1e-9:
+            return "zero quaternion"
+        if abs(norm - 1.0) > self.quat_tolerance:
+            return f"quaternion norm {norm:.3g} is not 1"
+        if self.last_ns is not None:
+            if stamp_ns == self.last_ns:
+                return "repeated stamp"
+            if stamp_ns < self.last_ns:
+                return "stamp went backwards"
+            if stamp_ns - self.last_ns > self.max_future_ns:
+                return f"stamp {1e-9 * (stamp_ns - self.last_ns):.1f} s in the future"
+            elapsed = 1e-9 * (stamp_ns - self.last_ns)
+            jump = float(np.linalg.norm(pose[:3] - self.last_pose[:3]))
+            if jump > MAX_SPEED * elapsed + JUMP_ALLOWANCE:
+                self.jumps += 1
+                if self.jumps <= REANCHOR_AFTER:
+                    return f"jump of {jump:.1f} m in {elapsed:.3f} s"
+        self.jumps = 0
+        return None

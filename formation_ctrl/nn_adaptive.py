@@ -1,0 +1,457 @@
+"""NN-based adaptive leader–follower formation controller (seed 000 §5.2; spec
+NN_ADAPTIVE_LEADER_FOLLOWER §3–§9, §16). ROS-free.
+
+Each follower i tracks ``f = [d, phi_L]`` (distance m, bearing rad, see
+:mod:`formation_ctrl.geometry`) towards a commanded ``f_c``. The unknown leader term Delta of
+``f_dot = B c + Delta`` is estimated by a single-hidden-layer network (N2 hidden sigmoid units,
+8 inputs including the constant 1) tuned online with σ- or e-modification; the LOS-frame
+velocity command ``c_bar = B^-1 (f_d_dot + k_N e - Delta_hat)`` is inverted to surge speed and
+heading [5.6], and the yaw rate comes from filtered differentiation [5.35].
+
+Per step (spec §9, explicit Euler at Ts = ``dt``): measure, build f, e and x̄; Delta_hat, k_N,
+c_bar, ū, psi_bar, r̄; limits; update V̂, Ŵ; update f_d; store f, c_bar (unsaturated) as the
+delayed inputs; the world holds [ū, 0, r̄] over the step.
+
+Decisions where the spec is silent (control-engineering choices):
+  * ``psi_F`` integrates the *clamped* r̄ (it is the commanded vehicle heading); initialised
+    with the follower's measured yaw at the first step, so for the kinematic follower psi = psi_F.
+  * Pre-initialisation ('continue', §9): while t < 0 f_d is frozen at f of the first step and
+    ḟ_d = 0; at the first step with t >= 0 f_d := f(t) and the command filter starts. A run that
+    starts at t >= 0 has no warm-up. Weights and all other states carry on.
+  * ``k_N = k1`` for the baselines (true_delta uses law [5.9] with k = k1; no_nn uses Δ̂ = 0).
+  * ``true_delta`` needs the leader's true body velocity [u_L, v_L, r_L]: it is passed as the
+    extra ``leader_velocity`` / ``leader_twist`` argument. That breaks the measurement
+    assumption of §2 and exists *for comparison only*.
+  * Every follower controller initialises V̂ from ``nn.seed`` (same seed -> same V̂ for every
+    follower, so a batch and single controllers agree); the batch accepts per-row seeds.
+  * G, F are scalar gains (the spec also allows SPD matrices; scalars keep the ROS
+    parameters flat).
+
+Arrays carry a leading batch axis B (followers and/or Monte-Carlo runs).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from formation_ctrl.params import ParameterError, ParamSpec, validate_params
+from formation_ctrl.pose import planar
+
+PI = math.pi
+N_IN = 8  # [1, d, phi, d(t-Ts), phi(t-Ts), wrap(psi - psi_L), c1(t-Ts), c2(t-Ts)]
+
+PARAMETERS: list[ParamSpec] = [
+    ParamSpec("vehicle", "", "name of the controlled vehicle (status only)"),
+    ParamSpec("preset", "literal", "parameter preset the other values default to "
+              "(literal: seed values; engineered: spec §16 / R1; true_delta, no_nn: baselines)",
+              choices=("literal", "engineered", "true_delta", "no_nn")),
+    ParamSpec("law", "nn", "leader-term estimate: nn (adaptive NN), true_delta (law [5.9] with "
+              "the leader's true velocity, comparison only), no_nn (Delta_hat = 0)",
+              choices=("nn", "true_delta", "no_nn")),
+    ParamSpec("dt", 0.01, "control step Ts (s), equals the scenario time step", 1e-4, 1.0),
+    ParamSpec("spec.reference", "leader", "name of the reference (leader) vehicle"),
+    ParamSpec("spec.distance", 10.0, "commanded follower->leader distance d_c (m)", 0.5, 1e4),
+    ParamSpec("spec.bearing", 0.0, "commanded bearing phi_c of the LOS from the leader heading "
+              "(rad; 0 behind, >0 behind-right, <0 behind-left)", -PI, PI),
+    ParamSpec("gain.k1", 3.0, "constant part k1 of the gain k_N (1/s)", 1e-6, 1e3),
+    ParamSpec("gain.k2", 1e-3, "k2 of k_N (weights ||x||^2 ||W^T s'||_F^2)", 0.0, 1e6),
+    ParamSpec("gain.k3", 1e-3, "k3 of k_N (weights ||s' V^T x||^2)", 0.0, 1e6),
+    ParamSpec("nn.hidden", 10, "number N2 of hidden units", 1, 1000),
+    ParamSpec("nn.G", 100.0, "adaptation gain G of the input weights V_hat", 0.0, 1e6),
+    ParamSpec("nn.F", 2.0, "adaptation gain F of the output weights W_hat", 0.0, 1e6),
+    ParamSpec("nn.kV", 0.3, "leakage k_V of the V_hat law", 0.0, 1e3),
+    ParamSpec("nn.kW", 0.3, "leakage k_W of the W_hat law", 0.0, 1e3),
+    ParamSpec("nn.modification", "sigma", "leakage type: sigma (k V) or e (k ||e|| V)",
+              choices=("sigma", "e")),
+    ParamSpec("nn.init", "zero", "initial V_hat: zero, or uniform in +-nn.init_range "
+              "(W_hat starts at 0 in both)", choices=("zero", "uniform")),
+    ParamSpec("nn.init_range", 0.1, "half width of the uniform V_hat initialisation", 0.0, 10.0),
+    ParamSpec("nn.seed", 0, "seed of the V_hat initialisation (numpy default_rng)", 0, 2**31 - 1),
+    ParamSpec("nn.input_scale_distance", 1.0, "NN inputs d(t), d(t-Ts) are divided by this (m)",
+              1e-6, 1e6),
+    ParamSpec("nn.input_scale_cbar", 1.0, "NN inputs c_bar(t-Ts) are divided by this (m/s)",
+              1e-6, 1e6),
+    ParamSpec("nn.freeze_on_saturation", False, "hold V_hat, W_hat while u or r is clamped "
+              "(anti-windup)"),
+    ParamSpec("filter.command_time_constant", 0.5, "command filter time constant T_c (s)",
+              1e-4, 1e4),
+    ParamSpec("filter.yaw_time_constant", 0.1, "yaw-rate filtered differentiation T_d (s)",
+              1e-4, 1e2),
+    ParamSpec("limits.speed_min", 0.0, "lower surge limit (m/s)", 0.0, 1e3),
+    ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, 1e3),
+    ParamSpec("limits.yaw_rate_max", 1.0, "yaw-rate clamp |r| (rad/s)", 1e-6, 1e3),
+    ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3),
+    ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the heading command is held",
+              0.0, 1e3),
+    ParamSpec("preinit.time", 0.5, "NN warm-up before t = 0 (s); the scheme starts the run at "
+              "t = -preinit.time, the controller freezes f_d while t < 0", 0.0, 100.0),
+]
+PARAM_NAMES = frozenset(p.name for p in PARAMETERS)
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "literal": {"law": "nn"},
+    "engineered": {"law": "nn", "nn.input_scale_distance": 20.0, "nn.input_scale_cbar": 30.0,
+                   "nn.init": "uniform", "nn.init_range": 0.1, "nn.seed": 0,
+                   "nn.kV": 1e-4, "nn.kW": 1e-4, "nn.modification": "sigma"},
+    "true_delta": {"law": "true_delta"},
+    "no_nn": {"law": "no_nn"},
+}
+
+# Parameters that define the network structure or its learned state: fixed after start.
+RESTART_ONLY = frozenset({"vehicle", "preset", "law", "dt", "nn.hidden", "nn.init",
+                          "nn.init_range", "nn.seed", "nn.input_scale_distance",
+                          "nn.input_scale_cbar", "preinit.time", "spec.reference"})
+
+
+def resolve_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    """Full validated parameter dict: defaults < ``PRESETS[params['preset']]`` < ``params``.
+
+    Raises:
+        ParameterError: unknown name, wrong type or value out of range.
+    """
+    preset = params.get("preset", "literal")
+    if preset not in PRESETS:
+        raise ParameterError(f"parameter 'preset': {preset!r} is not one of {', '.join(PRESETS)}")
+    values = validate_params(PARAMETERS, {**PRESETS[preset], **dict(params)})
+    if values["limits.speed_min"] > values["limits.speed_max"]:
+        raise ParameterError("parameter 'limits.speed_min' must be <= 'limits.speed_max'")
+    return values
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
+
+
+def _sum1(a: np.ndarray) -> np.ndarray:
+    return np.add.reduce(a, axis=1)
+
+
+def _sum2(a: np.ndarray) -> np.ndarray:
+    return np.add.reduce(a, axis=2)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+class NNAdaptiveBatch:
+    """B independent NN adaptive followers sharing one parameter set (vectorised).
+
+    Args:
+        params: parameter dict (resolved with :func:`resolve_params`); ``spec.*`` gives the
+            default command of every row.
+        specs: optional ``(B, 2)`` commands f_c = [d_c (m), phi_c (rad)] per row.
+        batch: B when ``specs`` is None.
+        seeds: optional per-row V_hat seeds (default ``nn.seed`` for every row).
+
+    State after each :meth:`step` (arrays with leading B): ``V`` (B, 8, N2), ``W`` (B, N2+1, 2),
+    ``f_d`` (B, 2), ``psi_f`` (B,), and the last-step signals ``f``, ``e``, ``delta_hat``,
+    ``k_n``, ``cbar``, ``u``, ``r``, ``psi_bar``, ``u_sat``, ``r_sat``, ``d_clamped``, ``flip``,
+    ``position_error``.
+    """
+
+    def __init__(self, params: Mapping[str, Any], specs: np.ndarray | None = None,
+                 batch: int = 1, seeds: Sequence[int] | None = None) -> None:
+        p = resolve_params(params)
+        self.params = p
+        if specs is None:
+            specs = np.tile([p["spec.distance"], p["spec.bearing"]], (batch, 1))
+        self.f_c = np.array(specs, dtype=float).reshape(-1, 2)
+        b = len(self.f_c)
+        self.batch = b
+        self._load(p)
+        n2 = p["nn.hidden"]
+        self.V = np.zeros((b, N_IN, n2))
+        if p["nn.init"] == "uniform":
+            seeds = [p["nn.seed"]] * b if seeds is None else list(seeds)
+            for i, s in enumerate(seeds):
+                rng = np.random.default_rng(s)
+                self.V[i] = rng.uniform(-p["nn.init_range"], p["nn.init_range"], (N_IN, n2))
+        self.W = np.zeros((b, n2 + 1, 2))
+        self.started = False
+        self.filter_on = False
+        self.f_d = np.zeros((b, 2))
+        self.f_prev = np.zeros((b, 2))
+        self.cbar_prev = np.zeros((b, 2))
+        self.psi_f = np.zeros(b)
+        self.psi_bar = np.zeros(b)
+        self.xbar = np.zeros((b, N_IN))
+        self.xbar[:, 0] = 1.0
+        self.steps_flip = np.zeros(b, dtype=int)
+        nan2 = np.full((b, 2), np.nan)
+        self.f, self.e, self.delta_hat, self.cbar, self.fd_dot = (nan2.copy() for _ in range(5))
+        self.k_n = np.full(b, np.nan)
+        self.u = np.zeros(b)
+        self.r = np.zeros(b)
+        self._poses: tuple[np.ndarray, np.ndarray] | None = None
+        self.u_sat = self.r_sat = self.d_clamped = self.flip = np.zeros(b, dtype=bool)
+
+    def _load(self, p: Mapping[str, Any]) -> None:
+        """Cache the runtime-changeable scalars as attributes (lean step)."""
+        self.dt = p["dt"]
+        self.law = p["law"]
+        self.k1, self.k2, self.k3 = p["gain.k1"], p["gain.k2"], p["gain.k3"]
+        self.G, self.F, self.kV, self.kW = p["nn.G"], p["nn.F"], p["nn.kV"], p["nn.kW"]
+        self.emod = p["nn.modification"] == "e"
+        self.freeze = p["nn.freeze_on_saturation"]
+        self.sd = 1.0 / p["nn.input_scale_distance"]
+        self.sc = 1.0 / p["nn.input_scale_cbar"]
+        self.tc, self.td = p["filter.command_time_constant"], p["filter.yaw_time_constant"]
+        self.inv_tc = 1.0 / self.tc
+        self.dt_g, self.dt_f = self.dt * self.G, self.dt * self.F
+        self.u_min, self.u_max = p["limits.speed_min"], p["limits.speed_max"]
+        self.r_max, self.d_min = p["limits.yaw_rate_max"], p["limits.distance_min"]
+        self.u_hold = p["limits.speed_hold"]
+
+    def update_params(self, changed: Mapping[str, Any]) -> None:
+        """Runtime change of a subset of the parameters (spec, gains, filters, limits).
+
+        ``spec.distance`` / ``spec.bearing`` set the command of every row; the command filter
+        then moves f_d smoothly. Everything is validated first; on error nothing changes.
+
+        Raises:
+            ParameterError: unknown/invalid value, or a restart-only parameter changed.
+        """
+        fixed = sorted(k for k in changed if k in RESTART_ONLY and changed[k] != self.params.get(k))
+        if fixed:
+            raise ParameterError(f"parameter(s) {', '.join(fixed)} cannot change at runtime "
+                                 "(restart the controller)")
+        new = resolve_params({**self.params, **dict(changed)})
+        if "spec.distance" in changed or "spec.bearing" in changed:
+            f_c = self.f_c.copy()
+            if "spec.distance" in changed:
+                f_c[:, 0] = new["spec.distance"]
+            if "spec.bearing" in changed:
+                f_c[:, 1] = new["spec.bearing"]
+            self.f_c = f_c
+        self.params = new
+        self._load(new)
+
+    def step(self, t: float, leader: np.ndarray, own: np.ndarray,
+             leader_velocity: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One control step at scenario time t (s).
+
+        Args:
+            leader: ``(B, 3)`` leader planar states [x, y, psi] (m, m, rad), inertial.
+            own: ``(B, 3)`` follower planar states.
+            leader_velocity: ``(B, 3)`` true leader body velocity [u, v, r]; required by the
+                ``true_delta`` law only (comparison baseline), ignored otherwise.
+
+        Returns:
+            ``(u, r)``, each ``(B,)``: surge (m/s) and yaw rate (rad/s) to hold over [t, t+dt].
+        """
+        lx, ly, lpsi = leader[:, 0], leader[:, 1], leader[:, 2]
+        psi = own[:, 2]
+        dx = lx - own[:, 0]
+        dy = ly - own[:, 1]
+        d = np.hypot(dx, dy)
+        gamma = np.arctan2(dy, dx)
+        phi = _wrap(gamma - lpsi)
+        b = self.batch
+        f = np.empty((b, 2))
+        f[:, 0] = d
+        f[:, 1] = phi
+        if not self.started:
+            self.started = True
+            self.f_d = f.copy()
+            self.f_prev = f.copy()
+            self.psi_f = psi.copy()
+            self.psi_bar = psi.copy()
+        if not self.filter_on and t >= -1e-9:
+            self.filter_on = True
+            self.f_d = f.copy()
+        fd0, fd1 = self.f_d[:, 0], self.f_d[:, 1]
+        # angle differences wrapped together: e_phi, f_c - f_d bearing, psi - psi_L
+        ang = np.empty((3, b))
+        ang[0] = fd1 - phi
+        ang[1] = self.f_c[:, 1] - fd1
+        ang[2] = psi - lpsi
+        ang = _wrap(ang)
+        e = np.empty((b, 2))
+        e[:, 0] = fd0 - d
+        e[:, 1] = ang[0]
+        if self.filter_on:
+            fdd = self.f_c - self.f_d
+            fdd[:, 1] = ang[1]
+            fdd *= self.inv_tc
+        else:
+            fdd = np.zeros((b, 2))
+        # NN input x̄ (8) and forward pass
+        x = self.xbar
+        x[:, 1] = d * self.sd
+        x[:, 2] = phi
+        x[:, 3] = self.f_prev[:, 0] * self.sd
+        x[:, 4] = self.f_prev[:, 1]
+        x[:, 5] = ang[2]
+        x[:, 6:8] = self.cbar_prev * self.sc
+        law = self.law
+        if law == "nn":
+            V, W = self.V, self.W
+            z = np.matmul(x[:, None, :], V)[:, 0, :]
+            s = _sigmoid(z)
+            ds = s * (1.0 - s)
+            wb = W[:, 1:, :]
+            dhat = W[:, 0, :] + np.matmul(s[:, None, :], wb)[:, 0, :]
+            dsz = ds * z
+            ws2 = _sum1(_sum2(wb * wb) * (ds * ds))
+            k_n = self.k1 + self.k2 * _sum1(x * x) * ws2 + self.k3 * _sum1(dsz * dsz)
+        elif law == "true_delta":
+            if leader_velocity is None:
+                raise ValueError("law 'true_delta' needs the leader's true velocity "
+                                 "(comparison baseline only)")
+            nu = np.asarray(leader_velocity, dtype=float).reshape(-1, 3)
+            c, sn = np.cos(phi), np.sin(phi)
+            dhat = np.empty((b, 2))
+            dhat[:, 0] = nu[:, 0] * c + nu[:, 1] * sn
+            dhat[:, 1] = (-nu[:, 0] * sn + nu[:, 1] * c) / d - nu[:, 2]
+            k_n = np.full(b, self.k1)
+        else:
+            dhat = np.zeros((b, 2))
+            k_n = np.full(b, self.k1)
+        # control law [5.18] and inversion [5.6]
+        g = fdd + k_n[:, None] * e - dhat
+        cbar = -g
+        cbar[:, 1] *= np.maximum(d, self.d_min)
+        c1, c2 = cbar[:, 0], cbar[:, 1]
+        u_raw = np.hypot(c1, c2)
+        psi_bar = _wrap(np.arctan2(c2, c1) + gamma)
+        hold = u_raw < self.u_hold
+        psi_bar = np.where(hold, self.psi_bar, psi_bar)
+        r_raw = _wrap(psi_bar - self.psi_f) / self.td
+        r = np.minimum(np.maximum(r_raw, -self.r_max), self.r_max)
+        u = np.minimum(np.maximum(u_raw, self.u_min), self.u_max)
+        u_sat = u != u_raw
+        r_sat = r != r_raw
+        # tuning laws [5.19] / [5.33]-[5.34], one explicit Euler step
+        if law == "nn":
+            if self.emod:
+                m = np.hypot(e[:, 0], e[:, 1])[:, None, None]
+            else:
+                m = 1.0
+            ews = ds * np.matmul(wb, e[:, :, None])[:, :, 0]
+            dv = x[:, :, None] * ews[:, None, :] + (self.kV * m) * V
+            a = np.empty((b, W.shape[1]))
+            a[:, 0] = 1.0
+            a[:, 1:] = s - dsz
+            dw = a[:, :, None] * e[:, None, :] + (self.kW * m) * W
+            if self.freeze:
+                keep = ~(u_sat | r_sat)
+                dv = dv * keep[:, None, None]
+                dw = dw * keep[:, None, None]
+            self.V = V - self.dt_g * dv
+            self.W = W - self.dt_f * dw
+        # command filter [5.36] (Euler), delayed inputs, yaw filter [5.35]
+        if self.filter_on:
+            f_d = self.f_d + self.dt * fdd
+            ang2 = np.empty((2, b))
+            ang2[0] = f_d[:, 1]
+            ang2[1] = self.psi_f + self.dt * r
+            ang2 = _wrap(ang2)
+            f_d[:, 1] = ang2[0]
+            self.f_d = f_d
+            self.psi_f = ang2[1]
+        else:
+            self.psi_f = _wrap(self.psi_f + self.dt * r)
+        self.f_prev = f
+        self.cbar_prev = cbar
+        self.psi_bar = psi_bar
+        # last-step signals (status)
+        self.f, self.e, self.delta_hat, self.k_n, self.cbar, self.fd_dot = f, e, dhat, k_n, cbar, fdd
+        self.u, self.r, self.u_sat, self.r_sat = u, r, u_sat, r_sat
+        self.d_clamped = d < self.d_min
+        self.flip = (c1 <= 0.0) & ~hold
+        self.steps_flip = self.steps_flip + self.flip
+        self._poses = (leader, own)
+        return u, r
+
+    @property
+    def position_error(self) -> np.ndarray:
+        """``(B,)`` distance (m) between the commanded slot p_des(f_c) and the follower at the
+        last step (NaN before the first step)."""
+        if self._poses is None:
+            return np.full(self.batch, np.nan)
+        leader, own = self._poses
+        ang = leader[:, 2] + self.f_c[:, 1]
+        return np.hypot(leader[:, 0] - self.f_c[:, 0] * np.cos(ang) - own[:, 0],
+                        leader[:, 1] - self.f_c[:, 0] * np.sin(ang) - own[:, 1])
+
+
+def _spec_dict(reference: str, distance: float, bearing: float) -> dict[str, Any]:
+    return {"kind": 0, "reference": reference, "distance": float(distance),
+            "bearing": float(bearing), "elevation": 0.0, "offset": [0.0, 0.0, 0.0]}
+
+
+class NNAdaptiveController:
+    """One follower's controller (the :class:`sim_world.scheme.Controller` protocol): a thin
+    wrapper of :class:`NNAdaptiveBatch` with B = 1, so both give identical numbers."""
+
+    def __init__(self, params: Mapping[str, Any]) -> None:
+        self.core = NNAdaptiveBatch(params)
+        self.needs_leader_twist = self.core.law == "true_delta"
+        self._cmd = np.zeros(6)
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return self.core.params
+
+    def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray,
+             leader_twist: np.ndarray | None = None) -> np.ndarray:
+        """Body twist ``(6,)`` [u, 0, 0, 0, 0, r] for scenario time t (s).
+
+        Args:
+            reference_poses: ``(n_ref, 7)``; row 0 is the leader (map).
+            own_pose: ``(7,)`` own pose (map).
+            leader_twist: ``(6,)`` true leader body twist, for the ``true_delta`` comparison
+                baseline only (a real follower does not measure it).
+        """
+        xy = planar(np.stack([np.asarray(reference_poses, dtype=float).reshape(-1, 7)[0],
+                              np.asarray(own_pose, dtype=float)]))
+        nu = None
+        if leader_twist is not None:
+            tw = np.asarray(leader_twist, dtype=float)
+            nu = np.array([[tw[0], tw[1], tw[5]]])
+        u, r = self.core.step(t, xy[0:1], xy[1:2], nu)
+        cmd = np.zeros(6)
+        cmd[0] = u[0]
+        cmd[5] = r[0]
+        self._cmd = cmd
+        return cmd
+
+    def update_params(self, changed: Mapping[str, Any]) -> None:
+        """See :meth:`NNAdaptiveBatch.update_params`."""
+        self.core.update_params(changed)
+
+    def status(self) -> dict[str, Any]:
+        """FollowerStatus fields of the last step (see msg_defs/msg/FollowerStatus.msg)."""
+        c = self.core
+        p = c.params
+        ref = p["spec.reference"]
+        f, fd, fc = c.f[0], c.f_d[0], c.f_c[0]
+        return {
+            "vehicle": p["vehicle"],
+            "controller": "nn_adaptive/" + p["preset"],
+            "commanded": _spec_dict(ref, fc[0], fc[1]),
+            "desired": _spec_dict(ref, fd[0], fd[1]),
+            "measured": _spec_dict(ref, f[0], f[1]),
+            "formation_error": c.e[0].tolist(),
+            "position_error": float(c.position_error[0]),
+            "leader_term_estimate": c.delta_hat[0].tolist(),
+            "leader_term_true": (c.delta_hat[0].tolist() if c.law == "true_delta"
+                                 else [math.nan, math.nan]),
+            "adaptive_gain": float(c.k_n[0]),
+            "commanded_speed": float(c.u[0]),
+            "commanded_heading": float(c.psi_bar[0]),
+            "commanded_yaw_rate": float(c.r[0]),
+            "speed_saturated": bool(c.u_sat[0]),
+            "yaw_rate_saturated": bool(c.r_sat[0]),
+            "distance_clamped": bool(c.d_clamped[0]),
+            "heading_flip": bool(c.flip[0]),
+        }
+
+
+def controller_from_params(params: Mapping[str, Any]) -> NNAdaptiveController:
+    """Controller from a flat parameter dict (the follower node's ROS parameters)."""
+    return NNAdaptiveController(params)

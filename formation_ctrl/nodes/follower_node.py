@@ -1,0 +1,174 @@
+"""Follower node: one process per follower vehicle, thin wiring around a ROS-free controller.
+
+Subscribes only to the reference poses (``/leader/pose``, or ``/vl1/pose`` and ``/vl2/pose``) and
+its own pose (``pose`` in its namespace); publishes ``cmd_vel`` (TwistStamped, body frame, stamp =
+the own-pose stamp it answers) and ``status`` (msg_defs/FollowerStatus). It never subscribes to
+another follower or to any velocity of the leader.
+
+    follower --ros-args -r __ns:=/f1 --params-file f1.yaml      (ros2 run formation_ctrl follower ...)
+
+Parameters are the controller's (``PARAMETERS`` of its module, declared with descriptors) plus
+``scheme``, ``references``, ``t_start`` and ``sync``. The formation specification (and any other
+controller parameter) can be changed at runtime with a parameter update; an invalid update is
+rejected with a message naming the parameter and its range, and the running configuration stays.
+
+Sync: ``exact`` (lockstep) steps when its own pose and every reference pose of the same stamp are
+in; ``latest`` (real time) steps on each own pose with the newest reference poses.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from formation_ctrl import rosenv
+
+rosenv.apply_defaults()
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+
+from formation_ctrl.input_guard import PoseGuard  # noqa: E402
+from msg_defs.msg import FollowerStatus  # noqa: E402
+from formation_ctrl.nodes import ros_common as rc  # noqa: E402
+from formation_ctrl.nodes.status_msg import status_message  # noqa: E402
+from formation_ctrl.params import ParameterError  # noqa: E402
+from sim_world.scenario import SCHEMES  # noqa: E402
+
+CONTROLLER_MODULES = {
+    "nn_leader_follower": "formation_ctrl.nn_adaptive",
+    "virtual_leader": "formation_ctrl.virtual_leader",
+    "multibody": "formation_ctrl.multibody",
+}
+NODE_PARAMS = ("scheme", "references", "t_start", "sync", "use_sim_time")
+
+
+class FollowerNode(Node):
+    """Converts pose messages to arrays, calls the controller, publishes the command."""
+
+    def __init__(self) -> None:
+        super().__init__("follower")
+        scheme = self._declare("scheme", "nn_leader_follower",
+                               "formation scheme: " + ", ".join(CONTROLLER_MODULES))
+        if scheme not in CONTROLLER_MODULES or scheme not in SCHEMES:
+            raise ParameterError(f"parameter 'scheme': {scheme!r} is not one of "
+                                 f"{', '.join(CONTROLLER_MODULES)}")
+        self.refs = list(self._declare("references", ["leader"],
+                                       "vehicles whose poses this follower uses"))
+        self.t_start = self._declare("t_start", 0.0, "scenario time of ROS time 0 (s)")
+        self.sync = self._declare("sync", "exact", "exact (lockstep) or latest (real time)")
+        if self.sync not in ("exact", "latest"):
+            raise ParameterError(f"parameter 'sync': {self.sync!r} is not one of exact, latest")
+        self.module = importlib.import_module(CONTROLLER_MODULES[scheme])
+        rc.declare_specs(self, self.module.PARAMETERS)
+        values = {s.name: self.get_parameter(s.name).value for s in self.module.PARAMETERS}
+        self.controller = self.module.controller_from_params(values)
+        self.dt = float(values.get("dt", 0.01))
+        self.vehicle = self.get_namespace().strip("/") or self.get_name()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}
+        self.pose_guards = {name: PoseGuard(name) for name in self.refs + ["own"]}
+        self.last_stepped = -1
+        self.own: tuple[int, np.ndarray] | None = None
+        self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", rc.DATA_QOS)
+        self.status_pub = self.create_publisher(FollowerStatus, "status",
+                                                rc.DATA_QOS)
+        for ref in self.refs:
+            self.create_subscription(PoseStamped, rc.pose_topic(ref),
+                                     lambda m, r=ref: self._on_reference(r, m), rc.CONTROL_QOS)
+        self.create_subscription(PoseStamped, "pose", self._on_own_pose, rc.CONTROL_QOS)
+        self.get_logger().info(f"{self.vehicle}: {scheme} controller, references {self.refs}, "
+                               f"sync {self.sync}")
+
+    def _declare(self, name, default, description):
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        return self.get_parameter(name).value
+
+    # --- parameters ------------------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changed = {p.name: p.value for p in params if p.name not in NODE_PARAMS}
+        fixed = [p.name for p in params if p.name in NODE_PARAMS and p.name != "use_sim_time"]
+        if fixed:
+            return SetParametersResult(successful=False,
+                                       reason=f"parameter(s) {', '.join(fixed)} are fixed at start-up")
+        if not changed:
+            return SetParametersResult(successful=True)
+        try:
+            self.controller.update_params(changed)
+        except ParameterError as err:
+            self.get_logger().warn(f"rejected parameter update: {err}")
+            return SetParametersResult(successful=False, reason=str(err))
+        self.get_logger().info(f"parameters updated: {changed}")
+        return SetParametersResult(successful=True)
+
+    # --- inputs ----------------------------------------------------------------------------
+    def _accept(self, who: str, msg: PoseStamped) -> tuple[int, np.ndarray] | None:
+        ns = rc.stamp_ns(msg.header.stamp)
+        pose, problem = self.pose_guards[who].check(ns, msg.header.frame_id, rc.pose_from_msg(msg))
+        if problem:
+            self.get_logger().warn(f"{self.vehicle}: {who} pose rejected: {problem}",
+                                   throttle_duration_sec=1.0)
+            return None
+        return ns, pose
+
+    def _on_reference(self, ref: str, msg: PoseStamped) -> None:
+        accepted = self._accept(ref, msg)
+        if accepted is not None:
+            self.ref_poses[ref] = accepted
+            self._try_step()
+
+    def _on_own_pose(self, msg: PoseStamped) -> None:
+        accepted = self._accept("own", msg)
+        if accepted is not None:
+            self.own = accepted
+            self._try_step()
+
+    def _try_step(self) -> None:
+        if self.own is None or self.own[0] <= self.last_stepped:
+            return
+        ns = self.own[0]
+        if len(self.ref_poses) < len(self.refs):
+            return
+        if self.sync == "exact" and any(self.ref_poses[r][0] != ns for r in self.refs):
+            return
+        self.last_stepped = ns
+        t = self.t_start + ns * 1e-9
+        k, rem = divmod(ns, rc.dt_to_ns(self.dt))
+        if rem == 0:
+            t = self.t_start + k * self.dt
+        refs = np.stack([self.ref_poses[r][1] for r in self.refs])
+        command = self.controller.step(t, refs, self.own[1])
+        stamp = rc.step_stamp(ns, 1)
+        out = TwistStamped()
+        out.header.stamp, out.header.frame_id = stamp, f"{self.vehicle}/base_link"
+        rc.fill_twist(out.twist, command)
+        self.cmd_pub.publish(out)
+        self.status_pub.publish(status_message(self.controller.status(), self.vehicle, stamp))
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    try:
+        node = FollowerNode()
+        rclpy.spin(node)
+    except ParameterError as err:
+        print(f"follower: {err}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,132 @@
+"""Recorder node: writes every listed topic, as raw CDR, into a rosbag2 bag (MCAP storage).
+
+Generic: it subscribes to each ``topic|package/msg/Type`` of its ``topics`` parameter without
+deserializing (``raw=True``) and hands the bytes to :class:`formation_ctrl.bagio.BagRecorder`
+(rosbags writer), so any topic can be added. Subscriptions are reliable and transient-local, so
+samples published just before the recorder matched are still delivered.
+
+Readiness and flow control: once every topic has a publisher, it publishes on
+``/formation/recorder_progress`` (latched) the newest ``/clock`` step it has written; a lockstep
+world waits for the first value and never runs more than a window ahead of it.
+
+It stops by itself after ``/formation/summary`` arrived and every per-step topic holds
+``n_steps`` messages (or nothing arrived for ``idle_timeout`` s). Ctrl-C / SIGTERM finish the bag
+cleanly, and the writer flushes at least every ``flush_period`` s, so a SIGKILL loses at most that.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from pathlib import Path
+
+from formation_ctrl import rosenv
+
+rosenv.apply_defaults()
+
+import rclpy  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import UInt64  # noqa: E402
+
+from formation_ctrl.bagio import BagRecorder  # noqa: E402
+from formation_ctrl.nodes import ros_common as rc  # noqa: E402
+
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ONE_OFF_TOPICS = (rc.RUN_INFO_TOPIC, rc.SUMMARY_TOPIC)
+
+
+def message_class(type_name: str):
+    """The rclpy message class of ``package/msg/Type``."""
+    package, _, name = type_name.replace("/msg/", "/").partition("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+class RecorderNode(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        p = self._declare
+        bag = p("bag_path", "", "bag directory to create (must not exist)")
+        entries = p("topics", [""], "topics to record, each 'topic|package/msg/Type'")
+        self.n_steps = p("n_steps", 0, "messages expected per per-step topic (0 = unknown)")
+        self.idle_timeout = p("idle_timeout", 3.0, "stop this long after the last message (s) "
+                                                   "once the summary arrived")
+        flush = p("flush_period", 0.5, "flush the bag at least this often (s)")
+        self.topics = dict(e.split("|", 1) for e in entries if e)
+        if not bag or not self.topics:
+            raise ValueError("parameters 'bag_path' and 'topics' are required")
+        self.writer = BagRecorder(Path(bag), self.topics, flush_period_s=flush)
+        self.counts = {t: 0 for t in self.topics}
+        self.clock_steps = 0
+        self.last_message = time.monotonic()
+        self.summary_seen = False
+        self.ready = False
+        self.progress_pub = self.create_publisher(UInt64, rc.RECORDER_PROGRESS_TOPIC,
+                                                  rc.LATCHED_QOS)
+        self.subs = [self.create_subscription(message_class(kind), topic,
+                                              lambda raw, t=topic: self._on_message(t, raw),
+                                              RECORD_QOS, raw=True)
+                     for topic, kind in self.topics.items()]
+
+    def _declare(self, name, default, description):
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        return self.get_parameter(name).value
+
+    def _on_message(self, topic: str, raw: bytes) -> None:
+        now = time.time_ns()
+        self.writer.write_raw(topic, now, raw)
+        self.counts[topic] += 1
+        self.last_message = time.monotonic()
+        if topic == "/clock":
+            self.clock_steps += 1
+            if self.clock_steps % 50 == 0:
+                self.progress_pub.publish(UInt64(data=self.clock_steps - 1))
+        elif topic == rc.SUMMARY_TOPIC:
+            self.summary_seen = True
+
+    def check_ready(self) -> None:
+        if not self.ready and all(s.get_publisher_count() >= 1 for s in self.subs):
+            self.ready = True
+            self.progress_pub.publish(UInt64(data=0))
+            self.get_logger().info(f"recording {len(self.topics)} topics")
+
+    def finished(self) -> bool:
+        if not self.summary_seen:
+            return False
+        per_step = [c for t, c in self.counts.items() if t not in ONE_OFF_TOPICS]
+        complete = self.n_steps > 0 and all(c >= self.n_steps for c in per_step)
+        return complete or time.monotonic() - self.last_message > self.idle_timeout
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = RecorderNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not node.finished():
+            node.check_ready()
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, OSError) as err:
+        print(f"recorder: {err}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.writer.close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

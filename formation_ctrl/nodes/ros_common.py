@@ -1,0 +1,91 @@
+"""Wiring shared by the project's nodes: QoS, topic names, message <-> array conversion.
+
+Only this package's ``nodes`` (and ``sim_world.world_node``) import rclpy. Arrays follow
+:mod:`formation_ctrl.pose`: pose ``(7,)`` [x, y, z, qx, qy, qz, qw] in ``map``, twist ``(6,)`` body.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable
+
+from builtin_interfaces.msg import Time
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from formation_ctrl.bagio import fill_pose, fill_twist, pose_from_msg, twist_from_msg  # noqa: F401
+from formation_ctrl.params import ParamSpec
+
+MAP_FRAME = "map"
+RUN_INFO_TOPIC = "/formation/run_info"
+SUMMARY_TOPIC = "/formation/summary"
+RECORDER_PROGRESS_TOPIC = "/formation/recorder_progress"
+
+# Every data topic: reliable; publishers keep a deep transient-local history so a recorder that
+# matched a moment late still receives every sample, and a slow reader is re-sent what it missed.
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Readers that act on the newest sample only (followers, world).
+CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+# Latched one-off topics (run info, summary, readiness).
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def pose_topic(vehicle: str) -> str:
+    return f"/{vehicle}/pose"
+
+
+def odom_topic(vehicle: str) -> str:
+    return f"/{vehicle}/odom"
+
+
+def cmd_topic(vehicle: str) -> str:
+    return f"/{vehicle}/cmd_vel"
+
+
+def status_topic(vehicle: str) -> str:
+    return f"/{vehicle}/status"
+
+
+def step_stamp(k: int, dt_ns: int) -> Time:
+    """Header stamp of world step k: ROS time = k * dt (scenario time - t_start)."""
+    ns = k * dt_ns
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def dt_to_ns(dt: float) -> int:
+    return int(round(dt * 1e9))
+
+
+def scenario_time(stamp: Time, t_start: float, dt: float) -> float:
+    """Scenario time (s) of a stamp; on the step grid it is exactly ``t_start + k * dt``."""
+    ns = stamp_ns(stamp)
+    k, rem = divmod(ns, dt_to_ns(dt))
+    return t_start + k * dt if rem == 0 else t_start + ns * 1e-9
+
+
+def declare_specs(node: Any, specs: Iterable[ParamSpec]) -> None:
+    """Declare each :class:`ParamSpec` as a ROS parameter with a descriptor (range in the text).
+
+    Range checking is done by the node's set-parameters callback with ``ParamSpec.check``, so a
+    bad value gets a message naming the parameter and the allowed range, not an exception.
+    """
+    from rcl_interfaces.msg import ParameterDescriptor
+    for spec in specs:
+        descriptor = ParameterDescriptor(
+            description=f"{spec.description} (allowed: {spec.range_text()})")
+        node.declare_parameter(spec.name, spec.default, descriptor)
+
+
+def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
+    """A ROS 2 ``--params-file`` YAML document for one node."""
+    import yaml
+    clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
+    return yaml.safe_dump({node_fqn: {"ros__parameters": clean}}, sort_keys=True)

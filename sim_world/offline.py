@@ -1,0 +1,115 @@
+"""Offline (ROS-free) simulation of a scenario :class:`~sim_world.scheme.Setup`.
+
+The reference loop is exactly the lockstep DDS order: at step k, ``poses = world.poses()``,
+every controller steps on (t_k, reference poses, own pose) in follower order, then
+``world.step(commands)``. Step k = n_steps is recorded too (poses and the command that would be
+applied), so series cover t_start ... t_start + n_steps dt inclusive.
+
+Comparison baselines that need ground truth (a controller with ``needs_leader_twist = True``,
+e.g. nn_adaptive's ``true_delta``) get the first reference vehicle's true body twist as the
+keyword ``leader_twist``; normal controllers never see it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from formation_ctrl.pose import planar
+from sim_world.scheme import Setup
+
+
+_NUM = (bool, int, float, np.floating, np.integer, np.bool_)
+
+
+def _schema(value: Any, path: tuple = ()) -> list[tuple]:
+    """Paths (key tuples) of the numeric leaves / numeric lists of a status dict."""
+    if isinstance(value, dict):
+        return [p for k, v in value.items() for p in _schema(v, path + (k,))]
+    if isinstance(value, _NUM):
+        return [path]
+    if isinstance(value, (list, tuple, np.ndarray)) and all(isinstance(v, _NUM) for v in value):
+        return [path]
+    return []
+
+
+def _stack_status(rows: list[list[dict[str, Any]]]) -> dict[str, np.ndarray]:
+    """``status.<field>[.<sub>]`` arrays ``(K, n_followers, ...)`` of the numeric status fields
+    (schema of the first status; fields missing or ragged later are left out)."""
+    out = {}
+    for path in _schema(rows[0][0]):
+        try:
+            if len(path) == 1:
+                key = path[0]
+                data = [[st[key] for st in row] for row in rows]
+            else:
+                data = []
+                for row in rows:
+                    vals = []
+                    for st in row:
+                        v = st
+                        for key in path:
+                            v = v[key]
+                        vals.append(v)
+                    data.append(vals)
+            out["status." + ".".join(path)] = np.array(data)
+        except (KeyError, TypeError, ValueError):
+            continue
+    return out
+
+
+def run_offline(setup: Setup) -> dict[str, Any]:
+    """Run a setup and return numpy time series.
+
+    Returns:
+        dict with ``t`` ``(K,)`` (s), ``poses`` ``(K, n_vehicles, 7)``, ``planar``
+        ``(K, n_vehicles, 3)`` [x, y, psi], ``twists`` ``(K, n_vehicles, 6)`` (true body
+        twists), ``commands`` ``(K, n_followers, 6)``, ``reference_poses`` ``(K, n_ref, 7)``,
+        ``leader_velocity`` ``(K, 3)`` [u, v, r] of the first reference when it is a world
+        vehicle (else NaN), ``status.*`` ``(K, n_followers, ...)`` and the name lists
+        ``vehicle_names``, ``follower_names``, ``reference_names``. K = n_steps + 1.
+    """
+    world = setup.make_world()
+    names = list(setup.world_vehicles)
+    fidx = [names.index(n) for n in setup.follower_names]
+    src = setup.reference_source
+    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
+    ctrls = [setup.make_controller(n) for n in setup.follower_names]
+    truth = [bool(getattr(c, "needs_leader_twist", False)) for c in ctrls]
+    n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
+    t = np.empty(n_k)
+    poses = np.empty((n_k, nv, 7))
+    twists = np.empty((n_k, nv, 6))
+    cmds = np.zeros((n_k, nf, 6))
+    n_ref = len(setup.reference_names)
+    refs_log = np.empty((n_k, n_ref, 7))
+    rows: list[list[dict[str, Any]]] = []
+    for k in range(n_k):
+        tk = setup.time(k)
+        p = world.poses()
+        tw = world.twists()
+        refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
+        row = []
+        for j, c in enumerate(ctrls):
+            if truth[j] and ridx:
+                cmds[k, j] = c.step(tk, refs, p[fidx[j]], leader_twist=tw[ridx[0]])
+            else:
+                cmds[k, j] = c.step(tk, refs, p[fidx[j]])
+            row.append(c.status())
+        rows.append(row)
+        t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
+        if k < setup.n_steps:
+            world.step(cmds[k])
+    out: dict[str, Any] = {
+        "t": t, "poses": poses, "planar": planar(poses), "twists": twists, "commands": cmds,
+        "reference_poses": refs_log,
+        "vehicle_names": names, "follower_names": list(setup.follower_names),
+        "reference_names": list(setup.reference_names),
+    }
+    if ridx:
+        out["leader_velocity"] = twists[:, ridx[0]][:, [0, 1, 5]]
+    else:
+        out["leader_velocity"] = np.full((n_k, 3), np.nan)
+    out.update(_stack_status(rows))
+    return out

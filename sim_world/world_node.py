@@ -1,0 +1,263 @@
+"""The simulated-world node: integrates every vehicle of a scenario and publishes their poses.
+
+Publishes, per world vehicle, ``/<v>/pose`` (PoseStamped, map) and ``/<v>/odom`` (Odometry, ground
+truth for evaluation only), ``/clock`` and, once, ``/formation/run_info`` (the scenario and every
+follower's parameters, latched). Subscribes ``/<f>/cmd_vel`` (TwistStamped, body frame, stamp =
+the pose stamp the command answers).
+
+Time modes:
+  * ``lockstep`` (default): publish step k, wait until every follower's command for step k has
+    arrived (at most ``command_timeout`` s; a missing command is counted and the last one held),
+    then integrate. The result does not depend on machine load.
+  * ``realtime``: a wall-clock timer steps the world at the scenario rate with the newest commands.
+
+In both modes the world measures the pose->command latency of every command (wall clock, from
+publishing the pose to receiving the answer) and reports it in ``/formation/summary``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from formation_ctrl import rosenv
+
+rosenv.apply_defaults()
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+import yaml  # noqa: E402
+from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import String, UInt64  # noqa: E402
+
+from formation_ctrl.nodes import ros_common as rc  # noqa: E402
+from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+
+
+class WorldNode(Node):
+    """Owns the ROS-free world of one scenario and drives it over DDS."""
+
+    def __init__(self) -> None:
+        super().__init__("world")
+        p = self._declare
+        scenario = p("scenario", "v_shape", "scenario name or path to a scenario YAML file")
+        preset = p("preset", "", "controller preset ('' = the scenario's default)")
+        self.mode = p("mode", "lockstep", "time mode: lockstep or realtime")
+        self.command_timeout = p("command_timeout", 2.0, "lockstep: max wait for a step's commands (s, wall)")
+        self.start_timeout = p("start_timeout", 60.0, "max wait for followers and recorder to appear (s, wall)")
+        self.wait_for_recorder = p("wait_for_recorder", False, "wait for the recorder before step 0 and throttle to it")
+        self.recorder_window = p("recorder_window", 400, "lockstep: max steps the recorder may lag behind")
+        self.run_id = p("run_id", "", "run identifier recorded in run_info")
+        t_end = p("t_end", math.nan, "override the scenario's end time (s); NaN = keep")
+        self.progress = p("progress", False, "print 'progress k n' lines on stdout (for formation-run)")
+        if self.mode not in ("lockstep", "realtime"):
+            raise ScenarioError(f"parameter 'mode': {self.mode!r} is not one of lockstep, realtime")
+        overrides = {} if math.isnan(t_end) else {"t_end": float(t_end)}
+        self.setup = build_setup(scenario, preset or None, overrides)
+        self.world = self.setup.make_world()
+        self.dt_ns = rc.dt_to_ns(self.setup.dt)
+        self._make_interfaces()
+        self.misses = {f: 0 for f in self.setup.follower_names}
+        self.latencies: list[float] = []
+        self.recorder_progress = -1
+
+    def _declare(self, name, default, description):
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        return self.get_parameter(name).value
+
+    def _make_interfaces(self) -> None:
+        s = self.setup
+        self.clock_pub = self.create_publisher(Clock, "/clock", rc.DATA_QOS)
+        self.pose_pubs = [self.create_publisher(PoseStamped, rc.pose_topic(v), rc.DATA_QOS)
+                          for v in s.world_vehicles]
+        self.odom_pubs = [self.create_publisher(Odometry, rc.odom_topic(v), rc.DATA_QOS)
+                          for v in s.world_vehicles]
+        self.info_pub = self.create_publisher(String, rc.RUN_INFO_TOPIC, rc.LATCHED_QOS)
+        self.summary_pub = self.create_publisher(String, rc.SUMMARY_TOPIC, rc.LATCHED_QOS)
+        self.commands = np.zeros((len(s.follower_names), 6))
+        self.answered: dict[int, int] = {}        # follower index -> newest answered stamp (ns)
+        self.sent_wall: dict[int, float] = {}     # stamp (ns) -> wall time the poses were sent
+        self.cmd_subs = [self.create_subscription(
+            TwistStamped, rc.cmd_topic(f), lambda m, i=i: self._on_command(i, m), rc.CONTROL_QOS)
+            for i, f in enumerate(s.follower_names)]
+        self.progress_sub = self.create_subscription(
+            UInt64, rc.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, rc.LATCHED_QOS)
+
+    # --- callbacks -------------------------------------------------------------------------
+    def _on_command(self, i: int, msg: TwistStamped) -> None:
+        ns = rc.stamp_ns(msg.header.stamp)
+        cmd = rc.twist_from_msg(msg)
+        if not np.all(np.isfinite(cmd)):
+            self.get_logger().warn(f"non-finite command from {self.setup.follower_names[i]} "
+                                   "ignored", throttle_duration_sec=1.0)
+            return
+        if ns < self.answered.get(i, -1):
+            return  # an old answer (re-sent history): the newer one is already in force
+        sent = self.sent_wall.get(ns)
+        if sent is not None and ns != self.answered.get(i):
+            self.latencies.append(time.monotonic() - sent)
+        self.answered[i] = ns
+        self.commands[i] = cmd
+
+    def _on_recorder_progress(self, msg: UInt64) -> None:
+        self.recorder_progress = int(msg.data)
+
+    # --- run -------------------------------------------------------------------------------
+    def run_info(self) -> dict:
+        s = self.setup
+        return {
+            "run_id": self.run_id, "scenario": s.scenario, "scheme": s.scenario["scheme"],
+            "preset": s.extra.get("preset", ""), "mode": self.mode, "dt": s.dt,
+            "t_start": s.t_start, "n_steps": s.n_steps, "world_vehicles": s.world_vehicles,
+            "follower_names": s.follower_names, "reference_names": s.reference_names,
+            "followers": {f: s.controller_params(f) for f in s.follower_names},
+        }
+
+    def wait_for_peers(self, executor: SingleThreadedExecutor) -> bool:
+        """Wait until every follower listens to its pose and publishes commands (and the recorder)."""
+        s = self.setup
+        deadline = time.monotonic() + self.start_timeout
+        own = {v: i for i, v in enumerate(s.world_vehicles)}
+        while time.monotonic() < deadline:
+            followers_ok = all(self.cmd_subs[i].get_publisher_count() >= 1
+                               and self.pose_pubs[own[f]].get_subscription_count() >= 1
+                               for i, f in enumerate(s.follower_names))
+            recorder_ok = not self.wait_for_recorder or self.recorder_progress >= 0
+            if followers_ok and recorder_ok:
+                return True
+            executor.spin_once(timeout_sec=0.05)
+        missing = [f for i, f in enumerate(s.follower_names)
+                   if self.cmd_subs[i].get_publisher_count() < 1]
+        self.get_logger().error(f"start timeout after {self.start_timeout} s: followers not "
+                                f"connected: {missing or 'none'}; recorder ready: "
+                                f"{self.recorder_progress >= 0}")
+        return False
+
+    def publish_step(self, k: int) -> None:
+        stamp = rc.step_stamp(k, self.dt_ns)
+        self.clock_pub.publish(Clock(clock=stamp))
+        poses, twists = self.world.poses(), self.world.twists()
+        self.sent_wall[k * self.dt_ns] = time.monotonic()
+        for v, pose_pub, odom_pub, pose, twist in zip(self.setup.world_vehicles, self.pose_pubs,
+                                                      self.odom_pubs, poses, twists):
+            msg = PoseStamped()
+            msg.header.stamp, msg.header.frame_id = stamp, rc.MAP_FRAME
+            rc.fill_pose(msg.pose, pose)
+            pose_pub.publish(msg)
+            odom = Odometry()
+            odom.header.stamp, odom.header.frame_id = stamp, rc.MAP_FRAME
+            odom.child_frame_id = f"{v}/base_link"
+            rc.fill_pose(odom.pose.pose, pose)
+            rc.fill_twist(odom.twist.twist, twist)
+            odom_pub.publish(odom)
+
+    def run_lockstep(self, executor: SingleThreadedExecutor) -> None:
+        n = len(self.setup.follower_names)
+        for k in range(self.setup.n_steps):
+            self._throttle_to_recorder(executor, k)
+            self.publish_step(k)
+            target = k * self.dt_ns
+            deadline = time.monotonic() + self.command_timeout
+            while sum(self.answered.get(i, -1) >= target for i in range(n)) < n:
+                if time.monotonic() > deadline:
+                    late = [f for i, f in enumerate(self.setup.follower_names)
+                            if self.answered.get(i, -1) < target]
+                    for f in late:
+                        self.misses[f] += 1
+                    self.get_logger().warn(f"step {k}: no command from {', '.join(late)} within "
+                                           f"{self.command_timeout} s; holding the last one",
+                                           throttle_duration_sec=1.0)
+                    break
+                executor.spin_once(timeout_sec=self.command_timeout)
+            self.world.step(self.commands.copy())
+            self.sent_wall.pop(target, None)
+            self._report_progress(k)
+
+    def run_realtime(self, executor: SingleThreadedExecutor) -> None:
+        start = time.monotonic()
+        n = len(self.setup.follower_names)
+        for k in range(self.setup.n_steps):
+            self.publish_step(k)
+            wake = start + (k + 1) * self.setup.dt
+            while (remaining := wake - time.monotonic()) > 0:
+                executor.spin_once(timeout_sec=remaining)
+            target = k * self.dt_ns
+            for i in range(n):
+                if self.answered.get(i, -1) < target:
+                    self.misses[self.setup.follower_names[i]] += 1
+            self.world.step(self.commands.copy())
+            self.sent_wall.pop(target - 50 * self.dt_ns, None)
+            self._report_progress(k)
+
+    def _throttle_to_recorder(self, executor: SingleThreadedExecutor, k: int) -> None:
+        if not self.wait_for_recorder:
+            return
+        deadline = time.monotonic() + self.start_timeout
+        while k - self.recorder_progress > self.recorder_window and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+
+    def _report_progress(self, k: int) -> None:
+        n = self.setup.n_steps
+        if self.progress and ((k + 1) % max(1, n // 100) == 0 or k + 1 == n):
+            print(f"progress {k + 1} {n}", flush=True)
+
+    def summary(self, wall: float) -> dict:
+        lat = np.array(self.latencies) * 1e3
+        stats = ({"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
+                  "max_ms": float(lat.max()), "count": int(lat.size)} if lat.size else {})
+        steps = self.setup.n_steps
+        return {"run_id": self.run_id, "mode": self.mode, "steps": steps,
+                "wall_time_s": wall, "real_time_factor": steps * self.setup.dt / max(wall, 1e-9),
+                "misses": self.misses, "latency": stats}
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    code = EXIT_OK
+    try:
+        node = WorldNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        node.info_pub.publish(String(data=yaml.safe_dump(node.run_info(), sort_keys=False)))
+        if not node.wait_for_peers(executor):
+            return EXIT_FAILED
+        node.get_logger().info(f"running {node.setup.scenario['name']}: {node.setup.n_steps} "
+                               f"steps of {node.setup.dt} s, mode {node.mode}")
+        start = time.monotonic()
+        (node.run_lockstep if node.mode == "lockstep" else node.run_realtime)(executor)
+        summary = node.summary(time.monotonic() - start)
+        node.summary_pub.publish(String(data=yaml.safe_dump(summary, sort_keys=False)))
+        node.get_logger().info(f"done: {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
+                               f"(x{summary['real_time_factor']:.1f} real time), misses "
+                               f"{summary['misses']}")
+        # let the recorder take the summary before we go
+        deadline = time.monotonic() + 5.0
+        while (node.summary_pub.get_subscription_count() > 0 and time.monotonic() < deadline
+               and not node.summary_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5))):
+            executor.spin_once(timeout_sec=0.05)
+        if any(node.misses.values()) and node.mode == "lockstep":
+            code = EXIT_FAILED
+    except ScenarioError as err:
+        print(f"world: {err}", file=sys.stderr)
+        code = EXIT_CONFIG
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_FAILED
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
