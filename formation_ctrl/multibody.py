@@ -144,14 +144,15 @@ def rot3(psi: float) -> np.ndarray:
     return out
 
 
+S3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+
 def n_inertial(eta: np.ndarray, eta_dot: np.ndarray, n_b: np.ndarray, mass: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
     """``(M_eta, n_eta)`` of §4: ``M_eta = R M R^T``, ``n_eta = R n - M_eta psi' S3 eta'``."""
     rr = rot3(eta[2])
     m_eta = rr @ mass @ rr.T
-    s3 = np.zeros((3, 3))
-    s3[:2, :2] = S2
-    return m_eta, rr @ n_b - m_eta @ (eta_dot[2] * s3 @ eta_dot)
+    return m_eta, rr @ n_b - m_eta @ (eta_dot[2] * S3 @ eta_dot)
 
 
 # =========================================================================== constraints
@@ -290,9 +291,9 @@ class LeaderKalman:
         self.z = self.z + gain * innov[:, None]
         self.cov = self.cov - gain[:, :, None] * self.cov[:, 0, None, :]
 
-    def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(eta, eta', eta'')`` ``(3,)`` each, inertial."""
-        return self.z[:, 0].copy(), self.z[:, 1].copy(), self.z[:, 2].copy()
+    def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(eta, eta', eta'', eta''')`` ``(3,)`` each, inertial."""
+        return tuple(self.z[:, j].copy() for j in range(4))
 
 
 class BackwardDifferentiator:
@@ -355,6 +356,8 @@ PARAMETERS: list[ParamSpec] = [
               "> -I_z/(m l_f)", -1.0, 20.0),
     ParamSpec("lateral_law", "exact", "car lateral inversion: exact LPV front-tyre inversion "
               "(§6.2) or steady-state LPV gain (§6.4, comparison)", choices=LATERAL_LAWS),
+    ParamSpec("zoh_compensation", True, "aim the held command at the middle of [t, t + dt] "
+              "(model-based half-step prediction); removes the O(dt) hold bias"),
     ParamSpec("leader_feedforward", "estimate", "leader velocity/acceleration: own Kalman "
               "estimate from poses, or (baseline) the truth with/without acceleration",
               choices=FEEDFORWARD),
@@ -468,6 +471,7 @@ class MultibodyController:
         self._t_last: float | None = None
         self._delta_prev = 0.0
         self._missed = 0
+        self._truth_prev: tuple[float, np.ndarray] | None = None
         self._last_cmd = np.zeros(6)
         self._status: dict[str, Any] = {}
 
@@ -542,18 +546,48 @@ class MultibodyController:
         self._status = self._base_status(u, fx / self.model.m, 0.0)
         return cmd
 
-    def _leader_terms(self, est, truth) -> tuple[np.ndarray, np.ndarray]:
+    def _leader_terms(self, est: tuple, truth: tuple | None, t: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(eta_L', eta_L'', eta_L''') used by the law, per ``leader_feedforward``."""
         mode = self.params["leader_feedforward"]
         if mode == "estimate":
-            return est[1], est[2]
-        if mode == "truth":
-            return truth
-        return truth[0], np.zeros(3)
+            return est[1], est[2], est[3]
+        if mode == "truth_no_accel":
+            return truth[0], np.zeros(3), np.zeros(3)
+        prev = self._truth_prev
+        jerk = (truth[1] - prev[1]) / (t - prev[0]) if prev is not None else np.zeros(3)
+        self._truth_prev = (t, truth[1])
+        return truth[0], truth[1], jerk
+
+    def _law(self, eta, eta_dot, eta_l, eta_l_dot, eta_l_ddot, l, l_dot, l_ddot) -> dict:
+        """Unsaturated law at one instant: constraint terms, raw command, model acceleration."""
+        p = self.params
+        h, hd, hdd = slot(eta_l, eta_l_dot, eta_l_ddot, l, l_dot, l_ddot)
+        w = jacobian(eta, self.ell, self.fully)
+        c = constraint(eta, h, self.ell, eta_l[2] if self.fully else None)
+        c_dot = w @ eta_dot - (np.append(hd, eta_l_dot[2]) if self.fully else hd)
+        wdot = jacobian_dot_eta_dot(eta, eta_dot, self.ell, self.fully)
+        rr = rot3(eta[2])
+        nu = rr.T @ eta_dot
+        u_s = max(float(nu[0]), p["limits.u_min"])
+        kp, kd = p["gains.kp"], p["gains.kd"]
+        m_eta, n_eta = n_inertial(eta, eta_dot, self.model.n_body(nu, u_s), self.model.mass_matrix)
+        if self.fully:
+            gamma = -np.append(hdd, eta_l_ddot[2])
+            lam = multiplier_solve(w, m_eta, np.zeros(3), n_eta, wdot, gamma, c, c_dot, kp, kd)
+            tau_eta = -w.T @ lam
+            raw = rr.T @ tau_eta
+        else:
+            a_des = rot2(eta[2]).T @ (hdd - kd * c_dot - kp * c)
+            raw = np.array(car_command(a_des, nu, self.model, self.ell, u_s, p["lateral_law"]))
+            tau_eta = rr @ (self.model.input_matrix @ raw)
+        eta_ddot = np.linalg.solve(m_eta, tau_eta - n_eta)
+        return {"h": h, "c": c, "c_dot": c_dot, "nu": nu, "raw": raw, "eta_ddot": eta_ddot}
 
     def _control(self, t, eta, eta_dot, eta_l, est, truth) -> np.ndarray:
         p = self.params
         dt = p["dt"]
-        eta_l_dot, eta_l_ddot = self._leader_terms(est, truth)
+        eta_l_dot, eta_l_ddot, eta_l_jerk = self._leader_terms(est, truth, t)
         # command filter: starts from the measured offset of P at the first control step
         rl = rot2(eta_l[2])
         p_pt = eta[:2] + self.ell * rot2(eta[2])[:, 0]
@@ -563,33 +597,40 @@ class MultibodyController:
             self._l, self._l_dot = self.l_cmd.copy(), np.zeros(2)
         elif self._l is None:
             self._l = measured.copy()
-        l_ddot = (omega ** 2 * (self.l_cmd - self._l) - 2.0 * omega * self._l_dot
-                  if omega > 0.0 else np.zeros(2))
-        h, hd, hdd = slot(eta_l, eta_l_dot, eta_l_ddot, self._l, self._l_dot, l_ddot)
-        w = jacobian(eta, self.ell, self.fully)
-        c = constraint(eta, h, self.ell, eta_l[2] if self.fully else None)
-        c_dot = w @ eta_dot - (np.append(hd, eta_l_dot[2]) if self.fully else hd)
-        wdot = jacobian_dot_eta_dot(eta, eta_dot, self.ell, self.fully)
-        nu = rot3(eta[2]).T @ eta_dot
-        u = float(nu[0])
-        u_s = max(u, p["limits.u_min"])
-        kp, kd = p["gains.kp"], p["gains.kd"]
+
+        def l_acc(l, ld):
+            return omega ** 2 * (self.l_cmd - l) - 2.0 * omega * ld if omega > 0.0 else np.zeros(2)
+
+        now = self._law(eta, eta_dot, eta_l, eta_l_dot, eta_l_ddot, self._l, self._l_dot,
+                        l_acc(self._l, self._l_dot))
+        raw = now["raw"]
+        if p["zoh_compensation"]:
+            # the command is held over [t, t + dt]: aim it at the interval's midpoint
+            hh = 0.5 * dt
+            acc = now["eta_ddot"]
+            eta_m = eta + hh * eta_dot + 0.5 * hh * hh * acc
+            eta_dot_m = eta_dot + hh * acc
+            lead_m = eta_l + hh * eta_l_dot + 0.5 * hh * hh * eta_l_ddot
+            lead_dot_m = eta_l_dot + hh * eta_l_ddot
+            lead_ddot_m = eta_l_ddot + hh * eta_l_jerk
+            if omega > 0.0:
+                l_m, ld_m = filter_step(self._l, self._l_dot, self.l_cmd, omega, hh)
+            else:
+                l_m, ld_m = self._l, self._l_dot
+            raw = self._law(eta_m, eta_dot_m, lead_m, lead_dot_m, lead_ddot_m, l_m, ld_m,
+                            l_acc(l_m, ld_m))["raw"]
         if self.fully:
-            cmd, a_x, delta, sat_a, sat_d = self._fully(eta, eta_dot, nu, u_s, w, wdot, hdd,
-                                                        eta_l_ddot, c, c_dot)
+            cmd, a_x, delta, sat_a, sat_d = self._saturate_body(raw)
         else:
-            a_des = rot2(eta[2]).T @ (hdd - kd * c_dot - kp * c)
-            fx, delta = car_command(a_des, nu, self.model, self.ell, u_s, p["lateral_law"])
-            cmd, a_x, delta, sat_a, sat_d = self._saturate_car(fx, delta, dt)
+            cmd, a_x, delta, sat_a, sat_d = self._saturate_car(raw[0], raw[1], dt)
         l_now = self._l.copy()
-        # advance the command filter to t + dt
-        if omega > 0.0:
+        if omega > 0.0:  # advance the command filter to t + dt
             self._l, self._l_dot = filter_step(self._l, self._l_dot, self.l_cmd, omega, dt)
         slot_cmd = eta_l[:2] + rl @ self.l_cmd
-        st = self._base_status(u, a_x, delta)
+        st = self._base_status(float(now["nu"][0]), a_x, delta)
         st.update(
             commanded=self._spec_dict(self.l_cmd), desired=self._spec_dict(l_now),
-            measured=self._spec_dict(measured), formation_error=[float(x) for x in c],
+            measured=self._spec_dict(measured), formation_error=[float(x) for x in now["c"]],
             position_error=float(np.linalg.norm(p_pt - slot_cmd)),
             leader_term_estimate=[float(x) for x in est[2]],
             leader_term_true=([float(x) for x in truth[1]] if truth is not None else [math.nan] * 3),
@@ -598,18 +639,12 @@ class MultibodyController:
         self._status = st
         return cmd
 
-    def _fully(self, eta, eta_dot, nu, u_s, w, wdot, hdd, eta_l_ddot, c, c_dot):
+    def _saturate_body(self, tau: np.ndarray):
         p = self.params
-        m_eta, n_eta = n_inertial(eta, eta_dot, self.model.n_body(nu, u_s), self.model.mass_matrix)
-        gamma = -np.append(hdd, eta_l_ddot[2])
-        lam = multiplier_solve(w, m_eta, np.zeros(3), n_eta, wdot, gamma, c, c_dot,
-                               p["gains.kp"], p["gains.kd"])
-        tau = rot3(eta[2]).T @ (-w.T @ lam)
         m = self.model.m
         fx = float(np.clip(tau[0], p["limits.accel_min"] * m, p["limits.accel_max"] * m))
-        cmd = np.array([fx, tau[1], 0.0, 0.0, 0.0, tau[2]])
-        self._tau = tau
-        return cmd, fx / m, 0.0, fx != tau[0], False
+        return (np.array([fx, tau[1], 0.0, 0.0, 0.0, tau[2]]), fx / m, 0.0,
+                abs(fx - tau[0]) > 1e-9, False)
 
     def _saturate_car(self, fx: float, delta: float, dt: float):
         p = self.params
@@ -629,8 +664,13 @@ class MultibodyController:
                 "offset": [float(offset[0]), float(offset[1]), 0.0]}
 
     def _base_status(self, u: float, a_x: float, delta: float) -> dict[str, Any]:
+        nan3 = [math.nan] * (3 if self.fully else 2)
         return {"controller": f"multibody/{self.params['variant']}",
-                "commanded": self._spec_dict(self.l_cmd),
+                "commanded": self._spec_dict(self.l_cmd), "desired": self._spec_dict(self.l_cmd),
+                "measured": self._spec_dict(np.full(2, math.nan)), "formation_error": nan3,
+                "position_error": math.nan, "leader_term_estimate": [math.nan] * 3,
+                "leader_term_true": [math.nan] * 3, "commanded_heading": 0.0,
+                "speed_saturated": False, "steering_saturated": False,
                 "commanded_speed": float(u + a_x * self.params["dt"]),
                 "commanded_acceleration": float(a_x), "commanded_steering": float(delta),
                 "commanded_yaw_rate": 0.0, "adaptive_gain": 0.0,

@@ -455,3 +455,58 @@ class NNAdaptiveController:
 def controller_from_params(params: Mapping[str, Any]) -> NNAdaptiveController:
     """Controller from a flat parameter dict (the follower node's ROS parameters)."""
     return NNAdaptiveController(params)
+
+
+class NNAdaptivePoseBatch:
+    """All followers of one leader in one :class:`NNAdaptiveBatch` (offline fast path).
+
+    ``step`` takes poses like the per-follower controllers and returns ``(n, 6)`` twists;
+    :meth:`status_arrays` gives the numeric status fields as ``(n, ...)`` arrays under the
+    flattened names ``status.<field>[.<sub>]`` that :func:`sim_world.offline.run_offline` uses.
+    """
+
+    def __init__(self, params_list: Sequence[Mapping[str, Any]]) -> None:
+        base = [{k: v for k, v in p.items() if k not in ("vehicle", "spec.distance",
+                                                         "spec.bearing")}
+                for p in (resolve_params(q) for q in params_list)]
+        if any(b != base[0] for b in base[1:]):
+            raise ParameterError("batched followers must share all parameters but the spec")
+        specs = [[p["spec.distance"], p["spec.bearing"]] for p in params_list]
+        self.core = NNAdaptiveBatch(params_list[0], specs=np.array(specs, dtype=float))
+        self.needs_leader_twist = self.core.law == "true_delta"
+
+    def step(self, t: float, reference_poses: np.ndarray, own_poses: np.ndarray,
+             leader_twist: np.ndarray | None = None) -> np.ndarray:
+        """``(n, 6)`` twists for own poses ``(n, 7)``; reference row 0 is the leader."""
+        n = self.core.batch
+        xy = planar(np.concatenate([np.asarray(reference_poses, float).reshape(-1, 7)[0:1],
+                                    np.asarray(own_poses, float).reshape(n, 7)]))
+        nu = None
+        if leader_twist is not None:
+            tw = np.asarray(leader_twist, dtype=float)
+            nu = np.tile([tw[0], tw[1], tw[5]], (n, 1))
+        u, r = self.core.step(t, np.repeat(xy[0:1], n, axis=0), xy[1:], nu)
+        cmd = np.zeros((n, 6))
+        cmd[:, 0], cmd[:, 5] = u, r
+        return cmd
+
+    def status_arrays(self) -> dict[str, np.ndarray]:
+        c = self.core
+        n = c.batch
+        out: dict[str, np.ndarray] = {}
+        for name, f in (("commanded", c.f_c), ("desired", c.f_d), ("measured", c.f)):
+            out[f"status.{name}.kind"] = np.zeros(n, dtype=int)
+            out[f"status.{name}.distance"] = f[:, 0].copy()
+            out[f"status.{name}.bearing"] = f[:, 1].copy()
+            out[f"status.{name}.elevation"] = np.zeros(n)
+            out[f"status.{name}.offset"] = np.zeros((n, 3))
+        true = c.delta_hat.copy() if c.law == "true_delta" else np.full((n, 2), np.nan)
+        out.update({
+            "status.formation_error": c.e.copy(), "status.position_error": c.position_error,
+            "status.leader_term_estimate": c.delta_hat.copy(), "status.leader_term_true": true,
+            "status.adaptive_gain": c.k_n.copy(), "status.commanded_speed": c.u.copy(),
+            "status.commanded_heading": c.psi_bar.copy(), "status.commanded_yaw_rate": c.r.copy(),
+            "status.speed_saturated": c.u_sat.copy(), "status.yaw_rate_saturated": c.r_sat.copy(),
+            "status.distance_clamped": c.d_clamped.copy(), "status.heading_flip": c.flip.copy(),
+        })
+        return out

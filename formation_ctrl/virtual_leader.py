@@ -646,6 +646,8 @@ PARAMETERS: list[ParamSpec] = [
               min=0.1, max=1.5),
     ParamSpec("limits.cos_min", 0.05, "uuv: clamp of cos(theta) in 1/cos(theta)", min=1e-3,
               max=1.0),
+    ParamSpec("midpoint", True, "evaluate the law at the middle of the held step (second-order "
+              "compensation of the zero-order hold)"),
     ParamSpec("estimator.order", 3, "degree of the VL pose-stream polynomial fit", min=1, max=5),
     ParamSpec("estimator.window", 4, "samples in the VL pose-stream fit (>= order + 1)",
               min=2, max=50),
@@ -657,7 +659,7 @@ RUNTIME_PARAMETERS = frozenset({"spec.distance", "spec.bearing", "spec.elevation
                                 "limits.cos_min"})
 _SHARED = ("model", "law", "dt", "inverse_eps", "polar.rho_min", "limits.acceleration",
            "limits.yaw_rate", "limits.pitch_rate", "limits.pitch", "limits.cos_min",
-           "estimator.order", "estimator.window")
+           "estimator.order", "estimator.window", "midpoint")
 
 
 def _check(params: Mapping[str, Any]) -> dict[str, Any]:
@@ -705,6 +707,7 @@ class VirtualLeaderController:
         self.u = np.array([p["initial_speed"] for p in self._p])
         self._apply()
         self._missed = 0
+        self._prev = np.zeros((self.n, 3))     # last (a, theta', psi') for the mid-step prediction
         self._last: dict[str, Any] = {}
 
     # -- parameters -------------------------------------------------------------------------
@@ -747,84 +750,109 @@ class VirtualLeaderController:
         self._apply()
 
     # -- control ----------------------------------------------------------------------------
-    def _reference(self, t: float, ref: np.ndarray) -> tuple[np.ndarray, ...]:
-        """VL1 position/vel/acc and baseline p with derivatives, ``(3,)`` each."""
+    def _reference(self, t: float, ref: np.ndarray, ahead: float) -> tuple[np.ndarray, ...]:
+        """VL1 position/vel/acc and baseline p with derivatives at t + ahead, ``(3,)`` each."""
         if self._exact is not None:
-            s = self._exact.state(t)
-            return s.r1, s.v1, s.a1, s.r2 - s.r1, s.v2 - s.v1, s.a2 - s.a1
-        r1, r2 = ref[0, 0:3], ref[1, 0:3]
-        self._est.push(t, np.concatenate([r1, r2 - r1]))
-        x, xd, xdd = self._est.estimate()
-        return x[0:3], xd[0:3], xdd[0:3], x[3:6], xd[3:6], xdd[3:6]
+            s = self._exact.state(t + ahead)
+            out = [s.r1, s.v1, s.a1, s.r2 - s.r1, s.v2 - s.v1, s.a2 - s.a1]
+        else:
+            r1, r2 = ref[0, 0:3], ref[1, 0:3]
+            self._est.push(t, np.concatenate([r1, r2 - r1]))
+            x, xd, xdd = self._est.estimate(ahead)
+            out = [x[0:3], xd[0:3], xdd[0:3], x[3:6], xd[3:6], xdd[3:6]]
+        if self.dim == 2:
+            out = [np.array([v[0], v[1], 0.0]) for v in out]
+        return tuple(out)
+
+    def _own_state(self, own: np.ndarray, h: float) -> tuple[np.ndarray, ...]:
+        """Position ``(N, 3)``, pitch, yaw, speed ``(N,)`` now, predicted h s ahead with the
+        previous held command (second-order Taylor; h = 0: the measured state)."""
+        euler = quat_to_euler(own[:, 3:7])
+        pos, psi = own[:, 0:3].copy(), euler[:, 2]
+        theta = -euler[:, 1] if self.dim == 3 else np.zeros(self.n)
+        u = self.u
+        if h == 0.0:
+            return pos, theta, psi, u
+        a, q, r = self._prev.T
+        c, et, ep = uuv_axes(theta, psi)
+        acc = a[:, None] * c + (u * q)[:, None] * et + (u * np.cos(theta) * r)[:, None] * ep
+        pos = pos + u[:, None] * c * h + 0.5 * acc * h * h
+        if self.dim == 2:
+            pos[:, 2] = 0.0
+        return pos, theta + q * h, psi + r * h, u + a * h
 
     def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray) -> np.ndarray:
-        """Body-twist command(s) held over [t, t + dt]; see the class docstring."""
+        """Body-twist command(s) held over [t, t + dt]; see the class docstring.
+
+        With ``midpoint`` (default) the law is evaluated at t + dt/2: the VL state from the
+        fit extrapolated half a step (or the exact state there), the own state predicted with
+        the previous command, and (a, r) chosen so that the inertial acceleration *at mid-step*
+        equals the law's. This removes the O(dt) lag of the zero-order hold (steady-state error
+        ~ dt/(2 k0) |d/dt of the slot acceleration|, 2.5e-3 m for the literal VS at dt = 0.01 s).
+        """
         ref = np.asarray(reference_poses, float)
         own = np.atleast_2d(np.asarray(own_pose, float))
         if ref.shape != (2, 7) or own.shape != (self.n, 7) or not (
                 np.all(np.isfinite(ref)) and np.all(np.isfinite(own))):
-            return self._reject(own, "reference/own pose missing or not finite")
+            return self._reject("reference/own pose missing or not finite")
         p_now = ref[1, 0:3] - ref[0, 0:3]
         if math.hypot(p_now[0], p_now[1]) < MIN_BASELINE:
-            return self._reject(own, "VL1 = VL2 (or vertical baseline): frame B undefined")
-        r1, v1, a1, p, pd, pdd = self._reference(float(t), ref)
-        if self.dim == 2:
-            p, pd, pdd = p.copy(), pd.copy(), pdd.copy()
-            p[2] = pd[2] = pdd[2] = 0.0
-        rd, vd, ad = desired_spatial(r1, v1, a1, p, pd, pdd, self.offsets)
+            return self._reject("VL1 = VL2 (or vertical baseline): frame B undefined")
         c = self._p[0]
+        h = 0.5 * self.dt if c["midpoint"] else 0.0
+        r1, v1, a1, p, pd, pdd = self._reference(float(t), ref, h)
+        rd, vd, ad = desired_spatial(r1, v1, a1, p, pd, pdd, self.offsets)
+        pos, theta, psi, u = self._own_state(own, h)
         eps = c["inverse_eps"]
-        euler = quat_to_euler(own[:, 3:7])
-        psi = euler[:, 2]
-        pos = own[:, 0:3]
-        u = self.u
         degraded = np.zeros(self.n, bool)
         guard = np.zeros(self.n, bool)
-        if self.dim == 2:
-            theta = np.zeros(self.n)
-            if self.law == "polar":
-                phi_b, om, omd = angle_rates(p[:2], pd[:2], pdd[:2])
-                a, r, degraded = law_polar_2d(pos[:, :2], psi, u, r1[:2], v1[:2], a1[:2],
-                                              float(phi_b), float(om), float(omd), self.d,
-                                              self.theta, self.k0, self.k1, eps,
-                                              c["polar.rho_min"])
-            else:
-                a, r = law_cartesian_2d(pos[:, :2], psi, u, rd[:, :2], vd[:, :2], ad[:, :2],
-                                        self.k0, self.k1, eps)
-            q = np.zeros(self.n)
-        else:
-            theta = -euler[:, 1]
+        q = np.zeros(self.n)
+        if self.dim == 3:
             a, q, r, guard = law_uuv_3d(pos, theta, psi, u, rd, vd, ad, self.k0, self.k1, eps,
                                         c["limits.cos_min"], c["limits.pitch"])
+        elif self.law == "polar":
+            phi_b, om, omd = angle_rates(p[:2], pd[:2], pdd[:2])
+            a, r, degraded = law_polar_2d(pos[:, :2], psi, u, r1[:2], v1[:2], a1[:2],
+                                          float(phi_b), float(om), float(omd), self.d,
+                                          self.theta, self.k0, self.k1, eps, c["polar.rho_min"])
+        else:
+            a, r = law_cartesian_2d(pos[:, :2], psi, u, rd[:, :2], vd[:, :2], ad[:, :2],
+                                    self.k0, self.k1, eps)
         a, a_sat = _limit(a, c["limits.acceleration"])
         r, r_sat = _limit(r, c["limits.yaw_rate"])
         q, _ = _limit(q, c["limits.pitch_rate"])
-        u_cmd = u + a * self.dt
+        self._prev = np.stack([a, q, r], axis=-1)
+        # twist: body rates of the Euler rates at the *current* pitch (what the world inverts)
+        _, theta_now, psi_now, u_now = self._own_state(own, 0.0)
+        u_cmd = u_now + a * self.dt
         cmd = np.zeros((self.n, 6))
         cmd[:, 0] = u_cmd
-        cmd[:, 3] = r * np.sin(theta)
+        cmd[:, 3] = r * np.sin(theta_now)
         cmd[:, 4] = -q
-        cmd[:, 5] = r * np.cos(theta)
+        cmd[:, 5] = r * np.cos(theta_now)
         self.u = u_cmd
-        true_rd = rd  # slot from measured VL positions (no estimation in r^d itself)
-        err = pos[:, :self.dim] - true_rd[:, :self.dim]
-        if self.law == "polar":
-            meas = measured_spec(r1, p, pos)
-            ferr = np.stack([meas[:, 0] - self.d, _wrap(meas[:, 1] - self.theta)], axis=-1)
-        else:
-            ferr = err
+        # status at time t from the measured poses (the slot needs no derivative)
+        r1_now, pos_now = ref[0, 0:3].copy(), own[:, 0:3].copy()
+        if self.dim == 2:
+            r1_now[2] = p_now[2] = 0.0
+            pos_now[:, 2] = 0.0
+        rd_now = r1_now + self.offsets @ level_frame(p_now).T
+        err = pos_now[:, :self.dim] - rd_now[:, :self.dim]
+        meas = measured_spec(r1_now, p_now, pos_now)
+        ferr = err if self.law == "cartesian" else np.stack(
+            [meas[:, 0] - self.d, _wrap(meas[:, 1] - self.theta)], axis=-1)
         _, om, omd = angle_rates(p[:2], pd[:2], pdd[:2])
-        lt = np.array([float(om), float(omd)])
-        self._last = dict(t=t, ok=True, err=err, ferr=ferr, r1=r1, p=p, pos=pos, u_cmd=u_cmd,
-                          psi=psi, r=r, a=a, r_sat=r_sat, a_sat=a_sat, degraded=degraded,
-                          guard=guard, omega=lt, reason="")
+        self._last = dict(t=t, ok=True, err=err, ferr=ferr, meas=meas, u_cmd=u_cmd, psi=psi_now,
+                          r=r, a=a, r_sat=r_sat, a_sat=a_sat, degraded=degraded, guard=guard,
+                          omega=np.array([float(om), float(omd)]), reason="")
         return cmd[0] if self.single else cmd
 
-    def _reject(self, own: np.ndarray, reason: str) -> np.ndarray:
+    def _reject(self, reason: str) -> np.ndarray:
         """Ignore this input: hold the speed, no turning; count it."""
         self._missed += 1
         cmd = np.zeros((self.n, 6))
         cmd[:, 0] = self.u
+        self._prev = np.zeros((self.n, 3))
         self._last = dict(self._last, ok=False, reason=reason)
         return cmd[0] if self.single else cmd
 
@@ -843,7 +871,7 @@ class VirtualLeaderController:
                                   "missed_inputs": self._missed,
                                   "input_rejected": not last.get("ok", True)}
             if "err" in last:
-                meas = measured_spec(last["r1"], last["p"], last["pos"][i:i + 1])[0]
+                meas = last["meas"][i]
                 st.update({
                     "measured": dict(spec, distance=float(meas[0]), bearing=float(meas[1]),
                                      elevation=float(meas[2]) if self.dim == 3 else 0.0),

@@ -59,8 +59,13 @@ def _stack_status(rows: list[list[dict[str, Any]]]) -> dict[str, np.ndarray]:
     return out
 
 
-def run_offline(setup: Setup) -> dict[str, Any]:
+def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     """Run a setup and return numpy time series.
+
+    With ``fast=True`` and a scheme that offers ``setup.extra["make_batch_controller"]`` (one
+    object stepping all followers at once: ``step(t, refs (n_ref, 7), own (n_f, 7)[,
+    leader_twist]) -> (n_f, 6)`` and ``status_arrays() -> {"status.*": (n_f, ...)}``), the
+    followers are stepped together (same numbers, ~3x faster); otherwise the reference loop.
 
     Returns:
         dict with ``t`` ``(K,)`` (s), ``poses`` ``(K, n_vehicles, 7)``, ``planar``
@@ -70,6 +75,8 @@ def run_offline(setup: Setup) -> dict[str, Any]:
         vehicle (else NaN), ``status.*`` ``(K, n_followers, ...)`` and the name lists
         ``vehicle_names``, ``follower_names``, ``reference_names``. K = n_steps + 1.
     """
+    if fast and "make_batch_controller" in setup.extra:
+        return _run_batched(setup)
     world = setup.make_world()
     names = list(setup.world_vehicles)
     fidx = [names.index(n) for n in setup.follower_names]
@@ -101,6 +108,14 @@ def run_offline(setup: Setup) -> dict[str, Any]:
         t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
         if k < setup.n_steps:
             world.step(cmds[k])
+    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+    out.update(_stack_status(rows))
+    return out
+
+
+def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
+            cmds: np.ndarray, refs_log: np.ndarray, ridx: list[int]) -> dict[str, Any]:
+    names = list(setup.world_vehicles)
     out: dict[str, Any] = {
         "t": t, "poses": poses, "planar": planar(poses), "twists": twists, "commands": cmds,
         "reference_poses": refs_log,
@@ -110,6 +125,40 @@ def run_offline(setup: Setup) -> dict[str, Any]:
     if ridx:
         out["leader_velocity"] = twists[:, ridx[0]][:, [0, 1, 5]]
     else:
-        out["leader_velocity"] = np.full((n_k, 3), np.nan)
-    out.update(_stack_status(rows))
+        out["leader_velocity"] = np.full((len(t), 3), np.nan)
+    return out
+
+
+def _run_batched(setup: Setup) -> dict[str, Any]:
+    """Fast path: one batch controller for all followers (same loop order otherwise)."""
+    world = setup.make_world()
+    names = list(setup.world_vehicles)
+    fidx = [names.index(n) for n in setup.follower_names]
+    src = setup.reference_source
+    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
+    ctrl = setup.extra["make_batch_controller"]()
+    truth = bool(getattr(ctrl, "needs_leader_twist", False)) and bool(ridx)
+    n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
+    t = np.empty(n_k)
+    poses = np.empty((n_k, nv, 7))
+    twists = np.empty((n_k, nv, 6))
+    cmds = np.zeros((n_k, nf, 6))
+    refs_log = np.empty((n_k, len(setup.reference_names), 7))
+    status: dict[str, list] = {}
+    for k in range(n_k):
+        tk = setup.time(k)
+        p = world.poses()
+        tw = world.twists()
+        refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
+        if truth:
+            cmds[k] = ctrl.step(tk, refs, p[fidx], leader_twist=tw[ridx[0]])
+        else:
+            cmds[k] = ctrl.step(tk, refs, p[fidx])
+        for key, val in ctrl.status_arrays().items():
+            status.setdefault(key, []).append(val)
+        t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
+        if k < setup.n_steps:
+            world.step(cmds[k])
+    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+    out.update({key: np.array(vals) for key, vals in status.items()})
     return out

@@ -312,7 +312,10 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
 
     Keys: peak_error, t_01 (s, error < 0.1 m from then on), t_001, steady_max, steady_rms,
     error_end, ax_min/ax_max (m/s^2; car a_x or X/m), delta_min/delta_max (all, rad),
-    delta_min_steady/delta_max_steady, delta_rate_max (rad/s), saturated (any limit active).
+    delta_min_steady/delta_max_steady, delta_rate_max (rad/s; includes the engagement at t = 0),
+    delta_rate_max_engaged (t >= 0.1 s), slip_max (rad, max |front/rear slip angle| of the
+    followers; command delta used as the wheel angle), heading_offset_steady (rad, max
+    |psi_i - psi_L| for t >= steady_from), saturated (any limit active at any step).
     """
     t = run["t"]
     sel = t >= -1e-9
@@ -324,6 +327,15 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
     fully = setup.extra["fully_actuated"]
     ax = cmd[:, :, 0] / (setup.extra["nominal"].m if fully else 1.0)
     delta = np.zeros_like(ax) if fully else cmd[:, :, 1]
+    engaged = tt >= 0.1 - 1e-9
+    tw = run["twists"][sel]
+    u, v, r = tw[:, 1:, 0], tw[:, 1:, 1], tw[:, 1:, 5]
+    nom = setup.extra["nominal"]
+    us = np.maximum(u, 1.0)
+    slip_f = delta - np.arctan2(v + nom.lf * r, us)
+    slip_r = -np.arctan2(v - nom.lr * r, us)
+    heading = run["planar"][sel][:, 1:, 2] - run["planar"][sel][:, :1, 2]
+    heading = np.arctan2(np.sin(heading), np.cos(heading))
     sat = np.zeros(1, bool)
     for key in ("status.steering_saturated", "status.speed_saturated"):
         if key in run:
@@ -337,5 +349,8 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
         "delta_min": float(delta.min()), "delta_max": float(delta.max()),
         "delta_min_steady": float(delta[steady].min()), "delta_max_steady": float(delta[steady].max()),
         "delta_rate_max": float(np.abs(np.diff(delta, axis=0)).max() / setup.dt),
+        "delta_rate_max_engaged": float(np.abs(np.diff(delta[engaged], axis=0)).max() / setup.dt),
+        "slip_max": float(max(np.abs(slip_f).max(), np.abs(slip_r).max())),
+        "heading_offset_steady": float(np.abs(heading[steady]).max()),
         "saturated": bool(sat.any()),
     }

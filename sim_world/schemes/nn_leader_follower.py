@@ -28,7 +28,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.geometry import v_shape_specs
-from formation_ctrl.nn_adaptive import PARAM_NAMES, PRESETS, controller_from_params, resolve_params
+from formation_ctrl.nn_adaptive import (PARAM_NAMES, PRESETS, NNAdaptivePoseBatch,
+                                        controller_from_params, resolve_params)
 from formation_ctrl.params import ParameterError
 from sim_world.leader_model import LeaderTrajectory, leader_trajectory
 from sim_world.scheme import Setup
@@ -166,7 +167,9 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                  follower_names=names, reference_names=[leader_name], make_world=make_world,
                  make_controller=make_controller, controller_params=controller_params,
                  extra={"leader_trajectory": traj, "specs": by_name, "preset": preset,
-                        "initial_states": init})
+                        "initial_states": init,
+                        "make_batch_controller": lambda: NNAdaptivePoseBatch(
+                            [controller_params(n) for n in names])})
 
 
 def leader_truth(setup: Setup) -> LeaderTrajectory:

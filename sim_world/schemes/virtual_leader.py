@@ -277,8 +277,13 @@ def settle_time(t: np.ndarray, emax: np.ndarray, eps: float) -> float:
     return float(t[above[-1] + 1])
 
 
-def fitted_rate(t: np.ndarray, emax: np.ndarray, hi: float = 0.1, lo: float = 1e-7) -> float:
-    """Exponential decay rate (1/s) of ``emax`` fitted (log-linear LS) while lo < emax < hi."""
+def fitted_rate(t: np.ndarray, emax: np.ndarray, hi: float = 0.1, lo: float = 1e-4) -> float:
+    """Exponential decay rate (1/s) of ``emax``: log-linear LS from t(emax < hi) on, emax > lo.
+
+    The default window 0.1 m .. 1e-4 m stays above the O(dt^2) floor of the sampled loop
+    (~1e-5 m); on the ideal critically damped curve of the hexagon it gives 0.4645 1/s
+    (the spec's continuous prototype, fitted down to 1e-10 m: 0.472 1/s).
+    """
     t0 = settle_time(t, emax, hi)
     m = (t >= t0) & (emax > lo)
     if not np.isfinite(t0) or m.sum() < 10:

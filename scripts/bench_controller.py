@@ -1,0 +1,68 @@
+#!/usr/bin/env python3
+"""Benchmark of the NN adaptive controller (not a test): step time per follower and the
+real-time factor of offline V-shape runs. Usage: python scripts/bench_controller.py [preset]"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from formation_ctrl.nn_adaptive import NNAdaptiveBatch, controller_from_params  # noqa: E402
+from formation_ctrl.pose import from_planar  # noqa: E402
+from sim_world.offline import run_offline  # noqa: E402
+from sim_world.scenario import load_scenario  # noqa: E402
+from sim_world.schemes.nn_leader_follower import build_setup  # noqa: E402
+
+
+def step_time(preset: str, n: int = 3000) -> tuple[float, float, float]:
+    """µs per step: wrapper (poses in, twist out), its status(), and the batch core per row."""
+    ctrl = controller_from_params({"preset": preset})
+    lead, own = from_planar(np.array([[0.0, 0.0, 0.0]])), from_planar(np.array([-14, 0.5, 0.0]))
+    tw = np.array([25.0, 0, 0, 0, 0, 0])
+    kw = {"leader_twist": tw} if ctrl.needs_leader_twist else {}
+    for k in range(100):
+        ctrl.step(0.01 * k, lead, own, **kw)
+    t0 = time.perf_counter()
+    for k in range(n):
+        ctrl.step(0.01 * k, lead, own, **kw)
+    t1 = time.perf_counter()
+    for _ in range(n):
+        ctrl.status()
+    t2 = time.perf_counter()
+    b = NNAdaptiveBatch({"preset": preset}, batch=3)
+    L, O = np.zeros((3, 3)), np.tile([-14.0, 0.5, 0.0], (3, 1))
+    nu = np.tile([25.0, 0, 0], (3, 1))
+    t3 = time.perf_counter()
+    for k in range(n):
+        b.step(0.01 * k, L, O, nu)
+    t4 = time.perf_counter()
+    return (t1 - t0) / n * 1e6, (t2 - t1) / n * 1e6, (t4 - t3) / n / 3 * 1e6
+
+
+def main() -> None:
+    presets = sys.argv[1:] or ["literal", "engineered", "true_delta", "no_nn"]
+    sc = load_scenario("v_shape")
+    print(f"{'preset':12s} {'step us':>8s} {'status us':>9s} {'batch3 us/row':>13s} "
+          f"{'run s':>6s} {'RTF':>6s} {'fast s':>6s} {'RTF':>6s}")
+    for preset in presets:
+        ws, st, bs = step_time(preset)
+        setup = build_setup(sc, preset)
+        sim_time = setup.n_steps * setup.dt
+        run_offline(setup, fast=True)  # warm the leader cache
+        t0 = time.perf_counter()
+        run_offline(setup)
+        t1 = time.perf_counter()
+        run_offline(setup, fast=True)
+        t2 = time.perf_counter()
+        print(f"{preset:12s} {ws:8.1f} {st:9.1f} {bs:13.1f} {t1 - t0:6.2f} "
+              f"{sim_time / (t1 - t0):6.1f} {t2 - t1:6.2f} {sim_time / (t2 - t1):6.1f}")
+    print("RTF = simulated seconds per wall second (25.5 s, 3 followers, dt = 0.01 s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""Integration tests over DDS: real node processes on loopback, recorded to MCAP bags."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dds_util import BIN, formation_run, private_env, read_bag
+from formation_ctrl.bagio import pose_from_msg
+from sim_world.offline import run_offline
+from sim_world.scenario import build_setup
+
+T_END = 4.0  # s: long enough for the transient, the pre-init and the first turn
+
+
+@pytest.fixture(scope="module")
+def lockstep_bag(tmp_path_factory) -> Path:
+    bags = tmp_path_factory.mktemp("bags")
+    result = formation_run("v_shape", "--t-end", str(T_END), "--bag-dir", str(bags),
+                           "--name", "lockstep")
+    assert result.returncode == 0, result.stdout + result.stderr
+    return bags / "lockstep"
+
+
+def test_lockstep_dds_run_equals_offline(lockstep_bag):
+    setup = build_setup("v_shape", None, {"t_end": T_END})
+    offline = run_offline(setup)
+    topics = read_bag(lockstep_bag)
+    for i, vehicle in enumerate(setup.world_vehicles):
+        recorded = topics[f"/{vehicle}/pose"]
+        steps = [stamp // round(setup.dt * 1e9) for stamp, _ in recorded]
+        assert steps == list(range(setup.n_steps))
+        dds = np.array([pose_from_msg(m) for _, m in recorded])
+        assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
+
+
+def test_bag_is_complete_and_opens_with_mcap(lockstep_bag):
+    setup = build_setup("v_shape", None, {"t_end": T_END})
+    topics = read_bag(lockstep_bag)
+    expected = {"/clock"} | {f"/{v}/{kind}" for v in setup.world_vehicles for kind in ("pose", "odom")}
+    expected |= {f"/{f}/{kind}" for f in setup.follower_names for kind in ("cmd_vel", "status")}
+    assert expected <= set(topics)
+    for topic in expected:
+        assert len(topics[topic]) == setup.n_steps, topic
+    assert len(topics["/formation/run_info"]) == 1 and len(topics["/formation/summary"]) == 1
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    (mcap_file,) = lockstep_bag.glob("*.mcap")
+    with open(mcap_file, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        n_status = sum(1 for _ in reader.iter_decoded_messages(topics=["/f1/status"]))
+    assert n_status == setup.n_steps
+
+
+def test_commands_answer_the_pose_stamp(lockstep_bag):
+    topics = read_bag(lockstep_bag)
+    pose_stamps = [s for s, _ in topics["/f2/pose"]]
+    assert [s for s, _ in topics["/f2/cmd_vel"]] == pose_stamps
+    assert [s for s, _ in topics["/f2/status"]] == pose_stamps
+
+
+def test_realtime_run_converges_like_offline(tmp_path):
+    t_end = 6.0
+    result = formation_run("v_shape", "--mode", "realtime", "--t-end", str(t_end),
+                           "--bag-dir", str(tmp_path), "--name", "rt")
+    assert result.returncode == 0, result.stdout + result.stderr
+    topics = read_bag(tmp_path / "rt")
+    setup = build_setup("v_shape", None, {"t_end": t_end})
+    offline = run_offline(setup)
+    t_off = offline["t"][:setup.n_steps]
+    off_err = offline["status.position_error"][:setup.n_steps]
+    bound = off_err[t_off > 3.0].max()
+    for j, f in enumerate(setup.follower_names):
+        stamps = np.array([s for s, _ in topics[f"/{f}/status"]]) * 1e-9 + setup.t_start
+        errors = np.array([m.position_error for _, m in topics[f"/{f}/status"]])
+        assert len(errors) > 0.9 * setup.n_steps
+        assert errors[stamps > 3.0].max() <= 2.0 * max(bound, off_err[t_off > 3.0, j].max())
+
+
+def test_follower_subscribes_only_to_leader_and_own_pose():
+    import rclpy
+    from rclpy.node import Node
+    env = private_env()
+    setup = build_setup("v_shape")
+    from formation_ctrl.cli.run import follower_params
+    from formation_ctrl.nodes.ros_common import params_file_text
+    import tempfile
+    params = Path(tempfile.mkdtemp()) / "f2.yaml"
+    params.write_text(params_file_text("/f2/follower", follower_params(setup, "f2", "lockstep")))
+    proc = subprocess.Popen([str(BIN / "follower"), "--ros-args", "-r", "__ns:=/f2", "-r",
+                             "__node:=follower", "--params-file", str(params)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    import os
+    old = os.environ["ROS_DOMAIN_ID"]
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        probe = Node("graph_probe", context=context)
+        deadline = time.monotonic() + 20.0
+        subs: list = []
+        while time.monotonic() < deadline:
+            try:
+                subs = probe.get_subscriber_names_and_types_by_node("follower", "/f2")
+                pubs = probe.get_publisher_names_and_types_by_node("follower", "/f2")
+            except Exception:  # node not discovered yet
+                subs = []
+            if any(name == "/f2/pose" for name, _ in subs):
+                break
+            time.sleep(0.05)  # polling the graph: there is no graph-change event in rclpy here
+        names = {name for name, _ in subs}
+        assert {"/leader/pose", "/f2/pose"} <= names
+        assert names <= {"/leader/pose", "/f2/pose", "/clock", "/parameter_events"}
+        assert not any("odom" in n or "cmd_vel" in n or "twist" in str(t).lower()
+                       for n, t in subs)
+        assert {"/f2/cmd_vel", "/f2/status"} <= {name for name, _ in pubs}
+        probe.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        os.environ["ROS_DOMAIN_ID"] = old
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0, proc.stderr.read()
+
+
+def test_ctrl_c_finishes_the_bag_cleanly(tmp_path):
+    env = private_env()
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--bag-dir", str(tmp_path),
+                             "--name", "interrupted"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    bag = tmp_path / "interrupted"
+    # wait until the progress bar (stderr) shows the run is well under way
+    import os
+    seen = ""
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not re.search(r"\b([2-9]\d\d|\d{4,})/2550\b", seen):
+        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+        if not chunk:
+            break
+        seen = seen[-2000:] + chunk
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=30)
+    assert (bag / "metadata.yaml").exists()
+    topics = read_bag(bag)
+    assert len(topics["/leader/pose"]) > 10
