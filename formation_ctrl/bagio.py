@@ -777,7 +777,8 @@ def write_offline_bag(setup: Any, result: Mapping[str, Any], path: str | Path, *
     if status is None and any(key.startswith("status.") for key in result):
         status = _unflatten_status(setup, result, n_steps)
     info = run_info_dict(setup, mode="offline", run_id=run_id or path.name,
-                         preset=preset if preset is not None else result.get("preset"))
+                         preset=preset if preset is not None else result.get(
+                             "preset", (getattr(setup, "extra", None) or {}).get("preset")))
     step_ns = int(round(setup.dt * 1e9))
     ref_idx = [list(setup.reference_names).index(r) for r in extra_refs]
     t0 = time.perf_counter()

@@ -949,3 +949,323 @@ def write_json(ev: Evaluation, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(_jsonable(ev.report), indent=1))
     return path
+
+
+# --------------------------------------------------------------------------------------------
+# figures (seed 000 Fig. 5.2 / 5.3 style)
+
+
+def _snapshot_times(t: np.ndarray, n: int = 12) -> np.ndarray:
+    t0 = max(0.0, float(t[0])) if t[-1] > 0 else float(t[0])
+    return np.linspace(t0, float(t[-1]), n)
+
+
+def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> list[Path]:
+    """Write the seed-style PNG figures into ``out_dir``; returns their paths.
+
+    ``trajectories.png`` (to scale, formation snapshots at regular times), ``spec.png``
+    (formation specification convergence), ``commands.png`` (commanded speed and yaw rate vs
+    the leader's), ``estimate.png`` (leader-term estimate vs truth, when recorded) and
+    ``position_errors.png`` (longitudinal/lateral errors in reference axes).
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    run = ev.run
+    fes = list(ev.followers.values())
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    written = []
+    ref_names = sorted({r for f in run.followers for r in run.references[f]})
+    title = f"{run.info.get('run_id') or run.path.name} ({run.scheme})"
+
+    # trajectories to scale with snapshots
+    fig, ax = plt.subplots(figsize=(11, 6))
+    for r in ref_names:
+        p = run.poses[r].values
+        ax.plot(p[:, 0], p[:, 1], "k-", lw=1.2, label=f"{r} (reference)")
+    for i, fe in enumerate(fes):
+        c = colors[i % len(colors)]
+        ax.plot(fe.own[:, 0], fe.own[:, 1], "-", color=c, lw=1.0, label=f"{fe.name} trajectory")
+        ax.plot(fe.geometry["p_des"][:, 0], fe.geometry["p_des"][:, 1], "--", color=c, lw=0.7,
+                alpha=0.7, label=f"{fe.name} commanded slot")
+    t_ref = fes[0].t
+    for j, ts in enumerate(_snapshot_times(t_ref, snapshots)):
+        pts = []
+        for fe in fes:
+            k = int(np.clip(np.searchsorted(fe.t, ts), 0, len(fe.t) - 1))
+            pts.append(fe.own[k, :2])
+            ax.plot(*fe.own[k, :2], "o", ms=4, mfc="none", color="0.3")
+            ax.plot(*fe.geometry["p_des"][k], "x", ms=4, color="0.5")
+        k0 = int(np.clip(np.searchsorted(fes[0].t, ts), 0, len(fes[0].t) - 1))
+        lead = fes[0].refs[k0, 0, :2]
+        ax.plot(*lead, "ks", ms=4)
+        poly = np.array([lead, *pts])
+        ax.plot(poly[:, 0], poly[:, 1], "-", color="0.6", lw=0.5)
+        ax.annotate(f"{j + 1}", lead, textcoords="offset points", xytext=(4, 6), fontsize=7)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"Formation trajectories (to scale), snapshots 1..{snapshots} at "
+                 f"t = {_snapshot_times(t_ref, snapshots)[0]:.2f}..{t_ref[-1]:.2f} s — {title}")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    written.append(_save(fig, out / "trajectories.png"))
+
+    # specification convergence
+    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    vl = run.scheme == "virtual_leader"
+    for i, fe in enumerate(fes):
+        c = colors[i % len(colors)]
+        g = fe.geometry
+        axs[0].plot(fe.t, g["d"], color=c, label=f"d {fe.name}")
+        axs[0].plot(fe.t, g["d_c"], "--", color=c, lw=0.8)
+        axs[1].plot(fe.t, g["phi"], color=c, label=f"{'θ' if vl else 'φ'} {fe.name}")
+        axs[1].plot(fe.t, g["phi_c"], "--", color=c, lw=0.8)
+    axs[0].set_ylabel("distance (m)")
+    axs[1].set_ylabel("angle (rad)")
+    axs[1].set_xlabel("t (s)")
+    axs[0].set_title("Convergence of formation specifications (dashed: commanded)")
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, ncol=3)
+    written.append(_save(fig, out / "spec.png"))
+
+    # commands vs leader
+    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    lead = ref_names[0] if ref_names else None
+    for i, fe in enumerate(fes):
+        cmd = run.cmds.get(fe.name)
+        if cmd is None:
+            continue
+        tc = run.time(cmd.stamp_ns)
+        axs[0].plot(tc, cmd.values[:, 0], color=colors[i % len(colors)], label=f"ū {fe.name}")
+        axs[1].plot(tc, cmd.values[:, 5], color=colors[i % len(colors)], label=f"r̄ {fe.name}")
+    if lead in run.odom:
+        od = run.odom[lead]
+        tl = run.time(od.stamp_ns)
+        axs[0].plot(tl, od.values[:, 7], "k--", label=f"u {lead}")
+        axs[1].plot(tl, od.values[:, 12], "k--", label=f"r {lead}")
+    elif lead in run.poses and len(run.poses[lead].stamp_ns) > 2:
+        pl = planar(run.poses[lead].values)
+        tl = run.time(run.poses[lead].stamp_ns)
+        speed = np.hypot(np.diff(pl[:, 0]), np.diff(pl[:, 1])) / np.diff(tl)
+        axs[0].plot(tl[1:], speed, "k--", label=f"speed {lead} (from poses)")
+        axs[1].plot(tl[1:], np.diff(np.unwrap(pl[:, 2])) / np.diff(tl), "k--",
+                    label=f"yaw rate {lead}")
+    axs[0].set_ylabel("speed (m/s)")
+    axs[1].set_ylabel("yaw rate (rad/s)")
+    axs[1].set_xlabel("t (s)")
+    axs[0].set_title("Control signals and reference velocity")
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, ncol=4)
+    written.append(_save(fig, out / "commands.png"))
+
+    # estimate vs truth
+    with_est = [fe for fe in fes if fe.estimate is not None]
+    if with_est:
+        m = with_est[0].estimate["estimate"].shape[1]
+        fig, axs = plt.subplots(m, 1, figsize=(9, 3 * m), sharex=True, squeeze=False)
+        for i, fe in enumerate(with_est):
+            c = colors[i % len(colors)]
+            for j in range(m):
+                axs[j, 0].plot(fe.t, fe.estimate["estimate"][:, j], color=c,
+                               label=f"estimate {fe.name}")
+                axs[j, 0].plot(fe.t, fe.estimate["truth"][:, j], "--", color=c, lw=0.8,
+                               label=f"truth {fe.name}")
+        for j in range(m):
+            axs[j, 0].set_ylabel(f"Δ{j + 1} " + ("(m/s)" if j == 0 else "(rad/s)"))
+            axs[j, 0].grid(alpha=0.3)
+            axs[j, 0].legend(fontsize=7, ncol=3)
+        axs[-1, 0].set_xlabel("t (s)")
+        axs[0, 0].set_title("Approximation of the unknown leader term: estimate vs truth")
+        written.append(_save(fig, out / "estimate.png"))
+
+    # x-y position errors
+    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for i, fe in enumerate(fes):
+        c = colors[i % len(colors)]
+        axs[0].plot(fe.t, fe.geometry["e_long"], color=c, label=fe.name)
+        axs[1].plot(fe.t, fe.geometry["e_lat"], color=c, label=fe.name)
+    axs[0].set_ylabel("x (m), longitudinal")
+    axs[1].set_ylabel("y (m), lateral")
+    axs[1].set_xlabel("t (s)")
+    axs[0].set_title("Formation x-y position errors (reference axes, desired − actual)")
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, ncol=3)
+    written.append(_save(fig, out / "position_errors.png"))
+    return written
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# bag-driven re-run
+
+
+def _controller_factory(scheme: str):
+    try:
+        from sim_world.schemes import scheme_module
+        module = scheme_module(scheme)
+    except (ImportError, KeyError) as err:
+        raise EvaluationError(f"scheme {scheme!r} is not available for a re-run: {err}") from err
+    factory = getattr(module, "controller_from_params", None)
+    if factory is None:
+        raise EvaluationError(f"scheme module {module.__name__} has no controller_from_params")
+    return factory
+
+
+def rerun(path: str | Path, preset: str | None = None,
+          overrides: Mapping[str, Any] | None = None, closed_loop: bool = True,
+          followers: Sequence[str] | None = None) -> dict[str, Any]:
+    """Run follower controllers offline against the reference poses recorded in a bag.
+
+    The controllers are built by the scheme's ``controller_from_params`` from the parameters in
+    ``/formation/run_info`` (``preset`` given: from the scenario rebuilt with that preset;
+    ``overrides``: parameter values replaced in every follower). The reference (leader / virtual
+    leader) poses and the leader's odometry come from the bag.
+
+    Args:
+        closed_loop: True: the followers are simulated with the scenario's world model driven by
+            the re-run commands (their recorded poses are not used; the world's own leader is
+            ignored). False: the controllers see the recorded follower poses (open loop: "what
+            would this controller command in the recorded situation").
+
+    Returns:
+        dict with per follower ``max_abs_command_difference`` ``(6,)``, ``identical`` (bitwise
+        equal commands on every compared step), ``n_compared``, and the re-run and recorded
+        ``max_position_error`` per window; plus ``commands`` arrays for plotting.
+
+    Raises:
+        EvaluationError: no run_info/parameters in the bag, or the scheme cannot be built.
+    """
+    run = load_run(path)
+    if not run.info.get("followers"):
+        raise EvaluationError(f"{run.path}: no controller parameters in /formation/run_info: "
+                              "cannot re-run")
+    factory = _controller_factory(run.scheme)
+    names = list(followers or run.followers)
+    params = {f: dict(run.info["followers"][f]) for f in names}
+    setup = None
+    if preset is not None or closed_loop:
+        try:
+            from sim_world.scenario import build_setup
+            setup = build_setup(run.info["scenario"], preset)
+        except Exception as err:  # noqa: BLE001 - ScenarioError and scheme errors: one message
+            raise EvaluationError(f"{run.path}: cannot rebuild the recorded scenario: {err}"
+                                  ) from err
+        if preset is not None:
+            params = {f: dict(setup.controller_params(f)) for f in names}
+    for f in names:
+        params[f].update(overrides or {})
+    try:
+        ctrls = {f: factory(params[f]) for f in names}
+    except Exception as err:  # noqa: BLE001 - ParameterError etc.
+        raise EvaluationError(f"cannot build the controllers: {err}") from err
+    refs_names = {f: run.references[f] for f in names}
+    all_refs = sorted({r for f in names for r in refs_names[f]})
+    stamps = run.poses[all_refs[0]].stamp_ns
+    for r in all_refs[1:]:
+        stamps = np.intersect1d(stamps, run.poses[r].stamp_ns, assume_unique=True)
+    world = setup.make_world() if closed_loop else None
+    wnames = list(setup.world_vehicles) if closed_loop else []
+    lead0 = all_refs[0]
+    n = len(stamps)
+    cmds = {f: np.full((n, 6), np.nan) for f in names}
+    own_log = {f: np.full((n, 7), np.nan) for f in names}
+    spec_log = {f: np.zeros((n, 7)) for f in names}
+    ref_pose = {r: run.poses[r].values[run.poses[r].at(stamps)[0]] for r in all_refs}
+    lead_tw = None
+    if lead0 in run.odom:
+        i, ok = run.odom[lead0].at(stamps)
+        lead_tw = np.where(ok[:, None], run.odom[lead0].values[i, 7:13], np.nan)
+    for k in range(n):
+        t = run.t_start + stamps[k] * 1e-9
+        wp = world.poses() if closed_loop else None
+        step_cmd = []
+        for f in names:
+            if closed_loop:
+                own = wp[wnames.index(f)]
+            else:
+                i, ok = run.poses[f].at(stamps[k:k + 1])
+                if not ok[0]:
+                    step_cmd.append(np.zeros(6))
+                    continue
+                own = run.poses[f].values[i[0]]
+            refs = np.stack([ref_pose[r][k] for r in refs_names[f]])
+            c = ctrls[f]
+            if getattr(c, "needs_leader_twist", False) and lead_tw is not None:
+                u = c.step(t, refs, own, leader_twist=lead_tw[k])
+            else:
+                u = c.step(t, refs, own)
+            u = np.asarray(u, dtype=float).reshape(6)
+            cmds[f][k], own_log[f][k] = u, own
+            st = c.status().get("commanded") or {}
+            spec_log[f][k] = (int(st.get("kind", SCHEME_KIND.get(run.scheme, 0))),
+                              float(st.get("distance", 0.0)), float(st.get("bearing", 0.0)),
+                              float(st.get("elevation", 0.0)),
+                              *[float(v) for v in (list(st.get("offset", [0, 0, 0])) + [0, 0, 0])[:3]])
+            step_cmd.append(u)
+        if closed_loop:
+            full = np.zeros((len(setup.follower_names), 6))
+            for j, f in enumerate(setup.follower_names):
+                if f in names:
+                    full[j] = step_cmd[names.index(f)]
+                else:
+                    full[j] = run.cmds[f].values[run.cmds[f].at(stamps[k:k + 1])[0][0]]
+            world.step(full)
+    t_all = run.time(stamps)
+    t0 = max(0.0, float(t_all[0])) if t_all[-1] > 0 else float(t_all[0])
+    wins = default_windows(run, t0, float(t_all[-1]))
+    out: dict[str, Any] = {"bag": str(run.path), "closed_loop": closed_loop,
+                           "preset": preset or run.info.get("preset"),
+                           "recorded_preset": run.info.get("preset"),
+                           "overrides": dict(overrides or {}), "mode": run.info.get("mode"),
+                           "followers": {}, "commands": {}}
+    for f in names:
+        rec = run.cmds.get(f)
+        idx, found = rec.at(stamps) if rec is not None else (None, np.zeros(n, bool))
+        diff = np.abs(cmds[f][found] - rec.values[idx[found]]) if found.any() else np.zeros((0, 6))
+        g_new = formation_geometry(spec_log[f][:, 0].astype(int), spec_log[f],
+                                   np.stack([ref_pose[r] for r in refs_names[f]], axis=1),
+                                   own_log[f])
+        fe = evaluate_follower(run, f, wins, t0)
+        entry = {"n_compared": int(found.sum()),
+                 "max_abs_command_difference": diff.max(axis=0).tolist() if diff.size else None,
+                 "identical": bool(found.any() and np.array_equal(
+                     cmds[f][found], rec.values[idx[found]])),
+                 "rerun": {name: window_metrics(g_new, (t_all >= a) & (t_all <= b))
+                           ["max_position_error"] for name, (a, b) in wins.items()},
+                 "recorded": {name: fe.metrics["windows"][name]["max_position_error"]
+                              for name in wins}}
+        out["followers"][f] = entry
+        out["commands"][f] = {"t": t_all, "rerun": cmds[f],
+                              "recorded": np.where(found[:, None], rec.values[idx], np.nan)
+                              if rec is not None else None}
+    out["identical"] = all(e["identical"] for e in out["followers"].values())
+    return out
+
+
+def format_rerun(result: Mapping[str, Any]) -> str:
+    """Terminal table of :func:`rerun`."""
+    lines = [f"re-run of {result['bag']} ({'closed' if result['closed_loop'] else 'open'} loop, "
+             f"preset {result['preset']} vs recorded {result['recorded_preset']})",
+             f"{'follower':<9} {'steps':>6} {'max|Δu|':>10} {'max|Δv|':>10} {'max|Δr|':>10} "
+             f"{'identical':>9} {'max|e| rec (steady)':>20} {'max|e| rerun':>13}"]
+    for f, e in result["followers"].items():
+        d = e["max_abs_command_difference"] or [None] * 6
+        lines.append(f"{f:<9} {e['n_compared']:>6} {_fmt(d[0]):>10} {_fmt(d[1]):>10} "
+                     f"{_fmt(d[5]):>10} {str(e['identical']):>9} "
+                     f"{_fmt(e['recorded'].get('steady')):>20} {_fmt(e['rerun'].get('steady')):>13}")
+    lines.append("IDENTICAL" if result["identical"] else "DIFFERENT")
+    return "\n".join(lines)

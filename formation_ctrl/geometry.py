@@ -65,7 +65,8 @@ def to_leader_axes(leader: np.ndarray, vec: np.ndarray) -> np.ndarray:
     leader = np.asarray(leader, dtype=float)
     vec = np.asarray(vec, dtype=float)
     c, s = np.cos(leader[..., 2]), np.sin(leader[..., 2])
-    return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]], axis=-1)
+    return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]],
+                    axis=-1)
 
 
 def v_shape_constants(d1: float, d2: float) -> tuple[float, float]:
@@ -156,4 +157,5 @@ def invert_los_velocity(cbar: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray
     then has LOS velocity ``c = cbar`` exactly.
     """
     cbar = np.asarray(cbar, dtype=float)
-    return np.hypot(cbar[..., 0], cbar[..., 1]), wrap(np.arctan2(cbar[..., 1], cbar[..., 0]) + gamma)
+    heading = wrap(np.arctan2(cbar[..., 1], cbar[..., 0]) + gamma)
+    return np.hypot(cbar[..., 0], cbar[..., 1]), heading

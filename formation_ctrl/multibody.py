@@ -353,7 +353,7 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("filter.omega_c", 1.0, "command-filter bandwidth omega_c (rad/s); 0: no filter "
               "(l = l_c)", 0.0, 100.0),
     ParamSpec("lookahead", 0.0, "ell: constrained point ahead of the CG (m); must be > -l_r and "
-              "> -I_z/(m l_f)", -1.0, 20.0),
+              "> -I_z/(m l_f)", -10.0, 20.0),
     ParamSpec("lateral_law", "exact", "car lateral inversion: exact LPV front-tyre inversion "
               "(§6.2) or steady-state LPV gain (§6.4, comparison)", choices=LATERAL_LAWS),
     ParamSpec("zoh_compensation", True, "aim the held command at the middle of [t, t + dt] "
@@ -427,6 +427,9 @@ def controller_from_params(params: dict[str, Any]) -> "MultibodyController":
 
 # =========================================================================== controller
 
+_TRUTH_CACHE: dict[tuple, dict[str, Any]] = {}
+
+
 class _LeaderTruth:
     """Lockstep copy of the nominal leader (baseline 'truth' modes only)."""
 
@@ -443,15 +446,28 @@ class _LeaderTruth:
         self.t = 0.0
 
     def derivatives(self, t: float, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """True (eta', eta'') at t; starts from the first pose with v = r = 0, u = u_L(t)."""
+        """True (eta', eta'') at t; starts from the first pose with v = r = 0, u = u_L(t).
+
+        The trajectory is a pure function of (programme, model, dt, substeps, start), memoised
+        per process so that followers in one process integrate it once.
+        """
         if self.x is None:
-            self.x = self._dyn.initial_state(eta[0], eta[1], eta[2], self.prog.speed(t))
-            self.t = t
+            x0 = self._dyn.initial_state(eta[0], eta[1], eta[2], self.prog.speed(t))
+            key = (self.prog, self.vp, self.dt, self.substeps, t, tuple(x0))
+            self._traj = _TRUTH_CACHE.setdefault(key, {"t0": t, "x": [x0], "d": []})
+            self.x = x0
+        traj = self._traj
+        k = int(round((t - traj["t0"]) / self.dt))
         fn = self.prog.input_fn(self.vp)
-        while self.t < t - 0.5 * self.dt:
-            self.x = self._dyn.rk4_step(self.x, self.t, self.dt, fn, self.vp, self.substeps)
-            self.t += self.dt
-        return self._dyn.leader_derivatives(self.x, t, self.prog, self.vp)
+        while len(traj["x"]) <= k:
+            i = len(traj["x"]) - 1
+            traj["x"].append(self._dyn.rk4_step(traj["x"][i], traj["t0"] + i * self.dt, self.dt,
+                                                fn, self.vp, self.substeps))
+        while len(traj["d"]) <= k:
+            i = len(traj["d"])
+            traj["d"].append(self._dyn.leader_derivatives(traj["x"][i], traj["t0"] + i * self.dt,
+                                                          self.prog, self.vp))
+        return traj["d"][k]
 
 
 class MultibodyController:

@@ -18,6 +18,8 @@ Decisions where the spec is silent (control-engineering choices):
   * Pre-initialisation ('continue', §9): while t < 0 f_d is frozen at f of the first step and
     ḟ_d = 0; at the first step with t >= 0 f_d := f(t) and the command filter starts. A run that
     starts at t >= 0 has no warm-up. Weights and all other states carry on.
+  * ``heading_flip`` (divergence alarm, §14) is c̄_1 <= 0 on a step whose heading is not held
+    (|c̄| >= ``limits.speed_hold``); the zero command of the very first step is not a flip.
   * ``k_N = k1`` for the baselines (true_delta uses law [5.9] with k = k1; no_nn uses Δ̂ = 0).
   * ``true_delta`` needs the leader's true body velocity [u_L, v_L, r_L]: it is passed as the
     extra ``leader_velocity`` / ``leader_twist`` argument. That breaks the measurement
@@ -359,7 +361,8 @@ class NNAdaptiveBatch:
         self.cbar_prev = cbar
         self.psi_bar = psi_bar
         # last-step signals (status)
-        self.f, self.e, self.delta_hat, self.k_n, self.cbar, self.fd_dot = f, e, dhat, k_n, cbar, fdd
+        self.f, self.e, self.delta_hat, self.k_n = f, e, dhat, k_n
+        self.cbar, self.fd_dot = cbar, fdd
         self.u, self.r, self.u_sat, self.r_sat = u, r, u_sat, r_sat
         self.d_clamped = d < self.d_min
         self.flip = (c1 <= 0.0) & ~hold

@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark of the NN adaptive controller (not a test): step time per follower and the
-real-time factor of offline V-shape runs. Usage: python scripts/bench_controller.py [preset]"""
+real-time factor of offline V-shape runs, then the spec §15 metrics of each preset.
+Usage: python scripts/bench_controller.py [preset ...]"""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from formation_ctrl.nn_adaptive import NNAdaptiveBatch, controller_from_params  # noqa: E402
 from formation_ctrl.pose import from_planar  # noqa: E402
+from sim_world.metrics import nn_leader_follower_summary  # noqa: E402
 from sim_world.offline import run_offline  # noqa: E402
 from sim_world.scenario import load_scenario  # noqa: E402
 from sim_world.schemes.nn_leader_follower import build_setup  # noqa: E402
@@ -62,6 +64,13 @@ def main() -> None:
         print(f"{preset:12s} {ws:8.1f} {st:9.1f} {bs:13.1f} {t1 - t0:6.2f} "
               f"{sim_time / (t1 - t0):6.1f} {t2 - t1:6.2f} {sim_time / (t2 - t1):6.1f}")
     print("RTF = simulated seconds per wall second (25.5 s, 3 followers, dt = 0.01 s)")
+    keys = ["first<0.1", "first<0.01", "settle<0.1", "settle<0.01", "max_ss", "ss_distance",
+            "ss_bearing", "max_post", "speed_min", "speed_max", "rms_delta1", "rms_delta2"]
+    print("\nV-shape metrics (spec §15 columns; times s, errors m / rad, RMS m/s / rad/s)")
+    print(f"{'preset':12s} " + " ".join(f"{k:>11s}" for k in keys))
+    for preset in presets:
+        m = nn_leader_follower_summary(run_offline(build_setup(sc, preset), fast=True))
+        print(f"{preset:12s} " + " ".join(f"{m[k]:11.4g}" for k in keys))
 
 
 if __name__ == "__main__":

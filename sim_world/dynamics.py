@@ -149,24 +149,22 @@ def vehicle_dynamics(x: np.ndarray, w: np.ndarray, p: VehicleParams) -> np.ndarr
         fxf, fyf_b = 0.0, fyf
     else:
         fxf, fyf_b = -fyf * np.sin(delta), fyf * np.cos(delta)
-    dx = np.empty(np.broadcast_shapes(x.shape[:-1], w.shape[:-1]) + (STATE_SIZE,))
     c, s = np.cos(psi), np.sin(psi)
-    dx[..., 0] = c * u - s * v
-    dx[..., 1] = s * u + c * v
-    dx[..., 2] = r
-    dx[..., 3] = (w[..., 0] + fxf - resistance(u, p)) / p.m + v * r
-    dx[..., 4] = (w[..., 1] + fyf_b + fyr) / p.m - u * r
-    dx[..., 5] = (w[..., 2] + p.lf * fyf_b - p.lr * fyr) / p.iz
-    dx[..., 6] = (w[..., 3] - x[..., 6]) / p.steer_lag if p.steer_lag > 0.0 else 0.0
+    ddelta = (w[..., 3] - x[..., 6]) / p.steer_lag if p.steer_lag > 0.0 else np.zeros_like(u)
+    dx = np.stack([c * u - s * v, s * u + c * v, r,
+                   (w[..., 0] + fxf - resistance(u, p)) / p.m + v * r,
+                   (w[..., 1] + fyf_b + fyr) / p.m - u * r,
+                   (w[..., 2] + p.lf * fyf_b - p.lr * fyr) / p.iz,
+                   np.broadcast_to(ddelta, np.shape(u))], axis=-1)
     return dx
 
 
 def car_input(force_x: np.ndarray, delta_cmd: np.ndarray) -> np.ndarray:
     """Input ``(..., 4)`` of the underactuated car from F_x (N) and delta_cmd (rad)."""
-    force_x, delta_cmd = np.broadcast_arrays(np.asarray(force_x, float), np.asarray(delta_cmd, float))
-    w = np.zeros(force_x.shape + (INPUT_SIZE,))
-    w[..., 0], w[..., 3] = force_x, delta_cmd
-    return w
+    force_x = np.asarray(force_x, float)
+    delta_cmd = np.broadcast_to(np.asarray(delta_cmd, float), force_x.shape)
+    zero = np.zeros_like(force_x)
+    return np.stack([force_x, zero, zero, delta_cmd], axis=-1)
 
 
 def body_force_input(tau: np.ndarray) -> np.ndarray:
@@ -262,7 +260,7 @@ class LeaderProgramme:
         """Input function for :func:`rk4_step`: ``F_x = m (u_L' - v r) + F_res(u)``, delta_L."""
         def fn(t: float, x: np.ndarray) -> np.ndarray:
             fx = p.m * (self.acceleration(t) - x[..., 4] * x[..., 5]) + resistance(x[..., 3], p)
-            return car_input(fx, np.full(np.shape(fx), self.steering(t)))
+            return car_input(fx, self.steering(t))
         return fn
 
     def position_straight(self, t: float) -> float:

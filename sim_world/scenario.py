@@ -152,8 +152,12 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
     module = scheme_module(data["scheme"])
     try:
         return module.build_setup(data, preset)
-    except ScenarioError:
-        raise
+    except ScenarioError as err:
+        if str(err).startswith(str(source.path)):
+            raise
+        match = _FIELD_IN_MESSAGE.search(str(err))
+        problem = str(err).split(": ", 1)[1] if str(err).startswith("field '") else str(err)
+        raise source.error(match.group(1) if match else data["scheme"], problem) from None
     except (ValueError, KeyError, TypeError, IndexError) as err:
         text = str(err.args[0]) if err.args else type(err).__name__
         if isinstance(err, KeyError):

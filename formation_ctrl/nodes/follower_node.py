@@ -28,6 +28,7 @@ rosenv.apply_defaults()
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -82,6 +83,14 @@ class FollowerNode(Node):
             self.create_subscription(PoseStamped, rc.pose_topic(ref),
                                      lambda m, r=ref: self._on_reference(r, m), rc.CONTROL_QOS)
         self.create_subscription(PoseStamped, "pose", self._on_own_pose, rc.CONTROL_QOS)
+        self.leader_twist: tuple[int, np.ndarray] | None = None
+        if getattr(self.controller, "needs_leader_twist", False):
+            # Comparison baseline only (true_delta): reads the leader's ground-truth odometry,
+            # which a real follower does not have.
+            self.get_logger().warn("baseline controller: subscribing to the leader's true "
+                                   "odometry (for comparison only)")
+            self.create_subscription(Odometry, rc.odom_topic(self.refs[0]), self._on_leader_odom,
+                                     rc.CONTROL_QOS)
         self.get_logger().info(f"{self.vehicle}: {scheme} controller, references {self.refs}, "
                                f"sync {self.sync}")
 
@@ -122,6 +131,10 @@ class FollowerNode(Node):
             self.ref_poses[ref] = accepted
             self._try_step()
 
+    def _on_leader_odom(self, msg: Odometry) -> None:
+        self.leader_twist = (rc.stamp_ns(msg.header.stamp), rc.twist_from_msg(msg))
+        self._try_step()
+
     def _on_own_pose(self, msg: PoseStamped) -> None:
         accepted = self._accept("own", msg)
         if accepted is not None:
@@ -136,13 +149,18 @@ class FollowerNode(Node):
             return
         if self.sync == "exact" and any(self.ref_poses[r][0] != ns for r in self.refs):
             return
+        extra = {}
+        if getattr(self.controller, "needs_leader_twist", False):
+            if self.leader_twist is None or (self.sync == "exact" and self.leader_twist[0] != ns):
+                return
+            extra["leader_twist"] = self.leader_twist[1]
         self.last_stepped = ns
         t = self.t_start + ns * 1e-9
         k, rem = divmod(ns, rc.dt_to_ns(self.dt))
         if rem == 0:
             t = self.t_start + k * self.dt
         refs = np.stack([self.ref_poses[r][1] for r in self.refs])
-        command = self.controller.step(t, refs, self.own[1])
+        command = self.controller.step(t, refs, self.own[1], **extra)
         stamp = rc.step_stamp(ns, 1)
         out = TwistStamped()
         out.header.stamp, out.header.frame_id = stamp, f"{self.vehicle}/base_link"

@@ -123,10 +123,19 @@ class MultibodyWorld:
     def step(self, commands: np.ndarray) -> None:
         """Advance by dt, followers holding ``commands`` ``(n_followers, 6)``."""
         w = self.inputs(commands)
-        self.leader = dyn.rk4_step(self.leader, self.t, self.dt, self._leader_fn, self._lp,
-                                   self.substeps)
-        self.followers = dyn.rk4_step(self.followers, self.t, self.dt, dyn.held(w), self._plant,
-                                      self.substeps)
+        if self._plant == self._lp:  # one vectorized integration of all vehicles
+            lead_fn = self._leader_fn
+
+            def fn(t: float, x: np.ndarray) -> np.ndarray:
+                return np.vstack([lead_fn(t, x[0])[None], w])
+
+            x = dyn.rk4_step(self.states(), self.t, self.dt, fn, self._lp, self.substeps)
+            self.leader, self.followers = x[0], x[1:]
+        else:
+            self.leader = dyn.rk4_step(self.leader, self.t, self.dt, self._leader_fn, self._lp,
+                                       self.substeps)
+            self.followers = dyn.rk4_step(self.followers, self.t, self.dt, dyn.held(w),
+                                          self._plant, self.substeps)
         self.t += self.dt
 
 

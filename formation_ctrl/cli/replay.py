@@ -1,0 +1,242 @@
+"""``formation-replay BAG``: republish a bag's topics with the recorded timing, or re-run it.
+
+Replay: every topic (or ``--topics``) is published as raw CDR through rclpy, with the message
+class named by the recorded type (``msg_defs`` types from the generated ``msg_defs.msg``), at
+the recorded log-time spacing divided by ``--rate``. ``/clock`` is republished as recorded; a bag
+without ``/clock`` gets one synthesised from the log times (so ``use_sim_time`` consumers work).
+One-off topics (``/formation/run_info``, ``/formation/summary``) are latched. Ctrl-C stops
+cleanly. DDS stays on loopback (:func:`formation_ctrl.rosenv.apply_defaults`).
+
+Re-run (``--rerun``): no ROS; runs the recorded (or ``--preset``) follower controllers offline
+against the reference poses in the bag and compares their commands and errors with the recorded
+followers (:func:`formation_ctrl.evaluation.rerun`). Exit code 1 with ``--expect-identical``
+when the commands differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from formation_ctrl import bagio
+
+LATCHED_TOPICS = (bagio.RUN_INFO_TOPIC, bagio.SUMMARY_TOPIC)
+
+
+def message_class(type_name: str):
+    """rclpy message class of ``package/msg/Type`` (``package/Type`` accepted)."""
+    package, _, name = type_name.replace("/msg/", "/").partition("/")
+    if not package or not name:
+        raise ImportError(f"bad message type name {type_name!r}")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def replay_plan(bag: bagio.BagData, topics: Sequence[str] | None = None
+                ) -> tuple[list[tuple[int, str, bytes]], dict[str, str], list[str]]:
+    """Messages to publish ``(log_ns, topic, raw)`` by log time, their types, and warnings.
+
+    Topics with a non-CDR encoding or no schema are left out (warning).
+    """
+    warnings = []
+    wanted = list(bag.topics) if not topics else list(topics)
+    for t in wanted:
+        if t not in bag.topics:
+            warnings.append(f"topic {t} is not in the bag")
+    types = {}
+    for t in wanted:
+        info = bag.topics.get(t)
+        if info is None:
+            continue
+        if info.encoding != "cdr":
+            warnings.append(f"{t}: message encoding {info.encoding!r} is not cdr; not replayed")
+        elif not info.msgtype:
+            warnings.append(f"{t}: no message type recorded; not replayed")
+        else:
+            types[t] = info.msgtype
+    return bag.messages(types), types, warnings
+
+
+class Replayer:
+    """Publishes a replay plan with recorded timing on an rclpy node (created by the caller)."""
+
+    def __init__(self, node: Any, plan: list[tuple[int, str, bytes]], types: dict[str, str],
+                 rate: float = 1.0, loop: bool = False,
+                 log: Callable[[str], None] = print) -> None:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        if rate <= 0:
+            raise ValueError("rate must be > 0")
+        self.node, self.plan, self.rate, self.loop = node, plan, rate, loop
+        self.stop_event = threading.Event()
+        self.published = 0
+        data_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pubs = {}
+        for topic, msgtype in types.items():
+            try:
+                cls = message_class(msgtype)
+            except (ImportError, AttributeError) as err:
+                log(f"warning: {topic}: message type {msgtype} not available in this "
+                    f"environment ({err}); not replayed")
+                continue
+            self.pubs[topic] = node.create_publisher(
+                cls, topic, latched if topic in LATCHED_TOPICS else data_qos)
+        self.synth_clock = "/clock" not in types
+        if self.synth_clock:
+            from rosgraph_msgs.msg import Clock
+            self.clock_pub = node.create_publisher(Clock, "/clock", data_qos)
+
+    def run_once(self) -> bool:
+        """Publish the plan once; False if stopped early."""
+        if not self.plan:
+            return True
+        first = self.plan[0][0]
+        start = time.monotonic()
+        last_clock = None
+        for log_ns, topic, raw in self.plan:
+            due = start + (log_ns - first) * 1e-9 / self.rate
+            delay = due - time.monotonic()
+            if delay > 0 and self.stop_event.wait(delay):
+                return False
+            if self.stop_event.is_set():
+                return False
+            pub = self.pubs.get(topic)
+            if pub is None:
+                continue
+            if self.synth_clock and log_ns != last_clock:
+                self.clock_pub.publish(bagio.encode_clock(log_ns))
+                last_clock = log_ns
+            pub.publish(raw)
+            self.published += 1
+        return True
+
+    def run(self) -> None:
+        """Publish the plan (repeatedly with ``loop``) until done or :meth:`stop`."""
+        while self.run_once() and self.loop and not self.stop_event.is_set():
+            pass
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return at the next message."""
+        self.stop_event.set()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser."""
+    p = argparse.ArgumentParser(
+        prog="formation-replay",
+        description="Republish a bag's topics with the recorded timing and /clock (rclpy, "
+                    "loopback-only DDS), or re-run its followers offline (--rerun).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  formation-replay bags/v_shape --rate 2 --loop\n"
+               "  formation-replay run.mcap --topics /leader/pose /clock\n"
+               "  formation-replay bags/v_shape --rerun --expect-identical\n"
+               "  formation-replay bags/v_shape --rerun --preset literal --json cmp.json")
+    p.add_argument("bag", help="rosbag2 directory or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--rerun", action="store_true",
+                   help="run follower controllers offline against the recorded references and "
+                        "compare with the recorded followers (no ROS)")
+    p.add_argument("--preset", help="with --rerun: controller preset to use instead of the "
+                                    "recorded parameters")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="with --rerun: override a controller parameter (YAML value)")
+    p.add_argument("--open-loop", action="store_true",
+                   help="with --rerun: feed the recorded follower poses instead of simulating "
+                        "the followers")
+    p.add_argument("--expect-identical", action="store_true",
+                   help="with --rerun: exit 1 unless the commands are bitwise identical")
+    p.add_argument("--json", metavar="PATH", help="with --rerun: write the comparison here")
+    return p
+
+
+def _rerun_main(args: argparse.Namespace) -> int:
+    import json
+
+    import yaml
+
+    from formation_ctrl.evaluation import EvaluationError, _jsonable, format_rerun, rerun
+
+    overrides = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            print(f"formation-replay: error: --set {item!r}: expected NAME=VALUE", file=sys.stderr)
+            return 2
+        overrides[name.strip()] = yaml.safe_load(value)
+    try:
+        result = rerun(args.bag, preset=args.preset, overrides=overrides,
+                       closed_loop=not args.open_loop)
+    except EvaluationError as err:
+        print(f"formation-replay: error: {err}", file=sys.stderr)
+        return 2
+    print(format_rerun(result))
+    if args.json:
+        data = {k: v for k, v in result.items() if k != "commands"}
+        Path(args.json).write_text(json.dumps(_jsonable(data), indent=1))
+    return 1 if args.expect_identical and not result["identical"] else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (0 ok, 1 rerun differs, 2 error)."""
+    args = build_parser().parse_args(argv)
+    if args.rerun:
+        return _rerun_main(args)
+    if args.rate <= 0:
+        print("formation-replay: error: --rate must be > 0", file=sys.stderr)
+        return 2
+    try:
+        bag = bagio.read_bag(args.bag, topics=args.topics)
+    except bagio.BagError as err:
+        print(f"formation-replay: error: {err}", file=sys.stderr)
+        return 2
+    for p in bag.problems:
+        print(f"warning: {p}", file=sys.stderr)
+    plan, types, warnings = replay_plan(bag, args.topics)
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if not plan:
+        print("formation-replay: error: nothing to replay", file=sys.stderr)
+        return 2
+
+    from formation_ctrl import rosenv
+    rosenv.apply_defaults()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=None)
+    node = None
+    replayer = None
+    try:
+        node = rclpy.create_node("formation_replay")
+        replayer = Replayer(node, plan, types, rate=args.rate, loop=args.loop,
+                            log=lambda s: print(s, file=sys.stderr))
+        span = (plan[-1][0] - plan[0][0]) * 1e-9
+        print(f"replaying {len(plan)} messages on {len(replayer.pubs)} topics, {span:.2f} s "
+              f"of log time at rate {args.rate:g}{' (looping)' if args.loop else ''}", flush=True)
+        replayer.run()
+        print(f"published {replayer.published} messages")
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if replayer is not None:
+            replayer.stop()
+        print("interrupted", file=sys.stderr)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

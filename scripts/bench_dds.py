@@ -1,0 +1,113 @@
+#!/usr/bin/env python3
+"""Benchmark of the DDS runtime: prints, in one run,
+
+* lockstep real-time factor for 1 leader + 3 followers and for 1 + 12 (recorded, as formation-run),
+* real-time mode pose->command latency median / p99 (measured by the world, wall clock),
+* CPU (% of one core) and peak RSS (MiB) per process kind.
+
+    .venv/bin/python scripts/bench_dds.py [--t-end 10]
+
+Targets (issue 3): >= 20x real time in lockstep for 1 + 3 at 100 Hz; latency p99 <= 2 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from formation_ctrl import rosenv  # noqa: E402
+
+rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
+
+from sim_world.scenario import load_scenario  # noqa: E402
+
+
+def twelve_follower_scenario(path: Path) -> Path:
+    """The V-shape scenario with 12 followers: two arms of six, 5 m apart on the rear diagonals."""
+    scenario = load_scenario("v_shape")
+    scenario["name"] = "v_shape_12"
+    scenario["formation"] = {"type": "explicit"}
+    followers = []
+    for arm, side in ((0, 1.0), (1, -1.0)):
+        for j in range(6):
+            back, lateral = 10.0 + 5.0 * j, side * 4.0 * (j + 1)
+            d = math.hypot(back, lateral)
+            bearing = math.atan2(-lateral, back)   # phi > 0: behind-right (spec §3)
+            followers.append({"name": f"f{arm * 6 + j + 1}",
+                              "initial": {"x": -back - 3.0, "y": lateral * 1.2,
+                                          "heading": "at_leader"},
+                              "spec": {"distance": d, "bearing": bearing}})
+    scenario["followers"] = followers
+    path.write_text(yaml.safe_dump(scenario, sort_keys=False))
+    return path
+
+
+def run(scenario: str, mode: str, t_end: float, bags: Path, name: str) -> dict:
+    """One formation-run with per-process CPU/RSS sampling; returns the world summary + stats."""
+    cmd = [str(Path(sys.executable).parent / "formation-run"), scenario, "--mode", mode,
+           "--t-end", str(t_end), "--bag-dir", str(bags), "--name", name, "--quiet", "--no-eval"]
+    proc = psutil.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peak: dict[int, float] = {}
+    cpu: dict[int, tuple[str, float]] = {}
+    while proc.poll() is None:
+        for child in proc.children(recursive=True):
+            try:
+                with child.oneshot():
+                    kind = Path(child.cmdline()[1] if "python" in child.name() else
+                                child.cmdline()[0]).name
+                    t = child.cpu_times()
+                    cpu[child.pid] = (kind, t.user + t.system)
+                    peak[child.pid] = max(peak.get(child.pid, 0.0), child.memory_info().rss)
+            except (psutil.NoSuchProcess, psutil.AccessDenied, IndexError):
+                pass
+        time.sleep(0.2)  # sampling interval of the monitor (not synchronisation)
+    out, err = proc.communicate()
+    if proc.returncode != 0:
+        raise SystemExit(f"{name}: formation-run failed ({proc.returncode}):\n{out}\n{err}")
+    from formation_ctrl.bagio import typestore
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bags / name], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == "/formation/summary"]
+        summary = {}
+        for conn, _, raw in reader.messages(connections=conns):
+            summary = yaml.safe_load(reader.deserialize(raw, conn.msgtype).data)
+    wall = summary["wall_time_s"]
+    kinds: dict[str, list[tuple[float, float]]] = {}
+    for pid, (kind, seconds) in cpu.items():
+        kinds.setdefault(kind, []).append((100.0 * seconds / wall, peak[pid] / 2**20))
+    summary["processes"] = kinds
+    return summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--t-end", type=float, default=10.0, help="simulated seconds per run")
+    args = parser.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="bench_dds_"))
+    twelve = twelve_follower_scenario(work / "v_shape_12.yaml")
+    runs = [("lockstep 1+3", "v_shape", "lockstep"), ("lockstep 1+12", str(twelve), "lockstep"),
+            ("realtime 1+3", "v_shape", "realtime")]
+    print(f"{'run':<15} {'steps':>6} {'wall s':>7} {'x real time':>11} {'lat med ms':>10} "
+          f"{'lat p99 ms':>10}  processes: kind CPU% (of one core) / peak RSS MiB")
+    for label, scenario, mode in runs:
+        s = run(scenario, mode, args.t_end, work, label.replace(" ", "_").replace("+", "p"))
+        lat = s.get("latency") or {}
+        procs = "; ".join(f"{k} x{len(v)}: {sum(c for c, _ in v) / len(v):.0f}% / "
+                          f"{max(r for _, r in v):.0f}" for k, v in sorted(s["processes"].items()))
+        print(f"{label:<15} {s['steps']:>6} {s['wall_time_s']:>7.2f} {s['real_time_factor']:>11.1f} "
+              f"{lat.get('median_ms', math.nan):>10.2f} {lat.get('p99_ms', math.nan):>10.2f}  {procs}")
+
+
+if __name__ == "__main__":
+    main()

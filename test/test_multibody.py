@@ -1,0 +1,208 @@
+"""Multibody (constraint-force) formation control: math against finite differences, the closed
+loop against spec MULTIBODY_CONSTRAINT_FORMATION §9.1 (within 10 %)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from formation_ctrl import multibody as mb
+from formation_ctrl.params import ParameterError
+from formation_ctrl.pose import from_planar
+from sim_world import dynamics as dyn
+from sim_world.offline import run_offline
+from sim_world.scenario import ScenarioError, build_setup, load_scenario
+from sim_world.schemes.multibody import summarize
+
+MODEL = mb.DesignModel()
+RNG = np.random.default_rng(7)
+
+
+def _state():
+    eta = np.array([12.0, -3.0, 0.4])
+    eta_dot = np.array([27.0 * math.cos(0.4) - 0.5, 27.0 * math.sin(0.4) + 0.3, 0.12])
+    return eta, eta_dot
+
+
+# ----------------------------------------------------------------------------- kinematics
+
+@pytest.mark.parametrize("ell", [0.0, 2.0])
+def test_jacobian_matches_finite_differences(ell):
+    eta, eta_dot = _state()
+    h = np.array([3.0, 1.0])
+    w = mb.jacobian(eta, ell, heading=True)
+    eps = 1e-6
+    fd = np.column_stack([(mb.constraint(eta + eps * e, h, ell, 0.1)
+                           - mb.constraint(eta - eps * e, h, ell, 0.1)) / (2 * eps)
+                          for e in np.eye(3)])
+    np.testing.assert_allclose(w, fd, atol=1e-8)
+    # W' eta' = d/dt(W(eta(t))) eta'
+    dw = (mb.jacobian(eta + eps * eta_dot, ell, True) - mb.jacobian(eta - eps * eta_dot, ell, True)) / (2 * eps)
+    np.testing.assert_allclose(mb.jacobian_dot_eta_dot(eta, eta_dot, ell, True), dw @ eta_dot, atol=1e-6)
+
+
+def test_slot_derivatives_match_finite_differences():
+    def leader(t):
+        return np.array([25 * t + 0.3 * t ** 3, 2 * t ** 2, 0.1 * t + 0.05 * t ** 2])
+
+    def offset(t):
+        return np.array([-10 + math.sin(t), 3 * math.cos(0.5 * t)])
+
+    t, e = 1.3, 1e-4
+    d1 = lambda f, t: (f(t + e) - f(t - e)) / (2 * e)
+    d2 = lambda f, t: (f(t + e) - 2 * f(t) + f(t - e)) / e ** 2
+    h_of = lambda s: mb.slot(leader(s), d1(leader, s), d2(leader, s), offset(s), d1(offset, s), d2(offset, s))[0]
+    h, hd, hdd = mb.slot(leader(t), d1(leader, t), d2(leader, t), offset(t), d1(offset, t), d2(offset, t))
+    np.testing.assert_allclose(hd, d1(h_of, t), atol=1e-6)
+    np.testing.assert_allclose(hdd, d2(h_of, t), atol=2e-3)
+
+
+def test_inertial_transformation_cancels_coriolis():
+    """§4: with M = diag(m, m, Iz), M_eta = M and n_eta = R (n without Coriolis)."""
+    eta, eta_dot = _state()
+    nu = mb.rot3(eta[2]).T @ eta_dot
+    m_eta, n_eta = mb.n_inertial(eta, eta_dot, MODEL.n_body(nu), MODEL.mass_matrix)
+    np.testing.assert_allclose(m_eta, MODEL.mass_matrix, atol=1e-9)
+    u, v, r = nu
+    no_coriolis = MODEL.n_body(nu) - np.array([-MODEL.m * v * r, MODEL.m * u * r, 0.0])
+    np.testing.assert_allclose(n_eta, mb.rot3(eta[2]) @ no_coriolis, rtol=1e-12, atol=1e-8)
+
+
+def test_design_model_equals_linear_plant():
+    """M nu' + n = B mu of the controller is the plant sim_world.dynamics (linear tyres)."""
+    p = dyn.VehicleParams()
+    x = dyn.initial_state(1.0, 2.0, 0.3, 28.0, 0.4, 0.08)
+    mu = np.array([900.0, 0.03])
+    dx = dyn.vehicle_dynamics(x, dyn.car_input(mu[0], mu[1]), p)
+    nu_dot = np.linalg.solve(MODEL.mass_matrix, MODEL.input_matrix @ mu - MODEL.n_body(x[3:6]))
+    np.testing.assert_allclose(dx[3:6], nu_dot, rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- solves
+
+def _terms(ell, heading):
+    eta, eta_dot = _state()
+    nu = mb.rot3(eta[2]).T @ eta_dot
+    m_eta, n_eta = mb.n_inertial(eta, eta_dot, MODEL.n_body(nu), MODEL.mass_matrix)
+    w = mb.jacobian(eta, ell, heading)
+    wd = mb.jacobian_dot_eta_dot(eta, eta_dot, ell, heading)
+    p = w.shape[0]
+    hdd = RNG.normal(size=p)
+    c, c_dot = RNG.normal(size=p), RNG.normal(size=p)
+    return eta, eta_dot, nu, m_eta, n_eta, w, wd, hdd, c, c_dot
+
+
+@pytest.mark.parametrize("ell", [0.0, 2.0])
+def test_multiplier_solve_enforces_baumgarte_dynamics(ell):
+    eta, eta_dot, nu, m_eta, n_eta, w, wd, hdd, c, c_dot = _terms(ell, heading=True)
+    kp, kd = 1.0, 2.0
+    tau0 = RNG.normal(size=3) * 100
+    lam = mb.multiplier_solve(w, m_eta, tau0, n_eta, wd, -hdd, c, c_dot, kp, kd)
+    eta_ddot = np.linalg.solve(m_eta, tau0 - n_eta - w.T @ lam)
+    c_ddot = w @ eta_ddot + wd - hdd
+    np.testing.assert_allclose(c_ddot, -kd * c_dot - kp * c, atol=1e-10)
+
+
+@pytest.mark.parametrize("ell", [0.0, 2.0, 5.0])
+def test_actuated_solve_equals_closed_form_and_enforces_constraint(ell):
+    eta, eta_dot, nu, m_eta, n_eta, w, wd, hdd, c, c_dot = _terms(ell, heading=False)
+    rb = mb.rot3(eta[2]) @ MODEL.input_matrix
+    mu = mb.actuated_solve(w, m_eta, rb, n_eta, wd, hdd, c, c_dot, 1.0, 2.0)
+    a_des = mb.rot2(eta[2]).T @ (hdd - 2.0 * c_dot - 1.0 * c)
+    closed = mb.car_command(a_des, nu, MODEL, ell, nu[0])
+    np.testing.assert_allclose(mu, closed, rtol=1e-9, atol=1e-9)
+    eta_ddot = np.linalg.solve(m_eta, rb @ mu - n_eta)
+    np.testing.assert_allclose(w @ eta_ddot + wd - hdd, -2.0 * c_dot - c, atol=1e-9)
+
+
+def test_command_filter_is_exact():
+    l, ld, lc, w = np.array([-13.0, 1.5]), np.array([0.2, -0.1]), np.array([-10.0, 0.0]), 1.0
+    a, ad = mb.filter_step(l, ld, lc, w, 0.3)
+    b, bd = mb.filter_step(*mb.filter_step(l, ld, lc, w, 0.1), lc, w, 0.2)
+    np.testing.assert_allclose([a, ad], [b, bd], atol=1e-12)
+    x, xd = l.copy(), ld.copy()  # fine Euler reference
+    for _ in range(30000):
+        x, xd = x + 1e-5 * xd, xd + 1e-5 * (w * w * (lc - x) - 2 * w * xd)
+    np.testing.assert_allclose(a, x, atol=1e-4)
+
+
+def test_leader_kalman_tracks_cubic_motion():
+    kf = mb.LeaderKalman((0.01, 0.01, 0.001), (30.0, 30.0, 3.0))
+    for k in range(300):
+        t = 0.01 * k
+        kf.update(t, np.array([25 * t + 0.2 * t ** 3, 0.5 * t ** 2, 0.01 * t ** 3]))
+    _, vel, acc, _ = kf.estimate()
+    np.testing.assert_allclose(vel, [25 + 0.6 * t ** 2, t, 0.03 * t ** 2], atol=1e-3)
+    np.testing.assert_allclose(acc, [1.2 * t, 1.0, 0.06 * t], atol=1e-2)
+
+
+# ----------------------------------------------------------------------------- parameters
+
+def test_make_controller_equals_controller_from_params_and_update_params():
+    setup = build_setup("v_shape_multibody")
+    params = setup.controller_params("f2")
+    assert all(isinstance(v, (str, float, int, bool, list)) for v in params.values())
+    ctrl = setup.make_controller("f2")
+    assert ctrl.params == mb.controller_from_params(params).params
+    with pytest.raises(ParameterError):
+        ctrl.update_params({"gains.kp": 2.0, "limits.delta_max": -1.0})
+    assert ctrl.params["gains.kp"] == 1.0  # unchanged: all or nothing
+    with pytest.raises(ParameterError):
+        ctrl.update_params({"variant": "fully_actuated"})  # not a runtime parameter
+    ctrl.update_params({"spec.offset": [-12.0, 3.0, 0.0]})
+    np.testing.assert_allclose(ctrl.l_cmd, [-12.0, 3.0])
+    with pytest.raises(ParameterError):
+        mb.controller_from_params({**params, "lookahead": -1.45})  # unstable zero dynamics
+
+
+def test_invalid_scenario_content_raises_scenario_error():
+    data = load_scenario("v_shape_multibody")
+    data["followers"][0]["offset"] = [1.0]
+    with pytest.raises(ScenarioError, match="offset"):
+        build_setup(data)
+    data = load_scenario("v_shape_multibody")
+    data["plant"]["tyre"] = "magic"
+    with pytest.raises(ScenarioError, match="tyre"):
+        build_setup(data)
+
+
+def test_invalid_input_is_rejected_and_command_held():
+    ctrl = build_setup("v_shape_multibody").make_controller("f1")
+    lead = from_planar(np.array([0.0, 0.0, 0.0]))
+    own = from_planar(np.array([-13.0, 1.5, 0.0]))
+    ctrl.step(-0.02, lead[None], own)
+    cmd = ctrl.step(-0.01, lead[None] + [[0.25, 0, 0, 0, 0, 0, 0]], own + [0.27, 0, 0, 0, 0, 0, 0])
+    bad = own.copy()
+    bad[0] = math.nan
+    np.testing.assert_array_equal(ctrl.step(0.0, lead[None], bad), cmd)
+    assert ctrl.status()["input_rejected"] and ctrl.status()["missed_inputs"] == 1
+
+
+# ----------------------------------------------------------------------------- closed loop
+
+def _run(preset, t_end):
+    setup = build_setup("v_shape_multibody", preset, overrides={"t_end": t_end})
+    return summarize(setup, run_offline(setup))
+
+
+@pytest.mark.parametrize("preset", ["underactuated_truth", "fully_actuated_truth"])
+def test_spec_9_1_with_leader_acceleration_given(preset):
+    m = _run(preset, 12.0)
+    assert m["t_01"] == pytest.approx(5.28, rel=0.1)
+    assert m["t_001"] == pytest.approx(8.05, rel=0.1)
+    assert m["steady_max"] <= 1.8e-3 * 1.1
+    assert m["peak_error"] == pytest.approx(3.35, rel=0.01)
+    assert -1.30 * 1.1 <= m["ax_min"] and m["ax_max"] <= 2.39 * 1.1   # realistic, far from [-8, 5]
+    if preset.startswith("underactuated"):
+        assert -0.038 * 1.1 <= m["delta_min"] and m["delta_max"] <= 0.057 * 1.1  # |delta| << 0.5
+        assert m["delta_rate_max_engaged"] <= 0.31 * 1.1
+
+
+def test_spec_with_own_leader_estimate_stays_within_15cm():
+    m = _run("underactuated", 22.0)   # the whole manoeuvre
+    assert m["steady_max"] <= 0.15
+    assert m["t_01"] < 6.0
+    assert max(abs(m["delta_min"]), abs(m["delta_max"])) <= 0.5
+    assert -8.0 <= m["ax_min"] and m["ax_max"] <= 5.0
