@@ -95,6 +95,16 @@ class Replayer:
             from rosgraph_msgs.msg import Clock
             self.clock_pub = node.create_publisher(Clock, "/clock", data_qos)
 
+    def wait_for_subscribers(self, timeout_s: float, spin: Callable[[float], None]) -> bool:
+        """Wait until every publisher has matched a subscription (or ``timeout_s``)."""
+        deadline = time.monotonic() + timeout_s
+        pubs = list(self.pubs.values())
+        while time.monotonic() < deadline and not self.stop_event.is_set():
+            if all(p.get_subscription_count() > 0 for p in pubs):
+                return True
+            spin(0.05)
+        return False
+
     def run_once(self) -> bool:
         """Publish the plan once; False if stopped early."""
         if not self.plan:
@@ -144,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
     p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                   help="before publishing, wait up to S seconds until every topic has a "
+                        "subscriber (default 0: start at once)")
     p.add_argument("--rerun", action="store_true",
                    help="run follower controllers offline against the recorded references and "
                         "compare with the recorded followers (no ROS)")
@@ -221,6 +234,9 @@ def main(argv: list[str] | None = None) -> int:
         node = rclpy.create_node("formation_replay")
         replayer = Replayer(node, plan, types, rate=args.rate, loop=args.loop,
                             log=lambda s: print(s, file=sys.stderr))
+        if args.wait_for_subscribers > 0:
+            replayer.wait_for_subscribers(args.wait_for_subscribers,
+                                          lambda dt: rclpy.spin_once(node, timeout_sec=dt))
         span = (plan[-1][0] - plan[0][0]) * 1e-9
         print(f"replaying {len(plan)} messages on {len(replayer.pubs)} topics, {span:.2f} s "
               f"of log time at rate {args.rate:g}{' (looping)' if args.loop else ''}", flush=True)
