@@ -50,6 +50,13 @@ Information used (decentralised). The follower sees only pose streams: the leade
   (an odometer reading at start). Poses are noise-free in simulation. With noisy poses a
   model-based observer or an odometry input would be needed (not implemented).
 
+Sampled implementation (spec silent; the prototype was continuous-time). The command is held
+over [t, t + dt]. Evaluated at t, that hold leaves an O(dt) bias: 1.4 mm at 25 s for dt = 0.01 s,
+and a steady max of 3.4 mm instead of 1.8 mm. So with ``zoh_compensation`` (default on) the law
+is evaluated twice. The first pass at t gives the model acceleration. The second pass uses the own
+state, the leader and the filtered offset predicted to t + dt/2, and its command is sent. The
+remaining bias is O(dt^2), about 3e-5 m.
+
 Before ``control_start`` (the pre-init phase), the controller only feeds its estimators and
 commands "hold": resistance compensation and delta = 0, no lateral/yaw force. The command filter
 starts at the first control step from the *actual* offset of P_i (``l(0)`` = measured,
@@ -59,8 +66,21 @@ Limits (car): ``|delta| <= limits.delta_max`` (0.5 rad),
 ``|delta'| <= limits.delta_rate_max`` (applied per step), and
 ``a_x in [limits.accel_min, limits.accel_max]`` ([-8, 5] m/s^2). For the fully actuated body only
 X/m is limited to the same range; Y and N are not limited (the spec gives no limits).
-Low speed: the LPV inversion is scheduled with ``max(u, limits.u_min)`` (5 m/s). The law is not
-meant for u < u_min or reverse (spec §10). No low-speed controller is implemented.
+The steering-rate limit (default 1 rad/s) is active only when the law engages at t = 0 with an
+initial lateral error. In the nominal V-shape it ramps delta for the first 0.05 s, and afterwards
+max |delta'| = 0.31 rad/s. Low speed: the LPV inversion is scheduled with
+``max(u, limits.u_min)`` (5 m/s). The law is not meant for u < u_min or reverse (spec §10). No
+low-speed controller is implemented.
+
+status() (FollowerStatus fields): ``formation_error`` = C (m, m[, rad]) against the filtered
+offset. ``position_error`` = |P_i - (p_L + R2(psi_L) l_c)| (m, final geometry, the spec §9
+metric). ``commanded``/``desired``/``measured`` are BODY_OFFSET specs (l_c, filtered l, actual
+offset of P). ``leader_term_estimate``/``leader_term_true`` = the Kalman estimate and the truth
+(truth modes only, else NaN) of eta_L'' = [x'', y'' (m/s^2), psi'' (rad/s^2)], inertial.
+``commanded_acceleration`` = a_x (car) or X/m, and ``commanded_steering`` = delta.
+``speed_saturated`` means the a_x limit was active, and ``steering_saturated`` means the
+angle/rate limit was active. ``commanded_heading`` is psi_L (fully actuated, heading locked) or
+the own heading (car).
 """
 
 from __future__ import annotations
@@ -75,6 +95,7 @@ from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
 
 S2 = np.array([[0.0, -1.0], [1.0, 0.0]])
+S3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
 VARIANTS = ("underactuated", "fully_actuated")
 LATERAL_LAWS = ("exact", "steady_state")
 FEEDFORWARD = ("estimate", "truth", "truth_no_accel")
@@ -142,9 +163,6 @@ def rot3(psi: float) -> np.ndarray:
     out = np.eye(3)
     out[:2, :2] = rot2(psi)
     return out
-
-
-S3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
 
 
 def n_inertial(eta: np.ndarray, eta_dot: np.ndarray, n_b: np.ndarray, mass: np.ndarray

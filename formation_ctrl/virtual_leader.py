@@ -34,6 +34,13 @@ Design decisions (the spec is silent on the runtime; decided here):
     left, so nose-up is a negative rotation about it); the world inverts it without singularity
     as ``theta' = -w_y``, ``psi' = w_x sin(theta) + w_z cos(theta)``.
 
+(c) Sampling. The command is held over dt, so a law sampled at t_k lags by dt/2: steady error
+    ~ dt/(2 k0) |d/dt slot acceleration| (2.5e-3 m for the literal VS at dt = 0.01 s, measured).
+    With ``midpoint`` (default) the law is evaluated at t_k + dt/2 (VL fit extrapolated half a
+    step, own state predicted with the previous command) and (a, r) are chosen so that the
+    inertial acceleration at mid-step is the law's: second order, floor ~1e-6..7e-5 m, and the
+    spec's continuous-time figures are reproduced (17.67 s / 22.74 s for the hexagon).
+
 Singular cases (spec §5.5): the inverse of u is clamped, ``inv_u = sign+(u)/max(|u|, eps)``
 (``inverse_eps`` >= 1e-3 m/s in the controller; the pure law functions accept eps = 0, the exact
 law, which is undefined at u = 0); Law P degrades to Law C wherever ``rho < polar.rho_min`` (a
@@ -890,6 +897,44 @@ class VirtualLeaderController:
                     "distance_clamped": bool(last["degraded"][i]),
                 })
             out.append(st)
+        return out
+
+    def status_arrays(self) -> dict[str, np.ndarray]:
+        """``status.<field>[.<sub>]`` arrays ``(N, ...)`` of the numeric status fields (the
+        vectorized form of :meth:`statuses`, for ``sim_world.offline``'s batched path)."""
+        n, last = self.n, self._last
+        nan = np.full(n, np.nan)
+        out: dict[str, np.ndarray] = {}
+        meas = last.get("meas", np.full((n, 3), np.nan))
+        for name in ("commanded", "desired", "measured"):
+            src = meas if name == "measured" else np.stack([self.d, self.theta, self.alpha], -1)
+            out[f"status.{name}.kind"] = np.ones(n, dtype=int)
+            out[f"status.{name}.distance"] = src[:, 0].copy()
+            out[f"status.{name}.bearing"] = src[:, 1].copy()
+            out[f"status.{name}.elevation"] = src[:, 2].copy() if self.dim == 3 else np.zeros(n)
+            out[f"status.{name}.offset"] = np.zeros((n, 3))
+        width = self.dim if self.law == "cartesian" else 2
+        err = last.get("err", np.full((n, self.dim), np.nan))
+        om = last.get("omega", np.full(2, np.nan))
+        false = np.zeros(n, bool)
+        out.update({
+            "status.formation_error": np.array(last.get("ferr", np.full((n, width), np.nan))),
+            "status.position_error": np.linalg.norm(err, axis=-1),
+            "status.leader_term_estimate": np.tile(om, (n, 1)),
+            "status.leader_term_true": np.full((n, 2), np.nan),
+            "status.adaptive_gain": np.zeros(n),
+            "status.commanded_speed": np.array(last.get("u_cmd", nan)),
+            "status.commanded_heading": _wrap(np.array(last.get("psi", nan))
+                                              + np.array(last.get("r", nan)) * self.dt),
+            "status.commanded_yaw_rate": np.array(last.get("r", nan)),
+            "status.commanded_acceleration": np.array(last.get("a", nan)),
+            "status.commanded_steering": np.zeros(n),
+            "status.speed_saturated": np.array(last.get("a_sat", false)),
+            "status.yaw_rate_saturated": np.array(last.get("r_sat", false)),
+            "status.distance_clamped": np.array(last.get("degraded", false)),
+            "status.input_rejected": np.full(n, not last.get("ok", True)),
+            "status.missed_inputs": np.full(n, self._missed),
+        })
         return out
 
     def status(self) -> dict[str, Any]:

@@ -142,22 +142,23 @@ class WorldNode(Node):
         return False
 
     def publish_step(self, k: int) -> None:
+        """Poses of step k first (followers wait for them), then odometry and /clock."""
         stamp = rc.step_stamp(k, self.dt_ns)
-        self.clock_pub.publish(Clock(clock=stamp))
         poses, twists = self.world.poses(), self.world.twists()
         self.sent_wall[k * self.dt_ns] = time.monotonic()
-        for v, pose_pub, odom_pub, pose, twist in zip(self.setup.world_vehicles, self.pose_pubs,
-                                                      self.odom_pubs, poses, twists):
+        for pose_pub, pose in zip(self.pose_pubs, poses):
             msg = PoseStamped()
             msg.header.stamp, msg.header.frame_id = stamp, rc.MAP_FRAME
             rc.fill_pose(msg.pose, pose)
             pose_pub.publish(msg)
+        for v, odom_pub, pose, twist in zip(self.setup.world_vehicles, self.odom_pubs, poses, twists):
             odom = Odometry()
             odom.header.stamp, odom.header.frame_id = stamp, rc.MAP_FRAME
             odom.child_frame_id = f"{v}/base_link"
             rc.fill_pose(odom.pose.pose, pose)
             rc.fill_twist(odom.twist.twist, twist)
             odom_pub.publish(odom)
+        self.clock_pub.publish(Clock(clock=stamp))
 
     def run_lockstep(self, executor: SingleThreadedExecutor) -> None:
         n = len(self.setup.follower_names)
@@ -165,18 +166,15 @@ class WorldNode(Node):
             self._throttle_to_recorder(executor, k)
             self.publish_step(k)
             target = k * self.dt_ns
-            deadline = time.monotonic() + self.command_timeout
-            while sum(self.answered.get(i, -1) >= target for i in range(n)) < n:
-                if time.monotonic() > deadline:
-                    late = [f for i, f in enumerate(self.setup.follower_names)
-                            if self.answered.get(i, -1) < target]
-                    for f in late:
-                        self.misses[f] += 1
-                    self.get_logger().warn(f"step {k}: no command from {', '.join(late)} within "
-                                           f"{self.command_timeout} s; holding the last one",
-                                           throttle_duration_sec=1.0)
-                    break
-                executor.spin_once(timeout_sec=self.command_timeout)
+            answered = lambda: all(self.answered.get(i, -1) >= target for i in range(n))  # noqa: E731
+            if not rc.spin_until(executor, self.cmd_subs, answered, self.command_timeout):
+                late = [f for i, f in enumerate(self.setup.follower_names)
+                        if self.answered.get(i, -1) < target]
+                for f in late:
+                    self.misses[f] += 1
+                self.get_logger().warn(f"step {k}: no command from {', '.join(late)} within "
+                                       f"{self.command_timeout} s; holding the last one",
+                                       throttle_duration_sec=1.0)
             self.world.step(self.commands.copy())
             self.sent_wall.pop(target, None)
             self._report_progress(k)

@@ -19,13 +19,39 @@ from sim_world.scenario import build_setup
 T_END = 4.0  # s: long enough for the transient, the pre-init and the first turn
 
 
+def _shm_segments() -> set[str]:
+    return {p.name for p in Path("/dev/shm").glob("fastrtps_*")}
+
+
+def _our_processes(marker: str) -> list:
+    import psutil
+    found = []
+    for proc in psutil.process_iter(["cmdline"]):
+        if any(marker in part for part in proc.info["cmdline"] or ()):
+            found.append(proc)
+    return found
+
+
 @pytest.fixture(scope="module")
-def lockstep_bag(tmp_path_factory) -> Path:
+def lockstep_run(tmp_path_factory):
     bags = tmp_path_factory.mktemp("bags")
+    shm_before = _shm_segments()
     result = formation_run("v_shape", "--t-end", str(T_END), "--bag-dir", str(bags),
                            "--name", "lockstep")
     assert result.returncode == 0, result.stdout + result.stderr
-    return bags / "lockstep"
+    return bags / "lockstep", result, _shm_segments() - shm_before
+
+
+@pytest.fixture(scope="module")
+def lockstep_bag(lockstep_run) -> Path:
+    return lockstep_run[0]
+
+
+def test_run_leaves_no_processes_and_no_shared_memory(lockstep_run):
+    bag, result, new_segments = lockstep_run
+    assert not _our_processes("formation_run_lockstep_")
+    assert not new_segments
+    assert "f1" in result.stdout and str(bag) in result.stdout  # the summary names them
 
 
 def test_lockstep_dds_run_equals_offline(lockstep_bag):

@@ -206,3 +206,41 @@ def test_spec_with_own_leader_estimate_stays_within_15cm():
     assert m["t_01"] < 6.0
     assert max(abs(m["delta_min"]), abs(m["delta_max"])) <= 0.5
     assert -8.0 <= m["ax_min"] and m["ax_max"] <= 5.0
+
+
+def test_naive_projection_is_exact_for_cg_constraint():
+    """§6.1: for ell = 0, the fully actuated position-only force with the yaw moment dropped and
+    the lateral force realised by steering gives the same (F_x, delta) as the exact law."""
+    eta, eta_dot, nu, m_eta, n_eta, w, wd, hdd, c, c_dot = _terms(0.0, heading=False)
+    lam = mb.multiplier_solve(w, m_eta, np.zeros(3), n_eta, wd, -hdd, c, c_dot, 1.0, 2.0)
+    tau = mb.rot3(eta[2]).T @ (-w.T @ lam)
+    assert abs(tau[2]) < 1e-9
+    a_des = mb.rot2(eta[2]).T @ (hdd - 2.0 * c_dot - c)
+    fx, delta = mb.car_command(a_des, nu, MODEL, 0.0, nu[0])
+    np.testing.assert_allclose([fx, delta], [tau[0], tau[1] / MODEL.cf], rtol=1e-9)
+
+
+@pytest.mark.parametrize("tyre", ["tanh", "pacejka"])
+def test_nonlinear_tyres_have_the_linear_cornering_stiffness(tyre):
+    p = dyn.VehicleParams(tyre=tyre)
+    lin = dyn.VehicleParams()
+    eps = 1e-5
+    fy = np.array(dyn.tyre_forces(30.0, 0.0, 0.0, eps, p))
+    fy_lin = np.array(dyn.tyre_forces(30.0, 0.0, 0.0, eps, lin))
+    np.testing.assert_allclose(fy, fy_lin, rtol=1e-4)
+    big = np.array(dyn.tyre_forces(30.0, 0.0, 0.0, 0.5, p))[0]
+    assert big <= p.mu * dyn.axle_loads(p)[0] + 1e-9  # saturates at mu F_z
+
+
+def test_steering_lag_is_first_order():
+    p = dyn.VehicleParams(steer_lag=0.1)
+    x = dyn.initial_state(0, 0, 0, 30.0)
+    x = dyn.rk4_step(x, 0.0, 0.1, dyn.held(dyn.car_input(0.0, 0.02)), p, substeps=20)
+    assert x[6] == pytest.approx(0.02 * (1 - math.exp(-1.0)), rel=1e-6)
+
+
+def test_fully_actuated_scenario_file_selects_the_variant():
+    setup = build_setup("v_shape_multibody_fully_actuated")
+    assert setup.extra["fully_actuated"] and setup.world_vehicles == ["leader", "f1", "f2", "f3"]
+    assert setup.reference_names == ["leader"]
+    assert not build_setup("v_shape_multibody_fully_actuated", "underactuated").extra["fully_actuated"]

@@ -12,7 +12,7 @@ import pytest
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 from formation_ctrl.virtual_leader import (DegenerateBaselineError, PolyDerivativeEstimator,
-                                           VirtualLeaderController, VirtualLeaderMotion,
+                                           VirtualLeaderMotion,
                                            angle_rates, controller_from_params,
                                            desired_planar, desired_spatial, law_cartesian_2d,
                                            law_polar_2d, law_uuv_3d, level_frame,
@@ -433,3 +433,15 @@ def test_scaled_generator_and_shipped_files():
         bad = load_scenario("hexagon")
         bad["followers"]["y"] = bad["followers"]["y"][:5]
         build_setup(bad)
+
+
+def test_lead_offline_runner_fast_and_reference_paths_agree():
+    from sim_world.offline import run_offline
+    setup = build_setup("hexagon", None, {"t_end": 1.0})
+    fast, ref = run_offline(setup, fast=True), run_offline(setup)
+    np.testing.assert_allclose(fast["poses"], ref["poses"], atol=1e-12, rtol=0)
+    for key in ("status.position_error", "status.commanded_yaw_rate", "status.measured.bearing",
+                "status.formation_error"):
+        np.testing.assert_allclose(fast[key], ref[key], atol=1e-9, rtol=0)
+    ours = simulate(setup)
+    np.testing.assert_allclose(fast["poses"][:, :, :3], ours["pos"], atol=1e-12, rtol=0)

@@ -30,7 +30,7 @@ import rclpy  # noqa: E402
 from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from formation_ctrl.input_guard import PoseGuard  # noqa: E402
@@ -79,18 +79,19 @@ class FollowerNode(Node):
         self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", rc.DATA_QOS)
         self.status_pub = self.create_publisher(FollowerStatus, "status",
                                                 rc.DATA_QOS)
-        for ref in self.refs:
-            self.create_subscription(PoseStamped, rc.pose_topic(ref),
-                                     lambda m, r=ref: self._on_reference(r, m), rc.CONTROL_QOS)
-        self.create_subscription(PoseStamped, "pose", self._on_own_pose, rc.CONTROL_QOS)
+        self.input_subs = [self.create_subscription(
+            PoseStamped, rc.pose_topic(ref), lambda m, r=ref: self._on_reference(r, m),
+            rc.CONTROL_QOS) for ref in self.refs]
+        self.input_subs.append(self.create_subscription(PoseStamped, "pose", self._on_own_pose,
+                                                        rc.CONTROL_QOS))
         self.leader_twist: tuple[int, np.ndarray] | None = None
         if getattr(self.controller, "needs_leader_twist", False):
             # Comparison baseline only (true_delta): reads the leader's ground-truth odometry,
             # which a real follower does not have.
             self.get_logger().warn("baseline controller: subscribing to the leader's true "
                                    "odometry (for comparison only)")
-            self.create_subscription(Odometry, rc.odom_topic(self.refs[0]), self._on_leader_odom,
-                                     rc.CONTROL_QOS)
+            self.input_subs.append(self.create_subscription(
+                Odometry, rc.odom_topic(self.refs[0]), self._on_leader_odom, rc.CONTROL_QOS))
         self.get_logger().info(f"{self.vehicle}: {scheme} controller, references {self.refs}, "
                                f"sync {self.sync}")
 
@@ -174,7 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     try:
         node = FollowerNode()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            if not rc.drain(node.input_subs):
+                executor.spin_once(timeout_sec=0.1)
     except ParameterError as err:
         print(f"follower: {err}", file=sys.stderr)
         return 2

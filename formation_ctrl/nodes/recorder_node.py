@@ -113,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         executor.add_node(node)
         while not node.finished():
             node.check_ready()
-            executor.spin_once(timeout_sec=0.1)
+            if not rc.drain(node.subs):
+                executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError) as err:

@@ -78,10 +78,18 @@ def declare_specs(node: Any, specs: Iterable[ParamSpec]) -> None:
     bad value gets a message naming the parameter and the allowed range, not an exception.
     """
     from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    from formation_ctrl.params import ParameterError
     for spec in specs:
         descriptor = ParameterDescriptor(
             description=f"{spec.description} (allowed: {spec.range_text()})")
-        node.declare_parameter(spec.name, spec.default, descriptor)
+        try:
+            node.declare_parameter(spec.name, spec.default, descriptor)
+        except (InvalidParameterTypeException, InvalidParameterValueException) as err:
+            raise ParameterError(f"parameter '{spec.name}': expected "
+                                 f"{type(spec.default).__name__} ({spec.range_text()}): "
+                                 f"{err}") from None
 
 
 def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
@@ -89,3 +97,40 @@ def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
     import yaml
     clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
     return yaml.safe_dump({node_fqn: {"ros__parameters": clean}}, sort_keys=True)
+
+
+def drain(subscriptions: Iterable[Any], limit: int = 1000) -> int:
+    """Take every message waiting on ``subscriptions`` and run each one's callback.
+
+    A fast path beside the executor: taking directly avoids rebuilding the executor's wait set
+    per message (the dominant per-message cost of rclpy), so a node can keep up with thousands of
+    messages per second. Block in ``executor.spin_once`` only when this returns 0.
+
+    Returns:
+        Number of messages handled.
+    """
+    handled = 0
+    for sub in subscriptions:
+        while handled < limit:
+            with sub.handle:
+                info = sub.handle.take_message(sub.msg_type, sub.raw)
+            if info is None:
+                break
+            sub.callback(info[0])
+            handled += 1
+    return handled
+
+
+def spin_until(executor: Any, subscriptions: Iterable[Any], done: Any, timeout: float) -> bool:
+    """Handle messages (fast path first) until ``done()`` is true or ``timeout`` s pass."""
+    import time
+    subscriptions = list(subscriptions)
+    deadline = time.monotonic() + timeout
+    while not done():
+        if drain(subscriptions):
+            continue
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return False
+        executor.spin_once(timeout_sec=min(remaining, 0.1))
+    return True

@@ -50,12 +50,12 @@ controller:              # formation_ctrl.multibody.PARAMETERS (every follower)
   leader_feedforward: estimate
 
 default_preset: underactuated
-presets:
-  underactuated: {}
-  underactuated_truth: {leader_feedforward: truth}
-  underactuated_no_accel: {leader_feedforward: truth_no_accel}
-  underactuated_lookahead5: {lookahead: 5.0}
-  underactuated_steady_state_map: {lateral_law: steady_state}
+presets:                 # controller overrides; every preset names its variant
+  underactuated: {variant: underactuated}
+  underactuated_truth: {variant: underactuated, leader_feedforward: truth}
+  underactuated_no_accel: {variant: underactuated, leader_feedforward: truth_no_accel}
+  underactuated_lookahead5: {variant: underactuated, lookahead: 5.0}
+  underactuated_steady_state_map: {variant: underactuated, lateral_law: steady_state}
   fully_actuated: {variant: fully_actuated}
   fully_actuated_truth: {variant: fully_actuated, leader_feedforward: truth}
   fully_actuated_no_accel: {variant: fully_actuated, leader_feedforward: truth_no_accel}

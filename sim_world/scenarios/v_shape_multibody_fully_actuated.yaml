@@ -1,11 +1,10 @@
 name: v_shape_multibody_fully_actuated
 scheme: multibody
 description: >
-  V-shape of three dynamic single-track cars behind a leader at 25-35 m/s (seed 000 section 5.3,
-  spec MULTIBODY_CONSTRAINT_FORMATION section 7). The followers are underactuated cars (F_x,
-  steering); preset fully_actuated swaps in free-force bodies. The follower sees only poses and
-  estimates the leader's velocity/acceleration itself; presets *_truth feed the true leader
-  state (comparison baseline). 1 s pre-init (t < 0): everybody drives straight, estimators warm up.
+  As v_shape_multibody, but the followers are fully actuated bodies (free body-frame force X, Y
+  and yaw moment N, passive tyres; heading locked to the leader; spec section 3.3/5.5). The
+  follower estimates the leader's velocity/acceleration from its pose stream; preset
+  fully_actuated_truth feeds the true leader state (comparison baseline).
 dt: 0.01
 t_start: -1.0
 t_end: 25.0
@@ -50,12 +49,12 @@ controller:              # formation_ctrl.multibody.PARAMETERS (every follower)
   leader_feedforward: estimate
 
 default_preset: fully_actuated
-presets:
-  underactuated: {}
-  underactuated_truth: {leader_feedforward: truth}
-  underactuated_no_accel: {leader_feedforward: truth_no_accel}
-  underactuated_lookahead5: {lookahead: 5.0}
-  underactuated_steady_state_map: {lateral_law: steady_state}
+presets:                 # controller overrides; every preset names its variant
+  underactuated: {variant: underactuated}
+  underactuated_truth: {variant: underactuated, leader_feedforward: truth}
+  underactuated_no_accel: {variant: underactuated, leader_feedforward: truth_no_accel}
+  underactuated_lookahead5: {variant: underactuated, lookahead: 5.0}
+  underactuated_steady_state_map: {variant: underactuated, lateral_law: steady_state}
   fully_actuated: {variant: fully_actuated}
   fully_actuated_truth: {variant: fully_actuated, leader_feedforward: truth}
   fully_actuated_no_accel: {variant: fully_actuated, leader_feedforward: truth_no_accel}

@@ -52,6 +52,7 @@ except ImportError:  # pragma: no cover
 
 _PARAM_NAMES = {s.name for s in PARAMETERS}
 _VEHICLE_KEYS = ("m", "iz", "lf", "lr", "cf", "cr", "ca", "fr", "g")
+_DERIVED = {"dt", "control_start", "initial_speed", "spec.offset", "spec.reference"}
 
 
 def _err(field: str, problem: str) -> ScenarioError:
@@ -206,6 +207,9 @@ def _controller_overrides(scenario: Mapping[str, Any], preset: str | None) -> tu
     for key in flat:
         if key not in _PARAM_NAMES:
             raise _err(f"controller.{key}", "not a parameter of formation_ctrl.multibody")
+        if key in _DERIVED or key.split(".")[0] in ("leader", "vehicle"):
+            raise _err(f"controller.{key}", "set by the scenario (dt, followers, leader, vehicle "
+                                            "sections), not by the controller section")
     return (name or "default"), flat
 
 
@@ -324,7 +328,9 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
     delta_min_steady/delta_max_steady, delta_rate_max (rad/s; includes the engagement at t = 0),
     delta_rate_max_engaged (t >= 0.1 s), slip_max (rad, max |front/rear slip angle| of the
     followers; command delta used as the wheel angle), heading_offset_steady (rad, max
-    |psi_i - psi_L| for t >= steady_from), saturated (any limit active at any step).
+    |psi_i - psi_L| for t >= steady_from), lat_acc_max (m/s^2, |v' + u r|),
+    lateral_force_per_mass_max |Y/m| and yaw_moment_per_inertia_max |N/I_z| (fully actuated),
+    saturated (any limit active at any step).
     """
     t = run["t"]
     sel = t >= -1e-9
@@ -345,6 +351,8 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
     slip_r = -np.arctan2(v - nom.lr * r, us)
     heading = run["planar"][sel][:, 1:, 2] - run["planar"][sel][:, :1, 2]
     heading = np.arctan2(np.sin(heading), np.cos(heading))
+    # body-frame lateral acceleration a_y = v' + u r of the followers (central differences)
+    lat = np.gradient(v, tt, axis=0) + u * r
     sat = np.zeros(1, bool)
     for key in ("status.steering_saturated", "status.speed_saturated"):
         if key in run:
@@ -361,5 +369,8 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
         "delta_rate_max_engaged": float(np.abs(np.diff(delta[engaged], axis=0)).max() / setup.dt),
         "slip_max": float(max(np.abs(slip_f).max(), np.abs(slip_r).max())),
         "heading_offset_steady": float(np.abs(heading[steady]).max()),
+        "lat_acc_max": float(np.abs(lat).max()),
+        "lateral_force_per_mass_max": float(np.abs(cmd[:, :, 1]).max() / nom.m) if fully else 0.0,
+        "yaw_moment_per_inertia_max": float(np.abs(cmd[:, :, 5]).max() / nom.iz) if fully else 0.0,
         "saturated": bool(sat.any()),
     }

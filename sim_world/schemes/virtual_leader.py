@@ -32,7 +32,6 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.pose import euler_to_quat, quat_to_euler
 from formation_ctrl.virtual_leader import (VirtualLeaderController, VirtualLeaderMotion,
                                            batch_from_params, controller_from_params,
                                            desired_spatial, slot_offsets)

@@ -1,0 +1,163 @@
+"""formation-replay publishes a bag over DDS (loopback only) with the recorded timing."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+# Network rule: loopback-only discovery and a private domain, BEFORE rclpy is imported.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+_BASE_DOMAIN = 120 + os.getpid() % 50
+os.environ["ROS_DOMAIN_ID"] = str(_BASE_DOMAIN)
+from formation_ctrl import rosenv  # noqa: E402
+
+rosenv.apply_defaults()
+
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from formation_ctrl import bagio  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+TALKER = Path("/work/shared/realbags/rosbag2_py_test_resources_mcap_talker_talker.mcap")
+_counter = iter(range(1, 40))
+
+
+class Listener:
+    """Subscriptions in their own context/domain, spun in a thread; counts per topic."""
+
+    def __init__(self, domain: int, topics: dict[str, type], want: dict[str, int]) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node("replay_listener", context=self.context)
+        self.want = want
+        self.msgs: dict[str, list] = {t: [] for t in topics}
+        self.times: dict[str, list[float]] = {t: [] for t in topics}
+        self.done = threading.Event()
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, cls in topics.items():
+            self.node.create_subscription(cls, topic, lambda m, t=topic: self._on(t, m), qos)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _on(self, topic: str, msg) -> None:
+        self.msgs[topic].append(msg)
+        self.times[topic].append(time.monotonic())
+        if all(len(self.msgs[t]) >= n for t, n in self.want.items()):
+            self.done.set()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - context shut down under us
+                break
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        self.thread.join(timeout=5)
+
+
+def _replay(domain: int, *args: str) -> subprocess.Popen:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.Popen([sys.executable, "-m", "formation_ctrl.cli.replay", *args],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory):
+    setup, result = bagio.synthetic_run(duration=1.0, dt=0.01, n_followers=1)
+    return bagio.write_offline_bag(setup, result, tmp_path_factory.mktemp("rp") / "small")
+
+
+def test_replay_publishes_every_message_with_recorded_timing(small_bag):
+    from geometry_msgs.msg import PoseStamped
+    from msg_defs.msg import FollowerStatus
+    from rosgraph_msgs.msg import Clock
+
+    domain = _BASE_DOMAIN + next(_counter) * 50 % 100
+    n = 101
+    listener = Listener(domain, {"/leader/pose": PoseStamped, "/f1/status": FollowerStatus,
+                                 "/clock": Clock}, {"/leader/pose": n, "/f1/status": n,
+                                                    "/clock": n})
+    proc = _replay(domain, str(small_bag), "--rate", "2", "--wait-for-subscribers", "15")
+    try:
+        assert listener.done.wait(timeout=30), {t: len(m) for t, m in listener.msgs.items()}
+        assert proc.wait(timeout=15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+    poses = listener.msgs["/leader/pose"]
+    stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in poses]
+    assert stamps == [k * 10_000_000 for k in range(n)]
+    assert [c.clock.nanosec for c in listener.msgs["/clock"]][:3] == [0, 10_000_000, 20_000_000]
+    assert listener.msgs["/f1/status"][-1].vehicle == "f1"
+    span = listener.times["/leader/pose"][-1] - listener.times["/leader/pose"][0]
+    assert 0.35 < span < 1.0, span            # 1.0 s of log time at rate 2 -> 0.5 s
+
+
+def test_replay_synthesises_clock_for_bags_without_it():
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    domain = _BASE_DOMAIN + next(_counter) * 50 % 100 + 1
+    listener = Listener(domain, {"/topic": String, "/clock": Clock}, {"/topic": 10, "/clock": 10})
+    proc = _replay(domain, str(TALKER), "--rate", "20", "--topics", "/topic",
+                   "--wait-for-subscribers", "15")
+    try:
+        assert listener.done.wait(timeout=30), {t: len(m) for t, m in listener.msgs.items()}
+        assert proc.wait(timeout=15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+    assert all(m.data for m in listener.msgs["/topic"])
+    clocks = [c.clock.sec * 10**9 + c.clock.nanosec for c in listener.msgs["/clock"]]
+    assert clocks == sorted(clocks) and clocks[0] > 10**18   # the recorded (wall) log times
+
+
+def test_replay_stops_cleanly_on_ctrl_c(small_bag):
+    from geometry_msgs.msg import PoseStamped
+
+    domain = _BASE_DOMAIN + next(_counter) * 50 % 100 + 2
+    listener = Listener(domain, {"/leader/pose": PoseStamped}, {"/leader/pose": 5})
+    proc = _replay(domain, str(small_bag), "--loop", "--topics", "/leader/pose",
+                   "--wait-for-subscribers", "15")
+    try:
+        assert listener.done.wait(timeout=30)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
+        assert "Traceback" not in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+
+
+def test_rerun_cli_reports_identical(tmp_path):
+    pytest.importorskip("sim_world.offline")
+    from sim_world.offline import run_offline
+    from sim_world.scenario import build_setup
+
+    from formation_ctrl.cli.replay import main
+
+    setup = build_setup("v_shape", overrides={"t_end": 1.0})
+    bag = bagio.write_offline_bag(setup, run_offline(setup), tmp_path / "vs")
+    assert main([str(bag), "--rerun", "--expect-identical", "--json",
+                 str(tmp_path / "cmp.json")]) == 0
+    assert main([str(bag), "--rerun", "--preset", "no_nn", "--expect-identical"]) == 1
+    assert '"identical": true' in (tmp_path / "cmp.json").read_text()
