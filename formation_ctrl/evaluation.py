@@ -16,11 +16,13 @@ Definitions (decisions where the issue is silent):
   or the VL1->VL2 direction; components longitudinal (x) and lateral (y). Planar (z ignored).
 * Distance/bearing errors ``d_c - d`` (m) and ``wrap(phi_c - phi)`` (rad), phi the seed's
   bearing (DISTANCE_BEARING/BODY_OFFSET) or theta from the VL1->VL2 line (VIRTUAL_LEADER).
-* Times: "first" is the first time |e_p| < threshold, "settle" the last time |e_p| >= threshold
-  (None: above it at the end; the first evaluated time when it never was above). Evaluated from
-  t = 0 (the pre-initialisation before t = 0 is excluded) or from the first sample if later.
-* Windows: ``all`` = [t0, t_end] and ``steady`` = the last 40 % of it (t > 15 s for the 25 s
-  V-shape run, spec §12); a scenario's ``evaluation.windows`` mapping or ``--window`` add more.
+* Times (:mod:`sim_world.metrics` definitions): "first" is the first sample time with
+  |e_p| < threshold, "settle" the time of the first sample of the final run below it (None:
+  never / still above at the end). Evaluated from t = 0 (the pre-initialisation before t = 0 is
+  excluded) or from the first sample if later.
+* Windows (t0, t1], open on the left like :mod:`sim_world.metrics`: ``all`` = from t0 to the
+  end and ``steady`` = the last 40 % of it (t > 15 s for the 25 s V-shape run, spec §12); a
+  scenario's ``evaluation.windows`` mapping or ``--window NAME=T0:T1`` add more.
 * Commands: each own-pose stamp of a follower expects one ``cmd_vel`` with that stamp; missing
   ones are *missed*. Latency = log time of the command minus the latest log time of the poses it
   answers (own and references, same stamp); *late* = latency > min(0.2 dt, 5 ms).
@@ -44,6 +46,7 @@ import yaml
 from formation_ctrl import bagio
 from formation_ctrl.geometry import formation_spec, leader_term, wrap
 from formation_ctrl.pose import planar
+from sim_world import metrics
 
 THRESHOLDS_M = (0.1, 0.01)
 NEEDED_SUFFIXES = ("/pose", "/odom", "/cmd_vel", "/status")
@@ -430,17 +433,19 @@ def formation_geometry(kind: np.ndarray, spec: np.ndarray, refs: np.ndarray, own
 
 def first_and_settle(t: np.ndarray, e: np.ndarray, threshold: float
                      ) -> tuple[float | None, float | None]:
-    """First time ``e < threshold`` and last time ``e >= threshold`` (see module docstring)."""
+    """First time ``e < threshold`` and the time from which it stays below (s; None: never).
+
+    Uses :func:`sim_world.metrics.first_time_below` / ``settle_time_below`` so offline and bag
+    metrics agree; non-finite samples are dropped first.
+    """
     ok = np.isfinite(e)
-    t, e = t[ok], e[ok]
+    t, e = np.asarray(t)[ok], np.asarray(e)[ok]
     if not len(t):
         return None, None
-    below = e < threshold
-    first = float(t[np.argmax(below)]) if below.any() else None
-    if not below.any() or not below[-1]:
-        return first, None
-    above = np.flatnonzero(~below)
-    return first, float(t[above[-1]]) if len(above) else float(t[0])
+    t_min = float(t[0])
+    first = metrics.first_time_below(t, e, threshold, t_min)
+    settle = metrics.settle_time_below(t, e, threshold, t_min)
+    return (None if math.isnan(first) else first), (None if math.isnan(settle) else settle)
 
 
 def _max(a: np.ndarray) -> float | None:
@@ -451,6 +456,13 @@ def _max(a: np.ndarray) -> float | None:
 def _rms(a: np.ndarray) -> float | None:
     a = a[np.isfinite(a)]
     return float(np.sqrt(np.mean(a * a))) if a.size else None
+
+
+def _in_window(t: np.ndarray, a: float, b: float) -> np.ndarray:
+    """Samples of window (a, b] (open on the left, like :mod:`sim_world.metrics`); a window
+    starting at the first sample includes it. Bounds carry 1 ns of slack for float round-off."""
+    eps = 1e-9
+    return ((t > a + eps) | (t == t[0]) & (a <= t[0] + eps)) & (t <= b + eps)
 
 
 def window_metrics(g: Mapping[str, np.ndarray], sel: np.ndarray) -> dict[str, Any]:
@@ -570,7 +582,7 @@ def _estimate(run: RunData, f: str, stamps: np.ndarray, t: np.ndarray,
     err = est - truth
     out: dict[str, Any] = {"truth_source": source, "windows": {}}
     for name, (a, b) in windows.items():
-        sel = (t >= a) & (t <= b)
+        sel = _in_window(t, a, b)
         out["windows"][name] = {"rms": [_rms(err[sel, j]) for j in range(err.shape[1])],
                                 "max_abs": [_max(err[sel, j]) for j in range(err.shape[1])]}
     out["series"] = {"estimate": est, "truth": truth}
@@ -652,7 +664,7 @@ def evaluate_follower(run: RunData, f: str, windows: Mapping[str, tuple[float, f
         "windows": {}, "convergence": {},
     }
     for name, (a, b) in windows.items():
-        m["windows"][name] = window_metrics(g, (t >= a) & (t <= b))
+        m["windows"][name] = window_metrics(g, _in_window(t, a, b))
     sel = t >= t0
     for thr in THRESHOLDS_M:
         first, settle = first_and_settle(t[sel], g["e_norm"][sel], thr)
@@ -1244,7 +1256,7 @@ def rerun(path: str | Path, preset: str | None = None,
                  "max_abs_command_difference": diff.max(axis=0).tolist() if diff.size else None,
                  "identical": bool(found.any() and np.array_equal(
                      cmds[f][found], rec.values[idx[found]])),
-                 "rerun": {name: window_metrics(g_new, (t_all >= a) & (t_all <= b))
+                 "rerun": {name: window_metrics(g_new, _in_window(t_all, a, b))
                            ["max_position_error"] for name, (a, b) in wins.items()},
                  "recorded": {name: fe.metrics["windows"][name]["max_position_error"]
                               for name in wins}}

@@ -131,7 +131,9 @@ class WorldNode(Node):
                                and self.pose_pubs[own[f]].get_subscription_count() >= 1
                                for i, f in enumerate(s.follower_names))
             recorder_ok = not self.wait_for_recorder or self.recorder_progress >= 0
-            if followers_ok and recorder_ok:
+            references_ok = all(self.count_publishers(rc.pose_topic(r)) >= 1
+                                for r in s.reference_names if r not in own)
+            if followers_ok and recorder_ok and references_ok:
                 return True
             executor.spin_once(timeout_sec=0.05)
         missing = [f for i, f in enumerate(s.follower_names)

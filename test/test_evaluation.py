@@ -40,7 +40,7 @@ def vshape_bag(tmp_path_factory):
 def test_first_and_settle_definitions():
     t = np.arange(6.0)
     e = np.array([1.0, 0.05, 0.2, 0.05, 0.01, 0.0])
-    assert first_and_settle(t, e, 0.1) == (1.0, 2.0)
+    assert first_and_settle(t, e, 0.1) == (1.0, 3.0)
     assert first_and_settle(t, np.full(6, 0.5), 0.1) == (None, None)
     assert first_and_settle(t, np.r_[0.01, 0.2, 0.01, 0.01, 0.01, 0.5], 0.1) == (0.0, None)
 
@@ -88,12 +88,14 @@ def test_synthetic_run_metrics_are_analytic(syn_bag):
         assert np.allclose(fe.geometry["e_long"], 0, atol=1e-9)
         # |e| < 0.1 first at ceil(ln 5 / dt) dt, < 0.01 at ceil(ln 50 / dt) dt
         assert m["convergence"]["0.1"]["first"] == pytest.approx(1.61)
-        assert m["convergence"]["0.1"]["settle"] == pytest.approx(1.60)
+        assert m["convergence"]["0.1"]["settle"] == pytest.approx(1.61)
         assert m["convergence"]["0.01"]["first"] == pytest.approx(3.92)
         all_w = m["windows"]["all"]
         assert all_w["max_position_error"] == pytest.approx(0.5, abs=1e-9)
         assert all_w["rms_position_error"] == pytest.approx(
             math.sqrt(np.mean((0.5 * np.exp(-fe.t)) ** 2)), rel=1e-6)
+        steady = m["windows"]["steady"]                    # (3.6, 6.0]
+        assert steady["max_position_error"] == pytest.approx(0.5 * np.exp(-3.61), rel=1e-6)
         est = m["estimate"]
         assert est["truth_source"] == "odometry"
         assert est["windows"]["all"]["rms"] == pytest.approx([0.01, 0.01], abs=1e-6)

@@ -93,7 +93,8 @@ def test_replay_publishes_every_message_with_recorded_timing(small_bag):
     listener = Listener(domain, {"/leader/pose": PoseStamped, "/f1/status": FollowerStatus,
                                  "/clock": Clock}, {"/leader/pose": n, "/f1/status": n,
                                                     "/clock": n})
-    proc = _replay(domain, str(small_bag), "--rate", "2", "--wait-for-subscribers", "15")
+    proc = _replay(domain, str(small_bag), "--rate", "2", "--wait-for-subscribers", "15",
+                   "--topics", "/leader/pose", "/f1/status", "/clock")
     try:
         assert listener.done.wait(timeout=30), {t: len(m) for t, m in listener.msgs.items()}
         assert proc.wait(timeout=15) == 0

@@ -154,9 +154,11 @@ def run(args: argparse.Namespace) -> int:
             group.start(f, [executable("follower"), *ros, "-r", f"__ns:=/{f}", "-r",
                             "__node:=follower", "--params-file", str(params)])
         if setup.reference_source is not None:
+            vp = work / "virtual_leaders.yaml"
+            vp.write_text(params_file_text("/virtual_leaders", {
+                "scenario": str(args.scenario), "preset": args.preset, "use_sim_time": True}))
             group.start("virtual_leaders", [executable("virtual_leaders"), *ros,
-                                            "-p", f"scenario:={args.scenario}",
-                                            "-p", f"mode:={args.mode}", "-p", "use_sim_time:=true"])
+                                            "--params-file", str(vp)])
         if bag_path is not None:
             rec = work / "recorder.yaml"
             rec.write_text(params_file_text("/recorder", {
