@@ -13,7 +13,9 @@ Definitions (decisions where the issue is silent):
   VIRTUAL_LEADER ``p_des = r_1v + d R(theta) q`` with q the VL1->VL2 unit vector (seed 001);
   BODY_OFFSET ``p_des = p_L + R(psi_L) l`` (its d, phi are those of the offset).
 * Position error ``e_p = R^T(psi_ref) (p_des - p)`` (m), reference axes: the leader's heading,
-  or the VL1->VL2 direction; components longitudinal (x) and lateral (y). Planar (z ignored).
+  or the VL1->VL2 direction; components longitudinal (x) and lateral (y). Planar for
+  DISTANCE_BEARING/BODY_OFFSET (z ignored); 3-D for VIRTUAL_LEADER (level frame of the VL
+  baseline, spec A §4.2, with the elevation of the spec; ``e_vert`` its z component).
 * Distance/bearing errors ``d_c - d`` (m) and ``wrap(phi_c - phi)`` (rad), phi the seed's
   bearing (DISTANCE_BEARING/BODY_OFFSET) or theta from the VL1->VL2 line (VIRTUAL_LEADER).
 * Times (:mod:`sim_world.metrics` definitions): "first" is the first sample time with
@@ -196,8 +198,15 @@ class RunData:
     problems: list[str] = field(default_factory=list)
 
     def time(self, stamp_ns: np.ndarray) -> np.ndarray:
-        """Scenario time (s) of header stamps (ns)."""
-        return self.t_start + np.asarray(stamp_ns, dtype=float) * 1e-9
+        """Scenario time (s) of header stamps (ns): on the step grid exactly
+        ``t_start + k * dt`` (the float the world and controllers use), else
+        ``t_start + stamp``."""
+        ns = np.asarray(stamp_ns, dtype=np.int64)
+        dt_ns = int(round(self.dt * 1e9))
+        if dt_ns <= 0:
+            return self.t_start + ns * 1e-9
+        k, rem = np.divmod(ns, dt_ns)
+        return np.where(rem == 0, self.t_start + k * self.dt, self.t_start + ns * 1e-9)
 
 
 def describe_contents(bag: bagio.BagData) -> str:
@@ -396,16 +405,20 @@ def formation_geometry(kind: np.ndarray, spec: np.ndarray, refs: np.ndarray, own
     d, phi, _, _ = formation_spec(lead, p)
     frame = lead[:, 2].copy()
     p_des = np.empty((n, 2))
+    e_vert = np.zeros(n)
     vl = kind == 1
     if np.any(vl) and refs.shape[1] >= 2:
-        r1, r2 = refs[vl, 0, :2], refs[vl, 1, :2]
-        phib = np.arctan2(r2[:, 1] - r1[:, 1], r2[:, 0] - r1[:, 0])
-        ang = phib + phi_c[vl]
-        p_des[vl] = r1 + d_c[vl, None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-        rel = p[vl, :2] - r1
-        d[vl] = np.hypot(rel[:, 0], rel[:, 1])
-        phi[vl] = wrap(np.arctan2(rel[:, 1], rel[:, 0]) - phib)
-        frame[vl] = phib
+        x_b, y_b, z_b = _level_frame(refs[vl, 1, :3] - refs[vl, 0, :3])
+        el = spec[vl, 3]
+        b = d_c[vl, None] * np.stack([np.cos(el) * np.cos(phi_c[vl]),
+                                      np.cos(el) * np.sin(phi_c[vl]), np.sin(el)], axis=-1)
+        r_des = refs[vl, 0, :3] + b[:, :1] * x_b + b[:, 1:2] * y_b + b[:, 2:3] * z_b
+        p_des[vl] = r_des[:, :2]
+        rel = own[vl, :3] - refs[vl, 0, :3]
+        d[vl] = np.linalg.norm(rel, axis=-1)
+        phi[vl] = np.arctan2(np.sum(rel * y_b, -1), np.sum(rel * x_b, -1))
+        frame[vl] = np.arctan2(x_b[:, 1], x_b[:, 0])
+        e_vert[vl] = r_des[:, 2] - own[vl, 2]
     off = kind == 2
     if np.any(off):
         o = spec[off, 4:6]
@@ -422,9 +435,27 @@ def formation_geometry(kind: np.ndarray, spec: np.ndarray, refs: np.ndarray, own
     c, s = np.cos(frame), np.sin(frame)
     e_long = c * err[:, 0] + s * err[:, 1]
     e_lat = -s * err[:, 0] + c * err[:, 1]
+    if np.any(vl) and refs.shape[1] >= 2:
+        # 3-D virtual-leader slots: along/across the (level) VL baseline, exact 3-D norm
+        err3 = np.zeros((n, 3))
+        err3[:, 0], err3[:, 1] = err[:, 0], err[:, 1]
+        err3[:, 2] = e_vert
+        e_long[vl] = np.sum(err3[vl] * x_b, -1)
+        e_lat[vl] = np.sum(err3[vl] * y_b, -1)
+        e_vert[vl] = np.sum(err3[vl] * z_b, -1)
     return {"d": d, "phi": phi, "d_c": d_c, "phi_c": phi_c, "e_d": d_c - d,
-            "e_phi": wrap(phi_c - phi), "e_long": e_long, "e_lat": e_lat,
-            "e_norm": np.hypot(e_long, e_lat), "p_des": p_des}
+            "e_phi": wrap(phi_c - phi), "e_long": e_long, "e_lat": e_lat, "e_vert": e_vert,
+            "e_norm": np.sqrt(e_long ** 2 + e_lat ** 2 + e_vert ** 2), "p_des": p_des}
+
+
+def _level_frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Level frame B of a VL baseline ``p`` ``(n, 3)`` (spec A §4.2): x along p, z up-ish."""
+    x_b = p / np.linalg.norm(p, axis=-1, keepdims=True)
+    ez = np.array([0.0, 0.0, 1.0])
+    z_b = ez - x_b[:, 2:3] * x_b
+    z_b /= np.linalg.norm(z_b, axis=-1, keepdims=True)
+    y_b = np.cross(z_b, x_b)
+    return x_b, y_b, z_b
 
 
 # --------------------------------------------------------------------------------------------
@@ -1201,8 +1232,9 @@ def rerun(path: str | Path, preset: str | None = None,
     if lead0 in run.odom:
         i, ok = run.odom[lead0].at(stamps)
         lead_tw = np.where(ok[:, None], run.odom[lead0].values[i, 7:13], np.nan)
+    times = run.time(stamps)
     for k in range(n):
-        t = run.t_start + stamps[k] * 1e-9
+        t = float(times[k])
         wp = world.poses() if closed_loop else None
         step_cmd = []
         for f in names:

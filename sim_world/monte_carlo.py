@@ -194,9 +194,12 @@ def config_from_dict(data: Mapping[str, Any] | None, source: str = "<config>",
         return cfg
     if not isinstance(data, Mapping):
         raise MCConfigError(f"{source}: expected a mapping of sections")
+    sections = {p.split(".")[0] for p in _FIELDS if "." in p}
     flat: dict[str, Any] = {}
     for key, value in data.items():
-        if isinstance(value, Mapping) and f"{key}." in "".join(f + "|" for f in _FIELDS):
+        if key in sections:
+            if not isinstance(value, Mapping):
+                raise MCConfigError(f"{source}: field '{key}': expected a mapping")
             for sub, v in value.items():
                 flat[f"{key}.{sub}"] = v
         else:

@@ -130,6 +130,9 @@ class WorldNode(Node):
             followers_ok = all(self.cmd_subs[i].get_publisher_count() >= 1
                                and self.pose_pubs[own[f]].get_subscription_count() >= 1
                                for i, f in enumerate(s.follower_names))
+            followers_ok &= all(self.pose_pubs[own[r]].get_subscription_count()
+                                >= len(s.follower_names)
+                                for r in s.reference_names if r in own)
             recorder_ok = not self.wait_for_recorder or self.recorder_progress >= 0
             references_ok = all(self.count_publishers(rc.pose_topic(r)) >= 1
                                 for r in s.reference_names if r not in own)

@@ -310,3 +310,27 @@ def test_25s_four_vehicle_bag_table_under_2s(tmp_path):
     elapsed = time.perf_counter() - t0
     assert "f3" in text
     assert elapsed < 2.0, f"evaluation took {elapsed:.2f} s"
+
+
+@pytest.mark.parametrize("scenario", ["hexagon", "hexagon_3d", "v_shape_multibody"])
+def test_every_scheme_bag_agrees_with_the_controllers_status(scenario, tmp_path):
+    """The bag evaluation recomputes the same slot error the controller reported (2-D and 3-D
+    virtual leaders, body offsets), and a re-run of the bag is bitwise identical."""
+    sc = pytest.importorskip("sim_world.scenario")
+    offline = pytest.importorskip("sim_world.offline")
+    setup = sc.build_setup(scenario, overrides={"t_end": setup_end(scenario)})
+    result = offline.run_offline(setup)
+    bag = bagio.write_offline_bag(setup, result, tmp_path / scenario)
+    ev = evaluate(bag)
+    assert ev.report["run"]["references"] == sorted(setup.reference_names)
+    for j, f in enumerate(setup.follower_names):
+        pe = result["status.position_error"][:, j]
+        ok = np.isfinite(pe)
+        assert ok.sum() > 10
+        assert np.allclose(ev.followers[f].geometry["e_norm"][ok], pe[ok], atol=1e-9), f
+    assert rerun(bag, closed_loop=False)["identical"]
+
+
+def setup_end(scenario: str) -> float:
+    """Short runs: the test checks consistency, not convergence."""
+    return 0.5

@@ -24,10 +24,11 @@ RECORDER_PROGRESS_TOPIC = "/formation/recorder_progress"
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Readers that act on the newest sample only (followers, world).
+# Readers of the control loop (followers, world). Transient-local: a sample published before
+# the reader matched its writer (e.g. the first virtual-leader pose) is still delivered.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                          reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Latched one-off topics (run info, summary, readiness).
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,

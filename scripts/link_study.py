@@ -1,0 +1,319 @@
+#!/usr/bin/env python3
+"""Formation error over impaired links between hosts (issue 7, "Links between hosts").
+
+Runs the world (with the recorder, the "ground station") in one network namespace and each
+follower in its own (:mod:`formation_ctrl.netns`), adds one-way delay and loss on every follower
+link (both directions: a pose reaches the follower after ``delay`` and its command returns after
+another ``delay``), runs the scenario in real-time mode and evaluates the ground-truth formation
+error from the bag (world-side poses, :func:`formation_ctrl.evaluation.evaluate`). Prints a
+markdown table: worst follower's max and RMS position error for t >= ``--t-from``, and the ratio
+to the nominal run (same QoS, all processes on loopback in the default namespace, no links).
+
+    sudo .venv/bin/python scripts/link_study.py                       # full grid, ~15 min
+    .venv/bin/python scripts/link_study.py --delays 100 --losses 20 --qos best_effort
+
+DDS: every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (no multicast) and, inside
+the namespaces, ``ROS_STATIC_PEERS`` = the other hosts' 10.213.0.x addresses, plus a
+``ROS_DOMAIN_ID`` of its own per case. ``--check-isolation`` captures with tcpdump on the host's
+real interfaces during each case and fails if a single RTPS or 10.213/16 packet shows up.
+
+The processes are started by :func:`formation_ctrl.cli.run.run` itself (same parameters, same
+recorder topics); only the process group is swapped for :class:`NetnsProcessGroup`, which runs
+each child in its host's namespace with its DDS environment and the QoS choice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import zlib
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from formation_ctrl import rosenv  # noqa: E402
+
+rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
+
+from formation_ctrl.cli import processes as procs  # noqa: E402
+from formation_ctrl.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
+
+WORLD_HOST = "world"
+QOS_CHOICES = ("reliable", "best_effort")
+SHARED_HOST_CHILDREN = ("world", "recorder", "virtual_leaders")
+
+
+def placement(child: str) -> str:
+    """Host of a formation-run child: world/recorder/virtual leaders on the world host, each
+    follower (child name = follower name) on its own host."""
+    return WORLD_HOST if child in SHARED_HOST_CHILDREN else child
+
+
+class NetnsProcessGroup(procs.ProcessGroup):
+    """A :class:`ProcessGroup` whose children run in the namespaces of a :class:`TestNetwork`.
+
+    Args:
+        net: the network (hosts ``world`` and one per follower); ``None`` = default namespace.
+        qos: ``qos_reliability`` given to the world and the followers (``None``: not passed).
+        where: child name -> host (default :func:`placement`).
+    """
+
+    def __init__(self, log_dir: Path, env: dict[str, str], net: TestNetwork | None,
+                 qos: str | None = None, where: Callable[[str], str] = placement) -> None:
+        super().__init__(log_dir, env)
+        self.net, self.qos, self.where = net, qos, where
+
+    def start(self, name: str, argv: list[str], stdout_pipe: bool = False) -> procs.Child:
+        extra = []
+        if self.qos is not None and (name == "world" or placement(name) != WORLD_HOST):
+            extra = ["-p", f"qos_reliability:={self.qos}"]     # argv already has --ros-args
+        if self.net is None:
+            return super().start(name, argv + extra, stdout_pipe)
+        host = self.where(name)
+        base = self.env
+        self.env = self.net.dds_env(host, base)
+        try:
+            return super().start(name, self.net.prefix(host) + argv + extra, stdout_pipe)
+        finally:
+            self.env = base
+
+
+@contextlib.contextmanager
+def group_factory(factory: Callable[[Path, dict], procs.ProcessGroup]) -> Iterator[None]:
+    """Make ``formation_ctrl.cli.run.run`` build its process group with ``factory``.
+
+    run() imports ProcessGroup from formation_ctrl.cli.processes when it runs, so swapping the
+    module attribute for the duration of one run is enough (see the report: the lead adds a
+    ``group_factory`` argument to run() and this goes away).
+    """
+    original = procs.ProcessGroup
+    procs.ProcessGroup = factory  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        procs.ProcessGroup = original  # type: ignore[assignment]
+
+
+def nodes_support_qos(pythonpath: str | None = None) -> bool:
+    """True if the follower and world nodes that will run declare ``qos_reliability``."""
+    roots = [Path(p) for p in (pythonpath or "").split(os.pathsep) if p] + [ROOT]
+    for rel in ("formation_ctrl/nodes/follower_node.py", "sim_world/world_node.py"):
+        src = next((r / rel for r in roots if (r / rel).exists()), None)
+        if src is None or "qos_reliability" not in src.read_text():
+            return False
+    return True
+
+
+def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float,
+             bag_dir: Path, name: str, impair: str = "auto", t_from: float = 10.0,
+             domain_id: int | None = None, check_isolation: bool = False,
+             timeout: float = 180.0) -> dict:
+    """One realtime run; ``link=None`` = nominal (loopback, default namespace).
+
+    Returns:
+        ``{"max": m, "rms": m, "per_follower": {...}, "misses": {...}, "latency": {...},
+        "code": run exit code, "emulator": counters, "leaked": packets on real interfaces}``.
+    """
+    from formation_ctrl.cli import run as runmod
+    from formation_ctrl.evaluation import evaluate
+    from sim_world.scenario import build_setup
+
+    setup = build_setup(scenario, None, {"t_end": t_end})
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None
+                                      else 1 + zlib.crc32(name.encode()) % 99)
+    args = runmod.parse_args([scenario, "--mode", "realtime", "--t-end", str(t_end),
+                              "--bag-dir", str(bag_dir), "--name", name, "--quiet",
+                              "--no-eval", "--timeout", str(timeout)])
+    net = None
+    sniffers: list[subprocess.Popen] = []
+    out = io.StringIO()
+    try:
+        if link is not None:
+            hosts = [WORLD_HOST, *setup.follower_names]
+            net = TestNetwork(hosts, {f: link for f in setup.follower_names}, impair=impair)
+        if check_isolation:
+            sniffers = start_sniffers(bag_dir / f"{name}_leak")
+        with group_factory(lambda d, e: NetnsProcessGroup(d, e, net, qos)), \
+                contextlib.redirect_stdout(out):
+            try:
+                code = runmod.run(args)
+            except runmod.RunError as err:
+                print(f"{name}: {err}", file=sys.stderr)
+                code = 1
+    finally:
+        leaked = stop_sniffers(sniffers) if sniffers else None
+        if net is not None:
+            net.close()
+    result = {"name": name, "code": code, "leaked": leaked,
+              "emulator": net.emulator_stats() if net is not None else {}}
+    bag = bag_dir / name
+    if not bag.exists():
+        return {**result, "max": math.nan, "rms": math.nan}
+    ev = evaluate(bag, windows={"late": (t_from, None)})
+    fol = ev.report["followers"]
+    per = {f: {"max": m["windows"]["late"]["max_position_error"],
+               "rms": m["windows"]["late"]["rms_position_error"]} for f, m in fol.items()}
+    summary = ev.report.get("summary") or {}
+    return {**result, "max": max(v["max"] for v in per.values()),
+            "rms": max(v["rms"] for v in per.values()), "per_follower": per,
+            "misses": summary.get("misses"), "latency": summary.get("latency")}
+
+
+# --- isolation check -----------------------------------------------------------------------
+
+LEAK_FILTER = "net 10.213.0.0/16 or (udp and udp[8:4] = 0x52545053)"   # test net or RTPS
+
+
+def real_interfaces() -> list[str]:
+    """Non-loopback interfaces of the default namespace (read only)."""
+    names = [p.name for p in Path("/sys/class/net").iterdir()]
+    return sorted(n for n in names if n != "lo")
+
+
+def start_sniffers(prefix: Path) -> list[subprocess.Popen]:
+    """tcpdump on every real interface of the default namespace, packets matching LEAK_FILTER."""
+    if shutil.which("tcpdump") is None:
+        raise NetnsUnavailable("tcpdump is not installed (apt-get install tcpdump)")
+    sniffers = []
+    for dev in real_interfaces():
+        pcap = f"{prefix}_{dev}.pcap"
+        sniffers.append(subprocess.Popen(
+            ["tcpdump", "-i", dev, "-n", "-U", "-w", pcap, LEAK_FILTER],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        sniffers[-1].pcap = pcap  # type: ignore[attr-defined]
+    time.sleep(0.5)
+    return sniffers
+
+
+def stop_sniffers(sniffers: Sequence[subprocess.Popen]) -> int:
+    """Stop the captures; total number of captured (leaked) packets."""
+    total = 0
+    for s in sniffers:
+        s.send_signal(signal.SIGINT)
+        s.wait(timeout=5)
+        read = subprocess.run(["tcpdump", "-n", "-r", s.pcap], capture_output=True, text=True)
+        total += len([ln for ln in read.stdout.splitlines() if ln.strip()])
+    return total
+
+
+# --- the study -------------------------------------------------------------------------------
+
+def table(rows: list[dict], nominal: dict[str, dict]) -> str:
+    """Markdown table of the results (one row per delay/loss/QoS)."""
+    lines = ["| delay (ms, one way) | loss (%) | QoS | max e_p (m) | RMS e_p (m) | max / nominal "
+             "| RMS / nominal | misses (world steps) |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|"]
+    for q, nom in nominal.items():
+        lines.append(f"| nominal (loopback) | - | {q} | {nom['max']:.3f} | {nom['rms']:.3f} | 1.00 "
+                     f"| 1.00 | {_misses(nom)} |")
+    for r in rows:
+        nom = nominal.get(r["qos"]) or next(iter(nominal.values()))
+        lines.append(f"| {r['delay']:g} | {r['loss']:g} | {r['qos']} | {r['max']:.3f} | "
+                     f"{r['rms']:.3f} | {r['max'] / nom['max']:.2f} | {r['rms'] / nom['rms']:.2f} "
+                     f"| {_misses(r)} |")
+    return "\n".join(lines)
+
+
+def _misses(r: dict) -> str:
+    m = r.get("misses") or {}
+    return str(max(m.values())) if m else "?"
+
+
+def parse_list(text: str, kind=float) -> list:
+    return [kind(x) for x in text.split(",") if x.strip()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="v_shape")
+    parser.add_argument("--t-end", type=float, default=20.0, help="end time (s, default 20)")
+    parser.add_argument("--t-from", type=float, default=10.0,
+                        help="evaluate t >= this (s, default 10)")
+    parser.add_argument("--delays", default="0,20,50,100", help="one-way delays (ms)")
+    parser.add_argument("--losses", default="0,5,20", help="loss per direction (%%)")
+    parser.add_argument("--qos", default="reliable,best_effort")
+    parser.add_argument("--impair", default="auto", choices=("auto", "netem", "userspace"),
+                        help="link impairment: kernel netem, userspace emulator, auto (default)")
+    parser.add_argument("--bag-dir", default="", help="keep the bags here (default: temp dir)")
+    parser.add_argument("--json", default="", help="also write the results to this file")
+    parser.add_argument("--check-isolation", action="store_true",
+                        help="tcpdump the real interfaces during every case; fail on any leak")
+    parser.add_argument("--no-nominal", action="store_true", help="skip the loopback runs")
+    parser.add_argument("--nice", type=int, default=0,
+                        help="niceness increment for this study and its children (root may give "
+                             "a negative one so that real-time runs keep time on a loaded machine)")
+    args = parser.parse_args(argv)
+    if args.nice:
+        os.nice(args.nice)
+    qos_list = parse_list(args.qos, str)
+    if any(q not in QOS_CHOICES for q in qos_list):
+        parser.error(f"--qos: choose from {', '.join(QOS_CHOICES)}")
+    if not nodes_support_qos(os.environ.get("PYTHONPATH")):
+        if qos_list != ["reliable"]:
+            print("link_study: the world/follower nodes have no 'qos_reliability' parameter yet "
+                  "(apply the QoS change, or set PYTHONPATH to a patched tree); use --qos "
+                  "reliable", file=sys.stderr)
+            return 2
+        qos_list = [None]  # type: ignore[list-item]
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # clean up on SIGTERM as on Ctrl-C
+    bag_dir = Path(args.bag_dir or tempfile.mkdtemp(prefix="link_study_"))
+    bag_dir.mkdir(parents=True, exist_ok=True)
+    stamp = f"{os.getpid()}_{int(time.time())}"
+    results: list[dict] = []
+    nominal: dict[str, dict] = {}
+    try:
+        for q in qos_list:
+            if args.no_nominal:
+                break
+            r = run_case(args.scenario, None, q, args.t_end, bag_dir, f"nominal_{q}_{stamp}",
+                         t_from=args.t_from, check_isolation=args.check_isolation)
+            nominal[str(q or "reliable")] = r
+            print(f"nominal {q}: max {r['max']:.3f} m rms {r['rms']:.3f} m (code {r['code']})",
+                  flush=True)
+        for d in parse_list(args.delays):
+            for lp in parse_list(args.losses):
+                for q in qos_list:
+                    name = f"d{d:g}_l{lp:g}_{q}_{stamp}"
+                    r = run_case(args.scenario, LinkSpec(d, lp), q, args.t_end, bag_dir, name,
+                                 impair=args.impair, t_from=args.t_from,
+                                 check_isolation=args.check_isolation)
+                    r.update(delay=d, loss=lp, qos=str(q or "reliable"))
+                    results.append(r)
+                    print(f"delay {d:g} ms loss {lp:g} % {r['qos']}: max {r['max']:.3f} m rms "
+                          f"{r['rms']:.3f} m misses {_misses(r)} code {r['code']} "
+                          f"emulator {r['emulator']} leaked {r['leaked']}", flush=True)
+    except NetnsUnavailable as err:
+        print(f"link_study: test network unavailable: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("link_study: interrupted; namespaces removed", file=sys.stderr)
+    if nominal or results:
+        print()
+        print(table(results, nominal or {"reliable": {"max": math.nan, "rms": math.nan}}))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"nominal": nominal, "results": results},
+                                              indent=1, default=str))
+    leaks = [r for r in [*nominal.values(), *results] if r.get("leaked")]
+    if leaks:
+        print(f"ISOLATION VIOLATED: packets on the real interfaces in {[r['name'] for r in leaks]}",
+              file=sys.stderr)
+        return 1
+    failed = [r["name"] for r in [*nominal.values(), *results] if r.get("code") != 0]
+    if failed:
+        print(f"runs that failed: {failed}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
