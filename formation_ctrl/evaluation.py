@@ -871,6 +871,9 @@ def evaluate(path: str | Path, thresholds: Mapping[str, Any] | None = None,
         wins[name] = (t0 if a is None else a, t_end if b is None else b)
     evals = {f: evaluate_follower(run, f, wins, t0) for f in run.followers}
     summary = run.summary or {}
+    misses = summary.get("misses") if isinstance(summary.get("misses"), dict) else {}
+    for f, e in evals.items():
+        e.metrics["commands"]["summary_misses"] = misses.get(f)
     report: dict[str, Any] = {
         "bag": str(run.path),
         "problems": run.problems,
@@ -958,10 +961,18 @@ def format_table(ev: Evaluation, window: str = "steady") -> str:
     if sep:
         lines.append(f"minimum separation {sep['distance']:.3f} m ({sep['pair'][0]}–"
                      f"{sep['pair'][1]} at t = {sep['t']:.2f} s)")
+    if r["run"].get("mode") == "lockstep":
+        lines.append("lockstep run: command timing (late) is informational, it cannot change "
+                     "the result")
     if r.get("summary"):
         s = r["summary"]
-        lines.append("recorded summary: " + ", ".join(f"{k}={v}" for k, v in s.items()
-                                                     if not isinstance(v, (dict, list)))[:300])
+        lines.append("recorded summary: " + ", ".join(
+            f"{k}={v}" for k, v in s.items() if not isinstance(v, (dict, list)))[:300])
+        for key in ("misses", "latency"):
+            if isinstance(s.get(key), dict):
+                lines.append(f"recorded {key}: " + ", ".join(
+                    f"{k}={_fmt(v, '.4g') if isinstance(v, float) else v}"
+                    for k, v in s[key].items()))
     if "checks" in r:
         lines.append("")
         for c in r["checks"]:
@@ -1043,10 +1054,15 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
             ax.plot(*fe.own[k, :2], "o", ms=4, mfc="none", color="0.3")
             ax.plot(*fe.geometry["p_des"][k], "x", ms=4, color="0.5")
         k0 = int(np.clip(np.searchsorted(fes[0].t, ts), 0, len(fes[0].t) - 1))
-        lead = fes[0].refs[k0, 0, :2]
-        ax.plot(*lead, "ks", ms=4)
-        poly = np.array([lead, *pts])
-        ax.plot(poly[:, 0], poly[:, 1], "-", color="0.6", lw=0.5)
+        refs_k = fes[0].refs[k0, :, :2]
+        lead = refs_k[0]
+        ax.plot(refs_k[:, 0], refs_k[:, 1], "ks-", ms=4, lw=0.8)
+        if run.scheme == "virtual_leader":          # the shape itself: closed polygon
+            poly = np.array([*pts, pts[0]])
+            ax.plot(poly[:, 0], poly[:, 1], "-", color="0.6", lw=0.5)
+        else:                                       # leader-follower: lines of sight
+            for pt in pts:
+                ax.plot([lead[0], pt[0]], [lead[1], pt[1]], "-", color="0.6", lw=0.5)
         ax.annotate(f"{j + 1}", lead, textcoords="offset points", xytext=(4, 6), fontsize=7)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
@@ -1170,7 +1186,8 @@ def _controller_factory(scheme: str):
 
 def rerun(path: str | Path, preset: str | None = None,
           overrides: Mapping[str, Any] | None = None, closed_loop: bool = True,
-          followers: Sequence[str] | None = None) -> dict[str, Any]:
+          followers: Sequence[str] | None = None, input_guard: bool | None = None
+          ) -> dict[str, Any]:
     """Run follower controllers offline against the reference poses recorded in a bag.
 
     The controllers are built by the scheme's ``controller_from_params`` from the parameters in
@@ -1179,6 +1196,10 @@ def rerun(path: str | Path, preset: str | None = None,
     leader) poses and the leader's odometry come from the bag.
 
     Args:
+        input_guard: pass every input pose through :class:`formation_ctrl.input_guard.PoseGuard`
+            (quaternion normalisation, rejection) exactly as the DDS follower node does.
+            None: on for DDS bags (mode lockstep/realtime), off for offline bags, so an unchanged
+            controller reproduces either bitwise.
         closed_loop: True: the followers are simulated with the scenario's world model driven by
             the re-run commands (their recorded poses are not used; the world's own leader is
             ignored). False: the controllers see the recorded follower poses (open loop: "what
@@ -1233,6 +1254,12 @@ def rerun(path: str | Path, preset: str | None = None,
         i, ok = run.odom[lead0].at(stamps)
         lead_tw = np.where(ok[:, None], run.odom[lead0].values[i, 7:13], np.nan)
     times = run.time(stamps)
+    if input_guard is None:
+        input_guard = run.info.get("mode") in ("lockstep", "realtime")
+    guards = {}
+    if input_guard:
+        from formation_ctrl.input_guard import PoseGuard
+        guards = {f: {r: PoseGuard(r) for r in [*refs_names[f], "own"]} for f in names}
     for k in range(n):
         t = float(times[k])
         wp = world.poses() if closed_loop else None
@@ -1247,6 +1274,14 @@ def rerun(path: str | Path, preset: str | None = None,
                     continue
                 own = run.poses[f].values[i[0]]
             refs = np.stack([ref_pose[r][k] for r in refs_names[f]])
+            if guards:
+                checked = [guards[f][r].check(int(stamps[k]), "map", refs[j])[0]
+                           for j, r in enumerate(refs_names[f])]
+                own_c = guards[f]["own"].check(int(stamps[k]), "map", np.asarray(own))[0]
+                if own_c is None or any(p is None for p in checked):
+                    step_cmd.append(cmds[f][k - 1] if k else np.zeros(6))   # held command
+                    continue
+                refs, own = np.stack(checked), own_c
             c = ctrls[f]
             if getattr(c, "needs_leader_twist", False) and lead_tw is not None:
                 u = c.step(t, refs, own, leader_twist=lead_tw[k])
@@ -1272,6 +1307,7 @@ def rerun(path: str | Path, preset: str | None = None,
     t0 = max(0.0, float(t_all[0])) if t_all[-1] > 0 else float(t_all[0])
     wins = default_windows(run, t0, float(t_all[-1]))
     out: dict[str, Any] = {"bag": str(run.path), "closed_loop": closed_loop,
+                           "input_guard": bool(input_guard),
                            "preset": preset or run.info.get("preset"),
                            "recorded_preset": run.info.get("preset"),
                            "overrides": dict(overrides or {}), "mode": run.info.get("mode"),

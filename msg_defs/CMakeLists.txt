@@ -9,6 +9,7 @@ find_package(geometry_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FormationSpec.msg"
   "msg/FollowerStatus.msg"
+  "msg/DriveCommand.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

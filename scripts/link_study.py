@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.append(str(ROOT))   # after PYTHONPATH: a patched tree given there wins
 from formation_ctrl import rosenv  # noqa: E402
 
 rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
@@ -155,7 +155,8 @@ def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float
         leaked = stop_sniffers(sniffers) if sniffers else None
         if net is not None:
             net.close()
-    result = {"name": name, "code": code, "leaked": leaked,
+    notes = [ln for ln in out.getvalue().splitlines() if "incomplete" in ln or "failed" in ln]
+    result = {"name": name, "code": code, "leaked": leaked, "notes": notes,
               "emulator": net.emulator_stats() if net is not None else {}}
     bag = bag_dir / name
     if not bag.exists():
@@ -207,22 +208,110 @@ def stop_sniffers(sniffers: Sequence[subprocess.Popen]) -> int:
     return total
 
 
+# --- offline model of the link (no DDS): what the controller tolerates -------------------------
+
+def offline_link(scenario: str, delay_ms: float, loss_pct: float, t_end: float,
+                 t_from: float = 10.0, stale: str = "loop", seed: int = 0,
+                 preset: str | None = None) -> dict:
+    """The scenario offline with the link modelled at the step level (same loop as
+    :func:`sim_world.offline.run_offline`).
+
+    ``stale="loop"`` (what the namespace runs do): each follower sees every pose (own and
+    reference) ``n = round(delay / dt)`` steps late, stamped with its own time, and its command
+    acts another ``n`` steps later; each pose and each command is lost with ``loss_pct`` (the
+    newest that arrived is used / held). ``stale="leader"``: only the reference poses are late
+    and lossy; own pose and command are immediate (a follower with its own localisation on board).
+
+    Returns ``{"max", "rms"}`` of the worst follower's ground-truth |e_p| for t >= t_from (m).
+    """
+    import numpy as np
+
+    from formation_ctrl.evaluation import _spec_from_params, formation_geometry
+    from sim_world.scenario import build_setup
+
+    setup = build_setup(scenario, preset, {"t_end": t_end})
+    rng = np.random.default_rng(seed)
+    world = setup.make_world()
+    names = list(setup.world_vehicles)
+    fidx = [names.index(f) for f in setup.follower_names]
+    ridx = [names.index(r) for r in setup.reference_names]
+    ctrls = [setup.make_controller(f) for f in setup.follower_names]
+    n = int(round(delay_ms * 1e-3 / setup.dt))
+    p_loss = loss_pct / 100.0
+    nf, K = len(fidx), setup.n_steps
+    hist = []                                   # world poses per step
+    seen_k = np.full(nf, -1)                    # newest pose step each follower has (own/refs)
+    seen_ref_k = np.full(nf, -1)
+    sent: list[np.ndarray] = []                 # commands computed at step k (nf, 6)
+    applied = np.zeros((nf, 6))
+    applied_k = np.full(nf, -1)
+    t_log, own_log, ref_log = [], [], []
+    for k in range(K + 1):
+        p = world.poses()
+        hist.append(p)
+        cmds = np.zeros((nf, 6))
+        for j, c in enumerate(ctrls):
+            if stale == "leader":
+                kr = k - n
+                if kr >= 0 and rng.random() >= p_loss:
+                    seen_ref_k[j] = max(seen_ref_k[j], kr)
+                kr = max(seen_ref_k[j], 0)
+                cmds[j] = c.step(setup.time(k), hist[kr][ridx], p[fidx[j]])
+            else:
+                ka = k - n                      # poses of step ka arrive now
+                if ka >= 0 and rng.random() >= p_loss:
+                    seen_k[j] = max(seen_k[j], ka)
+                ks = max(seen_k[j], 0)
+                cmds[j] = c.step(setup.time(ks), hist[ks][ridx], hist[ks][fidx[j]])
+        sent.append(cmds)
+        if stale == "leader":
+            applied = cmds
+        else:
+            kc = k - n                          # commands computed n steps ago arrive now
+            if kc >= 0:
+                for j in range(nf):
+                    if rng.random() >= p_loss and kc > applied_k[j]:
+                        applied[j], applied_k[j] = sent[kc][j], kc
+        t_log.append(setup.time(k))
+        own_log.append(p[fidx])
+        ref_log.append(p[ridx])
+        if k < K:
+            world.step(applied.copy())
+    t = np.array(t_log)
+    sel = t >= t_from
+    worst_max, worst_rms = 0.0, 0.0
+    for j, f in enumerate(setup.follower_names):
+        spec = np.tile(_spec_from_params(setup.controller_params(f), setup.scenario["scheme"]),
+                       (len(t), 1))
+        g = formation_geometry(spec[:, 0].astype(int), spec, np.array(ref_log),
+                               np.array(own_log)[:, j])
+        e = g["e_norm"][sel]
+        worst_max = max(worst_max, float(np.max(e)))
+        worst_rms = max(worst_rms, float(np.sqrt(np.mean(e * e))))
+    return {"max": worst_max, "rms": worst_rms}
+
+
 # --- the study -------------------------------------------------------------------------------
 
 def table(rows: list[dict], nominal: dict[str, dict]) -> str:
     """Markdown table of the results (one row per delay/loss/QoS)."""
-    lines = ["| delay (ms, one way) | loss (%) | QoS | max e_p (m) | RMS e_p (m) | max / nominal "
-             "| RMS / nominal | misses (world steps) |",
+    lines = ["| one-way delay (ms) | loss (%) | QoS | max e_p (m) | RMS e_p (m) | max / nominal "
+             "| RMS / nominal | pose->cmd latency median / p99 (ms) |",
              "|---:|---:|---|---:|---:|---:|---:|---:|"]
     for q, nom in nominal.items():
         lines.append(f"| nominal (loopback) | - | {q} | {nom['max']:.3f} | {nom['rms']:.3f} | 1.00 "
-                     f"| 1.00 | {_misses(nom)} |")
+                     f"| 1.00 | {_latency(nom)} |")
     for r in rows:
         nom = nominal.get(r["qos"]) or next(iter(nominal.values()))
         lines.append(f"| {r['delay']:g} | {r['loss']:g} | {r['qos']} | {r['max']:.3f} | "
                      f"{r['rms']:.3f} | {r['max'] / nom['max']:.2f} | {r['rms'] / nom['rms']:.2f} "
-                     f"| {_misses(r)} |")
+                     f"| {_latency(r)} |")
     return "\n".join(lines)
+
+
+def _latency(r: dict) -> str:
+    lat = r.get("latency") or {}
+    return f"{lat['median_ms']:.0f} / {lat['p99_ms']:.0f}" if lat else "-"
 
 
 def _misses(r: dict) -> str:
@@ -250,10 +339,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check-isolation", action="store_true",
                         help="tcpdump the real interfaces during every case; fail on any leak")
     parser.add_argument("--no-nominal", action="store_true", help="skip the loopback runs")
+    parser.add_argument("--table-from", default="",
+                        help="only print the table of a --json file written earlier")
     parser.add_argument("--nice", type=int, default=0,
                         help="niceness increment for this study and its children (root may give "
                              "a negative one so that real-time runs keep time on a loaded machine)")
     args = parser.parse_args(argv)
+    if args.table_from:
+        data = json.loads(Path(args.table_from).read_text())
+        print(table(data["results"], data["nominal"]))
+        return 0
     if args.nice:
         os.nice(args.nice)
     qos_list = parse_list(args.qos, str)

@@ -38,7 +38,7 @@ if [ "$(cat "$STAMPS/msg_defs" 2>/dev/null)" != "$msg_digest" ] \
   # Defect 2 of STACK.md §4: exported CMake files name the wheel builder's Python paths.
   py_inc=$("$VENV/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['include'])")
   np_inc=$("$VENV/bin/python" -c "import numpy; print(numpy.get_include())")
-  grep -rlE "/opt/python/cp[0-9]+-cp[0-9]+" "$VENV/share" --include='*.cmake' 2>/dev/null | while read -r f; do
+  { grep -rlE "/opt/python/cp[0-9]+-cp[0-9]+" "$VENV/share" --include='*.cmake' 2>/dev/null || true; } | while read -r f; do
     sed -i -E \
       -e "s#/opt/python/cp[0-9]+-cp[0-9]+/include/python3\.[0-9]+#${py_inc}#g" \
       -e "s#/opt/python/cp[0-9]+-cp[0-9]+/lib/python3\.[0-9]+/site-packages/numpy/(_core|core)/include#${np_inc}#g" \

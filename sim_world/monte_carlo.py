@@ -43,7 +43,7 @@ Execution:
 
 Metrics per run (:func:`run_metrics`, from :mod:`sim_world.metrics`): ``settle_time`` (s, worst
 follower error stays < ``settle_threshold`` from then on, t >= 0; NaN = never), ``steady_error``
-(m, max worst-follower error for t > ``t_steady``), ``min_pair_distance`` (m, between any two
+(m, max worst-follower error for t > ``t_steady``, default the last 40 % of the run), ``min_pair_distance`` (m, between any two
 world vehicles over the whole run), ``effort_accel`` (m^2/s^3, mean over followers of the
 integral of du_cmd/dt squared for t >= 0), ``effort_yaw`` (rad/s, mean |r_cmd| over followers
 and t >= 0), ``flip_steps`` (heading-flip alarm count), and ``failed`` = non-finite state or
@@ -91,17 +91,17 @@ class MCConfig:
 
     runs: int = 100
     seed: int = 0
-    position_std: float = 1.0                 # m, initial follower x/y
-    heading_std: float = 0.05                 # rad, initial follower yaw
+    position_std: float = 0.5                 # m, initial follower x/y
+    heading_std: float = 0.02                 # rad, initial follower yaw
     acceleration_scale: tuple[float, float] = (0.8, 1.2)
     steering_scale: tuple[float, float] = (0.8, 1.2)
     noise_position_std: float = 0.01          # m
     noise_yaw_std: float = 0.002              # rad
-    delay_steps: tuple[int, int] = (0, 2)     # steps of dt
-    yaw_rate_lag: tuple[float, float] = (0.0, 0.05)            # s
+    delay_steps: tuple[int, int] = (0, 1)     # steps of dt
+    yaw_rate_lag: tuple[float, float] = (0.0, 0.01)            # s
     cornering_stiffness_scale: tuple[float, float] = (0.9, 1.1)
     settle_threshold: float = 0.1             # m
-    t_steady: float = 15.0                    # s
+    t_steady: float | None = None             # s; None: last 40 % of [max(t_start, 0), t_end]
     fail_error: float = 5.0                   # m
     explicit: frozenset = field(default_factory=frozenset)     # fields set by the user
 
@@ -153,13 +153,16 @@ _FIELDS: dict[str, tuple[str, str, Callable[[Any], bool], str]] = {
     "model.cornering_stiffness_scale": ("cornering_stiffness_scale", "range",
                                         lambda v: 0 < v[0] <= v[1], "[lo, hi], 0 < lo <= hi"),
     "metrics.settle_threshold": ("settle_threshold", "float", lambda v: v > 0, "m, > 0"),
-    "metrics.t_steady": ("t_steady", "float", lambda v: True, "s"),
+    "metrics.t_steady": ("t_steady", "optfloat", lambda v: True, "s, or null for the last "
+                         "40 % of the run"),
     "metrics.fail_error": ("fail_error", "float", lambda v: v > 0, "m, > 0"),
 }
 
 
 def _convert(value: Any, kind: str) -> Any:
     num = (int, float)
+    if kind == "optfloat":
+        return None if value is None else _convert(value, "float")
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError
@@ -262,6 +265,17 @@ class Variants:
     delay: np.ndarray               # (N,) int steps
     yaw_rate_lag: np.ndarray        # (N,) s
     stiffness_scale: np.ndarray     # (N,)
+    ids: np.ndarray = None          # (N,) global run indices (noise streams); default 0..N-1
+
+    def __post_init__(self) -> None:
+        if self.ids is None:
+            self.ids = np.arange(len(self.delay))
+
+    def subset(self, sel: np.ndarray) -> "Variants":
+        """The variants of the runs ``sel`` (indices into this set), keeping their ids."""
+        return Variants(self.seed, self.position_offset[sel], self.heading_offset[sel],
+                        self.acceleration_scale[sel], self.steering_scale[sel], self.delay[sel],
+                        self.yaw_rate_lag[sel], self.stiffness_scale[sel], self.ids[sel])
 
     @property
     def n(self) -> int:
@@ -340,6 +354,8 @@ def scaled_leader_section(section: Mapping[str, Any], acc_scale: float, steer_sc
                           stiffness_scale: float) -> dict[str, Any]:
     """A scenario ``leader`` section with the pulse values and cornering stiffnesses scaled."""
     sec = copy.deepcopy(dict(section))
+    acc_scale, steer_scale = float(acc_scale), float(steer_scale)
+    stiffness_scale = float(stiffness_scale)
     for key, s in (("surge_acceleration", acc_scale), ("steering_rate", steer_scale)):
         if sec.get(key):
             sec[key] = [{**p, "value": float(p["value"]) * s} for p in sec[key]]
@@ -387,46 +403,58 @@ def simulate_leader_batch(config: Mapping[str, Any], dt: float, t_end: float,
     acc = _profile(config["surge_acceleration"], t_half)
     omg = _profile(config["steering_rate"], t_half)
 
-    def deriv(psi, u, v, r, dl):
-        num = v + lfr * r                                  # (2, M)
-        al = -np.arctan2(num, u)
+    # per-step scalar increments of the (scale-linear) surge and steering integrals
+    a0, a1, a2 = acc[0:-1:2], acc[1::2], acc[2::2]
+    w0, w1, w2 = omg[0:-1:2], omg[1::2], omg[2::2]
+    hh, h6 = 0.5 * h, h / 6.0
+    du = np.stack([hh * a0, hh * a1, h * a1, h6 * (a0 + 4 * a1 + a2)], 1).tolist()
+    dd = np.stack([hh * w0, hh * w1, h * w1, h6 * (w0 + 4 * w1 + w2)], 1).tolist()
+    arctan, arctan2, sin, cos = np.arctan, np.arctan2, np.sin, np.cos
+
+    def deriv(y: np.ndarray, u: np.ndarray, dl: np.ndarray) -> np.ndarray:
+        """dY/dt ``(5, M)`` of Y = [X, Y, psi, v, r]."""
+        psi, v, r = y[2], y[3], y[4]
+        al = arctan2(v + lfr * r, u)                       # (2, M) front, rear
+        al *= -1.0
         al[0] += dl
         a = bfr * al
-        fy = dfr * np.sin(cc * np.arctan(a - ee * (a - np.arctan(a))))
-        cd = np.cos(dl)
-        fyfc = fy[0] * cd
-        c, s = np.cos(psi), np.sin(psi)
-        return (u * c - v * s, u * s + v * c, r, (fyfc + fy[1]) / m - u * r,
-                (lf * fyfc - lr * fy[1]) / iz)
+        fy = dfr * sin(cc * arctan(a - ee * (a - arctan(a))))
+        fyfc = fy[0] * cos(dl)
+        k = np.empty((5, nm))
+        c, s = cos(psi), sin(psi)
+        k[0] = u * c - v * s
+        k[1] = u * s + v * c
+        k[2] = r
+        k[3] = (fyfc + fy[1]) / m - u * r
+        k[4] = (lf * fyfc - lr * fy[1]) / iz
+        return k
 
     ini = config["initial"]
-    x, y, psi = (np.full(nm, float(ini[k])) for k in ("x", "y", "psi"))
+    y = np.zeros((5, nm))
+    y[0], y[1], y[2] = float(ini["x"]), float(ini["y"]), float(ini["psi"])
     u = np.full(nm, float(ini["u"]))
-    v, r, dl = np.zeros(nm), np.zeros(nm), np.zeros(nm)
+    dl = np.zeros(nm)
     state = np.empty((nm, n_samples, 3))
     nu = np.empty((nm, n_samples, 3))
-    state[:, 0] = np.stack([x, y, psi], -1)
-    nu[:, 0] = np.stack([u, v, r], -1)
-    hh, h6 = 0.5 * h, h / 6.0
+    state[:, 0] = y[0:3].T
+    nu[:, 0, 0], nu[:, 0, 1], nu[:, 0, 2] = u, y[3], y[4]
     for n in range(n_steps):
-        a0, a1, a2 = acc[2 * n] * sa, acc[2 * n + 1] * sa, acc[2 * n + 2] * sa
-        w0, w1 = omg[2 * n] * sw, omg[2 * n + 1] * sw
-        w2 = omg[2 * n + 2] * sw
-        k1 = deriv(psi, u, v, r, dl)
-        k2 = deriv(psi + hh * k1[2], u + hh * a0, v + hh * k1[3], r + hh * k1[4], dl + hh * w0)
-        k3 = deriv(psi + hh * k2[2], u + hh * a1, v + hh * k2[3], r + hh * k2[4], dl + hh * w1)
-        k4 = deriv(psi + h * k3[2], u + h * a1, v + h * k3[3], r + h * k3[4], dl + h * w1)
-        x = x + h6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        y = y + h6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        psi = psi + h6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        v = v + h6 * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
-        r = r + h6 * (k1[4] + 2 * k2[4] + 2 * k3[4] + k4[4])
-        u = u + h6 * (a0 + 4 * a1 + a2)
-        dl = dl + h6 * (w0 + 4 * w1 + w2)
+        (ua, ub, uc, ud), (da, db, dc, dd_) = du[n], dd[n]
+        k1 = deriv(y, u, dl)
+        k2 = deriv(y + hh * k1, u + sa * ua, dl + sw * da)
+        k3 = deriv(y + hh * k2, u + sa * ub, dl + sw * db)
+        k4 = deriv(y + h * k3, u + sa * uc, dl + sw * dc)
+        k2 += k3
+        k2 *= 2.0
+        k2 += k1
+        k2 += k4
+        y = y + h6 * k2
+        u = u + sa * ud
+        dl = dl + sw * dd_
         if (n + 1) % sub == 0:
             j = (n + 1) // sub
-            state[:, j, 0], state[:, j, 1], state[:, j, 2] = x, y, psi
-            nu[:, j, 0], nu[:, j, 1], nu[:, j, 2] = u, v, r
+            state[:, j] = y[0:3].T
+            nu[:, j, 0], nu[:, j, 1], nu[:, j, 2] = u, y[3], y[4]
     return state, nu
 
 
@@ -454,8 +482,18 @@ def leader_on_grid(state: np.ndarray, nu: np.ndarray, initial_speed: float, dt_t
 # follower model with yaw-rate lag
 # --------------------------------------------------------------------------------------------
 
+def lag_coefficients(lag: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{-dt/T}, T (1 - e^{-dt/T}) / dt)`` of lags T ``(...)`` (s); (0, 0) for T = 0."""
+    lag = np.asarray(lag, float)
+    with np.errstate(divide="ignore"):
+        decay = np.where(lag > 0, np.exp(-dt / np.where(lag > 0, lag, 1.0)), 0.0)
+    return decay, lag * (1.0 - decay) / dt
+
+
 def lag_unicycle_step(states: np.ndarray, r_act: np.ndarray, u: np.ndarray, r_cmd: np.ndarray,
-                      lag: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+                      lag: np.ndarray, dt: float,
+                      coeffs: tuple[np.ndarray, np.ndarray] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Unicycle whose yaw rate follows ``r_cmd`` through a first-order lag T = ``lag`` (s).
 
     Exact over dt for the yaw rate and the heading (``r(t+dt) = r_c + (r - r_c) e^{-dt/T}``,
@@ -465,16 +503,15 @@ def lag_unicycle_step(states: np.ndarray, r_act: np.ndarray, u: np.ndarray, r_cm
 
     Args:
         states: ``(..., 3)`` [x, y, psi]; r_act: ``(...)`` realised yaw rate (rad/s);
-        u, r_cmd: ``(...)`` held commands (m/s, rad/s); lag: T ``(...)`` (s).
+        u, r_cmd: ``(...)`` held commands (m/s, rad/s); lag: T ``(...)`` (s);
+        coeffs: :func:`lag_coefficients` of ``lag`` (precomputed), optional.
 
     Returns:
         ``(states, r_act)`` after dt.
     """
-    lag = np.asarray(lag, float)
-    with np.errstate(divide="ignore"):
-        decay = np.where(lag > 0, np.exp(-dt / np.where(lag > 0, lag, 1.0)), 0.0)
+    decay, gain = coeffs if coeffs is not None else lag_coefficients(lag, dt)
     diff = r_act - r_cmd
-    r_mean = r_cmd + diff * (lag * (1.0 - decay) / dt)
+    r_mean = r_cmd + diff * gain
     return unicycle_arc(states, u, r_mean, dt), r_cmd + diff * decay
 
 
@@ -521,6 +558,15 @@ def _pair_min(pos: np.ndarray) -> np.ndarray:
     return np.linalg.norm(pos[..., i, :] - pos[..., j, :], axis=-1).min(axis=-1)
 
 
+def steady_start(t: np.ndarray, cfg: MCConfig) -> float:
+    """Start of the steady window (s): ``cfg.t_steady`` or, when None, 60 % of the way from
+    max(t_start, 0) to t_end (the last 40 %, like ``formation-eval``; 15 s for the 25 s V)."""
+    if cfg.t_steady is not None:
+        return float(cfg.t_steady)
+    t0 = max(float(t[0]), 0.0)
+    return t0 + 0.6 * (float(t[-1]) - t0)
+
+
 def finish_metrics(t: np.ndarray, worst: np.ndarray, cfg: MCConfig,
                    min_pair: np.ndarray, effort_accel: np.ndarray, effort_yaw: np.ndarray,
                    flips: np.ndarray, nonfinite: np.ndarray) -> dict[str, np.ndarray]:
@@ -529,7 +575,7 @@ def finish_metrics(t: np.ndarray, worst: np.ndarray, cfg: MCConfig,
     n = worst.shape[1]
     settle = np.array([M.settle_time_below(t, worst[:, i], cfg.settle_threshold, 0.0)
                        for i in range(n)])
-    sel = t > cfg.t_steady
+    sel = t > steady_start(t, cfg)
     with np.errstate(invalid="ignore"):
         steady = worst[sel].max(axis=0) if sel.any() else np.full(n, np.nan)
     bad_err = ~(steady <= cfg.fail_error)
@@ -691,9 +737,10 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants | None = None,
     r_act = np.zeros((n, nf))
     lag = np.repeat(var.yaw_rate_lag[:, None], nf, axis=1)
     use_lag = bool(np.any(lag > 0))
+    lag_c = lag_coefficients(lag, setup.dt)
     noise_on = cfg.noise_position_std > 0 or cfg.noise_yaw_std > 0
     scale = np.array([cfg.noise_position_std, cfg.noise_position_std, cfg.noise_yaw_std])
-    gens = [noise_generator(cfg.seed, i) for i in range(n)] if noise_on else []
+    gens = [noise_generator(cfg.seed, int(i)) for i in var.ids] if noise_on else []
     chunk, noise = 100, None
     dmax = int(var.delay.max())
     hist = np.empty((dmax + 1, n, nf, 2, 3)) if dmax > 0 else None
@@ -754,7 +801,7 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants | None = None,
             rec_pl[k], rec_cmd[k, ..., 0], rec_cmd[k, ..., 1] = pl, u2, r2
         if k < setup.n_steps:
             if use_lag:
-                states, r_act = lag_unicycle_step(states, r_act, u2, r2, lag, dt)
+                states, r_act = lag_unicycle_step(states, r_act, u2, r2, lag, dt, lag_c)
             else:
                 states = unicycle_arc(states, u2, r2, dt)
         if progress is not None:
@@ -765,6 +812,64 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants | None = None,
     if record:
         out["planar"], out["commands"] = rec_pl, rec_cmd
     return out
+
+
+_FORKED: tuple | None = None  # (setup, cfg, var) inherited by forked workers
+
+
+def _worker(conn: Any, sel: np.ndarray) -> None:
+    try:
+        setup, cfg, var = _FORKED
+        res = run_batched(setup, cfg, var.subset(sel))
+        conn.send(("ok", res["per_run"], res["worst_error"]))
+    except Exception as err:  # pragma: no cover - reported by the parent
+        conn.send(("error", f"{type(err).__name__}: {err}", None))
+    finally:
+        conn.close()
+
+
+def run_batched_parallel(setup: Setup, cfg: MCConfig, var: Variants | None = None,
+                         workers: int = 2, progress: Progress | None = None) -> dict[str, Any]:
+    """:func:`run_batched` with the runs split over ``workers`` processes (fork; Linux).
+
+    Each worker steps its share of the runs as one batch; this process steps the first share
+    and reports its time steps to ``progress``. Same numbers as one batch (run i keeps its
+    draws and its noise stream).
+    """
+    global _FORKED
+    import multiprocessing as mp
+
+    var = var or sample_variants(cfg, len(setup.follower_names))
+    workers = max(1, min(int(workers), var.n))
+    if workers == 1:
+        return run_batched(setup, cfg, var, progress)
+    ctx = mp.get_context("fork")
+    chunks = np.array_split(np.arange(var.n), workers)
+    _FORKED = (setup, cfg, var)
+    procs = []
+    try:
+        for sel in chunks[1:]:
+            recv, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_worker, args=(send, sel), daemon=True)
+            proc.start()
+            send.close()
+            procs.append((proc, recv))
+        first = run_batched(setup, cfg, var.subset(chunks[0]), progress)
+        parts = [(first["per_run"], first["worst_error"])]
+        for proc, recv in procs:
+            status, a, b = recv.recv()
+            if status != "ok":
+                raise RuntimeError(f"Monte-Carlo worker failed: {a}")
+            parts.append((a, b))
+    finally:
+        _FORKED = None
+        for proc, _ in procs:
+            proc.join(timeout=5)
+            if proc.is_alive():  # pragma: no cover
+                proc.terminate()
+    per_run = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+    return {"t": first["t"], "per_run": per_run,
+            "worst_error": np.concatenate([p[1] for p in parts], axis=1)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -812,7 +917,7 @@ def _nn_variant_scenario(scenario: dict[str, Any], setup: Setup, var: Variants,
     sc["leader"] = {**scaled_leader_section(sc["leader"], var.acceleration_scale[i],
                                             var.steering_scale[i], var.stiffness_scale[i])}
     if np.any(var.position_offset[i] != 0) or np.any(var.heading_offset[i] != 0):
-        lead = setup.extra["leader_trajectory"].sample(setup.t_start)[0]
+        lead = [float(v) for v in setup.extra["leader_trajectory"].sample(setup.t_start)[0]]
         for j, f in enumerate(sc["followers"]):
             init = dict(f.get("initial", {}))
             init["x"] = float(init["x"]) + float(var.position_offset[i, j, 0])
@@ -824,7 +929,7 @@ def _nn_variant_scenario(scenario: dict[str, Any], setup: Setup, var: Variants,
                 rel = math.atan2(lead[1] - y, lead[0] - x) - lead[2]
             else:
                 rel = float(init["heading"])
-            init["heading"] = rel + float(var.heading_offset[i, j])
+            init["heading"] = float(rel + float(var.heading_offset[i, j]))
             f["initial"] = init
     return sc
 
@@ -968,11 +1073,13 @@ def can_batch(setup: Setup) -> bool:
 
 def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: bool = False,
                 preset: str | None = None, progress: Progress | None = None,
-                on_start: Callable[[str, int], None] | None = None) -> dict[str, Any]:
+                on_start: Callable[[str, int], None] | None = None,
+                workers: int = 1) -> dict[str, Any]:
     """Run ``cfg.runs`` variants (batched when possible unless ``loop``) and summarize.
 
     ``on_start(mode, total)`` is called before running with mode "batched" (total = time steps)
-    or "looped" (total = runs).
+    or "looped" (total = runs). ``workers`` > 1 splits a batched run over processes
+    (:func:`run_batched_parallel`).
 
     Returns:
         dict: ``mode``, ``notes``, ``variants`` (per-run draws), ``per_run``,
@@ -984,7 +1091,7 @@ def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: boo
     if on_start is not None:
         on_start("batched" if batched else "looped", setup.n_steps + 1 if batched else var.n)
     if batched:
-        res = run_batched(setup, cfg, var, progress)
+        res = run_batched_parallel(setup, cfg, var, workers, progress)
     else:
         res = run_looped(scenario, setup, cfg, var, preset, progress)
     per_run = res["per_run"]

@@ -74,6 +74,7 @@ class Setup:
     make_controller: Callable[[str], Controller]
     controller_params: Callable[[str], dict[str, Any]]  # flat ROS parameters of one follower
     reference_source: ReferenceSource | None = None     # None: references are world vehicles
+    command_kind: str = "twist"                          # formation_ctrl.commands.COMMAND_KINDS
     extra: dict[str, Any] = field(default_factory=dict)  # scheme-specific data (e.g. truth)
 
     def time(self, k: int) -> float:

@@ -28,7 +28,7 @@ rosenv.apply_defaults()
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 import yaml  # noqa: E402
-from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
@@ -36,6 +36,7 @@ from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import String, UInt64  # noqa: E402
 
+from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
 
@@ -85,16 +86,18 @@ class WorldNode(Node):
         self.commands = np.zeros((len(s.follower_names), 6))
         self.answered: dict[int, int] = {}        # follower index -> newest answered stamp (ns)
         self.sent_wall: dict[int, float] = {}     # stamp (ns) -> wall time the poses were sent
+        self.command = command_kind(s.command_kind)
+        cmd_type = rc.message_class(self.command.type_name)
         self.cmd_subs = [self.create_subscription(
-            TwistStamped, rc.cmd_topic(f), lambda m, i=i: self._on_command(i, m), rc.CONTROL_QOS)
+            cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m), rc.CONTROL_QOS)
             for i, f in enumerate(s.follower_names)]
         self.progress_sub = self.create_subscription(
             UInt64, rc.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, rc.LATCHED_QOS)
 
     # --- callbacks -------------------------------------------------------------------------
-    def _on_command(self, i: int, msg: TwistStamped) -> None:
+    def _on_command(self, i: int, msg) -> None:
         ns = rc.stamp_ns(msg.header.stamp)
-        cmd = rc.twist_from_msg(msg)
+        cmd = self.command.read(msg)
         if not np.all(np.isfinite(cmd)):
             self.get_logger().warn(f"non-finite command from {self.setup.follower_names[i]} "
                                    "ignored", throttle_duration_sec=1.0)

@@ -66,8 +66,9 @@ def test_lockstep_dds_run_equals_offline(lockstep_bag):
         assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
 
 
-@pytest.mark.parametrize("scenario", ["hexagon", "hexagon_3d"])
-def test_lockstep_dds_run_equals_offline_virtual_leaders(scenario, tmp_path):
+@pytest.mark.parametrize("scenario", ["hexagon", "hexagon_3d", "v_shape_multibody",
+                                      "v_shape_multibody_fully_actuated"])
+def test_lockstep_dds_run_equals_offline_every_scheme(scenario, tmp_path):
     t_end = 2.0
     result = formation_run(scenario, "--t-end", str(t_end), "--bag-dir", str(tmp_path),
                            "--name", scenario)
@@ -75,7 +76,8 @@ def test_lockstep_dds_run_equals_offline_virtual_leaders(scenario, tmp_path):
     setup = build_setup(scenario, None, {"t_end": t_end})
     offline = run_offline(setup)
     topics = read_bag(tmp_path / scenario)
-    assert len(topics["/vl1/pose"]) == len(topics["/vl2/pose"]) == setup.n_steps
+    for reference in setup.reference_names:
+        assert len(topics[f"/{reference}/pose"]) == setup.n_steps
     for i, vehicle in enumerate(setup.world_vehicles):
         dds = np.array([pose_from_msg(m) for _, m in topics[f"/{vehicle}/pose"]])
         assert len(dds) == setup.n_steps

@@ -10,12 +10,14 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 # Network rule: loopback-only discovery and a private domain, BEFORE rclpy is imported.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-_BASE_DOMAIN = 120 + os.getpid() % 50
-os.environ["ROS_DOMAIN_ID"] = str(_BASE_DOMAIN)
+# Domains 200..229 (test/dds_util.py uses 100..199, the project default is 42).
+_BASE_DOMAIN = 200
+os.environ["ROS_DOMAIN_ID"] = str(_BASE_DOMAIN + os.getpid() % 30)
 from formation_ctrl import rosenv  # noqa: E402
 
 rosenv.apply_defaults()
@@ -28,7 +30,12 @@ from formation_ctrl import bagio  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TALKER = Path("/work/shared/realbags/rosbag2_py_test_resources_mcap_talker_talker.mcap")
-_counter = iter(range(1, 40))
+_counter = iter(range(1, 1000))
+
+
+def _domain() -> int:
+    """A fresh domain id for one test (per process and test)."""
+    return _BASE_DOMAIN + (os.getpid() + 7 * next(_counter)) % 30
 
 
 class Listener:
@@ -88,7 +95,7 @@ def test_replay_publishes_every_message_with_recorded_timing(small_bag):
     from msg_defs.msg import FollowerStatus
     from rosgraph_msgs.msg import Clock
 
-    domain = _BASE_DOMAIN + next(_counter) * 50 % 100
+    domain = _domain()
     n = 101
     listener = Listener(domain, {"/leader/pose": PoseStamped, "/f1/status": FollowerStatus,
                                  "/clock": Clock}, {"/leader/pose": n, "/f1/status": n,
@@ -115,7 +122,7 @@ def test_replay_synthesises_clock_for_bags_without_it():
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String
 
-    domain = _BASE_DOMAIN + next(_counter) * 50 % 100 + 1
+    domain = _domain()
     listener = Listener(domain, {"/topic": String, "/clock": Clock}, {"/topic": 10, "/clock": 10})
     proc = _replay(domain, str(TALKER), "--rate", "20", "--topics", "/topic",
                    "--wait-for-subscribers", "15")
@@ -134,7 +141,7 @@ def test_replay_synthesises_clock_for_bags_without_it():
 def test_replay_stops_cleanly_on_ctrl_c(small_bag):
     from geometry_msgs.msg import PoseStamped
 
-    domain = _BASE_DOMAIN + next(_counter) * 50 % 100 + 2
+    domain = _domain()
     listener = Listener(domain, {"/leader/pose": PoseStamped}, {"/leader/pose": 5})
     proc = _replay(domain, str(small_bag), "--loop", "--topics", "/leader/pose",
                    "--wait-for-subscribers", "15")
@@ -162,3 +169,33 @@ def test_rerun_cli_reports_identical(tmp_path):
                  str(tmp_path / "cmp.json")]) == 0
     assert main([str(bag), "--rerun", "--preset", "no_nn", "--expect-identical"]) == 1
     assert '"identical": true' in (tmp_path / "cmp.json").read_text()
+
+
+def test_lockstep_dds_bag_evaluates_and_reruns_bitwise(tmp_path):
+    """A bag recorded over DDS by the real nodes (formation-run, lockstep): the evaluation
+    recomputes the followers' own slot errors and an unchanged controller re-runs bitwise."""
+    pytest.importorskip("sim_world.offline")
+    run_cli = Path(sys.executable).parent / "formation-run"
+    if not run_cli.exists():
+        pytest.skip("formation-run not installed")
+    from formation_ctrl.evaluation import evaluate, rerun
+
+    domain = _domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_LOG_DIR=str(tmp_path / "log"))
+    proc = subprocess.run([str(run_cli), "--quiet", "v_shape", "--t-end", "0.5", "--bag-dir",
+                           str(tmp_path), "--name", "ls"], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    bag = tmp_path / "ls"
+    ev = evaluate(bag)
+    assert ev.report["run"]["mode"] == "lockstep"
+    for f, fe in ev.followers.items():
+        st = ev.run.status[f]
+        idx = np.searchsorted(st.stamp_ns, fe.stamps)
+        pe = st.fields["position_error"][idx]
+        ok = np.isfinite(pe)
+        assert ok.sum() > 50 and np.allclose(fe.geometry["e_norm"][ok], pe[ok], atol=1e-12)
+        assert ev.report["followers"][f]["commands"]["missed"] == 0
+    res = rerun(bag)
+    assert res["input_guard"] and res["identical"], res["followers"]

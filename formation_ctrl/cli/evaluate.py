@@ -16,13 +16,16 @@ from formation_ctrl.evaluation import (GATES, EvaluationError, check_thresholds,
                                        format_table, load_thresholds, make_figures, parse_window,
                                        write_json)
 
-EPILOG = """thresholds (flags override the file; the file is YAML with these names, at the top
-level or under 'thresholds:', plus 'window: NAME'):
-""" + "\n".join(f"  --{k.replace('_', '-'):<22} {op} {meaning}"
-                for k, (op, meaning) in GATES.items()) + """
+EPILOG = """thresholds: the --max-*/--min-* flags below, or a YAML file with the same names
+(underscores), at the top level or under 'thresholds:', plus 'window: NAME'; flags override
+the file, e.g.
+    thresholds: {window: steady, max_error: 0.05, min_separation: 2.0, max_missed: 0}
 
-windows: 'all' = [t0, t_end] (t0 = 0, after the pre-initialisation), 'steady' = last 40 %
-(t > 15 s for the 25 s V-shape run), plus the scenario's evaluation.windows and --window.
+windows: 'all' = from t0 (0 s, after the pre-initialisation) to the end, 'steady' = its last
+40 %% (t > 15 s for the 25 s V-shape run), plus the scenario's evaluation.windows and --window.
+
+exit codes: 0 evaluated and every threshold passed, 1 a threshold failed (or --strict and the
+bag had read problems), 2 the bag cannot be evaluated.
 
 examples:
   formation-eval bags/v_shape_lockstep
@@ -34,7 +37,9 @@ examples:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (also used by the docs)."""
     p = argparse.ArgumentParser(
-        prog="formation-eval", description=__doc__.split("\n\n")[0].split(": ", 1)[1],
+        prog="formation-eval",
+        description="Evaluate a recorded formation run from its bag: table, JSON report, "
+                    "seed-style figures, pass/fail thresholds.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="rosbag2 directory (with metadata.yaml) or a single .mcap file")
     p.add_argument("--out", metavar="DIR", help="directory for report.json and the PNG figures "

@@ -76,6 +76,7 @@ def check_bag_dir(bag_dir: Path, name: str) -> Path:
 
 def record_topics(setup) -> list[str]:
     """Every topic of a run, as 'topic|type' entries for the recorder."""
+    from formation_ctrl.commands import command_kind
     from formation_ctrl.nodes.ros_common import RUN_INFO_TOPIC, SUMMARY_TOPIC
     topics = ["/clock|rosgraph_msgs/msg/Clock",
               f"{RUN_INFO_TOPIC}|std_msgs/msg/String", f"{SUMMARY_TOPIC}|std_msgs/msg/String"]
@@ -84,8 +85,9 @@ def record_topics(setup) -> list[str]:
     for r in setup.reference_names:
         if r not in setup.world_vehicles:
             topics.append(f"/{r}/pose|geometry_msgs/msg/PoseStamped")
+    command = command_kind(setup.command_kind)
     for f in setup.follower_names:
-        topics += [f"/{f}/cmd_vel|geometry_msgs/msg/TwistStamped",
+        topics += [f"{command.topic(f)}|{command.type_name}",
                    f"/{f}/status|msg_defs/msg/FollowerStatus"]
     return topics
 
@@ -93,6 +95,7 @@ def record_topics(setup) -> list[str]:
 def follower_params(setup, name: str, mode: str) -> dict:
     params = dict(setup.controller_params(name))
     params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
+                  command_kind=setup.command_kind,
                   t_start=float(setup.t_start), sync="exact" if mode == "lockstep" else "latest",
                   use_sim_time=True)
     return params

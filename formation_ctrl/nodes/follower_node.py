@@ -1,8 +1,9 @@
 """Follower node: one process per follower vehicle, thin wiring around a ROS-free controller.
 
 Subscribes only to the reference poses (``/leader/pose``, or ``/vl1/pose`` and ``/vl2/pose``) and
-its own pose (``pose`` in its namespace); publishes ``cmd_vel`` (TwistStamped, body frame, stamp =
-the own-pose stamp it answers) and ``status`` (msg_defs/FollowerStatus). It never subscribes to
+its own pose (``pose`` in its namespace); publishes its command (``cmd_vel`` TwistStamped in the body frame, or for
+cars ``cmd_drive`` msg_defs/DriveCommand, see :mod:`formation_ctrl.commands`; stamp = the own-pose
+stamp it answers) and ``status`` (msg_defs/FollowerStatus). It never subscribes to
 another follower or to any velocity of the leader.
 
     follower --ros-args -r __ns:=/f1 --params-file f1.yaml      (ros2 run formation_ctrl follower ...)
@@ -27,12 +28,13 @@ rosenv.apply_defaults()
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
-from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
+from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.input_guard import PoseGuard  # noqa: E402
 from msg_defs.msg import FollowerStatus  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
@@ -45,7 +47,7 @@ CONTROLLER_MODULES = {
     "virtual_leader": "formation_ctrl.virtual_leader",
     "multibody": "formation_ctrl.multibody",
 }
-NODE_PARAMS = ("scheme", "references", "t_start", "sync", "use_sim_time")
+NODE_PARAMS = ("scheme", "references", "t_start", "sync", "command_kind", "use_sim_time")
 
 
 class FollowerNode(Node):
@@ -64,6 +66,12 @@ class FollowerNode(Node):
         self.sync = self._declare("sync", "exact", "exact (lockstep) or latest (real time)")
         if self.sync not in ("exact", "latest"):
             raise ParameterError(f"parameter 'sync': {self.sync!r} is not one of exact, latest")
+        kind = self._declare("command_kind", "twist", "command message: twist (cmd_vel), "
+                             "drive (cmd_drive, cars) or wrench (cmd_wrench)")
+        try:
+            self.command = command_kind(kind)
+        except ValueError as err:
+            raise ParameterError(f"parameter 'command_kind': {err}") from None
         self.module = importlib.import_module(CONTROLLER_MODULES[scheme])
         rc.declare_specs(self, self.module.PARAMETERS)
         values = {s.name: self.get_parameter(s.name).value for s in self.module.PARAMETERS}
@@ -76,7 +84,8 @@ class FollowerNode(Node):
         self.pose_guards = {name: PoseGuard(name) for name in self.refs + ["own"]}
         self.last_stepped = -1
         self.own: tuple[int, np.ndarray] | None = None
-        self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", rc.DATA_QOS)
+        self.cmd_type = rc.message_class(self.command.type_name)
+        self.cmd_pub = self.create_publisher(self.cmd_type, self.command.topic_suffix, rc.DATA_QOS)
         self.status_pub = self.create_publisher(FollowerStatus, "status",
                                                 rc.DATA_QOS)
         self.input_subs = [self.create_subscription(
@@ -163,11 +172,14 @@ class FollowerNode(Node):
         refs = np.stack([self.ref_poses[r][1] for r in self.refs])
         command = self.controller.step(t, refs, self.own[1], **extra)
         stamp = rc.step_stamp(ns, 1)
-        out = TwistStamped()
+        out = self.cmd_type()
         out.header.stamp, out.header.frame_id = stamp, f"{self.vehicle}/base_link"
-        rc.fill_twist(out.twist, command)
+        self.command.fill(out, command)
+        status = self.controller.status()
+        if hasattr(out, "speed"):
+            out.speed = float(status.get("commanded_speed", 0.0))
         self.cmd_pub.publish(out)
-        self.status_pub.publish(status_message(self.controller.status(), self.vehicle, stamp))
+        self.status_pub.publish(status_message(status, self.vehicle, stamp))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,7 +16,6 @@ cleanly, and the writer flushes at least every ``flush_period`` s, so a SIGKILL 
 
 from __future__ import annotations
 
-import importlib
 import sys
 import time
 from pathlib import Path
@@ -41,12 +40,6 @@ RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
 ONE_OFF_TOPICS = (rc.RUN_INFO_TOPIC, rc.SUMMARY_TOPIC)
 
 
-def message_class(type_name: str):
-    """The rclpy message class of ``package/msg/Type``."""
-    package, _, name = type_name.replace("/msg/", "/").partition("/")
-    return getattr(importlib.import_module(f"{package}.msg"), name)
-
-
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
@@ -68,7 +61,7 @@ class RecorderNode(Node):
         self.ready = False
         self.progress_pub = self.create_publisher(UInt64, rc.RECORDER_PROGRESS_TOPIC,
                                                   rc.LATCHED_QOS)
-        self.subs = [self.create_subscription(message_class(kind), topic,
+        self.subs = [self.create_subscription(rc.message_class(kind), topic,
                                               lambda raw, t=topic: self._on_message(t, raw),
                                               RECORD_QOS, raw=True)
                      for topic, kind in self.topics.items()]

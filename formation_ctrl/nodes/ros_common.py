@@ -43,12 +43,15 @@ def odom_topic(vehicle: str) -> str:
     return f"/{vehicle}/odom"
 
 
-def cmd_topic(vehicle: str) -> str:
-    return f"/{vehicle}/cmd_vel"
-
-
 def status_topic(vehicle: str) -> str:
     return f"/{vehicle}/status"
+
+
+def message_class(type_name: str):
+    """The rclpy message class of ``package/msg/Type``."""
+    import importlib
+    package, _, name = type_name.replace("/msg/", "/").partition("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
 def step_stamp(k: int, dt_ns: int) -> Time:

@@ -285,6 +285,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                  reference_names=[leader_name], make_world=make_world,
                  make_controller=lambda n: controller_from_params(controller_params(n)),
                  controller_params=controller_params,
+                 command_kind="wrench" if fully else "drive",
                  extra={"preset": preset_name, "programme": prog, "nominal": nominal,
                         "plant": plant, "offsets": {n: o for n, o in zip(names, offsets)},
                         "lookahead": float(checked["lookahead"]), "fully_actuated": fully})

@@ -1,0 +1,219 @@
+"""``formation-mc SCENARIO``: Monte-Carlo evaluation of a scenario over N randomized variants.
+
+Runs offline (ROS-free, :mod:`sim_world.monte_carlo`): ``nn_leader_follower`` scenarios are
+stepped all runs at once (progress over time steps); other schemes, or ``--loop``, run the
+variants one by one through the offline simulator (progress over runs). Prints a table of the
+distributions (median, p95, worst), writes ``report.json`` with every figure and per-run value
+and PNG histograms to ``--out``. Exit code 0 = ran, 2 = bad input (one-line reason on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+EPILOG = """configuration file (YAML; every field optional, defaults shown by --show-config):
+  runs, seed, initial_pose: {position_std, heading_std}, maneuver: {acceleration_scale,
+  steering_scale}, sensor_noise: {position_std, yaw_std}, delay: {steps}, model:
+  {yaw_rate_lag, cornering_stiffness_scale}, metrics: {settle_threshold, t_steady, fail_error}
+  ranges are [lo, hi] (uniform; a single number = fixed), stds are Gaussian.
+  -n / --seed override the file.
+
+examples:
+  formation-mc v_shape -n 1000
+  formation-mc v_shape -n 200 --config mc.yaml --out results/mc_v
+  formation-mc v_shape -n 4 --t-end 3 --no-plots
+  formation-mc hexagon -n 20            (virtual-leader scheme: looped)
+"""
+
+
+class _Fail(Exception):
+    """Bad input: message printed as one line, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser."""
+    p = argparse.ArgumentParser(
+        prog="formation-mc", description=__doc__.split("\n\n")[0].split(": ", 1)[1],
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="shipped scenario name (e.g. v_shape) or a .yaml path")
+    p.add_argument("-n", "--runs", type=int, metavar="N", help="number of runs "
+                   "(default: the config's runs, 1000 without a config)")
+    p.add_argument("--seed", type=int, metavar="S", help="random seed (default config's, 0)")
+    p.add_argument("--preset", metavar="P", help="controller preset of the scheme")
+    p.add_argument("--config", metavar="FILE.yaml", help="randomization/metric configuration")
+    p.add_argument("--out", metavar="DIR", help="output directory (default "
+                   "results/mc_<scenario>_<YYYYmmdd-HHMMSS>/)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG histograms")
+    p.add_argument("--loop", action="store_true", help="run the variants one by one through "
+                   "run_offline even when the batched path is available")
+    p.add_argument("--t-end", type=float, metavar="T", help="override the scenario's t_end (s)")
+    p.add_argument("--workers", type=int, default=1, metavar="W",
+                   help="processes for the batched path (default 1)")
+    p.add_argument("--show-config", action="store_true",
+                   help="print the effective configuration as YAML and exit")
+    return p
+
+
+def _jsonable(value: Any) -> Any:
+    """Plain JSON values (NaN/inf -> null, numpy -> Python)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def format_table(result: dict[str, Any], elapsed: float) -> str:
+    """The distributions as a text table plus failures, notes and timing."""
+    from sim_world.monte_carlo import METRICS
+
+    d = result["distributions"]
+    lines = [f"{'metric':<20}{'unit':>9}{'median':>12}{'p95':>12}{'worst':>12}{'n/a':>6}"]
+    for name in METRICS:
+        s = d[name]
+        lines.append(f"{name:<20}{s['unit']:>9}{s['median']:>12.4g}{s['p95']:>12.4g}"
+                     f"{s['worst']:>12.4g}{s['n_nan']:>6d}")
+    f = result["failures"]
+    lines.append(f"failures: {f['failed']}/{f['runs']} ({100 * f['rate']:.1f} %): "
+                 f"non-finite {f['nonfinite']}, heading flip {f['heading_flip']}, "
+                 f"steady error > limit {f['error_above_limit']}")
+    lines.append("p95/worst are on the bad side (min_pair_distance: 5th percentile / min); "
+                 "n/a = runs without a value (e.g. never settled)")
+    for note in result["notes"]:
+        lines.append(f"note: {note}")
+    n = f["runs"]
+    lines.append(f"{result['mode']}: {n} runs in {elapsed:.2f} s ({n / elapsed:.1f} runs/s)")
+    return "\n".join(lines)
+
+
+def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> list[Path]:
+    """One PNG histogram per metric (finite values) in ``out``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim_world.monte_carlo import METRIC_INFO, METRICS
+
+    paths = []
+    for name in METRICS:
+        x = np.asarray(per_run[name], float)
+        ok = x[np.isfinite(x)]
+        fig, ax = plt.subplots(figsize=(6, 4))
+        if ok.size:
+            ax.hist(ok, bins=min(50, max(5, int(np.sqrt(ok.size)))), color="tab:blue")
+            ax.axvline(np.median(ok), color="k", ls="--", label="median")
+            ax.legend()
+        ax.set_xlabel(f"{name} ({METRIC_INFO[name][0]})")
+        ax.set_ylabel("runs")
+        ax.set_title(f"{title}: {name} ({x.size - ok.size} runs n/a)", fontsize=9)
+        fig.tight_layout()
+        path = out / f"hist_{name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def _run(args: argparse.Namespace) -> int:
+    from sim_world import monte_carlo as mc
+    from sim_world.scenario import ScenarioError, build_setup, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+        base = mc.MCConfig(runs=1000)
+        cfg = mc.load_config(args.config, base) if args.config else base
+        flags = {}
+        if args.runs is not None:
+            flags["runs"] = args.runs
+        if args.seed is not None:
+            flags["seed"] = args.seed
+        cfg = mc.config_from_dict(flags, "command line", cfg)
+        if args.workers < 1:
+            raise _Fail("--workers: must be >= 1")
+        if args.show_config:
+            import yaml
+            print(yaml.safe_dump(cfg.as_dict(), sort_keys=False), end="")
+            return 0
+        if args.t_end is not None:
+            scenario = {**scenario, "t_end": float(args.t_end)}
+        setup = build_setup(scenario, args.preset)
+        mc.check_support(scenario["scheme"], cfg)
+    except (ScenarioError, mc.MCConfigError, _Fail) as err:
+        raise _Fail(str(err)) from None
+
+    from tqdm import tqdm
+
+    bar: list = []
+
+    def on_start(mode: str, total: int) -> None:
+        bar.append(tqdm(total=total, unit="step" if mode == "batched" else "run",
+                        desc=f"formation-mc {scenario['name']} ({mode}, {cfg.runs} runs)",
+                        file=sys.stderr, leave=False))
+
+    t0 = time.perf_counter()
+    try:
+        result = mc.monte_carlo(scenario, setup, cfg, loop=args.loop, preset=args.preset,
+                                progress=lambda k: bar[0].update(k), on_start=on_start,
+                                workers=args.workers)
+    finally:
+        for b in bar:
+            b.close()
+    elapsed = time.perf_counter() - t0
+    print(format_table(result, elapsed), flush=True)
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("results") / f"mc_{scenario['name']}_{stamp}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        var = result["variants"]
+        report = {
+            "scenario": scenario["name"], "scheme": scenario["scheme"], "preset": args.preset,
+            "t_end": scenario["t_end"], "mode": result["mode"], "runs": cfg.runs,
+            "elapsed_s": elapsed, "runs_per_s": cfg.runs / elapsed,
+            "config": cfg.as_dict(), "notes": result["notes"],
+            "distributions": result["distributions"], "failures": result["failures"],
+            "per_run": {k: v for k, v in result["per_run"].items()},
+            "variants": {f.name: getattr(var, f.name) for f in
+                         __import__("dataclasses").fields(var) if f.name != "seed"},
+        }
+        path = out / "report.json"
+        path.write_text(json.dumps(_jsonable(report), indent=1))
+        print(f"report: {path}")
+        if not args.no_plots:
+            figs = write_histograms(result["per_run"], out, scenario["name"])
+            print(f"histograms: {out}/hist_*.png ({len(figs)} files)")
+    except OSError as err:
+        raise _Fail(f"{out}: cannot write: {err.strerror}") from None
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (0 ran, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except _Fail as err:
+        print(f"formation-mc: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

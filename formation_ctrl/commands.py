@@ -1,0 +1,79 @@
+"""Command messages on the wire, one per kind of follower (ROS-free, duck-typed messages).
+
+Controllers return a ``(6,)`` array (see :mod:`sim_world.scheme`); its meaning depends on the
+vehicle, so each kind has its own topic and message type:
+
+=========  ===============  ==================================  ====================================
+kind       topic            message                             array packing
+=========  ===============  ==================================  ====================================
+twist      ``cmd_vel``      ``geometry_msgs/msg/TwistStamped``  body twist [vx, vy, vz, wx, wy, wz]
+drive      ``cmd_drive``    ``msg_defs/msg/DriveCommand``       [a_x (m/s^2), delta (rad), 0, 0, 0, 0]
+wrench     ``cmd_wrench``   ``geometry_msgs/msg/WrenchStamped`` body [X (N), Y (N), 0, 0, 0, N (N m)]
+=========  ===============  ==================================  ====================================
+
+The world applies ``drive`` as drive acceleration and road-wheel steering angle held over a step
+(car followers of seed 000 §5.3), ``wrench`` as body forces (fully actuated bodies).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from formation_ctrl.bagio import fill_twist, twist_from_msg
+
+
+def _fill_drive(msg: Any, cmd: np.ndarray) -> Any:
+    msg.acceleration, msg.steering_angle = float(cmd[0]), float(cmd[1])
+    return msg
+
+
+def _read_drive(msg: Any) -> np.ndarray:
+    return np.array([msg.acceleration, msg.steering_angle, 0.0, 0.0, 0.0, 0.0])
+
+
+def _fill_wrench(msg: Any, cmd: np.ndarray) -> Any:
+    w = msg.wrench
+    w.force.x, w.force.y, w.force.z = float(cmd[0]), float(cmd[1]), float(cmd[2])
+    w.torque.x, w.torque.y, w.torque.z = float(cmd[3]), float(cmd[4]), float(cmd[5])
+    return msg
+
+
+def _read_wrench(msg: Any) -> np.ndarray:
+    f, t = msg.wrench.force, msg.wrench.torque
+    return np.array([f.x, f.y, f.z, t.x, t.y, t.z])
+
+
+@dataclass(frozen=True)
+class CommandKind:
+    """Topic, type and array conversion of one kind of command message."""
+
+    name: str
+    topic_suffix: str
+    type_name: str
+    fill: Callable[[Any, np.ndarray], Any]      # write the (6,) array into a message
+    read: Callable[[Any], np.ndarray]           # (6,) array of a message
+
+    def topic(self, vehicle: str) -> str:
+        return f"/{vehicle}/{self.topic_suffix}"
+
+
+COMMAND_KINDS = {
+    "twist": CommandKind("twist", "cmd_vel", "geometry_msgs/msg/TwistStamped",
+                         lambda m, c: fill_twist(m, c), twist_from_msg),
+    "drive": CommandKind("drive", "cmd_drive", "msg_defs/msg/DriveCommand", _fill_drive,
+                         _read_drive),
+    "wrench": CommandKind("wrench", "cmd_wrench", "geometry_msgs/msg/WrenchStamped",
+                          _fill_wrench, _read_wrench),
+}
+COMMAND_SUFFIXES = tuple(f"/{k.topic_suffix}" for k in COMMAND_KINDS.values())
+
+
+def command_kind(name: str) -> CommandKind:
+    """The :class:`CommandKind` called ``name`` (twist, drive, wrench)."""
+    try:
+        return COMMAND_KINDS[name]
+    except KeyError:
+        raise ValueError(f"unknown command kind {name!r}; known: {', '.join(COMMAND_KINDS)}") from None
