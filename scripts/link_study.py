@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import io
 import json
 import math
@@ -36,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 import zlib
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
@@ -144,10 +146,13 @@ def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float
             net = TestNetwork(hosts, {f: link for f in setup.follower_names}, impair=impair)
         if check_isolation:
             sniffers = start_sniffers(bag_dir / f"{name}_leak")
-        with group_factory(lambda d, e: NetnsProcessGroup(d, e, net, qos)), \
-                contextlib.redirect_stdout(out):
+        factory = lambda d, e: NetnsProcessGroup(d, e, net, qos)  # noqa: E731
+        native = "group_factory" in inspect.signature(runmod.run).parameters
+        with (contextlib.nullcontext() if native else group_factory(factory)), \
+                contextlib.redirect_stdout(out), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)     # NaN summaries of lossy runs
             try:
-                code = runmod.run(args)
+                code = runmod.run(args, group_factory=factory) if native else runmod.run(args)
             except runmod.RunError as err:
                 print(f"{name}: {err}", file=sys.stderr)
                 code = 1
@@ -309,6 +314,25 @@ def table(rows: list[dict], nominal: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def offline_table(scenario: str, delays: Sequence[float], losses: Sequence[float], t_end: float,
+                  t_from: float) -> str:
+    """Markdown table of :func:`offline_link` for both staleness models."""
+    nom = offline_link(scenario, 0.0, 0.0, t_end, t_from)
+    lines = [f"Offline link model ({scenario}, t >= {t_from:g} s; nominal max {nom['max']:.3f} m, "
+             f"RMS {nom['rms']:.3f} m)", "",
+             "| one-way delay (ms) | loss (%) | whole loop stale: max / RMS e_p (m) | ratio "
+             "| leader data only stale: max / RMS e_p (m) | ratio |",
+             "|---:|---:|---:|---:|---:|---:|"]
+    for d in delays:
+        for lp in losses:
+            a = offline_link(scenario, d, lp, t_end, t_from, stale="loop")
+            b = offline_link(scenario, d, lp, t_end, t_from, stale="leader")
+            lines.append(f"| {d:g} | {lp:g} | {a['max']:.3f} / {a['rms']:.3f} | "
+                         f"{a['max'] / nom['max']:.1f} | {b['max']:.3f} / {b['rms']:.3f} | "
+                         f"{b['max'] / nom['max']:.1f} |")
+    return "\n".join(lines)
+
+
 def _latency(r: dict) -> str:
     lat = r.get("latency") or {}
     return f"{lat['median_ms']:.0f} / {lat['p99_ms']:.0f}" if lat else "-"
@@ -339,6 +363,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check-isolation", action="store_true",
                         help="tcpdump the real interfaces during every case; fail on any leak")
     parser.add_argument("--no-nominal", action="store_true", help="skip the loopback runs")
+    parser.add_argument("--offline", action="store_true",
+                        help="only the offline step-level link model (no DDS, no root): what the "
+                             "controller tolerates with loop-stale and leader-only-stale data")
     parser.add_argument("--table-from", default="",
                         help="only print the table of a --json file written earlier")
     parser.add_argument("--nice", type=int, default=0,
@@ -351,6 +378,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.nice:
         os.nice(args.nice)
+    if args.offline:
+        print(offline_table(args.scenario, parse_list(args.delays), parse_list(args.losses),
+                            args.t_end, args.t_from))
+        return 0
     qos_list = parse_list(args.qos, str)
     if any(q not in QOS_CHOICES for q in qos_list):
         parser.error(f"--qos: choose from {', '.join(QOS_CHOICES)}")

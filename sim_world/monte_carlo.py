@@ -6,17 +6,20 @@ Randomization (one variant per run; every draw documented, reproducible from ``s
 ``initial_pose``            ``position_std`` (m): Gaussian N(0, s^2) added to each follower's
                             initial x and y (scenario terms: leader axes at t_start);
                             ``heading_std`` (rad): Gaussian added to each follower's initial yaw
-                            (``at_leader`` headings are re-aimed from the perturbed position first).
+                            (``at_leader`` headings are re-aimed from the perturbed position
+                            first).
 ``maneuver``                ``acceleration_scale`` [lo, hi]: uniform factor on *all* surge-
                             acceleration pulse values of the leader; ``steering_scale`` [lo, hi]:
                             uniform factor on all steering-rate pulse values. One factor per
                             profile keeps the maneuver's shape (the steering pulses still sum to
                             a straight final course).
 ``sensor_noise``            ``position_std`` (m), ``yaw_std`` (rad): white Gaussian noise on every
-                            pose a controller receives (its own and each reference), drawn
-                            independently per follower, per observed vehicle and per step (each
-                            follower has its own sensor). Position on x, y; yaw as a rotation
-                            about the map z axis of the pose quaternion.
+                            pose a controller receives (its own and each reference vehicle),
+                            drawn independently per follower, per observed vehicle and per step
+                            (each follower has its own sensor). Position on x, y; yaw as a
+                            rotation about the map z axis of the pose quaternion. Virtual
+                            references (``Setup.reference_source``) are computed, not sensed:
+                            no noise on them.
 ``delay``                   ``steps`` [lo, hi]: integer uniform (inclusive) per run; at step k the
                             controllers see the (noisy) measurement of step max(k - D, 0); the
                             controller clock t is not delayed.
@@ -36,17 +39,19 @@ Execution:
   :class:`~formation_ctrl.nn_adaptive.NNAdaptiveBatch` of batch N x n_followers, the follower
   unicycle arcs vectorized, the leader trajectories precomputed per distinct (maneuver,
   stiffness) variant with an RK4 vectorized across them (:func:`simulate_leader_batch`; the
-  nominal one is the scheme's own cached trajectory).
+  nominal one is the scheme's own cached trajectory). :func:`run_batched_parallel` splits the
+  runs over processes (fork), each a batch; same numbers.
 * any scheme: :func:`run_looped` builds each variant's Setup and calls
   :func:`sim_world.offline.run_offline` (noise and delay wrap the controllers; initial pose and
   maneuver randomization need a per-scheme hook, see :data:`SCHEME_HOOKS`).
 
 Metrics per run (:func:`run_metrics`, from :mod:`sim_world.metrics`): ``settle_time`` (s, worst
 follower error stays < ``settle_threshold`` from then on, t >= 0; NaN = never), ``steady_error``
-(m, max worst-follower error for t > ``t_steady``, default the last 40 % of the run), ``min_pair_distance`` (m, between any two
-world vehicles over the whole run), ``effort_accel`` (m^2/s^3, mean over followers of the
-integral of du_cmd/dt squared for t >= 0), ``effort_yaw`` (rad/s, mean |r_cmd| over followers
-and t >= 0), ``flip_steps`` (heading-flip alarm count), and ``failed`` = non-finite state or
+(m, max worst-follower error for t > ``t_steady``, default: the last 40 % of the run),
+``min_pair_distance`` (m, between any two world vehicles over the whole run),
+``effort_accel`` (m^2/s^3, mean over followers of the integral of du_cmd/dt squared for
+t >= 0; command twist vx), ``effort_yaw`` (rad/s, mean |r_cmd| (twist wz) over followers and
+t >= 0), ``flip_steps`` (heading-flip alarm count), and ``failed`` = non-finite state or
 command, or any heading flip, or steady error > ``fail_error`` (or NaN).
 The position error of ``nn_leader_follower`` is the true one (spec §12, truth poses); other
 schemes use their controllers' ``status.position_error`` (what the controller computes).
@@ -881,12 +886,16 @@ class MeasuredController:
 
     Args:
         inner: the controller; j: its follower index; noise: ``(K, n_f, n_ref + 1, 3)``
-            scaled noise of the run (None: none); delay: steps (int).
+            scaled noise of the run (None: none); delay: steps (int);
+        noisy_references: False leaves the reference poses exact (virtual references from a
+            ``Setup.reference_source`` are computed and published, not sensed); the delay
+            applies to them all the same.
     """
 
     def __init__(self, inner: Any, j: int, noise: np.ndarray | None, delay: int,
-                 t_start: float, dt: float) -> None:
+                 t_start: float, dt: float, noisy_references: bool = True) -> None:
         self.inner, self.j, self.noise, self.delay = inner, j, noise, int(delay)
+        self.noisy_references = noisy_references
         self.t_start, self.dt = t_start, dt
         self.needs_leader_twist = bool(getattr(inner, "needs_leader_twist", False))
         self._hist: list[tuple[np.ndarray, np.ndarray]] = []
@@ -898,7 +907,8 @@ class MeasuredController:
         if self.noise is not None:
             k = int(round((t - self.t_start) / self.dt))
             nz = self.noise[k, self.j]
-            refs = noisy_poses(refs, nz[:-1])
+            if self.noisy_references:
+                refs = noisy_poses(refs, nz[:-1])
             own = noisy_poses(own, nz[-1])
         self._hist.append((refs, own))
         refs, own = self._hist[max(len(self._hist) - 1 - self.delay, 0)]
@@ -957,8 +967,8 @@ SCHEME_HOOKS: dict[str, tuple[Callable[..., dict[str, Any]], frozenset]] = {
     "virtual_leader": (_vl_variant_scenario, frozenset({"initial_pose", "maneuver"})),
 }
 GENERIC = frozenset({"sensor_noise", "delay"})
-# fields of MCConfig that a "model" randomization for nn_leader_follower covers; others below
-_UNSUPPORTED_FIELDS = {"initial_pose": ("position_std", "heading_std"),
+# randomization kind -> the MCConfig fields that set it
+_KIND_FIELDS = {"initial_pose": ("position_std", "heading_std"),
                        "maneuver": ("acceleration_scale", "steering_scale"),
                        "model": ("yaw_rate_lag", "cornering_stiffness_scale")}
 
@@ -978,7 +988,7 @@ def check_support(scheme: str, cfg: MCConfig) -> list[str]:
     ok = supported(scheme)
     for kind, active in cfg.randomized().items():
         if active and kind not in ok:
-            fields = [f for f in _UNSUPPORTED_FIELDS.get(kind, ()) if f in cfg.explicit]
+            fields = [f for f in _KIND_FIELDS.get(kind, ()) if f in cfg.explicit]
             if fields:
                 raise MCConfigError(f"randomization '{kind}' is not supported for scheme "
                                     f"'{scheme}' (set by {', '.join(fields)}); supported: "
@@ -1027,7 +1037,8 @@ def variant_setup(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, var: Va
     index = {nm: j for j, nm in enumerate(vs.follower_names)}
     extra = {k: v for k, v in vs.extra.items() if k != "make_batch_controller"}
     return dataclasses.replace(vs, make_controller=lambda nm: MeasuredController(
-        base(nm), index[nm], noise, delay, vs.t_start, vs.dt), extra=extra), True
+        base(nm), index[nm], noise, delay, vs.t_start, vs.dt,
+        noisy_references=vs.reference_source is None), extra=extra), True
 
 
 def run_looped(scenario: dict[str, Any], setup: Setup, cfg: MCConfig,

@@ -101,7 +101,7 @@ def test_replay_publishes_every_message_with_recorded_timing(small_bag):
                                  "/clock": Clock}, {"/leader/pose": n, "/f1/status": n,
                                                     "/clock": n})
     proc = _replay(domain, str(small_bag), "--rate", "2", "--wait-for-subscribers", "15",
-                   "--topics", "/leader/pose", "/f1/status", "/clock")
+                   "--topics", "/leader/pose", "/f1/status")       # the bag's /clock comes too
     try:
         assert listener.done.wait(timeout=30), {t: len(m) for t, m in listener.msgs.items()}
         assert proc.wait(timeout=15) == 0
@@ -143,7 +143,7 @@ def test_replay_stops_cleanly_on_ctrl_c(small_bag):
 
     domain = _domain()
     listener = Listener(domain, {"/leader/pose": PoseStamped}, {"/leader/pose": 5})
-    proc = _replay(domain, str(small_bag), "--loop", "--topics", "/leader/pose",
+    proc = _replay(domain, str(small_bag), "--loop", "--topics", "/leader/pose", "--no-clock",
                    "--wait-for-subscribers", "15")
     try:
         assert listener.done.wait(timeout=30)

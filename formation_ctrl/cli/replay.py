@@ -36,14 +36,19 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
-def replay_plan(bag: bagio.BagData, topics: Sequence[str] | None = None
+def replay_plan(bag: bagio.BagData, topics: Sequence[str] | None = None, clock: bool = True
                 ) -> tuple[list[tuple[int, str, bytes]], dict[str, str], list[str]]:
     """Messages to publish ``(log_ns, topic, raw)`` by log time, their types, and warnings.
 
+    ``/clock`` of the bag is always included when ``clock`` (also with a ``topics`` filter).
     Topics with a non-CDR encoding or no schema are left out (warning).
     """
     warnings = []
     wanted = list(bag.topics) if not topics else list(topics)
+    if clock and "/clock" in bag.topics and "/clock" not in wanted:
+        wanted.append("/clock")
+    if not clock and "/clock" in wanted:
+        wanted.remove("/clock")
     for t in wanted:
         if t not in bag.topics:
             warnings.append(f"topic {t} is not in the bag")
@@ -66,7 +71,7 @@ class Replayer:
 
     def __init__(self, node: Any, plan: list[tuple[int, str, bytes]], types: dict[str, str],
                  rate: float = 1.0, loop: bool = False,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print, clock: bool = True) -> None:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         if rate <= 0:
@@ -90,7 +95,7 @@ class Replayer:
                 continue
             self.pubs[topic] = node.create_publisher(
                 cls, topic, latched if topic in LATCHED_TOPICS else data_qos)
-        self.synth_clock = "/clock" not in types
+        self.synth_clock = clock and "/clock" not in types
         if self.synth_clock:
             from rosgraph_msgs.msg import Clock
             self.clock_pub = node.create_publisher(Clock, "/clock", data_qos)
@@ -98,9 +103,12 @@ class Replayer:
     def wait_for_subscribers(self, timeout_s: float, spin: Callable[[float], None]) -> bool:
         """Wait until every publisher has matched a subscription (or ``timeout_s``)."""
         deadline = time.monotonic() + timeout_s
-        pubs = list(self.pubs.values())
+        pubs = list(self.pubs.values()) + ([self.clock_pub] if self.synth_clock else [])
         while time.monotonic() < deadline and not self.stop_event.is_set():
             if all(p.get_subscription_count() > 0 for p in pubs):
+                # the subscriber side may finish its half of discovery a moment later: a
+                # volatile reader would miss the first samples, so give it a short grace
+                spin(0.3)
                 return True
             spin(0.05)
         return False
@@ -154,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
     p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--no-clock", action="store_true",
+                   help="do not publish /clock (by default the bag's /clock is replayed, also "
+                        "with --topics, or one is synthesised from the log times)")
     p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                    help="before publishing, wait up to S seconds until every topic has a "
                         "subscriber (default 0: start at once)")
@@ -209,13 +220,13 @@ def main(argv: list[str] | None = None) -> int:
         print("formation-replay: error: --rate must be > 0", file=sys.stderr)
         return 2
     try:
-        bag = bagio.read_bag(args.bag, topics=args.topics)
+        bag = bagio.read_bag(args.bag, topics=[*args.topics, "/clock"] if args.topics else None)
     except bagio.BagError as err:
         print(f"formation-replay: error: {err}", file=sys.stderr)
         return 2
     for p in bag.problems:
         print(f"warning: {p}", file=sys.stderr)
-    plan, types, warnings = replay_plan(bag, args.topics)
+    plan, types, warnings = replay_plan(bag, args.topics, clock=not args.no_clock)
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     if not plan:
@@ -233,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = rclpy.create_node("formation_replay")
         replayer = Replayer(node, plan, types, rate=args.rate, loop=args.loop,
-                            log=lambda s: print(s, file=sys.stderr))
+                            log=lambda s: print(s, file=sys.stderr), clock=not args.no_clock)
         if args.wait_for_subscribers > 0:
             replayer.wait_for_subscribers(args.wait_for_subscribers,
                                           lambda dt: rclpy.spin_once(node, timeout_sec=dt))

@@ -40,6 +40,7 @@ from msg_defs.msg import FollowerStatus  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.nodes.status_msg import status_message  # noqa: E402
 from formation_ctrl.params import ParameterError  # noqa: E402
+from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
 from sim_world.scenario import SCHEMES  # noqa: E402
 
 CONTROLLER_MODULES = {
@@ -47,7 +48,8 @@ CONTROLLER_MODULES = {
     "virtual_leader": "formation_ctrl.virtual_leader",
     "multibody": "formation_ctrl.multibody",
 }
-NODE_PARAMS = ("scheme", "references", "t_start", "sync", "command_kind", "use_sim_time")
+NODE_PARAMS = ("scheme", "references", "t_start", "sync", "command_kind", "use_sim_time",
+               "stale_timeout", "brake_deceleration", "resume_acceleration")
 
 
 class FollowerNode(Node):
@@ -78,11 +80,19 @@ class FollowerNode(Node):
         self.controller = self.module.controller_from_params(values)
         self.dt = float(values.get("dt", 0.01))
         self.vehicle = self.get_namespace().strip("/") or self.get_name()
+        self.watchdog = ReferenceWatchdog(
+            timeout=self._declare("stale_timeout", 0.3, "reference pose older than this (s) "
+                                  "relative to the own pose: brake to a stop"),
+            brake_decel=self._declare("brake_deceleration", 3.0, "braking when stale (m/s^2)"),
+            resume_accel=self._declare("resume_acceleration", 3.0, "speed-up limit after a "
+                                       "stale period (m/s^2)"))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}
         self.pose_guards = {name: PoseGuard(name) for name in self.refs + ["own"]}
         self.last_stepped = -1
+        self.stepped = False
+        self.rejected_since_step = False
         self.own: tuple[int, np.ndarray] | None = None
         self.cmd_type = rc.message_class(self.command.type_name)
         self.cmd_pub = self.create_publisher(self.cmd_type, self.command.topic_suffix, rc.DATA_QOS)
@@ -130,6 +140,7 @@ class FollowerNode(Node):
         ns = rc.stamp_ns(msg.header.stamp)
         pose, problem = self.pose_guards[who].check(ns, msg.header.frame_id, rc.pose_from_msg(msg))
         if problem:
+            self.rejected_since_step = True
             self.get_logger().warn(f"{self.vehicle}: {who} pose rejected: {problem}",
                                    throttle_duration_sec=1.0)
             return None
@@ -159,6 +170,10 @@ class FollowerNode(Node):
             return
         if self.sync == "exact" and any(self.ref_poses[r][0] != ns for r in self.refs):
             return
+        if self.sync == "latest" and self.watchdog.is_stale(ns, [self.ref_poses[r][0]
+                                                                  for r in self.refs]):
+            self._brake(ns)
+            return
         extra = {}
         if getattr(self.controller, "needs_leader_twist", False):
             if self.leader_twist is None or (self.sync == "exact" and self.leader_twist[0] != ns):
@@ -171,11 +186,29 @@ class FollowerNode(Node):
             t = self.t_start + k * self.dt
         refs = np.stack([self.ref_poses[r][1] for r in self.refs])
         command = self.controller.step(t, refs, self.own[1], **extra)
+        self.stepped = True
+        command = self.watchdog.passthrough(self.command.name, command, self.dt)
+        self._publish(ns, command, self.controller.status())
+
+    def _brake(self, ns: int) -> None:
+        """Reference lost: brake to a stop (controller not stepped) and say so in the status."""
+        self.last_stepped = ns
+        command = self.watchdog.braking(self.command.name, self.dt)
+        self.get_logger().warn(f"{self.vehicle}: reference pose older than "
+                               f"{self.watchdog.timeout} s: braking", throttle_duration_sec=1.0)
+        status = dict(self.controller.status()) if self.stepped else {}
+        status.update(leader_stale=True, commanded_speed=float(command[0]),
+                      commanded_yaw_rate=0.0)
+        self._publish(ns, command, status)
+
+    def _publish(self, ns: int, command: np.ndarray, status: dict) -> None:
+        status = {**status, "input_rejected": self.rejected_since_step,
+                  "missed_inputs": sum(g.rejected for g in self.pose_guards.values())}
+        self.rejected_since_step = False
         stamp = rc.step_stamp(ns, 1)
         out = self.cmd_type()
         out.header.stamp, out.header.frame_id = stamp, f"{self.vehicle}/base_link"
         self.command.fill(out, command)
-        status = self.controller.status()
         if hasattr(out, "speed"):
             out.speed = float(status.get("commanded_speed", 0.0))
         self.cmd_pub.publish(out)

@@ -1,0 +1,169 @@
+"""A follower node survives bad input and a lost leader (real process over DDS, loopback).
+
+The test plays the world: it publishes the leader's and the follower's poses with step stamps
+and waits for the command answering each own pose (lockstep with the node, no sleeps).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dds_util import RosProbe, private_env, start_follower
+from formation_ctrl.cli.run import follower_params
+from formation_ctrl.pose import from_planar
+from sim_world.scenario import build_setup
+
+DT = 0.01
+DT_NS = 10_000_000
+LEADER_SPEED = 25.0
+
+
+@pytest.fixture(params=["realtime"])
+def follower(request):
+    """(publish(k, leader_pose or None, own_pose, **tweaks) -> (cmd, status) or None) of f1."""
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from msg_defs.msg import FollowerStatus
+
+    from formation_ctrl.nodes import ros_common as rc
+    env = private_env()
+    params = follower_params(build_setup("v_shape"), "f1", request.param)
+    proc = start_follower("f1", params, env)
+    with RosProbe(env) as probe:
+        leader_pub = probe.node.create_publisher(PoseStamped, "/leader/pose", rc.DATA_QOS)
+        own_pub = probe.node.create_publisher(PoseStamped, "/f1/pose", rc.DATA_QOS)
+        got: dict[int, list] = {}
+        probe.node.create_subscription(
+            TwistStamped, "/f1/cmd_vel",
+            lambda m: got.setdefault(rc.stamp_ns(m.header.stamp), [None, None]).__setitem__(0, m),
+            rc.CONTROL_QOS)
+        probe.node.create_subscription(
+            FollowerStatus, "/f1/status",
+            lambda m: got.setdefault(rc.stamp_ns(m.header.stamp), [None, None]).__setitem__(1, m),
+            rc.CONTROL_QOS)
+        assert probe.spin_until(lambda: own_pub.get_subscription_count() >= 1
+                                and leader_pub.get_subscription_count() >= 1
+                                and probe.node.count_publishers("/f1/status") >= 1, 20.0)
+
+        def message(k: int, pose: np.ndarray, frame: str = "map", stamp_ns: int | None = None):
+            msg = PoseStamped()
+            msg.header.stamp = rc.step_stamp(stamp_ns if stamp_ns is not None else k * DT_NS, 1)
+            msg.header.frame_id = frame
+            rc.fill_pose(msg.pose, pose)
+            return msg
+
+        def publish(k, leader, own, own_frame="map", own_stamp=None, expect=True):
+            for msg in (leader if isinstance(leader, list) else [leader]):
+                if msg is not None:
+                    leader_pub.publish(msg if not isinstance(msg, np.ndarray) else message(k, msg))
+            own_pub.publish(message(k, own, own_frame, own_stamp))
+            stamp = own_stamp if own_stamp is not None else k * DT_NS
+            if not expect:
+                return None
+            assert probe.spin_until(lambda: stamp in got and None not in got[stamp], 10.0), k
+            cmd, status = got[stamp]
+            return np.array([cmd.twist.linear.x, cmd.twist.angular.z]), status
+
+        publish.message = message
+        yield publish
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def straight(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Leader and follower poses at step k: both driving +x, the follower 10 m behind."""
+    x = LEADER_SPEED * k * DT
+    return from_planar([x, 0.0, 0.0]), from_planar([x - 10.0, 0.0, 0.0])
+
+
+class MiniWorld:
+    """The leader drives straight at 25 m/s; the follower moves with its own commands."""
+
+    def __init__(self) -> None:
+        self.own = np.array([-14.0, 0.0, 0.0])
+
+    def leader(self, k: int) -> np.ndarray:
+        return from_planar([LEADER_SPEED * k * DT, 0.0, 0.0])
+
+    def step(self, cmd: np.ndarray) -> None:
+        from formation_ctrl.geometry import unicycle_arc
+        self.own = np.asarray(unicycle_arc(self.own, cmd[0], cmd[1], DT), dtype=float)
+
+
+def test_stale_leader_brakes_and_resumes_smoothly(follower):
+    world = MiniWorld()
+    for k in range(150):                           # pre-init and the first second of following
+        cmd, status = follower(k, world.leader(k), from_planar(world.own))
+        assert not status.leader_stale
+        world.step(cmd)
+    speed_before = cmd[0]
+    assert speed_before > 5.0
+    speeds, stale_at = [], None
+    for k in range(150, 250):                      # the leader falls silent for 1 s
+        cmd, status = follower(k, None, from_planar(world.own))
+        world.step(cmd)
+        speeds.append(cmd[0])
+        if status.leader_stale and stale_at is None:
+            stale_at = k
+    assert stale_at is not None and (stale_at - 149) * DT <= 0.5   # braking starts within 0.5 s
+    braking = np.array(speeds[stale_at - 150:])
+    assert np.all(np.diff(braking) <= 1e-12)                        # monotonic deceleration
+    assert braking[-1] <= max(0.0, speeds[stale_at - 150] - 3.0 * DT * (len(braking) - 1)) + 1e-9
+    resumed = []
+    for k in range(250, 400):                      # the leader is back
+        cmd, status = follower(k, world.leader(k), from_planar(world.own))
+        world.step(cmd)
+        assert not status.leader_stale
+        resumed.append(cmd[0])
+    assert np.max(np.diff([braking[-1]] + resumed)) <= 3.0 * DT + 1e-9   # no jump on resume
+    assert np.all(np.isfinite(resumed)) and max(resumed) <= 60.0
+
+
+@pytest.mark.parametrize("follower", ["lockstep"], indirect=True)
+@pytest.mark.parametrize("bad", ["nan", "inf", "zero_quat", "unnormalised", "frame",
+                                 "jump", "backwards", "repeat", "future"])
+def test_bad_leader_input_is_rejected_and_command_stays_bounded(follower, bad):
+    for k in range(30):
+        cmd, status = follower(k, *straight(k))
+    leader, own = straight(30)
+    bad_leader = leader.copy()
+    stamp = None
+    if bad == "nan":
+        bad_leader[0] = math.nan
+    elif bad == "inf":
+        bad_leader[1] = math.inf
+    elif bad == "zero_quat":
+        bad_leader[3:7] = 0.0
+    elif bad == "unnormalised":
+        bad_leader[3:7] *= 3.0
+    elif bad == "jump":
+        bad_leader[0] += 100.0
+    elif bad == "backwards":
+        stamp = 10 * DT_NS
+    elif bad == "repeat":
+        stamp = 29 * DT_NS
+    elif bad == "future":
+        stamp = 10**9 * DT_NS
+    frame = "odom" if bad == "frame" else "map"
+    msg = follower.message(30, bad_leader, frame, stamp)
+    # lockstep: the step waits for a leader pose of its stamp, so the bad one (sent first, same
+    # topic, reliable: in order) is certainly processed before the good one that releases it
+    cmd, status = follower(30, [msg, leader], own)
+    assert status.input_rejected and status.missed_inputs >= 1
+    assert np.all(np.isfinite(cmd)) and 0.0 <= cmd[0] <= 60.0 and abs(cmd[1]) <= 1.0
+    for k in range(31, 40):                       # and it carries on normally
+        cmd, status = follower(k, *straight(k))
+        assert not status.input_rejected and np.all(np.isfinite(cmd))
+
+
+@pytest.mark.parametrize("follower", ["lockstep"], indirect=True)
+def test_bad_own_pose_is_skipped(follower):
+    for k in range(10):
+        follower(k, *straight(k))
+    leader, own = straight(10)
+    own[0] = math.nan
+    follower(10, leader, own, expect=False)
+    cmd, status = follower(11, *straight(11))     # the next good pose is answered
+    assert status.input_rejected and np.all(np.isfinite(cmd))
