@@ -13,6 +13,11 @@ Integration over the held step is **exact** (closed form: the position integrals
 ``int (u0 + a s) exp(i(alpha0 + beta s)) ds``), hence deterministic and step-size consistent.
 A command row that is not finite is treated as "hold" (a = 0, no rotation).
 All methods are vectorized over the vehicle axis.
+
+Sensing: a world built with a :class:`sim_world.range_sensor.RangeSensor` offers
+``neighbors() -> list of (m_i, 3)``: per follower (all vehicles of these worlds are followers, in
+order) the body-frame relative positions of the other vehicles it detects at the current step.
+The sensor is sampled once per step and cached, so repeated calls within a step agree.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from formation_ctrl.pose import TWIST_SIZE, euler_to_quat, from_planar
+from sim_world.range_sensor import RangeSensor
 
 
 def held_integral(u0: np.ndarray, a: np.ndarray, alpha0: np.ndarray, beta: np.ndarray,
@@ -55,17 +61,52 @@ def _decode(commands: np.ndarray, u: np.ndarray, dt: float
     return a, cmd, ok
 
 
-class SpeedUnicycleWorld:
+class _Sensing:
+    """``neighbors()`` of a world with an optional range sensor (cached per step)."""
+
+    sensor: RangeSensor | None
+    _k: int
+
+    def _init_sensing(self, sensor: RangeSensor | None) -> None:
+        self.sensor = sensor
+        self._sensed: tuple[int, tuple[np.ndarray, np.ndarray]] | None = None
+
+    def neighbors_dense(self) -> tuple[np.ndarray, np.ndarray]:
+        """Padded detections of the current step: ``rel (N, K, 3)`` body frame (m, NaN where
+        invalid) and ``valid (N, K)``; see :meth:`RangeSensor.measure_dense`.
+
+        Raises:
+            RuntimeError: the world has no sensor (no ``sensing`` section).
+        """
+        if self.sensor is None:
+            raise RuntimeError("this world has no range sensor (scenario without 'sensing')")
+        if self._sensed is None or self._sensed[0] != self._k:
+            self._sensed = (self._k, self.sensor.measure_dense(self.poses()))
+        return self._sensed[1]
+
+    def neighbors(self) -> list[np.ndarray]:
+        """Per follower an ``(m_i, 3)`` array of detected relative positions, body frame (m)."""
+        rel, valid = self.neighbors_dense()
+        return [rel[i][valid[i]] for i in range(len(rel))]
+
+    def poses(self) -> np.ndarray:  # pragma: no cover - provided by the world
+        raise NotImplementedError
+
+
+class SpeedUnicycleWorld(_Sensing):
     """2-D unicycle with a speed state, a batch of N followers (a :class:`World`).
 
     Args:
         states: ``(N, 4)`` initial [x, y, psi, u] (m, m, rad, m/s).
         dt: step (s); t0: scenario time of the initial state (s).
+        sensor: optional range sensor for :meth:`neighbors`.
     """
 
     state_size = 4
 
-    def __init__(self, states: np.ndarray, dt: float, t0: float = 0.0) -> None:
+    def __init__(self, states: np.ndarray, dt: float, t0: float = 0.0,
+                 sensor: RangeSensor | None = None) -> None:
+        self._init_sensing(sensor)
         self.x = np.array(states, float).reshape(-1, 4)
         self.dt, self.t, self._k, self.t0 = float(dt), float(t0), 0, float(t0)
         self.rates = np.zeros(len(self.x))
@@ -93,17 +134,20 @@ class SpeedUnicycleWorld:
         self.t = self.t0 + self._k * self.dt
 
 
-class UUVWorld:
+class UUVWorld(_Sensing):
     """3-D kinematic UUV with a speed state (spec §5.4), a batch of N followers.
 
     Args:
         states: ``(N, 6)`` initial [x, y, z, theta, psi, u] (m, rad nose-up, rad, m/s), z up.
         dt: step (s); t0: scenario time of the initial state (s).
+        sensor: optional range sensor for :meth:`neighbors`.
     """
 
     state_size = 6
 
-    def __init__(self, states: np.ndarray, dt: float, t0: float = 0.0) -> None:
+    def __init__(self, states: np.ndarray, dt: float, t0: float = 0.0,
+                 sensor: RangeSensor | None = None) -> None:
+        self._init_sensing(sensor)
         self.x = np.array(states, float).reshape(-1, 6)
         self.dt, self.t, self._k, self.t0 = float(dt), float(t0), 0, float(t0)
         self.rates = np.zeros((len(self.x), 2))   # [theta', psi'] of the last held command

@@ -67,6 +67,15 @@ class WorldNode(Node):
         self.dt_ns = rc.dt_to_ns(self.setup.dt)
         self._make_interfaces()
         self.misses = {f: 0 for f in self.setup.follower_names}
+        lost_steps = int(self._declare("lost_after_steps", 3, "consecutive missed steps after "
+                                       "which a follower is reported lost (lockstep: and no "
+                                       "longer waited for, until it answers again)"))
+        lost_time = float(self._declare("lost_after_time", 0.5, "real time: a follower is "
+                                        "reported lost after this long without commands (s)"))
+        self.lost_after = (lost_steps if self.mode == "lockstep"
+                           else max(lost_steps, round(lost_time / self.setup.dt)))
+        self.lost: dict[str, list[list[int]]] = {}   # follower -> [[lost at step, back at step]]
+        self._consecutive = {f: 0 for f in self.setup.follower_names}
         self.latencies: list[float] = []
         self.recorder_progress = -1
 
@@ -174,18 +183,37 @@ class WorldNode(Node):
             self._throttle_to_recorder(executor, k)
             self.publish_step(k)
             target = k * self.dt_ns
-            answered = lambda: all(self.answered.get(i, -1) >= target for i in range(n))  # noqa: E731
-            if not rc.spin_until(executor, self.cmd_subs, answered, self.command_timeout):
-                late = [f for i, f in enumerate(self.setup.follower_names)
-                        if self.answered.get(i, -1) < target]
-                for f in late:
-                    self.misses[f] += 1
-                self.get_logger().warn(f"step {k}: no command from {', '.join(late)} within "
-                                       f"{self.command_timeout} s; holding the last one",
-                                       throttle_duration_sec=1.0)
+            names = self.setup.follower_names
+            waited = [i for i in range(n) if not self._is_lost(names[i])]
+            answered = lambda: all(self.answered.get(i, -1) >= target for i in waited)  # noqa: E731
+            rc.spin_until(executor, self.cmd_subs, answered, self.command_timeout)
+            rc.drain(self.cmd_subs)   # a lost follower that answered again is back
+            self._account(k, [names[i] for i in range(n) if self.answered.get(i, -1) < target])
             self.world.step(self.commands.copy())
             self.sent_wall.pop(target, None)
             self._report_progress(k)
+
+    def _is_lost(self, follower: str) -> bool:
+        return bool(self.lost.get(follower)) and self.lost[follower][-1][1] < 0
+
+    def _account(self, k: int, late: list[str]) -> None:
+        """Count the step's missing commands; report followers lost and back."""
+        for f in self.setup.follower_names:
+            if f not in late:
+                if self._is_lost(f):
+                    self.lost[f][-1][1] = k
+                    self.get_logger().warn(f"step {k}: follower {f} is back")
+                self._consecutive[f] = 0
+                continue
+            self.misses[f] += 1
+            self._consecutive[f] += 1
+            if self._consecutive[f] == self.lost_after and not self._is_lost(f):
+                self.lost.setdefault(f, []).append([k, -1])
+                self.get_logger().error(f"step {k}: follower {f} lost ({self.lost_after} steps "
+                                        "without a command); holding its last command")
+        if late and not all(self._is_lost(f) for f in late):
+            self.get_logger().warn(f"step {k}: no command from {', '.join(late)}; holding the "
+                                   "last one", throttle_duration_sec=1.0)
 
     def run_realtime(self, executor: SingleThreadedExecutor) -> None:
         start = time.monotonic()
@@ -194,11 +222,11 @@ class WorldNode(Node):
             self.publish_step(k)
             wake = start + (k + 1) * self.setup.dt
             while (remaining := wake - time.monotonic()) > 0:
-                executor.spin_once(timeout_sec=remaining)
+                if not rc.drain(self.cmd_subs):
+                    executor.spin_once(timeout_sec=remaining)
             target = k * self.dt_ns
-            for i in range(n):
-                if self.answered.get(i, -1) < target:
-                    self.misses[self.setup.follower_names[i]] += 1
+            self._account(k, [f for i, f in enumerate(self.setup.follower_names)
+                              if self.answered.get(i, -1) < target])
             self.world.step(self.commands.copy())
             self.sent_wall.pop(target - 50 * self.dt_ns, None)
             self._report_progress(k)
@@ -222,7 +250,7 @@ class WorldNode(Node):
         steps = self.setup.n_steps
         return {"run_id": self.run_id, "mode": self.mode, "steps": steps,
                 "wall_time_s": wall, "real_time_factor": steps * self.setup.dt / max(wall, 1e-9),
-                "misses": self.misses, "latency": stats}
+                "misses": self.misses, "lost": self.lost, "latency": stats}
 
 
 def main(argv: list[str] | None = None) -> int:

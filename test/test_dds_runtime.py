@@ -192,3 +192,36 @@ def test_ctrl_c_finishes_the_bag_cleanly(tmp_path):
     assert (bag / "metadata.yaml").exists()
     topics = read_bag(bag)
     assert len(topics["/leader/pose"]) > 10
+
+
+def _kill_follower_when(proc, pattern: str, name: str):
+    """SIGKILL follower ``name`` of a formation-run once its progress bar matches ``pattern``."""
+    import os
+
+    import psutil
+    seen = ""
+    while not re.search(pattern, seen):
+        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+        assert chunk, "formation-run ended before the follower could be killed"
+        seen = seen[-2000:] + chunk
+    (victim,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                 if f"__ns:=/{name}" in c.cmdline()]
+    params = next(a for a in victim.cmdline() if a.endswith(f"{name}.yaml"))
+    victim.kill()
+    return params
+
+
+def test_lockstep_world_reports_a_killed_follower_instead_of_hanging(tmp_path):
+    env = private_env()
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "2.0",
+                             "--bag-dir", str(tmp_path), "--name", "killed",
+                             "--command-timeout", "0.5"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    _kill_follower_when(proc, r"\b1\d\d/250\b", "f2")
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert "f2 was lost" in out and "f2 (exit code -9)" in out
+    topics = read_bag(tmp_path / "killed")
+    assert len(topics["/leader/pose"]) == 250        # the world ran to the end
+    assert len(topics["/f1/status"]) == len(topics["/f3/status"]) == 250
+    assert len(topics["/f2/status"]) < 200

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -55,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="run the variants one by one through "
                    "run_offline even when the batched path is available")
     p.add_argument("--t-end", type=float, metavar="T", help="override the scenario's t_end (s)")
-    p.add_argument("--workers", type=int, default=1, metavar="W",
-                   help="processes for the batched path (default 1)")
+    p.add_argument("--workers", type=int, metavar="W",
+                   help="processes for the batched path, each stepping a share of the runs "
+                   "as one batch (default: min(2, cores) for >= 100 runs, else 1)")
     p.add_argument("--show-config", action="store_true",
                    help="print the effective configuration as YAML and exit")
     return p
@@ -98,7 +100,9 @@ def format_table(result: dict[str, Any], elapsed: float) -> str:
     for note in result["notes"]:
         lines.append(f"note: {note}")
     n = f["runs"]
-    lines.append(f"{result['mode']}: {n} runs in {elapsed:.2f} s ({n / elapsed:.1f} runs/s)")
+    procs = f", {result['workers']} processes" if result.get("workers", 1) > 1 else ""
+    lines.append(f"{result['mode']}: {n} runs in {elapsed:.2f} s ({n / elapsed:.1f} runs/s"
+                 f"{procs})")
     return "\n".join(lines)
 
 
@@ -144,8 +148,9 @@ def _run(args: argparse.Namespace) -> int:
         if args.seed is not None:
             flags["seed"] = args.seed
         cfg = mc.config_from_dict(flags, "command line", cfg)
-        if args.workers < 1:
+        if args.workers is not None and args.workers < 1:
             raise _Fail("--workers: must be >= 1")
+        workers = args.workers or (min(2, os.cpu_count() or 1) if cfg.runs >= 100 else 1)
         if args.show_config:
             import yaml
             print(yaml.safe_dump(cfg.as_dict(), sort_keys=False), end="")
@@ -170,11 +175,12 @@ def _run(args: argparse.Namespace) -> int:
     try:
         result = mc.monte_carlo(scenario, setup, cfg, loop=args.loop, preset=args.preset,
                                 progress=lambda k: bar[0].update(k), on_start=on_start,
-                                workers=args.workers)
+                                workers=workers)
     finally:
         for b in bar:
             b.close()
     elapsed = time.perf_counter() - t0
+    result["workers"] = workers if result["mode"] == "batched" else 1
     print(format_table(result, elapsed), flush=True)
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -186,6 +192,7 @@ def _run(args: argparse.Namespace) -> int:
             "scenario": scenario["name"], "scheme": scenario["scheme"], "preset": args.preset,
             "t_end": scenario["t_end"], "mode": result["mode"], "runs": cfg.runs,
             "elapsed_s": elapsed, "runs_per_s": cfg.runs / elapsed,
+            "workers": result["workers"],
             "config": cfg.as_dict(), "notes": result["notes"],
             "distributions": result["distributions"], "failures": result["failures"],
             "per_run": {k: v for k, v in result["per_run"].items()},

@@ -51,7 +51,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="abort the run after this many wall seconds (default 600)")
     parser.add_argument("--command-timeout", type=float, default=2.0,
                         help="lockstep: max wait for a step's commands (s, default 2)")
-    parser.add_argument("--no-eval", action="store_true", help="skip the bag summary")
+    parser.add_argument("--no-eval", action="store_true", help="do not read the bag back for the summary")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser.parse_args(argv)
 
@@ -118,7 +118,7 @@ def _progress_reader(stream, total: int, quiet: bool) -> threading.Thread:
     return thread
 
 
-def wait_for_world(group, world, timeout: float) -> int:
+def wait_for_world(group, world, timeout: float, followers: list[str]) -> int:
     """Exit code of the world; raises RunError if another node fails first or time runs out."""
     import subprocess
     deadline = time.monotonic() + timeout
@@ -127,7 +127,8 @@ def wait_for_world(group, world, timeout: float) -> int:
             return world.proc.wait(timeout=0.2)
         except subprocess.TimeoutExpired:
             pass
-        failed = [c for c in group.failed() if c is not world]
+        # a follower that dies is the world's business (it reports it lost); the run goes on
+        failed = [c for c in group.failed() if c is not world and c.name not in followers]
         if failed:
             tail = failed[0].log_path.read_text().strip().splitlines()[-3:]
             raise RunError(f"node {failed[0].name} exited with code {failed[0].proc.returncode}"
@@ -177,33 +178,36 @@ def run(args: argparse.Namespace) -> int:
         world = group.start("world", [executable("world"), *ros, "--params-file", str(wp)],
                             stdout_pipe=True)
         reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
-        world_code = wait_for_world(group, world, args.timeout)
+        world_code = wait_for_world(group, world, args.timeout, setup.follower_names)
         reader.join(timeout=2)
         if bag_path is not None:
             try:
                 recorder.proc.wait(timeout=30)
             except Exception:
                 pass
-        crashed = [c.name for c in group.failed() if c is not world]
-        if world_code != 0:
+        crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
+                   if c is not world]
+        if world_code not in (0, 1) or (world_code == 1 and bag_path is None):
             tail = world.log_path.read_text().strip().splitlines()[-5:]
             raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
-        if crashed:
-            raise RunError(f"node(s) failed: {', '.join(crashed)} (logs in {work})")
     finally:
         group.stop()
         if bag_path is not None and bag_path.exists():
             shutil.copytree(work, bag_path / "logs", dirs_exist_ok=True)
     if bag_path is None:
         print(f"run {name}: finished (not recorded)")
-        return 0
-    return summarise(bag_path, setup, args)
-
-
-def summarise(bag_path: Path, setup, args: argparse.Namespace) -> int:
-    """Print the run summary from the bag; non-zero if the bag is incomplete."""
-    from formation_ctrl.cli.summary import summarise_bag
-    return summarise_bag(bag_path, setup, skip_eval=args.no_eval)
+        code = 0 if world_code == 0 else 1
+    else:
+        from formation_ctrl.cli.summary import summarise_bag
+        if args.no_eval:
+            print(f"bag: {bag_path}")
+            code = 0 if world_code == 0 else 1
+        else:
+            code = max(summarise_bag(bag_path, setup), 0 if world_code == 0 else 1)
+    if crashed:
+        print(f"node(s) failed during the run: {', '.join(crashed)}")
+        code = 1
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:

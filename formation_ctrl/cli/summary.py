@@ -7,8 +7,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from formation_ctrl.commands import COMMAND_SUFFIXES
 
-def summarise_bag(bag_path: Path, setup, skip_eval: bool = False) -> int:
+
+def summarise_bag(bag_path: Path, setup) -> int:
     """Print final/worst formation error per follower, misses and the bag path; 0 if complete."""
     from rosbags.highlevel import AnyReader
 
@@ -27,6 +29,8 @@ def summarise_bag(bag_path: Path, setup, skip_eval: bool = False) -> int:
                 summary = yaml.safe_load(reader.deserialize(raw, conn.msgtype).data)
     per_step = {t: c for t, c in counts.items() if not t.startswith("/formation/")}
     incomplete = {t: c for t, c in per_step.items() if c != setup.n_steps}
+    if summary.get("mode") == "realtime":   # a real-time follower may skip a pose: not a defect
+        incomplete = {t: c for t, c in incomplete.items() if not t.endswith(("/status",) + COMMAND_SUFFIXES)}
     print(f"run {bag_path.name}: {setup.scenario['name']} ({setup.scenario['scheme']}), "
           f"{setup.n_steps} steps of {setup.dt} s, mode {summary.get('mode', '?')}, "
           f"x{summary.get('real_time_factor', float('nan')):.1f} real time")
@@ -38,6 +42,9 @@ def summarise_bag(bag_path: Path, setup, skip_eval: bool = False) -> int:
         late = e[t > 15.0] if np.any(t > 15.0) else np.array([np.nan])
         misses = summary.get("misses", {}).get(f, "?")
         print(f"{f:>8} {e[-1]:14.4f} {np.nanmax(e):14.4f} {np.nanmax(late):13.4f} {misses:>7}")
+    for f, periods in (summary.get("lost") or {}).items():
+        spans = ", ".join(f"steps {a}-{b if b >= 0 else 'end'}" for a, b in periods)
+        print(f"follower {f} was lost: {spans}")
     lat = summary.get("latency") or {}
     if lat:
         print(f"pose->command latency: median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms")
