@@ -51,7 +51,6 @@ from formation_ctrl.pose import planar
 from sim_world import metrics
 
 THRESHOLDS_M = (0.1, 0.01)
-NEEDED_SUFFIXES = ("/pose", "/odom", "/cmd_vel", "/status")
 KIND_NAMES = {0: "distance_bearing", 1: "virtual_leader", 2: "body_offset"}
 SCHEME_KIND = {"nn_leader_follower": 0, "virtual_leader": 1, "multibody": 2}
 

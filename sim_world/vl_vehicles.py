@@ -89,9 +89,6 @@ class _Sensing:
         rel, valid = self.neighbors_dense()
         return [rel[i][valid[i]] for i in range(len(rel))]
 
-    def poses(self) -> np.ndarray:  # pragma: no cover - provided by the world
-        raise NotImplementedError
-
 
 class SpeedUnicycleWorld(_Sensing):
     """2-D unicycle with a speed state, a batch of N followers (a :class:`World`).

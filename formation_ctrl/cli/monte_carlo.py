@@ -119,13 +119,21 @@ def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> l
         x = np.asarray(per_run[name], float)
         ok = x[np.isfinite(x)]
         fig, ax = plt.subplots(figsize=(6, 4))
+        extra = ""
         if ok.size:
-            ax.hist(ok, bins=min(50, max(5, int(np.sqrt(ok.size)))), color="tab:blue")
+            # outliers (diverged runs) would squash the histogram: show the 1st..99th
+            # percentile range and count the rest in the title
+            lo, hi = np.percentile(ok, [1, 99]) if ok.size >= 100 else (ok.min(), ok.max())
+            inside = ok[(ok >= lo) & (ok <= hi)]
+            if inside.size < ok.size:
+                extra = f", {ok.size - inside.size} outside [{lo:.3g}, {hi:.3g}]"
+            ax.hist(inside, bins=min(50, max(5, int(np.sqrt(ok.size)))), color="tab:blue")
             ax.axvline(np.median(ok), color="k", ls="--", label="median")
             ax.legend()
         ax.set_xlabel(f"{name} ({METRIC_INFO[name][0]})")
         ax.set_ylabel("runs")
-        ax.set_title(f"{title}: {name} ({x.size - ok.size} runs n/a)", fontsize=9)
+        ax.set_title(f"{title}: {name} ({ok.size} runs, {x.size - ok.size} n/a{extra})",
+                     fontsize=9)
         fig.tight_layout()
         path = out / f"hist_{name}.png"
         fig.savefig(path, dpi=100)
