@@ -38,8 +38,9 @@ class PoseGuard:
         if problem:
             self.rejected += 1
             return None, problem
-        q = pose[3:7] / np.linalg.norm(pose[3:7])
-        pose = np.concatenate([pose[:3], q])
+        norm = float(np.linalg.norm(pose[3:7]))
+        if abs(norm - 1.0) > 1e-12:   # leave a unit quaternion bit-exact (offline == DDS)
+            pose = np.concatenate([pose[:3], pose[3:7] / norm])
         self.last_ns, self.last_pose = stamp_ns, pose
         return pose, None
 

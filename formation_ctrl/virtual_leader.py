@@ -60,6 +60,7 @@ import numpy as np
 
 from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import euler_to_quat, quat_to_euler
+from formation_ctrl.safety import SAFETY_PARAMETERS, SafeController, wrap_safety
 
 MIN_BASELINE = 1e-6  # m: |VL2 - VL1| below this has no frame B
 
@@ -659,6 +660,8 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("estimator.window", 4, "samples in the VL pose-stream fit (>= order + 1)",
               min=2, max=50),
 ]
+# collision-avoidance safety filter (formation_ctrl.safety), declared by every VL follower
+PARAMETERS += SAFETY_PARAMETERS
 _SPECS = {s.name: s for s in PARAMETERS}
 RUNTIME_PARAMETERS = frozenset({"spec.distance", "spec.bearing", "spec.elevation", "gains.k0",
                                 "gains.k1", "inverse_eps", "polar.rho_min", "limits.acceleration",
@@ -712,6 +715,7 @@ class VirtualLeaderController:
         self.dt = c["dt"]
         self._est = PolyDerivativeEstimator(c["estimator.order"], c["estimator.window"])
         self.u = np.array([p["initial_speed"] for p in self._p])
+        self._u0 = self.u.copy()                # speed at the start of the last step
         self._apply()
         self._missed = 0
         self._prev = np.zeros((self.n, 3))     # last (a, theta', psi') for the mid-step prediction
@@ -837,6 +841,7 @@ class VirtualLeaderController:
         cmd[:, 3] = r * np.sin(theta_now)
         cmd[:, 4] = -q
         cmd[:, 5] = r * np.cos(theta_now)
+        self._u0 = u_now.copy()
         self.u = u_cmd
         # status at time t from the measured poses (the slot needs no derivative)
         r1_now, pos_now = ref[0, 0:3].copy(), own[:, 0:3].copy()
@@ -854,9 +859,25 @@ class VirtualLeaderController:
                           omega=np.array([float(om), float(omd)]), reason="")
         return cmd[0] if self.single else cmd
 
+    def override_command(self, a: np.ndarray, r: np.ndarray,
+                         mask: np.ndarray | None = None) -> None:
+        """Replace the last step's (a, r) of the vehicles in ``mask`` (default all) by the
+        command actually applied (e.g. after a safety filter, 2-D): the dead-reckoned speed,
+        the mid-step prediction and the status ``commanded_*`` follow it."""
+        a = np.broadcast_to(np.asarray(a, float), (self.n,))
+        r = np.broadcast_to(np.asarray(r, float), (self.n,))
+        m = np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
+        self.u = np.where(m, self._u0 + a * self.dt, self.u)
+        self._prev[:, 0] = np.where(m, a, self._prev[:, 0])
+        self._prev[:, 2] = np.where(m, r, self._prev[:, 2])
+        if "u_cmd" in self._last and self._last.get("ok", True):
+            self._last = dict(self._last, u_cmd=self.u.copy(),
+                              a=np.where(m, a, self._last["a"]), r=np.where(m, r, self._last["r"]))
+
     def _reject(self, reason: str) -> np.ndarray:
         """Ignore this input: hold the speed, no turning; count it."""
         self._missed += 1
+        self._u0 = np.array(self.u, float).copy()
         cmd = np.zeros((self.n, 6))
         cmd[:, 0] = self.u
         self._prev = np.zeros((self.n, 3))
@@ -952,12 +973,17 @@ def _limit(x: np.ndarray, lim: float) -> tuple[np.ndarray, np.ndarray]:
     return np.clip(x, -lim, lim), np.abs(x) > lim
 
 
-def controller_from_params(params: Mapping[str, Any]) -> VirtualLeaderController:
-    """The single-vehicle controller of a ROS follower from its flat parameters."""
-    return VirtualLeaderController(dict(params))
+def controller_from_params(params: Mapping[str, Any]
+                           ) -> VirtualLeaderController | SafeController:
+    """The single-vehicle controller of a ROS follower from its flat parameters; wrapped in the
+    collision-avoidance :class:`~formation_ctrl.safety.SafeController` (``needs_neighbors``)
+    when ``safety.enabled`` is true."""
+    return wrap_safety(VirtualLeaderController(dict(params)), params)
 
 
 def batch_from_params(params_list: Sequence[Mapping[str, Any]], *,
-                      exact_reference: Any = None) -> VirtualLeaderController:
-    """One batched controller for many followers (offline; identical math to N singles)."""
-    return VirtualLeaderController(list(params_list), exact_reference=exact_reference)
+                      exact_reference: Any = None) -> VirtualLeaderController | SafeController:
+    """One batched controller for many followers (offline; identical math to N singles),
+    safety-wrapped like :func:`controller_from_params`."""
+    return wrap_safety(VirtualLeaderController(list(params_list),
+                                               exact_reference=exact_reference), list(params_list))

@@ -5,6 +5,11 @@ every controller steps on (t_k, reference poses, own pose) in follower order, th
 ``world.step(commands)``. Step k = n_steps is recorded too (poses and the command that would be
 applied), so series cover t_start ... t_start + n_steps dt inclusive.
 
+Controllers with ``needs_neighbors = True`` (the collision-avoidance filter,
+:mod:`formation_ctrl.safety`) get the keyword ``neighbors = world.neighbors()[j]``: the ``(m, 3)``
+body-frame relative positions follower j's range sensor reports at step k (over DDS the world
+publishes the same on ``/<f>/neighbors``).
+
 Comparison baselines that need ground truth (a controller with ``needs_leader_twist = True``,
 e.g. nn_adaptive's ``true_delta``) get the first reference vehicle's true body twist as the
 keyword ``leader_twist``; normal controllers never see it.
@@ -84,6 +89,7 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     ridx = [names.index(n) for n in setup.reference_names] if src is None else []
     ctrls = [setup.make_controller(n) for n in setup.follower_names]
     truth = [bool(getattr(c, "needs_leader_twist", False)) for c in ctrls]
+    sensing = [bool(getattr(c, "needs_neighbors", False)) for c in ctrls]
     n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
     t = np.empty(n_k)
     poses = np.empty((n_k, nv, 7))
@@ -98,11 +104,12 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
         tw = world.twists()
         refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
         row = []
+        nbrs = world.neighbors() if any(sensing) else None
         for j, c in enumerate(ctrls):
+            kw: dict[str, Any] = {"neighbors": nbrs[j]} if sensing[j] else {}
             if truth[j] and ridx:
-                cmds[k, j] = c.step(tk, refs, p[fidx[j]], leader_twist=tw[ridx[0]])
-            else:
-                cmds[k, j] = c.step(tk, refs, p[fidx[j]])
+                kw["leader_twist"] = tw[ridx[0]]
+            cmds[k, j] = c.step(tk, refs, p[fidx[j]], **kw)
             row.append(c.status())
         rows.append(row)
         t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
@@ -138,6 +145,7 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
     ridx = [names.index(n) for n in setup.reference_names] if src is None else []
     ctrl = setup.extra["make_batch_controller"]()
     truth = bool(getattr(ctrl, "needs_leader_twist", False)) and bool(ridx)
+    sensing = bool(getattr(ctrl, "needs_neighbors", False))
     n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
     t = np.empty(n_k)
     poses = np.empty((n_k, nv, 7))
@@ -150,10 +158,10 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
         p = world.poses()
         tw = world.twists()
         refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
+        kw: dict[str, Any] = {"neighbors": world.neighbors()} if sensing else {}
         if truth:
-            cmds[k] = ctrl.step(tk, refs, p[fidx], leader_twist=tw[ridx[0]])
-        else:
-            cmds[k] = ctrl.step(tk, refs, p[fidx])
+            kw["leader_twist"] = tw[ridx[0]]
+        cmds[k] = ctrl.step(tk, refs, p[fidx], **kw)
         for key, val in ctrl.status_arrays().items():
             status.setdefault(key, []).append(val)
         t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs

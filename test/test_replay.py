@@ -24,7 +24,7 @@ rosenv.apply_defaults()
 
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from formation_ctrl import bagio  # noqa: E402
 
@@ -49,7 +49,8 @@ class Listener:
         self.msgs: dict[str, list] = {t: [] for t in topics}
         self.times: dict[str, list[float]] = {t: [] for t in topics}
         self.done = threading.Event()
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
         for topic, cls in topics.items():
             self.node.create_subscription(cls, topic, lambda m, t=topic: self._on(t, m), qos)
         self.executor = SingleThreadedExecutor(context=self.context)

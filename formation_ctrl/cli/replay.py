@@ -79,9 +79,12 @@ class Replayer:
         self.node, self.plan, self.rate, self.loop = node, plan, rate, loop
         self.stop_event = threading.Event()
         self.published = 0
-        data_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+        # like the project's DATA_QOS: reliable and transient-local, so a transient-local
+        # reader that matches a moment late still gets the first samples (volatile readers
+        # such as RViz are compatible and simply get live data)
+        data_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.RELIABLE,
-                              durability=DurabilityPolicy.VOLATILE)
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)

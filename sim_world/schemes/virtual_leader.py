@@ -16,6 +16,13 @@ Scenario sections (besides name, scheme, description, dt, t_start, t_end):
   (default f1..fN).
 * ``presets``: ``{name: {dotted.field: value}}`` overrides; ``default_preset`` names the one
   used when none is given.
+* ``safety`` (optional): the collision-avoidance filter (:mod:`formation_ctrl.safety`), keys
+  are the ``safety.*`` parameters without the prefix (``enabled, distance, gamma, share,
+  neighbor_acceleration, max_acceleration, max_yaw_rate, weight_speed, penalty, solver,
+  tracker: {alpha, beta, gate, max_speed, timeout}``); the same for every follower.
+* ``sensing`` (optional): the range sensor of every vehicle (:mod:`sim_world.range_sensor`):
+  ``{radius, noise_std, dropout, seed}``; the world then offers ``neighbors()``. Required when
+  the filter is enabled.
 
 The world integrates only the followers; vl1/vl2 come from ``Setup.reference_source`` (the VL
 motion, ``poses(t) -> (2, 7)``). ``Setup.extra['make_batch_controller'](exact_reference=False)``
@@ -32,9 +39,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from formation_ctrl.safety import SAFETY_NAMES, wrap_safety
 from formation_ctrl.virtual_leader import (VirtualLeaderController, VirtualLeaderMotion,
                                            batch_from_params, controller_from_params,
                                            desired_spatial, slot_offsets)
+from sim_world.range_sensor import sensor_from_config
 from sim_world.scheme import Setup
 from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld
 
@@ -136,6 +145,29 @@ def _controller_common(sc: Mapping[str, Any], dim: int) -> dict[str, Any]:
     return out
 
 
+def _safety_section(sc: Mapping[str, Any]) -> dict[str, Any]:
+    """Flat ``safety.*`` parameters of the scenario's ``safety`` section ({} if absent)."""
+    sec = sc.get("safety")
+    if sec is None:
+        return {}
+    if not isinstance(sec, Mapping):
+        raise ScenarioError("'safety': expected a mapping (enabled, distance, gamma, ...)")
+    out: dict[str, Any] = {}
+
+    def flat(node: Mapping[str, Any], prefix: str) -> None:
+        for key, value in node.items():
+            name = f"{prefix}.{key}"
+            if isinstance(value, Mapping):
+                flat(value, name)
+            elif name not in SAFETY_NAMES:
+                raise ScenarioError(f"'{name}': unknown field; known: "
+                                    f"{', '.join(sorted(n[7:] for n in SAFETY_NAMES))}")
+            else:
+                out[name] = value
+    flat(sec, "safety")
+    return out
+
+
 def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     """The :class:`Setup` of a virtual-leader scenario (see the module docstring).
 
@@ -154,7 +186,14 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     except ValueError as err:
         raise ScenarioError(str(err)) from None
     fol = _followers(sc, dim)
-    common = _controller_common(sc, dim)
+    common = dict(_controller_common(sc, dim), **_safety_section(sc))
+    try:
+        sensor_from_config(sc.get("sensing"))          # validate the section
+    except ValueError as err:
+        raise ScenarioError(str(err)) from None
+    if common.get("safety.enabled") and sc.get("sensing") is None:
+        raise ScenarioError("'safety.enabled': the safety filter needs a 'sensing' section "
+                            "(radius, noise_std, dropout, seed)")
     names = fol["names"]
     n = len(names)
     dt, t0 = float(sc["dt"]), float(sc["t_start"])
@@ -174,7 +213,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     from formation_ctrl.params import ParameterError
     try:
         for name in names:
-            VirtualLeaderController(params(name))
+            controller_from_params(params(name))
     except ParameterError as err:
         raise ScenarioError(f"'controller': {err}") from None
 
@@ -182,15 +221,15 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         states = np.stack([fol["x"], fol["y"], fol["heading"], fol["speed"]], axis=-1)
 
         def make_world() -> SpeedUnicycleWorld:
-            return SpeedUnicycleWorld(states, dt, t0)
+            return SpeedUnicycleWorld(states, dt, t0, sensor_from_config(sc.get("sensing")))
     else:
         states = np.stack([fol["x"], fol["y"], fol["z"], fol["pitch"], fol["heading"],
                            fol["speed"]], axis=-1)
 
         def make_world() -> UUVWorld:
-            return UUVWorld(states, dt, t0)
+            return UUVWorld(states, dt, t0, sensor_from_config(sc.get("sensing")))
 
-    def make_batch(exact_reference: bool = False) -> VirtualLeaderController:
+    def make_batch(exact_reference: bool = False) -> Any:
         return batch_from_params([params(nm) for nm in names],
                                  exact_reference=motion if exact_reference else None)
 
@@ -237,8 +276,9 @@ def simulate(setup: Setup, *, exact_reference: bool = False, batched: bool = Tru
         ctl = setup.extra["make_batch_controller"](exact_reference)
     else:
         ctls = [setup.make_controller(nm) if not exact_reference else
-                VirtualLeaderController(setup.controller_params(nm),
-                                        exact_reference=setup.reference_source) for nm in names]
+                wrap_safety(VirtualLeaderController(setup.controller_params(nm),
+                                                    exact_reference=setup.reference_source),
+                            setup.controller_params(nm)) for nm in names]
     n = len(names)
     t = np.empty(k_end + 1)
     pos = np.empty((k_end + 1, n, 3))
@@ -255,9 +295,14 @@ def simulate(setup: Setup, *, exact_reference: bool = False, batched: bool = Tru
             break
         ref = setup.reference_source.poses(tk)
         if batched:
-            c = ctl.step(tk, ref, poses)
+            kw = {"neighbors": world.neighbors()} if getattr(ctl, "needs_neighbors", False) else {}
+            c = ctl.step(tk, ref, poses, **kw)
         else:
-            c = np.stack([ci.step(tk, ref, poses[i]) for i, ci in enumerate(ctls)])
+            nb = world.neighbors() if any(getattr(ci, "needs_neighbors", False)
+                                          for ci in ctls) else None
+            c = np.stack([ci.step(tk, ref, poses[i], neighbors=nb[i])
+                          if getattr(ci, "needs_neighbors", False) else ci.step(tk, ref, poses[i])
+                          for i, ci in enumerate(ctls)])
         cmd[k] = c
         world.step(c)
     wall = time.perf_counter() - wall
@@ -370,3 +415,102 @@ def scaled_hexagon_scenario(n: int, seed: int = 1, t_end: float = 60.0,
                       "speed": [10.0] * n, "distance": dist,
                       "bearing_deg": [round(b, 6) for b in bear]},
     }
+
+
+# --------------------------------------------------------------------------------------------
+# random starts, batched (collision-avoidance study)
+# --------------------------------------------------------------------------------------------
+
+def random_start_states(n_runs: int, n: int, seed: int = 1, min_separation: float = 2.0,
+                        speed: float = 10.0, dmax: float = 10.0) -> np.ndarray:
+    """``(n_runs, n, 4)`` random initial [x, y, psi, u], drawn as :func:`scaled_hexagon_scenario`
+    does: x in U[-40, 60] m, y in U[-60 - 2 dmax, -50] m (rejection sampling for a minimum
+    pairwise separation ``min_separation``, m), psi in U[-pi, pi], u = ``speed`` (m/s).
+    One seeded generator for all runs (run r uses the r-th draws)."""
+    rng = np.random.default_rng(seed)
+    out = np.empty((n_runs, n, 4))
+    for r in range(n_runs):
+        pts: list[np.ndarray] = []
+        while len(pts) < n:
+            cand = np.array([rng.uniform(-40, 60), rng.uniform(-60 - 2 * dmax, -50)])
+            if all(np.linalg.norm(cand - q) >= min_separation for q in pts):
+                pts.append(cand)
+        out[r, :, 0:2] = pts
+        out[r, :, 2] = rng.uniform(-math.pi, math.pi, n)
+        out[r, :, 3] = speed
+    return out
+
+
+def simulate_random_starts(setup: Setup, states: np.ndarray, *, n_steps: int | None = None,
+                           safety: bool | None = None, settle: float = 0.1
+                           ) -> dict[str, np.ndarray]:
+    """Many runs of a 2-D virtual-leader setup from different initial states, as **one** batch.
+
+    All runs share the VL motion, so one batched controller steps the ``R N`` followers and one
+    world integrates them; the range sensor (scenario ``sensing``) uses blocks of N, so runs do
+    not see each other. The math per vehicle is that of R separate runs (the sensor noise is
+    drawn from one generator for all runs, so with noise the draws differ from separate runs).
+
+    Args:
+        states: ``(R, N, 4)`` initial [x, y, psi, u] (see :func:`random_start_states`).
+        safety: override ``safety.enabled`` (None: as in the scenario).
+        settle: threshold (m) of the convergence time.
+
+    Returns:
+        ``t (K+1,)``, ``max_error (K+1, R)`` (m, worst vehicle), ``min_pair (K+1, R)`` (m),
+        ``min_pair_run (R,)``, ``t_settle (R,)`` (s, NaN if not settled), ``safety_active
+        (K, R)`` (fraction of the run's vehicles whose command the filter changed), ``wall``
+        (s) and ``timing`` (filter/QP figures, when the filter is on).
+    """
+    from sim_world.range_sensor import RangeSensor
+    states = np.asarray(states, float)
+    n_runs, n = states.shape[0], states.shape[1]
+    if setup.extra["dimension"] != 2 or n != setup.extra["n_followers"]:
+        raise ValueError("simulate_random_starts: 2-D setups, states (R, n_followers, 4)")
+    k_end = setup.n_steps if n_steps is None else n_steps
+    plist = []
+    for _ in range(n_runs):
+        for i, nm in enumerate(setup.follower_names):
+            p = setup.controller_params(nm)
+            if safety is not None:
+                p["safety.enabled"] = bool(safety)
+            plist.append(p)
+    for j, p in enumerate(plist):
+        p["initial_speed"] = float(states.reshape(-1, 4)[j, 3])
+    ctl = batch_from_params(plist)
+    sens = setup.scenario.get("sensing")
+    sensor = None
+    if sens is not None:
+        base = sensor_from_config(sens)
+        sensor = RangeSensor(base.radius, base.noise_std, base.dropout, base.seed, block=n)
+    world = SpeedUnicycleWorld(states.reshape(-1, 4), setup.dt, setup.t_start, sensor)
+    needs = bool(getattr(ctl, "needs_neighbors", False))
+    iu, ju = np.triu_indices(n, 1)
+    t = np.empty(k_end + 1)
+    emax = np.empty((k_end + 1, n_runs))
+    dmin = np.empty((k_end + 1, n_runs))
+    act = np.zeros((k_end, n_runs))
+    wall = time.perf_counter()
+    for k in range(k_end + 1):
+        tk = setup.time(k)
+        poses = world.poses()
+        pos = poses[:, 0:2].reshape(n_runs, n, 2)
+        slot = slot_positions(setup, tk)[:, 0:2]
+        t[k] = tk
+        emax[k] = np.linalg.norm(pos - slot, axis=-1).max(-1)
+        dmin[k] = np.linalg.norm(pos[:, iu] - pos[:, ju], axis=-1).min(-1)
+        if k == k_end:
+            break
+        ref = setup.reference_source.poses(tk)
+        kw = {"neighbors": world.neighbors_dense()} if needs else {}
+        c = ctl.step(tk, ref, poses, **kw)
+        if needs:
+            act[k] = ctl.activity()[0].reshape(n_runs, n).mean(-1)
+        world.step(c)
+    wall = time.perf_counter() - wall
+    t_settle = np.array([settle_time(t, emax[:, r], settle) for r in range(n_runs)])
+    out = {"t": t, "max_error": emax, "min_pair": dmin, "min_pair_run": dmin.min(0),
+           "t_settle": t_settle, "safety_active": act, "wall": np.array(wall)}
+    if needs:
+        out["timing"] = ctl.timing()
+    return out
