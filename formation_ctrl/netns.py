@@ -5,7 +5,8 @@ interface ``eth0`` (a veth) with an address from the project-private range ``10.
 the other veth ends live in a hub namespace that joins them (star topology). Every interface of
 the network is created *inside* these namespaces: the default namespace, its interfaces and its
 routes are never touched, and no interface of the test network has a path to the real network
-(STACK.md §2). IPv6 is disabled in every namespace so the kernel itself sends nothing.
+(STACK.md §2). IPv6 is disabled in every namespace so the kernel itself sends nothing, and every
+host has permanent ARP entries for the others (loss hits data, not address resolution).
 
 Link impairment per host link (both directions, ``delay_ms`` one way, ``loss_pct`` per traversal):
 
@@ -309,8 +310,22 @@ class TestNetwork:
                 for where, dev in ((ns, HOST_IFACE), (self.hub, port)):
                     _run(["ip", "netns", "exec", where, "tc", "qdisc", "add", "dev", dev, "root",
                           "netem", "delay", f"{spec.delay_ms}ms", "loss", f"{spec.loss_pct}%"])
+        self._static_neighbours()
         if self.backend == "userspace":
             self._start_emulator()
+
+    def _static_neighbours(self) -> None:
+        """Permanent ARP entries for every host in every host namespace: the impaired links then
+        drop data, never the address resolution (a lost ARP exchange would stall a peer ~1 s)."""
+        macs = {}
+        for h in self.hosts:
+            out = _run(["ip", "-n", self.ns(h), "-o", "link", "show", HOST_IFACE]).stdout
+            macs[h] = out.split("link/ether", 1)[1].split()[0]
+        for h in self.hosts:
+            for other in self.hosts:
+                if other != h:
+                    _run(["ip", "-n", self.ns(h), "neigh", "replace", self.address(other),
+                          "lladdr", macs[other], "dev", HOST_IFACE, "nud", "permanent"])
 
     def _start_emulator(self) -> None:
         argv = [sys.executable, "-m", "formation_ctrl.netns", "emulate"]

@@ -66,12 +66,13 @@ def test_lockstep_dds_run_equals_offline(lockstep_bag):
         assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
 
 
-@pytest.mark.parametrize("scenario", ["hexagon", "hexagon_3d", "v_shape_multibody",
-                                      "v_shape_multibody_fully_actuated"])
-def test_lockstep_dds_run_equals_offline_every_scheme(scenario, tmp_path):
+@pytest.mark.parametrize("scenario,per_process", [
+    ("hexagon", 3), ("hexagon_3d", 1), ("v_shape_multibody", 1),
+    ("v_shape_multibody_fully_actuated", 3)])
+def test_lockstep_dds_run_equals_offline_every_scheme(scenario, per_process, tmp_path):
     t_end = 2.0
     result = formation_run(scenario, "--t-end", str(t_end), "--bag-dir", str(tmp_path),
-                           "--name", scenario)
+                           "--name", scenario, "--followers-per-process", str(per_process))
     assert result.returncode == 0, result.stdout + result.stderr
     setup = build_setup(scenario, None, {"t_end": t_end})
     offline = run_offline(setup)

@@ -135,18 +135,19 @@ def test_loss_is_applied():
         rx = net.popen("b", [PY, "-c", (
             "import socket, sys\n"
             "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind((sys.argv[1], 9999))\n"
-            "s.settimeout(1.5); n = 0\n"
-            "try:\n    while True: s.recv(100); n += 1\n"
+            "s.settimeout(1.5); n = 0; print('ready', flush=True)\n"
+            "try:\n    while True: n += s.recv(100) == b'y'\n"
             "except socket.timeout: print(n)\n"), net.address("b")],
             stdout=subprocess.PIPE, text=True)
-        time.sleep(0.3)
+        assert rx.stdout.readline().strip() == "ready"
         net.exec("a", [PY, "-c", (
             "import socket, sys, time\n"
             "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
-            "for i in range(400):\n    s.sendto(b'x', (sys.argv[1], 9999)); time.sleep(0.001)\n"),
+            "for i in range(20):\n    s.sendto(b'x', (sys.argv[1], 9999)); time.sleep(0.05)\n"
+            "for i in range(400):\n    s.sendto(b'y', (sys.argv[1], 9999)); time.sleep(0.001)\n"),
             net.address("b")], check=True, timeout=20)
-        got = int(rx.communicate(timeout=10)[0])
-    # ARP may be lost too, but 400 datagrams through a 20 % link: binomial sd 8
+        got = int(rx.communicate(timeout=10)[0].split()[-1])
+    # warm-up 'x' datagrams let ARP resolve first; 400 'y' through a 20 % link: sd 8
     assert 400 * 0.68 <= got <= 400 * 0.92, f"{got}/400 datagrams arrived through a 20 % loss link"
 
 

@@ -51,6 +51,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="abort the run after this many wall seconds (default 600)")
     parser.add_argument("--command-timeout", type=float, default=2.0,
                         help="lockstep: max wait for a step's commands (s, default 2)")
+    parser.add_argument("--followers-per-process", type=int, default=1, metavar="K",
+                        help="host K follower nodes per process (default 1: one process per "
+                             "follower; use more for large formations on few cores)")
     parser.add_argument("--no-eval", action="store_true", help="do not read the bag back for the summary")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser.parse_args(argv)
@@ -128,7 +131,8 @@ def wait_for_world(group, world, timeout: float, followers: list[str]) -> int:
         except subprocess.TimeoutExpired:
             pass
         # a follower that dies is the world's business (it reports it lost); the run goes on
-        failed = [c for c in group.failed() if c is not world and c.name not in followers]
+        failed = [c for c in group.failed() if c is not world
+                  and c.name not in followers and not c.name.startswith("followers_")]
         if failed:
             tail = failed[0].log_path.read_text().strip().splitlines()[-3:]
             raise RunError(f"node {failed[0].name} exited with code {failed[0].proc.returncode}"
@@ -152,11 +156,20 @@ def run(args: argparse.Namespace) -> int:
     group = ProcessGroup(work, env)
     ros = ["--ros-args"]
     try:
-        for f in setup.follower_names:
-            params = work / f"{f}.yaml"
-            params.write_text(params_file_text(f"/{f}/follower", follower_params(setup, f, args.mode)))
-            group.start(f, [executable("follower"), *ros, "-r", f"__ns:=/{f}", "-r",
-                            "__node:=follower", "--params-file", str(params)])
+        per = max(1, args.followers_per_process)
+        names = setup.follower_names
+        for chunk in (names[i:i + per] for i in range(0, len(names), per)):
+            params = work / f"{chunk[0]}.yaml"
+            params.write_text("".join(params_file_text(f"/{f}/follower",
+                                                       follower_params(setup, f, args.mode))
+                                      for f in chunk))
+            if len(chunk) == 1:
+                group.start(chunk[0], [executable("follower"), *ros, "-r", f"__ns:=/{chunk[0]}",
+                                       "-r", "__node:=follower", "--params-file", str(params)])
+            else:
+                group.start(f"followers_{chunk[0]}-{chunk[-1]}",
+                            [executable("follower"), "--vehicles", ",".join(chunk), *ros,
+                             "--params-file", str(params)])
         if setup.reference_source is not None:
             vp = work / "virtual_leaders.yaml"
             vp.write_text(params_file_text("/virtual_leaders", {

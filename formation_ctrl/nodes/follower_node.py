@@ -55,8 +55,8 @@ NODE_PARAMS = ("scheme", "references", "t_start", "sync", "command_kind", "use_s
 class FollowerNode(Node):
     """Converts pose messages to arrays, calls the controller, publishes the command."""
 
-    def __init__(self) -> None:
-        super().__init__("follower")
+    def __init__(self, namespace: str | None = None) -> None:
+        super().__init__("follower", **({"namespace": namespace} if namespace else {}))
         scheme = self._declare("scheme", "nn_leader_follower",
                                "formation scheme: " + ", ".join(CONTROLLER_MODULES))
         if scheme not in CONTROLLER_MODULES or scheme not in SCHEMES:
@@ -215,15 +215,40 @@ class FollowerNode(Node):
         self.status_pub.publish(status_message(status, self.vehicle, stamp))
 
 
+def parse_vehicles(argv: list[str]) -> tuple[list[str], list[str]]:
+    """Split ``--vehicles f1,f2`` (before ``--ros-args``) from the remaining arguments."""
+    ros_at = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    head, tail = argv[:ros_at], argv[ros_at:]
+    vehicles: list[str] = []
+    if "--vehicles" in head:
+        i = head.index("--vehicles")
+        if i + 1 >= len(head):
+            raise ParameterError("--vehicles needs a comma-separated list, e.g. f1,f2")
+        vehicles = [v.strip().strip("/") for v in head[i + 1].split(",") if v.strip()]
+        head = head[:i] + head[i + 2:]
+    return vehicles, head + tail
+
+
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
+    """One follower (namespace from ``-r __ns:=/f1``), or several in one process with
+    ``--vehicles f1,f2,...`` (each node ``/<fi>/follower`` takes its section of the params file)."""
+    argv = list(argv if argv is not None else sys.argv)
+    if "-h" in argv[1:2] or "--help" in argv[1:2]:
+        print(__doc__)
+        print("usage: follower [--vehicles f1,f2,...] --ros-args [-r __ns:=/f1] "
+              "--params-file FILE")
+        return 0
+    nodes: list[FollowerNode] = []
     try:
-        node = FollowerNode()
+        vehicles, argv = parse_vehicles(argv)
+        rclpy.init(args=argv)
         executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        for vehicle in vehicles or [None]:
+            nodes.append(FollowerNode(namespace=f"/{vehicle}" if vehicle else None))
+            executor.add_node(nodes[-1])
+        inputs = [sub for node in nodes for sub in node.input_subs]
         while rclpy.ok():
-            if not rc.drain(node.input_subs):
+            if not rc.drain(inputs):
                 executor.spin_once(timeout_sec=0.1)
     except ParameterError as err:
         print(f"follower: {err}", file=sys.stderr)
@@ -231,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
