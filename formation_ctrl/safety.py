@@ -66,7 +66,7 @@ SAFETY_PARAMETERS: list[ParamSpec] = [
               "the neighbours' relative positions (range sensor)"),
     ParamSpec("safety.distance", 2.5, "d_s: minimum allowed distance to any detected vehicle (m): "
               "2 m plus a 0.5 m margin for noise and sampling", min=0.0, max=1e3),
-    ParamSpec("safety.gamma", 2.0, "pole of the exponential CBF h'' + 2 g h' + g^2 h >= 0 (1/s); "
+    ParamSpec("safety.gamma", 4.0, "pole of the exponential CBF h'' + 2 g h' + g^2 h >= 0 (1/s); "
               "larger: acts later and harder", min=1e-3, max=1e3),
     ParamSpec("safety.share", 0.5, "share of each pairwise constraint this vehicle enforces "
               "(0.5: reciprocal, every vehicle filters; 1: all of it)", min=1e-3, max=1.0),
