@@ -25,7 +25,11 @@ MIN_FREE_BYTES = 50 * 1024 * 1024
 
 
 class RunError(RuntimeError):
-    """The run cannot start or failed; the message says why."""
+    """The run cannot start or failed; the message says why; ``code`` is the exit code."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -64,16 +68,16 @@ def check_bag_dir(bag_dir: Path, name: str) -> Path:
     try:
         bag_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise RunError(f"cannot create bag directory {bag_dir}: {err.strerror}") from None
+        raise RunError(f"cannot create bag directory {bag_dir}: {err.strerror}", 2) from None
     if not os.access(bag_dir, os.W_OK | os.X_OK):
-        raise RunError(f"bag directory {bag_dir} is not writable")
+        raise RunError(f"bag directory {bag_dir} is not writable", 2)
     free = shutil.disk_usage(bag_dir).free
     if free < MIN_FREE_BYTES:
         raise RunError(f"only {free // 2**20} MiB free in {bag_dir}; need at least "
-                       f"{MIN_FREE_BYTES // 2**20} MiB")
+                       f"{MIN_FREE_BYTES // 2**20} MiB", 2)
     path = bag_dir / name
     if path.exists():
-        raise RunError(f"bag {path} already exists; choose another --name")
+        raise RunError(f"bag {path} already exists; choose another --name", 2)
     return path
 
 
@@ -231,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         return run(args)
     except (ScenarioError, RunError, FileNotFoundError) as err:
         print(f"formation-run: {err}", file=sys.stderr)
-        return 2 if not isinstance(err, RunError) or "bag" in str(err).split(":")[0] else 1
+        return err.code if isinstance(err, RunError) else 2
     except KeyboardInterrupt:
         print("formation-run: interrupted; children stopped, bag closed", file=sys.stderr)
         return 130
