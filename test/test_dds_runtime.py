@@ -226,3 +226,36 @@ def test_lockstep_world_reports_a_killed_follower_instead_of_hanging(tmp_path):
     assert len(topics["/leader/pose"]) == 250        # the world ran to the end
     assert len(topics["/f1/status"]) == len(topics["/f3/status"]) == 250
     assert len(topics["/f2/status"]) < 200
+
+
+def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_path):
+    import os
+
+    import psutil
+
+    from formation_ctrl.bagio import read_bag as read_raw
+    env = private_env()
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--bag-dir", str(tmp_path),
+                             "--name", "crash"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    seen = ""
+    while not re.search(r"\b([3-9]\d\d|\d{4})/2550\b", seen):
+        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+        assert chunk, "formation-run ended early"
+        seen = seen[-2000:] + chunk
+    (recorder,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                   if any(a.endswith("/recorder") for a in c.cmdline())]
+    recorder.kill()
+    killed_at = time.time_ns()
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and "recorder" in err      # the run reports the dead recorder
+    bag = read_raw(tmp_path / "crash")
+    last = max(ns for ns, _, _ in bag.messages())
+    assert killed_at - last <= 1_000_000_000             # at most 1 s lost
+    assert any("metadata" in p or "truncat" in p for p in bag.problems)
+    evaluation = subprocess.run([str(BIN / "formation-eval"), str(tmp_path / "crash"),
+                                 "--no-plots", "--no-json"], capture_output=True, text=True,
+                                env=env, timeout=60)
+    assert "Traceback" not in evaluation.stderr
+    assert "f1" in evaluation.stdout                     # what could be read is evaluated
+    assert "truncat" in (evaluation.stdout + evaluation.stderr).lower()
