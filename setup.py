@@ -42,6 +42,7 @@ ENTRY_POINTS = [
     "follower = formation_ctrl.nodes.follower_node:main",
     "virtual_leaders = formation_ctrl.nodes.virtual_leaders_node:main",
     "recorder = formation_ctrl.nodes.recorder_node:main",
+    "markers = formation_ctrl.nodes.markers_node:main",
     # user commands
     "formation-run = formation_ctrl.cli.run:main",
     "formation-eval = formation_ctrl.cli.evaluate:main",

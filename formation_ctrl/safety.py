@@ -42,9 +42,9 @@ W measures the change of the inertial acceleration (the lateral acceleration is 
 filter is the acceleration-space projection. The nominal is first clipped into the box.
 Solution: closed form when a single constraint is active (projection onto the half-plane, or
 onto the segment of its line inside the box; a single-constraint optimum that satisfies all
-other constraints is the global optimum), otherwise the Clarabel interior-point solver on the QP
-with one exact-penalty slack per neighbour (``penalty`` per unit of normalised violation), so
-an infeasible case (input limits) yields the least-violating command instead of failing.
+other constraints is the global optimum), otherwise the Clarabel interior-point solver on the QP;
+if that is infeasible (input limits), the QP with one exact-penalty slack per neighbour
+(``penalty`` per unit of normalised violation) gives the least-violating command.
 
 Only the 2-D speed-state unicycle is supported. The input box is ``safety.max_acceleration``/
 ``safety.max_yaw_rate`` where > 0, else the nominal controller's ``limits.acceleration``/
@@ -266,12 +266,13 @@ def single_constraint(mu_nom: np.ndarray, w: np.ndarray, L: np.ndarray, b: np.nd
 
 
 class ClarabelQP:
-    """The per-vehicle CBF-QP with exact-penalty slacks, solved by Clarabel.
+    """The per-vehicle CBF-QP, solved by Clarabel (interior point).
 
-    Variables ``x = [a, r, s_1..s_m]``; cost ``(mu - mu_nom)^T W (mu - mu_nom) + penalty sum s``
-    (plus 1e-9 s^2 for strict convexity); constraints ``Lhat_j mu + s_j >= bhat_j`` (rows
-    normalised to unit W^-1 norm, so s is in units of W-weighted acceleration), ``s >= 0`` and
-    the finite bounds of the box.
+    First the hard QP ``min (mu - mu_nom)^T W (mu - mu_nom)`` s.t. ``L_j mu >= b_j`` and the
+    finite bounds of the box. If it is infeasible (the input limits cannot satisfy every
+    constraint), the soft QP with one exact-penalty slack per constraint: cost ``+ penalty
+    sum s_j`` (+ 1e-9 s^2), ``Lhat_j mu + s_j >= bhat_j``, ``s >= 0``, rows normalised to unit
+    W^-1 norm (s in units of W-weighted acceleration): the least-violating command.
     """
 
     def __init__(self, penalty: float = 1e6) -> None:
@@ -281,32 +282,26 @@ class ClarabelQP:
         self.solves = 0
         self.seconds = 0.0
         self.failures = 0
+        self.infeasible = 0
 
-    def solve(self, mu_nom: np.ndarray, w: np.ndarray, L: np.ndarray, b: np.ndarray,
-              lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Minimiser ``(2,)`` for one vehicle; L ``(m, 2)``, b ``(m,)``, mu_nom, w, lo, hi ``(2,)``."""
+    @staticmethod
+    def _run(w_diag: np.ndarray, q: np.ndarray, rows: list[np.ndarray], rhs: list[float]
+             ) -> tuple[str, np.ndarray]:
         import clarabel
         import scipy.sparse as sp
-        t0 = time.perf_counter()
-        m = len(b)
-        norm = np.sqrt(np.sum(L * L / w, -1))
-        keep = norm > 1e-12
-        Lh, bh = L[keep] / norm[keep, None], b[keep] / norm[keep]
-        m = len(bh)
-        nx = 2 + m
-        P = sp.diags(np.concatenate([w, np.full(m, 1e-9)])).tocsc()
-        q = np.concatenate([-w * mu_nom, np.full(m, self.penalty)])
+        nx = len(q)
+        P = sp.diags(w_diag).tocsc()
+        A = sp.csc_matrix(np.array(rows).reshape(-1, nx))
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
+        sol = clarabel.DefaultSolver(P, q, A, np.array(rhs, float),
+                                     [clarabel.NonnegativeConeT(len(rhs))], settings).solve()
+        return str(sol.status), np.array(sol.x)
+
+    @staticmethod
+    def _box_rows(nx: int, lo: np.ndarray, hi: np.ndarray) -> tuple[list, list]:
         rows, rhs = [], []
-        for j in range(m):                       # -(L mu) - s_j <= -b
-            row = np.zeros(nx)
-            row[0:2], row[2 + j] = -Lh[j], -1.0
-            rows.append(row)
-            rhs.append(-bh[j])
-        for j in range(m):                       # -s_j <= 0
-            row = np.zeros(nx)
-            row[2 + j] = -1.0
-            rows.append(row)
-            rhs.append(0.0)
         for c in range(2):
             for sign, bound in ((1.0, hi[c]), (-1.0, -lo[c])):
                 if np.isfinite(bound):
@@ -314,16 +309,38 @@ class ClarabelQP:
                     row[c] = sign
                     rows.append(row)
                     rhs.append(bound)
-        A = sp.csc_matrix(np.array(rows).reshape(-1, nx))
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
-        sol = clarabel.DefaultSolver(P, q, A, np.array(rhs), [clarabel.NonnegativeConeT(len(rhs))],
-                                     settings).solve()
+        return rows, rhs
+
+    def solve(self, mu_nom: np.ndarray, w: np.ndarray, L: np.ndarray, b: np.ndarray,
+              lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Minimiser ``(2,)`` for one vehicle; L ``(m, 2)``, b ``(m,)``, mu_nom, w, lo, hi ``(2,)``."""
+        t0 = time.perf_counter()
+        norm = np.sqrt(np.sum(L * L / w, -1))
+        keep = norm > 1e-12
+        Lh, bh = L[keep] / norm[keep, None], b[keep] / norm[keep]
+        m = len(bh)
+        rows = [np.concatenate([-Lh[j]]) for j in range(m)]          # -(L mu) <= -b
+        box_rows, box_rhs = self._box_rows(2, lo, hi)
+        status, x = self._run(w, -w * mu_nom, rows + box_rows, list(-bh) + box_rhs)
+        if status not in ("Solved", "AlmostSolved"):
+            self.infeasible += 1
+            nx = 2 + m
+            rows = []
+            for j in range(m):                   # -(L mu) - s_j <= -b ;  -s_j <= 0
+                row = np.zeros(nx)
+                row[0:2], row[2 + j] = -Lh[j], -1.0
+                rows.append(row)
+            for j in range(m):
+                row = np.zeros(nx)
+                row[2 + j] = -1.0
+                rows.append(row)
+            box_rows, box_rhs = self._box_rows(nx, lo, hi)
+            status, x = self._run(np.concatenate([w, np.full(m, 1e-9)]),
+                                  np.concatenate([-w * mu_nom, np.full(m, self.penalty)]),
+                                  rows + box_rows, list(-bh) + [0.0] * m + box_rhs)
         self.solves += 1
         self.seconds += time.perf_counter() - t0
-        x = np.array(sol.x)
-        if str(sol.status) not in ("Solved", "AlmostSolved") or not np.all(np.isfinite(x[:2])):
+        if status not in ("Solved", "AlmostSolved") or not np.all(np.isfinite(x[:2])):
             self.failures += 1
             return np.clip(mu_nom, lo, hi)
         return np.clip(x[:2], lo, hi)

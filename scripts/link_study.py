@@ -59,7 +59,11 @@ SHARED_HOST_CHILDREN = ("world", "recorder", "virtual_leaders")
 def placement(child: str) -> str:
     """Host of a formation-run child: world/recorder/virtual leaders on the world host, each
     follower (child name = follower name) on its own host."""
-    return WORLD_HOST if child in SHARED_HOST_CHILDREN else child
+    if child in SHARED_HOST_CHILDREN:
+        return WORLD_HOST
+    if child.startswith("followers_"):        # several followers in one process: first's host
+        return child[len("followers_"):].split("-")[0]
+    return child
 
 
 class NetnsProcessGroup(procs.ProcessGroup):

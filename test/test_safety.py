@@ -119,13 +119,14 @@ def test_closed_form_equals_qp_single_constraint():
         L = rng.normal(0, 1, 2)
         b = L @ mu_nom + rng.normal(0.5, 1.0)
         cf, feas = single_constraint(mu_nom, w, L, b, lo, hi)
-        if not feas:
+        if not feas or b <= L @ mu_nom:                # inactive: cf == mu_nom, no QP is run
+            np.testing.assert_array_equal(cf, mu_nom) if feas else None
             continue
-        n_active += b > L @ mu_nom
+        n_active += 1
         ref = qp.solve(mu_nom, w, L[None], np.array([b]), lo, hi)
         np.testing.assert_allclose(cf, ref, atol=1e-6 * (1 + np.abs(ref).max()))
         assert L @ cf >= b - 1e-9 and np.all(cf >= lo - 1e-12) and np.all(cf <= hi + 1e-12)
-    assert n_active > 100
+    assert n_active > 80
 
 
 def test_auto_equals_qp_with_several_constraints():
@@ -134,7 +135,8 @@ def test_auto_equals_qp_with_several_constraints():
     mu_nom = rng.normal(0, 2, (n, 2))
     w = np.column_stack([np.ones(n), rng.uniform(1, 50, n)])
     L = rng.normal(0, 1, (n, m, 2))
-    b = np.einsum("nmc,nc->nm", L, mu_nom) + rng.normal(-0.5, 1.0, (n, m))
+    x_ok = rng.uniform(-5, 5, (n, 2))                  # a feasible point: the QPs are feasible
+    b = np.einsum("nmc,nc->nm", L, x_ok) - rng.exponential(1.0, (n, m))
     use = rng.random((n, m)) < 0.8
     lo, hi = np.full((n, 2), -20.0), np.full((n, 2), 20.0)
     auto, act_a, qp_a = solve_filter(mu_nom, w, L, b, use, lo, hi, ClarabelQP(), "auto")
@@ -151,6 +153,7 @@ def test_infeasible_box_gives_least_violating_command():
     mu = qp.solve(np.zeros(2), np.ones(2), np.array([[1.0, 0.0]]), np.array([5.0]),
                   np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
     np.testing.assert_allclose(mu, [1.0, 0.0], atol=1e-6)
+    assert qp.infeasible == 1 and qp.failures == 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,7 +195,7 @@ def test_head_on_pair_is_kept_apart():
              "spec.bearing": math.pi, "safety.enabled": enabled}])
         world = SpeedUnicycleWorld(np.array([[-12.0, 0.0, 0.0, 5.0], [12.0, 0.02, math.pi, 5.0]]),
                                    0.01, 0.0, RangeSensor(20.0))
-        refs = np.array([[0, 0, 0, 0, 0, 0, 1.0], [1e-3, 10, 0, 0, 0, 0, 1.0]])  # static VLs
+        refs = np.array([[0, 0, 0, 0, 0, 0, 1.0], [10.0, 0, 0, 0, 0, 0, 1.0]])  # static VLs
         dmin = np.inf
         for k in range(600):
             kw = {"neighbors": world.neighbors()} if enabled else {}

@@ -58,6 +58,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--followers-per-process", type=int, default=1, metavar="K",
                         help="host K follower nodes per process (default 1: one process per "
                              "follower; use more for large formations on few cores)")
+    parser.add_argument("--no-markers", dest="markers", action="store_false",
+                        help="do not run the markers node (/formation/markers for RViz/Foxglove)")
     parser.add_argument("--no-eval", action="store_true", help="do not read the bag back for the summary")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser.parse_args(argv)
@@ -81,7 +83,15 @@ def check_bag_dir(bag_dir: Path, name: str) -> Path:
     return path
 
 
-def record_topics(setup) -> list[str]:
+def safety_distance(setup) -> float:
+    """The followers' safety distance (m) where their controllers have one, else 0."""
+    values = [setup.controller_params(f).get("safety.distance", 0.0)
+              for f in setup.follower_names
+              if setup.controller_params(f).get("safety.enabled", False)]
+    return float(max(values, default=0.0))
+
+
+def record_topics(setup, markers: bool = False) -> list[str]:
     """Every topic of a run, as 'topic|type' entries for the recorder."""
     from formation_ctrl.commands import command_kind
     from formation_ctrl.nodes.ros_common import RUN_INFO_TOPIC, SUMMARY_TOPIC
@@ -93,6 +103,8 @@ def record_topics(setup) -> list[str]:
         if r not in setup.world_vehicles:
             topics.append(f"/{r}/pose|geometry_msgs/msg/PoseStamped")
     command = command_kind(setup.command_kind)
+    if markers:
+        topics.append("/formation/markers|visualization_msgs/msg/MarkerArray")
     for f in setup.follower_names:
         topics += [f"{command.topic(f)}|{command.type_name}",
                    f"/{f}/status|msg_defs/msg/FollowerStatus"]
@@ -180,10 +192,16 @@ def run(args: argparse.Namespace) -> int:
                 "scenario": str(args.scenario), "preset": args.preset, "use_sim_time": True}))
             group.start("virtual_leaders", [executable("virtual_leaders"), *ros,
                                             "--params-file", str(vp)])
+        if args.markers:
+            mp = work / "markers.yaml"
+            mp.write_text(params_file_text("/markers", {
+                "references": list(setup.reference_names), "followers": list(setup.follower_names),
+                "safety_distance": safety_distance(setup)}))
+            group.start("markers", [executable("markers"), *ros, "--params-file", str(mp)])
         if bag_path is not None:
             rec = work / "recorder.yaml"
             rec.write_text(params_file_text("/recorder", {
-                "bag_path": str(bag_path), "topics": record_topics(setup),
+                "bag_path": str(bag_path), "topics": record_topics(setup, args.markers),
                 "n_steps": setup.n_steps}))
             recorder = group.start("recorder", [executable("recorder"), *ros, "--params-file", str(rec)])
         world_params = {"scenario": str(args.scenario), "preset": args.preset, "mode": args.mode,

@@ -1,0 +1,123 @@
+"""Markers node: publishes ``/formation/markers`` (visualization_msgs/MarkerArray) for RViz/Foxglove.
+
+Shows the vehicles, each follower's desired slot (from the commanded specification in its
+status), the reference->follower links and the safety radius. Works on a live run and on a
+replayed bag alike (it only listens to poses and statuses). It takes the newest pose/status of
+every vehicle at ``rate`` Hz (wall clock) without running a callback per message, so watching a
+fast lockstep run costs almost nothing.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from formation_ctrl import rosenv
+
+rosenv.apply_defaults()
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from geometry_msgs.msg import Point, PoseStamped  # noqa: E402
+from msg_defs.msg import FollowerStatus  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
+from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
+
+from formation_ctrl.markers import formation_markers  # noqa: E402
+from formation_ctrl.nodes import ros_common as rc  # noqa: E402
+
+MARKERS_TOPIC = "/formation/markers"
+LATEST = QoSProfile(depth=1)
+
+
+def slot_of(status: FollowerStatus, refs: np.ndarray, own: np.ndarray) -> np.ndarray | None:
+    """Desired position (3,) of a follower from its commanded spec and its reference poses."""
+    from formation_ctrl.evaluation import formation_geometry
+    c = status.commanded
+    spec = np.array([[c.kind, c.distance, c.bearing, c.elevation, c.offset.x, c.offset.y,
+                      c.offset.z]])
+    try:
+        geo = formation_geometry(np.array([c.kind]), spec, refs[None], own[None])
+    except (ValueError, IndexError):
+        return None
+    return np.array([*geo["p_des"][0], own[2]])
+
+
+class MarkersNode(Node):
+    def __init__(self) -> None:
+        super().__init__("markers")
+        p = self._declare
+        self.references = list(p("references", ["leader"], "reference vehicles"))
+        self.followers = list(p("followers", ["f1"], "follower vehicles"))
+        self.safety = float(p("safety_distance", 0.0, "safety radius drawn (m), 0 = none"))
+        self.period = 1.0 / float(p("rate", 10.0, "publish rate (Hz, wall clock)"))
+        self.poses: dict[str, np.ndarray] = {}
+        self.status: dict[str, FollowerStatus] = {}
+        self.subs = [self.create_subscription(PoseStamped, rc.pose_topic(v),
+                                              lambda m, v=v: self._pose(v, m), LATEST)
+                     for v in self.references + self.followers]
+        self.subs += [self.create_subscription(FollowerStatus, rc.status_topic(f),
+                                               lambda m, f=f: self.status.__setitem__(f, m), LATEST)
+                      for f in self.followers]
+        self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, rc.DATA_QOS)
+
+    def _declare(self, name, default, description):
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        return self.get_parameter(name).value
+
+    def _pose(self, vehicle: str, msg: PoseStamped) -> None:
+        self.poses[vehicle] = rc.pose_from_msg(msg)
+        self.stamp = msg.header.stamp
+
+    def publish(self) -> None:
+        refs = {r: self.poses[r] for r in self.references if r in self.poses}
+        followers = {f: self.poses[f] for f in self.followers if f in self.poses}
+        if not followers:
+            return
+        slots = {}
+        if len(refs) == len(self.references):
+            stacked = np.stack(list(refs.values()))
+            for f, pose in followers.items():
+                if f in self.status:
+                    slots[f] = slot_of(self.status[f], stacked, pose)
+        out = MarkerArray()
+        for m in formation_markers(refs, followers, slots, self.safety):
+            marker = Marker()
+            marker.header.frame_id, marker.header.stamp = rc.MAP_FRAME, self.stamp
+            marker.ns, marker.id = m["ns"], m["id"]
+            marker.type = getattr(Marker, m["type"])
+            marker.action = Marker.ADD
+            rc.fill_pose(marker.pose, np.asarray(m["pose"], float))
+            marker.scale.x, marker.scale.y, marker.scale.z = (float(v) for v in m["scale"])
+            marker.color.r, marker.color.g, marker.color.b, marker.color.a = m["color"]
+            marker.points = [Point(x=p[0], y=p[1], z=p[2]) for p in m["points"]]
+            marker.text = m.get("text", "")
+            out.markers.append(marker)
+        self.pub.publish(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    try:
+        node = MarkersNode()
+        while rclpy.ok():
+            start = time.monotonic()
+            if rc.drain(node.subs):
+                node.publish()
+            time.sleep(max(0.0, node.period - (time.monotonic() - start)))  # publish rate
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
