@@ -58,7 +58,12 @@ class WorldNode(Node):
         self.recorder_window = p("recorder_window", 400, "lockstep: max steps the recorder may lag behind")
         self.run_id = p("run_id", "", "run identifier recorded in run_info")
         t_end = p("t_end", math.nan, "override the scenario's end time (s); NaN = keep")
+        self.qos_reliability = p("qos_reliability", "reliable",
+                                 "command subscriptions: reliable or best_effort")
         self.progress = p("progress", False, "print 'progress k n' lines on stdout (for formation-run)")
+        if self.qos_reliability not in rc.QOS_RELIABILITY:
+            raise ScenarioError(f"parameter 'qos_reliability': {self.qos_reliability!r} is not "
+                                f"one of {', '.join(rc.QOS_RELIABILITY)}")
         if self.mode not in ("lockstep", "realtime"):
             raise ScenarioError(f"parameter 'mode': {self.mode!r} is not one of lockstep, realtime")
         overrides = {} if math.isnan(t_end) else {"t_end": float(t_end)}
@@ -98,7 +103,7 @@ class WorldNode(Node):
         self.command = command_kind(s.command_kind)
         cmd_type = rc.message_class(self.command.type_name)
         self.cmd_subs = [self.create_subscription(
-            cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m), rc.CONTROL_QOS)
+            cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m), rc.control_qos(self.qos_reliability))
             for i, f in enumerate(s.follower_names)]
         self.progress_sub = self.create_subscription(
             UInt64, rc.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, rc.LATCHED_QOS)

@@ -62,6 +62,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="do not run the markers node (/formation/markers for RViz/Foxglove)")
     parser.add_argument("--no-eval", action="store_true", help="do not read the bag back for the summary")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--qos", choices=("reliable", "best_effort"), default="reliable",
+                        help="reliability of the world's command and the followers' pose "
+                             "subscriptions (default reliable)")
     return parser.parse_args(argv)
 
 
@@ -111,12 +114,12 @@ def record_topics(setup, markers: bool = False) -> list[str]:
     return topics
 
 
-def follower_params(setup, name: str, mode: str) -> dict:
+def follower_params(setup, name: str, mode: str, qos: str = "reliable") -> dict:
     params = dict(setup.controller_params(name))
     params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
                   command_kind=setup.command_kind,
                   t_start=float(setup.t_start), sync="exact" if mode == "lockstep" else "latest",
-                  use_sim_time=True)
+                  qos_reliability=qos, use_sim_time=True)
     return params
 
 
@@ -157,7 +160,9 @@ def wait_for_world(group, world, timeout: float, followers: list[str]) -> int:
             raise RunError(f"run did not finish within {timeout} s")
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, group_factory=None) -> int:
+    """One run. ``group_factory(log_dir, env)`` builds the process group (default ProcessGroup;
+    scripts/link_study.py passes one that starts each child in its own network namespace)."""
     from formation_ctrl.cli.processes import ProcessGroup, executable
     from formation_ctrl.nodes.ros_common import params_file_text
     from sim_world.scenario import build_setup
@@ -169,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
 
     work = Path(tempfile.mkdtemp(prefix=f"formation_run_{name}_"))
     env = dict(os.environ)
-    group = ProcessGroup(work, env)
+    group = (group_factory or ProcessGroup)(work, env)
     ros = ["--ros-args"]
     try:
         per = max(1, args.followers_per_process)
@@ -177,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
         for chunk in (names[i:i + per] for i in range(0, len(names), per)):
             params = work / f"{chunk[0]}.yaml"
             params.write_text("".join(params_file_text(f"/{f}/follower",
-                                                       follower_params(setup, f, args.mode))
+                                                       follower_params(setup, f, args.mode, args.qos))
                                       for f in chunk))
             if len(chunk) == 1:
                 group.start(chunk[0], [executable("follower"), *ros, "-r", f"__ns:=/{chunk[0]}",
@@ -206,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
             recorder = group.start("recorder", [executable("recorder"), *ros, "--params-file", str(rec)])
         world_params = {"scenario": str(args.scenario), "preset": args.preset, "mode": args.mode,
                         "command_timeout": args.command_timeout, "wait_for_recorder": bag_path is not None,
-                        "run_id": name, "progress": True,
+                        "run_id": name, "progress": True, "qos_reliability": args.qos,
                         "t_end": float(args.t_end) if args.t_end is not None else float("nan")}
         wp = work / "world.yaml"
         wp.write_text(params_file_text("/world", world_params))

@@ -48,7 +48,7 @@ CONTROLLER_MODULES = {
     "virtual_leader": "formation_ctrl.virtual_leader",
     "multibody": "formation_ctrl.multibody",
 }
-NODE_PARAMS = ("scheme", "references", "t_start", "sync", "command_kind", "use_sim_time",
+NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
                "stale_timeout", "brake_deceleration", "resume_acceleration")
 
 
@@ -68,6 +68,12 @@ class FollowerNode(Node):
         self.sync = self._declare("sync", "exact", "exact (lockstep) or latest (real time)")
         if self.sync not in ("exact", "latest"):
             raise ParameterError(f"parameter 'sync': {self.sync!r} is not one of exact, latest")
+        qos_reliability = self._declare("qos_reliability", "reliable",
+                                        "pose subscriptions: reliable or best_effort")
+        try:
+            self.control_qos = rc.control_qos(qos_reliability)
+        except ValueError as err:
+            raise ParameterError(str(err)) from None
         kind = self._declare("command_kind", "twist", "command message: twist (cmd_vel), "
                              "drive (cmd_drive, cars) or wrench (cmd_wrench)")
         try:
@@ -100,9 +106,9 @@ class FollowerNode(Node):
                                                 rc.DATA_QOS)
         self.input_subs = [self.create_subscription(
             PoseStamped, rc.pose_topic(ref), lambda m, r=ref: self._on_reference(r, m),
-            rc.CONTROL_QOS) for ref in self.refs]
+            self.control_qos) for ref in self.refs]
         self.input_subs.append(self.create_subscription(PoseStamped, "pose", self._on_own_pose,
-                                                        rc.CONTROL_QOS))
+                                                        self.control_qos))
         self.leader_twist: tuple[int, np.ndarray] | None = None
         if getattr(self.controller, "needs_leader_twist", False):
             # Comparison baseline only (true_delta): reads the leader's ground-truth odometry,
@@ -110,7 +116,7 @@ class FollowerNode(Node):
             self.get_logger().warn("baseline controller: subscribing to the leader's true "
                                    "odometry (for comparison only)")
             self.input_subs.append(self.create_subscription(
-                Odometry, rc.odom_topic(self.refs[0]), self._on_leader_odom, rc.CONTROL_QOS))
+                Odometry, rc.odom_topic(self.refs[0]), self._on_leader_odom, self.control_qos))
         self.get_logger().info(f"{self.vehicle}: {scheme} controller, references {self.refs}, "
                                f"sync {self.sync}")
 

@@ -29,10 +29,30 @@ DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_RELIABILITY = ("reliable", "best_effort")
 # Latched one-off topics (run info, summary, readiness).
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def control_qos(reliability: str = "reliable") -> QoSProfile:
+    """CONTROL_QOS with the reliability named by the ``qos_reliability`` parameter.
+
+    ``reliable`` (default): lost samples are re-sent and delivered in order, so over a lossy link
+    newer samples wait behind a lost one. ``best_effort``: a lost sample stays lost and the newest
+    sample is delivered at once (the readers act on the newest sample anyway). A best-effort
+    reader matches the reliable publishers (DATA_QOS) unchanged; it is volatile (history is
+    not re-sent to a best-effort reader anyway).
+    """
+    if reliability not in QOS_RELIABILITY:
+        raise ValueError(f"parameter 'qos_reliability': {reliability!r} is not one of "
+                         f"{', '.join(QOS_RELIABILITY)}")
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
+                      reliability=(ReliabilityPolicy.RELIABLE if reliability == "reliable"
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=(CONTROL_QOS.durability if reliability == "reliable"
+                                  else DurabilityPolicy.VOLATILE))
 
 
 def pose_topic(vehicle: str) -> str:
