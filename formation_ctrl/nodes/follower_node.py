@@ -40,6 +40,7 @@ from msg_defs.msg import FollowerStatus  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.nodes.status_msg import status_message  # noqa: E402
 from formation_ctrl.params import ParameterError  # noqa: E402
+from formation_ctrl.prediction import ReferencePredictor  # noqa: E402
 from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
 from sim_world.scenario import SCHEMES  # noqa: E402
 
@@ -49,7 +50,8 @@ CONTROLLER_MODULES = {
     "multibody": "formation_ctrl.multibody",
 }
 NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
-               "stale_timeout", "brake_deceleration", "resume_acceleration")
+               "stale_timeout", "brake_deceleration", "resume_acceleration",
+               "predict_references", "max_prediction")
 
 
 class FollowerNode(Node):
@@ -92,6 +94,10 @@ class FollowerNode(Node):
             brake_decel=self._declare("brake_deceleration", 3.0, "braking when stale (m/s^2)"),
             resume_accel=self._declare("resume_acceleration", 3.0, "speed-up limit after a "
                                        "stale period (m/s^2)"))
+        self.predict = self._declare("predict_references", True, "real time: extrapolate a "
+                                     "reference pose older than the own pose to its stamp")
+        horizon = self._declare("max_prediction", 0.5, "longest extrapolation of a reference (s)")
+        self.predictors = {r: ReferencePredictor(horizon) for r in self.refs}
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}
@@ -156,6 +162,7 @@ class FollowerNode(Node):
         accepted = self._accept(ref, msg)
         if accepted is not None:
             self.ref_poses[ref] = accepted
+            self.predictors[ref].add(*accepted)
             self._try_step()
 
     def _on_leader_odom(self, msg: Odometry) -> None:
@@ -190,7 +197,10 @@ class FollowerNode(Node):
         k, rem = divmod(ns, rc.dt_to_ns(self.dt))
         if rem == 0:
             t = self.t_start + k * self.dt
-        refs = np.stack([self.ref_poses[r][1] for r in self.refs])
+        if self.sync == "latest" and self.predict:
+            refs = np.stack([self.predictors[r].predict(ns) for r in self.refs])
+        else:
+            refs = np.stack([self.ref_poses[r][1] for r in self.refs])
         command = self.controller.step(t, refs, self.own[1], **extra)
         self.stepped = True
         command = self.watchdog.passthrough(self.command.name, command, self.dt)
