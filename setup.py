@@ -71,6 +71,7 @@ setup(
         "mcap-ros2-support>=0.5",
         "tqdm>=4.66",
         "psutil>=5.9",
+        "clarabel>=0.11,<0.12",   # QP of the collision-avoidance safety filter (several constraints)
     ],
     extras_require={"build": ROS_GENERATORS, "test": ["pytest>=8"]},
     zip_safe=True,

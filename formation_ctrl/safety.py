@@ -313,7 +313,7 @@ class ClarabelQP:
 
     def solve(self, mu_nom: np.ndarray, w: np.ndarray, L: np.ndarray, b: np.ndarray,
               lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Minimiser ``(2,)`` for one vehicle; L ``(m, 2)``, b ``(m,)``, mu_nom, w, lo, hi ``(2,)``."""
+        """Minimiser ``(2,)`` of one vehicle: L ``(m, 2)``, b ``(m,)``, the rest ``(2,)``."""
         t0 = time.perf_counter()
         norm = np.sqrt(np.sum(L * L / w, -1))
         keep = norm > 1e-12

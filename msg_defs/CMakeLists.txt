@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FormationSpec.msg"
   "msg/FollowerStatus.msg"
   "msg/DriveCommand.msg"
+  "msg/Neighbors.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

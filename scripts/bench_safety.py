@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("t(<0.1 m), no filter (s)", off["t_settle"]))
     print(_row("t(<0.1 m), filter (s)", on["t_settle"]))
     print(_row("convergence time ratio", ratio))
-    print(_row("filter active, share of steps", on["safety_active"].mean(0)))
+    print(_row("filter active, share of veh.-steps", on["safety_active"].mean(0)))
     for d in (1.0, 2.0, 2.5):
         print(f"runs with a pair < {d} m: no filter {int((off['min_pair_run'] < d).sum())}, "
               f"filter {int((on['min_pair_run'] < d).sum())}")
@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wall: no filter {float(off['wall']):.1f} s, filter {float(on['wall']):.1f} s")
     if args.json:
         args.json.write_text(json.dumps({
-            "min_pair_off": off["min_pair_run"].tolist(), "min_pair_on": on["min_pair_run"].tolist(),
+            "min_pair_off": off["min_pair_run"].tolist(),
+            "min_pair_on": on["min_pair_run"].tolist(),
             "t_settle_off": off["t_settle"].tolist(), "t_settle_on": on["t_settle"].tolist(),
             "timing": tim}, indent=1))
     return 0

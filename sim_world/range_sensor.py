@@ -23,7 +23,7 @@ import numpy as np
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` (body -> map) of unit quaternions ``(..., 4)`` [x, y, z, w]."""
+    """Rotations ``(..., 3, 3)`` (body -> map) of unit quaternions ``(..., 4)`` [x, y, z, w]."""
     x, y, z, w = np.moveaxis(np.asarray(q, float), -1, 0)
     return np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
@@ -48,7 +48,8 @@ class RangeSensor:
         if not (np.isfinite(radius) and radius > 0.0):
             raise ValueError(f"sensing.radius: expected a finite number > 0 m, got {radius!r}")
         if not (np.isfinite(noise_std) and noise_std >= 0.0):
-            raise ValueError(f"sensing.noise_std: expected a finite number >= 0 m, got {noise_std!r}")
+            raise ValueError(f"sensing.noise_std: expected a finite number >= 0 m, "
+                             f"got {noise_std!r}")
         if not (0.0 <= dropout <= 1.0):
             raise ValueError(f"sensing.dropout: expected a probability in [0, 1], got {dropout!r}")
         if block is not None and block < 1:

@@ -105,6 +105,11 @@ class WorldNode(Node):
         self.cmd_subs = [self.create_subscription(
             cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m), rc.control_qos(self.qos_reliability))
             for i, f in enumerate(s.follower_names)]
+        self.sensing = getattr(self.world, "sensor", None) is not None
+        if self.sensing:
+            from msg_defs.msg import Neighbors
+            self.neighbor_pubs = [self.create_publisher(Neighbors, f"/{f}/neighbors", rc.DATA_QOS)
+                                  for f in s.follower_names]
         self.progress_sub = self.create_subscription(
             UInt64, rc.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, rc.LATCHED_QOS)
 
@@ -173,6 +178,8 @@ class WorldNode(Node):
             msg.header.stamp, msg.header.frame_id = stamp, rc.MAP_FRAME
             rc.fill_pose(msg.pose, pose)
             pose_pub.publish(msg)
+        if self.sensing:
+            self.publish_neighbors(stamp)
         for v, odom_pub, pose, twist in zip(self.setup.world_vehicles, self.odom_pubs, poses, twists):
             odom = Odometry()
             odom.header.stamp, odom.header.frame_id = stamp, rc.MAP_FRAME
@@ -181,6 +188,17 @@ class WorldNode(Node):
             rc.fill_twist(odom.twist.twist, twist)
             odom_pub.publish(odom)
         self.clock_pub.publish(Clock(clock=stamp))
+
+    def publish_neighbors(self, stamp) -> None:
+        """Each follower's range-sensor view (body frame) of this step."""
+        from geometry_msgs.msg import Point
+        from msg_defs.msg import Neighbors
+        for f, pub, seen in zip(self.setup.follower_names, self.neighbor_pubs,
+                                self.world.neighbors()):
+            msg = Neighbors()
+            msg.header.stamp, msg.header.frame_id = stamp, f"{f}/base_link"
+            msg.positions = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in seen]
+            pub.publish(msg)
 
     def run_lockstep(self, executor: SingleThreadedExecutor) -> None:
         n = len(self.setup.follower_names)

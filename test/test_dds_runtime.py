@@ -68,7 +68,7 @@ def test_lockstep_dds_run_equals_offline(lockstep_bag):
 
 @pytest.mark.parametrize("scenario,per_process", [
     ("hexagon", 3), ("hexagon_3d", 1), ("v_shape_multibody", 1),
-    ("v_shape_multibody_fully_actuated", 3)])
+    ("v_shape_multibody_fully_actuated", 3), ("hexagon_safe", 2)])
 def test_lockstep_dds_run_equals_offline_every_scheme(scenario, per_process, tmp_path):
     t_end = 2.0
     result = formation_run(scenario, "--t-end", str(t_end), "--bag-dir", str(tmp_path),

@@ -52,8 +52,8 @@ def test_range_sensor_noise_dropout_seeded_and_blocks():
     assert RangeSensor(50.0, dropout=1.0).measure(poses, [0])[0].shape == (0, 3)
     rel, valid = RangeSensor(50.0, block=4).measure_dense(poses)
     assert rel.shape == (12, 3, 3) and valid.all()      # three independent worlds of 4
-    np.testing.assert_allclose(np.sort(np.linalg.norm(rel[5], axis=-1)),
-                               np.sort(np.linalg.norm(poses[[4, 6, 7], :2] - poses[5, :2], axis=-1)))
+    true = np.linalg.norm(poses[[4, 6, 7], :2] - poses[5, :2], axis=-1)
+    np.testing.assert_allclose(np.sort(np.linalg.norm(rel[5], axis=-1)), np.sort(true))
     with pytest.raises(ValueError, match="sensing.radius"):
         sensor_from_config({"radius": -1.0})
     with pytest.raises(ValueError, match="unknown"):
@@ -159,13 +159,6 @@ def test_infeasible_box_gives_least_violating_command():
 # --------------------------------------------------------------------------------------------
 # SafeController and parameters
 # --------------------------------------------------------------------------------------------
-
-def _pair_controllers(enabled: bool = True, **extra):
-    params = [{"vehicle": "a", "initial_speed": 5.0, "spec.distance": 0.0, "safety.enabled":
-               enabled, **extra}, {"vehicle": "b", "initial_speed": 5.0, "spec.distance": 0.0,
-                                   "safety.enabled": enabled, **extra}]
-    return [vl.controller_from_params(p) for p in params]
-
 
 def test_filter_inactive_when_far_apart():
     refs = np.array([[0, 0, 0, 0, 0, 0, 1.0], [10, 0, 0, 0, 0, 0, 1.0]])

@@ -108,9 +108,12 @@ def record_topics(setup, markers: bool = False) -> list[str]:
     command = command_kind(setup.command_kind)
     if markers:
         topics.append("/formation/markers|visualization_msgs/msg/MarkerArray")
+    sensing = "sensing" in setup.scenario
     for f in setup.follower_names:
         topics += [f"{command.topic(f)}|{command.type_name}",
                    f"/{f}/status|msg_defs/msg/FollowerStatus"]
+        if sensing:
+            topics.append(f"/{f}/neighbors|msg_defs/msg/Neighbors")
     return topics
 
 

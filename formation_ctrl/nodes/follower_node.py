@@ -115,6 +115,11 @@ class FollowerNode(Node):
             self.control_qos) for ref in self.refs]
         self.input_subs.append(self.create_subscription(PoseStamped, "pose", self._on_own_pose,
                                                         self.control_qos))
+        self.neighbors: tuple[int, np.ndarray] | None = None
+        if getattr(self.controller, "needs_neighbors", False):
+            from msg_defs.msg import Neighbors
+            self.input_subs.append(self.create_subscription(
+                Neighbors, "neighbors", self._on_neighbors, self.control_qos))
         self.leader_twist: tuple[int, np.ndarray] | None = None
         if getattr(self.controller, "needs_leader_twist", False):
             # Comparison baseline only (true_delta): reads the leader's ground-truth odometry,
@@ -165,6 +170,17 @@ class FollowerNode(Node):
             self.predictors[ref].add(*accepted)
             self._try_step()
 
+    def _on_neighbors(self, msg) -> None:
+        """The own range sensor's detections (body frame), for the safety filter."""
+        seen = np.array([[p.x, p.y, p.z] for p in msg.positions], float).reshape(-1, 3)
+        if not np.all(np.isfinite(seen)):
+            self.rejected_since_step = True
+            self.get_logger().warn(f"{self.vehicle}: non-finite neighbour detections ignored",
+                                   throttle_duration_sec=1.0)
+            return
+        self.neighbors = (rc.stamp_ns(msg.header.stamp), seen)
+        self._try_step()
+
     def _on_leader_odom(self, msg: Odometry) -> None:
         self.leader_twist = (rc.stamp_ns(msg.header.stamp), rc.twist_from_msg(msg))
         self._try_step()
@@ -192,6 +208,11 @@ class FollowerNode(Node):
             if self.leader_twist is None or (self.sync == "exact" and self.leader_twist[0] != ns):
                 return
             extra["leader_twist"] = self.leader_twist[1]
+        if getattr(self.controller, "needs_neighbors", False):
+            if self.sync == "exact" and (self.neighbors is None or self.neighbors[0] != ns):
+                return
+            extra["neighbors"] = (self.neighbors[1] if self.neighbors is not None
+                                  else np.zeros((0, 3)))
         self.last_stepped = ns
         t = self.t_start + ns * 1e-9
         k, rem = divmod(ns, rc.dt_to_ns(self.dt))
