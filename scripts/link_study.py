@@ -53,7 +53,7 @@ from formation_ctrl.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa
 
 WORLD_HOST = "world"
 QOS_CHOICES = ("reliable", "best_effort")
-SHARED_HOST_CHILDREN = ("world", "recorder", "virtual_leaders")
+SHARED_HOST_CHILDREN = ("world", "recorder", "virtual_leaders", "markers")
 
 
 def placement(child: str) -> str:
