@@ -23,23 +23,34 @@ def _wrap(a: float) -> float:
 
 
 class ReferencePredictor:
-    """Keeps the last two samples of one reference pose stream and extrapolates it."""
+    """Keeps the recent samples of one reference pose stream and gives its pose at a stamp.
 
-    def __init__(self, max_horizon: float = 0.5) -> None:
+    The pose at ``stamp`` is extrapolated from the two newest samples not newer than ``stamp``:
+    a follower working through a backlog of its own poses must see the reference as it was then,
+    not a newer one (that inconsistency alone would look like a jump of speed x lag).
+    """
+
+    def __init__(self, max_horizon: float = 0.5, keep: int = 64) -> None:
         self.max_horizon = max_horizon
-        self.samples: list[tuple[int, np.ndarray]] = []   # (stamp ns, pose (7,))
+        self.keep = keep
+        self.samples: list[tuple[int, np.ndarray]] = []   # (stamp ns, pose (7,)), increasing
 
     def add(self, stamp_ns: int, pose: np.ndarray) -> None:
         """Record an accepted sample (stamps increasing)."""
-        self.samples = (self.samples + [(stamp_ns, np.asarray(pose, float))])[-2:]
+        self.samples.append((stamp_ns, np.asarray(pose, float)))
+        if len(self.samples) > self.keep:
+            del self.samples[:-self.keep]
 
     def predict(self, stamp_ns: int) -> np.ndarray:
-        """The reference pose ``(7,)`` at ``stamp_ns`` (the newest sample if not older)."""
-        t1, p1 = self.samples[-1]
+        """The reference pose ``(7,)`` at ``stamp_ns``."""
+        i = len(self.samples) - 1
+        while i > 0 and self.samples[i][0] > stamp_ns:
+            i -= 1
+        t1, p1 = self.samples[i]
         age = min((stamp_ns - t1) * 1e-9, self.max_horizon)
-        if age <= 0.0 or len(self.samples) < 2:
+        if age <= 0.0 or i == 0:
             return p1
-        t0, p0 = self.samples[0]
+        t0, p0 = self.samples[i - 1]
         h = (t1 - t0) * 1e-9
         if h <= 0.0:
             return p1

@@ -30,6 +30,14 @@ def test_constant_turn_motion_is_predicted_exactly():
         assert abs(planar(got)[2] - planar(want)[2]) < 1e-12
 
 
+def test_the_reference_is_taken_at_the_stamp_not_newer():
+    predictor = ReferencePredictor(max_horizon=1.0)
+    for k in range(10):
+        predictor.add(k * 10_000_000, circle(0.01 * k))
+    assert np.allclose(predictor.predict(45_000_000)[:2], circle(0.045)[:2], atol=1e-9)
+    assert np.array_equal(predictor.predict(30_000_000), circle(0.03))
+
+
 def test_horizon_is_capped_and_one_sample_is_held():
     predictor = ReferencePredictor(max_horizon=0.1)
     predictor.add(0, circle(0.0))

@@ -103,6 +103,7 @@ class FollowerNode(Node):
         self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}
         self.pose_guards = {name: PoseGuard(name) for name in self.refs + ["own"]}
         self.last_stepped = -1
+        self.pending = False
         self.stepped = False
         self.rejected_since_step = False
         self.own: tuple[int, np.ndarray] | None = None
@@ -168,7 +169,7 @@ class FollowerNode(Node):
         if accepted is not None:
             self.ref_poses[ref] = accepted
             self.predictors[ref].add(*accepted)
-            self._try_step()
+            self.pending = True
 
     def _on_neighbors(self, msg) -> None:
         """The own range sensor's detections (body frame), for the safety filter."""
@@ -179,16 +180,26 @@ class FollowerNode(Node):
                                    throttle_duration_sec=1.0)
             return
         self.neighbors = (rc.stamp_ns(msg.header.stamp), seen)
-        self._try_step()
+        self.pending = True
 
     def _on_leader_odom(self, msg: Odometry) -> None:
         self.leader_twist = (rc.stamp_ns(msg.header.stamp), rc.twist_from_msg(msg))
-        self._try_step()
+        self.pending = True
 
     def _on_own_pose(self, msg: PoseStamped) -> None:
         accepted = self._accept("own", msg)
         if accepted is not None:
             self.own = accepted
+            self.pending = True
+
+    def step_pending(self) -> None:
+        """Step once for the newest inputs, after a batch of messages was taken.
+
+        Inputs are only stored by the callbacks; stepping after the batch means a follower that
+        fell behind answers its newest own pose instead of working through a stale backlog.
+        """
+        if self.pending:
+            self.pending = False
             self._try_step()
 
     def _try_step(self) -> None:
@@ -287,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
         while rclpy.ok():
             if not rc.drain(inputs):
                 executor.spin_once(timeout_sec=0.1)
+            for node in nodes:
+                node.step_pending()
     except ParameterError as err:
         print(f"follower: {err}", file=sys.stderr)
         return 2
