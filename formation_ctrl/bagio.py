@@ -53,6 +53,14 @@ STATUS_TYPE = "msg_defs/msg/FollowerStatus"
 SPEC_TYPE = "msg_defs/msg/FormationSpec"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 TWIST_TYPE = "geometry_msgs/msg/TwistStamped"
+DRIVE_TYPE = "msg_defs/msg/DriveCommand"
+WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
+NEIGHBORS_TYPE = "msg_defs/msg/Neighbors"
+MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
+MARKERS_TOPIC = "/formation/markers"
+# command kind -> (topic suffix, type); the array packing is in formation_ctrl.commands
+COMMAND_TOPICS = {"twist": ("cmd_vel", TWIST_TYPE), "drive": ("cmd_drive", DRIVE_TYPE),
+                  "wrench": ("cmd_wrench", WRENCH_TYPE)}
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 STRING_TYPE = "std_msgs/msg/String"
@@ -388,10 +396,24 @@ def encode_pose_stamped(pose: np.ndarray, ns: int, frame_id: str = "map") -> byt
     return CDR_LE + head + _pad8(pos) + struct.pack("<7d", *np.asarray(pose, float).reshape(7))
 
 
+def encode_header_doubles(values: np.ndarray, ns: int, frame_id: str) -> bytes:
+    """CDR of a message made of a std_msgs/Header and float64 fields only."""
+    values = np.asarray(values, float).ravel()
+    head, pos = _cdr_header(ns, frame_id)
+    return CDR_LE + head + _pad8(pos) + struct.pack(f"<{len(values)}d", *values)
+
+
 def encode_twist_stamped(twist: np.ndarray, ns: int, frame_id: str = "base_link") -> bytes:
     """CDR of a TwistStamped."""
-    head, pos = _cdr_header(ns, frame_id)
-    return CDR_LE + head + _pad8(pos) + struct.pack("<6d", *np.asarray(twist, float).reshape(6))
+    return encode_header_doubles(np.asarray(twist, float).reshape(6), ns, frame_id)
+
+
+def encode_command(kind: str, command: np.ndarray, ns: int, frame_id: str) -> bytes:
+    """CDR of the command message of ``kind`` (see :mod:`formation_ctrl.commands` packing)."""
+    c = np.asarray(command, float).reshape(6)
+    if kind == "drive":   # steering_angle, steering_angle_velocity, speed, acceleration, jerk
+        return encode_header_doubles([c[1], 0.0, 0.0, c[0], 0.0], ns, frame_id)
+    return encode_header_doubles(c, ns, frame_id)   # TwistStamped / WrenchStamped
 
 
 def encode_odometry(pose: np.ndarray, twist: np.ndarray, ns: int, frame_id: str = "map",
@@ -637,17 +659,27 @@ class BagRecorder:
 
 
 def layout_topics(world_vehicles: Iterable[str], follower_names: Iterable[str],
-                  extra_pose_vehicles: Iterable[str] = ()) -> dict[str, str]:
-    """``{topic: msgtype}`` of the project bag layout (see the module docstring)."""
+                  extra_pose_vehicles: Iterable[str] = (), command_kind: str = "twist",
+                  sensing: bool = False, markers: bool = False) -> dict[str, str]:
+    """``{topic: msgtype}`` of the project bag layout (see the module docstring).
+
+    The one definition of what a run records: used by formation-run for the recorder and by
+    :func:`write_offline_bag`.
+    """
     topics = {"/clock": CLOCK_TYPE, RUN_INFO_TOPIC: STRING_TYPE}
     for v in list(world_vehicles):
         topics[f"/{v}/pose"] = POSE_TYPE
         topics[f"/{v}/odom"] = ODOM_TYPE
     for v in extra_pose_vehicles:
         topics[f"/{v}/pose"] = POSE_TYPE
+    suffix, cmd_type = COMMAND_TOPICS[command_kind]
     for f in follower_names:
-        topics[f"/{f}/cmd_vel"] = TWIST_TYPE
+        topics[f"/{f}/{suffix}"] = cmd_type
         topics[f"/{f}/status"] = STATUS_TYPE
+        if sensing:
+            topics[f"/{f}/neighbors"] = NEIGHBORS_TYPE
+    if markers:
+        topics[MARKERS_TOPIC] = MARKERS_TYPE
     topics[SUMMARY_TOPIC] = STRING_TYPE
     return topics
 
@@ -783,7 +815,9 @@ def write_offline_bag(setup: Any, result: Mapping[str, Any], path: str | Path, *
     step_ns = int(round(setup.dt * 1e9))
     ref_idx = [list(setup.reference_names).index(r) for r in extra_refs]
     t0 = time.perf_counter()
-    topics = layout_topics(world, followers, extra_refs)
+    kind = getattr(setup, "command_kind", "twist")
+    cmd_suffix = COMMAND_TOPICS[kind][0]
+    topics = layout_topics(world, followers, extra_refs, command_kind=kind)
     with BagRecorder(path, topics, flush_period_s=None) as bag:
         bag.write_raw(RUN_INFO_TOPIC, 0, encode_string(dump_yaml(info)))
         for k in range(n_steps):
@@ -799,7 +833,8 @@ def write_offline_bag(setup: Any, result: Mapping[str, Any], path: str | Path, *
                                                                 child_frame_id=v))
             for i, f in enumerate(followers):
                 if commands is not None:
-                    bag.write_raw(f"/{f}/cmd_vel", ns, encode_twist_stamped(commands[k, i], ns, f))
+                    bag.write_raw(f"/{f}/{cmd_suffix}", ns,
+                                  encode_command(kind, commands[k, i], ns, f"{f}/base_link"))
                 if status is not None:
                     st = dict(status[k][i])
                     st.setdefault("vehicle", f)

@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from formation_ctrl.bagio import fill_twist, twist_from_msg
+from formation_ctrl.bagio import COMMAND_TOPICS, fill_twist, twist_from_msg
 
 
 def _fill_drive(msg: Any, cmd: np.ndarray) -> Any:
@@ -60,14 +60,10 @@ class CommandKind:
         return f"/{vehicle}/{self.topic_suffix}"
 
 
-COMMAND_KINDS = {
-    "twist": CommandKind("twist", "cmd_vel", "geometry_msgs/msg/TwistStamped",
-                         lambda m, c: fill_twist(m, c), twist_from_msg),
-    "drive": CommandKind("drive", "cmd_drive", "msg_defs/msg/DriveCommand", _fill_drive,
-                         _read_drive),
-    "wrench": CommandKind("wrench", "cmd_wrench", "geometry_msgs/msg/WrenchStamped",
-                          _fill_wrench, _read_wrench),
-}
+_CONVERSIONS = {"twist": (fill_twist, twist_from_msg), "drive": (_fill_drive, _read_drive),
+                "wrench": (_fill_wrench, _read_wrench)}
+COMMAND_KINDS = {kind: CommandKind(kind, suffix, type_name, *_CONVERSIONS[kind])
+                 for kind, (suffix, type_name) in COMMAND_TOPICS.items()}
 COMMAND_SUFFIXES = tuple(f"/{k.topic_suffix}" for k in COMMAND_KINDS.values())
 
 

@@ -46,6 +46,7 @@ import numpy as np
 import yaml
 
 from formation_ctrl import bagio
+from formation_ctrl.commands import COMMAND_KINDS
 from formation_ctrl.geometry import formation_spec, leader_term, wrap
 from formation_ctrl.pose import planar
 from sim_world import metrics
@@ -195,6 +196,7 @@ class RunData:
     dt: float
     t_start: float
     problems: list[str] = field(default_factory=list)
+    command_kind: dict[str, str] = field(default_factory=dict)   # follower -> twist/drive/wrench
 
     def time(self, stamp_ns: np.ndarray) -> np.ndarray:
         """Scenario time (s) of header stamps (ns): on the step grid exactly
@@ -295,7 +297,9 @@ def load_run(path: str | Path) -> RunData:
     try:
         pose_t = _vehicle_topics(bag, "/pose", bagio.POSE_TYPE, problems)
         odom_t = _vehicle_topics(bag, "/odom", bagio.ODOM_TYPE, problems)
-        cmd_t = _vehicle_topics(bag, "/cmd_vel", bagio.TWIST_TYPE, problems)
+        cmd_t = {kind: _vehicle_topics(bag, COMMAND_KINDS[kind].topic("")[1:],
+                                       COMMAND_KINDS[kind].type_name, problems)
+                 for kind in COMMAND_KINDS}
         stat_t = _vehicle_topics(bag, "/status", bagio.STATUS_TYPE, problems)
         poses = {v: _sorted_series(*_dec(t, 7)) for v, t in pose_t.items()}
         odom = {}
@@ -303,7 +307,10 @@ def load_run(path: str | Path) -> RunData:
             st, p = bagio.decode_stamped(t.data, 7, child_frame=True)
             _, tw = bagio.decode_stamped(t.data, 6, child_frame=True, skip_doubles=43)
             odom[v] = _sorted_series(st, np.asarray(t.log_ns, np.int64), np.hstack([p, tw]))
-        cmds = {v: _sorted_series(*_dec(t, 6)) for v, t in cmd_t.items()}
+        cmds, command_kind = {}, {}
+        for kind, topics in cmd_t.items():
+            for v, t in topics.items():
+                cmds[v], command_kind[v] = _command_series(kind, t), kind
         status = {}
         for v, t in stat_t.items():
             try:
@@ -346,7 +353,17 @@ def load_run(path: str | Path) -> RunData:
         v for v in poses if v not in {r for f in followers for r in references[f]}
         or v in ("leader",))
     return RunData(path, bag, info, summary, poses, odom, cmds, status, followers, references,
-                   world, scheme, dt, float(info.get("t_start", 0.0)), problems)
+                   world, scheme, dt, float(info.get("t_start", 0.0)), problems, command_kind)
+
+
+def _command_series(kind: str, t: bagio.TopicInfo) -> Series:
+    """Commands of one follower as the (n, 6) packing of :mod:`formation_ctrl.commands`."""
+    if kind == "drive":   # DriveCommand: steering, steering rate, speed, acceleration, jerk
+        st, recv, vals = _dec(t, 5)
+        packed = np.zeros((len(vals), 6))
+        packed[:, 0], packed[:, 1] = vals[:, 3], vals[:, 0]
+        return _sorted_series(st, recv, packed)
+    return _sorted_series(*_dec(t, 6))   # TwistStamped, WrenchStamped: 6 doubles after header
 
 
 def _dec(t: bagio.TopicInfo, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -561,6 +578,14 @@ def _effort(run: RunData, f: str, t0: float) -> dict[str, Any] | None:
     if u.size < 2:
         return None
     tt = t[sel]
+    if run.command_kind.get(f) == "drive":   # car: [a_x, delta]
+        steer = cmd.values[sel, 1]
+        return {"accel_min": float(u.min()), "accel_max": float(u.max()), "accel_rms": _rms(u),
+                "steering_max_abs": _max(steer), "steering_rms": _rms(steer),
+                "steering_rate_max_abs": _max(np.diff(steer) / np.diff(tt))}
+    if run.command_kind.get(f) == "wrench":  # body forces [X, Y, 0, 0, 0, N]
+        return {"force_x_max_abs": _max(u), "force_y_max_abs": _max(cmd.values[sel, 1]),
+                "moment_max_abs": _max(r)}
     acc = np.diff(u) / np.diff(tt)
     return {"speed_min": float(u.min()), "speed_max": float(u.max()),
             "yaw_rate_max_abs": _max(r), "yaw_rate_rms": _rms(r), "accel_rms": _rms(acc),
@@ -952,7 +977,15 @@ def format_table(ev: Evaluation, window: str = "steady") -> str:
             lines.append(f"{f}: leader-term estimate error RMS ({window}, truth from "
                          f"{e['truth_source']}): " + ", ".join(_fmt(v) for v in rms))
         eff = m.get("effort")
-        if eff:
+        if eff and "steering_max_abs" in eff:
+            lines.append(f"{f}: command a {eff['accel_min']:.2f}..{eff['accel_max']:.2f} m/s², "
+                         f"max|δ| {_fmt(eff['steering_max_abs'])} rad, max|δ'| "
+                         f"{_fmt(eff['steering_rate_max_abs'])} rad/s")
+        elif eff and "moment_max_abs" in eff:
+            lines.append(f"{f}: command max|X| {_fmt(eff['force_x_max_abs'])} N, max|Y| "
+                         f"{_fmt(eff['force_y_max_abs'])} N, max|N| "
+                         f"{_fmt(eff['moment_max_abs'])} N m")
+        elif eff:
             lines.append(f"{f}: command u {eff['speed_min']:.2f}..{eff['speed_max']:.2f} m/s, "
                          f"max|r| {_fmt(eff['yaw_rate_max_abs'])} rad/s, accel RMS "
                          f"{_fmt(eff['accel_rms'])} m/s²")
@@ -1099,9 +1132,22 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
         if cmd is None:
             continue
         tc = run.time(cmd.stamp_ns)
+        if run.command_kind.get(fe.name) == "drive":     # the seed's control-signal figure
+            axs[0].plot(tc, cmd.values[:, 0], color=colors[i % len(colors)], label=f"a {fe.name}")
+            axs[1].plot(tc, cmd.values[:, 1], color=colors[i % len(colors)], label=f"δ {fe.name}")
+            continue
         axs[0].plot(tc, cmd.values[:, 0], color=colors[i % len(colors)], label=f"ū {fe.name}")
         axs[1].plot(tc, cmd.values[:, 5], color=colors[i % len(colors)], label=f"r̄ {fe.name}")
-    if lead in run.odom:
+    if set(run.command_kind.values()) == {"drive"}:
+        axs[0].set_ylabel("drive acceleration (m/s²)")
+        axs[1].set_ylabel("steering angle (rad)")
+        axs[1].set_xlabel("t (s)")
+        axs[0].set_title("Control signals: acceleration and road-wheel steering angle")
+        for a in axs:
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7, ncol=4)
+        written.append(_save(fig, out / "commands.png"))
+    elif lead in run.odom:
         od = run.odom[lead]
         tl = run.time(od.stamp_ns)
         axs[0].plot(tl, od.values[:, 7], "k--", label=f"u {lead}")
@@ -1113,14 +1159,15 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
         axs[0].plot(tl[1:], speed, "k--", label=f"speed {lead} (from poses)")
         axs[1].plot(tl[1:], np.diff(np.unwrap(pl[:, 2])) / np.diff(tl), "k--",
                     label=f"yaw rate {lead}")
-    axs[0].set_ylabel("speed (m/s)")
-    axs[1].set_ylabel("yaw rate (rad/s)")
-    axs[1].set_xlabel("t (s)")
-    axs[0].set_title("Control signals and reference velocity")
-    for a in axs:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7, ncol=4)
-    written.append(_save(fig, out / "commands.png"))
+    if set(run.command_kind.values()) != {"drive"}:
+        axs[0].set_ylabel("speed (m/s)")
+        axs[1].set_ylabel("yaw rate (rad/s)")
+        axs[1].set_xlabel("t (s)")
+        axs[0].set_title("Control signals and reference velocity")
+        for a in axs:
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7, ncol=4)
+        written.append(_save(fig, out / "commands.png"))
 
     # estimate vs truth
     with_est = [fe for fe in fes if fe.estimate is not None]

@@ -334,3 +334,23 @@ def test_every_scheme_bag_agrees_with_the_controllers_status(scenario, tmp_path)
 def setup_end(scenario: str) -> float:
     """Short runs: the test checks consistency, not convergence."""
     return 0.5
+
+
+def test_car_commands_are_evaluated_as_acceleration_and_steering(tmp_path):
+    """Multibody cars publish msg_defs/DriveCommand on cmd_drive: evaluation reads it."""
+    from formation_ctrl.bagio import write_offline_bag
+    from formation_ctrl.evaluation import evaluate, make_figures
+    from sim_world.offline import run_offline
+    from sim_world.scenario import build_setup
+    setup = build_setup("v_shape_multibody", None, {"t_end": 2.0})
+    result = run_offline(setup)
+    bag = write_offline_bag(setup, result, tmp_path / "cars")
+    ev = evaluate(bag)
+    f1 = ev.report["followers"]["f1"]
+    assert f1["commands"]["missed"] == 0
+    effort = f1["effort"]
+    k = setup.follower_names.index("f1")
+    steering = result["commands"][: setup.n_steps, k, 1]
+    assert effort["steering_max_abs"] == pytest.approx(np.abs(steering[1:]).max(), rel=1e-12)
+    assert effort["steering_max_abs"] <= 0.5
+    assert any(p.name == "commands.png" for p in map(Path, make_figures(ev, tmp_path / "fig")))

@@ -95,26 +95,13 @@ def safety_distance(setup) -> float:
 
 
 def record_topics(setup, markers: bool = False) -> list[str]:
-    """Every topic of a run, as 'topic|type' entries for the recorder."""
-    from formation_ctrl.commands import command_kind
-    from formation_ctrl.nodes.ros_common import RUN_INFO_TOPIC, SUMMARY_TOPIC
-    topics = ["/clock|rosgraph_msgs/msg/Clock",
-              f"{RUN_INFO_TOPIC}|std_msgs/msg/String", f"{SUMMARY_TOPIC}|std_msgs/msg/String"]
-    for v in setup.world_vehicles:
-        topics += [f"/{v}/pose|geometry_msgs/msg/PoseStamped", f"/{v}/odom|nav_msgs/msg/Odometry"]
-    for r in setup.reference_names:
-        if r not in setup.world_vehicles:
-            topics.append(f"/{r}/pose|geometry_msgs/msg/PoseStamped")
-    command = command_kind(setup.command_kind)
-    if markers:
-        topics.append("/formation/markers|visualization_msgs/msg/MarkerArray")
-    sensing = "sensing" in setup.scenario
-    for f in setup.follower_names:
-        topics += [f"{command.topic(f)}|{command.type_name}",
-                   f"/{f}/status|msg_defs/msg/FollowerStatus"]
-        if sensing:
-            topics.append(f"/{f}/neighbors|msg_defs/msg/Neighbors")
-    return topics
+    """Every topic of a run, as 'topic|type' entries for the recorder (bagio's one layout)."""
+    from formation_ctrl.bagio import layout_topics
+    topics = layout_topics(setup.world_vehicles, setup.follower_names,
+                           [r for r in setup.reference_names if r not in setup.world_vehicles],
+                           command_kind=setup.command_kind, sensing="sensing" in setup.scenario,
+                           markers=markers)
+    return [f"{topic}|{kind}" for topic, kind in topics.items()]
 
 
 def follower_params(setup, name: str, mode: str, qos: str = "reliable") -> dict:
@@ -131,7 +118,8 @@ def _progress_reader(stream, total: int, quiet: bool) -> threading.Thread:
         bar = None
         if not quiet:
             from tqdm import tqdm
-            bar = tqdm(total=total, unit="step", desc="run", file=sys.stderr, leave=False)
+            bar = tqdm(total=total, unit="step", desc="run", file=sys.stderr, leave=False,
+                       mininterval=0.1 if sys.stderr.isatty() else 0.5)
         for line in stream:
             parts = line.split()
             if len(parts) == 3 and parts[0] == "progress" and bar is not None:

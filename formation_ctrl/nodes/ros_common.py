@@ -11,12 +11,11 @@ from typing import Any, Iterable
 from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from formation_ctrl.bagio import fill_pose, fill_twist, pose_from_msg, twist_from_msg  # noqa: F401
+from formation_ctrl.bagio import (  # noqa: F401
+    RUN_INFO_TOPIC, SUMMARY_TOPIC, fill_pose, fill_twist, pose_from_msg, twist_from_msg)
 from formation_ctrl.params import ParamSpec
 
 MAP_FRAME = "map"
-RUN_INFO_TOPIC = "/formation/run_info"
-SUMMARY_TOPIC = "/formation/summary"
 RECORDER_PROGRESS_TOPIC = "/formation/recorder_progress"
 
 # Every data topic: reliable; publishers keep a deep transient-local history so a recorder that
