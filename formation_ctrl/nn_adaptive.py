@@ -429,30 +429,34 @@ class NNAdaptiveController:
 
     def status(self) -> dict[str, Any]:
         """FollowerStatus fields of the last step (see msg_defs/msg/FollowerStatus.msg)."""
-        c = self.core
-        p = c.params
-        ref = p["spec.reference"]
-        f, fd, fc = c.f[0], c.f_d[0], c.f_c[0]
-        return {
-            "vehicle": p["vehicle"],
-            "controller": "nn_adaptive/" + p["preset"],
-            "commanded": _spec_dict(ref, fc[0], fc[1]),
-            "desired": _spec_dict(ref, fd[0], fd[1]),
-            "measured": _spec_dict(ref, f[0], f[1]),
-            "formation_error": c.e[0].tolist(),
-            "position_error": float(c.position_error[0]),
-            "leader_term_estimate": c.delta_hat[0].tolist(),
-            "leader_term_true": (c.delta_hat[0].tolist() if c.law == "true_delta"
-                                 else [math.nan, math.nan]),
-            "adaptive_gain": float(c.k_n[0]),
-            "commanded_speed": float(c.u[0]),
-            "commanded_heading": float(c.psi_bar[0]),
-            "commanded_yaw_rate": float(c.r[0]),
-            "speed_saturated": bool(c.u_sat[0]),
-            "yaw_rate_saturated": bool(c.r_sat[0]),
-            "distance_clamped": bool(c.d_clamped[0]),
-            "heading_flip": bool(c.flip[0]),
-        }
+        return status_row(self.core, 0, self.core.params["vehicle"])
+
+
+def status_row(c: NNAdaptiveBatch, i: int, vehicle: str) -> dict[str, Any]:
+    """FollowerStatus fields of row ``i`` of a batch after its last step."""
+    p = c.params
+    ref = p["spec.reference"]
+    f, fd, fc = c.f[i], c.f_d[i], c.f_c[i]
+    return {
+        "vehicle": vehicle,
+        "controller": "nn_adaptive/" + p["preset"],
+        "commanded": _spec_dict(ref, fc[0], fc[1]),
+        "desired": _spec_dict(ref, fd[0], fd[1]),
+        "measured": _spec_dict(ref, f[0], f[1]),
+        "formation_error": c.e[i].tolist(),
+        "position_error": float(c.position_error[i]),
+        "leader_term_estimate": c.delta_hat[i].tolist(),
+        "leader_term_true": (c.delta_hat[i].tolist() if c.law == "true_delta"
+                             else [math.nan, math.nan]),
+        "adaptive_gain": float(c.k_n[i]),
+        "commanded_speed": float(c.u[i]),
+        "commanded_heading": float(c.psi_bar[i]),
+        "commanded_yaw_rate": float(c.r[i]),
+        "speed_saturated": bool(c.u_sat[i]),
+        "yaw_rate_saturated": bool(c.r_sat[i]),
+        "distance_clamped": bool(c.d_clamped[i]),
+        "heading_flip": bool(c.flip[i]),
+    }
 
 
 def controller_from_params(params: Mapping[str, Any]) -> NNAdaptiveController:
@@ -477,6 +481,11 @@ class NNAdaptivePoseBatch:
         specs = [[p["spec.distance"], p["spec.bearing"]] for p in params_list]
         self.core = NNAdaptiveBatch(params_list[0], specs=np.array(specs, dtype=float))
         self.needs_leader_twist = self.core.law == "true_delta"
+        self.vehicles = [str(p.get("vehicle", "")) for p in params_list]
+
+    def statuses(self) -> list[dict[str, Any]]:
+        """FollowerStatus fields of every row after the last step."""
+        return [status_row(self.core, i, v) for i, v in enumerate(self.vehicles)]
 
     def step(self, t: float, reference_poses: np.ndarray, own_poses: np.ndarray,
              leader_twist: np.ndarray | None = None) -> np.ndarray:
@@ -513,3 +522,13 @@ class NNAdaptivePoseBatch:
             "status.distance_clamped": c.d_clamped.copy(), "status.heading_flip": c.flip.copy(),
         })
         return out
+
+
+def batch_from_params(params_list: Sequence[Mapping[str, Any]]) -> NNAdaptivePoseBatch:
+    """One batched controller for followers that share every parameter but their spec
+    (several followers in one process; same numbers as one controller each).
+
+    Raises:
+        ParameterError: the followers' parameters differ beyond the spec.
+    """
+    return NNAdaptivePoseBatch(list(params_list))

@@ -56,8 +56,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--command-timeout", type=float, default=2.0,
                         help="lockstep: max wait for a step's commands (s, default 2)")
     parser.add_argument("--followers-per-process", type=int, default=1, metavar="K",
-                        help="host K follower nodes per process (default 1: one process per "
-                             "follower; use more for large formations on few cores)")
+                        help="host K follower nodes per process, stepping one batched "
+                             "controller (default 1: one process per follower; use more for "
+                             "large formations on few cores)")
     parser.add_argument("--no-markers", dest="markers", action="store_false",
                         help="do not run the markers node (/formation/markers for RViz/Foxglove)")
     parser.add_argument("--no-eval", action="store_true", help="do not read the bag back for the summary")
@@ -180,7 +181,7 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
                                        "-r", "__node:=follower", "--params-file", str(params)])
             else:
                 group.start(f"followers_{chunk[0]}-{chunk[-1]}",
-                            [executable("follower"), "--vehicles", ",".join(chunk), *ros,
+                            [executable("follower"), "--vehicles", ",".join(chunk), "--batched", *ros,
                              "--params-file", str(params)])
         if setup.reference_source is not None:
             vp = work / "virtual_leaders.yaml"

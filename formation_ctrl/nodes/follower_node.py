@@ -86,6 +86,9 @@ class FollowerNode(Node):
         rc.declare_specs(self, self.module.PARAMETERS)
         values = {s.name: self.get_parameter(s.name).value for s in self.module.PARAMETERS}
         self.controller = self.module.controller_from_params(values)
+        self.values = values
+        self.needs_twist = bool(getattr(self.controller, "needs_leader_twist", False))
+        self.needs_neighbors = bool(getattr(self.controller, "needs_neighbors", False))
         self.dt = float(values.get("dt", 0.01))
         self.vehicle = self.get_namespace().strip("/") or self.get_name()
         self.watchdog = ReferenceWatchdog(
@@ -117,12 +120,12 @@ class FollowerNode(Node):
         self.input_subs.append(self.create_subscription(PoseStamped, "pose", self._on_own_pose,
                                                         self.control_qos))
         self.neighbors: tuple[int, np.ndarray] | None = None
-        if getattr(self.controller, "needs_neighbors", False):
+        if self.needs_neighbors:
             from msg_defs.msg import Neighbors
             self.input_subs.append(self.create_subscription(
                 Neighbors, "neighbors", self._on_neighbors, self.control_qos))
         self.leader_twist: tuple[int, np.ndarray] | None = None
-        if getattr(self.controller, "needs_leader_twist", False):
+        if self.needs_twist:
             # Comparison baseline only (true_delta): reads the leader's ground-truth odometry,
             # which a real follower does not have.
             self.get_logger().warn("baseline controller: subscribing to the leader's true "
@@ -202,41 +205,65 @@ class FollowerNode(Node):
             self.pending = False
             self._try_step()
 
-    def _try_step(self) -> None:
+    def ready_stamp(self) -> int | None:
+        """Stamp (ns) of the step this follower can take now, or None (no side effects)."""
         if self.own is None or self.own[0] <= self.last_stepped:
-            return
+            return None
         ns = self.own[0]
         if len(self.ref_poses) < len(self.refs):
-            return
-        if self.sync == "exact" and any(self.ref_poses[r][0] != ns for r in self.refs):
-            return
+            return None
+        exact = self.sync == "exact"
+        if exact and any(self.ref_poses[r][0] != ns for r in self.refs):
+            return None
+        if self.needs_twist and (self.leader_twist is None
+                                 or (exact and self.leader_twist[0] != ns)):
+            return None
+        if self.needs_neighbors and exact and (self.neighbors is None or self.neighbors[0] != ns):
+            return None
+        return ns
+
+    def take_inputs(self, ns: int, references: bool = True
+                    ) -> tuple[float, np.ndarray | None, dict] | None:
+        """Consume the inputs of step ``ns``: (t, reference poses, extra kwargs) for the
+        controller, or None when the references are stale (then it has braked instead).
+        ``references=False`` skips building the reference poses (a group needs them once)."""
+        self.last_stepped = ns
         if self.sync == "latest" and self.watchdog.is_stale(ns, [self.ref_poses[r][0]
                                                                   for r in self.refs]):
             self._brake(ns)
-            return
-        extra = {}
-        if getattr(self.controller, "needs_leader_twist", False):
-            if self.leader_twist is None or (self.sync == "exact" and self.leader_twist[0] != ns):
-                return
+            return None
+        extra: dict = {}
+        if self.needs_twist:
             extra["leader_twist"] = self.leader_twist[1]
-        if getattr(self.controller, "needs_neighbors", False):
-            if self.sync == "exact" and (self.neighbors is None or self.neighbors[0] != ns):
-                return
+        if self.needs_neighbors:
             extra["neighbors"] = (self.neighbors[1] if self.neighbors is not None
                                   else np.zeros((0, 3)))
-        self.last_stepped = ns
-        t = self.t_start + ns * 1e-9
         k, rem = divmod(ns, rc.dt_to_ns(self.dt))
-        if rem == 0:
-            t = self.t_start + k * self.dt
-        if self.sync == "latest" and self.predict:
+        t = self.t_start + k * self.dt if rem == 0 else self.t_start + ns * 1e-9
+        if not references:
+            refs = None
+        elif self.sync == "latest" and self.predict:
             refs = np.stack([self.predictors[r].predict(ns) for r in self.refs])
         else:
             refs = np.stack([self.ref_poses[r][1] for r in self.refs])
-        command = self.controller.step(t, refs, self.own[1], **extra)
+        return t, refs, extra
+
+    def finish_step(self, ns: int, command: np.ndarray, status: dict) -> None:
+        """Publish the controller's command (through the watchdog) and status of step ``ns``."""
         self.stepped = True
         command = self.watchdog.passthrough(self.command.name, command, self.dt)
-        self._publish(ns, command, self.controller.status())
+        self._publish(ns, command, status)
+
+    def _try_step(self) -> None:
+        ns = self.ready_stamp()
+        if ns is None:
+            return
+        inputs = self.take_inputs(ns)
+        if inputs is None:
+            return
+        t, refs, extra = inputs
+        command = self.controller.step(t, refs, self.own[1], **extra)
+        self.finish_step(ns, command, self.controller.status())
 
     def _brake(self, ns: int) -> None:
         """Reference lost: brake to a stop (controller not stepped) and say so in the status."""
@@ -263,6 +290,61 @@ class FollowerNode(Node):
         self.status_pub.publish(status_message(status, self.vehicle, stamp))
 
 
+class FollowerGroup:
+    """Follower nodes of one process that step one batched controller together.
+
+    Same numbers as one controller per follower (the batch is the same math, vectorized), at a
+    fraction of the cost: the way to run dozens of followers on few cores. Every member steps
+    on the same stamp; a runtime parameter update goes to the member's row of the batch where the
+    scheme supports it.
+    """
+
+    def __init__(self, nodes: list[FollowerNode], module) -> None:
+        self.nodes = nodes
+        self.batch = module.batch_from_params([n.values for n in nodes])
+        for i, node in enumerate(nodes):
+            node.controller = _BatchMember(self.batch, i)
+
+    def step_pending(self) -> None:
+        if not any(n.pending for n in self.nodes):
+            return
+        stamps = [n.ready_stamp() for n in self.nodes]
+        if stamps[0] is None or any(s != stamps[0] for s in stamps):
+            return          # members wait for each other (the world sends all poses at once)
+        for n in self.nodes:
+            n.pending = False
+        ns = stamps[0]
+        inputs = [n.take_inputs(ns, references=i == 0) for i, n in enumerate(self.nodes)]
+        if any(i is None for i in inputs):
+            return          # stale references: every member braked
+        t, refs, extra = inputs[0]
+        if "neighbors" in extra:
+            extra = {**extra, "neighbors": [i[2]["neighbors"] for i in inputs]}
+        own = np.stack([n.own[1] for n in self.nodes])
+        commands = self.batch.step(t, refs, own, **extra)
+        for n, command, status in zip(self.nodes, commands, self.batch.statuses()):
+            n.finish_step(ns, command, status)
+
+
+class _BatchMember:
+    """A member's view of a :class:`FollowerGroup` batch (parameter updates, status)."""
+
+    def __init__(self, batch, index: int) -> None:
+        self.batch, self.index = batch, index
+        self.needs_leader_twist = getattr(batch, "needs_leader_twist", False)
+        self.needs_neighbors = getattr(batch, "needs_neighbors", False)
+
+    def update_params(self, changed: dict) -> None:
+        try:
+            self.batch.update_params(changed, index=self.index)
+        except (TypeError, AttributeError):
+            raise ParameterError("this scheme's batched followers cannot change parameters one "
+                                 "at a time; run one follower per process for that") from None
+
+    def status(self) -> dict:
+        return self.batch.statuses()[self.index]
+
+
 def parse_vehicles(argv: list[str]) -> tuple[list[str], list[str]]:
     """Split ``--vehicles f1,f2`` (before ``--ros-args``) from the remaining arguments."""
     ros_at = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
@@ -283,23 +365,33 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(argv if argv is not None else sys.argv)
     if "-h" in argv[1:2] or "--help" in argv[1:2]:
         print(__doc__)
-        print("usage: follower [--vehicles f1,f2,...] --ros-args [-r __ns:=/f1] "
-              "--params-file FILE")
+        print("usage: follower [--vehicles f1,f2,... [--batched]] --ros-args [-r __ns:=/f1] "
+              "--params-file FILE\n  --batched: the followers of this process step one "
+              "vectorized controller (same numbers, much less CPU)")
         return 0
     nodes: list[FollowerNode] = []
     try:
         vehicles, argv = parse_vehicles(argv)
+        batched = "--batched" in argv[:argv.index("--ros-args")] if "--ros-args" in argv \
+            else "--batched" in argv
+        argv = [a for a in argv if a != "--batched"]
         rclpy.init(args=argv)
         executor = SingleThreadedExecutor()
         for vehicle in vehicles or [None]:
             nodes.append(FollowerNode(namespace=f"/{vehicle}" if vehicle else None))
             executor.add_node(nodes[-1])
         inputs = [sub for node in nodes for sub in node.input_subs]
+        steppers = nodes
+        if batched and len(nodes) > 1:
+            try:
+                steppers = [FollowerGroup(nodes, nodes[0].module)]
+            except (ParameterError, AttributeError) as err:   # different gains; no batch form
+                nodes[0].get_logger().warn(f"followers not batched: {err}")
         while rclpy.ok():
             if not rc.drain(inputs):
                 executor.spin_once(timeout_sec=0.1)
-            for node in nodes:
-                node.step_pending()
+            for stepper in steppers:
+                stepper.step_pending()
     except ParameterError as err:
         print(f"follower: {err}", file=sys.stderr)
         return 2
