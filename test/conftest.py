@@ -10,3 +10,16 @@ os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="formation_ctrl_tes
 from formation_ctrl import rosenv  # noqa: E402
 
 rosenv.apply_defaults()
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def lockstep_bag_for_markers(tmp_path_factory):
+    """A short recorded V-shape run (markers node on, the default)."""
+    from dds_util import formation_run
+    bags = tmp_path_factory.mktemp("marker_bags")
+    result = formation_run("v_shape", "--t-end", "1.5", "--bag-dir", str(bags), "--name", "m")
+    assert result.returncode == 0, result.stdout + result.stderr
+    return bags / "m"
