@@ -30,8 +30,7 @@ import rclpy  # noqa: E402
 import yaml  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import String, UInt64  # noqa: E402
@@ -48,7 +47,7 @@ class WorldNode(Node):
 
     def __init__(self) -> None:
         super().__init__("world")
-        p = self._declare
+        p = lambda *a: rc.declare(self, *a)  # noqa: E731
         scenario = p("scenario", "v_shape", "scenario name or path to a scenario YAML file")
         preset = p("preset", "", "controller preset ('' = the scenario's default)")
         self.mode = p("mode", "lockstep", "time mode: lockstep or realtime")
@@ -72,10 +71,10 @@ class WorldNode(Node):
         self.dt_ns = rc.dt_to_ns(self.setup.dt)
         self._make_interfaces()
         self.misses = {f: 0 for f in self.setup.follower_names}
-        lost_steps = int(self._declare("lost_after_steps", 3, "consecutive missed steps after "
+        lost_steps = int(rc.declare(self, "lost_after_steps", 3, "consecutive missed steps after "
                                        "which a follower is reported lost (lockstep: and no "
                                        "longer waited for, until it answers again)"))
-        lost_time = float(self._declare("lost_after_time", 0.5, "real time: a follower is "
+        lost_time = float(rc.declare(self, "lost_after_time", 0.5, "real time: a follower is "
                                         "reported lost after this long without commands (s)"))
         self.lost_after = (lost_steps if self.mode == "lockstep"
                            else max(lost_steps, round(lost_time / self.setup.dt)))
@@ -83,10 +82,6 @@ class WorldNode(Node):
         self._consecutive = {f: 0 for f in self.setup.follower_names}
         self.latencies: list[float] = []
         self.recorder_progress = -1
-
-    def _declare(self, name, default, description):
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        return self.get_parameter(name).value
 
     def _make_interfaces(self) -> None:
         s = self.setup
@@ -276,44 +271,32 @@ class WorldNode(Node):
                 "misses": self.misses, "lost": self.lost, "latency": stats}
 
 
+def run(node: WorldNode) -> int:
+    """Publish the run info, wait for the peers, run the scenario, publish the summary."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    node.info_pub.publish(String(data=yaml.safe_dump(node.run_info(), sort_keys=False)))
+    if not node.wait_for_peers(executor):
+        return EXIT_FAILED
+    node.get_logger().info(f"running {node.setup.scenario['name']}: {node.setup.n_steps} "
+                           f"steps of {node.setup.dt} s, mode {node.mode}")
+    start = time.monotonic()
+    (node.run_lockstep if node.mode == "lockstep" else node.run_realtime)(executor)
+    summary = node.summary(time.monotonic() - start)
+    node.summary_pub.publish(String(data=yaml.safe_dump(summary, sort_keys=False)))
+    node.get_logger().info(f"done: {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
+                           f"(x{summary['real_time_factor']:.1f} real time), misses "
+                           f"{summary['misses']}")
+    deadline = time.monotonic() + 5.0     # let the recorder take the summary before we go
+    while (node.summary_pub.get_subscription_count() > 0 and time.monotonic() < deadline
+           and not node.summary_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5))):
+        executor.spin_once(timeout_sec=0.05)
+    return EXIT_FAILED if any(node.misses.values()) and node.mode == "lockstep" else EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    code = EXIT_OK
-    try:
-        node = WorldNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        node.info_pub.publish(String(data=yaml.safe_dump(node.run_info(), sort_keys=False)))
-        if not node.wait_for_peers(executor):
-            return EXIT_FAILED
-        node.get_logger().info(f"running {node.setup.scenario['name']}: {node.setup.n_steps} "
-                               f"steps of {node.setup.dt} s, mode {node.mode}")
-        start = time.monotonic()
-        (node.run_lockstep if node.mode == "lockstep" else node.run_realtime)(executor)
-        summary = node.summary(time.monotonic() - start)
-        node.summary_pub.publish(String(data=yaml.safe_dump(summary, sort_keys=False)))
-        node.get_logger().info(f"done: {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
-                               f"(x{summary['real_time_factor']:.1f} real time), misses "
-                               f"{summary['misses']}")
-        # let the recorder take the summary before we go
-        deadline = time.monotonic() + 5.0
-        while (node.summary_pub.get_subscription_count() > 0 and time.monotonic() < deadline
-               and not node.summary_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5))):
-            executor.spin_once(timeout_sec=0.05)
-        if any(node.misses.values()) and node.mode == "lockstep":
-            code = EXIT_FAILED
-    except ScenarioError as err:
-        print(f"world: {err}", file=sys.stderr)
-        code = EXIT_CONFIG
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+    return rc.run_nodes(argv, "world", lambda nodes: nodes.append(WorldNode()),
+                        lambda nodes: run(nodes[0]), (ScenarioError,), interrupted=EXIT_FAILED)
 
 
 if __name__ == "__main__":

@@ -179,15 +179,7 @@ def test_ctrl_c_finishes_the_bag_cleanly(tmp_path):
                              "--name", "interrupted"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     bag = tmp_path / "interrupted"
-    # wait until the progress bar (stderr) shows the run is well under way
-    import os
-    seen = ""
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not re.search(r"\b([2-9]\d\d|\d{4,})/2550\b", seen):
-        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
-        if not chunk:
-            break
-        seen = seen[-2000:] + chunk
+    _wait_for_progress(proc, 2550, 200)
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=30)
     assert (bag / "metadata.yaml").exists()
@@ -195,42 +187,43 @@ def test_ctrl_c_finishes_the_bag_cleanly(tmp_path):
     assert len(topics["/leader/pose"]) > 10
 
 
-def _kill_follower_when(proc, pattern: str, name: str):
-    """SIGKILL follower ``name`` of a formation-run once its progress bar matches ``pattern``."""
+def _wait_for_progress(proc, total: int, at_least: int) -> None:
+    """Read formation-run's progress bar (stderr) until it shows ``at_least`` of ``total`` steps."""
     import os
-
-    import psutil
     seen = ""
-    while not re.search(pattern, seen):
+    while True:
         chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
-        assert chunk, "formation-run ended before the follower could be killed"
+        assert chunk, "formation-run ended before the expected progress"
         seen = seen[-2000:] + chunk
+        if any(int(n) >= at_least for n in re.findall(rf"\b(\d+)/{total}\b", seen)):
+            return
+
+
+def _kill_follower(proc, name: str) -> None:
+    import psutil
     (victim,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
                  if f"__ns:=/{name}" in c.cmdline()]
-    params = next(a for a in victim.cmdline() if a.endswith(f"{name}.yaml"))
     victim.kill()
-    return params
 
 
 def test_lockstep_world_reports_a_killed_follower_instead_of_hanging(tmp_path):
     env = private_env()
-    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "2.0",
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "6.0",
                              "--bag-dir", str(tmp_path), "--name", "killed",
                              "--command-timeout", "0.5"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    _kill_follower_when(proc, r"\b1\d\d/250\b", "f2")
+    _wait_for_progress(proc, 650, 50)
+    _kill_follower(proc, "f2")
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 1
     assert "f2 was lost" in out and "f2 (exit code -9)" in out
     topics = read_bag(tmp_path / "killed")
-    assert len(topics["/leader/pose"]) == 250        # the world ran to the end
-    assert len(topics["/f1/status"]) == len(topics["/f3/status"]) == 250
-    assert len(topics["/f2/status"]) < 200
+    assert len(topics["/leader/pose"]) == 650        # the world ran to the end
+    assert len(topics["/f1/status"]) == len(topics["/f3/status"]) == 650
+    assert len(topics["/f2/status"]) < 640
 
 
 def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_path):
-    import os
-
     import psutil
 
     from formation_ctrl.bagio import read_bag as read_raw
@@ -238,11 +231,7 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_pa
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--bag-dir", str(tmp_path),
                              "--name", "crash"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    seen = ""
-    while not re.search(r"\b([3-9]\d\d|\d{4})/2550\b", seen):
-        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
-        assert chunk, "formation-run ended early"
-        seen = seen[-2000:] + chunk
+    _wait_for_progress(proc, 2550, 300)
     (recorder,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
                    if any(a.endswith("/recorder") for a in c.cmdline())]
     recorder.kill()

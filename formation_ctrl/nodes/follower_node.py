@@ -30,8 +30,7 @@ import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rcl_interfaces.msg import SetParametersResult  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from formation_ctrl.commands import command_kind  # noqa: E402
@@ -59,24 +58,24 @@ class FollowerNode(Node):
 
     def __init__(self, namespace: str | None = None) -> None:
         super().__init__("follower", **({"namespace": namespace} if namespace else {}))
-        scheme = self._declare("scheme", "nn_leader_follower",
+        scheme = rc.declare(self, "scheme", "nn_leader_follower",
                                "formation scheme: " + ", ".join(CONTROLLER_MODULES))
         if scheme not in CONTROLLER_MODULES or scheme not in SCHEMES:
             raise ParameterError(f"parameter 'scheme': {scheme!r} is not one of "
                                  f"{', '.join(CONTROLLER_MODULES)}")
-        self.refs = list(self._declare("references", ["leader"],
+        self.refs = list(rc.declare(self, "references", ["leader"],
                                        "vehicles whose poses this follower uses"))
-        self.t_start = self._declare("t_start", 0.0, "scenario time of ROS time 0 (s)")
-        self.sync = self._declare("sync", "exact", "exact (lockstep) or latest (real time)")
+        self.t_start = rc.declare(self, "t_start", 0.0, "scenario time of ROS time 0 (s)")
+        self.sync = rc.declare(self, "sync", "exact", "exact (lockstep) or latest (real time)")
         if self.sync not in ("exact", "latest"):
             raise ParameterError(f"parameter 'sync': {self.sync!r} is not one of exact, latest")
-        qos_reliability = self._declare("qos_reliability", "reliable",
+        qos_reliability = rc.declare(self, "qos_reliability", "reliable",
                                         "pose subscriptions: reliable or best_effort")
         try:
             self.control_qos = rc.control_qos(qos_reliability)
         except ValueError as err:
             raise ParameterError(str(err)) from None
-        kind = self._declare("command_kind", "twist", "command message: twist (cmd_vel), "
+        kind = rc.declare(self, "command_kind", "twist", "command message: twist (cmd_vel), "
                              "drive (cmd_drive, cars) or wrench (cmd_wrench)")
         try:
             self.command = command_kind(kind)
@@ -92,14 +91,14 @@ class FollowerNode(Node):
         self.dt = float(values.get("dt", 0.01))
         self.vehicle = self.get_namespace().strip("/") or self.get_name()
         self.watchdog = ReferenceWatchdog(
-            timeout=self._declare("stale_timeout", 0.3, "reference pose older than this (s) "
+            timeout=rc.declare(self, "stale_timeout", 0.3, "reference pose older than this (s) "
                                   "relative to the own pose: brake to a stop"),
-            brake_decel=self._declare("brake_deceleration", 3.0, "braking when stale (m/s^2)"),
-            resume_accel=self._declare("resume_acceleration", 3.0, "speed-up limit after a "
+            brake_decel=rc.declare(self, "brake_deceleration", 3.0, "braking when stale (m/s^2)"),
+            resume_accel=rc.declare(self, "resume_acceleration", 3.0, "speed-up limit after a "
                                        "stale period (m/s^2)"))
-        self.predict = self._declare("predict_references", True, "real time: extrapolate a "
+        self.predict = rc.declare(self, "predict_references", True, "real time: extrapolate a "
                                      "reference pose older than the own pose to its stamp")
-        horizon = self._declare("max_prediction", 0.5, "longest extrapolation of a reference (s)")
+        horizon = rc.declare(self, "max_prediction", 0.5, "longest extrapolation of a reference (s)")
         self.predictors = {r: ReferencePredictor(horizon) for r in self.refs}
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -134,10 +133,6 @@ class FollowerNode(Node):
                 Odometry, rc.odom_topic(self.refs[0]), self._on_leader_odom, self.control_qos))
         self.get_logger().info(f"{self.vehicle}: {scheme} controller, references {self.refs}, "
                                f"sync {self.sync}")
-
-    def _declare(self, name, default, description):
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        return self.get_parameter(name).value
 
     # --- parameters ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -369,40 +364,31 @@ def main(argv: list[str] | None = None) -> int:
               "--params-file FILE\n  --batched: the followers of this process step one "
               "vectorized controller (same numbers, much less CPU)")
         return 0
-    nodes: list[FollowerNode] = []
     try:
         vehicles, argv = parse_vehicles(argv)
-        batched = "--batched" in argv[:argv.index("--ros-args")] if "--ros-args" in argv \
-            else "--batched" in argv
-        argv = [a for a in argv if a != "--batched"]
-        rclpy.init(args=argv)
-        executor = SingleThreadedExecutor()
+    except ParameterError as err:
+        print(f"follower: {err}", file=sys.stderr)
+        return 2
+    head = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    batched = "--batched" in head
+    argv = [a for a in argv if a != "--batched"]
+
+    def build(nodes: list) -> None:
         for vehicle in vehicles or [None]:
             nodes.append(FollowerNode(namespace=f"/{vehicle}" if vehicle else None))
-            executor.add_node(nodes[-1])
-        inputs = [sub for node in nodes for sub in node.input_subs]
+
+    def body(nodes: list) -> None:
         steppers = nodes
         if batched and len(nodes) > 1:
             try:
                 steppers = [FollowerGroup(nodes, nodes[0].module)]
             except (ParameterError, AttributeError) as err:   # different gains; no batch form
                 nodes[0].get_logger().warn(f"followers not batched: {err}")
-        while rclpy.ok():
-            if not rc.drain(inputs):
-                executor.spin_once(timeout_sec=0.1)
-            for stepper in steppers:
-                stepper.step_pending()
-    except ParameterError as err:
-        print(f"follower: {err}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+        inputs = [sub for node in nodes for sub in node.input_subs]
+        rc.spin_with_fast_path(nodes, inputs,
+                               after=lambda: [stepper.step_pending() for stepper in steppers])
+
+    return rc.run_nodes(argv, "follower", build, body, (ParameterError,))
 
 
 if __name__ == "__main__":

@@ -20,8 +20,6 @@ import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import Point, PoseStamped  # noqa: E402
 from msg_defs.msg import FollowerStatus  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
@@ -49,7 +47,7 @@ def slot_of(status: FollowerStatus, refs: np.ndarray, own: np.ndarray) -> np.nda
 class MarkersNode(Node):
     def __init__(self) -> None:
         super().__init__("markers")
-        p = self._declare
+        p = lambda *a: rc.declare(self, *a)  # noqa: E731
         self.references = list(p("references", ["leader"], "reference vehicles"))
         self.followers = list(p("followers", ["f1"], "follower vehicles"))
         self.safety = float(p("safety_distance", 0.0, "safety radius drawn (m), 0 = none"))
@@ -63,10 +61,6 @@ class MarkersNode(Node):
                                                lambda m, f=f: self.status.__setitem__(f, m), LATEST)
                       for f in self.followers]
         self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, rc.DATA_QOS)
-
-    def _declare(self, name, default, description):
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        return self.get_parameter(name).value
 
     def _pose(self, vehicle: str, msg: PoseStamped) -> None:
         self.poses[vehicle] = rc.pose_from_msg(msg)
@@ -100,23 +94,15 @@ class MarkersNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    try:
-        node = MarkersNode()
+    def body(nodes: list) -> None:
+        node = nodes[0]
         while rclpy.ok():
             start = time.monotonic()
             if rc.drain(node.subs):
                 node.publish()
             time.sleep(max(0.0, node.period - (time.monotonic() - start)))  # publish rate
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+
+    return rc.run_nodes(argv, "markers", lambda nodes: nodes.append(MarkersNode()), body)
 
 
 if __name__ == "__main__":

@@ -25,8 +25,6 @@ from formation_ctrl import rosenv
 rosenv.apply_defaults()
 
 import rclpy  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import UInt64  # noqa: E402
@@ -43,7 +41,7 @@ ONE_OFF_TOPICS = (rc.RUN_INFO_TOPIC, rc.SUMMARY_TOPIC)
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
-        p = self._declare
+        p = lambda *a: rc.declare(self, *a)  # noqa: E731
         bag = p("bag_path", "", "bag directory to create (must not exist)")
         entries = p("topics", [""], "topics to record, each 'topic|package/msg/Type'")
         self.n_steps = p("n_steps", 0, "messages expected per per-step topic (0 = unknown)")
@@ -65,10 +63,6 @@ class RecorderNode(Node):
                                               lambda raw, t=topic: self._on_message(t, raw),
                                               RECORD_QOS, raw=True)
                      for topic, kind in self.topics.items()]
-
-    def _declare(self, name, default, description):
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        return self.get_parameter(name).value
 
     def _on_message(self, topic: str, raw: bytes) -> None:
         now = time.time_ns()
@@ -97,29 +91,16 @@ class RecorderNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    code = 0
-    try:
-        node = RecorderNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not node.finished():
-            node.check_ready()
-            if not rc.drain(node.subs):
-                executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, OSError) as err:
-        print(f"recorder: {err}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.writer.close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+    def body(nodes: list) -> None:
+        node = nodes[0]
+        rc.spin_with_fast_path(nodes, node.subs, after=node.check_ready, until=node.finished)
+
+    def close_bag(nodes: list) -> None:
+        if nodes:
+            nodes[0].writer.close()
+
+    return rc.run_nodes(argv, "recorder", lambda nodes: nodes.append(RecorderNode()), body,
+                        (ValueError, OSError), cleanup=close_bag)
 
 
 if __name__ == "__main__":

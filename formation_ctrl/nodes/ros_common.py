@@ -157,3 +157,64 @@ def spin_until(executor: Any, subscriptions: Iterable[Any], done: Any, timeout: 
             return False
         executor.spin_once(timeout_sec=min(remaining, 0.1))
     return True
+
+
+def declare(node: Any, name: str, default: Any, description: str) -> Any:
+    """Declare one ROS parameter with a description and return its value."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    node.declare_parameter(name, default, ParameterDescriptor(description=description))
+    return node.get_parameter(name).value
+
+
+def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
+              config_errors: tuple[type[BaseException], ...] = (),
+              cleanup: Any = None, interrupted: int = 0) -> int:
+    """The life of a node process: init, build the nodes, run, always shut down cleanly.
+
+    Args:
+        build: ``build(nodes)`` appends the nodes it creates to ``nodes`` (so a partly built
+            set is still destroyed on error).
+        body: ``body(nodes) -> exit code | None``, the process's loop.
+        config_errors: exceptions that mean bad configuration: one line on stderr, exit 2.
+        cleanup: ``cleanup(nodes)`` before the nodes are destroyed (e.g. close a bag).
+        interrupted: exit code after Ctrl-C / SIGTERM.
+    """
+    import sys
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    nodes: list[Any] = []
+    code = 0
+    try:
+        build(nodes)
+        code = body(nodes) or 0
+    except config_errors as err:
+        print(f"{name}: {err}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = interrupted
+    finally:
+        if cleanup is not None:
+            cleanup(nodes)
+        for node in nodes:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+def spin_with_fast_path(nodes: list[Any], subscriptions: list[Any], after: Any = None,
+                        until: Any = None) -> None:
+    """Loop: take waiting messages directly (:func:`drain`), else block in the executor;
+    ``after()`` runs after every batch; stops at shutdown or when ``until()`` is true."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    while rclpy.ok() and not (until is not None and until()):
+        if not drain(subscriptions):
+            executor.spin_once(timeout_sec=0.1)
+        if after is not None:
+            after()

@@ -25,8 +25,7 @@ rosenv.apply_defaults()
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rcl_interfaces.msg import SetParametersResult  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
@@ -55,7 +54,7 @@ def transform_poses(poses: np.ndarray, offset: np.ndarray, rotation: float) -> n
 class VirtualLeadersNode(Node):
     def __init__(self) -> None:
         super().__init__("virtual_leaders")
-        p = self._declare
+        p = lambda *a: rc.declare(self, *a)  # noqa: E731
         scenario = p("scenario", "hexagon", "scenario name or path (virtual_leader scheme)")
         preset = p("preset", "", "scenario preset ('' = default)")
         self.max_offset_rate = p("max_offset_rate", 1.0, "rate limit of offset changes (m/s)")
@@ -73,10 +72,6 @@ class VirtualLeadersNode(Node):
                      for name in self.setup.reference_names]
         self.clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, rc.DATA_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-
-    def _declare(self, name, default, description):
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        return self.get_parameter(name).value
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for param in params:
@@ -114,26 +109,9 @@ class VirtualLeadersNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    try:
-        node = VirtualLeadersNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            if not rc.drain([node.clock_sub]):
-                executor.spin_once(timeout_sec=0.1)
-    except ScenarioError as err:
-        print(f"virtual_leaders: {err}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return rc.run_nodes(argv, "virtual_leaders", lambda nodes: nodes.append(VirtualLeadersNode()),
+                        lambda nodes: rc.spin_with_fast_path(nodes, [nodes[0].clock_sub]),
+                        (ScenarioError,))
 
 
 if __name__ == "__main__":
