@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Benchmark of the DDS runtime: prints, in one run,
 
-* lockstep real-time factor for 1 leader + 3 followers and for 1 + 12 (recorded, as formation-run),
+* lockstep real-time factor for 1 leader + 3 followers and for 1 + 12 (recorded, as formation-run;
+  "1+12 b": the 12 followers in one process stepping one batched controller),
 * real-time mode pose->command latency median / p99 (measured by the world, wall clock),
 * CPU (% of one core) and peak RSS (MiB) per process kind.
 
@@ -33,6 +34,9 @@ rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
 from sim_world.scenario import load_scenario  # noqa: E402
 
 
+NODE_EXECUTABLES = ("world", "follower", "recorder", "markers", "virtual_leaders")
+
+
 def twelve_follower_scenario(path: Path) -> Path:
     """The V-shape scenario with 12 followers: two arms of six, 5 m apart on the rear diagonals."""
     scenario = load_scenario("v_shape")
@@ -53,10 +57,12 @@ def twelve_follower_scenario(path: Path) -> Path:
     return path
 
 
-def run(scenario: str, mode: str, t_end: float, bags: Path, name: str) -> dict:
+def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
+        extra: tuple[str, ...] = ()) -> dict:
     """One formation-run with per-process CPU/RSS sampling; returns the world summary + stats."""
     cmd = [str(Path(sys.executable).parent / "formation-run"), scenario, "--mode", mode,
-           "--t-end", str(t_end), "--bag-dir", str(bags), "--name", name, "--quiet", "--no-eval"]
+           "--t-end", str(t_end), "--bag-dir", str(bags), "--name", name, "--quiet", "--no-eval",
+           *extra]
     proc = psutil.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak: dict[int, float] = {}
     cpu: dict[int, tuple[str, float]] = {}
@@ -64,8 +70,8 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str) -> dict:
         for child in proc.children(recursive=True):
             try:
                 with child.oneshot():
-                    kind = Path(child.cmdline()[1] if "python" in child.name() else
-                                child.cmdline()[0]).name
+                    names = [Path(a).name for a in child.cmdline()]
+                    kind = next((n for n in names if n in NODE_EXECUTABLES), names[0])
                     t = child.cpu_times()
                     cpu[child.pid] = (kind, t.user + t.system)
                     peak[child.pid] = max(peak.get(child.pid, 0.0), child.memory_info().rss)
@@ -96,12 +102,15 @@ def main() -> None:
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_dds_"))
     twelve = twelve_follower_scenario(work / "v_shape_12.yaml")
-    runs = [("lockstep 1+3", "v_shape", "lockstep"), ("lockstep 1+12", str(twelve), "lockstep"),
-            ("realtime 1+3", "v_shape", "realtime")]
+    batched = ("--followers-per-process", "12")
+    runs = [("lockstep 1+3", "v_shape", "lockstep", ()),
+            ("lockstep 1+12", str(twelve), "lockstep", ()),
+            ("lockstep 1+12 b", str(twelve), "lockstep", batched),
+            ("realtime 1+3", "v_shape", "realtime", ())]
     print(f"{'run':<15} {'steps':>6} {'wall s':>7} {'x real time':>11} {'lat med ms':>10} "
           f"{'lat p99 ms':>10}  processes: kind CPU% (of one core) / peak RSS MiB")
-    for label, scenario, mode in runs:
-        s = run(scenario, mode, args.t_end, work, label.replace(" ", "_").replace("+", "p"))
+    for label, scenario, mode, extra in runs:
+        s = run(scenario, mode, args.t_end, work, label.replace(" ", "_").replace("+", "p"), extra)
         lat = s.get("latency") or {}
         procs = "; ".join(f"{k} x{len(v)}: {sum(c for c, _ in v) / len(v):.0f}% / "
                           f"{max(r for _, r in v):.0f}" for k, v in sorted(s["processes"].items()))
