@@ -235,7 +235,6 @@ class WorldNode(Node):
 
     def run_realtime(self, executor: SingleThreadedExecutor) -> None:
         start = time.monotonic()
-        n = len(self.setup.follower_names)
         for k in range(self.setup.n_steps):
             self.publish_step(k)
             wake = start + (k + 1) * self.setup.dt

@@ -8,7 +8,6 @@ shared-memory segments of killed processes are removed with ``fastdds shm clean`
 from __future__ import annotations
 
 import ctypes
-import os
 import signal
 import subprocess
 import sys

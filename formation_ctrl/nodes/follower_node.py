@@ -27,7 +27,6 @@ from formation_ctrl import rosenv
 rosenv.apply_defaults()
 
 import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import SetParametersResult  # noqa: E402

@@ -24,7 +24,6 @@ from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import UInt64  # noqa: E402
