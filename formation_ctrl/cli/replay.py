@@ -103,6 +103,13 @@ class Replayer:
             from rosgraph_msgs.msg import Clock
             self.clock_pub = node.create_publisher(Clock, "/clock", data_qos)
 
+    def wait_for_delivery(self, timeout_s: float) -> bool:
+        """Wait (bounded) until every subscriber acknowledged every sample, so the last ones
+        are not lost when the process exits right after publishing them."""
+        from rclpy.duration import Duration
+        pubs = list(self.pubs.values()) + ([self.clock_pub] if self.synth_clock else [])
+        return all(p.wait_for_all_acked(Duration(seconds=timeout_s)) for p in pubs)
+
     def wait_for_subscribers(self, timeout_s: float, spin: Callable[[float], None]) -> bool:
         """Wait until every publisher has matched a subscription (or ``timeout_s``)."""
         deadline = time.monotonic() + timeout_s
@@ -255,6 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"replaying {len(plan)} messages on {len(replayer.pubs)} topics, {span:.2f} s "
               f"of log time at rate {args.rate:g}{' (looping)' if args.loop else ''}", flush=True)
         replayer.run()
+        replayer.wait_for_delivery(5.0)
         print(f"published {replayer.published} messages")
     except (KeyboardInterrupt, ExternalShutdownException):
         if replayer is not None:

@@ -1,4 +1,4 @@
-# Parameters of one follower node of the V-shape scenario (f1), for running it by hand:
+# Parameters of the follower node f1 of the V-shape scenario (real time), for running it by hand:
 #   .venv/bin/follower --ros-args -r __ns:=/f1 -r __node:=follower \
 #       --params-file formation_ctrl/config/follower_v_shape_f1.yaml
 # (on a ROS 2 install: ros2 run formation_ctrl follower --ros-args ...).
@@ -6,6 +6,7 @@
 # the node's parameter descriptors (formation_ctrl/nn_adaptive.py PARAMETERS).
 /f1/follower:
   ros__parameters:
+    command_kind: twist
     dt: 0.01
     filter.command_time_constant: 0.5
     filter.yaw_time_constant: 0.1
@@ -32,6 +33,7 @@
     nn.seed: 0
     preinit.time: 0.5
     preset: engineered
+    qos_reliability: reliable
     references:
     - leader
     scheme: nn_leader_follower

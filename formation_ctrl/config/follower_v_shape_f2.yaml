@@ -1,0 +1,46 @@
+# Parameters of the follower node f2 of the V-shape scenario (real time), for running it by hand:
+#   .venv/bin/follower --ros-args -r __ns:=/f2 -r __node:=follower \
+#       --params-file formation_ctrl/config/follower_v_shape_f2.yaml
+# (on a ROS 2 install: ros2 run formation_ctrl follower --ros-args ...).
+# formation-run writes one such file per follower from the scenario; every name is documented in
+# the node's parameter descriptors (formation_ctrl/nn_adaptive.py PARAMETERS).
+/f2/follower:
+  ros__parameters:
+    command_kind: twist
+    dt: 0.01
+    filter.command_time_constant: 0.5
+    filter.yaw_time_constant: 0.1
+    gain.k1: 3.0
+    gain.k2: 0.001
+    gain.k3: 0.001
+    law: nn
+    limits.distance_min: 0.5
+    limits.speed_hold: 1.0e-06
+    limits.speed_max: 60.0
+    limits.speed_min: 0.0
+    limits.yaw_rate_max: 1.0
+    nn.F: 2.0
+    nn.G: 100.0
+    nn.freeze_on_saturation: false
+    nn.hidden: 10
+    nn.init: uniform
+    nn.init_range: 0.1
+    nn.input_scale_cbar: 30.0
+    nn.input_scale_distance: 20.0
+    nn.kV: 0.0001
+    nn.kW: 0.0001
+    nn.modification: sigma
+    nn.seed: 0
+    preinit.time: 0.5
+    preset: engineered
+    qos_reliability: reliable
+    references:
+    - leader
+    scheme: nn_leader_follower
+    spec.bearing: -0.3197323422364007
+    spec.distance: 15.74785538942102
+    spec.reference: leader
+    sync: latest
+    t_start: -0.5
+    use_sim_time: true
+    vehicle: f2
