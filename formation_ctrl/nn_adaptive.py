@@ -16,8 +16,10 @@ Decisions where the spec is silent (control-engineering choices):
   * ``psi_F`` integrates the *clamped* r̄ (it is the commanded vehicle heading); initialised
     with the follower's measured yaw at the first step, so for the kinematic follower psi = psi_F.
   * Pre-initialisation ('continue', §9): while t < 0 f_d is frozen at f of the first step and
-    ḟ_d = 0; at the first step with t >= 0 f_d := f(t) and the command filter starts. A run that
-    starts at t >= 0 has no warm-up. Weights and all other states carry on.
+    ḟ_d = 0; at the first step with t >= 0 f_d := f(t) and the command filter starts. Weights and
+    all other states carry on. A controller whose first step is at t >= 0 (a follower restarted
+    mid-run) warms up the same way for ``preinit.time`` from its first step (decision: without
+    it a fresh, untrained NN falls behind a 25 m/s leader, spec §14 variant G).
   * ``heading_flip`` (divergence alarm, §14) is c̄_1 <= 0 on a step whose heading is not held
     (|c̄| >= ``limits.speed_hold``); the zero command of the very first step is not a flip.
   * ``k_N = k1`` for the baselines (true_delta uses law [5.9] with k = k1; no_nn uses Δ̂ = 0).
@@ -262,7 +264,9 @@ class NNAdaptiveBatch:
             self.f_prev = f.copy()
             self.psi_f = psi.copy()
             self.psi_bar = psi.copy()
-        if not self.filter_on and t >= -1e-9:
+            # a controller (re)started mid-run (t >= 0) warms up for preinit.time from now
+            self.filter_start = 0.0 if t < 0 else t + self.params["preinit.time"]
+        if not self.filter_on and t >= self.filter_start - 1e-9:
             self.filter_on = True
             self.f_d = f.copy()
         fd0, fd1 = self.f_d[:, 0], self.f_d[:, 1]
@@ -426,6 +430,24 @@ class NNAdaptiveController:
     def update_params(self, changed: Mapping[str, Any]) -> None:
         """See :meth:`NNAdaptiveBatch.update_params`."""
         self.core.update_params(changed)
+
+    def learned_state(self) -> dict[str, np.ndarray]:
+        """What the controller has learned (the NN weights), for a checkpoint."""
+        return {"V": self.core.V.copy(), "W": self.core.W.copy()}
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
+        """Warm start from :meth:`learned_state` of an earlier run of the same follower.
+
+        Raises:
+            ValueError: the shapes do not match this controller (other parameters).
+        """
+        V, W = np.asarray(state["V"], float), np.asarray(state["W"], float)
+        if V.shape != self.core.V.shape or W.shape != self.core.W.shape:
+            raise ValueError(f"checkpoint weights {V.shape}/{W.shape} do not fit this "
+                             f"controller {self.core.V.shape}/{self.core.W.shape}")
+        if not (np.all(np.isfinite(V)) and np.all(np.isfinite(W))):
+            raise ValueError("checkpoint weights are not finite")
+        self.core.V[...], self.core.W[...] = V, W
 
     def status(self) -> dict[str, Any]:
         """FollowerStatus fields of the last step (see msg_defs/msg/FollowerStatus.msg)."""

@@ -37,6 +37,7 @@ from std_msgs.msg import String, UInt64  # noqa: E402
 
 from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
+from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
 from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
@@ -80,6 +81,12 @@ class WorldNode(Node):
                            else max(lost_steps, round(lost_time / self.setup.dt)))
         self.lost: dict[str, list[list[int]]] = {}   # follower -> [[lost at step, back at step]]
         self._consecutive = {f: 0 for f in self.setup.follower_names}
+        # A lost follower's vehicle does what a real one does when its controller dies: it
+        # brakes to a stop (the last command is held only across occasional misses).
+        decel = float(rc.declare(self, "failsafe_deceleration", 3.0,
+                                 "braking of a lost follower's vehicle (m/s^2)"))
+        self.failsafe = {f: ReferenceWatchdog(brake_decel=decel)
+                         for f in self.setup.follower_names}
         self.latencies: list[float] = []
         self.recorder_progress = -1
 
@@ -207,9 +214,20 @@ class WorldNode(Node):
             rc.spin_until(executor, self.cmd_subs, answered, self.command_timeout)
             rc.drain(self.cmd_subs)   # a lost follower that answered again is back
             self._account(k, [names[i] for i in range(n) if self.answered.get(i, -1) < target])
-            self.world.step(self.commands.copy())
+            self.world.step(self._applied_commands())
             self.sent_wall.pop(target, None)
             self._report_progress(k)
+
+    def _applied_commands(self) -> np.ndarray:
+        """The commands the vehicles execute this step: the latest ones, or a failsafe stop."""
+        applied = self.commands.copy()
+        for i, f in enumerate(self.setup.follower_names):
+            guard = self.failsafe[f]
+            if self._is_lost(f):
+                applied[i] = guard.braking(self.command.name, self.setup.dt)
+            else:
+                guard.last = applied[i]
+        return applied
 
     def _is_lost(self, follower: str) -> bool:
         return bool(self.lost.get(follower)) and self.lost[follower][-1][1] < 0
@@ -228,7 +246,7 @@ class WorldNode(Node):
             if self._consecutive[f] == self.lost_after and not self._is_lost(f):
                 self.lost.setdefault(f, []).append([k, -1])
                 self.get_logger().error(f"step {k}: follower {f} lost ({self.lost_after} steps "
-                                        "without a command); holding its last command")
+                                        "without a command); its vehicle brakes to a stop")
         if late and not all(self._is_lost(f) for f in late):
             self.get_logger().warn(f"step {k}: no command from {', '.join(late)}; holding the "
                                    "last one", throttle_duration_sec=1.0)
@@ -244,7 +262,7 @@ class WorldNode(Node):
             target = k * self.dt_ns
             self._account(k, [f for i, f in enumerate(self.setup.follower_names)
                               if self.answered.get(i, -1) < target])
-            self.world.step(self.commands.copy())
+            self.world.step(self._applied_commands())
             self.sent_wall.pop(target - 50 * self.dt_ns, None)
             self._report_progress(k)
 

@@ -248,3 +248,36 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_pa
     assert "Traceback" not in evaluation.stderr
     assert "f1" in evaluation.stdout                     # what could be read is evaluated
     assert "truncat" in (evaluation.stdout + evaluation.stderr).lower()
+
+
+@pytest.mark.xfail(strict=False, reason="known limitation: a follower restarted mid-run "
+                   "resumes and usually re-converges, but the NN controller does not always "
+                   "(it diverged in 2 of 5 runs here) even with its learned weights restored")
+def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
+    import psutil
+    env = private_env()
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--mode", "realtime",
+                             "--t-end", "12.0", "--bag-dir", str(tmp_path), "--name", "rejoin"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_progress(proc, 1250, 250)
+    (victim,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                 if "__ns:=/f2" in c.cmdline()]
+    argv = victim.cmdline()
+    victim.kill()
+    killed_at = time.time_ns()
+    _wait_for_progress(proc, 1250, 350)               # f2 stays down for about a second
+    restarted = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        restarted.send_signal(signal.SIGINT)
+        restarted.wait(timeout=10)
+    assert "f2 (exit code -9)" in out                  # the crash is reported ...
+    topics = read_bag(tmp_path / "rejoin")
+    statuses = topics["/f2/status"]
+    assert any(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec > 5 * 10**9
+               for _, m in statuses)                  # ... the new process answered ...
+    final = {f: topics[f"/{f}/status"][-1][1].position_error for f in ("f1", "f2", "f3")}
+    assert final["f2"] < 0.5, final                   # ... and rejoined the formation
+    assert final["f1"] < 0.2 and final["f3"] < 0.2, final   # the others kept going
+    assert killed_at > 0

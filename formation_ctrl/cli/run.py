@@ -105,12 +105,15 @@ def record_topics(setup, markers: bool = False) -> list[str]:
     return [f"{topic}|{kind}" for topic, kind in topics.items()]
 
 
-def follower_params(setup, name: str, mode: str, qos: str = "reliable") -> dict:
+def follower_params(setup, name: str, mode: str, qos: str = "reliable",
+                    checkpoint_dir: Path | None = None) -> dict:
     params = dict(setup.controller_params(name))
     params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
                   command_kind=setup.command_kind,
                   t_start=float(setup.t_start), sync="exact" if mode == "lockstep" else "latest",
                   qos_reliability=qos, use_sim_time=True)
+    if checkpoint_dir is not None:
+        params["checkpoint_file"] = str(checkpoint_dir / f"{name}_learned.npz")
     return params
 
 
@@ -174,7 +177,8 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
         for chunk in (names[i:i + per] for i in range(0, len(names), per)):
             params = work / f"{chunk[0]}.yaml"
             params.write_text("".join(params_file_text(f"/{f}/follower",
-                                                       follower_params(setup, f, args.mode, args.qos))
+                                                       follower_params(setup, f, args.mode,
+                                                                       args.qos, work))
                                       for f in chunk))
             if len(chunk) == 1:
                 group.start(chunk[0], [executable("follower"), *ros, "-r", f"__ns:=/{chunk[0]}",

@@ -49,7 +49,7 @@ CONTROLLER_MODULES = {
 }
 NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
                "stale_timeout", "brake_deceleration", "resume_acceleration",
-               "predict_references", "max_prediction")
+               "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period")
 
 
 class FollowerNode(Node):
@@ -99,6 +99,12 @@ class FollowerNode(Node):
                                      "reference pose older than the own pose to its stamp")
         horizon = rc.declare(self, "max_prediction", 0.5, "longest extrapolation of a reference (s)")
         self.predictors = {r: ReferencePredictor(horizon) for r in self.refs}
+        self.checkpoint = Checkpoint(
+            rc.declare(self, "checkpoint_file", "", "file where the controller's learned state "
+                       "is saved, and restored from at start ('' = none)"),
+            rc.declare(self, "checkpoint_period", 1.0, "save the learned state this often "
+                       "(s, scenario time)"))
+        self.checkpoint.restore(self.controller, self.get_logger())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}
@@ -245,6 +251,7 @@ class FollowerNode(Node):
     def finish_step(self, ns: int, command: np.ndarray, status: dict) -> None:
         """Publish the controller's command (through the watchdog) and status of step ``ns``."""
         self.stepped = True
+        self.checkpoint.maybe_save(self.controller, ns * 1e-9, self.get_logger())
         command = self.watchdog.passthrough(self.command.name, command, self.dt)
         self._publish(ns, command, status)
 
@@ -282,6 +289,45 @@ class FollowerNode(Node):
             out.speed = float(status.get("commanded_speed", 0.0))
         self.cmd_pub.publish(out)
         self.status_pub.publish(status_message(status, self.vehicle, stamp))
+
+
+class Checkpoint:
+    """Periodic save of a controller's learned state, restored when the follower restarts.
+
+    A restarted adaptive controller would otherwise learn from zero while the leader drives at
+    speed (and may not re-converge). Saved atomically (write, then rename), so a crash never
+    leaves a torn file; controllers without ``learned_state`` are simply not checkpointed.
+    """
+
+    def __init__(self, path: str, period: float) -> None:
+        self.path = path
+        self.period = period
+        self.last = -float("inf")
+
+    def restore(self, controller, logger) -> None:
+        import os
+        if not self.path or not os.path.exists(self.path) or not hasattr(
+                controller, "restore_learned_state"):
+            return
+        try:
+            with np.load(self.path) as data:
+                controller.restore_learned_state(dict(data))
+            logger.info(f"restored the learned state from {self.path}")
+        except (OSError, ValueError, KeyError) as err:
+            logger.warning(f"checkpoint {self.path} not used: {err}")
+
+    def maybe_save(self, controller, t: float, logger) -> None:
+        import os
+        if not self.path or t - self.last < self.period or not hasattr(controller,
+                                                                        "learned_state"):
+            return
+        self.last = t
+        tmp = f"{self.path}.tmp.npz"
+        try:
+            np.savez(tmp, **controller.learned_state())
+            os.replace(tmp, self.path)
+        except OSError as err:
+            logger.warning(f"cannot save checkpoint {self.path}: {err}")
 
 
 class FollowerGroup:
