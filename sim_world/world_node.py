@@ -81,6 +81,7 @@ class WorldNode(Node):
                            else max(lost_steps, round(lost_time / self.setup.dt)))
         self.lost: dict[str, list[list[int]]] = {}   # follower -> [[lost at step, back at step]]
         self._consecutive = {f: 0 for f in self.setup.follower_names}
+        self._heard: dict[str, int] = {}             # follower -> newest answered stamp seen
         # A lost follower's vehicle does what a real one does when its controller dies: it
         # brakes to a stop (the last command is held only across occasional misses).
         decel = float(rc.declare(self, "failsafe_deceleration", 3.0,
@@ -233,15 +234,20 @@ class WorldNode(Node):
         return bool(self.lost.get(follower)) and self.lost[follower][-1][1] < 0
 
     def _account(self, k: int, late: list[str]) -> None:
-        """Count the step's missing commands; report followers lost and back."""
-        for f in self.setup.follower_names:
-            if f not in late:
+        """Count the step's missing commands; report followers lost (silent for
+        ``lost_after`` steps: no new command at all, late ones count as alive) and back."""
+        for i, f in enumerate(self.setup.follower_names):
+            newest = self.answered.get(i, -1)
+            heard = newest != self._heard.get(f, -1)
+            self._heard[f] = newest
+            if f in late:
+                self.misses[f] += 1
+            if heard:
                 if self._is_lost(f):
                     self.lost[f][-1][1] = k
                     self.get_logger().warn(f"step {k}: follower {f} is back")
                 self._consecutive[f] = 0
                 continue
-            self.misses[f] += 1
             self._consecutive[f] += 1
             if self._consecutive[f] == self.lost_after and not self._is_lost(f):
                 self.lost.setdefault(f, []).append([k, -1])
