@@ -35,6 +35,18 @@ class ScenarioError(ValueError):
     """A scenario cannot be found, parsed or validated; the message names file, line and field."""
 
 
+def field_error(field: str, problem: str) -> ScenarioError:
+    """A ScenarioError about ``field`` (dotted path); :func:`build_setup` adds file and line."""
+    return ScenarioError(f"field '{field}': {problem}")
+
+
+def finite_number(value: Any, field: str) -> float:
+    """``value`` as a float, or a :func:`field_error` if it is not a finite number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise field_error(field, f"expected a finite number, got {value!r}")
+    return float(value)
+
+
 @dataclass
 class ScenarioSource:
     """A parsed scenario with where each field came from."""

@@ -72,22 +72,16 @@ class Replayer:
     def __init__(self, node: Any, plan: list[tuple[int, str, bytes]], types: dict[str, str],
                  rate: float = 1.0, loop: bool = False,
                  log: Callable[[str], None] = print, clock: bool = True) -> None:
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
         if rate <= 0:
             raise ValueError("rate must be > 0")
         self.node, self.plan, self.rate, self.loop = node, plan, rate, loop
         self.stop_event = threading.Event()
         self.published = 0
-        # like the project's DATA_QOS: reliable and transient-local, so a transient-local
-        # reader that matches a moment late still gets the first samples (volatile readers
-        # such as RViz are compatible and simply get live data)
-        data_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                              reliability=ReliabilityPolicy.RELIABLE,
-                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        # the project's own QoS: reliable and transient-local, so a transient-local reader
+        # that matches a moment late still gets the first samples (volatile readers such as
+        # RViz are compatible and simply get live data)
+        from formation_ctrl.nodes.ros_common import DATA_QOS as data_qos
+        from formation_ctrl.nodes.ros_common import LATCHED_QOS as latched
         self.pubs = {}
         for topic, msgtype in types.items():
             try:

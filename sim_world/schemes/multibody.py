@@ -44,25 +44,14 @@ from formation_ctrl.pose import from_planar, planar_twist
 from sim_world import dynamics as dyn
 from sim_world.scheme import Setup
 
-try:
-    from sim_world.scenario import ScenarioError
-except ImportError:  # pragma: no cover
-    class ScenarioError(ValueError):
-        """Invalid scenario content."""
+from sim_world.scenario import field_error as _err
+from sim_world.scenario import finite_number as _num
 
 _PARAM_NAMES = {s.name for s in PARAMETERS}
 _VEHICLE_KEYS = ("m", "iz", "lf", "lr", "cf", "cr", "ca", "fr", "g")
 _DERIVED = {"dt", "control_start", "initial_speed", "spec.offset", "spec.reference"}
 
 
-def _err(field: str, problem: str) -> ScenarioError:
-    return ScenarioError(f"field '{field}': {problem}")
-
-
-def _num(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise _err(field, f"expected a finite number, got {value!r}")
-    return float(value)
 
 
 def _vec(value: Any, n: int, field: str) -> np.ndarray:

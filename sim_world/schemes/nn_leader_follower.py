@@ -35,21 +35,10 @@ from sim_world.leader_model import LeaderTrajectory, leader_trajectory
 from sim_world.scheme import Setup
 from sim_world.vehicles import PlanarWorld, Unicycle
 
-try:
-    from sim_world.scenario import ScenarioError
-except ImportError:  # pragma: no cover - the lead's module not there yet
-    class ScenarioError(ValueError):
-        """Invalid scenario content."""
+from sim_world.scenario import field_error as _err
+from sim_world.scenario import finite_number as _num
 
 
-def _err(field: str, problem: str) -> ScenarioError:
-    return ScenarioError(f"field '{field}': {problem}")
-
-
-def _num(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise _err(field, f"expected a finite number, got {value!r}")
-    return float(value)
 
 
 def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[float, float]]:

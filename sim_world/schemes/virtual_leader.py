@@ -47,11 +47,7 @@ from sim_world.range_sensor import sensor_from_config
 from sim_world.scheme import Setup
 from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld
 
-try:
-    from sim_world.scenario import ScenarioError
-except ImportError:  # pragma: no cover - until the lead's module exists
-    class ScenarioError(ValueError):
-        """Invalid scenario content."""
+from sim_world.scenario import ScenarioError
 
 
 # --------------------------------------------------------------------------------------------
