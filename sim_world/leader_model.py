@@ -172,6 +172,13 @@ def _profile(pulses: list[Pulse], t: np.ndarray) -> np.ndarray:
     return out
 
 
+def peak_lateral_forces(veh: Mapping[str, Any]) -> tuple[float, float]:
+    """Pacejka peak factors D = mu F_z of the front and rear axle (N), static axle loads."""
+    m, lf, lr = veh["mass"], veh["lf"], veh["lr"]
+    ll = lf + lr
+    return (veh["mu"] * m * veh["gravity"] * lr / ll, veh["mu"] * m * veh["gravity"] * lf / ll)
+
+
 def simulate_leader(config: Mapping[str, Any], dt: float, t_end: float) -> LeaderTrajectory:
     """Integrate the single-track leader with RK4 from t = 0 to t_end, sampled every dt (s).
 
@@ -179,10 +186,8 @@ def simulate_leader(config: Mapping[str, Any], dt: float, t_end: float) -> Leade
     """
     veh = config["vehicle"]
     m, iz, lf, lr = veh["mass"], veh["yaw_inertia"], veh["lf"], veh["lr"]
-    mu, cc, ee, g = veh["mu"], veh["pacejka_C"], veh["pacejka_E"], veh["gravity"]
-    ll = lf + lr
-    df = mu * m * g * lr / ll
-    dr = mu * m * g * lf / ll
+    cc, ee = veh["pacejka_C"], veh["pacejka_E"]
+    df, dr = peak_lateral_forces(veh)
     bf = veh["cornering_stiffness_front"] / (cc * df)
     br = veh["cornering_stiffness_rear"] / (cc * dr)
     sub = max(1, int(round(dt / config["integration_step"])))

@@ -73,7 +73,7 @@ from formation_ctrl.geometry import unicycle_arc
 from formation_ctrl.nn_adaptive import NNAdaptiveBatch
 from formation_ctrl.pose import from_planar, planar
 from sim_world import metrics as M
-from sim_world.leader_model import leader_config, _profile
+from sim_world.leader_model import _profile, leader_config, peak_lateral_forces
 from sim_world.offline import run_offline
 from sim_world.scheme import Setup
 from sim_world.vehicles import PlanarWorld
@@ -388,10 +388,8 @@ def simulate_leader_batch(config: Mapping[str, Any], dt: float, t_end: float,
     """
     veh = config["vehicle"]
     m, iz, lf, lr = veh["mass"], veh["yaw_inertia"], veh["lf"], veh["lr"]
-    mu, cc, ee, g = veh["mu"], veh["pacejka_C"], veh["pacejka_E"], veh["gravity"]
-    ll = lf + lr
-    df = mu * m * g * lr / ll
-    dr = mu * m * g * lf / ll
+    cc, ee = veh["pacejka_C"], veh["pacejka_E"]
+    df, dr = peak_lateral_forces(veh)
     sa = np.asarray(acc_scale, float)
     sw = np.asarray(steer_scale, float)
     ss = np.asarray(stiffness_scale, float)
@@ -668,7 +666,7 @@ def failure_summary(per_run: Mapping[str, np.ndarray]) -> dict[str, Any]:
 def _initial_states(setup: Setup, var: Variants) -> np.ndarray:
     """``(N, n_f, 3)`` perturbed initial follower states [x, y, psi] (inertial)."""
     nominal = np.asarray(setup.extra["initial_states"], float)
-    n, nf = var.n, nominal.shape[0]
+    n = var.n
     out = np.repeat(nominal[None], n, axis=0)
     moved = np.any(var.position_offset != 0, axis=(1, 2)) | np.any(var.heading_offset != 0, 1)
     if not moved.any():
