@@ -2,8 +2,9 @@
 
 Publishes, per world vehicle, ``/<v>/pose`` (PoseStamped, map) and ``/<v>/odom`` (Odometry, ground
 truth for evaluation only), ``/clock`` and, once, ``/formation/run_info`` (the scenario and every
-follower's parameters, latched). Subscribes ``/<f>/cmd_vel`` (TwistStamped, body frame, stamp =
-the pose stamp the command answers).
+follower's parameters, latched). Subscribes each follower's command (``/<f>/cmd_vel``
+TwistStamped in the body frame, or ``cmd_drive`` / ``cmd_wrench`` for cars and fully actuated
+bodies, see :mod:`formation_ctrl.commands`; stamp = the pose stamp the command answers).
 
 Time modes:
   * ``lockstep`` (default): publish step k, wait until every follower's command for step k has
@@ -319,7 +320,8 @@ def run(node: WorldNode) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     return rc.run_nodes(argv, "world", lambda nodes: nodes.append(WorldNode()),
-                        lambda nodes: run(nodes[0]), (ScenarioError,), interrupted=EXIT_FAILED)
+                        lambda nodes: run(nodes[0]), (ScenarioError,), interrupted=EXIT_FAILED,
+                        doc=__doc__)
 
 
 if __name__ == "__main__":

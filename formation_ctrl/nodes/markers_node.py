@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                 node.publish()
             time.sleep(max(0.0, node.period - (time.monotonic() - start)))  # publish rate
 
-    return rc.run_nodes(argv, "markers", lambda nodes: nodes.append(MarkersNode()), body)
+    return rc.run_nodes(argv, "markers", lambda nodes: nodes.append(MarkersNode()), body,
+                        doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             nodes[0].writer.close()
 
     return rc.run_nodes(argv, "recorder", lambda nodes: nodes.append(RecorderNode()), body,
-                        (ValueError, OSError), cleanup=close_bag)
+                        (ValueError, OSError), cleanup=close_bag, doc=__doc__)
 
 
 if __name__ == "__main__":

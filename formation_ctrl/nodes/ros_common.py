@@ -166,9 +166,23 @@ def declare(node: Any, name: str, default: Any, description: str) -> Any:
     return node.get_parameter(name).value
 
 
+def wants_help(argv: list[str] | None, name: str, doc: str | None) -> bool:
+    """Print the node's documentation for ``-h``/``--help`` (before ``--ros-args``)."""
+    import sys
+    args = list(argv if argv is not None else sys.argv)[1:]
+    head = args[:args.index("--ros-args")] if "--ros-args" in args else args
+    if "-h" not in head and "--help" not in head:
+        return False
+    print(f"{name}: a formation_ctrl ROS 2 node\n\n{(doc or '').strip()}\n\n"
+          f"usage: {name} --ros-args [-p NAME:=VALUE ...] [--params-file FILE]\n"
+          "Every parameter is declared with a description: list them with "
+          f"`ros2 param describe /{name} ...` on a ROS 2 install.")
+    return True
+
+
 def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
               config_errors: tuple[type[BaseException], ...] = (),
-              cleanup: Any = None, interrupted: int = 0) -> int:
+              cleanup: Any = None, interrupted: int = 0, doc: str | None = None) -> int:
     """The life of a node process: init, build the nodes, run, always shut down cleanly.
 
     Args:
@@ -183,6 +197,8 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    if wants_help(argv, name, doc):
+        return 0
     rclpy.init(args=argv if argv is not None else sys.argv)
     nodes: list[Any] = []
     code = 0
