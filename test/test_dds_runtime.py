@@ -251,8 +251,9 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_pa
 
 
 @pytest.mark.xfail(strict=False, reason="known limitation: a follower restarted mid-run "
-                   "resumes and usually re-converges, but the NN controller does not always "
-                   "(it diverged in 2 of 5 runs here) even with its learned weights restored")
+                   "answers again and usually re-converges, but in about 1 of 4 restarts the "
+                   "NN controller has not re-converged (or diverged) by the end of the run, even "
+                   "with its learned weights restored")
 def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     import psutil
     env = private_env()

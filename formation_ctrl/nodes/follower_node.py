@@ -230,7 +230,10 @@ class FollowerNode(Node):
         self.last_stepped = ns
         if self.sync == "latest" and self.watchdog.is_stale(ns, [self.ref_poses[r][0]
                                                                   for r in self.refs]):
-            self._brake(ns)
+            if self.stepped:
+                self._brake(ns)
+            # else: a (re)started follower still receiving the reference's history: it has
+            # commanded nothing yet, so there is nothing to brake from; wait for fresh data
             return None
         extra: dict = {}
         if self.needs_twist:
