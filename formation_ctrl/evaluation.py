@@ -1124,29 +1124,22 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
         a.legend(fontsize=7, ncol=3)
     written.append(_save(fig, out / "spec.png"))
 
-    # commands vs leader
+    # commands vs leader (cars: acceleration and steering, the seed's control-signal figure)
     fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     lead = ref_names[0] if ref_names else None
+    cars = set(run.command_kind.values()) == {"drive"}
     for i, fe in enumerate(fes):
         cmd = run.cmds.get(fe.name)
         if cmd is None:
             continue
         tc = run.time(cmd.stamp_ns)
-        if run.command_kind.get(fe.name) == "drive":     # the seed's control-signal figure
-            axs[0].plot(tc, cmd.values[:, 0], color=colors[i % len(colors)], label=f"a {fe.name}")
-            axs[1].plot(tc, cmd.values[:, 1], color=colors[i % len(colors)], label=f"δ {fe.name}")
-            continue
-        axs[0].plot(tc, cmd.values[:, 0], color=colors[i % len(colors)], label=f"ū {fe.name}")
-        axs[1].plot(tc, cmd.values[:, 5], color=colors[i % len(colors)], label=f"r̄ {fe.name}")
-    if set(run.command_kind.values()) == {"drive"}:
-        axs[0].set_ylabel("drive acceleration (m/s²)")
-        axs[1].set_ylabel("steering angle (rad)")
-        axs[1].set_xlabel("t (s)")
-        axs[0].set_title("Control signals: acceleration and road-wheel steering angle")
-        for a in axs:
-            a.grid(alpha=0.3)
-            a.legend(fontsize=7, ncol=4)
-        written.append(_save(fig, out / "commands.png"))
+        car = run.command_kind.get(fe.name) == "drive"
+        c = colors[i % len(colors)]
+        axs[0].plot(tc, cmd.values[:, 0], color=c, label=f"{'a' if car else 'ū'} {fe.name}")
+        axs[1].plot(tc, cmd.values[:, 1 if car else 5], color=c,
+                    label=f"{'δ' if car else 'r̄'} {fe.name}")
+    if cars:
+        pass                       # the leader's speed and yaw rate are not comparable inputs
     elif lead in run.odom:
         od = run.odom[lead]
         tl = run.time(od.stamp_ns)
@@ -1159,15 +1152,18 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
         axs[0].plot(tl[1:], speed, "k--", label=f"speed {lead} (from poses)")
         axs[1].plot(tl[1:], np.diff(np.unwrap(pl[:, 2])) / np.diff(tl), "k--",
                     label=f"yaw rate {lead}")
-    if set(run.command_kind.values()) != {"drive"}:
-        axs[0].set_ylabel("speed (m/s)")
-        axs[1].set_ylabel("yaw rate (rad/s)")
-        axs[1].set_xlabel("t (s)")
-        axs[0].set_title("Control signals and reference velocity")
-        for a in axs:
-            a.grid(alpha=0.3)
-            a.legend(fontsize=7, ncol=4)
-        written.append(_save(fig, out / "commands.png"))
+    top, bottom, title = (("drive acceleration (m/s²)", "steering angle (rad)",
+                           "Control signals: acceleration and road-wheel steering angle") if cars
+                          else ("speed (m/s)", "yaw rate (rad/s)",
+                                "Control signals and reference velocity"))
+    axs[0].set_ylabel(top)
+    axs[1].set_ylabel(bottom)
+    axs[1].set_xlabel("t (s)")
+    axs[0].set_title(title)
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, ncol=4)
+    written.append(_save(fig, out / "commands.png"))
 
     # estimate vs truth
     with_est = [fe for fe in fes if fe.estimate is not None]

@@ -84,6 +84,18 @@ def _replay(domain: int, *args: str) -> subprocess.Popen:
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
 
+def _replay_into(listener, domain: int, *args: str) -> None:
+    """Run formation-replay until it exits and the listener has every expected message."""
+    proc = _replay(domain, *args)
+    try:
+        assert listener.done.wait(timeout=30), {t: len(m) for t, m in listener.msgs.items()}
+        assert proc.wait(timeout=15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+
+
 
 @pytest.fixture(scope="module")
 def small_bag(tmp_path_factory):
@@ -101,15 +113,8 @@ def test_replay_publishes_every_message_with_recorded_timing(small_bag):
     listener = Listener(domain, {"/leader/pose": PoseStamped, "/f1/status": FollowerStatus,
                                  "/clock": Clock}, {"/leader/pose": n, "/f1/status": n,
                                                     "/clock": n})
-    proc = _replay(domain, str(small_bag), "--rate", "2", "--wait-for-subscribers", "15",
-                   "--topics", "/leader/pose", "/f1/status")       # the bag's /clock comes too
-    try:
-        assert listener.done.wait(timeout=30), {t: len(m) for t, m in listener.msgs.items()}
-        assert proc.wait(timeout=15) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        listener.close()
+    _replay_into(listener, domain, str(small_bag), "--rate", "2", "--wait-for-subscribers",
+                 "15", "--topics", "/leader/pose", "/f1/status")   # the bag's /clock comes too
     poses = listener.msgs["/leader/pose"]
     stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in poses]
     assert stamps == [k * 10_000_000 for k in range(n)]
@@ -125,15 +130,8 @@ def test_replay_synthesises_clock_for_bags_without_it():
 
     domain = _domain()
     listener = Listener(domain, {"/topic": String, "/clock": Clock}, {"/topic": 10, "/clock": 10})
-    proc = _replay(domain, str(TALKER), "--rate", "20", "--topics", "/topic",
-                   "--wait-for-subscribers", "15")
-    try:
-        assert listener.done.wait(timeout=30), {t: len(m) for t, m in listener.msgs.items()}
-        assert proc.wait(timeout=15) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        listener.close()
+    _replay_into(listener, domain, str(TALKER), "--rate", "20", "--topics", "/topic",
+                 "--wait-for-subscribers", "15")
     assert all(m.data for m in listener.msgs["/topic"])
     clocks = [c.clock.sec * 10**9 + c.clock.nanosec for c in listener.msgs["/clock"]]
     assert clocks == sorted(clocks) and clocks[0] > 10**18   # the recorded (wall) log times
