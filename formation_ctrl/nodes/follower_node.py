@@ -241,8 +241,7 @@ class FollowerNode(Node):
         if self.needs_neighbors:
             extra["neighbors"] = (self.neighbors[1] if self.neighbors is not None
                                   else np.zeros((0, 3)))
-        k, rem = divmod(ns, rc.dt_to_ns(self.dt))
-        t = self.t_start + k * self.dt if rem == 0 else self.t_start + ns * 1e-9
+        t = rc.time_of_ns(ns, self.t_start, self.dt)
         if not references:
             refs = None
         elif self.sync == "latest" and self.predict:

@@ -87,11 +87,16 @@ def dt_to_ns(dt: float) -> int:
     return int(round(dt * 1e9))
 
 
-def scenario_time(stamp: Time, t_start: float, dt: float) -> float:
-    """Scenario time (s) of a stamp; on the step grid it is exactly ``t_start + k * dt``."""
-    ns = stamp_ns(stamp)
+def time_of_ns(ns: int, t_start: float, dt: float) -> float:
+    """Scenario time (s) of a stamp in ns; on the step grid exactly ``t_start + k * dt``, the
+    same float the offline simulator uses."""
     k, rem = divmod(ns, dt_to_ns(dt))
     return t_start + k * dt if rem == 0 else t_start + ns * 1e-9
+
+
+def scenario_time(stamp: Time, t_start: float, dt: float) -> float:
+    """Scenario time (s) of a ``builtin_interfaces/Time`` stamp (see :func:`time_of_ns`)."""
+    return time_of_ns(stamp_ns(stamp), t_start, dt)
 
 
 def declare_specs(node: Any, specs: Iterable[ParamSpec]) -> None:
@@ -118,8 +123,7 @@ def declare_specs(node: Any, specs: Iterable[ParamSpec]) -> None:
 def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
     """A ROS 2 ``--params-file`` YAML document for one node."""
     import yaml
-    clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
-    return yaml.safe_dump({node_fqn: {"ros__parameters": clean}}, sort_keys=True)
+    return yaml.safe_dump({node_fqn: {"ros__parameters": dict(params)}}, sort_keys=True)
 
 
 def drain(subscriptions: Iterable[Any], limit: int = 1000) -> int:
