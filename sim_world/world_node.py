@@ -28,7 +28,6 @@ rosenv.apply_defaults()
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
-import yaml  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -36,6 +35,7 @@ from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import String, UInt64  # noqa: E402
 
+from formation_ctrl.bagio import dump_yaml, run_info_dict  # noqa: E402
 from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
@@ -107,8 +107,8 @@ class WorldNode(Node):
         self.command = command_kind(s.command_kind)
         cmd_type = rc.message_class(self.command.type_name)
         self.cmd_subs = [self.create_subscription(
-            cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m), rc.control_qos(self.qos_reliability))
-            for i, f in enumerate(s.follower_names)]
+            cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m),
+            rc.control_qos(self.qos_reliability)) for i, f in enumerate(s.follower_names)]
         self.sensing = getattr(self.world, "sensor", None) is not None
         if self.sensing:
             from msg_defs.msg import Neighbors
@@ -138,14 +138,9 @@ class WorldNode(Node):
 
     # --- run -------------------------------------------------------------------------------
     def run_info(self) -> dict:
-        s = self.setup
-        return {
-            "run_id": self.run_id, "scenario": s.scenario, "scheme": s.scenario["scheme"],
-            "preset": s.extra.get("preset", ""), "mode": self.mode, "dt": s.dt,
-            "t_start": s.t_start, "n_steps": s.n_steps, "world_vehicles": s.world_vehicles,
-            "follower_names": s.follower_names, "reference_names": s.reference_names,
-            "followers": {f: s.controller_params(f) for f in s.follower_names},
-        }
+        """The ``/formation/run_info`` record (the same layout offline bags carry)."""
+        return run_info_dict(self.setup, mode=self.mode, run_id=self.run_id,
+                             preset=self.setup.extra.get("preset", ""))
 
     def wait_for_peers(self, executor: SingleThreadedExecutor) -> bool:
         """Wait until every follower listens to its pose and publishes commands (and the recorder)."""
@@ -299,7 +294,7 @@ def run(node: WorldNode) -> int:
     """Publish the run info, wait for the peers, run the scenario, publish the summary."""
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    node.info_pub.publish(String(data=yaml.safe_dump(node.run_info(), sort_keys=False)))
+    node.info_pub.publish(String(data=dump_yaml(node.run_info())))
     if not node.wait_for_peers(executor):
         return EXIT_FAILED
     node.get_logger().info(f"running {node.setup.scenario['name']}: {node.setup.n_steps} "
@@ -307,7 +302,7 @@ def run(node: WorldNode) -> int:
     start = time.monotonic()
     (node.run_lockstep if node.mode == "lockstep" else node.run_realtime)(executor)
     summary = node.summary(time.monotonic() - start)
-    node.summary_pub.publish(String(data=yaml.safe_dump(summary, sort_keys=False)))
+    node.summary_pub.publish(String(data=dump_yaml(summary)))
     node.get_logger().info(f"done: {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
                            f"(x{summary['real_time_factor']:.1f} real time), misses "
                            f"{summary['misses']}")
