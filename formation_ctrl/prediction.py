@@ -15,7 +15,8 @@ import math
 
 import numpy as np
 
-from formation_ctrl.pose import quat_to_euler, euler_to_quat
+from formation_ctrl.geometry import unicycle_arc
+from formation_ctrl.pose import euler_to_quat, quat_to_euler
 
 
 def _wrap(a: float) -> float:
@@ -72,3 +73,108 @@ class ReferencePredictor:
         out[2] += chord[2] / h * age
         out[3:7] = euler_to_quat(e1[0], e1[1], e1[2] + rate * age)
         return out
+
+
+class OwnMotionPredictor:
+    """Smith predictor of the follower's own pose over the control loop's transport delay.
+
+    Across a slow link the own pose a follower measures is ``m`` steps old when it arrives, and
+    the command it sends now is applied ``u`` steps later: the loop sees a round trip of
+    ``m + u`` steps, and the NN adaptation (which assumes the command acts on the next step)
+    diverges beyond a few. The follower knows every command it sent and, per command, the world
+    step from which it applies; this class replays them from the measured pose to the step at
+    which the new command will act, so the controller works on the pose the vehicle will have
+    then (the classic Smith-predictor structure, for the kinematic vehicle model the world uses).
+
+    Model: the body twist ``[vx, vy, vz, wx, wy, wz]`` of the command in force is held over each
+    step. The planar part (surge, sway, yaw rate) is integrated with the exact arc
+    (:func:`formation_ctrl.geometry.unicycle_arc`, as the kinematic world does); heave adds
+    ``vz dt``; roll and pitch are kept (the predictor is for planar and level-flight vehicles).
+    Before the first recorded command the vehicle is assumed to hold its measured motion as zero
+    twist. A lost command makes the prediction wrong for the steps it covered; the error is
+    bounded by the change of consecutive commands and is removed by the next measurement.
+    """
+
+    def __init__(self, dt: float, keep: int = 512) -> None:
+        self.dt = dt
+        self.keep = keep
+        self.commands: list[tuple[int, np.ndarray]] = []    # (first step applied, twist (6,))
+
+    def record(self, apply_step: int, command: np.ndarray) -> None:
+        """The command just sent, in force from world step ``apply_step`` on."""
+        while self.commands and self.commands[-1][0] >= apply_step:
+            self.commands.pop()                      # superseded before it was applied
+        self.commands.append((apply_step, np.asarray(command, float).copy()))
+        if len(self.commands) > self.keep:
+            del self.commands[:-self.keep]
+
+    def in_force(self, step: int) -> np.ndarray:
+        """The twist the world applies over step ``step`` (the newest one recorded for it)."""
+        for first, command in reversed(self.commands):
+            if first <= step:
+                return command
+        return np.zeros(6)
+
+    def predict(self, pose: np.ndarray, from_step: int, to_step: int) -> np.ndarray:
+        """Pose ``(7,)`` at step ``to_step`` from the measured ``pose`` of step ``from_step``."""
+        out = np.asarray(pose, float).copy()
+        if to_step <= from_step:
+            return out
+        roll, pitch, yaw = quat_to_euler(out[3:7])
+        state = np.array([out[0], out[1], yaw])
+        z = out[2]
+        for step in range(from_step, to_step):
+            c = self.in_force(step)
+            state = unicycle_arc(state, c[0], c[5], self.dt, v=c[1])
+            z += c[2] * self.dt
+        out[0], out[1], out[2] = state[0], state[1], z
+        out[3:7] = euler_to_quat(roll, pitch, state[2])
+        return out
+
+
+class LinkClock:
+    """World-step arithmetic of delay compensation: which world step a command sent now acts on.
+
+    The real-time world publishes the poses of step k at ``origin + k dt`` (``origin``: the
+    system time of step 0, published once on ``/formation/time_origin``) and applies over step k
+    the newest command that reached it before ``origin + (k + 1) dt``. A command sent at system
+    time ``w`` therefore acts from step ``floor((w + uplink - origin) / dt)``.
+
+    The uplink delay is a parameter, or (``uplink_ns=None``) taken equal to the measured
+    downlink delay (links are symmetric unless told otherwise): the smallest of the recent
+    ``arrival - origin - stamp`` samples, i.e. the link's own delay without the processing
+    jitter on top. Needs host clocks synchronised to well under dt (NTP/PTP between hosts; the
+    network-namespace hosts of the tests share the kernel clock).
+    """
+
+    def __init__(self, dt_ns: int, uplink_ns: int | None = None, window: int = 100) -> None:
+        self.dt_ns = dt_ns
+        self.uplink_ns = uplink_ns
+        self.window = window
+        self.origin_ns: int | None = None
+        self.downlink: list[int] = []
+
+    def set_origin(self, origin_ns: int) -> None:
+        """System time (ns) at which the world published step 0."""
+        self.origin_ns = origin_ns
+
+    def arrival(self, stamp_ns: int, wall_ns: int) -> None:
+        """A pose of world stamp ``stamp_ns`` arrived at system time ``wall_ns``."""
+        if self.origin_ns is None:
+            return
+        self.downlink.append(max(0, wall_ns - self.origin_ns - stamp_ns))
+        if len(self.downlink) > self.window:
+            del self.downlink[:-self.window]
+
+    def downlink_ns(self) -> int:
+        """Estimated one-way downlink delay (ns); 0 before the first sample."""
+        return min(self.downlink) if self.downlink else 0
+
+    def apply_stamp(self, answered_ns: int, wall_ns: int) -> int:
+        """Stamp (ns) of the first world step a command sent at ``wall_ns`` acts on; the
+        answered pose's own stamp when the origin is unknown (no compensation)."""
+        if self.origin_ns is None:
+            return answered_ns
+        uplink = self.downlink_ns() if self.uplink_ns is None else self.uplink_ns
+        step = (wall_ns + uplink - self.origin_ns) // self.dt_ns
+        return max(answered_ns, step * self.dt_ns)

@@ -221,72 +221,31 @@ def stop_sniffers(sniffers: Sequence[subprocess.Popen]) -> int:
 
 def offline_link(scenario: str, delay_ms: float, loss_pct: float, t_end: float,
                  t_from: float = 10.0, stale: str = "loop", seed: int = 0,
-                 preset: str | None = None) -> dict:
-    """The scenario offline with the link modelled at the step level (same loop as
-    :func:`sim_world.offline.run_offline`).
+                 preset: str | None = None, compensate: bool = True) -> dict:
+    """The scenario offline with the link modelled at the step level
+    (:func:`sim_world.offline.run_over_link`, ``n = round(delay / dt)`` steps each way).
 
-    ``stale="loop"`` (what the namespace runs do): each follower sees every pose (own and
-    reference) ``n = round(delay / dt)`` steps late, stamped with its own time, and its command
-    acts another ``n`` steps later; each pose and each command is lost with ``loss_pct`` (the
-    newest that arrived is used / held). ``stale="leader"``: only the reference poses are late
-    and lossy; own pose and command are immediate (a follower with its own localisation on board).
+    ``stale="loop"`` (what the namespace runs do): own and reference poses arrive ``n`` steps
+    late and the command acts another ``n`` steps later, each message lost with ``loss_pct``.
+    ``stale="leader"``: only the reference poses cross the link (a follower with its own
+    localisation on board). ``compensate``: the follower's delay compensation (default on).
 
     Returns ``{"max", "rms"}`` of the worst follower's ground-truth |e_p| for t >= t_from (m).
     """
     import numpy as np
 
     from formation_ctrl.evaluation import _spec_from_params, formation_geometry
+    from sim_world.offline import run_over_link
     from sim_world.scenario import build_setup
 
     setup = build_setup(scenario, preset, {"t_end": t_end})
-    rng = np.random.default_rng(seed)
-    world = setup.make_world()
+    n = int(round(delay_ms * 1e-3 / setup.dt))
+    run = run_over_link(setup, n, n, loss_pct / 100.0, seed=seed, compensate=compensate,
+                        own_over_link=stale == "loop")
     names = list(setup.world_vehicles)
     fidx = [names.index(f) for f in setup.follower_names]
-    ridx = [names.index(r) for r in setup.reference_names]
-    ctrls = [setup.make_controller(f) for f in setup.follower_names]
-    n = int(round(delay_ms * 1e-3 / setup.dt))
-    p_loss = loss_pct / 100.0
-    nf, K = len(fidx), setup.n_steps
-    hist = []                                   # world poses per step
-    seen_k = np.full(nf, -1)                    # newest pose step each follower has (own/refs)
-    seen_ref_k = np.full(nf, -1)
-    sent: list[np.ndarray] = []                 # commands computed at step k (nf, 6)
-    applied = np.zeros((nf, 6))
-    applied_k = np.full(nf, -1)
-    t_log, own_log, ref_log = [], [], []
-    for k in range(K + 1):
-        p = world.poses()
-        hist.append(p)
-        cmds = np.zeros((nf, 6))
-        for j, c in enumerate(ctrls):
-            if stale == "leader":
-                kr = k - n
-                if kr >= 0 and rng.random() >= p_loss:
-                    seen_ref_k[j] = max(seen_ref_k[j], kr)
-                kr = max(seen_ref_k[j], 0)
-                cmds[j] = c.step(setup.time(k), hist[kr][ridx], p[fidx[j]])
-            else:
-                ka = k - n                      # poses of step ka arrive now
-                if ka >= 0 and rng.random() >= p_loss:
-                    seen_k[j] = max(seen_k[j], ka)
-                ks = max(seen_k[j], 0)
-                cmds[j] = c.step(setup.time(ks), hist[ks][ridx], hist[ks][fidx[j]])
-        sent.append(cmds)
-        if stale == "leader":
-            applied = cmds
-        else:
-            kc = k - n                          # commands computed n steps ago arrive now
-            if kc >= 0:
-                for j in range(nf):
-                    if rng.random() >= p_loss and kc > applied_k[j]:
-                        applied[j], applied_k[j] = sent[kc][j], kc
-        t_log.append(setup.time(k))
-        own_log.append(p[fidx])
-        ref_log.append(p[ridx])
-        if k < K:
-            world.step(applied.copy())
-    t = np.array(t_log)
+    own_log, ref_log = run["poses"][:, fidx], run["reference_poses"]
+    t = np.asarray(run["t"])
     sel = t >= t_from
     worst_max, worst_rms = 0.0, 0.0
     for j, f in enumerate(setup.follower_names):

@@ -170,3 +170,82 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
     out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
     out.update({key: np.array(vals) for key, vals in status.items()})
     return out
+
+
+
+def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.0,
+                  seed: int = 0, compensate: bool = True, own_over_link: bool = True,
+                  max_prediction: float = 0.5) -> dict[str, Any]:
+    """Offline run with every follower behind its own delayed, lossy link (reference loop).
+
+    Step-exact, deterministic model of what the network-namespace runs do over DDS
+    (:mod:`formation_ctrl.netns`): the poses of world step k reach a follower at step
+    ``k + down_steps``, a command sent at step k reaches the world at ``k + up_steps`` (the world
+    then holds it, like the real-time world), and each message (the follower's own pose, each of
+    its reference poses, its command) is lost with probability ``loss``. A follower steps when its
+    own pose arrives. ``own_over_link=False``: only the reference poses cross the link (a vehicle
+    that localises itself on board and drives its own actuators).
+
+    The follower does what :class:`~formation_ctrl.nodes.follower_node.FollowerNode` does in
+    real time: it extrapolates the references (:class:`~formation_ctrl.prediction.
+    ReferencePredictor`) and, with ``compensate`` (delay compensation, the node's default), also
+    predicts its own pose (:class:`~formation_ctrl.prediction.OwnMotionPredictor`), both to the
+    step its command will act on; without, the references go to its own pose's stamp only.
+
+    Returns the series of :func:`run_offline` (``status.*`` from each follower's newest step).
+    """
+    from formation_ctrl.prediction import OwnMotionPredictor, ReferencePredictor
+
+    rng = np.random.default_rng(seed)
+    world = setup.make_world()
+    names = list(setup.world_vehicles)
+    fidx = [names.index(n) for n in setup.follower_names]
+    src = setup.reference_source
+    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
+    ctrls = [setup.make_controller(n) for n in setup.follower_names]
+    n_k, nv, nf, n_ref = setup.n_steps + 1, len(names), len(fidx), len(setup.reference_names)
+    up = up_steps if own_over_link else 0
+    dt_ns = round(setup.dt * 1e9)
+    ref_pred = [[ReferencePredictor(max_prediction) for _ in range(n_ref)] for _ in range(nf)]
+    own_pred = [OwnMotionPredictor(setup.dt) for _ in range(nf)]
+    t, poses = np.empty(n_k), np.empty((n_k, nv, 7))
+    twists, cmds = np.empty((n_k, nv, 6)), np.zeros((n_k, nf, 6))
+    refs_log = np.empty((n_k, n_ref, 7))
+    in_flight: dict[int, list[tuple[int, np.ndarray]]] = {}    # arrival step -> (follower, cmd)
+    applied = np.zeros((nf, 6))
+    status: list[dict[str, Any] | None] = [None] * nf
+    rows: list[list[dict[str, Any] | None]] = []
+    for k in range(n_k):
+        p, tw = world.poses(), world.twists()
+        refs = p[ridx] if src is None else np.asarray(src.poses(setup.time(k)), dtype=float)
+        t[k], poses[k], twists[k], refs_log[k] = setup.time(k), p, tw, refs
+        s = k - down_steps                                       # step of the poses arriving now
+        for j, c in enumerate(ctrls):
+            if s >= 0:
+                for r in range(n_ref):
+                    if rng.random() >= loss:
+                        ref_pred[j][r].add(s * dt_ns, refs_log[s, r])
+            s_own = s if own_over_link else k
+            if s_own < 0 or (own_over_link and rng.random() < loss) or any(
+                    not rp.samples for rp in ref_pred[j]):
+                continue                                         # own pose lost: no step
+            target = k + up if compensate else s_own
+            own = own_pred[j].predict(poses[s_own, fidx[j]], s_own, target)
+            ref = np.stack([rp.predict(target * dt_ns) for rp in ref_pred[j]])
+            cmd = c.step(setup.time(target), ref, own)
+            status[j] = c.status()
+            own_pred[j].record(k + up, cmd)
+            if not own_over_link or rng.random() >= loss:
+                in_flight.setdefault(k + up, []).append((j, cmd))
+        for j, cmd in in_flight.pop(k, []):
+            applied[j] = cmd
+        cmds[k] = applied
+        rows.append(list(status))
+        if k < setup.n_steps:
+            world.step(applied)
+    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+    first = next((i for i, row in enumerate(rows) if all(st is not None for st in row)), None)
+    if first is not None:             # before every follower stepped: its first status, repeated
+        out.update(_stack_status([[st if st is not None else rows[first][j]
+                                   for j, st in enumerate(row)] for row in rows]))
+    return out

@@ -1,14 +1,17 @@
-"""The reference predictor: exact on constant-turn motion, and what it buys over a slow link."""
+"""Prediction over slow links: the reference predictor (exact on constant-turn motion), the
+own-motion (Smith) predictor and link clock, and what they buy in the offline link model."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from formation_ctrl.geometry import desired_position
 from formation_ctrl.pose import from_planar, planar
-from formation_ctrl.prediction import ReferencePredictor
+from formation_ctrl.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
+from sim_world.metrics import position_error_leader_axes, window_max, worst_norm
+from sim_world.offline import run_offline, run_over_link
 from sim_world.scenario import build_setup
+from sim_world.vehicles import Unicycle
 
 
 def circle(t: float, radius: float = 80.0, speed: float = 30.0, z_rate: float = 0.0) -> np.ndarray:
@@ -47,47 +50,94 @@ def test_horizon_is_capped_and_one_sample_is_held():
     assert np.allclose(far[:2], circle(0.11)[:2], atol=1e-9)
 
 
-def leader_over_slow_link(delay_steps: int, loss: float, predict: bool, t_end: float = 16.0,
-                          seed: int = 0) -> float:
-    """Worst follower error (t > 8 s) of the V-shape when the leader pose arrives late and lossy
-    (the followers' own poses are local), as the follower node handles it in real time."""
+def worst_error(run: dict, t_from: float) -> float:
+    """Worst follower |e_p| (m) for t > t_from, against the TRUE leader (not the one it saw)."""
+    names = list(run["vehicle_names"])
+    lead, fidx = names.index("leader"), [names.index(f) for f in run["follower_names"]]
+    f_c = np.stack([run["status.commanded.distance"], run["status.commanded.bearing"]], -1)
+    pl = np.asarray(run["planar"])
+    worst = worst_norm(position_error_leader_axes(pl[:, lead], pl[:, fidx], f_c))
+    return window_max(run["t"], worst, t_from)
+
+
+def over_link(delay_steps: int, loss: float, t_end: float = 16.0, **kw) -> float:
+    """Worst V-shape error (t > 8 s) with every follower behind a delayed, lossy link."""
     setup = build_setup("v_shape", None, {"t_end": t_end})
-    world = setup.make_world()
-    names = list(setup.world_vehicles)
-    lead, fidx = names.index("leader"), [names.index(f) for f in setup.follower_names]
-    controllers = [setup.make_controller(f) for f in setup.follower_names]
-    predictors = [ReferencePredictor(0.5) for _ in controllers]
-    rng = np.random.default_rng(seed)
-    history, worst = [], 0.0
-    for k in range(setup.n_steps):
-        poses = world.poses()
-        history.append(poses[lead])
-        stamp = k * 10_000_000
-        commands = np.zeros((len(controllers), 6))
-        for j, c in enumerate(controllers):
-            kr = k - delay_steps
-            if kr >= 0 and rng.random() >= loss:
-                predictors[j].add(kr * 10_000_000, history[kr])
-            if not predictors[j].samples:
-                predictors[j].add(0, history[0])
-            ref = predictors[j].predict(stamp) if predict else predictors[j].samples[-1][1]
-            commands[j] = c.step(setup.time(k), ref[None], poses[fidx[j]])
-            if setup.time(k) > 8.0:   # error against the TRUE leader, not the one it saw
-                params = setup.controller_params(setup.follower_names[j])
-                slot = desired_position(planar(poses[lead]), params["spec.distance"],
-                                        params["spec.bearing"])
-                worst = max(worst, float(np.linalg.norm(slot - poses[fidx[j], :2])))
-        world.step(commands)
-    return worst
+    return worst_error(run_over_link(setup, delay_steps, delay_steps, loss, **kw), 8.0)
 
 
 @pytest.fixture(scope="module")
 def nominal() -> float:
-    return leader_over_slow_link(0, 0.0, predict=False)
+    return over_link(0, 0.0)
 
 
-def test_predictor_keeps_the_formation_with_100ms_and_20_percent_loss(nominal):
-    with_predictor = leader_over_slow_link(10, 0.2, predict=True)
-    without = leader_over_slow_link(10, 0.2, predict=False)
+def test_link_model_without_delay_or_loss_is_the_offline_run():
+    setup = build_setup("v_shape", None, {"t_end": 2.0})
+    ref = run_offline(setup)
+    for compensate in (True, False):
+        got = run_over_link(setup, 0, 0, 0.0, compensate=compensate)
+        assert np.array_equal(got["poses"], ref["poses"])
+        assert np.array_equal(got["commands"], ref["commands"])
+
+
+def test_predictor_keeps_the_formation_when_only_the_leader_is_late_and_lossy(nominal):
+    """100 ms + 20 % loss on the leader's pose only (own localisation on board)."""
+    with_predictor = over_link(10, 0.2, own_over_link=False)
+    without = over_link(10, 0.2, own_over_link=False, max_prediction=0.0)
     assert with_predictor <= 2.0 * nominal, (with_predictor, nominal)
     assert without > 2.0 * nominal          # the stale leader alone would break the target
+
+
+def test_delay_compensation_keeps_the_whole_loop_with_100ms_and_20_percent_loss(nominal):
+    """Own pose, leader pose and command all cross the link (100 ms each way, 20 % loss)."""
+    compensated = over_link(10, 0.2)
+    assert compensated <= 2.0 * nominal, (compensated, nominal)
+    assert over_link(10, 0.2, compensate=False, t_end=10.0) > 10.0   # diverges without
+
+
+# --- the own-motion (Smith) predictor and the link clock ---------------------------------------
+
+def test_own_motion_replay_equals_the_kinematic_world():
+    dt, state = 0.01, np.array([[3.0, -2.0, 0.4]])
+    predictor = OwnMotionPredictor(dt)
+    rng = np.random.default_rng(1)
+    start = from_planar(state[0])
+    for step in range(20):
+        command = np.zeros(6)
+        command[0], command[5] = rng.uniform(5, 30), rng.uniform(-0.5, 0.5)
+        predictor.record(100 + step, command)
+        state = Unicycle().step(state, command[None], dt)
+    got = predictor.predict(start, 100, 120)
+    assert np.allclose(got[:2], state[0, :2], atol=1e-9)
+    assert abs(planar(got)[2] - np.arctan2(np.sin(state[0, 2]), np.cos(state[0, 2]))) < 1e-12
+    assert np.array_equal(predictor.predict(start, 120, 120), start)
+
+
+def test_own_motion_holds_the_newest_command_and_zero_before_any():
+    predictor = OwnMotionPredictor(0.01)
+    first, second, third = (np.eye(6)[0] * v for v in (1.0, 2.0, 3.0))
+    predictor.record(10, first)
+    predictor.record(12, second)
+    predictor.record(12, third)                 # superseded before it acted: the newer one holds
+    assert np.array_equal(predictor.in_force(9), np.zeros(6))
+    assert np.array_equal(predictor.in_force(11), first)
+    assert np.array_equal(predictor.in_force(50), third)
+    predictor.record(11, second)                # a later answer for an earlier step replaces both
+    assert np.array_equal(predictor.in_force(12), second)
+
+
+def test_link_clock_gives_the_step_a_command_acts_on():
+    dt = 10_000_000
+    clock = LinkClock(dt)
+    assert clock.apply_stamp(50 * dt, 123) == 50 * dt            # no origin: no compensation
+    origin = 1_000_000_000_000
+    clock.set_origin(origin)
+    for k, jitter in ((40, 3_000_000), (41, 1_000_000), (42, 7_000_000)):
+        clock.arrival(k * dt, origin + k * dt + 100_000_000 + jitter)   # 100 ms link + jitter
+    assert clock.downlink_ns() == 101_000_000
+    now = origin + 42 * dt + 107_000_000                         # answering the pose of step 42
+    assert clock.apply_stamp(42 * dt, now) == (42 + 20) * dt     # + 10.7 down + 10.1 up
+    fixed = LinkClock(dt, uplink_ns=0)
+    fixed.set_origin(origin)
+    assert fixed.apply_stamp(42 * dt, now) == (42 + 10) * dt
+    assert fixed.apply_stamp(60 * dt, now) == 60 * dt            # never before the answered pose
