@@ -54,12 +54,12 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_world", "sim_world.*"]),
-    package_data={"sim_world": ["scenarios/*.yaml"], PACKAGE: ["config/*.yaml"]},
+    package_data={"sim_world": ["scenarios/*.yaml"], PACKAGE: ["config/*.yaml", "config/*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/scenarios", glob("sim_world/scenarios/*.yaml")),
-        (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml")),
+        (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml") + glob(f"{PACKAGE}/config/*.xml")),
     ],
     python_requires=">=3.10",
     install_requires=ROS_JAZZY + [
