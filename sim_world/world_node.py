@@ -11,6 +11,8 @@ Time modes:
     arrived (at most ``command_timeout`` s; a missing command is counted and the last one held),
     then integrate. The result does not depend on machine load.
   * ``realtime``: a wall-clock timer steps the world at the scenario rate with the newest commands.
+    The system time of step 0 goes out on ``/formation/time_origin`` (latched, repeated every
+    second): followers use it to compensate link delays (:class:`formation_ctrl.prediction.LinkClock`).
 
 In both modes the world measures the pose->command latency of every command (wall clock, from
 publishing the pose to receiving the answer) and reports it in ``/formation/summary``.
@@ -28,6 +30,7 @@ rosenv.apply_defaults()
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -42,6 +45,9 @@ from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
 from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+
+
+START_LEAD = 0.5   # s, real time: the time origin is announced this long before step 0
 
 
 class WorldNode(Node):
@@ -101,6 +107,7 @@ class WorldNode(Node):
                           for v in s.world_vehicles]
         self.info_pub = self.create_publisher(String, rc.RUN_INFO_TOPIC, rc.LATCHED_QOS)
         self.summary_pub = self.create_publisher(String, rc.SUMMARY_TOPIC, rc.LATCHED_QOS)
+        self.origin_pub = self.create_publisher(Time, rc.TIME_ORIGIN_TOPIC, rc.LATCHED_QOS)
         self.commands = np.zeros((len(s.follower_names), 6))
         self.answered: dict[int, int] = {}        # follower index -> newest answered stamp (ns)
         self.sent_wall: dict[int, float] = {}     # stamp (ns) -> wall time the poses were sent
@@ -116,6 +123,9 @@ class WorldNode(Node):
                                   for f in s.follower_names]
         self.progress_sub = self.create_subscription(
             UInt64, rc.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, rc.LATCHED_QOS)
+        self.ready: set[str] = set()
+        self.ready_sub = self.create_subscription(
+            String, rc.READY_TOPIC, lambda m: self.ready.add(m.data), rc.READY_QOS)
 
     # --- callbacks -------------------------------------------------------------------------
     def _on_command(self, i: int, msg) -> None:
@@ -155,13 +165,16 @@ class WorldNode(Node):
                                 >= len(s.follower_names)
                                 for r in s.reference_names if r in own)
             recorder_ok = not self.wait_for_recorder or self.recorder_progress >= 0
+            # real time: every follower says its link works both ways (no lockstep to wait in)
+            followers_ok &= self.mode != "realtime" or self.ready >= set(s.follower_names)
             references_ok = all(self.count_publishers(rc.pose_topic(r)) >= 1
                                 for r in s.reference_names if r not in own)
             if followers_ok and recorder_ok and references_ok:
                 return True
             executor.spin_once(timeout_sec=0.05)
         missing = [f for i, f in enumerate(s.follower_names)
-                   if self.cmd_subs[i].get_publisher_count() < 1]
+                   if self.cmd_subs[i].get_publisher_count() < 1
+                   or (self.mode == "realtime" and f not in self.ready)]
         self.get_logger().error(f"start timeout after {self.start_timeout} s: followers not "
                                 f"connected: {missing or 'none'}; recorder ready: "
                                 f"{self.recorder_progress >= 0}")
@@ -254,8 +267,18 @@ class WorldNode(Node):
                                    "last one", throttle_duration_sec=1.0)
 
     def run_realtime(self, executor: SingleThreadedExecutor) -> None:
-        start = time.monotonic()
+        # scheduled start: the time origin goes out START_LEAD before step 0, so followers
+        # behind a slow link have it (and compensate) from the first pose on
+        start = time.monotonic() + START_LEAD
+        origin = time.time_ns() + round((start - time.monotonic()) * 1e9)
+        origin_msg = Time(sec=origin // 10**9, nanosec=origin % 10**9)
+        self.origin_pub.publish(origin_msg)
+        while (remaining := start - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=remaining)
+        every = max(1, round(1.0 / self.setup.dt))
         for k in range(self.setup.n_steps):
+            if k % every == 0:      # latched, and again every second (a lossy link may drop it)
+                self.origin_pub.publish(origin_msg)
             self.publish_step(k)
             wake = start + (k + 1) * self.setup.dt
             while (remaining := wake - time.monotonic()) > 0:

@@ -30,8 +30,9 @@ def follower(request):
     from formation_ctrl.nodes import ros_common as rc
     env = private_env()
     params = follower_params(build_setup("v_shape"), "f1", request.param)
+    params["delay_compensation"] = False   # this test is the world, stepping faster than real time
     proc = start_follower("f1", params, env)
-    with RosProbe(env) as probe:
+    with RosProbe(env, name="world") as probe:      # it plays the world
         leader_pub = probe.node.create_publisher(PoseStamped, "/leader/pose", rc.DATA_QOS)
         own_pub = probe.node.create_publisher(PoseStamped, "/f1/pose", rc.DATA_QOS)
         got: dict[int, list] = {}

@@ -176,7 +176,8 @@ def test_bad_link_spec_rejected():
         LinkSpec(10, 150)
 
 
-def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch) -> dict:
+def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch, t_end: float = 5.0,
+               t_from: float = 4.0) -> dict:
     _backend_or_skip()
     sys.path.insert(0, str(ROOT / "scripts"))
     import link_study
@@ -187,7 +188,7 @@ def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch) -> dict:
     boost = -10 if os.nice(0) >= -10 else 0
     os.nice(boost)
     try:
-        return link_study.run_case("v_shape", link, qos, 5.0, tmp_path, "netns_run", t_from=4.0,
+        return link_study.run_case("v_shape", link, qos, t_end, tmp_path, "netns_run", t_from=t_from,
                                    timeout=90.0)
     finally:
         os.nice(-boost)
@@ -200,11 +201,11 @@ def test_realtime_v_shape_across_namespaces_10ms(tmp_path, monkeypatch):
     assert r["max"] < 2.0, f"worst |e_p| for t >= 4 s is {r['max']:.2f} m: did not converge"
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the NN controller diverges when the pose->command loop "
-                   "delay reaches 4 steps (>= 16 ms each way at dt = 10 ms); it has no delay "
-                   "compensation yet (see scripts/link_study.py offline_link)")
-def test_realtime_v_shape_across_namespaces_20ms(tmp_path, monkeypatch):
-    r = _short_run(LinkSpec(delay_ms=20.0), tmp_path, monkeypatch)
+def test_realtime_v_shape_across_namespaces_100ms_20_percent_loss(tmp_path, monkeypatch):
+    """100 ms each way and 20 % loss on every message, best effort: with delay compensation the
+    formation holds (offline link model: 0.22 m for t >= 6 s against 0.09 m without a link;
+    without compensation the NN diverges to hundreds of metres, scripts/link_study.py)."""
+    r = _short_run(LinkSpec(delay_ms=100.0, loss_pct=20.0), tmp_path, monkeypatch, 8.0, 6.0)
     if "per_follower" not in r:
-        pytest.fail(f"no bag: {r}")      # not the expected failure
-    assert r["max"] < 2.0, f"worst |e_p| for t >= 4 s is {r['max']:.2f} m: did not converge"
+        pytest.fail(f"no bag: {r}")
+    assert r["max"] < 0.5, f"worst |e_p| for t >= 6 s is {r['max']:.2f} m"

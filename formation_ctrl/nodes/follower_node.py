@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import time
 
 from formation_ctrl import rosenv
 
@@ -30,7 +31,9 @@ import numpy as np  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import SetParametersResult  # noqa: E402
+from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
 
 from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.input_guard import PoseGuard  # noqa: E402
@@ -38,7 +41,8 @@ from msg_defs.msg import FollowerStatus  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.nodes.status_msg import status_message  # noqa: E402
 from formation_ctrl.params import ParameterError  # noqa: E402
-from formation_ctrl.prediction import ReferencePredictor  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
+from formation_ctrl.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor  # noqa: E402
 from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
 from sim_world.scenario import SCHEMES  # noqa: E402
 
@@ -49,7 +53,9 @@ CONTROLLER_MODULES = {
 }
 NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
                "stale_timeout", "brake_deceleration", "resume_acceleration",
-               "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period")
+               "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
+               "delay_compensation", "uplink_delay")
+START_WAIT_NS = 2 * 10**9   # world time a real-time follower waits for its link to be up
 
 
 class FollowerNode(Node):
@@ -99,6 +105,7 @@ class FollowerNode(Node):
                                      "reference pose older than the own pose to its stamp")
         horizon = rc.declare(self, "max_prediction", 0.5, "longest extrapolation of a reference (s)")
         self.predictors = {r: ReferencePredictor(horizon) for r in self.refs}
+        self._declare_delay_compensation()
         self.checkpoint = Checkpoint(
             rc.declare(self, "checkpoint_file", "", "file where the controller's learned state "
                        "is saved, and restored from at start ('' = none)"),
@@ -136,8 +143,63 @@ class FollowerNode(Node):
                                    "odometry (for comparison only)")
             self.input_subs.append(self.create_subscription(
                 Odometry, rc.odom_topic(self.refs[0]), self._on_leader_odom, self.control_qos))
+        if self.compensate:
+            self.input_subs.append(self.create_subscription(
+                Time, rc.TIME_ORIGIN_TOPIC, self._on_time_origin, rc.LATCHED_QOS))
+        self.ready_pub = self.create_publisher(String, rc.READY_TOPIC, rc.LATCHED_QOS)
+        self.ready_timer = self.create_timer(      # steady clock: /clock starts with the run
+            0.05, self._announce_when_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"{self.vehicle}: {scheme} controller, references {self.refs}, "
                                f"sync {self.sync}")
+
+    def _declare_delay_compensation(self) -> None:
+        """Smith-predictor parameters (real time with twist commands only, see
+        :class:`~formation_ctrl.prediction.OwnMotionPredictor`)."""
+        wanted = rc.declare(self, "delay_compensation", True, "real time: predict the own pose "
+                            "(replaying the commands sent) and the references to the world step "
+                            "the command will act on; needs the world's /formation/time_origin "
+                            "and host clocks synchronised (NTP/PTP)")
+        uplink = rc.declare(self, "uplink_delay", -1.0, "follower->world delay (s) for the "
+                            "compensation; < 0: equal to the measured world->follower delay")
+        self.compensate = bool(wanted and self.sync == "latest" and self.command.name == "twist")
+        self.dt_ns = round(self.dt * 1e9)
+        self.link = LinkClock(self.dt_ns, None if uplink < 0 else round(uplink * 1e9))
+        self.own_motion = OwnMotionPredictor(self.dt)
+        self.target_ns = 0
+        self.first_own_ns: int | None = None
+
+    def _waiting_to_start(self, ns: int) -> bool:
+        """With compensation on, the first step waits (up to START_WAIT of world time) for the
+        world's time origin: an NN warm-up on uncompensated, delayed data would learn the
+        wrong thing. A world that never sends one is run uncompensated, with a warning."""
+        if not self.compensate or self.stepped or self.link.origin_ns is not None:
+            return False
+        self.first_own_ns = ns if self.first_own_ns is None else self.first_own_ns
+        if ns - self.first_own_ns < START_WAIT_NS:
+            return True
+        self.get_logger().warn(f"{self.vehicle}: no /formation/time_origin from the world: "
+                               "running without delay compensation", once=True)
+        return False
+
+    def _announce_when_ready(self) -> None:
+        """Timer: publish this vehicle's name on ``/formation/ready`` (latched) once the link
+        works both ways: every pose it needs has a matched publisher, and the world's command
+        reader is known to its command writer. The real-time world starts when every follower
+        is ready: over a lossy link discovery can finish on one side seconds before the other,
+        and a follower commanding into the void would learn from motion that never happens."""
+        if not all(sub.get_publisher_count() >= 1 for sub in self.input_subs[:len(self.refs) + 1]):
+            return
+        if not any(e.node_name == rc.WORLD_NODE for e in
+                   self.get_subscriptions_info_by_topic(self.cmd_pub.topic_name)):
+            return
+        self.ready_pub.publish(String(data=self.vehicle))
+        self.ready_timer.cancel()
+
+    def _on_time_origin(self, msg: Time) -> None:
+        if self.link.origin_ns is None:
+            self.get_logger().info(f"{self.vehicle}: world time origin received; delay "
+                                   "compensation on")
+        self.link.set_origin(rc.stamp_ns(msg))
 
     # --- parameters ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -192,6 +254,7 @@ class FollowerNode(Node):
     def _on_own_pose(self, msg: PoseStamped) -> None:
         accepted = self._accept("own", msg)
         if accepted is not None:
+            self.link.arrival(accepted[0], time.time_ns())
             self.own = accepted
             self.pending = True
 
@@ -222,12 +285,22 @@ class FollowerNode(Node):
             return None
         return ns
 
-    def take_inputs(self, ns: int, references: bool = True
-                    ) -> tuple[float, np.ndarray | None, dict] | None:
-        """Consume the inputs of step ``ns``: (t, reference poses, extra kwargs) for the
-        controller, or None when the references are stale (then it has braked instead).
-        ``references=False`` skips building the reference poses (a group needs them once)."""
+    def command_target(self, ns: int) -> int:
+        """Stamp (ns) of the world step the command answering pose ``ns`` will act on: ``ns``
+        itself, or later with delay compensation (the step it reaches the world in)."""
+        return self.link.apply_stamp(ns, time.time_ns()) if self.compensate else ns
+
+    def take_inputs(self, ns: int, references: bool = True, target: int | None = None
+                    ) -> tuple[float, np.ndarray | None, np.ndarray, dict] | None:
+        """Consume the inputs of step ``ns``: (t, reference poses, own pose, extra kwargs) for
+        the controller, or None when the references are stale (then it has braked instead).
+        All three are for the ``target`` step (default :meth:`command_target`): predicted there
+        when it is later than ``ns``. ``references=False`` skips building the reference poses
+        (a group needs them once)."""
         self.last_stepped = ns
+        if self._waiting_to_start(ns):
+            return None
+        self.target_ns = self.command_target(ns) if target is None else target
         if self.sync == "latest" and self.watchdog.is_stale(ns, [self.ref_poses[r][0]
                                                                   for r in self.refs]):
             if self.stepped:
@@ -241,14 +314,16 @@ class FollowerNode(Node):
         if self.needs_neighbors:
             extra["neighbors"] = (self.neighbors[1] if self.neighbors is not None
                                   else np.zeros((0, 3)))
-        t = rc.time_of_ns(ns, self.t_start, self.dt)
+        target = self.target_ns
+        t = rc.time_of_ns(target, self.t_start, self.dt)
         if not references:
             refs = None
-        elif self.sync == "latest" and self.predict:
-            refs = np.stack([self.predictors[r].predict(ns) for r in self.refs])
+        elif self.sync == "latest" and (self.predict or target > ns):
+            refs = np.stack([self.predictors[r].predict(target) for r in self.refs])
         else:
             refs = np.stack([self.ref_poses[r][1] for r in self.refs])
-        return t, refs, extra
+        own = self.own_motion.predict(self.own[1], ns // self.dt_ns, target // self.dt_ns)
+        return t, refs, own, extra
 
     def finish_step(self, ns: int, command: np.ndarray, status: dict) -> None:
         """Publish the controller's command (through the watchdog) and status of step ``ns``."""
@@ -264,13 +339,14 @@ class FollowerNode(Node):
         inputs = self.take_inputs(ns)
         if inputs is None:
             return
-        t, refs, extra = inputs
-        command = self.controller.step(t, refs, self.own[1], **extra)
+        t, refs, own, extra = inputs
+        command = self.controller.step(t, refs, own, **extra)
         self.finish_step(ns, command, self.controller.status())
 
     def _brake(self, ns: int) -> None:
         """Reference lost: brake to a stop (controller not stepped) and say so in the status."""
         self.last_stepped = ns
+        self.target_ns = self.command_target(ns)
         command = self.watchdog.braking(self.command.name, self.dt)
         self.get_logger().warn(f"{self.vehicle}: reference pose older than "
                                f"{self.watchdog.timeout} s: braking", throttle_duration_sec=1.0)
@@ -283,6 +359,8 @@ class FollowerNode(Node):
         status = {**status, "input_rejected": self.rejected_since_step,
                   "missed_inputs": sum(g.rejected for g in self.pose_guards.values())}
         self.rejected_since_step = False
+        if self.compensate:
+            self.own_motion.record(self.target_ns // self.dt_ns, command)
         stamp = rc.step_stamp(ns, 1)
         out = self.cmd_type()
         out.header.stamp, out.header.frame_id = stamp, f"{self.vehicle}/base_link"
@@ -356,13 +434,15 @@ class FollowerGroup:
         for n in self.nodes:
             n.pending = False
         ns = stamps[0]
-        inputs = [n.take_inputs(ns, references=i == 0) for i, n in enumerate(self.nodes)]
+        target = self.nodes[0].command_target(ns)     # one step for the whole batch
+        inputs = [n.take_inputs(ns, references=i == 0, target=target)
+                  for i, n in enumerate(self.nodes)]
         if any(i is None for i in inputs):
             return          # stale references: every member braked
-        t, refs, extra = inputs[0]
+        t, refs, _, extra = inputs[0]
         if "neighbors" in extra:
-            extra = {**extra, "neighbors": [i[2]["neighbors"] for i in inputs]}
-        own = np.stack([n.own[1] for n in self.nodes])
+            extra = {**extra, "neighbors": [i[3]["neighbors"] for i in inputs]}
+        own = np.stack([i[2] for i in inputs])
         commands = self.batch.step(t, refs, own, **extra)
         for n, command, status in zip(self.nodes, commands, self.batch.statuses()):
             n.finish_step(ns, command, status)

@@ -16,7 +16,16 @@ from formation_ctrl.bagio import (  # noqa: F401
 from formation_ctrl.params import ParamSpec
 
 MAP_FRAME = "map"
+WORLD_NODE = "world"          # node name of sim_world.world_node (followers check it hears them)
 RECORDER_PROGRESS_TOPIC = "/formation/recorder_progress"
+# builtin_interfaces/Time, latched: system time (CLOCK_REALTIME) at which the real-time world
+# published step 0; followers use it for delay compensation (formation_ctrl.prediction.LinkClock)
+TIME_ORIGIN_TOPIC = "/formation/time_origin"
+# std_msgs/String, latched per follower: its vehicle name once its link works both ways
+READY_TOPIC = "/formation/ready"
+READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,   # one sample per follower
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 # Every data topic: reliable; publishers keep a deep transient-local history so a recorder that
 # matched a moment late still receives every sample, and a slow reader is re-sent what it missed.
