@@ -42,6 +42,24 @@ class ReferencePredictor:
         if len(self.samples) > self.keep:
             del self.samples[:-self.keep]
 
+    def body_twist(self) -> np.ndarray:
+        """Body twist ``(6,)`` [u, 0, w, 0, 0, r] of the newest motion (m/s, rad/s; zero with
+        fewer than two samples): the constant-turn model the extrapolation uses, as a velocity."""
+        out = np.zeros(6)
+        if len(self.samples) < 2:
+            return out
+        (t0, p0), (t1, p1) = self.samples[-2], self.samples[-1]
+        h = (t1 - t0) * 1e-9
+        if h <= 0.0:
+            return out
+        chord = p1[:3] - p0[:3]
+        rate = _wrap(quat_to_euler(p1[3:7])[2] - quat_to_euler(p0[3:7])[2]) / h
+        half = 0.5 * rate * h
+        arc = half / math.sin(half) if abs(half) > 1e-9 else 1.0
+        out[0] = math.hypot(chord[0], chord[1]) / h * arc
+        out[2], out[5] = chord[2] / h, rate
+        return out
+
     def predict(self, stamp_ns: int) -> np.ndarray:
         """The reference pose ``(7,)`` at ``stamp_ns``."""
         i = len(self.samples) - 1
@@ -90,8 +108,9 @@ class OwnMotionPredictor:
     step. The planar part (surge, sway, yaw rate) is integrated with the exact arc
     (:func:`formation_ctrl.geometry.unicycle_arc`, as the kinematic world does); heave adds
     ``vz dt``; roll and pitch are kept (the predictor is for planar and level-flight vehicles).
-    Before the first recorded command the vehicle is assumed to hold its measured motion as zero
-    twist. A lost command makes the prediction wrong for the steps it covered; the error is
+    Before the first recorded command the vehicle is assumed to move with ``prior`` (the follower
+    sets it to its measured motion when it starts: a follower restarted mid-run does not know what
+    its predecessor or the world's failsafe commanded). A lost command makes the prediction wrong for the steps it covered; the error is
     bounded by the change of consecutive commands and is removed by the next measurement.
     """
 
@@ -99,6 +118,7 @@ class OwnMotionPredictor:
         self.dt = dt
         self.keep = keep
         self.commands: list[tuple[int, np.ndarray]] = []    # (first step applied, twist (6,))
+        self.prior = np.zeros(6)    # twist in force before the first recorded command
 
     def record(self, apply_step: int, command: np.ndarray) -> None:
         """The command just sent, in force from world step ``apply_step`` on."""
@@ -109,11 +129,12 @@ class OwnMotionPredictor:
             del self.commands[:-self.keep]
 
     def in_force(self, step: int) -> np.ndarray:
-        """The twist the world applies over step ``step`` (the newest one recorded for it)."""
+        """The twist the world applies over step ``step`` (the newest one recorded for it;
+        ``prior`` before the first)."""
         for first, command in reversed(self.commands):
             if first <= step:
                 return command
-        return np.zeros(6)
+        return self.prior
 
     def predict(self, pose: np.ndarray, from_step: int, to_step: int) -> np.ndarray:
         """Pose ``(7,)`` at step ``to_step`` from the measured ``pose`` of step ``from_step``."""

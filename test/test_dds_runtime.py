@@ -250,11 +250,13 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_pa
     assert "truncat" in (evaluation.stdout + evaluation.stderr).lower()
 
 
-@pytest.mark.xfail(strict=False, reason="known limitation: a follower restarted mid-run "
-                   "answers again and usually re-converges, but in about 1 of 4 restarts the "
-                   "NN controller has not re-converged (or diverged) by the end of the run, even "
-                   "with its learned weights restored")
 def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
+    """f2 is SIGKILLed at t = 2 s (mid-maneuver, 25 m/s) and respawned at once, as a supervisor
+    would: the world reports it lost and brakes its vehicle, the others keep going, the new
+    process (warm-started from the checkpoint) catches up and re-converges. How close it is by
+    t = 12 s depends on the outage (2-3.5 s here: Python start-up plus the wait for a fresh own
+    pose), because the vehicle was braking while the leader accelerated: offline, an outage of
+    2.5 s ends at 3 mm, 3 s at 0.32 m, 4 s at 0.40 m (scripts' restart study in the README)."""
     import psutil
     env = private_env()
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--mode", "realtime",
@@ -265,8 +267,7 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
                  if "__ns:=/f2" in c.cmdline()]
     argv = victim.cmdline()
     victim.kill()
-    killed_at = time.time_ns()
-    _wait_for_progress(proc, 1250, 350)               # f2 stays down for about a second
+    victim.wait(timeout=10)
     restarted = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         out, _ = proc.communicate(timeout=120)
@@ -274,11 +275,12 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
         restarted.send_signal(signal.SIGINT)
         restarted.wait(timeout=10)
     assert "f2 (exit code -9)" in out                  # the crash is reported ...
+    assert "follower f2 was lost" in out
     topics = read_bag(tmp_path / "rejoin")
-    statuses = topics["/f2/status"]
-    assert any(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec > 5 * 10**9
-               for _, m in statuses)                  # ... the new process answered ...
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in topics["/f2/status"]]
+    gaps = np.diff(stamps)
+    outage = float(gaps.max())
+    assert 0.5 < outage < 4.0, outage                  # ... it was down, the new process answered
     final = {f: topics[f"/{f}/status"][-1][1].position_error for f in ("f1", "f2", "f3")}
-    assert final["f2"] < 0.5, final                   # ... and rejoined the formation
+    assert final["f2"] < 0.5, (final, outage)          # ... and rejoined the formation
     assert final["f1"] < 0.2 and final["f3"] < 0.2, final   # the others kept going
-    assert killed_at > 0

@@ -15,6 +15,17 @@ rejected with a message naming the parameter and its range, and the running conf
 
 Sync: ``exact`` (lockstep) steps when its own pose and every reference pose of the same stamp are
 in; ``latest`` (real time) steps on each own pose with the newest reference poses.
+
+Real time across slow links (``latest``): the node announces itself on ``/formation/ready`` once
+its link works both ways (the world starts when all followers did), and with
+``delay_compensation`` (default on, twist commands) it answers the pose of step s with the
+command for the step k at which that command will reach the world: its own pose is predicted
+from s to k by replaying the commands it sent (a Smith predictor,
+:class:`~formation_ctrl.prediction.OwnMotionPredictor`), the references are extrapolated to k,
+and the controller steps at t(k). k comes from the world's ``/formation/time_origin``, the host
+clock (synchronised between hosts, NTP/PTP) and the link delay (measured world->follower,
+assumed the same back unless ``uplink_delay`` says otherwise; :class:`~formation_ctrl.
+prediction.LinkClock`). On loopback k = s and nothing changes.
 """
 
 from __future__ import annotations
@@ -55,7 +66,8 @@ NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "co
                "stale_timeout", "brake_deceleration", "resume_acceleration",
                "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
                "delay_compensation", "uplink_delay")
-START_WAIT_NS = 2 * 10**9   # world time a real-time follower waits for its link to be up
+START_WAIT_NS = 2 * 10**9        # wall time (ns) a compensating follower waits for a fresh start
+STALE_AT_START_NS = 3 * 10**8    # an own pose older than this (ns) is history, not a start
 
 
 class FollowerNode(Node):
@@ -125,11 +137,12 @@ class FollowerNode(Node):
         self.cmd_pub = self.create_publisher(self.cmd_type, self.command.topic_suffix, rc.DATA_QOS)
         self.status_pub = self.create_publisher(FollowerStatus, "status",
                                                 rc.DATA_QOS)
-        self.input_subs = [self.create_subscription(
+        self.reference_subs = [self.create_subscription(
             PoseStamped, rc.pose_topic(ref), lambda m, r=ref: self._on_reference(r, m),
             self.control_qos) for ref in self.refs]
-        self.input_subs.append(self.create_subscription(PoseStamped, "pose", self._on_own_pose,
-                                                        self.control_qos))
+        self.own_sub = self.create_subscription(PoseStamped, "pose", self._on_own_pose,
+                                                self.control_qos)
+        self.input_subs = self.reference_subs + [self.own_sub]
         self.neighbors: tuple[int, np.ndarray] | None = None
         if self.needs_neighbors:
             from msg_defs.msg import Neighbors
@@ -165,20 +178,28 @@ class FollowerNode(Node):
         self.dt_ns = round(self.dt * 1e9)
         self.link = LinkClock(self.dt_ns, None if uplink < 0 else round(uplink * 1e9))
         self.own_motion = OwnMotionPredictor(self.dt)
+        self.own_history = ReferencePredictor(0.0, keep=2)   # own measured motion (start)
         self.target_ns = 0
-        self.first_own_ns: int | None = None
+        self.first_try_ns: int | None = None
 
     def _waiting_to_start(self, ns: int) -> bool:
-        """With compensation on, the first step waits (up to START_WAIT of world time) for the
-        world's time origin: an NN warm-up on uncompensated, delayed data would learn the
-        wrong thing. A world that never sends one is run uncompensated, with a warning."""
-        if not self.compensate or self.stepped or self.link.origin_ns is not None:
+        """Real time, before the first step: wait (up to START_WAIT s of wall time) for the
+        world's time origin when compensating, and for a fresh own pose (a restarted follower
+        first receives seconds of history; an NN warm-up on that, predicted forward without
+        knowing what moved the vehicle meanwhile, would learn the wrong thing). Then start,
+        with the own-motion prediction primed with the measured motion."""
+        if not self.compensate or self.stepped:
             return False
-        self.first_own_ns = ns if self.first_own_ns is None else self.first_own_ns
-        if ns - self.first_own_ns < START_WAIT_NS:
+        now = time.time_ns()
+        self.first_try_ns = now if self.first_try_ns is None else self.first_try_ns
+        origin = self.link.origin_ns
+        fresh = origin is not None and now - origin - ns < STALE_AT_START_NS
+        if not fresh and now - self.first_try_ns < START_WAIT_NS:
             return True
-        self.get_logger().warn(f"{self.vehicle}: no /formation/time_origin from the world: "
-                               "running without delay compensation", once=True)
+        if origin is None:
+            self.get_logger().warn(f"{self.vehicle}: no /formation/time_origin from the world: "
+                                   "running without delay compensation", once=True)
+        self.own_motion.prior = self.own_history.body_twist()
         return False
 
     def _announce_when_ready(self) -> None:
@@ -187,7 +208,7 @@ class FollowerNode(Node):
         reader is known to its command writer. The real-time world starts when every follower
         is ready: over a lossy link discovery can finish on one side seconds before the other,
         and a follower commanding into the void would learn from motion that never happens."""
-        if not all(sub.get_publisher_count() >= 1 for sub in self.input_subs[:len(self.refs) + 1]):
+        if not all(sub.get_publisher_count() >= 1 for sub in self.reference_subs + [self.own_sub]):
             return
         if not any(e.node_name == rc.WORLD_NODE for e in
                    self.get_subscriptions_info_by_topic(self.cmd_pub.topic_name)):
@@ -255,6 +276,7 @@ class FollowerNode(Node):
         accepted = self._accept("own", msg)
         if accepted is not None:
             self.link.arrival(accepted[0], time.time_ns())
+            self.own_history.add(*accepted)
             self.own = accepted
             self.pending = True
 
@@ -287,8 +309,11 @@ class FollowerNode(Node):
 
     def command_target(self, ns: int) -> int:
         """Stamp (ns) of the world step the command answering pose ``ns`` will act on: ``ns``
-        itself, or later with delay compensation (the step it reaches the world in)."""
-        return self.link.apply_stamp(ns, time.time_ns()) if self.compensate else ns
+        itself, or later with delay compensation (the step it reaches the world in; never
+        earlier than the previous step's, so the controller's time does not go back)."""
+        if not self.compensate:
+            return ns
+        return max(self.link.apply_stamp(ns, time.time_ns()), self.target_ns)
 
     def take_inputs(self, ns: int, references: bool = True, target: int | None = None
                     ) -> tuple[float, np.ndarray | None, np.ndarray, dict] | None:
@@ -415,8 +440,8 @@ class FollowerGroup:
 
     Same numbers as one controller per follower (the batch is the same math, vectorized), at a
     fraction of the cost: the way to run dozens of followers on few cores. Every member steps
-    on the same stamp; a runtime parameter update goes to the member's row of the batch where the
-    scheme supports it.
+    on the same stamp, with the same reference poses (taken once for the group); a runtime
+    parameter update goes to the member's row of the batch where the scheme supports it.
     """
 
     def __init__(self, nodes: list[FollowerNode], module) -> None:
@@ -424,6 +449,22 @@ class FollowerGroup:
         self.batch = module.batch_from_params([n.values for n in nodes])
         for i, node in enumerate(nodes):
             node.controller = _BatchMember(self.batch, i)
+        self._share_references()
+
+    def _share_references(self) -> None:
+        """Every member steps on the same reference poses: the first member alone subscribes to
+        them, and the others use its validated samples and predictors (one DDS take per
+        reference pose instead of one per member)."""
+        first = self.nodes[0]
+        for node in self.nodes[1:]:
+            if node.refs != first.refs:
+                continue
+            for sub in node.reference_subs:
+                node.input_subs.remove(sub)
+                node.destroy_subscription(sub)
+            node.reference_subs = []
+            node.ref_poses, node.predictors = first.ref_poses, first.predictors
+            node.pose_guards.update({r: first.pose_guards[r] for r in first.refs})
 
     def step_pending(self) -> None:
         if not any(n.pending for n in self.nodes):
