@@ -4,9 +4,13 @@
 * lockstep real-time factor for 1 leader + 3 followers and for 1 + 12 (recorded, as formation-run;
   "1+12 b": the 12 followers in one process stepping one batched controller),
 * real-time mode pose->command latency median / p99 (measured by the world, wall clock),
-* CPU (% of one core) and peak RSS (MiB) per process kind.
+* CPU (% of one core) and peak RSS (MiB) per process kind;
 
-    .venv/bin/python scripts/bench_dds.py [--t-end 10]
+with ``--scaling``: the 24-vehicle hexagon (``hexagon_scaled_24``) in real time, recorded, all
+followers in one batched process, at 100 / 50 / 20 Hz control: command deadlines missed (a
+command not in by the end of its step), latency and CPU per process.
+
+    .venv/bin/python scripts/bench_dds.py [--t-end 10] [--scaling]
 
 Targets (issue 3): >= 20x real time in lockstep for 1 + 3 at 100 Hz; latency p99 <= 2 ms.
 """
@@ -96,11 +100,41 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
     return summary
 
 
+def rate_variant(name: str, dt: float, path: Path) -> Path:
+    """A shipped scenario with another control/world step dt (s)."""
+    scenario = load_scenario(name)
+    scenario["dt"] = dt
+    path.write_text(yaml.safe_dump(scenario, sort_keys=False))
+    return path
+
+
+def scaling(t_end: float, work: Path) -> None:
+    """24 followers in real time at several control rates (one batched follower process)."""
+    print(f"{'hexagon_scaled_24':<18} {'steps':>6} {'missed %':>8} {'worst %':>8} "
+          f"{'lat med ms':>10} {'lat p99 ms':>10}  processes: kind CPU% / peak RSS MiB")
+    for hz in (100, 50, 20):
+        scenario = rate_variant("hexagon_scaled_24", 1.0 / hz, work / f"h24_{hz}.yaml")
+        s = run(str(scenario), "realtime", t_end, work, f"h24_{hz}hz",
+                ("--followers-per-process", "24"))
+        misses = [100.0 * m / s["steps"] for m in s["misses"].values()]
+        lat = s.get("latency") or {}
+        procs = "; ".join(f"{k} x{len(v)}: {sum(c for c, _ in v) / len(v):.0f}% / "
+                          f"{max(r for _, r in v):.0f}" for k, v in sorted(s["processes"].items()))
+        print(f"{f'{hz} Hz':<18} {s['steps']:>6} {sum(misses) / len(misses):>8.1f} "
+              f"{max(misses):>8.1f} {lat.get('median_ms', math.nan):>10.2f} "
+              f"{lat.get('p99_ms', math.nan):>10.2f}  {procs}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--t-end", type=float, default=10.0, help="simulated seconds per run")
+    parser.add_argument("--scaling", action="store_true",
+                        help="only the 24-vehicle real-time runs at 100 / 50 / 20 Hz")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_dds_"))
+    if args.scaling:
+        scaling(args.t_end, work)
+        return
     twelve = twelve_follower_scenario(work / "v_shape_12.yaml")
     batched = ("--followers-per-process", "12")
     runs = [("lockstep 1+3", "v_shape", "lockstep", ()),

@@ -7,7 +7,8 @@ Usage: python scripts/bench_virtual_leader.py [--t-end 60] [--sizes 6,24,96] [--
 Prints, per N: wall time of the batched offline run (one batched controller step for all
 followers per time step), time per step, per vehicle-step, and the convergence figures.
 ``--per-vehicle`` also times N separate controllers (what N ROS followers would run).
-``--write-scenarios`` (re)writes sim_world/scenarios/hexagon_scaled_<N>.yaml for N != 6.
+``--write-scenarios`` (re)writes sim_world/scenarios/hexagon_scaled_<N>.yaml for N != 6 (at
+20 Hz; the timings printed here are at the generator's 100 Hz).
 """
 
 from __future__ import annotations
@@ -37,9 +38,14 @@ def main(argv: list[str] | None = None) -> int:
           f"{'t<0.1m':>7} {'t<0.01m':>7} {'rate':>6} {'min pair m':>10} {'final e m':>9}")
     for n in (int(s) for s in args.sizes.split(",")):
         scen = ("hexagon" if n == 6 else scaled_hexagon_scenario(n))
-        if n != 6 and args.write_scenarios:
+        if n != 6 and args.write_scenarios:    # shipped at 20 Hz (real time over DDS, README)
             path = ROOT / "sim_world" / "scenarios" / f"hexagon_scaled_{n}.yaml"
-            path.write_text(yaml.safe_dump(scen, sort_keys=False, width=100))
+            shipped = scaled_hexagon_scenario(n, dt=0.05)
+            shipped["description"] += (
+                "; 20 Hz control (omega_n = 0.5 rad/s needs no more: offline, 100 Hz and 20 Hz "
+                "reach 0.1 m at 18.82 / 18.85 s), so that the 24-vehicle formation runs in real "
+                "time over DDS")
+            path.write_text(yaml.safe_dump(shipped, sort_keys=False, width=100))
         setup = build_setup(scen, None, {"t_end": args.t_end})
         for batched in ([True, False] if args.per_vehicle else [True]):
             res = simulate(setup, batched=batched)
