@@ -64,6 +64,15 @@ def _stack_status(rows: list[list[dict[str, Any]]]) -> dict[str, np.ndarray]:
     return out
 
 
+def _layout(setup: Setup) -> tuple[list[str], list[int], Any, list[int]]:
+    """(world vehicle names, follower rows, reference source or None, reference rows)."""
+    names = list(setup.world_vehicles)
+    fidx = [names.index(n) for n in setup.follower_names]
+    src = setup.reference_source
+    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
+    return names, fidx, src, ridx
+
+
 def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     """Run a setup and return numpy time series.
 
@@ -83,10 +92,7 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     if fast and "make_batch_controller" in setup.extra:
         return _run_batched(setup)
     world = setup.make_world()
-    names = list(setup.world_vehicles)
-    fidx = [names.index(n) for n in setup.follower_names]
-    src = setup.reference_source
-    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
+    names, fidx, src, ridx = _layout(setup)
     ctrls = [setup.make_controller(n) for n in setup.follower_names]
     truth = [bool(getattr(c, "needs_leader_twist", False)) for c in ctrls]
     sensing = [bool(getattr(c, "needs_neighbors", False)) for c in ctrls]
@@ -139,10 +145,7 @@ def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
 def _run_batched(setup: Setup) -> dict[str, Any]:
     """Fast path: one batch controller for all followers (same loop order otherwise)."""
     world = setup.make_world()
-    names = list(setup.world_vehicles)
-    fidx = [names.index(n) for n in setup.follower_names]
-    src = setup.reference_source
-    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
+    names, fidx, src, ridx = _layout(setup)
     ctrl = setup.extra["make_batch_controller"]()
     truth = bool(getattr(ctrl, "needs_leader_twist", False)) and bool(ridx)
     sensing = bool(getattr(ctrl, "needs_neighbors", False))
@@ -198,10 +201,7 @@ def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.
 
     rng = np.random.default_rng(seed)
     world = setup.make_world()
-    names = list(setup.world_vehicles)
-    fidx = [names.index(n) for n in setup.follower_names]
-    src = setup.reference_source
-    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
+    names, fidx, src, ridx = _layout(setup)
     ctrls = [setup.make_controller(n) for n in setup.follower_names]
     n_k, nv, nf, n_ref = setup.n_steps + 1, len(names), len(fidx), len(setup.reference_names)
     up = up_steps if own_over_link else 0
