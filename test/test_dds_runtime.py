@@ -128,6 +128,21 @@ def test_realtime_run_converges_like_offline(tmp_path):
         assert errors[stamps > 3.0].max() <= 2.0 * max(bound, off_err[t_off > 3.0, j].max())
 
 
+def test_24_followers_in_one_batched_process_run_in_real_time(tmp_path):
+    """The scaling run of issue 5, short: 24 followers of hexagon_scaled_24 (20 Hz) in one
+    batched process, real time, recorded: every follower answers nearly every step and none is
+    lost (deadline figures: scripts/bench_dds.py --scaling)."""
+    result = formation_run("hexagon_scaled_24", "--mode", "realtime", "--t-end", "4.0",
+                           "--followers-per-process", "24", "--bag-dir", str(tmp_path),
+                           "--name", "s24", "--no-markers")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "was lost" not in result.stdout
+    topics = read_bag(tmp_path / "s24")
+    steps = round(4.0 / 0.05)
+    answered = {f"f{i}": len(topics.get(f"/f{i}/cmd_vel", [])) for i in range(1, 25)}
+    assert min(answered.values()) >= 0.9 * steps, answered
+
+
 def test_follower_subscribes_only_to_leader_and_own_pose():
     import rclpy
     from rclpy.node import Node

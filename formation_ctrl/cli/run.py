@@ -65,7 +65,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--qos", choices=("reliable", "best_effort"), default="reliable",
                         help="reliability of the world's command and the followers' pose "
-                             "subscriptions (default reliable)")
+                             "subscriptions (default reliable; over a lossy link use best_effort: "
+                             "with reliable, a lost sample holds back the newer ones and stalls "
+                             "the control loop, README 'Links between hosts')")
     return parser.parse_args(argv)
 
 
