@@ -147,8 +147,10 @@ def test_replay_stops_cleanly_on_ctrl_c(small_bag):
     try:
         assert listener.done.wait(timeout=30)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
-        assert "Traceback" not in proc.stderr.read()
+        code = proc.wait(timeout=10)
+        err = proc.stderr.read()
+        assert code == 0, err
+        assert "Traceback" not in err
     finally:
         if proc.poll() is None:
             proc.kill()
