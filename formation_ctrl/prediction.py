@@ -46,18 +46,9 @@ class ReferencePredictor:
         """Body twist ``(6,)`` [u, 0, w, 0, 0, r] of the newest motion (m/s, rad/s; zero with
         fewer than two samples): the constant-turn model the extrapolation uses, as a velocity."""
         out = np.zeros(6)
-        if len(self.samples) < 2:
-            return out
-        (t0, p0), (t1, p1) = self.samples[-2], self.samples[-1]
-        h = (t1 - t0) * 1e-9
-        if h <= 0.0:
-            return out
-        chord = p1[:3] - p0[:3]
-        rate = _wrap(quat_to_euler(p1[3:7])[2] - quat_to_euler(p0[3:7])[2]) / h
-        half = 0.5 * rate * h
-        arc = half / math.sin(half) if abs(half) > 1e-9 else 1.0
-        out[0] = math.hypot(chord[0], chord[1]) / h * arc
-        out[2], out[5] = chord[2] / h, rate
+        motion = _constant_turn(*self.samples[-2:]) if len(self.samples) >= 2 else None
+        if motion is not None:
+            out[0], out[5], _, out[2] = motion
         return out
 
     def predict(self, stamp_ns: int) -> np.ndarray:
@@ -67,30 +58,35 @@ class ReferencePredictor:
             i -= 1
         t1, p1 = self.samples[i]
         age = min((stamp_ns - t1) * 1e-9, self.max_horizon)
-        if age <= 0.0 or i == 0:
+        motion = _constant_turn(self.samples[i - 1], self.samples[i]) if i > 0 else None
+        if age <= 0.0 or motion is None:
             return p1
-        t0, p0 = self.samples[i - 1]
-        h = (t1 - t0) * 1e-9
-        if h <= 0.0:
-            return p1
-        chord = p1[:3] - p0[:3]
-        e0, e1 = quat_to_euler(p0[3:7]), quat_to_euler(p1[3:7])
-        rate = _wrap(e1[2] - e0[2]) / h
-        half = 0.5 * rate * h                      # the chord of an arc is shorter than the arc
-        arc = half / math.sin(half) if abs(half) > 1e-9 else 1.0
-        speed = math.hypot(chord[0], chord[1]) / h * arc
-        course = math.atan2(chord[1], chord[0]) + 0.5 * rate * h   # course at t1
-        if abs(rate) > 1e-9:
-            dx = speed / rate * (math.sin(course + rate * age) - math.sin(course))
-            dy = -speed / rate * (math.cos(course + rate * age) - math.cos(course))
-        else:
-            dx, dy = speed * age * math.cos(course), speed * age * math.sin(course)
+        speed, rate, course, climb = motion
+        moved = unicycle_arc(np.array([p1[0], p1[1], course]), speed, rate, age)
+        roll, pitch, yaw = quat_to_euler(p1[3:7])
         out = p1.copy()
-        out[0] += dx
-        out[1] += dy
-        out[2] += chord[2] / h * age
-        out[3:7] = euler_to_quat(e1[0], e1[1], e1[2] + rate * age)
+        out[0], out[1] = moved[0], moved[1]
+        out[2] += climb * age
+        out[3:7] = euler_to_quat(roll, pitch, yaw + rate * age)
         return out
+
+
+def _constant_turn(first: tuple[int, np.ndarray], second: tuple[int, np.ndarray]
+                   ) -> tuple[float, float, float, float] | None:
+    """(speed m/s, turn rate rad/s, course at the second sample rad, climb m/s) of the
+    constant-speed, constant-turn motion through two (stamp ns, pose) samples; None if the
+    stamps do not increase. The course is the chord's direction turned by half the arc, so a
+    drifting car's sideslip is kept; the chord of an arc is shorter than the arc."""
+    (t0, p0), (t1, p1) = first, second
+    h = (t1 - t0) * 1e-9
+    if h <= 0.0:
+        return None
+    chord = p1[:3] - p0[:3]
+    rate = _wrap(quat_to_euler(p1[3:7])[2] - quat_to_euler(p0[3:7])[2]) / h
+    half = 0.5 * rate * h
+    arc = half / math.sin(half) if abs(half) > 1e-9 else 1.0
+    speed = math.hypot(chord[0], chord[1]) / h * arc
+    return speed, rate, math.atan2(chord[1], chord[0]) + half, chord[2] / h
 
 
 class OwnMotionPredictor:
