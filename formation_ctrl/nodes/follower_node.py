@@ -66,6 +66,9 @@ NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "co
                "stale_timeout", "brake_deceleration", "resume_acceleration",
                "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
                "delay_compensation", "uplink_delay")
+USAGE = ("usage: follower [--vehicles f1,f2,... [--batched]] --ros-args [-r __ns:=/f1] "
+         "--params-file FILE\n  --batched: the followers of this process step one vectorized "
+         "controller (same numbers, much less CPU)")
 START_WAIT_NS = 2 * 10**9        # wall time (ns) a compensating follower waits for a fresh start
 STALE_AT_START_NS = 3 * 10**8    # an own pose older than this (ns) is history, not a start
 
@@ -369,9 +372,8 @@ class FollowerNode(Node):
         self.finish_step(ns, command, self.controller.status())
 
     def _brake(self, ns: int) -> None:
-        """Reference lost: brake to a stop (controller not stepped) and say so in the status."""
-        self.last_stepped = ns
-        self.target_ns = self.command_target(ns)
+        """Reference lost: brake to a stop (controller not stepped) and say so in the status.
+        Called from :meth:`take_inputs`, which has set the step and its target."""
         command = self.watchdog.braking(self.command.name, self.dt)
         self.get_logger().warn(f"{self.vehicle}: reference pose older than "
                                f"{self.watchdog.timeout} s: braking", throttle_duration_sec=1.0)
@@ -526,12 +528,6 @@ def main(argv: list[str] | None = None) -> int:
     """One follower (namespace from ``-r __ns:=/f1``), or several in one process with
     ``--vehicles f1,f2,...`` (each node ``/<fi>/follower`` takes its section of the params file)."""
     argv = list(argv if argv is not None else sys.argv)
-    if "-h" in argv[1:2] or "--help" in argv[1:2]:
-        print(__doc__)
-        print("usage: follower [--vehicles f1,f2,... [--batched]] --ros-args [-r __ns:=/f1] "
-              "--params-file FILE\n  --batched: the followers of this process step one "
-              "vectorized controller (same numbers, much less CPU)")
-        return 0
     try:
         vehicles, argv = parse_vehicles(argv)
     except ParameterError as err:
@@ -556,7 +552,8 @@ def main(argv: list[str] | None = None) -> int:
         rc.spin_with_fast_path(nodes, inputs,
                                after=lambda: [stepper.step_pending() for stepper in steppers])
 
-    return rc.run_nodes(argv, "follower", build, body, (ParameterError,))
+    return rc.run_nodes(argv, "follower", build, body, (ParameterError,), doc=__doc__,
+                        usage=USAGE)
 
 
 if __name__ == "__main__":

@@ -179,15 +179,17 @@ def declare(node: Any, name: str, default: Any, description: str) -> Any:
     return node.get_parameter(name).value
 
 
-def wants_help(argv: list[str] | None, name: str, doc: str | None) -> bool:
-    """Print the node's documentation for ``-h``/``--help`` (before ``--ros-args``)."""
+def wants_help(argv: list[str] | None, name: str, doc: str | None,
+               usage: str | None = None) -> bool:
+    """Print the node's documentation for ``-h``/``--help`` (before ``--ros-args``);
+    ``usage`` replaces the generic usage line."""
     import sys
     args = list(argv if argv is not None else sys.argv)[1:]
     head = args[:args.index("--ros-args")] if "--ros-args" in args else args
     if "-h" not in head and "--help" not in head:
         return False
     print(f"{name}: a formation_ctrl ROS 2 node\n\n{(doc or '').strip()}\n\n"
-          f"usage: {name} --ros-args [-p NAME:=VALUE ...] [--params-file FILE]\n"
+          f"{usage or f'usage: {name} --ros-args [-p NAME:=VALUE ...] [--params-file FILE]'}\n"
           "Every parameter is declared with a description: list them with "
           f"`ros2 param describe /{name} ...` on a ROS 2 install.")
     return True
@@ -195,7 +197,8 @@ def wants_help(argv: list[str] | None, name: str, doc: str | None) -> bool:
 
 def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
               config_errors: tuple[type[BaseException], ...] = (),
-              cleanup: Any = None, interrupted: int = 0, doc: str | None = None) -> int:
+              cleanup: Any = None, interrupted: int = 0, doc: str | None = None,
+              usage: str | None = None) -> int:
     """The life of a node process: init, build the nodes, run, always shut down cleanly.
 
     Args:
@@ -205,12 +208,13 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
         config_errors: exceptions that mean bad configuration: one line on stderr, exit 2.
         cleanup: ``cleanup(nodes)`` before the nodes are destroyed (e.g. close a bag).
         interrupted: exit code after Ctrl-C / SIGTERM.
+        doc, usage: what ``--help`` prints (:func:`wants_help`).
     """
     import sys
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    if wants_help(argv, name, doc):
+    if wants_help(argv, name, doc, usage):
         return 0
     rclpy.init(args=argv if argv is not None else sys.argv)
     nodes: list[Any] = []
