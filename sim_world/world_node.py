@@ -223,7 +223,7 @@ class WorldNode(Node):
             answered = lambda: all(self.answered.get(i, -1) >= target for i in waited)  # noqa: E731
             rc.spin_until(executor, self.cmd_subs, answered, self.command_timeout)
             rc.drain(self.cmd_subs)   # a lost follower that answered again is back
-            self._account(k, [names[i] for i in range(n) if self.answered.get(i, -1) < target])
+            self._account(k, self._late(target))
             self.world.step(self._applied_commands())
             self.sent_wall.pop(target, None)
             self._report_progress(k)
@@ -238,6 +238,11 @@ class WorldNode(Node):
             else:
                 guard.last = applied[i]
         return applied
+
+    def _late(self, target: int) -> list[str]:
+        """Followers whose newest command answers a stamp before ``target`` (ns)."""
+        return [f for i, f in enumerate(self.setup.follower_names)
+                if self.answered.get(i, -1) < target]
 
     def _is_lost(self, follower: str) -> bool:
         return bool(self.lost.get(follower)) and self.lost[follower][-1][1] < 0
@@ -277,7 +282,7 @@ class WorldNode(Node):
             executor.spin_once(timeout_sec=remaining)
         every = max(1, round(1.0 / self.setup.dt))
         for k in range(self.setup.n_steps):
-            if k % every == 0:      # latched, and again every second (a lossy link may drop it)
+            if k and k % every == 0:   # latched; again every second (a lossy link may drop it)
                 self.origin_pub.publish(origin_msg)
             self.publish_step(k)
             wake = start + (k + 1) * self.setup.dt
@@ -285,8 +290,7 @@ class WorldNode(Node):
                 if not rc.drain(self.cmd_subs):
                     executor.spin_once(timeout_sec=remaining)
             target = k * self.dt_ns
-            self._account(k, [f for i, f in enumerate(self.setup.follower_names)
-                              if self.answered.get(i, -1) < target])
+            self._account(k, self._late(target))
             self.world.step(self._applied_commands())
             self.sent_wall.pop(target - 50 * self.dt_ns, None)
             self._report_progress(k)
