@@ -178,7 +178,7 @@ class FollowerNode(Node):
         uplink = rc.declare(self, "uplink_delay", -1.0, "follower->world delay (s) for the "
                             "compensation; < 0: equal to the measured world->follower delay")
         self.compensate = bool(wanted and self.sync == "latest" and self.command.name == "twist")
-        self.dt_ns = round(self.dt * 1e9)
+        self.dt_ns = rc.dt_to_ns(self.dt)
         self.link = LinkClock(self.dt_ns, None if uplink < 0 else round(uplink * 1e9))
         self.own_motion = OwnMotionPredictor(self.dt)
         self.own_history = ReferencePredictor(0.0, keep=2)   # own measured motion (start)
