@@ -40,7 +40,7 @@ ENTRY_POINTS = [
     # ROS node executables (ros2 run formation_ctrl <name>)
     "world = sim_world.world_node:main",
     "follower = formation_ctrl.nodes.follower_node:main",
-    "virtual_leaders = formation_ctrl.nodes.virtual_leaders_node:main",
+    "virtual_leaders = sim_world.virtual_leaders_node:main",
     "recorder = formation_ctrl.nodes.recorder_node:main",
     "markers = formation_ctrl.nodes.markers_node:main",
     # user commands
@@ -54,7 +54,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_world", "sim_world.*"]),
-    package_data={"sim_world": ["scenarios/*.yaml"], PACKAGE: ["config/*.yaml", "config/*.xml"]},
+    package_data={"sim_world": ["scenarios/*.yaml"], PACKAGE: ["config/*.yaml", "config/*.xml", "schemes/*/scenarios/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -49,11 +49,12 @@ from formation_ctrl import bagio
 from formation_ctrl.commands import COMMAND_KINDS
 from formation_ctrl.geometry import formation_spec, leader_term, wrap
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes import SchemeError, get_scheme, schemes
+from formation_ctrl.schemes.contract import SPEC_KINDS
 from sim_world import metrics
 
 THRESHOLDS_M = (0.1, 0.01)
-KIND_NAMES = {0: "distance_bearing", 1: "virtual_leader", 2: "body_offset"}
-SCHEME_KIND = {"nn_leader_follower": 0, "virtual_leader": 1, "multibody": 2}
+KIND_NAMES = dict(enumerate(SPEC_KINDS))
 
 
 class EvaluationError(Exception):
@@ -342,8 +343,7 @@ def load_run(path: str | Path) -> RunData:
         raise EvaluationError(f"{path}: {_no_formation_reason(bag)}", describe_contents(bag))
     if not scheme:
         kinds = {int(status[f].specs["commanded"][-1, 0]) for f in followers if f in status}
-        scheme = {0: "nn_leader_follower", 1: "virtual_leader", 2: "multibody"}.get(
-            kinds.pop() if len(kinds) == 1 else -1, "unknown")
+        scheme = scheme_of_spec_kind(kinds.pop() if len(kinds) == 1 else -1)
     dt = float(info.get("dt") or 0.0)
     if not dt:
         st = poses[followers[0]].stamp_ns
@@ -375,8 +375,23 @@ def _dec(t: bagio.TopicInfo, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
 # geometry of the formation
 
 
+def spec_kind_of(scheme: str) -> int:
+    """``FormationSpec.kind`` of a scheme (0, distance/bearing, for an unknown one)."""
+    try:
+        return get_scheme(scheme).spec_kind_index
+    except SchemeError:
+        return 0
+
+
+def scheme_of_spec_kind(kind: int) -> str:
+    """The scheme reporting specifications of ``kind``, when exactly one does, else "unknown"
+    (for bags without run_info)."""
+    names = [s.name for s in schemes().values() if s.spec_kind_index == kind]
+    return names[0] if len(names) == 1 else "unknown"
+
+
 def _spec_from_params(params: Mapping[str, Any], scheme: str) -> np.ndarray:
-    kind = SCHEME_KIND.get(scheme, 0)
+    kind = spec_kind_of(scheme)
     off = list(params.get("spec.offset", [0.0, 0.0, 0.0])) + [0.0, 0.0, 0.0]
     return np.array([kind, float(params.get("spec.distance", 0.0)),
                      float(params.get("spec.bearing", 0.0)),
@@ -1210,184 +1225,3 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-# --------------------------------------------------------------------------------------------
-# bag-driven re-run
-
-
-def _controller_factory(scheme: str):
-    try:
-        from sim_world.schemes import scheme_module
-        module = scheme_module(scheme)
-    except (ImportError, KeyError) as err:
-        raise EvaluationError(f"scheme {scheme!r} is not available for a re-run: {err}") from err
-    factory = getattr(module, "controller_from_params", None)
-    if factory is None:
-        raise EvaluationError(f"scheme module {module.__name__} has no controller_from_params")
-    return factory
-
-
-def rerun(path: str | Path, preset: str | None = None,
-          overrides: Mapping[str, Any] | None = None, closed_loop: bool = True,
-          followers: Sequence[str] | None = None, input_guard: bool | None = None
-          ) -> dict[str, Any]:
-    """Run follower controllers offline against the reference poses recorded in a bag.
-
-    The controllers are built by the scheme's ``controller_from_params`` from the parameters in
-    ``/formation/run_info`` (``preset`` given: from the scenario rebuilt with that preset;
-    ``overrides``: parameter values replaced in every follower). The reference (leader / virtual
-    leader) poses and the leader's odometry come from the bag.
-
-    Args:
-        input_guard: pass every input pose through :class:`formation_ctrl.input_guard.PoseGuard`
-            (quaternion normalisation, rejection) exactly as the DDS follower node does.
-            None: on for DDS bags (mode lockstep/realtime), off for offline bags, so an unchanged
-            controller reproduces either bitwise.
-        closed_loop: True: the followers are simulated with the scenario's world model driven by
-            the re-run commands (their recorded poses are not used; the world's own leader is
-            ignored). False: the controllers see the recorded follower poses (open loop: "what
-            would this controller command in the recorded situation").
-
-    Returns:
-        dict with per follower ``max_abs_command_difference`` ``(6,)``, ``identical`` (bitwise
-        equal commands on every compared step), ``n_compared``, and the re-run and recorded
-        ``max_position_error`` per window; plus ``commands`` arrays for plotting.
-
-    Raises:
-        EvaluationError: no run_info/parameters in the bag, or the scheme cannot be built.
-    """
-    run = load_run(path)
-    if not run.info.get("followers"):
-        raise EvaluationError(f"{run.path}: no controller parameters in /formation/run_info: "
-                              "cannot re-run")
-    factory = _controller_factory(run.scheme)
-    names = list(followers or run.followers)
-    params = {f: dict(run.info["followers"][f]) for f in names}
-    setup = None
-    if preset is not None or closed_loop:
-        try:
-            from sim_world.scenario import build_setup
-            setup = build_setup(run.info["scenario"], preset)
-        except Exception as err:  # noqa: BLE001 - ScenarioError and scheme errors: one message
-            raise EvaluationError(f"{run.path}: cannot rebuild the recorded scenario: {err}"
-                                  ) from err
-        if preset is not None:
-            params = {f: dict(setup.controller_params(f)) for f in names}
-    for f in names:
-        params[f].update(overrides or {})
-    try:
-        ctrls = {f: factory(params[f]) for f in names}
-    except Exception as err:  # noqa: BLE001 - ParameterError etc.
-        raise EvaluationError(f"cannot build the controllers: {err}") from err
-    refs_names = {f: run.references[f] for f in names}
-    all_refs = sorted({r for f in names for r in refs_names[f]})
-    stamps = run.poses[all_refs[0]].stamp_ns
-    for r in all_refs[1:]:
-        stamps = np.intersect1d(stamps, run.poses[r].stamp_ns, assume_unique=True)
-    world = setup.make_world() if closed_loop else None
-    wnames = list(setup.world_vehicles) if closed_loop else []
-    lead0 = all_refs[0]
-    n = len(stamps)
-    cmds = {f: np.full((n, 6), np.nan) for f in names}
-    own_log = {f: np.full((n, 7), np.nan) for f in names}
-    spec_log = {f: np.zeros((n, 7)) for f in names}
-    ref_pose = {r: run.poses[r].values[run.poses[r].at(stamps)[0]] for r in all_refs}
-    lead_tw = None
-    if lead0 in run.odom:
-        i, ok = run.odom[lead0].at(stamps)
-        lead_tw = np.where(ok[:, None], run.odom[lead0].values[i, 7:13], np.nan)
-    times = run.time(stamps)
-    if input_guard is None:
-        input_guard = run.info.get("mode") in ("lockstep", "realtime")
-    guards = {}
-    if input_guard:
-        from formation_ctrl.input_guard import PoseGuard
-        guards = {f: {r: PoseGuard(r) for r in [*refs_names[f], "own"]} for f in names}
-    for k in range(n):
-        t = float(times[k])
-        wp = world.poses() if closed_loop else None
-        step_cmd = []
-        for f in names:
-            if closed_loop:
-                own = wp[wnames.index(f)]
-            else:
-                i, ok = run.poses[f].at(stamps[k:k + 1])
-                if not ok[0]:
-                    step_cmd.append(np.zeros(6))
-                    continue
-                own = run.poses[f].values[i[0]]
-            refs = np.stack([ref_pose[r][k] for r in refs_names[f]])
-            if guards:
-                checked = [guards[f][r].check(int(stamps[k]), "map", refs[j])[0]
-                           for j, r in enumerate(refs_names[f])]
-                own_c = guards[f]["own"].check(int(stamps[k]), "map", np.asarray(own))[0]
-                if own_c is None or any(p is None for p in checked):
-                    step_cmd.append(cmds[f][k - 1] if k else np.zeros(6))   # held command
-                    continue
-                refs, own = np.stack(checked), own_c
-            c = ctrls[f]
-            if getattr(c, "needs_leader_twist", False) and lead_tw is not None:
-                u = c.step(t, refs, own, leader_twist=lead_tw[k])
-            else:
-                u = c.step(t, refs, own)
-            u = np.asarray(u, dtype=float).reshape(6)
-            cmds[f][k], own_log[f][k] = u, own
-            st = c.status().get("commanded") or {}
-            spec_log[f][k] = (int(st.get("kind", SCHEME_KIND.get(run.scheme, 0))),
-                              float(st.get("distance", 0.0)), float(st.get("bearing", 0.0)),
-                              float(st.get("elevation", 0.0)),
-                              *[float(v) for v in (list(st.get("offset", [0, 0, 0])) + [0, 0, 0])[:3]])
-            step_cmd.append(u)
-        if closed_loop:
-            full = np.zeros((len(setup.follower_names), 6))
-            for j, f in enumerate(setup.follower_names):
-                if f in names:
-                    full[j] = step_cmd[names.index(f)]
-                else:
-                    full[j] = run.cmds[f].values[run.cmds[f].at(stamps[k:k + 1])[0][0]]
-            world.step(full)
-    t_all = run.time(stamps)
-    t0 = max(0.0, float(t_all[0])) if t_all[-1] > 0 else float(t_all[0])
-    wins = default_windows(run, t0, float(t_all[-1]))
-    out: dict[str, Any] = {"bag": str(run.path), "closed_loop": closed_loop,
-                           "input_guard": bool(input_guard),
-                           "preset": preset or run.info.get("preset"),
-                           "recorded_preset": run.info.get("preset"),
-                           "overrides": dict(overrides or {}), "mode": run.info.get("mode"),
-                           "followers": {}, "commands": {}}
-    for f in names:
-        rec = run.cmds.get(f)
-        idx, found = rec.at(stamps) if rec is not None else (None, np.zeros(n, bool))
-        diff = np.abs(cmds[f][found] - rec.values[idx[found]]) if found.any() else np.zeros((0, 6))
-        g_new = formation_geometry(spec_log[f][:, 0].astype(int), spec_log[f],
-                                   np.stack([ref_pose[r] for r in refs_names[f]], axis=1),
-                                   own_log[f])
-        fe = evaluate_follower(run, f, wins, t0)
-        entry = {"n_compared": int(found.sum()),
-                 "max_abs_command_difference": diff.max(axis=0).tolist() if diff.size else None,
-                 "identical": bool(found.any() and np.array_equal(
-                     cmds[f][found], rec.values[idx[found]])),
-                 "rerun": {name: window_metrics(g_new, _in_window(t_all, a, b))
-                           ["max_position_error"] for name, (a, b) in wins.items()},
-                 "recorded": {name: fe.metrics["windows"][name]["max_position_error"]
-                              for name in wins}}
-        out["followers"][f] = entry
-        out["commands"][f] = {"t": t_all, "rerun": cmds[f],
-                              "recorded": np.where(found[:, None], rec.values[idx], np.nan)
-                              if rec is not None else None}
-    out["identical"] = all(e["identical"] for e in out["followers"].values())
-    return out
-
-
-def format_rerun(result: Mapping[str, Any]) -> str:
-    """Terminal table of :func:`rerun`."""
-    lines = [f"re-run of {result['bag']} ({'closed' if result['closed_loop'] else 'open'} loop, "
-             f"preset {result['preset']} vs recorded {result['recorded_preset']})",
-             f"{'follower':<9} {'steps':>6} {'max|Δu|':>10} {'max|Δv|':>10} {'max|Δr|':>10} "
-             f"{'identical':>9} {'max|e| rec (steady)':>20} {'max|e| rerun':>13}"]
-    for f, e in result["followers"].items():
-        d = e["max_abs_command_difference"] or [None] * 6
-        lines.append(f"{f:<9} {e['n_compared']:>6} {_fmt(d[0]):>10} {_fmt(d[1]):>10} "
-                     f"{_fmt(d[5]):>10} {str(e['identical']):>9} "
-                     f"{_fmt(e['recorded'].get('steady')):>20} {_fmt(e['rerun'].get('steady')):>13}")
-    lines.append("IDENTICAL" if result["identical"] else "DIFFERENT")
-    return "\n".join(lines)

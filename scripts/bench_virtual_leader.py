@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sim_world.scenario import build_setup  # noqa: E402
-from sim_world.schemes.virtual_leader import (scaled_hexagon_scenario, simulate,  # noqa: E402
+from formation_ctrl.schemes.virtual_leader.world import (scaled_hexagon_scenario, simulate,  # noqa: E402
                                               summarize)
 
 

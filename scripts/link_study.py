@@ -2,7 +2,7 @@
 """Formation error over impaired links between hosts (issue 7, "Links between hosts").
 
 Runs the world (with the recorder, the "ground station") in one network namespace and each
-follower in its own (:mod:`formation_ctrl.netns`), adds one-way delay and loss on every follower
+follower in its own (:mod:`support.netns`), adds one-way delay and loss on every follower
 link (both directions: a pose reaches the follower after ``delay`` and its command returns after
 another ``delay``), runs the scenario in real-time mode and evaluates the ground-truth formation
 error from the bag (world-side poses, :func:`formation_ctrl.evaluation.evaluate`). Prints a
@@ -44,12 +44,13 @@ from typing import Callable, Iterator, Sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.append(str(ROOT))   # after PYTHONPATH: a patched tree given there wins
+sys.path.append(str(ROOT / "test"))   # test support: the network-namespace lab
 from formation_ctrl import rosenv  # noqa: E402
 
 rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
 
 from formation_ctrl.cli import processes as procs  # noqa: E402
-from formation_ctrl.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
+from support.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
 
 WORLD_HOST = "world"
 QOS_CHOICES = ("reliable", "best_effort")

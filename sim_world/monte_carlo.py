@@ -36,7 +36,7 @@ batched and the looped execution.
 Execution:
 
 * ``nn_leader_follower``: :func:`run_batched` steps all runs at once: one
-  :class:`~formation_ctrl.nn_adaptive.NNAdaptiveBatch` of batch N x n_followers, the follower
+  :class:`~formation_ctrl.schemes.nn_leader_follower.controller.NNAdaptiveBatch` of batch N x n_followers, the follower
   unicycle arcs vectorized, the leader trajectories precomputed per distinct (maneuver,
   stiffness) variant with an RK4 vectorized across them (:func:`simulate_leader_batch`; the
   nominal one is the scheme's own cached trajectory). :func:`run_batched_parallel` splits the
@@ -70,7 +70,7 @@ import numpy as np
 import yaml
 
 from formation_ctrl.geometry import unicycle_arc
-from formation_ctrl.nn_adaptive import NNAdaptiveBatch
+from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch
 from formation_ctrl.pose import from_planar, planar
 from sim_world import metrics as M
 from sim_world.leader_model import _profile, leader_config, peak_lateral_forces

@@ -182,7 +182,7 @@ def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.
     """Offline run with every follower behind its own delayed, lossy link (reference loop).
 
     Step-exact, deterministic model of what the network-namespace runs do over DDS
-    (:mod:`formation_ctrl.netns`): the poses of world step k reach a follower at step
+    (:mod:`support.netns`): the poses of world step k reach a follower at step
     ``k + down_steps``, a command sent at step k reaches the world at ``k + up_steps`` (the world
     then holds it, like the real-time world), and each message (the follower's own pose, each of
     its reference poses, its command) is lost with probability ``loss``. A follower steps when its

@@ -18,13 +18,13 @@ from typing import Any
 
 import yaml
 
-from sim_world.schemes import SCHEMES, scheme_module
+from formation_ctrl.schemes import get_scheme, scheme_names, schemes
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 # top-level field -> (type, check, meaning)
 _TOP_LEVEL = {
     "name": (str, None, "scenario name"),
-    "scheme": (str, lambda v: v in SCHEMES, "one of " + ", ".join(SCHEMES)),
+    "scheme": (str, lambda v: v in schemes(), lambda: "one of " + ", ".join(scheme_names())),
     "dt": ((int, float), lambda v: 1e-5 <= v <= 1.0, "control/world step in s, in [1e-5, 1]"),
     "t_start": ((int, float), lambda v: math.isfinite(v), "start time in s (finite)"),
     "t_end": ((int, float), lambda v: math.isfinite(v), "end time in s (finite, > t_start)"),
@@ -64,9 +64,21 @@ class ScenarioSource:
         return ScenarioError(f"{where}: field '{field}': {problem}")
 
 
+def scenario_dirs() -> list[Path]:
+    """Folders of shipped scenarios: the package's, then each scheme's own (``scenario_dir``)."""
+    return [SCENARIO_DIR] + [s.scenario_dir for s in schemes().values() if s.scenario_dir]
+
+
+def _shipped() -> dict[str, Path]:
+    found: dict[str, Path] = {}
+    for folder in reversed(scenario_dirs()):          # the package's own win on a name clash
+        found.update({p.stem: p for p in folder.glob("*.yaml")})
+    return found
+
+
 def scenario_names() -> list[str]:
-    """Names of the scenarios shipped with the package."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    """Names of the scenarios shipped with the package and with every scheme."""
+    return sorted(_shipped())
 
 
 def resolve_path(name_or_path: str | Path) -> Path:
@@ -76,8 +88,8 @@ def resolve_path(name_or_path: str | Path) -> Path:
         if not candidate.is_file():
             raise ScenarioError(f"{candidate}: no such scenario file")
         return candidate
-    shipped = SCENARIO_DIR / f"{name_or_path}.yaml"
-    if not shipped.is_file():
+    shipped = _shipped().get(str(name_or_path))
+    if shipped is None:
         raise ScenarioError(f"unknown scenario '{name_or_path}'; known: "
                             f"{', '.join(scenario_names())} (or give a path to a .yaml file)")
     return shipped
@@ -115,6 +127,7 @@ def parse_scenario(text: str, path: Path) -> ScenarioSource:
             raise source.error(field, f"missing ({meaning})")
         value = data[field]
         if not isinstance(value, kind) or isinstance(value, bool) or (check and not check(value)):
+            meaning = meaning() if callable(meaning) else meaning
             raise source.error(field, f"invalid value {value!r} ({meaning})")
     if data["t_end"] <= data["t_start"]:
         raise source.error("t_end", f"must be greater than t_start = {data['t_start']}")
@@ -161,9 +174,9 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
     if overrides:
         data.update(overrides)
         source = parse_scenario(yaml.safe_dump(data, sort_keys=False), source.path)
-    module = scheme_module(data["scheme"])
+    scheme = get_scheme(data["scheme"])
     try:
-        return module.build_setup(data, preset)
+        return scheme.build_setup(data, preset)
     except ScenarioError as err:
         if str(err).startswith(str(source.path)):
             raise

@@ -16,7 +16,8 @@ import pytest
 from formation_ctrl import bagio
 from formation_ctrl.cli.evaluate import main as eval_main
 from formation_ctrl.evaluation import (EvaluationError, evaluate, first_and_settle,
-                                       format_table, formation_geometry, load_thresholds, rerun)
+                                       format_table, formation_geometry, load_thresholds)
+from sim_world.rerun import rerun
 
 REALBAGS = sorted(Path("/work/shared/realbags").glob("*.mcap"))
 

@@ -88,7 +88,7 @@ def test_checkpoint_saves_and_restores_the_learned_state(tmp_path):
 
     import numpy as np
 
-    from formation_ctrl.nn_adaptive import controller_from_params
+    from formation_ctrl.schemes.nn_leader_follower.controller import controller_from_params
     from formation_ctrl.nodes.follower_node import Checkpoint
     params = build_setup("v_shape").controller_params("f2")
     trained = controller_from_params(params)

@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl import multibody as mb
+from formation_ctrl.schemes.multibody import controller as mb
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 from sim_world import dynamics as dyn
 from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
-from sim_world.schemes.multibody import summarize
+from formation_ctrl.schemes.multibody.world import summarize
 
 MODEL = mb.DesignModel()
 RNG = np.random.default_rng(7)

@@ -1,4 +1,4 @@
-"""Test network of namespaces (formation_ctrl.netns): DDS crosses it, delay and loss are applied,
+"""Test network of namespaces (support.netns): DDS crosses it, delay and loss are applied,
 nothing leaks to the host's real interfaces, everything is removed afterwards, and a short
 real-time V-shape run works across it.
 
@@ -60,8 +60,8 @@ if __name__ == "__main__":
     sys.exit(0)
 
 
-from formation_ctrl import netns  # noqa: E402
-from formation_ctrl.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
+from support import netns  # noqa: E402
+from support.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
 
 
 def _backend_or_skip(impair: str = "auto") -> str:

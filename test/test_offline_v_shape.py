@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.nn_adaptive import controller_from_params
+from formation_ctrl.schemes.nn_leader_follower.controller import controller_from_params
 from formation_ctrl.pose import from_planar, planar
 from sim_world.metrics import (first_time_below, nn_leader_follower_summary, settle_time_below,
                                window_max)
 from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, load_scenario
-from sim_world.schemes import SCHEMES
-from sim_world.schemes.nn_leader_follower import build_setup
+from formation_ctrl.schemes import scheme_names
+from formation_ctrl.schemes.nn_leader_follower.world import build_setup
 
 _RUNS: dict[str, dict] = {}
 
@@ -34,7 +34,7 @@ def test_setup_contract() -> None:
     assert setup.world_vehicles == ["leader", "f1", "f2", "f3"]
     assert setup.follower_names == ["f1", "f2", "f3"] and setup.reference_names == ["leader"]
     assert setup.t_start == -0.5 and setup.n_steps == 2550 and setup.extra["preset"] == "engineered"
-    assert "nn_leader_follower" in SCHEMES and "virtual_leader" in SCHEMES
+    assert "nn_leader_follower" in scheme_names() and "virtual_leader" in scheme_names()
     params = setup.controller_params("f3")
     assert params["spec.distance"] == pytest.approx(15.7479, abs=1e-4)
     assert params["spec.bearing"] == pytest.approx(0.3197, abs=1e-4)

@@ -179,7 +179,8 @@ def test_lockstep_dds_bag_evaluates_and_reruns_bitwise(tmp_path):
     run_cli = Path(sys.executable).parent / "formation-run"
     if not run_cli.exists():
         pytest.skip("formation-run not installed")
-    from formation_ctrl.evaluation import evaluate, rerun
+    from formation_ctrl.evaluation import evaluate
+    from sim_world.rerun import rerun
 
     domain = _domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl import virtual_leader as vl
+from formation_ctrl.schemes.virtual_leader import controller as vl
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 from formation_ctrl.safety import (SAFETY_PARAMETERS, ClarabelQP, SafeController, cbf_rows,
@@ -15,7 +15,7 @@ from formation_ctrl.safety import (SAFETY_PARAMETERS, ClarabelQP, SafeController
 from sim_world.offline import run_offline
 from sim_world.range_sensor import RangeSensor, sensor_from_config
 from sim_world.scenario import ScenarioError, load_scenario
-from sim_world.schemes.virtual_leader import (build_setup, random_start_states,
+from formation_ctrl.schemes.virtual_leader.world import (build_setup, random_start_states,
                                               simulate_random_starts)
 
 T_END_STEPS = 3000          # 30 s: every run here settles (< 0.1 m) before 27 s

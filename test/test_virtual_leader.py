@@ -11,14 +11,14 @@ import pytest
 
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
-from formation_ctrl.virtual_leader import (DegenerateBaselineError, PolyDerivativeEstimator,
+from formation_ctrl.schemes.virtual_leader.controller import (DegenerateBaselineError, PolyDerivativeEstimator,
                                            VirtualLeaderMotion,
                                            angle_rates, controller_from_params,
                                            desired_planar, desired_spatial, law_cartesian_2d,
                                            law_polar_2d, law_uuv_3d, level_frame,
                                            lyapunov_certificate, slot_offsets, uuv_axes)
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
-from sim_world.schemes.virtual_leader import (scaled_hexagon_scenario, simulate, summarize)
+from formation_ctrl.schemes.virtual_leader.world import (scaled_hexagon_scenario, simulate, summarize)
 from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld
 
 ROOT = Path(__file__).resolve().parent.parent

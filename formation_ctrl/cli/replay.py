@@ -9,7 +9,7 @@ cleanly. DDS stays on loopback (:func:`formation_ctrl.rosenv.apply_defaults`).
 
 Re-run (``--rerun``): no ROS; runs the recorded (or ``--preset``) follower controllers offline
 against the reference poses in the bag and compares their commands and errors with the recorded
-followers (:func:`formation_ctrl.evaluation.rerun`). Exit code 1 with ``--expect-identical``
+followers (:func:`sim_world.rerun.rerun`). Exit code 1 with ``--expect-identical``
 when the commands differ.
 """
 
@@ -193,7 +193,8 @@ def _rerun_main(args: argparse.Namespace) -> int:
 
     import yaml
 
-    from formation_ctrl.evaluation import EvaluationError, _jsonable, format_rerun, rerun
+    from formation_ctrl.evaluation import EvaluationError, _jsonable
+    from sim_world.rerun import format_rerun, rerun
 
     overrides = {}
     for item in args.set:

@@ -30,7 +30,6 @@ prediction.LinkClock`). On loopback k = s and nothing changes.
 
 from __future__ import annotations
 
-import importlib
 import sys
 import time
 
@@ -55,13 +54,8 @@ from formation_ctrl.params import ParameterError  # noqa: E402
 from builtin_interfaces.msg import Time  # noqa: E402
 from formation_ctrl.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor  # noqa: E402
 from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
-from sim_world.scenario import SCHEMES  # noqa: E402
+from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names  # noqa: E402
 
-CONTROLLER_MODULES = {
-    "nn_leader_follower": "formation_ctrl.nn_adaptive",
-    "virtual_leader": "formation_ctrl.virtual_leader",
-    "multibody": "formation_ctrl.multibody",
-}
 NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
                "stale_timeout", "brake_deceleration", "resume_acceleration",
                "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
@@ -78,11 +72,13 @@ class FollowerNode(Node):
 
     def __init__(self, namespace: str | None = None) -> None:
         super().__init__("follower", **({"namespace": namespace} if namespace else {}))
-        scheme = rc.declare(self, "scheme", "nn_leader_follower",
-                               "formation scheme: " + ", ".join(CONTROLLER_MODULES))
-        if scheme not in CONTROLLER_MODULES or scheme not in SCHEMES:
-            raise ParameterError(f"parameter 'scheme': {scheme!r} is not one of "
-                                 f"{', '.join(CONTROLLER_MODULES)}")
+        scheme_name = rc.declare(self, "scheme", "",
+                                 "formation scheme (required): " + ", ".join(scheme_names()))
+        try:
+            self.scheme = get_scheme(scheme_name)
+        except SchemeError:
+            raise ParameterError(f"parameter 'scheme': {scheme_name!r} is not one of "
+                                 f"{', '.join(scheme_names())}") from None
         self.refs = list(rc.declare(self, "references", ["leader"],
                                        "vehicles whose poses this follower uses"))
         self.t_start = rc.declare(self, "t_start", 0.0, "scenario time of ROS time 0 (s)")
@@ -101,13 +97,12 @@ class FollowerNode(Node):
             self.command = command_kind(kind)
         except ValueError as err:
             raise ParameterError(f"parameter 'command_kind': {err}") from None
-        self.module = importlib.import_module(CONTROLLER_MODULES[scheme])
-        rc.declare_specs(self, self.module.PARAMETERS)
-        values = {s.name: self.get_parameter(s.name).value for s in self.module.PARAMETERS}
-        self.controller = self.module.controller_from_params(values)
+        rc.declare_specs(self, self.scheme.parameters)
+        values = {s.name: self.get_parameter(s.name).value for s in self.scheme.parameters}
+        self.controller = self.scheme.controller_from_params(values)
         self.values = values
-        self.needs_twist = bool(getattr(self.controller, "needs_leader_twist", False))
-        self.needs_neighbors = bool(getattr(self.controller, "needs_neighbors", False))
+        needs = self.scheme.needs(values)
+        self.needs_twist, self.needs_neighbors = needs.leader_twist, needs.neighbors
         self.dt = float(values.get("dt", 0.01))
         self.vehicle = self.get_namespace().strip("/") or self.get_name()
         self.watchdog = ReferenceWatchdog(
@@ -165,7 +160,7 @@ class FollowerNode(Node):
         self.ready_pub = self.create_publisher(String, rc.READY_TOPIC, rc.LATCHED_QOS)
         self.ready_timer = self.create_timer(      # steady clock: /clock starts with the run
             0.05, self._announce_when_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f"{self.vehicle}: {scheme} controller, references {self.refs}, "
+        self.get_logger().info(f"{self.vehicle}: {self.scheme.name} controller, references {self.refs}, "
                                f"sync {self.sync}")
 
     def _declare_delay_compensation(self) -> None:
@@ -446,9 +441,12 @@ class FollowerGroup:
     parameter update goes to the member's row of the batch where the scheme supports it.
     """
 
-    def __init__(self, nodes: list[FollowerNode], module) -> None:
+    def __init__(self, nodes: list[FollowerNode]) -> None:
         self.nodes = nodes
-        self.batch = module.batch_from_params([n.values for n in nodes])
+        scheme = nodes[0].scheme
+        if scheme.batch_from_params is None:
+            raise ParameterError(f"scheme {scheme.name!r} has no batched controller")
+        self.batch = scheme.batch_from_params([n.values for n in nodes])
         for i, node in enumerate(nodes):
             node.controller = _BatchMember(self.batch, i)
         self._share_references()
@@ -545,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
         steppers = nodes
         if batched and len(nodes) > 1:
             try:
-                steppers = [FollowerGroup(nodes, nodes[0].module)]
+                steppers = [FollowerGroup(nodes)]
             except (ParameterError, AttributeError) as err:   # different gains; no batch form
                 nodes[0].get_logger().warn(f"followers not batched: {err}")
         inputs = [sub for node in nodes for sub in node.input_subs]

@@ -3,7 +3,7 @@
 World vehicles ``[leader, f1, ..., fn]``: the leader replays its precomputed single-track
 trajectory (:mod:`sim_world.leader_model`, ignores commands), the followers are kinematic
 unicycles (:class:`sim_world.vehicles.Unicycle`). Every follower runs
-:class:`formation_ctrl.nn_adaptive.NNAdaptiveController` on the leader's and its own pose.
+:class:`formation_ctrl.schemes.nn_leader_follower.controller.NNAdaptiveController` on the leader's and its own pose.
 
 Scenario sections (see ``scenarios/v_shape.yaml``):
 
@@ -15,7 +15,7 @@ Scenario sections (see ``scenarios/v_shape.yaml``):
   in the leader's axes at ``t_start`` (m) and ``heading`` is ``at_leader`` or a yaw relative to
   the leader's heading (rad).
 * ``controller``: ``preset`` (default preset of the run) and ``overrides`` (parameter names of
-  :data:`formation_ctrl.nn_adaptive.PARAMETERS`, applied to every follower).
+  :data:`formation_ctrl.schemes.nn_leader_follower.controller.PARAMETERS`, applied to every follower).
 
 ``preinit.time`` is set to ``-t_start`` (0 when t_start >= 0).
 """
@@ -28,7 +28,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.geometry import v_shape_specs
-from formation_ctrl.nn_adaptive import (PARAM_NAMES, PRESETS, NNAdaptivePoseBatch,
+from formation_ctrl.schemes.nn_leader_follower.controller import (PARAM_NAMES, PRESETS, NNAdaptivePoseBatch,
                                         controller_from_params, resolve_params)
 from formation_ctrl.params import ParameterError
 from sim_world.leader_model import LeaderTrajectory, leader_trajectory

@@ -6,7 +6,7 @@ integrated with fixed-step RK4 (``world.substeps`` per dt, vectorized over the f
 leader is the nominal linear-tyre single-track car driven by its programme (§7). It tracks the
 speed reference exactly through F_x, ignores commands, and its pose is the only reference
 (``reference_names = ["leader"]``). Each follower runs
-:class:`formation_ctrl.multibody.MultibodyController` and is either an underactuated car
+:class:`formation_ctrl.schemes.multibody.controller.MultibodyController` and is either an underactuated car
 (command ``[a_x, delta, 0, 0, 0, 0]``) or a fully actuated body (``[X, Y, 0, 0, 0, N]``).
 
 Scenario sections (see ``scenarios/v_shape_multibody.yaml``):
@@ -26,7 +26,7 @@ Scenario sections (see ``scenarios/v_shape_multibody.yaml``):
   of P from its slot at t = 0 in the leader frame (m), and ``initial_speed`` is u at t = 0 (m/s).
   At t = 0 the heading is 0 and v = r = 0. For t_start < 0 the followers drive straight at
   constant speed ("hold") and reach these states at t = 0.
-* ``controller``: parameters of :data:`formation_ctrl.multibody.PARAMETERS` for every follower
+* ``controller``: parameters of :data:`formation_ctrl.schemes.multibody.controller.PARAMETERS` for every follower
   (nested mappings are flattened with dots, e.g. ``gains: {kp: 1}``).
 * ``presets``: ``{name: {controller overrides}}``, and ``default_preset``.
 """
@@ -38,7 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.multibody import PARAMETERS, controller_from_params
+from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
 from formation_ctrl.params import ParameterError, validate_params
 from formation_ctrl.pose import from_planar, planar_twist
 from sim_world import dynamics as dyn
@@ -195,7 +195,7 @@ def _controller_overrides(scenario: Mapping[str, Any], preset: str | None) -> tu
         flat.update(extra)
     for key in flat:
         if key not in _PARAM_NAMES:
-            raise _err(f"controller.{key}", "not a parameter of formation_ctrl.multibody")
+            raise _err(f"controller.{key}", "not a parameter of formation_ctrl.schemes.multibody.controller")
         if key in _DERIVED or key.split(".")[0] in ("leader", "vehicle"):
             raise _err(f"controller.{key}", "set by the scenario (dt, followers, leader, vehicle "
                                             "sections), not by the controller section")

@@ -13,7 +13,7 @@ Link impairment per host link (both directions, ``delay_ms`` one way, ``loss_pct
 * ``netem`` backend: a kernel bridge in the hub and ``tc qdisc ... netem delay X loss Y`` on both
   ends of the host's veth (needs ``sch_netem``).
 * ``userspace`` backend: a small frame switch in the hub namespace (``python -m
-  formation_ctrl.netns emulate``, AF_PACKET sockets on the hub-side veths) that delays and drops
+  support.netns emulate``, AF_PACKET sockets on the hub-side veths) that delays and drops
   frames exactly like netem without jitter (order kept, independent Bernoulli loss per traversal).
   Used where the kernel has no netem (this machine: ``CONFIG_NET_SCH_NETEM`` not set).
 
@@ -328,7 +328,7 @@ class TestNetwork:
                           "lladdr", macs[other], "dev", HOST_IFACE, "nud", "permanent"])
 
     def _start_emulator(self) -> None:
-        argv = [sys.executable, "-m", "formation_ctrl.netns", "emulate"]
+        argv = [sys.executable, "-m", "support.netns", "emulate"]
         for i, h in enumerate(self.hosts):
             s = self.links[h]
             argv += ["--port", f"p{i}:{s.delay_ms}:{s.loss_pct}"]
@@ -498,7 +498,7 @@ def emulate(ports: Sequence[tuple[str, float, float]], seed: int | None = None) 
 
 
 def _main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m formation_ctrl.netns")
+    parser = argparse.ArgumentParser(prog="python -m support.netns")
     sub = parser.add_subparsers(dest="cmd", required=True)
     em = sub.add_parser("emulate", help="userspace link emulator (run inside the hub namespace)")
     em.add_argument("--port", action="append", required=True, help="IFNAME:DELAY_MS:LOSS_PCT")
