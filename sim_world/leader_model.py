@@ -36,6 +36,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from sim_world.scenario import field_error, finite_number, mapping
+
 DEFAULT_VEHICLE = {
     "mass": 1500.0,                     # kg
     "yaw_inertia": 2500.0,              # kg m^2
@@ -115,16 +117,15 @@ def _pulses(items: Any, what: str) -> list[Pulse]:
     if items is None:
         return []
     if not isinstance(items, list):
-        raise ValueError(f"leader.{what}: expected a list of pulses")
+        raise field_error(f"leader.{what}", "expected a list of pulses")
     out = []
     for j, p in enumerate(items):
-        try:
-            pulse = Pulse(float(p["start"]), float(p["end"]), float(p["value"]),
-                          float(p.get("edge", 0.0)))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"leader.{what}[{j}]: needs numeric start, end, value (edge): {exc}")
+        field = f"leader.{what}.{j}"
+        p = mapping(p, field)
+        pulse = Pulse(*(finite_number(p.get(k), f"{field}.{k}") for k in ("start", "end", "value")),
+                      finite_number(p.get("edge", 0.0), f"{field}.edge"))
         if pulse.end < pulse.start or pulse.edge < 0 or 2 * pulse.edge > pulse.end - pulse.start:
-            raise ValueError(f"leader.{what}[{j}]: need start <= end, 0 <= edge <= (end-start)/2")
+            raise field_error(field, "need start <= end, 0 <= edge <= (end-start)/2")
         out.append(pulse)
     return out
 
@@ -137,29 +138,29 @@ def leader_config(section: Mapping[str, Any]) -> dict[str, Any]:
     ``steering_rate``: lists of pulses {start, end, value, edge} (s, s, m/s^2 or rad/s, s).
 
     Raises:
-        ValueError: naming the offending field.
+        ScenarioError: naming the offending field (``leader.initial.u``, ...).
     """
-    if not isinstance(section, Mapping):
-        raise ValueError("leader: expected a mapping")
-    init = dict(section.get("initial", {}))
+    section = mapping(section, "leader")
+    init = mapping(section.get("initial"), "leader.initial", {})
     unknown = set(init) - {"x", "y", "psi", "u"}
     if unknown:
-        raise ValueError(f"leader.initial: unknown keys {sorted(unknown)}")
-    initial = {k: float(init.get(k, 0.0)) for k in ("x", "y", "psi")}
-    initial["u"] = float(init.get("u", 25.0))
+        raise field_error("leader.initial", f"unknown keys {sorted(unknown)}")
+    initial = {k: finite_number(init.get(k, d), f"leader.initial.{k}")
+               for k, d in (("x", 0.0), ("y", 0.0), ("psi", 0.0), ("u", 25.0))}
     vehicle = dict(DEFAULT_VEHICLE)
-    for k, v in dict(section.get("vehicle", {})).items():
+    for k, v in mapping(section.get("vehicle"), "leader.vehicle", {}).items():
         if k not in DEFAULT_VEHICLE:
-            raise ValueError(f"leader.vehicle.{k}: unknown vehicle parameter; known: "
-                             f"{', '.join(DEFAULT_VEHICLE)}")
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 and k != "pacejka_E":
-            raise ValueError(f"leader.vehicle.{k}: expected a positive number, got {v!r}")
-        vehicle[k] = float(v)
-    h = float(section.get("integration_step", 0.001))
+            raise field_error(f"leader.vehicle.{k}", "unknown vehicle parameter; known: "
+                              f"{', '.join(DEFAULT_VEHICLE)}")
+        v = finite_number(v, f"leader.vehicle.{k}")
+        if not v > 0 and k != "pacejka_E":
+            raise field_error(f"leader.vehicle.{k}", f"expected a positive number, got {v!r}")
+        vehicle[k] = v
+    h = finite_number(section.get("integration_step", 0.001), "leader.integration_step")
     if not h > 0:
-        raise ValueError("leader.integration_step: must be > 0")
+        raise field_error("leader.integration_step", "must be > 0")
     if initial["u"] <= 0:
-        raise ValueError("leader.initial.u: must be > 0 (the tyre model divides by u)")
+        raise field_error("leader.initial.u", "must be > 0 (the tyre model divides by u)")
     return {"initial": initial, "vehicle": vehicle, "integration_step": h,
             "surge_acceleration": _pulses(section.get("surge_acceleration"), "surge_acceleration"),
             "steering_rate": _pulses(section.get("steering_rate"), "steering_rate")}

@@ -10,6 +10,7 @@ Errors name the file, the line and the field (``ScenarioError``); never a traceb
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import re
 from dataclasses import dataclass
@@ -21,6 +22,15 @@ import yaml
 from formation_ctrl.schemes import get_scheme, scheme_names, schemes
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+# Limits checked before anything is built (a scenario is a page of YAML):
+MAX_SCENARIO_BYTES = 1 << 20      # file size
+MAX_YAML_NODES = 100_000          # YAML nodes after alias expansion (an alias bomb grows 9^k)
+MAX_YAML_DEPTH = 64               # nesting depth of mappings and lists
+MAX_STEPS = 2_000_000             # (t_end - t_start) / dt: 5.5 h at 10 ms
+# Top-level keys every scenario may have besides its scheme's sections (Scheme.scenario_sections)
+GENERIC_KEYS = ("name", "scheme", "description", "dt", "t_start", "t_end", "thresholds")
+# A vehicle name is one ROS name token: it becomes a namespace (/<name>/pose)
+VEHICLE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 # top-level field -> (type, check, meaning)
 _TOP_LEVEL = {
     "name": (str, None, "scenario name"),
@@ -45,6 +55,16 @@ def finite_number(value: Any, field: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise field_error(field, f"expected a finite number, got {value!r}")
     return float(value)
+
+
+def mapping(value: Any, field: str, default: Any = None) -> dict[str, Any]:
+    """``value`` as a mapping (``default`` when it is None and a default is given), or a
+    :func:`field_error` naming ``field``."""
+    if value is None and default is not None:
+        return default
+    if not isinstance(value, dict):
+        raise field_error(field, f"expected a mapping of fields, got {value!r}")
+    return value
 
 
 @dataclass
@@ -108,39 +128,89 @@ def _collect_lines(node: yaml.Node, prefix: str, lines: dict[str, int]) -> None:
             _collect_lines(item, path, lines)
 
 
+def _check_expansion(node: yaml.Node, path: Path) -> None:
+    """Refuse YAML whose nesting is deeper than MAX_YAML_DEPTH or that expands (aliases
+    followed) to more than MAX_YAML_NODES nodes, before any Python object is built."""
+    sizes: dict[int, int] = {}
+
+    def size(n: yaml.Node, depth: int) -> int:
+        if depth > MAX_YAML_DEPTH:
+            raise ScenarioError(f"{path}:{n.start_mark.line + 1}: nested deeper than "
+                                f"{MAX_YAML_DEPTH} levels")
+        if id(n) not in sizes:
+            children = ([c for pair in n.value for c in pair] if isinstance(n, yaml.MappingNode)
+                        else n.value if isinstance(n, yaml.SequenceNode) else [])
+            sizes[id(n)] = min(1 + sum(size(c, depth + 1) for c in children), MAX_YAML_NODES + 1)
+        return sizes[id(n)]
+
+    if size(node, 0) > MAX_YAML_NODES:
+        raise ScenarioError(f"{path}: expands to more than {MAX_YAML_NODES} YAML nodes "
+                            "(aliases followed); a scenario is far smaller")
+
+
 def parse_scenario(text: str, path: Path) -> ScenarioSource:
-    """Parse scenario YAML text and check the top-level fields."""
+    """Parse scenario YAML text and check the size limits and the top-level fields."""
+    if len(text) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"{path}: larger than {MAX_SCENARIO_BYTES} bytes; not a scenario")
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
+        if node is not None:
+            _check_expansion(node, path)
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
         raise ScenarioError(f"{where}: not valid YAML: {getattr(err, 'problem', err)}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: nested deeper than {MAX_YAML_DEPTH} levels") from None
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: a scenario must be a YAML mapping of fields")
     lines: dict[str, int] = {}
     _collect_lines(node, "", lines)
     source = ScenarioSource(data, path, lines)
+    check_top_level(source, data)
+    return source
+
+
+def check_top_level(source: ScenarioSource, data: dict[str, Any],
+                    overridden: frozenset[str] = frozenset()) -> None:
+    """The generic top-level fields (:data:`_TOP_LEVEL`) and the time range of ``data``;
+    errors about an ``overridden`` field name the override instead of a line of the file."""
+    def error(field: str, problem: str) -> ScenarioError:
+        if field in overridden:
+            return ScenarioError(f"{source.path}: field '{field}' (overridden): {problem}")
+        return source.error(field, problem)
+
     for field, (kind, check, meaning) in _TOP_LEVEL.items():
         if field not in data:
-            raise source.error(field, f"missing ({meaning})")
+            raise error(field, f"missing ({meaning})")
         value = data[field]
         if not isinstance(value, kind) or isinstance(value, bool) or (check and not check(value)):
             meaning = meaning() if callable(meaning) else meaning
-            raise source.error(field, f"invalid value {value!r} ({meaning})")
+            raise error(field, f"invalid value {value!r} ({meaning})")
     if data["t_end"] <= data["t_start"]:
-        raise source.error("t_end", f"must be greater than t_start = {data['t_start']}")
-    return source
+        raise error("t_end", f"must be greater than t_start = {data['t_start']}")
+    steps = (data["t_end"] - data["t_start"]) / data["dt"]
+    if steps > MAX_STEPS:
+        raise error("t_end", f"{steps:.3g} steps of dt = {data['dt']} s; at most {MAX_STEPS} "
+                    "steps per run")
 
 
 def load_source(name_or_path: str | Path) -> ScenarioSource:
     """Find and parse a scenario (see :func:`resolve_path`)."""
     path = resolve_path(name_or_path)
     try:
-        text = path.read_text()
+        if path.stat().st_size > MAX_SCENARIO_BYTES:
+            raise ScenarioError(f"{path}: larger than {MAX_SCENARIO_BYTES} bytes; not a scenario")
+        raw = path.read_bytes()
     except OSError as err:
         raise ScenarioError(f"{path}: cannot read: {err.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw[:err.start].count(b"\n") + 1
+        raise ScenarioError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[err.start]:02x})"
+                            ) from None
     return parse_scenario(text, path)
 
 
@@ -150,6 +220,21 @@ def load_scenario(name_or_path: str | Path) -> dict[str, Any]:
 
 
 _FIELD_IN_MESSAGE = re.compile(r"'([A-Za-z_][\w.]*)'")
+_FIELD_AT_START = re.compile(r"^([A-Za-z_][\w]*(?:\.[\w]+)*): ")
+
+
+def _field_named(message: str, source: ScenarioSource, fallback: str) -> str:
+    """The scenario field an error message is about: ``field 'a.b'``, a leading ``a.b: ``, or
+    the first quoted name that is a field of the file; else ``fallback``."""
+    if message.startswith("field '"):
+        return message[7:message.index("'", 7)]
+    start = _FIELD_AT_START.match(message)
+    if start and start.group(1).split(".")[0] in source.data:
+        return start.group(1)
+    for name in _FIELD_IN_MESSAGE.findall(message):
+        if name in source.lines:
+            return name
+    return fallback
 
 
 def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
@@ -173,19 +258,57 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
     data = copy.deepcopy(source.data)
     if overrides:
         data.update(overrides)
-        source = parse_scenario(yaml.safe_dump(data, sort_keys=False), source.path)
+        check_top_level(source, data, frozenset(overrides))
     scheme = get_scheme(data["scheme"])
+    _check_keys(source, data, scheme.scenario_sections)
     try:
-        return scheme.build_setup(data, preset)
+        setup = scheme.build_setup(data, preset)
     except ScenarioError as err:
         if str(err).startswith(str(source.path)):
             raise
-        match = _FIELD_IN_MESSAGE.search(str(err))
         problem = str(err).split(": ", 1)[1] if str(err).startswith("field '") else str(err)
-        raise source.error(match.group(1) if match else data["scheme"], problem) from None
-    except (ValueError, KeyError, TypeError, IndexError) as err:
+        raise source.error(_field_named(str(err), source, data["scheme"]), problem) from None
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as err:
         text = str(err.args[0]) if err.args else type(err).__name__
         if isinstance(err, KeyError):
             text = f"'{text}' missing"
-        match = _FIELD_IN_MESSAGE.search(text)
-        raise source.error(match.group(1) if match else data["scheme"], text) from None
+        raise source.error(_field_named(text, source, data["scheme"]), text) from None
+    _check_names(source, data, setup)
+    return setup
+
+
+def _check_keys(source: ScenarioSource, data: dict[str, Any],
+                sections: tuple[str, ...] | None) -> None:
+    """Refuse top-level keys that neither every scenario nor the scheme knows (a typo such as
+    ``t_ned`` would otherwise be ignored silently), suggesting the closest valid key."""
+    if sections is None:                       # the scheme does not declare its sections
+        return
+    valid = list(GENERIC_KEYS) + list(sections)
+    for key in data:
+        if key not in valid:
+            close = difflib.get_close_matches(str(key), valid, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else f"; valid: {', '.join(valid)}"
+            raise source.error(str(key), f"unknown field{hint}")
+
+
+def _field_holding(data: Any, value: str, prefix: str = "") -> str | None:
+    """Dotted path of the first field of ``data`` whose value is ``value``."""
+    items = data.items() if isinstance(data, dict) else enumerate(data) if isinstance(
+        data, list) else ()
+    for key, item in items:
+        path = f"{prefix}.{key}" if prefix else str(key)
+        if item == value and isinstance(item, str):
+            return path
+        found = _field_holding(item, value, path)
+        if found:
+            return found
+    return None
+
+
+def _check_names(source: ScenarioSource, data: dict[str, Any], setup: Any) -> None:
+    """Every vehicle name must be a ROS name token (it becomes the namespace /<name>/)."""
+    for name in [*setup.world_vehicles, *setup.reference_names]:
+        if not isinstance(name, str) or not VEHICLE_NAME.match(name):
+            field = _field_holding(data, name) or "followers"
+            raise source.error(field, f"vehicle name {name!r} is not a ROS name (a letter, "
+                               "then letters, digits or '_')")

@@ -157,6 +157,19 @@ def wait_for_world(group, world, timeout: float, followers: list[str]) -> int:
             raise RunError(f"run did not finish within {timeout} s")
 
 
+def _keep_logs(work: Path, bag_path: Path | None) -> None:
+    """The run's node logs and parameter files go into the bag (``<bag>/logs``); the temporary
+    folder is removed. Without a bag it is removed too, unless the run is ending with an error:
+    then it is kept (its path printed), so the failure can still be read."""
+    if bag_path is not None and bag_path.exists():
+        shutil.copytree(work, bag_path / "logs", dirs_exist_ok=True)
+        shutil.rmtree(work, ignore_errors=True)
+    elif bag_path is None and not sys.exc_info()[0]:
+        shutil.rmtree(work, ignore_errors=True)
+    else:
+        print(f"formation-run: node logs kept in {work}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace, group_factory=None) -> int:
     """One run. ``group_factory(log_dir, env)`` builds the process group (default ProcessGroup;
     scripts/link_study.py passes one that starts each child in its own network namespace)."""
@@ -230,8 +243,7 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
             raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
     finally:
         group.stop()
-        if bag_path is not None and bag_path.exists():
-            shutil.copytree(work, bag_path / "logs", dirs_exist_ok=True)
+        _keep_logs(work, bag_path)
     if bag_path is None:
         print(f"run {name}: finished (not recorded)")
         code = 0 if world_code == 0 else 1

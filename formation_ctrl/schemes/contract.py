@@ -100,6 +100,9 @@ class Scheme:
     needs: Callable[[Mapping[str, Any]], InputNeeds] = lambda params: InputNeeds()
     monte_carlo: str | None = None                        # "module:HOOKS" (simulator side)
     scenario_dir: Path | None = None                      # scenarios shipped with the scheme
+    scenario_sections: tuple[str, ...] | None = None      # top-level scenario keys it reads
+    #   (besides name, scheme, description, dt, t_start, t_end, thresholds); None: not declared,
+    #   unknown keys are then not refused
 
     def __post_init__(self) -> None:
         if self.spec_kind not in SPEC_KINDS:

@@ -16,4 +16,6 @@ SCHEME = Scheme(
     parameters=PARAMETERS,
     controller_from_params=controller_from_params,
     world=f"{__name__}.world:build_setup",
+    scenario_sections=("world", "vehicle", "plant", "leader", "followers", "controller",
+                       "default_preset", "presets"),
 )

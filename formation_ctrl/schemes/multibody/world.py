@@ -46,6 +46,7 @@ from sim_world.scheme import Setup
 
 from sim_world.scenario import field_error as _err
 from sim_world.scenario import finite_number as _num
+from sim_world.scenario import mapping
 
 _PARAM_NAMES = {s.name for s in PARAMETERS}
 _VEHICLE_KEYS = ("m", "iz", "lf", "lr", "cf", "cr", "ca", "fr", "g")
@@ -61,10 +62,7 @@ def _vec(value: Any, n: int, field: str) -> np.ndarray:
 
 
 def _mapping(scenario: Mapping[str, Any], key: str) -> Mapping[str, Any]:
-    value = scenario.get(key, {})
-    if not isinstance(value, Mapping):
-        raise _err(key, "expected a mapping")
-    return value
+    return mapping(scenario.get(key), key, {})
 
 
 def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
@@ -188,10 +186,10 @@ def _controller_overrides(scenario: Mapping[str, Any], preset: str | None) -> tu
     presets = _mapping(scenario, "presets")
     name = preset if preset is not None else scenario.get("default_preset")
     if name is not None:
-        if name not in presets:
+        if not isinstance(name, str) or name not in presets:
             raise _err("presets", f"unknown preset {name!r}; known: {', '.join(presets)}")
         extra: dict[str, Any] = {}
-        _flatten("", dict(presets[name] or {}), extra)
+        _flatten("", dict(mapping(presets[name], f"presets.{name}", {})), extra)
         flat.update(extra)
     for key in flat:
         if key not in _PARAM_NAMES:
@@ -211,7 +209,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     dt = _num(scenario["dt"], "dt")
     t_start, t_end = _num(scenario["t_start"], "t_start"), _num(scenario["t_end"], "t_end")
     n_steps = int(round((t_end - t_start) / dt))
-    substeps = scenario.get("world", {}).get("substeps", 2)
+    substeps = _mapping(scenario, "world").get("substeps", 2)
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise _err("world.substeps", f"expected a positive integer, got {substeps!r}")
     if dt / substeps > 0.01 + 1e-12:
@@ -241,7 +239,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         if u0 <= 0.0:
             raise _err(f"followers.{i}.initial_speed", "must be > 0 (forward driving)")
         offsets.append(off)
-        ell = overrides.get("lookahead", 0.0)
+        ell = _num(overrides.get("lookahead", 0.0), "controller.lookahead")
         pos0 = off + e0 - np.array([ell, 0.0])  # CG such that P = CG + ell e1 has the error e0
         x0s.append(dyn.initial_state(pos0[0] + u0 * t_pre, pos0[1], 0.0, u0))
     if len(set(names + [leader_name])) != len(names) + 1:

@@ -28,8 +28,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.geometry import v_shape_specs
-from formation_ctrl.schemes.nn_leader_follower.controller import (PARAM_NAMES, PRESETS, NNAdaptivePoseBatch,
-                                        controller_from_params, resolve_params)
+from formation_ctrl.schemes.nn_leader_follower.controller import (
+    PARAM_NAMES, PARAMETERS, PRESETS, NNAdaptivePoseBatch, controller_from_params, resolve_params)
 from formation_ctrl.params import ParameterError
 from sim_world.leader_model import LeaderTrajectory, leader_trajectory
 from sim_world.scheme import Setup
@@ -37,6 +37,8 @@ from sim_world.vehicles import PlanarWorld, Unicycle
 
 from sim_world.scenario import field_error as _err
 from sim_world.scenario import finite_number as _num
+from sim_world.scenario import ScenarioError
+from sim_world.scenario import mapping as _mapping
 
 
 
@@ -49,8 +51,8 @@ def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[
     if kind == "v_shape":
         if len(followers) != 3:
             raise _err("followers", "formation type v_shape needs exactly 3 followers")
-        specs = v_shape_specs(_num(form.get("d1"), "formation.d1"),
-                              _num(form.get("d2"), "formation.d2"))
+        d1, d2 = (_spec_value("spec.distance", form.get(k), f"formation.{k}") for k in ("d1", "d2"))
+        specs = v_shape_specs(d1, d2)
         out = [(float(a), float(b)) for a, b in specs]
     elif kind == "explicit":
         out = []
@@ -58,9 +60,9 @@ def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[
         raise _err("formation.type", f"{kind!r} is not one of v_shape, explicit")
     for i, f in enumerate(followers):
         if "spec" in f:
-            spec = f["spec"]
-            d = _num(spec.get("distance"), f"followers.{i}.spec.distance")
-            b = _num(spec.get("bearing", 0.0), f"followers.{i}.spec.bearing")
+            spec = _mapping(f["spec"], f"followers.{i}.spec")
+            d = _spec_value("spec.distance", spec.get("distance"), f"followers.{i}.spec.distance")
+            b = _spec_value("spec.bearing", spec.get("bearing", 0.0), f"followers.{i}.spec.bearing")
             if i < len(out):
                 out[i] = (d, b)
             else:
@@ -68,6 +70,18 @@ def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[
         elif i >= len(out):
             raise _err(f"followers.{i}.spec", "missing (formation type explicit)")
     return out
+
+
+SPECS = {p.name: p for p in PARAMETERS}
+
+
+def _spec_value(param: str, value: Any, field: str) -> float:
+    """A formation-specification value checked against the controller parameter's range, the
+    error naming the scenario field it came from."""
+    try:
+        return SPECS[param].check(_num(value, field))
+    except ParameterError as err:
+        raise _err(field, str(err).partition(": ")[2]) from None
 
 
 def _initial_state(leader: np.ndarray, init: Mapping[str, Any], field: str) -> np.ndarray:
@@ -102,6 +116,8 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     leader_name = str(leader_sec.get("name", "leader"))
     try:
         traj = leader_trajectory({k: v for k, v in leader_sec.items() if k != "name"}, dt, t_end)
+    except ScenarioError:
+        raise
     except ValueError as exc:
         text = str(exc)
         raise _err(text.split(":")[0], text.partition(":")[2].strip()) from None
@@ -117,14 +133,15 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         raise _err("followers", "vehicle names must be unique")
     specs = _follower_specs(scenario, followers)
     leader0 = traj.sample(t_start)[0]
-    init = np.array([_initial_state(leader0, f.get("initial", {}), f"followers.{i}.initial")
+    init = np.array([_initial_state(leader0, _mapping(f.get("initial"), f"followers.{i}.initial",
+                                                      {}), f"followers.{i}.initial")
                      for i, f in enumerate(followers)])
 
-    ctrl = scenario.get("controller", {}) or {}
+    ctrl = _mapping(scenario.get("controller"), "controller", {})
     preset = preset or ctrl.get("preset", "literal")
-    if preset not in PRESETS:
+    if not isinstance(preset, str) or preset not in PRESETS:
         raise _err("controller.preset", f"{preset!r} is not one of {', '.join(PRESETS)}")
-    overrides = dict(ctrl.get("overrides", {}) or {})
+    overrides = dict(_mapping(ctrl.get("overrides"), "controller.overrides", {}))
     bad = sorted(set(overrides) - PARAM_NAMES)
     if bad:
         raise _err("controller.overrides", f"unknown parameter(s) {', '.join(bad)}")

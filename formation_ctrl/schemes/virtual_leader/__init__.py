@@ -29,4 +29,6 @@ SCHEME = Scheme(
     batch_from_params=batch_from_params,
     needs=_needs,
     world=f"{__name__}.world:build_setup",
+    scenario_sections=("dimension", "virtual_leaders", "controller", "followers",
+                       "default_preset", "presets", "safety", "sensing"),
 )

@@ -47,7 +47,7 @@ from sim_world.range_sensor import sensor_from_config
 from sim_world.scheme import Setup
 from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld
 
-from sim_world.scenario import ScenarioError
+from sim_world.scenario import ScenarioError, mapping
 
 
 # --------------------------------------------------------------------------------------------
@@ -56,14 +56,14 @@ from sim_world.scenario import ScenarioError
 
 def _apply_preset(scenario: dict[str, Any], preset: str | None) -> dict[str, Any]:
     data = copy.deepcopy(scenario)
-    presets = data.get("presets") or {}
+    presets = mapping(data.get("presets"), "presets", {})
     name = preset if preset is not None else data.get("default_preset")
     if name is None:
         return data
-    if name not in presets:
+    if not isinstance(name, str) or name not in presets:
         raise ScenarioError(f"'presets': unknown preset {name!r}; known: "
                             f"{', '.join(presets) or '(none)'}")
-    for dotted, value in (presets[name] or {}).items():
+    for dotted, value in mapping(presets[name], f"presets.{name}", {}).items():
         node = data
         keys = str(dotted).split(".")
         for k in keys[:-1]:
@@ -127,8 +127,8 @@ def _controller_common(sc: Mapping[str, Any], dim: int) -> dict[str, Any]:
         if not all(isinstance(v, (int, float)) and v > 0 for v in (wn, zeta)):
             raise ScenarioError("'controller.omega_n': omega_n and zeta must be > 0")
         k0, k1 = [wn * wn] * 3, [2.0 * zeta * wn] * 3
-    lim = c.get("limits") or {}
-    est = c.get("estimator") or {}
+    lim = mapping(c.get("limits"), "controller.limits", {})
+    est = mapping(c.get("estimator"), "controller.estimator", {})
     out = {"model": "uuv" if dim == 3 else "unicycle", "law": c.get("law", "cartesian"),
            "dt": float(sc["dt"]), "gains.k0": list(k0), "gains.k1": list(k1),
            "inverse_eps": c.get("inverse_eps", 0.2), "polar.rho_min": c.get("rho_min", 0.5)}
