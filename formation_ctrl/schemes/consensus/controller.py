@@ -1,0 +1,326 @@
+"""Distributed consensus formation control of unicycles, Robotarium style (comparison baseline).
+ROS-free, vehicle side.
+
+Each follower i has a slot ``s_i = p_L + R(psi_L) d_i`` given by its offset ``d_i`` (m) in the
+leader's body frame (x forward, y left). The law is designed for single integrators and mapped
+to the unicycle through the near-identity diffeomorphism (Robotarium's
+``create_si_to_uni_dynamics``): the *projected point* ``q_i = p_i + l h(theta_i)``,
+``h = [cos, sin]``, ``l`` = ``projection_distance`` (m), obeys ``q_dot = u`` exactly for
+
+    v = h(theta)^T u,   omega = h_perp(theta)^T u / l,   h_perp = [-sin, cos]
+
+and the unicycle gets ``[v, 0, 0, 0, 0, omega]`` (body twist). With ``e_k = q_k - (p_L + R(psi_L)
+(d_k + [l, 0]))`` the projected-point error of vehicle k (computed from its pose), follower i
+commands
+
+    u_i = ff_i - k_L e_i + k_c sum_{j in N_i} (e_j - e_i)
+
+so that, with an exact feed-forward ``ff_i`` (the velocity of the own projected slot), the
+errors obey ``e_dot = -(k_L I + k_c L) e`` (L the Laplacian of the neighbour graph): each mode
+of L decays at ``k_L + k_c lambda`` (1/s); the agreement mode (all errors equal) at k_L alone.
+
+Decisions (the comparison baseline's choices, all parameters):
+  * Graph: ``graph.neighbors`` lists the followers i listens to (a_ij = 1, unweighted; the
+    scenario's builder makes it symmetric, e.g. a chain). Every follower sees the leader
+    (its offsets live in the leader's frame) and is pinned to it with ``gain.leader`` k_L
+    (0 = not pinned: then some follower of its component must be, or the formation drifts).
+    Defaults k_c = 1.0 1/s, k_L = 0.5 1/s: the consensus pulls neighbours together twice as
+    fast as the leader pulls the formation.
+  * Formation knowledge: ``graph.offsets`` holds the offsets of every follower row of
+    ``graph.references`` (the formation all members share); the own entry is not used,
+    ``spec.offset`` is (so a runtime change of the own slot takes effect at once, the
+    neighbours keep the old value until they are told).
+  * Projected slot: the projected point is steered to the slot shifted forward by l along the
+    *leader's* heading (``d_i + [l, 0]``), so a follower aligned with the leader has its own
+    position in the slot (no steady offset l on straight lines; on a curve a residual of about
+    ``l`` times the angle between the slot's velocity and the leader heading stays).
+  * Feed-forward: the follower only sees poses, so the leader's planar velocity
+    ``[x_dot, y_dot, psi_dot]`` (map) is estimated by a backward difference of successive leader
+    poses over the scenario time between them, filtered first order with
+    ``feedforward.time_constant`` tau (s; 0 = raw difference), and
+    ``ff_i = v_L + psi_dot_L J R(psi_L) (d_i + [l, 0])``. No estimate at the first step (ff = 0).
+    ``feedforward = false`` drops it (then a moving leader leaves a lag of about |v_L| / k_L).
+  * Limits: ``limits.speed`` |v| (m/s) and ``limits.yaw_rate`` |omega| (rad/s). When either is
+    exceeded (v, omega) are scaled down *together* (like Robotarium's wheel-speed threshold),
+    so the unicycle keeps the path curvature; reversing is allowed (v < 0).
+  * Neighbours use the same ``projection_distance`` (their projected points are computed from
+    their poses with the own l).
+
+Status (``msg_defs/FollowerStatus`` fields): ``commanded``/``desired``/``measured`` BODY_OFFSET
+specs (d_i, d_i, the measured offset R^T (p_i - p_L)), ``formation_error`` = d_i - measured
+offset (m, leader axes), ``position_error`` = |p_i - s_i| (m), ``leader_term_estimate`` = the
+leader velocity estimate [x_dot, y_dot, psi_dot] (m/s, m/s, rad/s, map), ``commanded_speed``,
+``commanded_heading`` (direction of u, rad, map), ``commanded_yaw_rate``, the saturation flags
+and ``input_rejected`` (a non-finite input pose: the last command is held).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from formation_ctrl.geometry import wrap
+from formation_ctrl.params import ParameterError, ParamSpec, validate_params
+from formation_ctrl.pose import planar
+
+CONTROLLER_NAME = "consensus"
+
+PARAMETERS: list[ParamSpec] = [
+    ParamSpec("vehicle", "f1", "name of the controlled vehicle (its row in graph.references)"),
+    ParamSpec("dt", 0.02, "control step (s), equals the scenario time step", 1e-4, 1.0),
+    ParamSpec("graph.references", "leader,f1", "comma-separated names of the reference pose "
+              "rows in order: the leader first, then the followers (the own vehicle included)"),
+    ParamSpec("graph.neighbors", "", "comma-separated followers this one listens to "
+              "(a_ij = 1; subset of graph.references without the leader and itself)"),
+    ParamSpec("graph.offsets", [-2.0, 0.0], "offsets [x, y] (m, leader body frame) of every "
+              "follower row of graph.references, in that order (the own entry is not used)",
+              -1e4, 1e4),
+    ParamSpec("spec.offset", [-2.0, 0.0, 0.0], "commanded offset d_i [x, y, z] (m) of this "
+              "follower in the leader's body frame (x forward, y left; z ignored)", -1e4, 1e4,
+              length=3),
+    ParamSpec("gain.consensus", 1.0, "consensus gain k_c (1/s)", 0.0, 1e3),
+    ParamSpec("gain.leader", 0.5, "leader-tracking (pinning) gain k_L (1/s)", 0.0, 1e3),
+    ParamSpec("projection_distance", 0.2, "projection distance l of the near-identity "
+              "diffeomorphism (m)", 1e-3, 100.0),
+    ParamSpec("feedforward", True, "add the estimated velocity of the own projected slot"),
+    ParamSpec("feedforward.time_constant", 0.1, "first-order filter of the leader velocity "
+              "estimate (s; 0 = raw backward difference)", 0.0, 100.0),
+    ParamSpec("limits.speed", 2.0, "speed limit |v| (m/s)", 1e-3, 1e3),
+    ParamSpec("limits.yaw_rate", 2.0, "yaw-rate limit |omega| (rad/s)", 1e-3, 1e3),
+]
+_SPECS = {s.name: s for s in PARAMETERS}
+RUNTIME_PARAMETERS = frozenset({"spec.offset", "graph.offsets", "gain.consensus", "gain.leader",
+                                "projection_distance", "feedforward",
+                                "feedforward.time_constant", "limits.speed", "limits.yaw_rate"})
+
+
+def names_of(text: str) -> list[str]:
+    """Names of a comma-separated parameter (blanks dropped)."""
+    return [n.strip() for n in text.split(",") if n.strip()]
+
+
+def _check_consistency(p: Mapping[str, Any]) -> tuple[list[str], list[int], np.ndarray]:
+    """(reference names, neighbour rows, offsets ``(n_ref, 2)``, row 0 = leader = 0) of
+    validated parameters.
+
+    Raises:
+        ParameterError: the graph does not fit the reference rows.
+    """
+    refs = names_of(p["graph.references"])
+    if len(refs) < 2 or len(set(refs)) != len(refs):
+        raise ParameterError("parameter 'graph.references': needs the leader and at least "
+                             f"one follower, no repeats; got {p['graph.references']!r}")
+    if p["vehicle"] not in refs[1:]:
+        raise ParameterError(f"parameter 'vehicle': {p['vehicle']!r} is not a follower row of "
+                             f"graph.references ({', '.join(refs[1:])})")
+    flat = list(p["graph.offsets"])
+    if len(flat) != 2 * (len(refs) - 1):
+        raise ParameterError(f"parameter 'graph.offsets': expected {2 * (len(refs) - 1)} values "
+                             f"([x, y] per follower of graph.references), got {len(flat)}")
+    rows = []
+    for n in names_of(p["graph.neighbors"]):
+        if n not in refs[1:] or n == p["vehicle"]:
+            raise ParameterError(f"parameter 'graph.neighbors': {n!r} is not another follower "
+                                 f"of graph.references ({', '.join(refs[1:])})")
+        rows.append(refs.index(n))
+    offsets = np.vstack([np.zeros(2), np.reshape(np.asarray(flat, float), (-1, 2))])
+    return refs, sorted(set(rows)), offsets
+
+
+def resolve_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    """Defaults overlaid with ``params``, validated and checked for consistency.
+
+    Raises:
+        ParameterError: unknown name, wrong type, out of range, or an inconsistent graph.
+    """
+    p = validate_params(PARAMETERS, params)
+    _check_consistency(p)
+    return p
+
+
+def controller_from_params(params: Mapping[str, Any]) -> "ConsensusController":
+    """A controller from a flat parameter dict (defaults for missing names).
+
+    Raises:
+        ParameterError: see :func:`resolve_params`.
+    """
+    return ConsensusController(resolve_params(params))
+
+
+def rot(psi: float) -> np.ndarray:
+    """``(2, 2)`` rotation by psi (rad): body -> map."""
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s], [s, c]])
+
+
+def projected_points(states: np.ndarray, distance: float) -> np.ndarray:
+    """``(n, 2)`` projected points ``p + l h(theta)`` (m, map) of planar states ``(n, 3)``."""
+    states = np.asarray(states, float).reshape(-1, 3)
+    return states[:, :2] + distance * np.stack([np.cos(states[:, 2]),
+                                                np.sin(states[:, 2])], axis=-1)
+
+
+def si_to_unicycle(u: np.ndarray, theta: float, distance: float) -> tuple[float, float]:
+    """Surge speed v (m/s) and yaw rate omega (rad/s) that move the projected point of a unicycle
+    with heading theta (rad) at the single-integrator velocity ``u (2,)`` (m/s, map)."""
+    c, s = math.cos(theta), math.sin(theta)
+    return float(c * u[0] + s * u[1]), float((-s * u[0] + c * u[1]) / distance)
+
+
+def limit(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float, bool,
+                                                                            bool]:
+    """(v, omega) scaled together so that |v| <= v_max and |omega| <= omega_max, and which limit
+    was active (speed, yaw rate)."""
+    sv = v_max / abs(v) if abs(v) > v_max else 1.0
+    sw = omega_max / abs(omega) if abs(omega) > omega_max else 1.0
+    scale = min(sv, sw)
+    return v * scale, omega * scale, sv < 1.0 and sv <= sw, sw < 1.0 and sw <= sv
+
+
+class LeaderVelocityEstimate:
+    """Leader planar velocity ``[x_dot, y_dot, psi_dot]`` (map; m/s, rad/s) from successive
+    poses: backward difference over the time between them, first-order filter tau (s)."""
+
+    def __init__(self, tau: float) -> None:
+        self.tau = float(tau)
+        self.last: tuple[float, np.ndarray] | None = None
+        self.value: np.ndarray | None = None
+
+    def update(self, t: float, leader: np.ndarray) -> np.ndarray:
+        """Estimate after the leader's planar state ``(3,)`` at time t (s); zeros before two."""
+        if self.last is not None and t - self.last[0] > 1e-9:
+            h = t - self.last[0]
+            raw = np.array([(leader[0] - self.last[1][0]) / h, (leader[1] - self.last[1][1]) / h,
+                            float(wrap(leader[2] - self.last[1][2])) / h])
+            if self.value is None:
+                self.value = raw
+            else:
+                self.value = self.value + h / (self.tau + h) * (raw - self.value)
+        if self.last is None or t > self.last[0]:
+            self.last = (float(t), np.array(leader[:3], float))
+        return np.zeros(3) if self.value is None else self.value.copy()
+
+
+class ConsensusController:
+    """One follower's consensus formation law (see the module docstring)."""
+
+    def __init__(self, params: Mapping[str, Any]) -> None:
+        self._apply(resolve_params(params))
+        self.estimate = LeaderVelocityEstimate(self.params["feedforward.time_constant"])
+        self.command = np.zeros(6)
+        self._status: dict[str, Any] = self._base_status()
+        self.rejected = 0
+
+    def _apply(self, p: dict[str, Any]) -> None:
+        self.params = p
+        self.refs, self.neighbor_rows, offsets = _check_consistency(p)
+        self.own_row = self.refs.index(p["vehicle"])
+        offsets[self.own_row] = p["spec.offset"][:2]
+        self.offsets = offsets                                  # (n_ref, 2), row 0 unused
+        if hasattr(self, "estimate"):
+            self.estimate.tau = p["feedforward.time_constant"]
+
+    def update_params(self, changed: Mapping[str, Any]) -> None:
+        """Change runtime parameters (``RUNTIME_PARAMETERS``); all-or-nothing.
+
+        Raises:
+            ParameterError: unknown or fixed name, invalid value; the controller is unchanged.
+        """
+        unknown = sorted(set(changed) - set(_SPECS))
+        if unknown:
+            raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")
+        fixed = sorted(set(changed) - RUNTIME_PARAMETERS)
+        if fixed:
+            raise ParameterError(f"parameter(s) {', '.join(fixed)} cannot be changed at runtime; "
+                                 f"runtime: {', '.join(sorted(RUNTIME_PARAMETERS))}")
+        self._apply(resolve_params({**self.params, **changed}))
+
+    def projected_errors(self, states: np.ndarray) -> np.ndarray:
+        """``(n_ref, 2)`` projected-point errors e_k (m, map) of planar states ``(n_ref, 3)``
+        (row 0 = leader, whose entry is 0)."""
+        p = self.params
+        lead = states[0]
+        slots = lead[:2] + (self.offsets + [p["projection_distance"], 0.0]) @ rot(lead[2]).T
+        err = projected_points(states, p["projection_distance"]) - slots
+        err[0] = 0.0
+        return err
+
+    def velocity(self, states: np.ndarray, leader_velocity: np.ndarray) -> np.ndarray:
+        """Single-integrator command ``u_i (2,)`` (m/s, map) of the own projected point from
+        planar states ``(n_ref, 3)`` (own row already the own pose) and the leader velocity
+        ``[x_dot, y_dot, psi_dot]``."""
+        p = self.params
+        e = self.projected_errors(states)
+        i = self.own_row
+        u = -p["gain.leader"] * e[i]
+        for j in self.neighbor_rows:
+            u = u + p["gain.consensus"] * (e[j] - e[i])
+        if p["feedforward"]:
+            arm = rot(states[0, 2]) @ (self.offsets[i] + [p["projection_distance"], 0.0])
+            u = u + leader_velocity[:2] + leader_velocity[2] * np.array([-arm[1], arm[0]])
+        return u
+
+    def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray) -> np.ndarray:
+        """Twist command ``[v, 0, 0, 0, 0, omega]`` for [t, t + dt] from the reference poses
+        ``(n_ref, 7)`` (rows of ``graph.references``; the own row is replaced by ``own_pose``)."""
+        refs = np.asarray(reference_poses, float).reshape(-1, 7)
+        own = np.asarray(own_pose, float).reshape(7)
+        if len(refs) != len(self.refs):
+            raise ValueError(f"{len(refs)} reference poses, graph.references has "
+                             f"{len(self.refs)}")
+        if not (np.all(np.isfinite(refs[[0, *self.neighbor_rows]])) and np.all(np.isfinite(own))):
+            self.rejected += 1
+            self._status.update(input_rejected=True, missed_inputs=self.rejected)
+            return self.command.copy()
+        states = planar(refs)
+        states[self.own_row] = planar(own)
+        lead_vel = self.estimate.update(t, states[0])
+        u = self.velocity(states, lead_vel)
+        p = self.params
+        theta = states[self.own_row, 2]
+        v, omega = si_to_unicycle(u, theta, p["projection_distance"])
+        v, omega, sat_v, sat_w = limit(v, omega, p["limits.speed"], p["limits.yaw_rate"])
+        self.command = np.array([v, 0.0, 0.0, 0.0, 0.0, omega])
+        self._status = self._step_status(states, lead_vel, u, sat_v, sat_w)
+        return self.command.copy()
+
+    # ----------------------------------------------------------------- status
+    def _spec(self, offset: np.ndarray) -> dict[str, Any]:
+        d = np.asarray(offset, float)[:2]
+        return {"kind": "BODY_OFFSET", "reference": ",".join(self.refs),
+                "distance": float(np.hypot(d[0], d[1])),
+                "bearing": float(math.atan2(-d[1], -d[0])),
+                "offset": [float(d[0]), float(d[1]), 0.0]}
+
+    def _base_status(self) -> dict[str, Any]:
+        nan = math.nan
+        d = self.offsets[self.own_row]
+        return {"controller": CONTROLLER_NAME, "commanded": self._spec(d), "desired": self._spec(d),
+                "measured": self._spec(np.full(2, nan)), "formation_error": [nan, nan],
+                "position_error": nan, "leader_term_estimate": [nan] * 3,
+                "leader_term_true": [nan] * 3, "adaptive_gain": 0.0, "commanded_speed": 0.0,
+                "commanded_heading": 0.0, "commanded_yaw_rate": 0.0,
+                "commanded_acceleration": 0.0, "commanded_steering": 0.0,
+                "speed_saturated": False, "yaw_rate_saturated": False, "input_rejected": False,
+                "missed_inputs": 0}
+
+    def _step_status(self, states: np.ndarray, lead_vel: np.ndarray, u: np.ndarray,
+                     sat_v: bool, sat_w: bool) -> dict[str, Any]:
+        lead, own = states[0], states[self.own_row]
+        d = self.offsets[self.own_row]
+        measured = rot(lead[2]).T @ (own[:2] - lead[:2])
+        st = self._base_status()
+        st.update(measured=self._spec(measured), formation_error=(d - measured).tolist(),
+                  position_error=float(np.hypot(*(d - measured))),
+                  leader_term_estimate=[float(v) for v in lead_vel],
+                  commanded_speed=float(self.command[0]),
+                  commanded_heading=float(math.atan2(u[1], u[0])),
+                  commanded_yaw_rate=float(self.command[5]), speed_saturated=bool(sat_v),
+                  yaw_rate_saturated=bool(sat_w), missed_inputs=self.rejected)
+        return st
+
+    def status(self) -> dict[str, Any]:
+        """FollowerStatus fields of the last step (see the module docstring)."""
+        return dict(self._status)
