@@ -64,8 +64,10 @@ import numpy as np
 from formation_ctrl.geometry import wrap
 from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes.contract import SPEC_KINDS
 
 CONTROLLER_NAME = "consensus"
+BODY_OFFSET = SPEC_KINDS.index("body_offset")   # FormationSpec.kind of the status specs
 
 PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle", "f1", "name of the controlled vehicle (its row in graph.references)"),
@@ -289,7 +291,7 @@ class ConsensusController:
     # ----------------------------------------------------------------- status
     def _spec(self, offset: np.ndarray) -> dict[str, Any]:
         d = np.asarray(offset, float)[:2]
-        return {"kind": "BODY_OFFSET", "reference": ",".join(self.refs),
+        return {"kind": BODY_OFFSET, "reference": ",".join(self.refs),
                 "distance": float(np.hypot(d[0], d[1])),
                 "bearing": float(math.atan2(-d[1], -d[0])),
                 "offset": [float(d[0]), float(d[1]), 0.0]}
