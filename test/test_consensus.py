@@ -11,7 +11,8 @@ import pytest
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 from formation_ctrl.schemes import get_scheme
-from formation_ctrl.schemes.consensus.controller import (controller_from_params, limit,
+from formation_ctrl.schemes.consensus.controller import (LeaderVelocityEstimate,
+                                                         controller_from_params, limit,
                                                          projected_points, si_to_unicycle)
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
@@ -81,6 +82,21 @@ def test_diffeomorphism_moves_the_projected_point_at_the_commanded_velocity():
     assert (v2, w2, sat_v, sat_w) == (1.5, 0.5, True, False)
     v2, w2, sat_v, sat_w = limit(1.0, -4.0, 1.5, 2.0)
     assert (v2, w2, sat_v, sat_w) == (0.5, -2.0, False, True)
+
+
+def test_leader_velocity_estimate_from_poses():
+    vel = np.array([0.8, -0.3, 0.05])                # m/s, m/s, rad/s (map)
+    raw, filtered = LeaderVelocityEstimate(0.0), LeaderVelocityEstimate(0.1)
+    assert np.array_equal(raw.update(0.0, np.array([0.0, 0.0, math.pi - 0.01])), np.zeros(3))
+    filtered.update(0.0, np.array([0.0, 0.0, math.pi - 0.01]))
+    for k in range(1, 60):
+        pose = np.array([0.0, 0.0, math.pi - 0.01]) + vel * k * 0.02
+        pose[2] = (pose[2] + math.pi) % (2 * math.pi) - math.pi     # yaw wraps through pi
+        est_raw, est_f = raw.update(k * 0.02, pose), filtered.update(k * 0.02, pose)
+        assert np.allclose(est_raw, vel, atol=1e-9)
+    assert np.allclose(est_f, vel, atol=1e-9)        # constant velocity: the filter agrees
+    assert np.array_equal(raw.update(59 * 0.02, pose), est_raw)     # repeated time: no change
+    assert np.array_equal(raw.update(0.0, pose), np.zeros(3))       # time went back: anew
 
 
 @pytest.mark.parametrize("mode", [1, 2, 3])

@@ -191,7 +191,10 @@ class LeaderVelocityEstimate:
         self.value: np.ndarray | None = None
 
     def update(self, t: float, leader: np.ndarray) -> np.ndarray:
-        """Estimate after the leader's planar state ``(3,)`` at time t (s); zeros before two."""
+        """Estimate after the leader's planar state ``(3,)`` at time t (s); zeros before two
+        poses. A repeated time changes nothing; a time going back starts the estimate anew."""
+        if self.last is not None and t < self.last[0]:
+            self.last, self.value = None, None
         if self.last is not None and t - self.last[0] > 1e-9:
             h = t - self.last[0]
             raw = np.array([(leader[0] - self.last[1][0]) / h, (leader[1] - self.last[1][1]) / h,
@@ -200,7 +203,7 @@ class LeaderVelocityEstimate:
                 self.value = raw
             else:
                 self.value = self.value + h / (self.tau + h) * (raw - self.value)
-        if self.last is None or t > self.last[0]:
+        if self.last is None or t - self.last[0] > 1e-9:
             self.last = (float(t), np.array(leader[:3], float))
         return np.zeros(3) if self.value is None else self.value.copy()
 
