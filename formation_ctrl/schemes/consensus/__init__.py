@@ -21,4 +21,5 @@ SCHEME = Scheme(
     controller_from_params=controller_from_params,
     world=f"{__name__}.world:build_setup",
     scenario_dir=Path(__file__).parent / "scenarios",
+    scenario_sections=("leader", "graph", "followers", "controller"),
 )
