@@ -45,6 +45,8 @@ from typing import Callable
 
 import numpy as np
 
+from formation_ctrl.tyres import pacejka_lateral_force
+
 STATE_SIZE = 7
 INPUT_SIZE = 4
 TYRE_MODELS = ("linear", "tanh", "pacejka")
@@ -122,14 +124,8 @@ def tyre_forces(u: np.ndarray, v: np.ndarray, r: np.ndarray, delta: np.ndarray,
     df, dr = p.mu * fzf, p.mu * fzr
     if p.tyre == "tanh":
         return df * np.tanh(p.cf * alpha_f / df), dr * np.tanh(p.cr * alpha_r / dr)
-    return _magic(alpha_f, p.cf, df, p), _magic(alpha_r, p.cr, dr, p)
-
-
-def _magic(alpha: np.ndarray, c_alpha: float, d: float, p: VehicleParams) -> np.ndarray:
-    c, e = p.pacejka_c, p.pacejka_e
-    b = c_alpha / (c * d)
-    ba = b * alpha
-    return d * np.sin(c * np.arctan(ba - e * (ba - np.arctan(ba))))
+    return (pacejka_lateral_force(alpha_f, p.cf, df, p.pacejka_c, p.pacejka_e),
+            pacejka_lateral_force(alpha_r, p.cr, dr, p.pacejka_c, p.pacejka_e))
 
 
 def vehicle_dynamics(x: np.ndarray, w: np.ndarray, p: VehicleParams) -> np.ndarray:

@@ -29,12 +29,16 @@ Maneuver and vehicle data come from the scenario file (section ``leader``), see
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from types import ModuleType
+from typing import Any, Callable, Mapping
 
 import numpy as np
+
+from formation_ctrl.tyres import pacejka_lateral_force
 
 DEFAULT_VEHICLE = {
     "mass": 1500.0,                     # kg
@@ -102,13 +106,27 @@ class LeaderTrajectory:
         v = r = 0 and reaches its t = 0 pose at t = 0. Beyond the last sample the last sample
         is held (the scenario never asks for it).
         """
-        if t < 0.0:
-            x0, y0, p0 = self.state[0]
-            u0 = self.initial_speed
-            return (np.array([x0 + u0 * t * math.cos(p0), y0 + u0 * t * math.sin(p0), p0]),
-                    np.array([u0, 0.0, 0.0]))
-        k = min(self.index(t), len(self.t) - 1)
-        return self.state[k].copy(), self.nu[k].copy()
+        return sample_trajectories(self.state, self.nu, self.initial_speed, self.dt, t)
+
+
+def sample_trajectories(state: np.ndarray, nu: np.ndarray, initial_speed: float, dt: float,
+                        t: float) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`LeaderTrajectory.sample` of one or a batch of trajectories.
+
+    Args:
+        state, nu: ``(..., S, 3)`` samples at t = 0, dt, ... (as in :class:`LeaderTrajectory`);
+        initial_speed: u(0) (m/s), the same for the batch; t: scenario time (s).
+
+    Returns:
+        planar state ``(..., 3)`` and body velocity ``(..., 3)`` at t (copies).
+    """
+    if t < 0.0:
+        x0, y0, p0 = state[..., 0, 0], state[..., 0, 1], state[..., 0, 2]
+        pl = np.stack([x0 + initial_speed * t * np.cos(p0),
+                       y0 + initial_speed * t * np.sin(p0), p0], axis=-1)
+        return pl, np.broadcast_to(np.array([initial_speed, 0.0, 0.0]), pl.shape).copy()
+    k = min(int(round(t / dt)), state.shape[-2] - 1)
+    return state[..., k, :].copy(), nu[..., k, :].copy()
 
 
 def _pulses(items: Any, what: str) -> list[Pulse]:
@@ -182,66 +200,124 @@ def peak_lateral_forces(veh: Mapping[str, Any]) -> tuple[float, float]:
 def simulate_leader(config: Mapping[str, Any], dt: float, t_end: float) -> LeaderTrajectory:
     """Integrate the single-track leader with RK4 from t = 0 to t_end, sampled every dt (s).
 
-    The RK4 step is ``dt / round(dt / h)`` so samples fall on step boundaries.
+    The RK4 step is ``dt / round(dt / h)`` so samples fall on step boundaries. Scalar
+    (:mod:`math`) evaluation of :func:`_integrate`.
     """
+    out = _integrate(config, dt, t_end, 1.0, 1.0, 1.0, math)
+    # lateral acceleration at the samples, from the tyre forces
+    rates = _rates(config, 1.0, math)
+    ay = np.empty(len(out))
+    for k, (_, _, psi, u, v, r, dl) in enumerate(out.tolist()):
+        ay[k] = rates(psi, u, v, r, dl)[3] + u * r
+    return LeaderTrajectory(t=np.arange(len(out)) * dt, state=out[:, 0:3].copy(),
+                            nu=out[:, 3:6].copy(), delta=out[:, 6].copy(), lateral_acc=ay,
+                            dt=float(dt), initial_speed=float(config["initial"]["u"]))
+
+
+def simulate_leader_batch(config: Mapping[str, Any], dt: float, t_end: float,
+                          acc_scale: np.ndarray, steer_scale: np.ndarray,
+                          stiffness_scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`simulate_leader` for M variants at once (the same RK4, numpy across variants).
+
+    The surge-acceleration / steering-rate profiles are the configured ones times
+    ``acc_scale`` / ``steer_scale`` ``(M,)``; both axle cornering stiffnesses are times
+    ``stiffness_scale`` ``(M,)``.
+
+    Returns:
+        ``(state (M, S, 3) [X, Y, psi], nu (M, S, 3) [u, v, r])`` at t = 0, dt, ..., t_end.
+    """
+    scales = [np.asarray(s, float).reshape(-1) for s in (acc_scale, steer_scale,
+                                                          stiffness_scale)]
+    out = _integrate(config, dt, t_end, *scales, np).transpose(2, 0, 1)
+    return out[..., 0:3].copy(), out[..., 3:6].copy()
+
+
+def _rates(config: Mapping[str, Any], stiffness_scale: Any, xp: ModuleType) -> Callable:
+    """``(psi, u, v, r, delta) -> (X', Y', psi', v', r')`` of the single-track model (module
+    docstring), evaluated with ``xp`` (:mod:`math` on floats or :mod:`numpy` on arrays)."""
     veh = config["vehicle"]
     m, iz, lf, lr = veh["mass"], veh["yaw_inertia"], veh["lf"], veh["lr"]
     cc, ee = veh["pacejka_C"], veh["pacejka_E"]
     df, dr = peak_lateral_forces(veh)
-    bf = veh["cornering_stiffness_front"] / (cc * df)
-    br = veh["cornering_stiffness_rear"] / (cc * dr)
+    cf = veh["cornering_stiffness_front"] * stiffness_scale
+    cr = veh["cornering_stiffness_rear"] * stiffness_scale
+    atan2, sin, cos = xp.atan2, xp.sin, xp.cos
+
+    def rates(psi: Any, u: Any, v: Any, r: Any, dl: Any) -> tuple[Any, ...]:
+        fyf = pacejka_lateral_force(dl - atan2(v + lf * r, u), cf, df, cc, ee, xp)
+        fyr = pacejka_lateral_force(-atan2(v - lr * r, u), cr, dr, cc, ee, xp)
+        cd = cos(dl)
+        c, s = cos(psi), sin(psi)
+        return (u * c - v * s, u * s + v * c, r,
+                (fyf * cd + fyr) / m - u * r, (lf * fyf * cd - lr * fyr) / iz)
+    return rates
+
+
+def _integrate(config: Mapping[str, Any], dt: float, t_end: float, acc_scale: Any,
+               steer_scale: Any, stiffness_scale: Any, xp: ModuleType) -> np.ndarray:
+    """RK4 of the single-track leader; the scales are floats (``xp`` = :mod:`math`) or
+    arrays ``(M,)`` (``xp`` = :mod:`numpy`).
+
+    Returns:
+        ``(S, 7)`` or ``(S, 7, M)`` samples [X, Y, psi, u, v, r, delta] at t = 0, dt, ...
+    """
+    rates = _rates(config, stiffness_scale, xp)
+    sa, sw = acc_scale, steer_scale
     sub = max(1, int(round(dt / config["integration_step"])))
     h = dt / sub
     n_samples = int(round(t_end / dt)) + 1
     n_steps = (n_samples - 1) * sub
     t_half = np.arange(2 * n_steps + 1) * (0.5 * h)
-    acc = _profile(config["surge_acceleration"], t_half).tolist()
-    omg = _profile(config["steering_rate"], t_half).tolist()
-    atan, atan2, sin, cos = math.atan, math.atan2, math.sin, math.cos
-
-    def deriv(psi: float, u: float, v: float, r: float, dl: float) -> tuple[float, ...]:
-        a = bf * (dl - atan2(v + lf * r, u))
-        fyf = df * sin(cc * atan(a - ee * (a - atan(a))))
-        a = br * (-atan2(v - lr * r, u))
-        fyr = dr * sin(cc * atan(a - ee * (a - atan(a))))
-        cd = cos(dl)
-        c, s = cos(psi), sin(psi)
-        return (u * c - v * s, u * s + v * c, r,
-                (fyf * cd + fyr) / m - u * r, (lf * fyf * cd - lr * fyr) / iz)
-
+    acc = _profile(config["surge_acceleration"], t_half)
+    omg = _profile(config["steering_rate"], t_half)
+    hh, h6 = 0.5 * h, h / 6.0
+    # per-step increments of the (scale-linear) surge and steering integrals: stages 2, 3, 4, sum
+    a0, a1, a2 = acc[0:-1:2], acc[1::2], acc[2::2]
+    w0, w1, w2 = omg[0:-1:2], omg[1::2], omg[2::2]
+    du = np.stack([hh * a0, hh * a1, h * a1, h6 * (a0 + 4 * a1 + a2)], 1).tolist()
+    dd = np.stack([hh * w0, hh * w1, h * w1, h6 * (w0 + 4 * w1 + w2)], 1).tolist()
     ini = config["initial"]
-    x, y, psi, u, v, r, dl = ini["x"], ini["y"], ini["psi"], ini["u"], 0.0, 0.0, 0.0
-    out = np.empty((n_samples, 7))
+    zero = sa * 0.0
+    x, y, psi, u = (float(ini[k]) + zero for k in ("x", "y", "psi", "u"))
+    v, r, dl = zero, zero, zero
+    out = np.empty((n_samples, 7) + np.shape(zero))
     out[0] = (x, y, psi, u, v, r, dl)
-    hh = 0.5 * h
     for n in range(n_steps):
-        a0, a1, a2 = acc[2 * n], acc[2 * n + 1], acc[2 * n + 2]
-        w0, w1, w2 = omg[2 * n], omg[2 * n + 1], omg[2 * n + 2]
-        k1 = deriv(psi, u, v, r, dl)
-        u1, d1 = u + hh * a0, dl + hh * w0
-        k2 = deriv(psi + hh * k1[2], u1, v + hh * k1[3], r + hh * k1[4], d1)
-        u2, d2 = u + hh * a1, dl + hh * w1
-        k3 = deriv(psi + hh * k2[2], u2, v + hh * k2[3], r + hh * k2[4], d2)
-        u3, d3 = u + h * a1, dl + h * w1
-        k4 = deriv(psi + h * k3[2], u3, v + h * k3[3], r + h * k3[4], d3)
-        h6 = h / 6.0
-        x += h6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        y += h6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        psi += h6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        v += h6 * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
-        r += h6 * (k1[4] + 2 * k2[4] + 2 * k3[4] + k4[4])
-        u += h6 * (a0 + 4 * a1 + a2)
-        dl += h6 * (w0 + 4 * w1 + w2)
+        (ua, ub, uc, ud), (da, db, dc, dd_) = du[n], dd[n]
+        k1 = rates(psi, u, v, r, dl)
+        k2 = rates(psi + hh * k1[2], u + sa * ua, v + hh * k1[3], r + hh * k1[4], dl + sw * da)
+        k3 = rates(psi + hh * k2[2], u + sa * ub, v + hh * k2[3], r + hh * k2[4], dl + sw * db)
+        k4 = rates(psi + h * k3[2], u + sa * uc, v + h * k3[3], r + h * k3[4], dl + sw * dc)
+        x = x + h6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        y = y + h6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        psi = psi + h6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        v = v + h6 * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
+        r = r + h6 * (k1[4] + 2 * k2[4] + 2 * k3[4] + k4[4])
+        u = u + sa * ud
+        dl = dl + sw * dd_
         if (n + 1) % sub == 0:
             out[(n + 1) // sub] = (x, y, psi, u, v, r, dl)
-    # lateral acceleration at the samples, from the tyre forces
-    ay = np.empty(n_samples)
-    for k in range(n_samples):
-        d = deriv(out[k, 2], out[k, 3], out[k, 4], out[k, 5], out[k, 6])
-        ay[k] = d[3] + out[k, 3] * out[k, 5]
-    return LeaderTrajectory(t=np.arange(n_samples) * dt, state=out[:, 0:3].copy(),
-                            nu=out[:, 3:6].copy(), delta=out[:, 6].copy(), lateral_acc=ay,
-                            dt=float(dt), initial_speed=float(ini["u"]))
+    return out
+
+
+def scaled_leader_section(section: Mapping[str, Any], acc_scale: float, steer_scale: float,
+                          stiffness_scale: float) -> dict[str, Any]:
+    """A scenario ``leader`` section with the pulse values and cornering stiffnesses scaled
+    (the variant :func:`simulate_leader_batch` integrates, as a section)."""
+    sec = copy.deepcopy(dict(section))
+    acc_scale, steer_scale = float(acc_scale), float(steer_scale)
+    stiffness_scale = float(stiffness_scale)
+    for key, s in (("surge_acceleration", acc_scale), ("steering_rate", steer_scale)):
+        if sec.get(key):
+            sec[key] = [{**p, "value": float(p["value"]) * s} for p in sec[key]]
+    if stiffness_scale != 1.0:
+        veh = leader_config({k: v for k, v in sec.items() if k != "name"})["vehicle"]
+        sec["vehicle"] = {**dict(sec.get("vehicle", {})),
+                          "cornering_stiffness_front":
+                              veh["cornering_stiffness_front"] * stiffness_scale,
+                          "cornering_stiffness_rear":
+                              veh["cornering_stiffness_rear"] * stiffness_scale}
+    return sec
 
 
 _CACHE: dict[str, LeaderTrajectory] = {}
