@@ -123,3 +123,59 @@ class PlanarWorld:
         self._cmd = commands.copy()
         self.k += 1
         self.t = self.t_start + self.k * self.dt
+
+
+def lag_coefficients(lag: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{-dt/T}, T (1 - e^{-dt/T}) / dt)`` of lags T ``(...)`` (s); (0, 0) for T = 0."""
+    lag = np.asarray(lag, float)
+    with np.errstate(divide="ignore"):
+        decay = np.where(lag > 0, np.exp(-dt / np.where(lag > 0, lag, 1.0)), 0.0)
+    return decay, lag * (1.0 - decay) / dt
+
+
+def lag_unicycle_step(states: np.ndarray, r_act: np.ndarray, u: np.ndarray, r_cmd: np.ndarray,
+                      lag: np.ndarray, dt: float,
+                      coeffs: tuple[np.ndarray, np.ndarray] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Unicycle whose yaw rate follows ``r_cmd`` through a first-order lag T = ``lag`` (s).
+
+    Exact over dt for the yaw rate and the heading (``r(t+dt) = r_c + (r - r_c) e^{-dt/T}``,
+    heading change ``r_c dt + (r - r_c) T (1 - e^{-dt/T})``); the position uses the exact arc
+    with the step-mean yaw rate (error O(dt^2 |r_dot|) per step, a modelling decision). T = 0
+    reproduces :class:`Unicycle` bit for bit.
+
+    Args:
+        states: ``(..., 3)`` [x, y, psi]; r_act: ``(...)`` realised yaw rate (rad/s);
+        u, r_cmd: ``(...)`` held commands (m/s, rad/s); lag: T ``(...)`` (s);
+        coeffs: :func:`lag_coefficients` of ``lag`` (precomputed), optional.
+
+    Returns:
+        ``(states, r_act)`` after dt.
+    """
+    decay, gain = coeffs if coeffs is not None else lag_coefficients(lag, dt)
+    diff = r_act - r_cmd
+    r_mean = r_cmd + diff * gain
+    return unicycle_arc(states, u, r_mean, dt), r_cmd + diff * decay
+
+
+class LagUnicycle:
+    """:class:`VehicleModel` of :func:`lag_unicycle_step` (a unicycle whose yaw rate lags the
+    command by T = ``lag`` s); state [x, y, psi, r] (r = realised yaw rate, rad/s, starts at 0)."""
+
+    state_size = 4
+
+    def __init__(self, lag: float) -> None:
+        self.lag = float(lag)
+
+    def step(self, states: np.ndarray, commands: np.ndarray, dt: float) -> np.ndarray:
+        commands = np.asarray(commands, dtype=float)
+        xy, r = lag_unicycle_step(states[:, 0:3], states[:, 3], commands[:, 0], commands[:, 5],
+                                  np.full(len(states), self.lag), dt)
+        return np.concatenate([xy, r[:, None]], axis=1)
+
+    def planar(self, states: np.ndarray) -> np.ndarray:
+        return states[:, 0:3]
+
+    def body_velocity(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        commands = np.asarray(commands, dtype=float)
+        return np.stack([commands[:, 0], np.zeros(len(commands)), states[:, 3]], axis=-1)

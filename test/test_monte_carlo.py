@@ -1,4 +1,4 @@
-"""Monte-Carlo evaluation (sim_world/monte_carlo.py, formation-mc)."""
+"""Monte-Carlo evaluation (sim_world/monte_carlo/, formation-mc)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,11 @@ import pytest
 from formation_ctrl.cli.monte_carlo import main as mc_main
 from formation_ctrl.geometry import unicycle_arc
 from sim_world import monte_carlo as mc
-from sim_world.leader_model import leader_config, simulate_leader
+from sim_world.leader_model import (leader_config, scaled_leader_section, simulate_leader,
+                                    simulate_leader_batch)
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
+from sim_world.vehicles import lag_unicycle_step
 
 
 def _scenario(t_end: float) -> dict:
@@ -95,9 +97,9 @@ def test_randomization_reproducible_from_seed():
 def test_leader_batch_matches_scalar_model():
     sec = {k: v for k, v in load_scenario("v_shape")["leader"].items() if k != "name"}
     scales = np.array([[1.0, 1.0, 1.0], [1.25, 0.8, 0.9]])
-    st, nu = mc.simulate_leader_batch(leader_config(sec), 0.01, 10.0, *scales.T)
+    st, nu = simulate_leader_batch(leader_config(sec), 0.01, 10.0, *scales.T)
     for i, (a, s, k) in enumerate(scales):
-        ref = simulate_leader(leader_config(mc.scaled_leader_section(sec, a, s, k)), 0.01, 10.0)
+        ref = simulate_leader(leader_config(scaled_leader_section(sec, a, s, k)), 0.01, 10.0)
         assert np.max(np.abs(st[i] - ref.state)) < 1e-9
         assert np.max(np.abs(nu[i] - ref.nu)) < 1e-12
     assert np.max(np.abs(st[0] - st[1])) > 1.0  # the scaling changes the maneuver
@@ -107,11 +109,11 @@ def test_lag_unicycle():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(4, 3))
     u, r = rng.normal(size=4), rng.normal(size=4)
-    new, r_act = mc.lag_unicycle_step(x, np.zeros(4), u, r, np.zeros(4), 0.01)
+    new, r_act = lag_unicycle_step(x, np.zeros(4), u, r, np.zeros(4), 0.01)
     np.testing.assert_array_equal(new, unicycle_arc(x, u, r, 0.01))   # T = 0: ideal unicycle
     np.testing.assert_array_equal(r_act, r)
     big_t, dt = 0.05, 0.01
-    new, r_act = mc.lag_unicycle_step(x, np.zeros(4), u, r, np.full(4, big_t), dt)
+    new, r_act = lag_unicycle_step(x, np.zeros(4), u, r, np.full(4, big_t), dt)
     np.testing.assert_allclose(r_act, r * (1 - math.exp(-dt / big_t)), rtol=1e-12)
     dpsi = r * (dt - big_t * (1 - math.exp(-dt / big_t)))           # analytic heading change
     np.testing.assert_allclose(new[:, 2] - x[:, 2], dpsi, rtol=1e-12)

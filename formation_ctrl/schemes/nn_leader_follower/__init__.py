@@ -29,4 +29,5 @@ SCHEME = Scheme(
     batch_from_params=batch_from_params,
     needs=_needs,
     world=f"{__name__}.world:build_setup",
+    monte_carlo=f"{__name__}.monte_carlo:HOOKS",
 )

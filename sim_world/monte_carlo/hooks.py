@@ -1,0 +1,121 @@
+"""What a scheme adds to the Monte-Carlo evaluation: :class:`MonteCarloHooks`.
+
+A scheme points at its hooks with ``Scheme.monte_carlo = "package.module:HOOKS"`` (simulator
+side, e.g. ``formation_ctrl/schemes/<name>/monte_carlo.py``). Without hooks a scheme runs with
+the generic randomizations only (:data:`GENERIC`: sensor noise and measurement delay, applied to
+any controller). A randomization the user sets explicitly that the scheme does not apply is an
+error naming it (:func:`check_support`); one that is only active by default is a note.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from sim_world.monte_carlo.config import RANDOMIZATION_FIELDS, MCConfig, MCConfigError, yaml_path
+from sim_world.monte_carlo.variants import Variants
+
+GENERIC = frozenset({"sensor_noise", "delay"})
+"""Randomization kinds every scheme supports (applied by the generic looped runner)."""
+GENERIC_FIELDS = frozenset(f for kind in GENERIC for f in RANDOMIZATION_FIELDS[kind])
+
+VariantScenario = Callable[[dict, Any, Variants, int], dict]
+"""``(scenario, nominal setup, variants, run i) -> scenario mapping of run i``."""
+VariantSetup = Callable[[Any, Variants, int], Any]
+"""``(setup of run i, variants, run i) -> setup`` (e.g. another follower vehicle model)."""
+
+
+@dataclass(frozen=True)
+class MonteCarloHooks:
+    """The scheme-specific decisions of a Monte-Carlo evaluation.
+
+    Attributes:
+        randomizations: what the scheme applies besides :data:`GENERIC`: kinds
+            (``"initial_pose"``, ``"maneuver"``, ``"model"``) or single fields by YAML path
+            (``"maneuver.steering_scale"``).
+        variant_scenario: builds the scenario of run i (initial pose, maneuver, model draws).
+        variant_setup: adjusts the built setup of run i (applied after ``variant_scenario``).
+        batched_runner: steps all runs at once,
+            ``(setup, cfg, variants, progress, record) -> dict`` like
+            :func:`sim_world.monte_carlo.runner.run_batched`; None: looped only.
+        can_batch: whether ``batched_runner`` applies to a setup.
+        true_error: position error from the truth poses (distance-bearing formation, see
+            :func:`~sim_world.monte_carlo.metrics.run_metrics`) instead of the controllers'
+            ``status.position_error``.
+        notes: extra notes on how the scheme applies an active configuration.
+    """
+
+    randomizations: frozenset[str] = frozenset()
+    variant_scenario: VariantScenario | None = None
+    variant_setup: VariantSetup | None = None
+    batched_runner: Callable[..., dict[str, Any]] | None = None
+    can_batch: Callable[[Any], bool] = lambda setup: True
+    true_error: bool = False
+    notes: Callable[[MCConfig], list[str]] = lambda cfg: []
+
+    def own_fields(self) -> set[str]:
+        """The :class:`MCConfig` fields the scheme applies itself (``randomizations``)."""
+        return {f for kind, fields in RANDOMIZATION_FIELDS.items() for f in fields
+                if kind in self.randomizations or yaml_path(f) in self.randomizations}
+
+    def supported_fields(self) -> set[str]:
+        """The :class:`MCConfig` fields this scheme applies (generic ones included)."""
+        return self.own_fields() | GENERIC_FIELDS
+
+    def supported(self) -> frozenset[str]:
+        """The randomization kinds this scheme applies, at least in part."""
+        fields = self.supported_fields()
+        return frozenset(k for k, fs in RANDOMIZATION_FIELDS.items() if set(fs) & fields)
+
+
+NO_HOOKS = MonteCarloHooks()
+
+
+def hooks_for(scheme: str) -> MonteCarloHooks:
+    """The Monte-Carlo hooks of a registered scheme (:data:`NO_HOOKS` when it has none).
+
+    Raises:
+        TypeError: the scheme's ``monte_carlo`` does not name a :class:`MonteCarloHooks`.
+    """
+    from formation_ctrl.schemes import get_scheme
+
+    spec = get_scheme(scheme)
+    hooks = spec.monte_carlo_hooks()
+    if hooks is None:
+        return NO_HOOKS
+    if not isinstance(hooks, MonteCarloHooks):
+        raise TypeError(f"scheme {scheme!r}: monte_carlo = {spec.monte_carlo!r} is not a "
+                        f"sim_world.monte_carlo.MonteCarloHooks")
+    return hooks
+
+
+def supported(scheme: str) -> frozenset[str]:
+    """Randomization kinds available for a scheme (at least in part)."""
+    return hooks_for(scheme).supported()
+
+
+def check_support(scheme: str, cfg: MCConfig) -> list[str]:
+    """Notes on the active randomizations a scheme does not apply, plus the scheme's notes.
+
+    Raises:
+        MCConfigError: such a randomization was set explicitly in the configuration (the
+            message names its fields and what the scheme supports).
+    """
+    hooks = hooks_for(scheme)
+    ok = hooks.supported_fields()
+    active = cfg.active_fields()
+    notes, asked = [], []
+    for kind, fields in RANDOMIZATION_FIELDS.items():
+        missing = [f for f in fields if f in active and f not in ok]
+        asked += [yaml_path(f) for f in missing if f in cfg.explicit]
+        if missing and not set(fields) & ok:
+            notes.append(f"{kind} randomization not supported for scheme {scheme}: not applied")
+        elif missing:
+            notes += [f"{yaml_path(f)} randomization not supported for scheme {scheme}: "
+                      f"not applied" for f in missing]
+    if asked:
+        names = ", ".join(repr(a) for a in asked)
+        raise MCConfigError(f"randomization {names} is not supported for scheme '{scheme}'; "
+                            f"supported: "
+                            f"{', '.join(sorted(yaml_path(f) for f in ok))}")
+    return notes + list(hooks.notes(cfg))

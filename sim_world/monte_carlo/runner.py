@@ -1,0 +1,219 @@
+"""Monte-Carlo execution: the runs of a configuration, batched or looped, and the summary.
+
+* batched (:func:`run_batched`): the scheme's hooks step all runs at once
+  (``MonteCarloHooks.batched_runner``); :func:`run_batched_parallel` splits the runs over
+  processes (fork), each a batch; same numbers.
+* looped (:func:`run_looped`, any scheme): each variant's Setup (:func:`variant_setup`) runs
+  through :func:`sim_world.offline.run_offline`; sensor noise and delay wrap the controllers,
+  the other randomizations come from the scheme's hooks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import numpy as np
+
+from sim_world.monte_carlo.config import MCConfig
+from sim_world.monte_carlo.hooks import check_support, hooks_for
+from sim_world.monte_carlo.metrics import distributions, failure_summary, run_metrics
+from sim_world.monte_carlo.variants import (MeasuredController, Variants, noise_generator,
+                                            sample_variants)
+from sim_world.offline import run_offline
+from sim_world.scheme import Setup
+
+Progress = Callable[[int], None]
+"""Called with the number of units (time steps or runs) just completed."""
+
+
+# --------------------------------------------------------------------------------------------
+# batched execution
+# --------------------------------------------------------------------------------------------
+
+def can_batch(setup: Setup) -> bool:
+    """True when :func:`run_batched` applies (the scheme's hooks have a batched runner that
+    accepts this setup)."""
+    hooks = hooks_for(setup.scenario["scheme"])
+    return hooks.batched_runner is not None and hooks.can_batch(setup)
+
+
+def run_batched(setup: Setup, cfg: MCConfig, var: Variants | None = None,
+                progress: Progress | None = None, record: bool = False) -> dict[str, Any]:
+    """All variants stepped together by the scheme's batched runner.
+
+    The loop order per step equals :func:`run_offline`; ``progress(1)`` after every time step.
+
+    Returns:
+        dict with ``t`` ``(K,)``, ``per_run`` (metric arrays ``(N,)``), ``worst_error``
+        ``(K, N)`` (m) and, with ``record=True``, ``planar`` ``(K, N, n_vehicles, 3)`` and
+        ``commands`` ``(K, N, n_f, 2)`` [u, r].
+
+    Raises:
+        ValueError: the scheme has no batched runner for this setup.
+    """
+    if not can_batch(setup):
+        raise ValueError(f"scheme {setup.scenario['scheme']!r}: no batched Monte-Carlo runner "
+                         f"for this setup (use run_looped)")
+    var = var or sample_variants(cfg, len(setup.follower_names))
+    runner = hooks_for(setup.scenario["scheme"]).batched_runner
+    return runner(setup, cfg, var, progress, record)
+
+
+_FORKED: tuple | None = None  # (setup, cfg, var) inherited by forked workers
+
+
+def _worker(conn: Any, sel: np.ndarray) -> None:
+    try:
+        setup, cfg, var = _FORKED
+        res = run_batched(setup, cfg, var.subset(sel))
+        conn.send(("ok", res["per_run"], res["worst_error"]))
+    except Exception as err:  # pragma: no cover - reported by the parent
+        conn.send(("error", f"{type(err).__name__}: {err}", None))
+    finally:
+        conn.close()
+
+
+def run_batched_parallel(setup: Setup, cfg: MCConfig, var: Variants | None = None,
+                         workers: int = 2, progress: Progress | None = None) -> dict[str, Any]:
+    """:func:`run_batched` with the runs split over ``workers`` processes (fork; Linux).
+
+    Each worker steps its share of the runs as one batch; this process steps the first share
+    and reports its time steps to ``progress``. Same numbers as one batch (run i keeps its
+    draws and its noise stream).
+    """
+    global _FORKED
+    import multiprocessing as mp
+
+    var = var or sample_variants(cfg, len(setup.follower_names))
+    workers = max(1, min(int(workers), var.n))
+    if workers == 1:
+        return run_batched(setup, cfg, var, progress)
+    ctx = mp.get_context("fork")
+    chunks = np.array_split(np.arange(var.n), workers)
+    _FORKED = (setup, cfg, var)
+    procs = []
+    try:
+        for sel in chunks[1:]:
+            recv, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_worker, args=(send, sel), daemon=True)
+            proc.start()
+            send.close()
+            procs.append((proc, recv))
+        first = run_batched(setup, cfg, var.subset(chunks[0]), progress)
+        parts = [(first["per_run"], first["worst_error"])]
+        for proc, recv in procs:
+            status, a, b = recv.recv()
+            if status != "ok":
+                raise RuntimeError(f"Monte-Carlo worker failed: {a}")
+            parts.append((a, b))
+    finally:
+        _FORKED = None
+        for proc, _ in procs:
+            proc.join(timeout=5)
+            if proc.is_alive():  # pragma: no cover
+                proc.terminate()
+    per_run = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+    return {"t": first["t"], "per_run": per_run,
+            "worst_error": np.concatenate([p[1] for p in parts], axis=1)}
+
+
+# --------------------------------------------------------------------------------------------
+# looped execution (any scheme)
+# --------------------------------------------------------------------------------------------
+
+def variant_setup(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, var: Variants, i: int,
+                  preset: str | None = None) -> tuple[Setup, bool]:
+    """The Setup of run i (for :func:`run_offline`) and whether its controllers are wrapped
+    (then run it with ``fast=False``)."""
+    from sim_world.scenario import build_setup
+
+    hooks = hooks_for(scenario["scheme"])
+    vs = setup
+    if hooks.variant_scenario is not None and cfg.active_fields() & hooks.own_fields():
+        vs = build_setup(hooks.variant_scenario(scenario, setup, var, i), preset)
+    if hooks.variant_setup is not None:
+        vs = hooks.variant_setup(vs, var, i)
+    noise_on = cfg.noise_position_std > 0 or cfg.noise_yaw_std > 0
+    delay = int(var.delay[i])
+    if not noise_on and delay == 0:
+        return vs, False
+    nf, nr = len(vs.follower_names), len(vs.reference_names)
+    noise = None
+    if noise_on:
+        scale = np.array([cfg.noise_position_std, cfg.noise_position_std, cfg.noise_yaw_std])
+        noise = noise_generator(cfg.seed, i).standard_normal((vs.n_steps + 1, nf, nr + 1, 3))
+        noise *= scale
+    base = vs.make_controller
+    index = {nm: j for j, nm in enumerate(vs.follower_names)}
+    extra = {k: v for k, v in vs.extra.items() if k != "make_batch_controller"}
+    return dataclasses.replace(vs, make_controller=lambda nm: MeasuredController(
+        base(nm), index[nm], noise, delay, vs.t_start, vs.dt,
+        noisy_references=vs.reference_source is None), extra=extra), True
+
+
+def run_looped(scenario: dict[str, Any], setup: Setup, cfg: MCConfig,
+               var: Variants | None = None, preset: str | None = None,
+               progress: Progress | None = None,
+               keep_runs: bool = False) -> dict[str, Any]:
+    """Run every variant with :func:`run_offline` one by one (any scheme).
+
+    Args:
+        scenario: the scenario mapping ``setup`` was built from (with any overrides applied).
+        keep_runs: also return the :func:`run_offline` results (memory!).
+
+    Returns:
+        dict with ``per_run`` (metric arrays ``(N,)``) and, optionally, ``runs``.
+    """
+    var = var or sample_variants(cfg, len(setup.follower_names))
+    true_error = hooks_for(scenario["scheme"]).true_error
+    rows, runs = [], []
+    for i in range(var.n):
+        vs, wrapped = variant_setup(scenario, setup, cfg, var, i, preset)
+        run = run_offline(vs, fast=not wrapped)
+        rows.append(run_metrics(run, cfg, true_error))
+        if keep_runs:
+            runs.append(run)
+        if progress is not None:
+            progress(1)
+    per_run = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    out: dict[str, Any] = {"per_run": per_run}
+    if keep_runs:
+        out["runs"] = runs
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# top level
+# --------------------------------------------------------------------------------------------
+
+def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: bool = False,
+                preset: str | None = None, progress: Progress | None = None,
+                on_start: Callable[[str, int], None] | None = None,
+                workers: int = 1) -> dict[str, Any]:
+    """Run ``cfg.runs`` variants (batched when possible unless ``loop``) and summarize.
+
+    ``on_start(mode, total)`` is called before running with mode "batched" (total = time steps)
+    or "looped" (total = runs). ``workers`` > 1 splits a batched run over processes
+    (:func:`run_batched_parallel`).
+
+    Returns:
+        dict: ``mode``, ``notes``, ``variants`` (per-run draws), ``per_run``,
+        ``distributions``, ``failures``.
+
+    Raises:
+        MCConfigError: an explicitly set randomization the scheme does not apply.
+    """
+    notes = check_support(scenario["scheme"], cfg)
+    var = sample_variants(cfg, len(setup.follower_names))
+    batched = can_batch(setup) and not loop
+    if on_start is not None:
+        on_start("batched" if batched else "looped", setup.n_steps + 1 if batched else var.n)
+    if batched:
+        res = run_batched_parallel(setup, cfg, var, workers, progress)
+    else:
+        res = run_looped(scenario, setup, cfg, var, preset, progress)
+    per_run = res["per_run"]
+    return {"mode": "batched" if batched else "looped", "notes": notes, "variants": var,
+            "per_run": per_run, "distributions": distributions(per_run),
+            "failures": failure_summary(per_run)}
