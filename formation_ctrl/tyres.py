@@ -1,7 +1,7 @@
 """Tyre force laws (ROS-free), shared by every vehicle model of the project.
 
 One copy of the Pacejka Magic Formula (spec NN_ADAPTIVE_LEADER_FOLLOWER §11); it serves the
-single-track leader (:mod:`sim_world.leader_model`, scalar and batched) and the multibody car
+single-track leader (:mod:`sim_world.leader_model`, scalar and batched) and the car
 plant (:mod:`sim_world.dynamics`).
 """
 

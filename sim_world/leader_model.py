@@ -20,8 +20,12 @@ profile (its vehicle 2, RK4 1 ms) it gives over the first 10 s r −0.242…+0.1
 |beta| ≤ 1.61° and y(10 s) = −102 m, against r −0.124…+0.070 rad/s, 1.18° and −72 m of the
 spec's model, so it would not reproduce the reference motion the spec's prototype numbers were
 made with (x 0…726 m, y −208.5…0 m, u 25…34.9 m/s, |v| ≤ 0.72 m/s, |beta| ≤ 1.18°,
-r −0.124…+0.070 rad/s). The model here is the spec's and reproduces exactly these ranges; it is
-written in scalar ``math`` (25 s at h = 1 ms: ~0.1 s) and cached per scenario in memory.
+r −0.124…+0.070 rad/s). The model here is the spec's and reproduces exactly these ranges.
+
+One integrator (:func:`_integrate`) serves one trajectory, evaluated in scalar ``math`` (25 s at
+h = 1 ms: ~0.2 s; cached per scenario in memory, :func:`leader_trajectory`), and a batch of
+maneuver/tyre variants, evaluated with numpy across the variants (:func:`simulate_leader_batch`,
+for Monte-Carlo). The tyres are :func:`formation_ctrl.tyres.pacejka_lateral_force`.
 
 Maneuver and vehicle data come from the scenario file (section ``leader``), see
 :func:`leader_config`.

@@ -1,8 +1,10 @@
 """``formation-mc SCENARIO``: Monte-Carlo evaluation of a scenario over N randomized variants.
 
-Runs offline (ROS-free, :mod:`sim_world.monte_carlo`): ``nn_leader_follower`` scenarios are
-stepped all runs at once (progress over time steps); other schemes, or ``--loop``, run the
-variants one by one through the offline simulator (progress over runs). Prints a table of the
+Runs offline (ROS-free, :mod:`sim_world.monte_carlo`): scenarios of a scheme whose Monte-Carlo
+hooks have a batched runner are stepped all runs at once (progress over time steps); other
+schemes, or ``--loop``, run the variants one by one through the offline simulator (progress over
+runs). Which randomizations a scheme applies is the scheme's (``--help`` lists them); one set
+in the configuration that the scheme does not apply is an error. Prints a table of the
 distributions (median, p95, worst), writes ``report.json`` with every figure and per-run value
 and PNG histograms to ``--out``. Exit code 0 = ran, 2 = bad input (one-line reason on stderr).
 """
@@ -31,7 +33,7 @@ examples:
   formation-mc v_shape -n 1000
   formation-mc v_shape -n 200 --config mc.yaml --out results/mc_v
   formation-mc v_shape -n 4 --t-end 3 --no-plots
-  formation-mc hexagon -n 20            (virtual-leader scheme: looped)
+  formation-mc hexagon -n 20            (a scheme without a batched runner: looped)
 """
 
 
@@ -39,9 +41,33 @@ class _Fail(Exception):
     """Bad input: message printed as one line, exit code 2."""
 
 
+def _support_table() -> str:
+    """One line per registered scheme: the randomizations it applies, batched or looped."""
+    from formation_ctrl.schemes import scheme_names
+    from sim_world.monte_carlo import hooks_for
+
+    lines = ["schemes (randomizations applied; execution):"]
+    for name in scheme_names():
+        try:
+            hooks = hooks_for(name)
+        except Exception as err:  # a broken third-party scheme must not break --help
+            lines.append(f"  {name}: hooks unavailable ({type(err).__name__}: {err})")
+            continue
+        mode = "batched" if hooks.batched_runner is not None else "looped"
+        lines.append(f"  {name}: {', '.join(hooks.supported_names())}; {mode}")
+    return "\n".join(lines) + "\n"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Appends the schemes' Monte-Carlo support to --help (loaded only then)."""
+
+    def format_help(self) -> str:
+        return super().format_help() + "\n" + _support_table()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="formation-mc", description=__doc__.split("\n\n")[0].split(": ", 1)[1],
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", help="shipped scenario name (e.g. v_shape) or a .yaml path")
@@ -143,6 +169,7 @@ def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> l
 
 
 def _run(args: argparse.Namespace) -> int:
+    from formation_ctrl.schemes import SchemeError
     from sim_world import monte_carlo as mc
     from sim_world.scenario import ScenarioError, build_setup, load_scenario
 
@@ -167,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
             scenario = {**scenario, "t_end": float(args.t_end)}
         setup = build_setup(scenario, args.preset)
         mc.check_support(scenario["scheme"], cfg)
-    except (ScenarioError, mc.MCConfigError, _Fail) as err:
+    except (ScenarioError, SchemeError, mc.MCConfigError, _Fail) as err:
         raise _Fail(str(err)) from None
 
     from tqdm import tqdm

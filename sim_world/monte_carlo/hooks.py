@@ -62,6 +62,17 @@ class MonteCarloHooks:
         """The :class:`MCConfig` fields this scheme applies (generic ones included)."""
         return self.own_fields() | GENERIC_FIELDS
 
+    def supported_names(self) -> list[str]:
+        """What the scheme applies, sorted: a kind when all its fields, else the YAML paths."""
+        fields = self.supported_fields()
+        out = []
+        for kind, fs in RANDOMIZATION_FIELDS.items():
+            if set(fs) <= fields:
+                out.append(kind)
+            else:
+                out += [yaml_path(f) for f in fs if f in fields]
+        return sorted(out)
+
     def supported(self) -> frozenset[str]:
         """The randomization kinds this scheme applies, at least in part."""
         fields = self.supported_fields()
@@ -75,16 +86,17 @@ def hooks_for(scheme: str) -> MonteCarloHooks:
     """The Monte-Carlo hooks of a registered scheme (:data:`NO_HOOKS` when it has none).
 
     Raises:
-        TypeError: the scheme's ``monte_carlo`` does not name a :class:`MonteCarloHooks`.
+        SchemeError: unknown scheme, or its ``monte_carlo`` does not name a
+            :class:`MonteCarloHooks`.
     """
-    from formation_ctrl.schemes import get_scheme
+    from formation_ctrl.schemes import SchemeError, get_scheme
 
     spec = get_scheme(scheme)
     hooks = spec.monte_carlo_hooks()
     if hooks is None:
         return NO_HOOKS
     if not isinstance(hooks, MonteCarloHooks):
-        raise TypeError(f"scheme {scheme!r}: monte_carlo = {spec.monte_carlo!r} is not a "
+        raise SchemeError(f"scheme {scheme!r}: monte_carlo = {spec.monte_carlo!r} is not a "
                         f"sim_world.monte_carlo.MonteCarloHooks")
     return hooks
 
@@ -116,6 +128,5 @@ def check_support(scheme: str, cfg: MCConfig) -> list[str]:
     if asked:
         names = ", ".join(repr(a) for a in asked)
         raise MCConfigError(f"randomization {names} is not supported for scheme '{scheme}'; "
-                            f"supported: "
-                            f"{', '.join(sorted(yaml_path(f) for f in ok))}")
+                            f"supported: {', '.join(hooks.supported_names())}")
     return notes + list(hooks.notes(cfg))
