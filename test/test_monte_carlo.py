@@ -203,3 +203,36 @@ def test_cli_bad_config_file(tmp_path, capsys):
     assert mc_main(["v_shape", "--config", str(p)]) == 2
     err = capsys.readouterr().err.strip()
     assert str(p) in err and "maneuver.steering_scale" in err and len(err.splitlines()) == 1
+
+
+def test_unsupported_randomization_is_an_error_naming_it():
+    asked = mc.config_from_dict({"maneuver": {"acceleration_scale": [0.9, 1.1]}})
+    with pytest.raises(mc.MCConfigError, match=r"'maneuver\.acceleration_scale' is not "
+                                               r"supported for scheme 'virtual_leader'"):
+        mc.check_support("virtual_leader", asked)
+    notes = mc.check_support("virtual_leader", mc.MCConfig())   # only defaults: notes
+    assert any("maneuver.acceleration_scale" in n and "not applied" in n for n in notes)
+    assert any(n.startswith("model randomization not supported") for n in notes)
+    assert mc.check_support("nn_leader_follower", asked) == []
+
+
+def test_scheme_without_hooks_runs_generic_randomizations_only(monkeypatch):
+    from formation_ctrl.schemes import get_scheme, schemes
+
+    monkeypatch.setitem(schemes(), "nn_leader_follower",
+                        dataclasses.replace(get_scheme("nn_leader_follower"), monte_carlo=None))
+    assert mc.hooks_for("nn_leader_follower") is mc.NO_HOOKS
+    sc = _scenario(1.0)
+    setup = build_setup(sc)
+    assert not mc.can_batch(setup)
+    cfg = dataclasses.replace(mc.zero_config(2, seed=3), noise_position_std=0.05,
+                              delay_steps=(1, 2))
+    res = mc.monte_carlo(sc, setup, cfg)
+    assert res["mode"] == "looped" and res["notes"] == []
+    nominal = mc.run_looped(sc, setup, mc.zero_config(1))["per_run"]
+    assert not np.allclose(res["per_run"]["effort_yaw"], nominal["effort_yaw"][0])
+    notes = mc.check_support("nn_leader_follower", mc.MCConfig())
+    assert {n.split()[0] for n in notes} == {"initial_pose", "maneuver", "model"}
+    asked = mc.config_from_dict({"model": {"yaw_rate_lag": [0.0, 0.02]}}, base=cfg)
+    with pytest.raises(mc.MCConfigError, match=r"'model\.yaw_rate_lag'"):
+        mc.monte_carlo(sc, setup, asked)
