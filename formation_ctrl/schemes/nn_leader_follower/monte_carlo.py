@@ -23,13 +23,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from typing import Any
 
 import numpy as np
 
-from formation_ctrl.pose import from_planar, planar
 from formation_ctrl.geometry import unicycle_arc
+from formation_ctrl.pose import from_planar, planar
 from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch
 from formation_ctrl.schemes.nn_leader_follower.world import _initial_state
 from sim_world import metrics as M
@@ -55,10 +54,8 @@ def variant_scenario(scenario: dict[str, Any], setup: Setup, var: Variants,
             init["x"] = float(init["x"]) + float(var.position_offset[i, j, 0])
             init["y"] = float(init["y"]) + float(var.position_offset[i, j, 1])
             if init.get("heading", "at_leader") == "at_leader":
-                c, s = math.cos(lead[2]), math.sin(lead[2])
-                x = lead[0] + c * init["x"] - s * init["y"]
-                y = lead[1] + s * init["x"] + c * init["y"]
-                rel = math.atan2(lead[1] - y, lead[0] - x) - lead[2]
+                psi = _initial_state(lead, init, f"followers.{j}.initial")[2]
+                rel = float(psi) - lead[2]
             else:
                 rel = float(init["heading"])
             init["heading"] = float(rel + float(var.heading_offset[i, j]))
