@@ -38,15 +38,15 @@ from sim_world.monte_carlo.config import (RANDOMIZATION_FIELDS, MCConfig, MCConf
                                           config_from_dict, load_config, zero_config)
 from sim_world.monte_carlo.hooks import (GENERIC, NO_HOOKS, MonteCarloHooks, check_support,
                                          hooks_for, supported)
-from sim_world.monte_carlo.metrics import (METRIC_INFO, METRICS, distributions,
+from sim_world.monte_carlo.metrics import (METRIC_INFO, METRICS, BatchMetrics, distributions,
                                            failure_summary, finish_metrics, pair_min,
                                            run_metrics, steady_start)
 from sim_world.monte_carlo.runner import (Progress, can_batch, monte_carlo, run_batched,
                                           run_batched_parallel, run_looped, variant_setup)
-from sim_world.monte_carlo.variants import (MeasuredController, Variants, noise_generator,
-                                            noisy_poses, sample_variants)
+from sim_world.monte_carlo.variants import (BatchedMeasurement, MeasuredController, Variants,
+                                            noise_generator, noisy_poses, sample_variants)
 
-__all__ = ["GENERIC", "METRICS", "METRIC_INFO", "MCConfig", "MCConfigError", "MeasuredController",
+__all__ = ["BatchMetrics", "BatchedMeasurement", "GENERIC", "METRICS", "METRIC_INFO", "MCConfig", "MCConfigError", "MeasuredController",
            "MonteCarloHooks", "NO_HOOKS", "Progress", "RANDOMIZATION_FIELDS", "Variants",
            "can_batch", "check_support", "config_from_dict", "distributions",
            "failure_summary", "finish_metrics", "hooks_for", "load_config", "monte_carlo",

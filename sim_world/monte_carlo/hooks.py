@@ -53,6 +53,14 @@ class MonteCarloHooks:
     true_error: bool = False
     notes: Callable[[MCConfig], list[str]] = lambda cfg: []
 
+    def __post_init__(self) -> None:
+        known = {k for k in RANDOMIZATION_FIELDS if k not in GENERIC}
+        known |= {yaml_path(f) for k in known for f in RANDOMIZATION_FIELDS[k]}
+        bad = sorted(set(self.randomizations) - known)
+        if bad:
+            raise ValueError(f"MonteCarloHooks.randomizations: unknown {', '.join(bad)}; "
+                             f"known: {', '.join(sorted(known))}")
+
     def own_fields(self) -> set[str]:
         """The :class:`MCConfig` fields the scheme applies itself (``randomizations``)."""
         return {f for kind, fields in RANDOMIZATION_FIELDS.items() for f in fields

@@ -64,6 +64,45 @@ def finish_metrics(t: np.ndarray, worst: np.ndarray, cfg: MCConfig,
             "error_above_limit": bad_err, "failed": failed}
 
 
+class BatchMetrics:
+    """Accumulates the per-run metrics of a batched runner step by step (N runs).
+
+    Args:
+        n: runs; n_k: time steps; dt: step (s).
+    """
+
+    def __init__(self, n: int, n_k: int, dt: float) -> None:
+        self.dt = dt
+        self.worst = np.empty((n_k, n))
+        self.min_pair = np.full(n, np.inf)
+        self.e_accel, self.e_yaw, self.n_pos = np.zeros(n), np.zeros(n), 0
+        self.flips = np.zeros(n)
+        self.nonfinite = np.zeros(n, bool)
+        self._u_prev: np.ndarray | None = None
+
+    def add(self, k: int, t: float, worst: np.ndarray, states: np.ndarray,
+            positions: np.ndarray, u: np.ndarray, r: np.ndarray, flips: np.ndarray) -> None:
+        """Step k at scenario time t (s): worst-follower error ``(N,)`` (m), the planar states
+        ``(N, n_v, 3)`` and published positions ``(N, n_v, 2)`` of every world vehicle, the
+        commands u, r ``(N, n_f)`` (m/s, rad/s) and the heading-flip alarms ``(N,)``."""
+        self.worst[k] = worst
+        self.min_pair = np.minimum(self.min_pair, pair_min(positions))
+        self.nonfinite |= ~(np.isfinite(states).all(axis=(1, 2)) & np.isfinite(u).all(1)
+                            & np.isfinite(r).all(1))
+        self.flips += flips
+        if t >= -1e-9:
+            if self._u_prev is not None:
+                self.e_accel += ((u - self._u_prev) ** 2).mean(axis=1) / self.dt
+            self.e_yaw += np.abs(r).mean(axis=1)
+            self.n_pos += 1
+            self._u_prev = u
+
+    def finish(self, t: np.ndarray, cfg: MCConfig) -> dict[str, np.ndarray]:
+        """The per-run metric arrays (:func:`finish_metrics`) over the times ``t`` ``(K,)``."""
+        return finish_metrics(t, self.worst, cfg, self.min_pair, self.e_accel,
+                              self.e_yaw / max(self.n_pos, 1), self.flips, self.nonfinite)
+
+
 def run_metrics(run: Mapping[str, Any], cfg: MCConfig, true_error: bool) -> dict[str, float]:
     """Metrics of one :func:`run_offline` result (the looped path).
 

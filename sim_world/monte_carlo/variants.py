@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_ctrl.pose import planar
 from sim_world.monte_carlo.config import MCConfig
 
 
@@ -147,3 +148,43 @@ class MeasuredController:
 
     def status(self) -> dict[str, Any]:
         return self.inner.status()
+
+
+class BatchedMeasurement:
+    """Sensor noise and delay for a batched runner: what the controllers of N runs x n_f
+    followers see at step k (same draws and the same delay rule as :class:`MeasuredController`).
+
+    Args:
+        cfg: noise standard deviations; var: the runs' draws (``delay``, ``ids``);
+        n_k: number of time steps; n_followers, n_observed: followers per run and poses each
+        sees (its references then itself); chunk: steps of noise drawn at a time.
+    """
+
+    def __init__(self, cfg: MCConfig, var: Variants, n_k: int, n_followers: int,
+                 n_observed: int, chunk: int = 100) -> None:
+        self.n_k, self.shape, self.chunk = n_k, (n_followers, n_observed, 3), chunk
+        self.noise_on = cfg.noise_position_std > 0 or cfg.noise_yaw_std > 0
+        self.scale = np.array([cfg.noise_position_std, cfg.noise_position_std,
+                               cfg.noise_yaw_std])
+        self.gens = [noise_generator(cfg.seed, int(i)) for i in var.ids] if self.noise_on else []
+        self.noise: np.ndarray | None = None
+        self.delay = var.delay
+        self.dmax = int(var.delay.max())
+        self.hist = (np.empty((self.dmax + 1, var.n) + self.shape) if self.dmax > 0 else None)
+        self.rows = np.arange(var.n)
+
+    def __call__(self, k: int, seen: np.ndarray) -> np.ndarray:
+        """Measured planar poses ``(N, n_f, n_observed, 3)`` [x, y, psi] of step k from the true
+        poses ``seen`` ``(N, n_f, n_observed, 7)`` (map)."""
+        if self.noise_on:
+            if k % self.chunk == 0:
+                m = min(self.chunk, self.n_k - k)
+                self.noise = np.stack([g.standard_normal((m,) + self.shape)
+                                       for g in self.gens], 1) * self.scale
+            meas = planar(noisy_poses(seen, self.noise[k % self.chunk]))
+        else:
+            meas = planar(seen)
+        if self.hist is None:
+            return meas
+        self.hist[k % (self.dmax + 1)] = meas
+        return self.hist[np.maximum(k - self.delay, 0) % (self.dmax + 1), self.rows]

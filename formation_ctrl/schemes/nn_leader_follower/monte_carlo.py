@@ -34,8 +34,8 @@ from formation_ctrl.schemes.nn_leader_follower.world import _initial_state
 from sim_world import metrics as M
 from sim_world.leader_model import (leader_config, sample_trajectories, scaled_leader_section,
                                     simulate_leader_batch)
-from sim_world.monte_carlo import (MCConfig, MonteCarloHooks, Progress, Variants,
-                                   finish_metrics, noise_generator, noisy_poses, pair_min)
+from sim_world.monte_carlo import (BatchedMeasurement, BatchMetrics, MCConfig, MonteCarloHooks,
+                                   Progress, Variants)
 from sim_world.scheme import Setup
 from sim_world.vehicles import LagUnicycle, PlanarWorld, lag_coefficients, lag_unicycle_step
 
@@ -162,45 +162,21 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants,
     lag = np.repeat(var.yaw_rate_lag[:, None], nf, axis=1)
     use_lag = bool(np.any(lag > 0))
     lag_c = lag_coefficients(lag, setup.dt)
-    noise_on = cfg.noise_position_std > 0 or cfg.noise_yaw_std > 0
-    scale = np.array([cfg.noise_position_std, cfg.noise_position_std, cfg.noise_yaw_std])
-    gens = [noise_generator(cfg.seed, int(i)) for i in var.ids] if noise_on else []
-    chunk, noise = 100, None
-    dmax = int(var.delay.max())
-    hist = np.empty((dmax + 1, n, nf, 2, 3)) if dmax > 0 else None
-    worst = np.empty((n_k, n))
-    min_pair = np.full(n, np.inf)
-    e_accel, e_yaw, n_pos = np.zeros(n), np.zeros(n), 0
-    flips = np.zeros(n)
-    nonfinite = np.zeros(n, bool)
-    u_prev = None
+    measure = BatchedMeasurement(cfg, var, n_k, nf, 2)
+    acc = BatchMetrics(n, n_k, setup.dt)
     rec_pl = np.empty((n_k, n, nf + 1, 3)) if record else None
     rec_cmd = np.empty((n_k, n, nf, 2)) if record else None
-    rows = np.arange(n)
-    dt = setup.dt
     for k in range(n_k):
         tk = times[k]
-        lp = lead_p[0, k][None] if same_leader else lead_p[lidx, k]
         allp = np.empty((n, nf + 1, 3))
-        allp[:, 0] = lp
+        allp[:, 0] = lead_p[0, k][None] if same_leader else lead_p[lidx, k]
         allp[:, 1:] = states
         poses = from_planar(allp)                                   # (N, n_f + 1, 7)
         pl = planar(poses)                                          # what a message carries
-        if noise_on:
-            if k % chunk == 0:
-                m = min(chunk, n_k - k)
-                noise = np.stack([g.standard_normal((m, nf, 2, 3)) for g in gens], 1) * scale
-            seen = np.empty((n, nf, 2, 7))
-            seen[:, :, 0] = poses[:, None, 0]
-            seen[:, :, 1] = poses[:, 1:]
-            meas = planar(noisy_poses(seen, noise[k % chunk]))     # (N, n_f, 2, 3)
-        else:
-            meas = np.empty((n, nf, 2, 3))
-            meas[:, :, 0] = pl[:, None, 0]
-            meas[:, :, 1] = pl[:, 1:]
-        if hist is not None:
-            hist[k % (dmax + 1)] = meas
-            meas = hist[np.maximum(k - var.delay, 0) % (dmax + 1), rows]
+        seen = np.empty((n, nf, 2, 7))
+        seen[:, :, 0] = poses[:, None, 0]
+        seen[:, :, 1] = poses[:, 1:]
+        meas = measure(k, seen)                                     # (N, n_f, 2, 3)
         nu = None
         if truth_nu:
             lnu = lead_nu[0, k][None] if same_leader else lead_nu[lidx, k]
@@ -209,30 +185,19 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants,
                          nu)
         u2, r2 = u.reshape(n, nf), r.reshape(n, nf)
         # metrics on the truth (the published poses)
-        e_p = M.position_error_leader_axes(pl[:, 0], pl[:, 1:], f_c)
-        worst[k] = M.worst_norm(e_p)
-        min_pair = np.minimum(min_pair, pair_min(pl[:, :, 0:2]))
-        nonfinite |= ~(np.isfinite(allp).all(axis=(1, 2)) & np.isfinite(u2).all(1)
-                       & np.isfinite(r2).all(1))
-        flips += ctrl.flip.reshape(n, nf).sum(axis=1)
-        if tk >= -1e-9:
-            if u_prev is not None:
-                e_accel += ((u2 - u_prev) ** 2).mean(axis=1) / dt
-            e_yaw += np.abs(r2).mean(axis=1)
-            n_pos += 1
-            u_prev = u2
+        worst = M.worst_norm(M.position_error_leader_axes(pl[:, 0], pl[:, 1:], f_c))
+        acc.add(k, tk, worst, allp, pl[:, :, 0:2], u2, r2, ctrl.flip.reshape(n, nf).sum(axis=1))
         if record:
             rec_pl[k], rec_cmd[k, ..., 0], rec_cmd[k, ..., 1] = pl, u2, r2
         if k < setup.n_steps:
             if use_lag:
-                states, r_act = lag_unicycle_step(states, r_act, u2, r2, lag, dt, lag_c)
+                states, r_act = lag_unicycle_step(states, r_act, u2, r2, lag, setup.dt, lag_c)
             else:
-                states = unicycle_arc(states, u2, r2, dt)
+                states = unicycle_arc(states, u2, r2, setup.dt)
         if progress is not None:
             progress(1)
-    per_run = finish_metrics(times, worst, cfg, min_pair, e_accel, e_yaw / max(n_pos, 1),
-                             flips, nonfinite)
-    out: dict[str, Any] = {"t": times, "per_run": per_run, "worst_error": worst}
+    per_run = acc.finish(times, cfg)
+    out: dict[str, Any] = {"t": times, "per_run": per_run, "worst_error": acc.worst}
     if record:
         out["planar"], out["commands"] = rec_pl, rec_cmd
     return out
