@@ -236,3 +236,15 @@ def test_scheme_without_hooks_runs_generic_randomizations_only(monkeypatch):
     asked = mc.config_from_dict({"model": {"yaw_rate_lag": [0.0, 0.02]}}, base=cfg)
     with pytest.raises(mc.MCConfigError, match=r"'model\.yaw_rate_lag'"):
         mc.monte_carlo(sc, setup, asked)
+
+
+def test_hooks_must_be_monte_carlo_hooks(monkeypatch):
+    from formation_ctrl.schemes import SchemeError, get_scheme, schemes
+
+    broken = dataclasses.replace(get_scheme("nn_leader_follower"),
+                                 monte_carlo="sim_world.monte_carlo:METRICS")
+    monkeypatch.setitem(schemes(), "nn_leader_follower", broken)
+    with pytest.raises(SchemeError, match="is not a sim_world.monte_carlo.MonteCarloHooks"):
+        mc.hooks_for("nn_leader_follower")
+    with pytest.raises(ValueError, match="unknown manoeuvre"):
+        mc.MonteCarloHooks(randomizations=frozenset({"manoeuvre"}))
