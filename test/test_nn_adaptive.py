@@ -179,3 +179,35 @@ def test_status_fields_are_follower_status_fields() -> None:
     assert st["commanded"]["distance"] == 10.0 and st["adaptive_gain"] >= 3.0
     assert st["position_error"] == pytest.approx(math.hypot(10.0, 3.0))
     assert all(math.isnan(v) for v in st["leader_term_true"])
+
+
+def test_absurd_in_range_gains_cannot_make_the_estimate_run_away():
+    """G = F = 1e6 (allowed) drove V_hat to 1e94 and the commands to NaN within 5 s; the
+    projection keeps both weight matrices inside their balls and every command finite."""
+    from sim_world.offline import run_offline
+    from sim_world.scenario import build_setup, load_scenario
+    scenario = load_scenario("v_shape")
+    scenario["t_end"] = 6.0
+    scenario["controller"] = {"preset": "engineered", "overrides": {"nn.G": 1e6, "nn.F": 1e6}}
+    setup = build_setup(scenario)
+    batch = setup.extra["make_batch_controller"]()
+    setup.extra["make_batch_controller"] = lambda: batch        # keep the one that ran
+    run = run_offline(setup, fast=True)
+    assert np.all(np.isfinite(run["commands"]))
+    inner = batch.core if hasattr(batch, "core") else batch
+    assert inner.started
+    norms = [np.linalg.norm(w.reshape(len(w), -1), axis=1) for w in (inner.V, inner.W)]
+    assert all(np.all(n <= 100.0 + 1e-9) for n in norms)
+
+
+def test_the_projection_leaves_weights_inside_the_ball_untouched():
+    from formation_ctrl.schemes.nn_leader_follower.controller import _project
+    rng = np.random.default_rng(3)
+    w = rng.normal(size=(4, 8, 10))
+    norms = np.linalg.norm(w.reshape(4, -1), axis=1)
+    bound = float(np.sort(norms)[1] + 1e-6)             # two rows inside, two outside
+    out = _project(w, bound)
+    inside = norms <= bound
+    assert np.array_equal(out[inside], w[inside])
+    assert np.allclose(np.linalg.norm(out[~inside].reshape((~inside).sum(), -1), axis=1), bound)
+    assert _project(w, 0.0) is w

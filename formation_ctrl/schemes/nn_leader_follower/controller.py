@@ -28,6 +28,10 @@ Decisions where the spec is silent (control-engineering choices):
     assumption of §2 and exists *for comparison only*.
   * Every follower controller initialises V̂ from ``nn.seed`` (same seed -> same V̂ for every
     follower, so a batch and single controllers agree); the batch accepts per-row seeds.
+  * The adaptation is bounded by projection onto Frobenius balls (``nn.weight_bound_V``,
+    ``nn.weight_bound_W``, 100 by default: the shipped presets stay below 13 and 11, so the
+    projection never acts in them and their results are unchanged). Without it, absurd but
+    allowed gains (G = F = 1e6) drive V_hat to 1e94 and the command to NaN in 5 s.
   * G, F are scalar gains (the spec also allows SPD matrices; scalars keep the ROS
     parameters flat).
 
@@ -78,6 +82,10 @@ PARAMETERS: list[ParamSpec] = [
               1e-6, 1e6),
     ParamSpec("nn.input_scale_cbar", 1.0, "NN inputs c_bar(t-Ts) are divided by this (m/s)",
               1e-6, 1e6),
+    ParamSpec("nn.weight_bound_V", 100.0, "projection: V_hat is kept inside the Frobenius ball of "
+              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6),
+    ParamSpec("nn.weight_bound_W", 100.0, "projection: W_hat is kept inside the Frobenius ball of "
+              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6),
     ParamSpec("nn.freeze_on_saturation", False, "hold V_hat, W_hat while u or r is clamped "
               "(anti-windup)"),
     ParamSpec("filter.command_time_constant", 0.5, "command filter time constant T_c (s)",
@@ -141,6 +149,20 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.arctan2(np.sin(a), np.cos(a))
 
 
+def _project(weights: np.ndarray, bound: float) -> np.ndarray:
+    """Rows of ``weights (B, m, n)`` whose Frobenius norm exceeds ``bound`` scaled back onto
+    the ball of that radius (projection of robust adaptive control: the estimate cannot run
+    away, whatever the gains); rows inside the ball are returned untouched (bit for bit)."""
+    if bound <= 0.0:
+        return weights
+    norm = np.sqrt(_sum1(_sum2(weights * weights)))
+    outside = norm > bound
+    if not outside.any():
+        return weights
+    scale = np.where(outside, bound / np.where(outside, norm, 1.0), 1.0)
+    return weights * scale[:, None, None]
+
+
 class NNAdaptiveBatch:
     """B independent NN adaptive followers sharing one parameter set (vectorised).
 
@@ -201,6 +223,7 @@ class NNAdaptiveBatch:
         self.G, self.F, self.kV, self.kW = p["nn.G"], p["nn.F"], p["nn.kV"], p["nn.kW"]
         self.emod = p["nn.modification"] == "e"
         self.freeze = p["nn.freeze_on_saturation"]
+        self.v_bound, self.w_bound = p["nn.weight_bound_V"], p["nn.weight_bound_W"]
         self.sd = 1.0 / p["nn.input_scale_distance"]
         self.sc = 1.0 / p["nn.input_scale_cbar"]
         self.tc, self.td = p["filter.command_time_constant"], p["filter.yaw_time_constant"]
@@ -347,8 +370,8 @@ class NNAdaptiveBatch:
                 keep = ~(u_sat | r_sat)
                 dv = dv * keep[:, None, None]
                 dw = dw * keep[:, None, None]
-            self.V = V - self.dt_g * dv
-            self.W = W - self.dt_f * dw
+            self.V = _project(V - self.dt_g * dv, self.v_bound)
+            self.W = _project(W - self.dt_f * dw, self.w_bound)
         # command filter [5.36] (Euler), delayed inputs, yaw filter [5.35]
         if self.filter_on:
             f_d = self.f_d + self.dt * fdd
