@@ -11,7 +11,7 @@ import pytest
 from formation_ctrl.schemes.multibody import controller as mb
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
-from sim_world import dynamics as dyn
+from formation_ctrl import vehicle_models as dyn
 from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
 from formation_ctrl.schemes.multibody.world import summarize
@@ -71,7 +71,7 @@ def test_inertial_transformation_cancels_coriolis():
 
 
 def test_design_model_equals_linear_plant():
-    """M nu' + n = B mu of the controller is the plant sim_world.dynamics (linear tyres)."""
+    """M nu' + n = B mu of the controller is the plant formation_ctrl.vehicle_models (linear tyres)."""
     p = dyn.VehicleParams()
     x = dyn.initial_state(1.0, 2.0, 0.3, 28.0, 0.4, 0.08)
     mu = np.array([900.0, 0.03])

@@ -43,8 +43,13 @@ Information used (decentralised). The follower sees only pose streams: the leade
 * Baseline for comparison only, ``"truth"`` / ``"truth_no_accel"``: the leader's true eta_L',
   eta_L'' (or eta_L' with eta_L'' = 0, i.e. "acceleration not sent"). They come from the leader's
   prescribed programme carried in this controller's parameters (``leader.*``). The controller
-  integrates the nominal leader model in lockstep, as if the leader broadcast its state. This
-  mode imports :mod:`sim_world.dynamics`.
+  integrates the nominal leader model in lockstep, as if the leader broadcast its state.
+  Decision (layering): the leader's programme and the single-track car model it drives are
+  vehicle-side knowledge here (a leader that broadcasts its plan; the same car model the law is
+  designed on), so the car model lives in :mod:`formation_ctrl.vehicle_models`, which the
+  simulated world uses too. Feeding the truth in from the world instead (like the NN scheme's
+  ``leader_twist``) would need a leader-acceleration input that no other scheme uses and would
+  change the baseline's numbers (the lockstep copy starts from the first received pose).
 * Own velocity: a three-point backward difference of its own poses. It is exact for quadratic
   motion, and its error is about dt^2/3 times the jerk. The first sample uses ``initial_speed``
   (an odometer reading at start). Poses are noise-free in simulation. With noisy poses a
@@ -91,6 +96,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_ctrl import vehicle_models
 from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
 
@@ -452,13 +458,13 @@ class _LeaderTruth:
     """Lockstep copy of the nominal leader (baseline 'truth' modes only)."""
 
     def __init__(self, p: dict[str, Any], model: DesignModel) -> None:
-        from sim_world import dynamics as dyn  # baseline only: needs the simulation package
-        self._dyn = dyn
-        self.prog = dyn.LeaderProgramme(p["leader.speed_mean"], p["leader.speed_amplitude"],
-                                        p["leader.speed_period"], tuple(p["leader.steer_t0"]),
-                                        tuple(p["leader.steer_t1"]), tuple(p["leader.steer_amplitude"]))
-        self.vp = dyn.VehicleParams(m=model.m, iz=model.iz, lf=model.lf, lr=model.lr, cf=model.cf,
-                                    cr=model.cr, ca=model.ca, fr=model.fr, g=model.g)
+        self.prog = vehicle_models.LeaderProgramme(
+            p["leader.speed_mean"], p["leader.speed_amplitude"], p["leader.speed_period"],
+            tuple(p["leader.steer_t0"]), tuple(p["leader.steer_t1"]),
+            tuple(p["leader.steer_amplitude"]))
+        self.vp = vehicle_models.VehicleParams(m=model.m, iz=model.iz, lf=model.lf, lr=model.lr,
+                                               cf=model.cf, cr=model.cr, ca=model.ca, fr=model.fr,
+                                               g=model.g)
         self.dt, self.substeps = p["dt"], p["leader.substeps"]
         self.x: np.ndarray | None = None
         self.t = 0.0
@@ -470,7 +476,7 @@ class _LeaderTruth:
         per process so that followers in one process integrate it once.
         """
         if self.x is None:
-            x0 = self._dyn.initial_state(eta[0], eta[1], eta[2], self.prog.speed(t))
+            x0 = vehicle_models.initial_state(eta[0], eta[1], eta[2], self.prog.speed(t))
             key = (self.prog, self.vp, self.dt, self.substeps, t, tuple(x0))
             self._traj = _TRUTH_CACHE.setdefault(key, {"t0": t, "x": [x0], "d": []})
             self.x = x0
@@ -479,11 +485,11 @@ class _LeaderTruth:
         fn = self.prog.input_fn(self.vp)
         while len(traj["x"]) <= k:
             i = len(traj["x"]) - 1
-            traj["x"].append(self._dyn.rk4_step(traj["x"][i], traj["t0"] + i * self.dt, self.dt,
+            traj["x"].append(vehicle_models.rk4_step(traj["x"][i], traj["t0"] + i * self.dt, self.dt,
                                                 fn, self.vp, self.substeps))
         while len(traj["d"]) <= k:
             i = len(traj["d"])
-            traj["d"].append(self._dyn.leader_derivatives(traj["x"][i], traj["t0"] + i * self.dt,
+            traj["d"].append(vehicle_models.leader_derivatives(traj["x"][i], traj["t0"] + i * self.dt,
                                                           self.prog, self.vp))
         return traj["d"][k]
 

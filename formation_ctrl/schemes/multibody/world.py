@@ -1,7 +1,7 @@
 """Scheme ``multibody``: constraint-force leader–follower formation of dynamic cars (seed 000 §5.3).
 
 Spec: MULTIBODY_CONSTRAINT_FORMATION.md (§7 scenario). The world vehicles are
-``["leader", f1, ..., fn]``, and each one is a dynamic planar car (:mod:`sim_world.dynamics`),
+``["leader", f1, ..., fn]``, and each one is a dynamic planar car (:mod:`formation_ctrl.vehicle_models`),
 integrated with fixed-step RK4 (``world.substeps`` per dt, vectorized over the followers). The
 leader is the nominal linear-tyre single-track car driven by its programme (§7). It tracks the
 speed reference exactly through F_x, ignores commands, and its pose is the only reference
@@ -18,7 +18,7 @@ Scenario sections (see ``scenarios/v_shape_multibody.yaml``):
   not know.
 * ``world``: ``substeps`` (RK4 sub-steps per dt; dt/substeps <= 0.01 s, i.e. >= 100 Hz).
 * ``leader``: ``speed: {mean, amplitude, period}`` and ``steering: [{t0, t1, amplitude}]`` (the
-  data of :class:`sim_world.dynamics.LeaderProgramme`). At t = 0 the leader is at (0, 0) with
+  data of :class:`formation_ctrl.vehicle_models.LeaderProgramme`). At t = 0 the leader is at (0, 0) with
   heading 0, and it drives straight before its first steering pulse. For ``t_start < 0``
   (pre-init) it starts where its programme puts it at t_start.
 * ``followers``: a list of ``{name, offset: [x, y], initial_error: [x, y], initial_speed}``. The
@@ -41,7 +41,7 @@ import numpy as np
 from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
 from formation_ctrl.params import ParameterError, validate_params
 from formation_ctrl.pose import from_planar, planar_twist
-from sim_world import dynamics as dyn
+from formation_ctrl import vehicle_models as dyn
 from sim_world.scheme import Setup
 
 from sim_world.scenario import field_error as _err

@@ -1,5 +1,10 @@
 """Planar vehicle dynamics ``M nu' + n(nu) = tau`` (spec MULTIBODY_CONSTRAINT_FORMATION §3).
 
+Vehicle-side code: the single-track car model is shared by the simulated plants of the multibody
+world (:mod:`formation_ctrl.schemes.multibody.world`) and by the multibody controller's 'truth'
+baselines, which integrate the nominal leader (its :class:`LeaderProgramme`, as if the leader
+broadcast its programme). It imports nothing from ``sim_world``.
+
 Pure model functions ``f(x, w, p) -> dx`` with the parameters as a frozen data object, in the
 style of commonroad-vehicle-models, vectorized over a leading batch axis (one row per vehicle),
 and a fixed-step RK4 integrator.
