@@ -7,6 +7,10 @@ over leading batch axes.
 Formation specification of a follower relative to the leader: ``f = [d, phi_L]`` with
 d the follower→leader distance (m) and phi_L the bearing of that line of sight from the
 leader's heading (rad): phi_L = 0 straight behind, > 0 behind-right, < 0 behind-left.
+
+Also the one angle wrap of the package (:func:`wrap`) and the level frame of a 3-D baseline
+(:func:`level_frame`, spec VIRTUAL_LEADER_FORMATION §4.2), shared by the controllers, the world
+and the evaluation.
 """
 
 from __future__ import annotations
@@ -21,6 +25,43 @@ def wrap(a: np.ndarray | float) -> np.ndarray | float:
     if isinstance(a, float):
         return math.atan2(math.sin(a), math.cos(a))
     return np.arctan2(np.sin(a), np.cos(a))
+
+
+MIN_BASELINE = 1e-6  # m: a baseline shorter than this (horizontally) has no level frame
+
+
+class DegenerateBaselineError(ValueError):
+    """The two ends of a baseline coincide (or it is vertical): its frame is undefined."""
+
+
+def level_frame(p: np.ndarray) -> np.ndarray:
+    """Rotation ``R_IB`` of the level frame of the baseline(s) p (spec VIRTUAL_LEADER §4.2).
+
+    Columns: x_B = p/|p|, y_B horizontal to the left, z_B in the vertical plane of p, up
+    (inertial frame, z up). ``R_IB = Rz(phi) Ry'(gamma)`` with phi the azimuth and gamma the
+    elevation of p.
+
+    Args:
+        p: ``(3,)`` baseline (m), or ``(..., 3)``; a batch is evaluated row by row with the same
+            scalar formula, so every caller gets bit-identical frames.
+
+    Returns:
+        ``(3, 3)`` (or ``(..., 3, 3)``) rotation matrix.
+
+    Raises:
+        DegenerateBaselineError: |p| < 1e-6 m or the baseline is vertical (any row).
+    """
+    p = np.asarray(p, float)
+    if p.ndim > 1:
+        rows = p.reshape(-1, 3)
+        return np.array([level_frame(q) for q in rows]).reshape(p.shape[:-1] + (3, 3))
+    h = math.hypot(p[0], p[1])
+    if h < MIN_BASELINE:
+        raise DegenerateBaselineError("VL1 and VL2 coincide or the baseline is vertical: "
+                                      "the level frame B is undefined")
+    phi, gam = math.atan2(p[1], p[0]), math.atan2(p[2], h)
+    cf, sf, cg, sg = math.cos(phi), math.sin(phi), math.cos(gam), math.sin(gam)
+    return np.array([[cg * cf, -sf, -sg * cf], [cg * sf, cf, -sg * sf], [sg, 0.0, cg]])
 
 
 def formation_spec(leader: np.ndarray, follower: np.ndarray

@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.geometry import (desired_position, formation_rate, formation_spec,
-                                     invert_los_velocity, leader_term, los_velocity, to_leader_axes,
-                                     unicycle_arc, v_shape_constants, v_shape_specs, wrap)
+from formation_ctrl.geometry import (DegenerateBaselineError, desired_position, formation_rate,
+                                     formation_spec, invert_los_velocity, leader_term,
+                                     level_frame, los_velocity, to_leader_axes, unicycle_arc,
+                                     v_shape_constants, v_shape_specs, wrap)
 
 RNG = np.random.default_rng(1)
 
@@ -112,3 +113,19 @@ def test_unicycle_arc_exact() -> None:
     # batched
     out = unicycle_arc(np.tile(s0, (4, 1)), np.array([0, 1, 2, 3.0]), np.array([0, .1, .2, .3]), .1)
     assert out.shape == (4, 3)
+
+
+def test_level_frame_batched_rows_equal_the_single_frame_and_the_vector_form() -> None:
+    p = RNG.normal(size=(50, 3)) * [10.0, 10.0, 3.0]
+    frames = level_frame(p)
+    assert frames.shape == (50, 3, 3)
+    for q, r in zip(p, frames):
+        assert np.array_equal(r, level_frame(q))          # one formula, bit for bit
+    x_b = p / np.linalg.norm(p, axis=-1, keepdims=True)  # x along p, y horizontal, z up-ish
+    z_b = np.array([0.0, 0.0, 1.0]) - x_b[:, 2:3] * x_b
+    z_b /= np.linalg.norm(z_b, axis=-1, keepdims=True)
+    np.testing.assert_allclose(frames[:, :, 0], x_b, atol=1e-12)
+    np.testing.assert_allclose(frames[:, :, 1], np.cross(z_b, x_b), atol=1e-12)
+    np.testing.assert_allclose(frames[:, :, 2], z_b, atol=1e-12)
+    with pytest.raises(DegenerateBaselineError):
+        level_frame(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 2.0]]))  # second one vertical

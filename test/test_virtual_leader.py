@@ -9,14 +9,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from formation_ctrl.geometry import DegenerateBaselineError, level_frame
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
-from formation_ctrl.schemes.virtual_leader.controller import (DegenerateBaselineError, PolyDerivativeEstimator,
-                                           VirtualLeaderMotion,
-                                           angle_rates, controller_from_params,
-                                           desired_planar, desired_spatial, law_cartesian_2d,
-                                           law_polar_2d, law_uuv_3d, level_frame,
-                                           lyapunov_certificate, slot_offsets, uuv_axes)
+from formation_ctrl.schemes.virtual_leader.controller import controller_from_params
+from formation_ctrl.schemes.virtual_leader.estimator import PolyDerivativeEstimator
+from formation_ctrl.schemes.virtual_leader.geometry import (angle_rates, desired_planar,
+                                                            desired_spatial, slot_offsets)
+from formation_ctrl.schemes.virtual_leader.laws import (law_cartesian_2d, law_polar_2d,
+                                                        law_uuv_3d, lyapunov_certificate,
+                                                        uuv_axes)
+from sim_world.reference_motion import VirtualLeaderMotion
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
 from formation_ctrl.schemes.virtual_leader.world import (scaled_hexagon_scenario, simulate, summarize)
 from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld

@@ -3,7 +3,7 @@
 Scenario sections (besides name, scheme, description, dt, t_start, t_end):
 
 * ``dimension``: 2 (USVs, speed-state unicycle) or 3 (kinematic UUVs, z up).
-* ``virtual_leaders``: the VL motion (:class:`formation_ctrl.schemes.virtual_leader.controller.VirtualLeaderMotion`):
+* ``virtual_leaders``: the VL motion (:class:`sim_world.reference_motion.VirtualLeaderMotion`):
   ``motion: literal | rigid``, ``vl1: {position, heading, speed, pitch (3-D), yaw_rate: {bias,
   amplitude, frequency, phase}}``, ``vl2: {position, speed (literal), heading (literal,
   optional)}``, ``baumgarte: [k_b0, k_b1]`` (literal), ``kappa`` (rigid).
@@ -40,10 +40,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.safety import SAFETY_NAMES, wrap_safety
-from formation_ctrl.schemes.virtual_leader.controller import (VirtualLeaderController, VirtualLeaderMotion,
-                                           batch_from_params, controller_from_params,
-                                           desired_spatial, slot_offsets)
+from formation_ctrl.schemes.virtual_leader.controller import (VirtualLeaderController,
+                                                              batch_from_params,
+                                                              controller_from_params)
+from formation_ctrl.schemes.virtual_leader.geometry import desired_spatial, slot_offsets
 from sim_world.range_sensor import sensor_from_config
+from sim_world.reference_motion import VirtualLeaderMotion
 from sim_world.scheme import Setup
 from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld
 
