@@ -15,12 +15,8 @@ import math
 
 import numpy as np
 
-from formation_ctrl.geometry import unicycle_arc
+from formation_ctrl.geometry import unicycle_arc, wrap
 from formation_ctrl.pose import euler_to_quat, quat_to_euler
-
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 class ReferencePredictor:
@@ -82,7 +78,7 @@ def _constant_turn(first: tuple[int, np.ndarray], second: tuple[int, np.ndarray]
     if h <= 0.0:
         return None
     chord = p1[:3] - p0[:3]
-    rate = _wrap(quat_to_euler(p1[3:7])[2] - quat_to_euler(p0[3:7])[2]) / h
+    rate = wrap(quat_to_euler(p1[3:7])[2] - quat_to_euler(p0[3:7])[2]) / h
     half = 0.5 * rate * h
     arc = half / math.sin(half) if abs(half) > 1e-9 else 1.0
     speed = math.hypot(chord[0], chord[1]) / h * arc

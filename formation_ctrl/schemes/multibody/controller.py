@@ -97,6 +97,7 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl import vehicle_models
+from formation_ctrl.geometry import wrap
 from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
 
@@ -205,7 +206,7 @@ def constraint(eta: np.ndarray, h: np.ndarray, ell: float, psi_leader: float | N
     pos = np.array([eta[0] + ell * c - h[0], eta[1] + ell * s - h[1]])
     if psi_leader is None:
         return pos
-    return np.append(pos, math.atan2(math.sin(eta[2] - psi_leader), math.cos(eta[2] - psi_leader)))
+    return np.append(pos, wrap(eta[2] - psi_leader))
 
 
 def jacobian(eta: np.ndarray, ell: float, heading: bool) -> np.ndarray:
@@ -344,7 +345,7 @@ class BackwardDifferentiator:
 def _unwrap(psi: float, previous: float | None) -> float:
     if previous is None:
         return psi
-    return previous + math.atan2(math.sin(psi - previous), math.cos(psi - previous))
+    return previous + wrap(psi - previous)
 
 
 def filter_step(l: np.ndarray, l_dot: np.ndarray, l_cmd: np.ndarray, omega: float, h: float

@@ -38,6 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from formation_ctrl.geometry import wrap
 from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
 from formation_ctrl.params import ParameterError, validate_params
 from formation_ctrl.pose import from_planar, planar_twist
@@ -340,7 +341,7 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
     slip_f = delta - np.arctan2(v + nom.lf * r, us)
     slip_r = -np.arctan2(v - nom.lr * r, us)
     heading = run["planar"][sel][:, 1:, 2] - run["planar"][sel][:, :1, 2]
-    heading = np.arctan2(np.sin(heading), np.cos(heading))
+    heading = wrap(heading)
     # body-frame lateral acceleration a_y = v' + u r of the followers (central differences)
     lat = np.gradient(v, tt, axis=0) + u * r
     sat = np.zeros(1, bool)

@@ -41,6 +41,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from formation_ctrl.geometry import wrap
 from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
 
@@ -135,10 +136,6 @@ def _sum1(a: np.ndarray) -> np.ndarray:
 
 def _sum2(a: np.ndarray) -> np.ndarray:
     return np.add.reduce(a, axis=2)
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.arctan2(np.sin(a), np.cos(a))
 
 
 class NNAdaptiveBatch:
@@ -253,7 +250,7 @@ class NNAdaptiveBatch:
         dy = ly - own[:, 1]
         d = np.hypot(dx, dy)
         gamma = np.arctan2(dy, dx)
-        phi = _wrap(gamma - lpsi)
+        phi = wrap(gamma - lpsi)
         b = self.batch
         f = np.empty((b, 2))
         f[:, 0] = d
@@ -275,7 +272,7 @@ class NNAdaptiveBatch:
         ang[0] = fd1 - phi
         ang[1] = self.f_c[:, 1] - fd1
         ang[2] = psi - lpsi
-        ang = _wrap(ang)
+        ang = wrap(ang)
         e = np.empty((b, 2))
         e[:, 0] = fd0 - d
         e[:, 1] = ang[0]
@@ -323,10 +320,10 @@ class NNAdaptiveBatch:
         cbar[:, 1] *= np.maximum(d, self.d_min)
         c1, c2 = cbar[:, 0], cbar[:, 1]
         u_raw = np.hypot(c1, c2)
-        psi_bar = _wrap(np.arctan2(c2, c1) + gamma)
+        psi_bar = wrap(np.arctan2(c2, c1) + gamma)
         hold = u_raw < self.u_hold
         psi_bar = np.where(hold, self.psi_bar, psi_bar)
-        r_raw = _wrap(psi_bar - self.psi_f) / self.td
+        r_raw = wrap(psi_bar - self.psi_f) / self.td
         r = np.minimum(np.maximum(r_raw, -self.r_max), self.r_max)
         u = np.minimum(np.maximum(u_raw, self.u_min), self.u_max)
         u_sat = u != u_raw
@@ -355,12 +352,12 @@ class NNAdaptiveBatch:
             ang2 = np.empty((2, b))
             ang2[0] = f_d[:, 1]
             ang2[1] = self.psi_f + self.dt * r
-            ang2 = _wrap(ang2)
+            ang2 = wrap(ang2)
             f_d[:, 1] = ang2[0]
             self.f_d = f_d
             self.psi_f = ang2[1]
         else:
-            self.psi_f = _wrap(self.psi_f + self.dt * r)
+            self.psi_f = wrap(self.psi_f + self.dt * r)
         self.f_prev = f
         self.cbar_prev = cbar
         self.psi_bar = psi_bar
