@@ -25,13 +25,38 @@ import numpy as np
 from formation_ctrl.bagio import COMMAND_TOPICS, fill_twist, twist_from_msg
 
 
+DRIVE_FIELDS = ("steering_angle", "steering_angle_velocity", "speed", "acceleration", "jerk")
+"""The float64 fields of ``msg_defs/msg/DriveCommand`` after its header, in message order."""
+
+
+def drive_fields(command: np.ndarray) -> np.ndarray:
+    """DriveCommand field values ``(..., 5)`` (:data:`DRIVE_FIELDS` order) of packed drive
+    commands ``(..., 6)`` ``[a_x (m/s^2), delta (rad), 0, 0, 0, 0]``: steering_angle = delta,
+    acceleration = a_x; the informational fields (steering rate, speed, jerk) are 0."""
+    c = np.asarray(command, float)
+    out = np.zeros(c.shape[:-1] + (len(DRIVE_FIELDS),))
+    out[..., 0], out[..., 3] = c[..., 1], c[..., 0]
+    return out
+
+
+def drive_command(fields: np.ndarray) -> np.ndarray:
+    """Packed drive commands ``(..., 6)`` ``[a_x, delta, 0, 0, 0, 0]`` of DriveCommand field
+    values ``(..., 5)`` (:data:`DRIVE_FIELDS` order); the inverse of :func:`drive_fields` on
+    the applied fields."""
+    f = np.asarray(fields, float)
+    out = np.zeros(f.shape[:-1] + (6,))
+    out[..., 0], out[..., 1] = f[..., 3], f[..., 0]
+    return out
+
+
 def _fill_drive(msg: Any, cmd: np.ndarray) -> Any:
-    msg.acceleration, msg.steering_angle = float(cmd[0]), float(cmd[1])
+    for name, value in zip(DRIVE_FIELDS, drive_fields(cmd)):
+        setattr(msg, name, float(value))
     return msg
 
 
 def _read_drive(msg: Any) -> np.ndarray:
-    return np.array([msg.acceleration, msg.steering_angle, 0.0, 0.0, 0.0, 0.0])
+    return drive_command([getattr(msg, name) for name in DRIVE_FIELDS])
 
 
 def _fill_wrench(msg: Any, cmd: np.ndarray) -> Any:
