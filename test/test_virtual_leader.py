@@ -19,9 +19,9 @@ from formation_ctrl.schemes.virtual_leader.geometry import (angle_rates, desired
 from formation_ctrl.schemes.virtual_leader.laws import (law_cartesian_2d, law_polar_2d,
                                                         law_uuv_3d, lyapunov_certificate,
                                                         uuv_axes)
+from formation_ctrl.schemes.virtual_leader.world import scaled_hexagon_scenario, simulate, summarize
 from sim_world.reference_motion import VirtualLeaderMotion
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
-from formation_ctrl.schemes.virtual_leader.world import (scaled_hexagon_scenario, simulate, summarize)
 from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld
 
 ROOT = Path(__file__).resolve().parent.parent

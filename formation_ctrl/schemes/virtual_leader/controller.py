@@ -409,9 +409,11 @@ class VirtualLeaderController:
         return out
 
     def _commanded_heading(self) -> np.ndarray:
-        """``(N,)`` heading at the end of the held step, wrap(psi + r dt) (rad; NaN before a step)."""
+        """``(N,)`` heading at the end of the held step, wrap(psi + r dt) (rad; NaN before
+        the first step)."""
         nan = np.full(self.n, np.nan)
-        return wrap(np.array(self._last.get("psi", nan)) + np.array(self._last.get("r", nan)) * self.dt)
+        psi, r = np.array(self._last.get("psi", nan)), np.array(self._last.get("r", nan))
+        return wrap(psi + r * self.dt)
 
     def status(self) -> dict[str, Any]:
         """FollowerStatus fields of the (first) vehicle for the last step."""

@@ -2,8 +2,8 @@
 
 Slot offsets ``b_i`` in the level frame B of the VL baseline, the desired slot positions with
 their exact first two time derivatives (2-D and 3-D), the realised distance/bearing/elevation of
-a vehicle and the angle rates of a planar baseline. The level frame itself, the degenerate-
-baseline error and the angle wrap are the package's (:mod:`formation_ctrl.geometry`).
+a vehicle and the angle rates of a planar baseline. The level frame itself and the degenerate-
+baseline error are the package's (:mod:`formation_ctrl.geometry`).
 
 Frames and units: inertial ``map`` frame, x east, y north, z **up** (m); angles CCW (rad).
 """
