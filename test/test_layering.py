@@ -6,10 +6,10 @@ Layers, bottom to top:
 
 - vehicle side: all of ``formation_ctrl`` except ``formation_ctrl/cli/**`` and the simulator-side
   modules of scheme folders (``formation_ctrl/schemes/*/world.py``, ``.../monte_carlo.py``).
-  It never imports ``sim_world`` (nor a simulator-side scheme module, which would pull it in).
+  It never imports ``sim_world`` (nor a simulator-side scheme module, which would pull it in)
+  nor the application layer ``formation_ctrl.cli``.
 - simulator side: ``sim_world`` and the scheme folders' ``world.py`` / ``monte_carlo.py``; they
-  may use the vehicle side. ``sim_world`` never imports the application layer
-  ``formation_ctrl.cli``.
+  may use the vehicle side, never the application layer ``formation_ctrl.cli``.
 - application layer: ``formation_ctrl/cli`` on top of both.
 
 No product module imports the test support (``support``, ``dds_util``, ``test.*``).
@@ -134,17 +134,23 @@ def test_the_walk_sees_every_module_and_imports_inside_functions() -> None:
 
 def test_vehicle_side_never_imports_the_simulator() -> None:
     def bad(module: str) -> bool:
-        return _within(module, "sim_world") or _is_simulator_side_scheme_name(module)
+        return (_within(module, "sim_world") or _is_simulator_side_scheme_name(module)
+                or _within(module, "formation_ctrl.cli"))
 
     offending = _offending(_vehicle_side(), bad)
     assert not offending, _message(
         "the vehicle side (formation_ctrl except cli/ and schemes/*/world.py, monte_carlo.py) "
-        "must not import sim_world or a simulator-side scheme module", offending)
+        "must not import sim_world, a simulator-side scheme module or formation_ctrl.cli",
+        offending)
 
 
 def test_simulator_never_imports_the_application_layer() -> None:
-    offending = _offending(_modules("sim_world"), lambda m: _within(m, "formation_ctrl.cli"))
-    assert not offending, _message("sim_world must not import formation_ctrl.cli", offending)
+    simulator = _modules("sim_world") + [p for p in _modules("formation_ctrl")
+                                         if _is_simulator_side_scheme_module(p)]
+    offending = _offending(simulator, lambda m: _within(m, "formation_ctrl.cli"))
+    assert not offending, _message(
+        "sim_world and the scheme folders' world.py / monte_carlo.py must not import "
+        "formation_ctrl.cli", offending)
 
 
 def test_product_never_imports_test_support() -> None:
