@@ -235,7 +235,7 @@ def offline_link(scenario: str, delay_ms: float, loss_pct: float, t_end: float,
     """
     import numpy as np
 
-    from formation_ctrl.evaluation import _spec_from_params, formation_geometry
+    from formation_ctrl.evaluation import formation_geometry, spec_from_params
     from sim_world.offline import run_over_link
     from sim_world.scenario import build_setup
 
@@ -250,7 +250,7 @@ def offline_link(scenario: str, delay_ms: float, loss_pct: float, t_end: float,
     sel = t >= t_from
     worst_max, worst_rms = 0.0, 0.0
     for j, f in enumerate(setup.follower_names):
-        spec = np.tile(_spec_from_params(setup.controller_params(f), setup.scenario["scheme"]),
+        spec = np.tile(spec_from_params(setup.controller_params(f), setup.scenario["scheme"]),
                        (len(t), 1))
         g = formation_geometry(spec[:, 0].astype(int), spec, np.array(ref_log),
                                np.array(own_log)[:, j])

@@ -45,7 +45,7 @@ Execution:
   :func:`sim_world.offline.run_offline` (noise and delay wrap the controllers; initial pose and
   maneuver randomization need a per-scheme hook, see :data:`SCHEME_HOOKS`).
 
-Metrics per run (:func:`run_metrics`, from :mod:`sim_world.metrics`): ``settle_time`` (s, worst
+Metrics per run (:func:`run_metrics`, from :mod:`formation_ctrl.evaluation.metrics`): ``settle_time`` (s, worst
 follower error stays < ``settle_threshold`` from then on, t >= 0; NaN = never), ``steady_error``
 (m, max worst-follower error for t > ``t_steady``, default: the last 40 % of the run),
 ``min_pair_distance`` (m, between any two world vehicles over the whole run),
@@ -72,7 +72,7 @@ import yaml
 from formation_ctrl.geometry import unicycle_arc
 from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch
 from formation_ctrl.pose import from_planar, planar
-from sim_world import metrics as M
+from formation_ctrl.evaluation import metrics as M
 from sim_world.leader_model import _profile, leader_config, peak_lateral_forces
 from sim_world.offline import run_offline
 from sim_world.scheme import Setup

@@ -11,8 +11,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from formation_ctrl.evaluation import (EvaluationError, _fmt, _in_window, default_windows,
-                                       evaluate_follower, formation_geometry, load_run,
+from formation_ctrl.evaluation import (EvaluationError, default_windows, evaluate_follower,
+                                       format_value, formation_geometry, in_window, load_run,
                                        spec_kind_of, window_metrics)
 from formation_ctrl.schemes import SchemeError, get_scheme
 from sim_world.scenario import build_setup
@@ -164,7 +164,7 @@ def rerun(path: str | Path, preset: str | None = None,
                  "max_abs_command_difference": diff.max(axis=0).tolist() if diff.size else None,
                  "identical": bool(found.any() and np.array_equal(
                      cmds[f][found], rec.values[idx[found]])),
-                 "rerun": {name: window_metrics(g_new, _in_window(t_all, a, b))
+                 "rerun": {name: window_metrics(g_new, in_window(t_all, a, b))
                            ["max_position_error"] for name, (a, b) in wins.items()},
                  "recorded": {name: fe.metrics["windows"][name]["max_position_error"]
                               for name in wins}}
@@ -184,8 +184,9 @@ def format_rerun(result: Mapping[str, Any]) -> str:
              f"{'identical':>9} {'max|e| rec (steady)':>20} {'max|e| rerun':>13}"]
     for f, e in result["followers"].items():
         d = e["max_abs_command_difference"] or [None] * 6
-        lines.append(f"{f:<9} {e['n_compared']:>6} {_fmt(d[0]):>10} {_fmt(d[1]):>10} "
-                     f"{_fmt(d[5]):>10} {str(e['identical']):>9} "
-                     f"{_fmt(e['recorded'].get('steady')):>20} {_fmt(e['rerun'].get('steady')):>13}")
+        lines.append(f"{f:<9} {e['n_compared']:>6} {format_value(d[0]):>10} "
+                     f"{format_value(d[1]):>10} {format_value(d[5]):>10} {str(e['identical']):>9} "
+                     f"{format_value(e['recorded'].get('steady')):>20} "
+                     f"{format_value(e['rerun'].get('steady')):>13}")
     lines.append("IDENTICAL" if result["identical"] else "DIFFERENT")
     return "\n".join(lines)

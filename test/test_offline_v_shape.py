@@ -9,8 +9,8 @@ import pytest
 
 from formation_ctrl.schemes.nn_leader_follower.controller import controller_from_params
 from formation_ctrl.pose import from_planar, planar
-from sim_world.metrics import (first_time_below, nn_leader_follower_summary, settle_time_below,
-                               window_max)
+from formation_ctrl.evaluation.metrics import first_time_below, settle_time_below, window_max
+from formation_ctrl.schemes.nn_leader_follower.summary import nn_leader_follower_summary
 from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, load_scenario
 from formation_ctrl.schemes import scheme_names

@@ -193,7 +193,7 @@ def _rerun_main(args: argparse.Namespace) -> int:
 
     import yaml
 
-    from formation_ctrl.evaluation import EvaluationError, _jsonable
+    from formation_ctrl.evaluation import EvaluationError, jsonable
     from sim_world.rerun import format_rerun, rerun
 
     overrides = {}
@@ -212,7 +212,7 @@ def _rerun_main(args: argparse.Namespace) -> int:
     print(format_rerun(result))
     if args.json:
         data = {k: v for k, v in result.items() if k != "commands"}
-        Path(args.json).write_text(json.dumps(_jsonable(data), indent=1))
+        Path(args.json).write_text(json.dumps(jsonable(data), indent=1))
     return 1 if args.expect_identical and not result["identical"] else 0
 
 

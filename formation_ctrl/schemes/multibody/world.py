@@ -38,6 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from formation_ctrl.evaluation.metrics import settle_time_below
 from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
 from formation_ctrl.params import ParameterError, validate_params
 from formation_ctrl.pose import from_planar, planar_twist
@@ -301,20 +302,11 @@ def formation_errors(setup: Setup, planar_poses: np.ndarray) -> np.ndarray:
     return np.stack(out, axis=-1)
 
 
-def _settle_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float:
-    above = np.nonzero(err >= threshold)[0]
-    if above.size == 0:
-        return float(t[0])
-    if above[-1] == len(t) - 1:
-        return math.inf
-    return float(t[above[-1] + 1])
-
-
 def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> dict[str, float]:
     """Spec §9 figures of a run (``sim_world.offline.run_offline`` output), over t >= 0.
 
-    Keys: peak_error, t_01 (s, error < 0.1 m from then on), t_001, steady_max, steady_rms,
-    error_end, ax_min/ax_max (m/s^2; car a_x or X/m), delta_min/delta_max (all, rad),
+    Keys: peak_error, t_01 (s, error < 0.1 m from then on; NaN = never), t_001, steady_max,
+    steady_rms, error_end, ax_min/ax_max (m/s^2; car a_x or X/m), delta_min/delta_max (all, rad),
     delta_min_steady/delta_max_steady, delta_rate_max (rad/s; includes the engagement at t = 0),
     delta_rate_max_engaged (t >= 0.1 s), slip_max (rad, max |front/rear slip angle| of the
     followers; command delta used as the wheel angle), heading_offset_steady (rad, max
@@ -349,7 +341,8 @@ def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> d
             sat = sat | np.any(run[key][sel])
     return {
         "peak_error": float(worst.max()),
-        "t_01": _settle_time(tt, worst, 0.1), "t_001": _settle_time(tt, worst, 0.01),
+        "t_01": settle_time_below(tt, worst, 0.1, -math.inf),
+        "t_001": settle_time_below(tt, worst, 0.01, -math.inf),
         "steady_max": float(err[steady].max()), "steady_rms": float(np.sqrt(np.mean(err[steady] ** 2))),
         "error_end": float(worst[-1]),
         "ax_min": float(ax.min()), "ax_max": float(ax.max()),

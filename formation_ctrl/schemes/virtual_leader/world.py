@@ -39,6 +39,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from formation_ctrl.evaluation.metrics import settle_time_below
 from formation_ctrl.safety import SAFETY_NAMES, wrap_safety
 from formation_ctrl.schemes.virtual_leader.controller import (VirtualLeaderController, VirtualLeaderMotion,
                                            batch_from_params, controller_from_params,
@@ -307,16 +308,6 @@ def simulate(setup: Setup, *, exact_reference: bool = False, batched: bool = Tru
             "wall": np.array(wall)}
 
 
-def settle_time(t: np.ndarray, emax: np.ndarray, eps: float) -> float:
-    """First time from which ``emax`` stays below eps (s); NaN if it never does."""
-    above = np.nonzero(emax >= eps)[0]
-    if len(above) == 0:
-        return float(t[0])
-    if above[-1] == len(t) - 1:
-        return math.nan
-    return float(t[above[-1] + 1])
-
-
 def fitted_rate(t: np.ndarray, emax: np.ndarray, hi: float = 0.1, lo: float = 1e-4) -> float:
     """Exponential decay rate (1/s) of ``emax``: log-linear LS from t(emax < hi) on, emax > lo.
 
@@ -324,7 +315,7 @@ def fitted_rate(t: np.ndarray, emax: np.ndarray, hi: float = 0.1, lo: float = 1e
     (~1e-5 m); on the ideal critically damped curve of the hexagon it gives 0.4645 1/s
     (the spec's continuous prototype, fitted down to 1e-10 m: 0.472 1/s).
     """
-    t0 = settle_time(t, emax, hi)
+    t0 = settle_time_below(t, emax, hi, -math.inf)
     m = (t >= t0) & (emax > lo)
     if not np.isfinite(t0) or m.sum() < 10:
         return math.nan
@@ -351,8 +342,9 @@ def summarize(res: Mapping[str, np.ndarray]) -> dict[str, float]:
     t, e = res["t"], res["error"].max(axis=1)
     dmin, i, j, tmin = min_pair_distance(res["pos"], t)
     cmd = res["cmd"]
-    return {"max_e0": float(e[0]), "t_1m": settle_time(t, e, 1.0),
-            "t_0.1m": settle_time(t, e, 0.1), "t_0.01m": settle_time(t, e, 0.01),
+    return {"max_e0": float(e[0]), "t_1m": settle_time_below(t, e, 1.0, -math.inf),
+            "t_0.1m": settle_time_below(t, e, 0.1, -math.inf),
+            "t_0.01m": settle_time_below(t, e, 0.01, -math.inf),
             "rate": fitted_rate(t, e), "final_error": float(e[-1]),
             "max_error_after_30s": float(e[t >= 30.0].max()) if np.any(t >= 30.0) else math.nan,
             "min_pair": dmin, "min_pair_i": i + 1, "min_pair_j": j + 1, "min_pair_t": tmin,
@@ -504,7 +496,8 @@ def simulate_random_starts(setup: Setup, states: np.ndarray, *, n_steps: int | N
             act[k] = ctl.activity()[0].reshape(n_runs, n).mean(-1)
         world.step(c)
     wall = time.perf_counter() - wall
-    t_settle = np.array([settle_time(t, emax[:, r], settle) for r in range(n_runs)])
+    t_settle = np.array([settle_time_below(t, emax[:, r], settle, -math.inf)
+                         for r in range(n_runs)])
     out = {"t": t, "max_error": emax, "min_pair": dmin, "min_pair_run": dmin.min(0),
            "t_settle": t_settle, "safety_active": act, "wall": np.array(wall)}
     if needs:
