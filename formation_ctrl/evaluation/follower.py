@@ -27,8 +27,8 @@ import numpy as np
 from formation_ctrl.evaluation.load import (KIND_NAMES, STATUS_FLAGS, EvaluationError, RunData,
                                             StatusSeries, commanded_specs)
 from formation_ctrl.evaluation.metrics import (DISTANCE_BEARING, first_and_settle,
-                                               formation_geometry, in_window, max_abs_finite,
-                                               rms_finite, window_metrics)
+                                               formation_geometry, in_window, max_abs,
+                                               rms, window_metrics)
 from formation_ctrl.geometry import leader_term
 
 THRESHOLDS_M = (0.1, 0.01)
@@ -89,16 +89,16 @@ def _effort(run: RunData, f: str, t0: float) -> dict[str, Any] | None:
     tt = t[sel]
     if run.command_kind.get(f) == "drive":   # car: [a_x, delta]
         steer = cmd.values[sel, 1]
-        return {"accel_min": float(u.min()), "accel_max": float(u.max()), "accel_rms": rms_finite(u),
-                "steering_max_abs": max_abs_finite(steer), "steering_rms": rms_finite(steer),
-                "steering_rate_max_abs": max_abs_finite(np.diff(steer) / np.diff(tt))}
+        return {"accel_min": float(u.min()), "accel_max": float(u.max()), "accel_rms": rms(u),
+                "steering_max_abs": max_abs(steer), "steering_rms": rms(steer),
+                "steering_rate_max_abs": max_abs(np.diff(steer) / np.diff(tt))}
     if run.command_kind.get(f) == "wrench":  # body forces [X, Y, 0, 0, 0, N]
-        return {"force_x_max_abs": max_abs_finite(u), "force_y_max_abs": max_abs_finite(cmd.values[sel, 1]),
-                "moment_max_abs": max_abs_finite(r)}
+        return {"force_x_max_abs": max_abs(u), "force_y_max_abs": max_abs(cmd.values[sel, 1]),
+                "moment_max_abs": max_abs(r)}
     acc = np.diff(u) / np.diff(tt)
     return {"speed_min": float(u.min()), "speed_max": float(u.max()),
-            "yaw_rate_max_abs": max_abs_finite(r), "yaw_rate_rms": rms_finite(r), "accel_rms": rms_finite(acc),
-            "accel_max_abs": max_abs_finite(acc)}
+            "yaw_rate_max_abs": max_abs(r), "yaw_rate_rms": rms(r), "accel_rms": rms(acc),
+            "accel_max_abs": max_abs(acc)}
 
 
 def _saturation(st: StatusSeries | None, t: np.ndarray | None = None) -> dict[str, int] | None:
@@ -130,7 +130,7 @@ def _estimate(run: RunData, f: str, stamps: np.ndarray, t: np.ndarray,
     st = run.status.get(f)
     if st is None or st.fields["leader_term_estimate"].shape[1] == 0:
         return None
-    idx, found = _status_at(st, stamps)
+    idx, found = st.at(stamps)
     est = st.fields["leader_term_estimate"][idx]
     est[~found] = np.nan
     truth = st.fields["leader_term_true"][idx] if st.fields["leader_term_true"].shape[1] else None
@@ -147,16 +147,10 @@ def _estimate(run: RunData, f: str, stamps: np.ndarray, t: np.ndarray,
     out: dict[str, Any] = {"truth_source": source, "windows": {}}
     for name, (a, b) in windows.items():
         sel = in_window(t, a, b)
-        out["windows"][name] = {"rms": [rms_finite(err[sel, j]) for j in range(err.shape[1])],
-                                "max_abs": [max_abs_finite(err[sel, j]) for j in range(err.shape[1])]}
+        out["windows"][name] = {"rms": [rms(err[sel, j]) for j in range(err.shape[1])],
+                                "max_abs": [max_abs(err[sel, j]) for j in range(err.shape[1])]}
     out["series"] = {"estimate": est, "truth": truth}
     return out
-
-
-def _status_at(st: StatusSeries, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    idx = np.searchsorted(st.stamp_ns, stamps)
-    idx_c = np.clip(idx, 0, len(st.stamp_ns) - 1)
-    return idx_c, st.stamp_ns[idx_c] == stamps
 
 
 def min_separation(run: RunData) -> dict[str, Any] | None:

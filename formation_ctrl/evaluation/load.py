@@ -58,11 +58,17 @@ class Series:
 
     def at(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(index into self, found mask)`` for each of ``stamps`` (exact match)."""
-        idx = np.searchsorted(self.stamp_ns, stamps)
-        idx_c = np.clip(idx, 0, max(len(self.stamp_ns) - 1, 0))
-        found = (idx < len(self.stamp_ns)) & (self.stamp_ns[idx_c] == stamps) if len(
-            self.stamp_ns) else np.zeros(len(stamps), bool)
-        return idx_c, found
+        return match_stamps(self.stamp_ns, stamps)
+
+
+def match_stamps(sorted_ns: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(index into sorted_ns, found mask)`` of each of ``stamps`` (ns, exact match; index
+    clipped into range where not found)."""
+    idx = np.searchsorted(sorted_ns, stamps)
+    idx_c = np.clip(idx, 0, max(len(sorted_ns) - 1, 0))
+    found = (idx < len(sorted_ns)) & (sorted_ns[idx_c] == stamps) if len(
+        sorted_ns) else np.zeros(len(stamps), bool)
+    return idx_c, found
 
 
 def _sorted_series(stamps: np.ndarray, recv: np.ndarray, values: np.ndarray) -> Series:
@@ -98,9 +104,13 @@ class StatusSeries:
     stamp_ns: np.ndarray
     recv_ns: np.ndarray
     fields: dict[str, np.ndarray]        # scalars (n,), flags (n,) bool, arrays (n, m) NaN-padded
-    specs: dict[str, np.ndarray]         # commanded/desired/measured -> (n, 7): kind d phi el ox oy oz
+    specs: dict[str, np.ndarray]         # commanded/desired/measured: (n, 7) kind d phi el ox oy oz
     references: list[str]                # commanded.reference of the last status, split
     controller: str
+
+    def at(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(index into self, found mask)`` for each of ``stamps`` (exact match)."""
+        return match_stamps(self.stamp_ns, stamps)
 
 
 def _pad(rows: list[Sequence[float]]) -> np.ndarray:

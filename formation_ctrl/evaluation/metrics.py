@@ -211,13 +211,13 @@ def rms_over(t: np.ndarray, err: np.ndarray, t_from: float) -> np.ndarray:
     return np.sqrt(np.mean(e.reshape(-1, e.shape[-1]) ** 2, axis=0))
 
 
-def max_abs_finite(a: np.ndarray) -> float | None:
+def max_abs(a: np.ndarray) -> float | None:
     """Max of ``|a|`` over the finite samples; None if there is none."""
     a = np.abs(a[np.isfinite(a)])
     return float(a.max()) if a.size else None
 
 
-def rms_finite(a: np.ndarray) -> float | None:
+def rms(a: np.ndarray) -> float | None:
     """RMS of the finite samples of ``a``; None if there is none."""
     a = a[np.isfinite(a)]
     return float(np.sqrt(np.mean(a * a))) if a.size else None
@@ -233,11 +233,11 @@ def in_window(t: np.ndarray, a: float, b: float) -> np.ndarray:
 def window_metrics(g: Mapping[str, np.ndarray], sel: np.ndarray) -> dict[str, Any]:
     """Max and RMS of the formation errors over the samples ``sel`` (bool mask)."""
     return {"n_samples": int(sel.sum()),
-            "max_position_error": max_abs_finite(g["e_norm"][sel]),
-            "rms_position_error": rms_finite(g["e_norm"][sel]),
-            "max_longitudinal_error": max_abs_finite(g["e_long"][sel]),
-            "max_lateral_error": max_abs_finite(g["e_lat"][sel]),
-            "max_distance_error": max_abs_finite(g["e_d"][sel]),
-            "rms_distance_error": rms_finite(g["e_d"][sel]),
-            "max_bearing_error": max_abs_finite(g["e_phi"][sel]),
-            "rms_bearing_error": rms_finite(g["e_phi"][sel])}
+            "max_position_error": max_abs(g["e_norm"][sel]),
+            "rms_position_error": rms(g["e_norm"][sel]),
+            "max_longitudinal_error": max_abs(g["e_long"][sel]),
+            "max_lateral_error": max_abs(g["e_lat"][sel]),
+            "max_distance_error": max_abs(g["e_d"][sel]),
+            "rms_distance_error": rms(g["e_d"][sel]),
+            "max_bearing_error": max_abs(g["e_phi"][sel]),
+            "rms_bearing_error": rms(g["e_phi"][sel])}

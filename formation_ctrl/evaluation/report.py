@@ -138,12 +138,14 @@ def format_table(ev: Evaluation, window: str = "steady") -> str:
         lat = (cmd.get("latency_ms") or {}).get("median")
         lines.append(
             f"{f:<9}{spec_s:>16} {format_value(w['max_position_error']):>8} "
-            f"{format_value(w['rms_position_error']):>8} {format_value(w['max_distance_error']):>8} "
+            f"{format_value(w['rms_position_error']):>8} "
+            f"{format_value(w['max_distance_error']):>8} "
             f"{format_value(w['max_bearing_error']):>8} {format_value(c1['first'], '.2f'):>7} "
             f"{format_value(c1['settle'], '.2f'):>8} {format_value(c2['first'], '.2f'):>8} "
-            f"{format_value(c2['settle'], '.2f'):>9} {format_value(m['final']['position_error']):>9} "
-            f"{format_value(nsat, 'd'):>5} {format_value(cmd['missed'], 'd'):>5} {format_value(cmd['late'], 'd'):>5} "
-            f"{format_value(lat, '.2f'):>7}")
+            f"{format_value(c2['settle'], '.2f'):>9} "
+            f"{format_value(m['final']['position_error']):>9} "
+            f"{format_value(nsat, 'd'):>5} {format_value(cmd['missed'], 'd'):>5} "
+            f"{format_value(cmd['late'], 'd'):>5} {format_value(lat, '.2f'):>7}")
     lines.append("")
     for f, m in r["followers"].items():
         e = m.get("estimate")
