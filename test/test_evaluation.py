@@ -16,7 +16,8 @@ import pytest
 from formation_ctrl import bagio
 from formation_ctrl.cli.evaluate import main as eval_main
 from formation_ctrl.evaluation import (EvaluationError, evaluate, first_and_settle,
-                                       format_table, formation_geometry, load_thresholds)
+                                       format_table, format_value, formation_geometry, jsonable,
+                                       load_thresholds, settle_time_below, verdict)
 from sim_world.rerun import rerun
 
 REALBAGS = sorted(Path("/work/shared/realbags").glob("*.mcap"))
@@ -44,6 +45,27 @@ def test_first_and_settle_definitions():
     assert first_and_settle(t, e, 0.1) == (1.0, 3.0)
     assert first_and_settle(t, np.full(6, 0.5), 0.1) == (None, None)
     assert first_and_settle(t, np.r_[0.01, 0.2, 0.01, 0.01, 0.01, 0.5], 0.1) == (0.0, None)
+
+
+def test_one_never_value_and_how_it_prints():
+    t = np.arange(-2.0, 4.0)
+    e = np.array([0.05, 0.05, 0.2, 0.05, 0.01, 0.0])
+    assert settle_time_below(t, e, 0.1) == 1.0                     # default: samples t >= 0
+    assert settle_time_below(t, np.r_[e[:2], 0.05, e[3:]], 0.1, -math.inf) == -2.0
+    assert math.isnan(settle_time_below(t, np.r_[e[:-1], 0.5], 0.1, -math.inf))   # never
+    assert settle_time_below(t, np.r_[e[:-2], np.nan, 0.0], 0.1) == 3.0   # NaN is not below
+    # report: None (never) prints "-" and null; a non-finite float "nan" and null
+    assert format_value(None) == "-" and format_value(math.nan) == "nan"
+    assert json.dumps(jsonable({"a": None, "b": math.nan, "c": [math.inf, 1.0]})) == (
+        '{"a": null, "b": null, "c": [null, 1.0]}')
+
+
+def test_verdict_of_a_report():
+    assert verdict({"problems": []}) == (0, None)
+    assert verdict({"problems": [], "passed": False}) == (1, None)
+    assert verdict({"problems": ["cut"], "passed": True}) == (0, None)
+    code, reason = verdict({"problems": ["cut"], "passed": True}, strict=True)
+    assert code == 1 and "--strict" in reason
 
 
 def test_geometry_of_the_three_spec_kinds():

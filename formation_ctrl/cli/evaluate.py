@@ -14,7 +14,7 @@ from pathlib import Path
 
 from formation_ctrl.evaluation import (GATES, EvaluationError, check_thresholds, evaluate,
                                        format_table, load_thresholds, make_figures, parse_window,
-                                       write_json)
+                                       verdict, write_json)
 
 EPILOG = """thresholds: the --max-*/--min-* flags below, or a YAML file with the same names
 (underscores), at the top level or under 'thresholds:', plus 'window: NAME'; flags override
@@ -94,10 +94,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
-    if args.strict and ev.report["problems"]:
-        print("FAILED (--strict): the bag had read problems", file=sys.stderr)
-        return 1
-    return 0 if ev.report.get("passed", True) else 1
+    code, reason = verdict(ev.report, args.strict)
+    if reason:
+        print(reason, file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from formation_ctrl.evaluation.figures import make_figures
 from formation_ctrl.evaluation.follower import FollowerEval, default_windows, evaluate_follower
-from formation_ctrl.evaluation.gates import GATES, check_thresholds, load_thresholds
+from formation_ctrl.evaluation.gates import GATES, check_thresholds, load_thresholds, verdict
 from formation_ctrl.evaluation.load import (KIND_NAMES, EvaluationError, RunData, decode_string,
                                             load_run, scheme_of_spec_kind, spec_from_params,
                                             spec_kind_of)
@@ -34,4 +34,4 @@ __all__ = ["GATES", "KIND_NAMES", "EvaluationError", "Evaluation", "FollowerEval
            "format_value", "formation_geometry", "in_window", "jsonable", "load_run",
            "load_thresholds", "make_figures", "parse_window", "scheme_of_spec_kind",
            "settle_time_below", "spec_from_params", "spec_kind_of", "window_metrics",
-           "write_json"]
+           "verdict", "write_json"]

@@ -3,7 +3,8 @@
 :data:`GATES` names every threshold (``formation-eval --max-error X`` etc., or a YAML file of
 the same names plus ``window: NAME``). :func:`apply_thresholds` compares the worst follower's
 value in the gate window (default ``steady``) with each limit; a missing value (e.g. never
-settled: None) fails its check.
+settled: None) fails its check; :func:`verdict` turns the result (and ``--strict``: any read
+problem of the bag) into the exit status of ``formation-eval``.
 """
 
 from __future__ import annotations
@@ -126,3 +127,13 @@ def apply_thresholds(report: dict[str, Any], thresholds: Mapping[str, Any]) -> b
     report["passed"] = all(c["passed"] for c in checks)
     return report["passed"]
 
+
+def verdict(report: Mapping[str, Any], strict: bool = False) -> tuple[int, str | None]:
+    """Exit status of an evaluated report and the reason printed for ``--strict``.
+
+    ``(1, reason)`` when ``strict`` and the bag had read problems (truncation, bad chunks);
+    else ``(0, None)`` if every threshold passed (or none was given), ``(1, None)`` if one failed.
+    """
+    if strict and report["problems"]:
+        return 1, "FAILED (--strict): the bag had read problems"
+    return (0 if report.get("passed", True) else 1), None
