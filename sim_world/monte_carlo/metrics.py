@@ -1,6 +1,6 @@
 """Monte-Carlo metrics: the figures of one run, the failure criteria and the distributions.
 
-Per run (from :mod:`sim_world.metrics`): ``settle_time`` (s, worst follower error stays <
+Per run (from :mod:`formation_ctrl.evaluation.metrics`): ``settle_time`` (s, worst follower error stays <
 ``settle_threshold`` from then on, t >= 0; NaN = never), ``steady_error`` (m, max
 worst-follower error for t > ``t_steady``, default: the last 40 % of the run),
 ``min_pair_distance`` (m, between any two world vehicles over the whole run), ``effort_accel``
@@ -17,7 +17,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from sim_world import metrics as M
+from formation_ctrl.evaluation import metrics as M
 from sim_world.monte_carlo.config import MCConfig
 
 METRICS = ("settle_time", "steady_error", "min_pair_distance", "effort_accel", "effort_yaw",

@@ -31,7 +31,7 @@ from formation_ctrl.geometry import unicycle_arc
 from formation_ctrl.pose import from_planar, planar
 from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch
 from formation_ctrl.schemes.nn_leader_follower.world import _initial_state
-from sim_world import metrics as M
+from formation_ctrl.evaluation import metrics as M
 from sim_world.leader_model import (leader_config, sample_trajectories, scaled_leader_section,
                                     simulate_leader_batch)
 from sim_world.monte_carlo import (BatchedMeasurement, BatchMetrics, MCConfig, MonteCarloHooks,
