@@ -31,3 +31,6 @@ bool input_rejected                 # this step's input was invalid and was igno
 bool safety_active                  # the collision-avoidance filter modified the command
 float64 safety_correction           # norm of that modification (command units)
 uint32 missed_inputs                # count since start of inputs rejected or missing
+bool fault                          # the health monitor tripped: braking to rest, controller not stepped
+string fault_reason                 # why (e.g. "leader-term estimate 5.9e+04 beyond 1000"), "" when healthy
+uint32 fault_trips                  # count since start of health-monitor trips

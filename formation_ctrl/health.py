@@ -1,0 +1,212 @@
+"""Health monitor of a follower's controller (ROS-free): detects a controller that degrades and
+decides when it may take over again.
+
+A follower's runtime asks the monitor after every controller step. A check trips when
+
+* the command is not finite, or the position error or leader-term estimate turns non-finite
+  after having been finite (NaN / inf never leaves a follower);
+* the position error (m) exceeds ``max_position_error`` or 1.5 times the first error seen
+  (a formation that starts far off is not a fault; one that runs away is);
+* the leader-term estimate (NN: Delta_hat) exceeds ``max_estimate`` in any component;
+* speed or yaw rate (or steering) stays saturated for more than ``saturation_time`` s;
+* the heading command flips (``heading_flip``, the divergence alarm) more than ``max_flips``
+  times within ``flip_window`` s.
+
+After a trip the runtime brakes the vehicle to rest (the same safe stop as a lost leader) and
+reports ``fault`` with the reason. The controller may take over again only after the inputs have
+been healthy for ``recover_time`` s; it is then rebuilt from the last learned state that was
+recorded at least one ``snapshot_period`` before the trip (a state taken just before a trip may
+already be corrupted), and the trip is counted.
+
+Defaults (decision, measured on every shipped scenario offline, see README "Robustness"): no
+shipped run comes near them: position error <= 1.0x its first value, |Delta_hat| <= 36,
+saturation runs <= 1.6 s, 0 heading flips; the divergences of issue 15 reached 250-523 m,
+|Delta_hat| 5.9e4, 883 of 1017 steps saturated and 15 flips.
+
+Arrays carry a leading row axis (one row per follower of a batch); a single follower is a batch
+of one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from formation_ctrl.params import ParamSpec
+
+PARAMETERS: list[ParamSpec] = [
+    ParamSpec("health.enabled", True, "health monitor on/off (trip: brake to rest, status fault)"),
+    ParamSpec("health.max_position_error", 100.0, "trip when the position error exceeds this (m) "
+              "and 1.5 times the first error seen", 0.1, 1e6),
+    ParamSpec("health.max_estimate", 1e3, "trip when a component of the leader-term estimate "
+              "exceeds this (NN Delta_hat, m/s or rad/s)", 1e-3, 1e9),
+    ParamSpec("health.saturation_time", 5.0, "trip after speed or yaw rate stayed saturated this "
+              "long (s)", 0.01, 1e4),
+    ParamSpec("health.max_flips", 3, "trip when the heading command flips more often than this "
+              "within health.flip_window", 0, 100000),
+    ParamSpec("health.flip_window", 2.0, "window of the heading-flip count (s)", 0.01, 1e4),
+    ParamSpec("health.recover_time", 2.0, "inputs healthy this long (s) before the controller "
+              "takes over again", 0.0, 1e4),
+    ParamSpec("health.snapshot_period", 1.0, "the learned state is recorded this often (s); a "
+              "recovery restores the one at least this old at the trip", 0.01, 1e4),
+]
+PARAM_NAMES = frozenset(p.name for p in PARAMETERS)
+SATURATION_FIELDS = ("speed_saturated", "yaw_rate_saturated", "steering_saturated")
+
+
+@dataclass(frozen=True)
+class HealthLimits:
+    """The monitor's bounds (see the module docstring); from ROS parameters with
+    :meth:`from_params`."""
+
+    enabled: bool = True
+    max_position_error: float = 100.0
+    max_estimate: float = 1e3
+    saturation_time: float = 5.0
+    max_flips: int = 3
+    flip_window: float = 2.0
+    recover_time: float = 2.0
+    snapshot_period: float = 1.0
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> "HealthLimits":
+        """Limits from the flat ``health.*`` parameters (defaults for the missing ones)."""
+        return cls(**{p.name[7:]: params.get(p.name, p.default) for p in PARAMETERS})
+
+
+def _row_array(value: Any, rows: int) -> np.ndarray:
+    """``value`` as a float array with a leading row axis (NaN where absent)."""
+    if value is None:
+        return np.full((rows, 1), np.nan)
+    a = np.asarray(value, dtype=float)
+    return a.reshape(rows, -1) if a.size else np.zeros((rows, 0))
+
+
+class HealthMonitor:
+    """Trip detection and recovery timing for ``rows`` followers stepped together."""
+
+    def __init__(self, limits: HealthLimits, dt: float, rows: int = 1) -> None:
+        self.limits, self.dt, self.rows = limits, dt, rows
+        self.first_error = np.full(rows, np.nan)
+        self.estimate_seen = np.zeros(rows, dtype=bool)    # NaN before a controller starts is fine
+        self.saturated_steps = np.zeros(rows, dtype=int)
+        self.flip_times: list[list[float]] = [[] for _ in range(rows)]
+        self.tripped = np.zeros(rows, dtype=bool)
+        self.reason: list[str] = [""] * rows
+        self.trips = np.zeros(rows, dtype=int)
+        self.healthy_since: list[float | None] = [None] * rows
+
+    def check(self, t: float, commands: np.ndarray, status: Mapping[str, Any]) -> list[str]:
+        """Check one step of every row; trip the rows that fail.
+
+        Args:
+            t: scenario time of the step (s).
+            commands: ``(rows, 6)`` commands the controller produced.
+            status: status fields as arrays with a leading row axis (``position_error``,
+                ``leader_term_estimate``, the ``*_saturated`` flags, ``heading_flip``); missing
+                fields are not checked.
+
+        Returns:
+            The reason per row ("" = healthy), for the rows checked now.
+        """
+        reasons = [""] * self.rows
+        if not self.limits.enabled:
+            return reasons
+        lim = self.limits
+        cmd = np.asarray(commands, dtype=float).reshape(self.rows, -1)
+        err = _row_array(status.get("position_error"), self.rows)[:, 0]
+        est = _row_array(status.get("leader_term_estimate"), self.rows)
+        fresh = np.isnan(self.first_error) & np.isfinite(err)
+        self.first_error[fresh] = err[fresh]
+        seen_before = self.estimate_seen.copy()
+        if est.size:
+            self.estimate_seen |= np.all(np.isfinite(est), axis=1)
+        sat = np.zeros(self.rows, dtype=bool)
+        for name in SATURATION_FIELDS:
+            if name in status:
+                sat |= np.asarray(status[name], dtype=bool).reshape(self.rows)
+        self.saturated_steps = np.where(sat, self.saturated_steps + 1, 0)
+        flips = (np.asarray(status["heading_flip"], dtype=bool).reshape(self.rows)
+                 if "heading_flip" in status else np.zeros(self.rows, dtype=bool))
+        for i in range(self.rows):
+            times = self.flip_times[i]
+            if flips[i]:
+                times.append(t)
+            while times and times[0] <= t - lim.flip_window:
+                times.pop(0)
+            reasons[i] = self._reason(i, cmd[i], err[i], est[i] if seen_before[i] else est[i, :0],
+                                      len(times))
+            if reasons[i]:
+                self.trip(i, reasons[i])
+        return reasons
+
+    def _reason(self, i: int, cmd: np.ndarray, err: float, est: np.ndarray, flips: int) -> str:
+        lim = self.limits
+        if not np.all(np.isfinite(cmd)):
+            return "non-finite command"
+        if math.isfinite(self.first_error[i]) and not math.isfinite(err):
+            return "non-finite position error"
+        if est.size and not np.all(np.isfinite(est)):
+            return "non-finite leader-term estimate"
+        bound = max(lim.max_position_error, 1.5 * self.first_error[i]) if math.isfinite(
+            self.first_error[i]) else lim.max_position_error
+        if math.isfinite(err) and err > bound:
+            return f"position error {err:.3g} m beyond {bound:.3g} m"
+        if est.size and np.max(np.abs(est)) > lim.max_estimate:
+            return f"leader-term estimate {np.max(np.abs(est)):.3g} beyond {lim.max_estimate:g}"
+        if self.saturated_steps[i] * self.dt > lim.saturation_time:
+            return f"saturated for more than {lim.saturation_time:g} s"
+        if flips > lim.max_flips:
+            return f"{flips} heading flips within {lim.flip_window:g} s"
+        return ""
+
+    def trip(self, i: int, reason: str) -> None:
+        """Row ``i`` is faulted (counted once per trip)."""
+        if not self.tripped[i]:
+            self.trips[i] += 1
+        self.tripped[i], self.reason[i] = True, reason
+        self.healthy_since[i] = None
+
+    def inputs(self, t: float, healthy: Sequence[bool] | bool) -> np.ndarray:
+        """Note whether each tripped row's inputs are healthy at t; returns the rows that may
+        take over again now (healthy for ``recover_time`` s)."""
+        ok = np.broadcast_to(np.asarray(healthy, dtype=bool), (self.rows,))
+        ready = np.zeros(self.rows, dtype=bool)
+        for i in np.flatnonzero(self.tripped):
+            if not ok[i]:
+                self.healthy_since[i] = None
+                continue
+            if self.healthy_since[i] is None:
+                self.healthy_since[i] = t
+            ready[i] = t - self.healthy_since[i] >= self.limits.recover_time - 1e-9
+        return ready
+
+    def recovered(self, i: int) -> None:
+        """Row ``i``'s controller was rebuilt and takes over: watch it afresh."""
+        self.tripped[i], self.reason[i], self.healthy_since[i] = False, "", None
+        self.saturated_steps[i] = 0
+        self.flip_times[i] = []
+        self.first_error[i] = np.nan
+        self.estimate_seen[i] = False
+
+
+class LearnedStateHistory:
+    """The learned state of one controller recorded every ``period`` s; :attr:`good` is the one
+    at least a period old (restored after a trip)."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.last_t = -math.inf
+        self.pending: dict[str, np.ndarray] | None = None
+        self.good: dict[str, np.ndarray] | None = None
+
+    def record(self, t: float, controller: Any) -> None:
+        """Record the controller's learned state if a period has passed (healthy steps only)."""
+        if t - self.last_t < self.period or not hasattr(controller, "learned_state"):
+            return
+        self.good, self.pending = self.pending, {
+            k: np.array(v, copy=True) for k, v in controller.learned_state().items()}
+        self.last_t = t

@@ -1,0 +1,123 @@
+"""Health monitor (formation_ctrl.health): trips on what a diverging controller does, never on
+a shipped scenario, and times the recovery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formation_ctrl.health import HealthLimits, HealthMonitor, LearnedStateHistory
+from sim_world.offline import run_offline
+from sim_world.scenario import build_setup, load_scenario
+
+DT = 0.01
+
+
+def monitor_run(run: dict, dt: float) -> HealthMonitor:
+    """The monitor stepped over the status series of an offline run (all followers)."""
+    n_f = run["commands"].shape[1]
+    mon = HealthMonitor(HealthLimits(), dt, rows=n_f)
+    status = {k[7:]: v for k, v in run.items() if k.startswith("status.")}
+    for k, t in enumerate(run["t"]):
+        mon.check(float(t), run["commands"][k], {name: v[k] for name, v in status.items()})
+    return mon
+
+
+@pytest.mark.parametrize("scenario, preset", [("v_shape", "engineered"), ("v_shape", "literal"),
+                                              ("hexagon", None), ("v_shape_multibody", None),
+                                              ("consensus_line", None)])
+def test_no_shipped_scenario_trips_the_monitor(scenario, preset):
+    setup = build_setup(scenario, preset)
+    mon = monitor_run(run_offline(setup, fast=True), setup.dt)
+    assert mon.trips.sum() == 0, mon.reason
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",
+                            "ignore:invalid value encountered:RuntimeWarning")
+def test_a_diverging_nn_trips_before_its_commands_go_non_finite():
+    """G = F = 1e6 without the weight projection: the commands turn NaN at t = 4.82 s; the
+    monitor trips earlier, on the estimate, never first on a NaN."""
+    scenario = load_scenario("v_shape")
+    scenario["t_end"] = 6.0
+    scenario["controller"] = {"preset": "engineered", "overrides": {
+        "nn.G": 1e6, "nn.F": 1e6, "nn.weight_bound_V": 0.0, "nn.weight_bound_W": 0.0}}
+    setup = build_setup(scenario)
+    run = run_offline(setup, fast=True)
+    assert not np.all(np.isfinite(run["commands"]))            # the defect is still there
+    mon = HealthMonitor(HealthLimits(), setup.dt, rows=3)
+    status = {k[7:]: v for k, v in run.items() if k.startswith("status.")}
+    first_trip = None
+    for k, t in enumerate(run["t"]):
+        reasons = mon.check(float(t), run["commands"][k], {n: v[k] for n, v in status.items()})
+        if any(reasons) and first_trip is None:
+            first_trip = (float(t), reasons)
+    assert first_trip is not None
+    t_trip, reasons = first_trip
+    first_nan = float(run["t"][np.flatnonzero(~np.all(np.isfinite(run["commands"]),
+                                                      axis=(1, 2)))[0]])
+    assert t_trip < first_nan and not any("non-finite" in r for r in reasons), (t_trip, reasons)
+
+
+def _healthy_status(err: float = 1.0) -> dict:
+    return {"position_error": [err], "leader_term_estimate": [[0.1, 0.2]],
+            "speed_saturated": [False], "yaw_rate_saturated": [False], "heading_flip": [False]}
+
+
+@pytest.mark.parametrize("command, status, reason", [
+    ([np.nan, 0, 0, 0, 0, 0], {}, "non-finite command"),
+    ([1.0, 0, 0, 0, 0, np.inf], {}, "non-finite command"),
+    ([1.0, 0, 0, 0, 0, 0], {"leader_term_estimate": [[np.nan, 0.0]]}, "non-finite leader-term"),
+    ([1.0, 0, 0, 0, 0, 0], {"leader_term_estimate": [[5e3, 0.0]]}, "leader-term estimate 5e+03"),
+    ([1.0, 0, 0, 0, 0, 0], {"position_error": [150.0]}, "position error 150 m beyond 100 m"),
+])
+def test_each_check_trips_with_its_reason(command, status, reason):
+    mon = HealthMonitor(HealthLimits(), DT)
+    assert mon.check(0.0, np.array([[1.0, 0, 0, 0, 0, 0]]), _healthy_status()) == [""]
+    reasons = mon.check(DT, np.array([command], float), {**_healthy_status(), **status})
+    assert reasons[0].startswith(reason) and mon.tripped[0] and mon.trips[0] == 1
+
+
+def test_a_formation_that_starts_far_off_is_not_a_fault_one_that_runs_away_is():
+    mon = HealthMonitor(HealthLimits(), DT)
+    cmd = np.zeros((1, 6))
+    assert mon.check(0.0, cmd, _healthy_status(120.0)) == [""]       # first error 120 m
+    assert mon.check(DT, cmd, _healthy_status(170.0)) == [""]        # < 1.5 x 120 m
+    assert mon.check(2 * DT, cmd, _healthy_status(181.0))[0].startswith("position error 181")
+
+
+def test_sustained_saturation_and_repeated_flips_trip():
+    mon = HealthMonitor(HealthLimits(saturation_time=0.5), DT)
+    cmd = np.zeros((1, 6))
+    sat = {**_healthy_status(), "speed_saturated": [True]}
+    reasons = [mon.check(k * DT, cmd, sat)[0] for k in range(60)]
+    assert reasons[:50] == [""] * 50 and reasons[50].startswith("saturated for more than 0.5 s")
+    mon = HealthMonitor(HealthLimits(max_flips=3, flip_window=2.0), DT)
+    flip = {**_healthy_status(), "heading_flip": [True]}
+    out = [mon.check(t, cmd, flip)[0] for t in np.arange(8) * 0.5]    # one flip every 0.5 s
+    assert out[:3] == [""] * 3 and out[3] == "4 heading flips within 2 s"   # 0 ... 1.5 s
+
+
+def test_recovery_needs_healthy_inputs_for_the_recover_time_without_a_break():
+    mon = HealthMonitor(HealthLimits(recover_time=1.0), DT)
+    mon.trip(0, "test")
+    times = np.round(np.arange(0, 2.5, 0.1), 10)
+    healthy = [t < 0.5 or t >= 0.8 for t in times]                    # a break at 0.5-0.7 s
+    ready = [bool(mon.inputs(float(t), h)[0]) for t, h in zip(times, healthy)]
+    assert ready.index(True) == list(times).index(1.8)                # 1 s after 0.8 s
+    mon.recovered(0)
+    assert not mon.tripped[0] and mon.trips[0] == 1
+
+
+def test_the_restored_learned_state_is_at_least_one_period_old():
+    class Learner:
+        w = 0.0
+
+        def learned_state(self):
+            return {"w": np.array([self.w])}
+
+    ctrl, hist = Learner(), LearnedStateHistory(period=1.0)
+    for k in range(35):                                               # 0 ... 3.4 s
+        ctrl.w = k * 0.1
+        hist.record(k * 0.1, ctrl)
+    assert float(hist.pending["w"][0]) == pytest.approx(3.0)
+    assert float(hist.good["w"][0]) == pytest.approx(2.0)
