@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from formation_ctrl.bagio import COMMAND_TOPICS, fill_twist, twist_from_msg
+from formation_ctrl.bag import COMMAND_TOPICS, fill_twist, twist_from_msg
 
 
 def _fill_drive(msg: Any, cmd: np.ndarray) -> Any:

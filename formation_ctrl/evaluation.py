@@ -1,6 +1,6 @@
 """Evaluation of a recorded run from its bag: metrics, pass/fail checks, seed-style figures.
 
-Works on a rosbag2 directory or a bare ``.mcap`` file (:func:`formation_ctrl.bagio.read_bag`),
+Works on a rosbag2 directory or a bare ``.mcap`` file (:func:`formation_ctrl.bag.read_bag`),
 finds the vehicles, their roles and the formation specification in the bag itself
 (``/formation/run_info`` and the ``/<f>/status`` topics), and evaluates against the header
 stamps (scenario time ``t = t_start + stamp``); bag log times serve only for command latency.
@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -45,7 +44,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import yaml
 
-from formation_ctrl import bagio
+from formation_ctrl import bag as bagmod
 from formation_ctrl.commands import COMMAND_KINDS
 from formation_ctrl.geometry import formation_spec, leader_term, wrap
 from formation_ctrl.pose import planar
@@ -96,22 +95,8 @@ def _sorted_series(stamps: np.ndarray, recv: np.ndarray, values: np.ndarray) -> 
     return Series(stamps[keep], recv[keep], values[keep])
 
 
-def decode_string(raw: bytes) -> str:
-    """Text of a little-endian CDR ``std_msgs/String``."""
-    if len(raw) < 8 or raw[1] != 1:
-        raise bagio.BagError("String message is not little-endian CDR")
-    n = struct.unpack_from("<I", raw, 4)[0]
-    if 8 + n > len(raw):
-        raise bagio.BagError("String message is truncated")
-    return raw[8:8 + n].rstrip(b"\x00").decode("utf-8", "replace")
-
-
-STATUS_SCALARS = ("position_error", "adaptive_gain", "commanded_speed", "commanded_heading",
-                  "commanded_yaw_rate", "commanded_acceleration", "commanded_steering",
-                  "safety_correction", "missed_inputs")
-STATUS_FLAGS = ("speed_saturated", "yaw_rate_saturated", "steering_saturated",
-                "distance_clamped", "heading_flip", "leader_stale", "input_rejected",
-                "safety_active")
+STATUS_SCALARS = bagmod.STATUS_FLOATS + bagmod.STATUS_INTS
+STATUS_FLAGS = bagmod.STATUS_BOOLS
 
 
 @dataclass
@@ -134,19 +119,16 @@ def _pad(rows: list[Sequence[float]]) -> np.ndarray:
     return out
 
 
-def decode_status(raws: Sequence[bytes], recv: Sequence[int]) -> StatusSeries:
-    """Decode FollowerStatus messages (rosbags deserializer) into arrays."""
-    store = bagio.typestore()
-    n = len(raws)
+def decode_status(msgs: Sequence[Any], recv: Sequence[int]) -> StatusSeries:
+    """FollowerStatus messages (deserialized by the bag reader) as arrays."""
+    n = len(msgs)
     stamps = np.empty(n, np.int64)
     scal = {k: np.empty(n) for k in STATUS_SCALARS}
     flags = {k: np.empty(n, bool) for k in STATUS_FLAGS}
-    arrays: dict[str, list] = {"formation_error": [], "leader_term_estimate": [],
-                               "leader_term_true": []}
-    specs = {k: np.empty((n, 7)) for k in ("commanded", "desired", "measured")}
+    arrays: dict[str, list] = {k: [] for k in bagmod.STATUS_ARRAYS}
+    specs = {k: np.empty((n, 7)) for k in bagmod.STATUS_SPECS}
     refs, controller = "", ""
-    for i, raw in enumerate(raws):
-        m = store.deserialize_cdr(raw, bagio.STATUS_TYPE)
+    for i, m in enumerate(msgs):
         st = m.header.stamp
         stamps[i] = st.sec * 1_000_000_000 + st.nanosec
         for k in STATUS_SCALARS:
@@ -182,7 +164,7 @@ class RunData:
     """Decoded content of a formation bag."""
 
     path: Path
-    bag: bagio.BagData
+    bag: bagmod.BagData
     info: dict[str, Any]
     summary: dict[str, Any] | None
     poses: dict[str, Series]             # vehicle -> (n, 7)
@@ -210,7 +192,7 @@ class RunData:
         return np.where(rem == 0, self.t_start + k * self.dt, self.t_start + ns * 1e-9)
 
 
-def describe_contents(bag: bagio.BagData) -> str:
+def describe_contents(bag: bagmod.BagData) -> str:
     """Multi-line listing of a bag: files, topics with type, encoding and message count."""
     lines = [f"bag: {bag.path}", f"files: {', '.join(str(f.name) for f in bag.files)}",
              f"messages: {bag.n_messages} on {len(bag.topics)} topic(s)"]
@@ -223,8 +205,8 @@ def describe_contents(bag: bagio.BagData) -> str:
     return "\n".join(lines)
 
 
-def _vehicle_topics(bag: bagio.BagData, suffix: str, msgtype: str, problems: list[str]
-                    ) -> dict[str, bagio.TopicInfo]:
+def _vehicle_topics(bag: bagmod.BagData, suffix: str, msgtype: str, problems: list[str]
+                    ) -> dict[str, bagmod.TopicInfo]:
     out = {}
     for name, t in bag.topics.items():
         if not name.endswith(suffix) or name.count("/") != 2 or not name.startswith("/"):
@@ -241,7 +223,7 @@ def _vehicle_topics(bag: bagio.BagData, suffix: str, msgtype: str, problems: lis
     return out
 
 
-def _no_formation_reason(bag: bagio.BagData) -> str:
+def _no_formation_reason(bag: bagmod.BagData) -> str:
     types = sorted({t.msgtype for t in bag.topics.values()})
     geo = [t for t in types if t.startswith(("geometry_msgs/", "nav_msgs/", "tf2_msgs/"))]
     if not bag.topics:
@@ -263,8 +245,8 @@ def load_run(path: str | Path) -> RunData:
     """
     path = Path(path)
     try:
-        bag = bagio.read_bag(path)
-    except bagio.BagError as err:
+        bag = bagmod.read_bag(path)
+    except bagmod.BagError as err:
         raise EvaluationError(str(err)) from err
     problems = list(bag.problems)
     if bag.topics and all(t.encoding != "cdr" for t in bag.topics.values()):
@@ -274,7 +256,7 @@ def load_run(path: str | Path) -> RunData:
                               describe_contents(bag))
     info: dict[str, Any] = {}
     summary = None
-    for topic, target in ((bagio.RUN_INFO_TOPIC, "info"), (bagio.SUMMARY_TOPIC, "summary")):
+    for topic, target in ((bagmod.RUN_INFO_TOPIC, "info"), (bagmod.SUMMARY_TOPIC, "summary")):
         t = bag.topics.get(topic)
         if t is None or not t.count:
             if target == "info":
@@ -284,10 +266,10 @@ def load_run(path: str | Path) -> RunData:
                 problems.append("no /formation/summary (run ended without it: crashed or cut?)")
             continue
         try:
-            data = yaml.safe_load(decode_string(t.data[0]))
+            data = yaml.safe_load(t.decode(0).data)
             if not isinstance(data, dict):
                 raise ValueError("not a mapping")
-        except (bagio.BagError, yaml.YAMLError, ValueError) as err:
+        except (bagmod.BagError, yaml.YAMLError, ValueError) as err:
             problems.append(f"{topic}: unreadable YAML ({err}); ignored")
             continue
         if target == "info":
@@ -295,17 +277,17 @@ def load_run(path: str | Path) -> RunData:
         else:
             summary = data
     try:
-        pose_t = _vehicle_topics(bag, "/pose", bagio.POSE_TYPE, problems)
-        odom_t = _vehicle_topics(bag, "/odom", bagio.ODOM_TYPE, problems)
+        pose_t = _vehicle_topics(bag, "/pose", bagmod.POSE_TYPE, problems)
+        odom_t = _vehicle_topics(bag, "/odom", bagmod.ODOM_TYPE, problems)
         cmd_t = {kind: _vehicle_topics(bag, COMMAND_KINDS[kind].topic("")[1:],
                                        COMMAND_KINDS[kind].type_name, problems)
                  for kind in COMMAND_KINDS}
-        stat_t = _vehicle_topics(bag, "/status", bagio.STATUS_TYPE, problems)
+        stat_t = _vehicle_topics(bag, "/status", bagmod.STATUS_TYPE, problems)
         poses = {v: _sorted_series(*_dec(t, 7)) for v, t in pose_t.items()}
         odom = {}
         for v, t in odom_t.items():
-            st, p = bagio.decode_stamped(t.data, 7, child_frame=True)
-            _, tw = bagio.decode_stamped(t.data, 6, child_frame=True, skip_doubles=43)
+            st, p = bagmod.decode_stamped(t.data, 7, child_frame=True)
+            _, tw = bagmod.decode_stamped(t.data, 6, child_frame=True, skip_doubles=43)
             odom[v] = _sorted_series(st, np.asarray(t.log_ns, np.int64), np.hstack([p, tw]))
         cmds, command_kind = {}, {}
         for kind, topics in cmd_t.items():
@@ -314,10 +296,10 @@ def load_run(path: str | Path) -> RunData:
         status = {}
         for v, t in stat_t.items():
             try:
-                status[v] = decode_status(t.data, t.log_ns)
+                status[v] = decode_status(t.decode_all(), t.log_ns)
             except Exception as err:  # noqa: BLE001 - rosbags raises assorted decode errors
                 problems.append(f"/{v}/status: cannot decode ({err}); statuses ignored")
-    except bagio.BagError as err:
+    except bagmod.BagError as err:
         raise EvaluationError(f"{path}: {err}", describe_contents(bag)) from err
     for v, s in odom.items():          # odometry stands in for a missing pose topic
         if v not in poses:
@@ -356,7 +338,7 @@ def load_run(path: str | Path) -> RunData:
                    world, scheme, dt, float(info.get("t_start", 0.0)), problems, command_kind)
 
 
-def _command_series(kind: str, t: bagio.TopicInfo) -> Series:
+def _command_series(kind: str, t: bagmod.TopicInfo) -> Series:
     """Commands of one follower as the (n, 6) packing of :mod:`formation_ctrl.commands`."""
     if kind == "drive":   # DriveCommand: steering, steering rate, speed, acceleration, jerk
         st, recv, vals = _dec(t, 5)
@@ -366,8 +348,8 @@ def _command_series(kind: str, t: bagio.TopicInfo) -> Series:
     return _sorted_series(*_dec(t, 6))   # TwistStamped, WrenchStamped: 6 doubles after header
 
 
-def _dec(t: bagio.TopicInfo, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    st, vals = bagio.decode_stamped(t.data, n)
+def _dec(t: bagmod.TopicInfo, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    st, vals = bagmod.decode_stamped(t.data, n)
     return st, np.asarray(t.log_ns, np.int64), vals
 
 

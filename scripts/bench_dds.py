@@ -85,7 +85,7 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
     out, err = proc.communicate()
     if proc.returncode != 0:
         raise SystemExit(f"{name}: formation-run failed ({proc.returncode}):\n{out}\n{err}")
-    from formation_ctrl.bagio import typestore
+    from formation_ctrl.bag import typestore
     from rosbags.highlevel import AnyReader
     with AnyReader([bags / name], default_typestore=typestore()) as reader:
         conns = [c for c in reader.connections if c.topic == "/formation/summary"]

@@ -4,10 +4,10 @@
 Usage: ``python scripts/bench_eval.py [BAG] [--repeat N]``. Without BAG a 25 s, four-vehicle
 bag (leader + 3 followers, dt = 0.01 s, ~37.5k messages) is written to a temporary directory
 (the V-shape offline simulation with ``--sim``, else the synthetic run of
-:func:`formation_ctrl.bagio.synthetic_run`). Prints, in one run:
+``test/support/synthetic.py``). Prints, in one run:
 
 * AnyReader raw loop (messages only) and AnyReader + deserialize of every message (msg/s);
-* :func:`formation_ctrl.bagio.read_bag` (raw MCAP scan);
+* :func:`formation_ctrl.bag.read_bag` (mcap stream reader, raw CDR);
 * :func:`formation_ctrl.evaluation.evaluate` + table (msg/s and seconds);
 * the whole ``formation-eval BAG --no-plots --no-json`` command in a fresh process (s).
 """
@@ -22,9 +22,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
-from formation_ctrl import bagio  # noqa: E402
+from formation_ctrl import bag as bagmod  # noqa: E402
 from formation_ctrl.evaluation import evaluate, format_table  # noqa: E402
+from support.synthetic import synthetic_run  # noqa: E402
 
 
 def make_bag(directory: Path, sim: bool) -> Path:
@@ -33,9 +35,9 @@ def make_bag(directory: Path, sim: bool) -> Path:
         from sim_world.offline import run_offline
         from sim_world.scenario import build_setup
         setup = build_setup("v_shape")
-        return bagio.write_offline_bag(setup, run_offline(setup), directory / "v_shape")
-    setup, result = bagio.synthetic_run(duration=25.0, dt=0.01, n_followers=3)
-    return bagio.write_offline_bag(setup, result, directory / "synthetic")
+        return bagmod.write_offline_bag(setup, run_offline(setup), directory / "v_shape")
+    setup, result = synthetic_run(duration=25.0, dt=0.01, n_followers=3)
+    return bagmod.write_offline_bag(setup, result, directory / "synthetic")
 
 
 def best(fn, repeat: int) -> tuple[float, object]:
@@ -51,7 +53,7 @@ def best(fn, repeat: int) -> tuple[float, object]:
 def anyreader_loop(bag: Path, deserialize: bool) -> int:
     from rosbags.highlevel import AnyReader
     n = 0
-    with AnyReader([bag], default_typestore=bagio.typestore()) as reader:
+    with AnyReader([bag], default_typestore=bagmod.typestore()) as reader:
         for conn, _, raw in reader.messages():
             if deserialize:
                 reader.deserialize(raw, conn.msgtype)
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sim", action="store_true", help="generate the bag with the V-shape "
                    "offline simulation instead of the synthetic run")
     args = p.parse_args(argv)
-    bagio.typestore()
+    bagmod.typestore()
     with tempfile.TemporaryDirectory() as tmp:
         if args.bag:
             bag = Path(args.bag)
@@ -74,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             bag = make_bag(Path(tmp), args.sim)
             print(f"wrote {bag.name}: {time.perf_counter() - t0:.2f} s")
-        n = bagio.read_bag(bag).n_messages
+        n = bagmod.read_bag(bag).n_messages
         print(f"bag {bag}: {n} messages")
         rows = []
         if bag.is_dir() and (bag / "metadata.yaml").is_file():
@@ -82,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(("rosbags AnyReader loop (raw)", t))
             t, _ = best(lambda: anyreader_loop(bag, True), args.repeat)
             rows.append(("rosbags AnyReader loop + deserialize", t))
-        t, _ = best(lambda: bagio.read_bag(bag), args.repeat)
-        rows.append(("bagio.read_bag (raw MCAP scan)", t))
+        t, _ = best(lambda: bagmod.read_bag(bag), args.repeat)
+        rows.append(("bag.read_bag (mcap stream reader)", t))
         t, text = best(lambda: format_table(evaluate(bag)), args.repeat)
         rows.append(("evaluate + table (decode + all metrics)", t))
         for name, secs in rows:

@@ -38,7 +38,7 @@ from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import String, UInt64  # noqa: E402
 
-from formation_ctrl.bagio import dump_yaml, run_info_dict  # noqa: E402
+from formation_ctrl.bag import dump_yaml, run_info_dict  # noqa: E402
 from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402

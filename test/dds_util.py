@@ -32,7 +32,7 @@ def read_bag(bag: Path) -> dict[str, list]:
     """topic -> list of (stamp_ns, deserialized message) of a bag, in file order."""
     from rosbags.highlevel import AnyReader
 
-    from formation_ctrl.bagio import stamp_of, typestore
+    from formation_ctrl.bag import stamp_of, typestore
     out: dict[str, list] = {}
     with AnyReader([bag], default_typestore=typestore()) as reader:
         for conn, _, raw in reader.messages():

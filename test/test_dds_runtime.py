@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dds_util import BIN, formation_run, private_env, read_bag
-from formation_ctrl.bagio import pose_from_msg
+from formation_ctrl.bag import pose_from_msg
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup
 
@@ -241,7 +241,7 @@ def test_lockstep_world_reports_a_killed_follower_instead_of_hanging(tmp_path):
 def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_path):
     import psutil
 
-    from formation_ctrl.bagio import read_bag as read_raw
+    from formation_ctrl.bag import read_bag as read_raw
     env = private_env()
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--bag-dir", str(tmp_path),
                              "--name", "crash"], env=env, stdout=subprocess.PIPE,

@@ -13,18 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_ctrl import bagio
+from formation_ctrl import bag as bagmod
 from formation_ctrl.cli.evaluate import main as eval_main
 from formation_ctrl.evaluation import (EvaluationError, evaluate, first_and_settle,
                                        format_table, formation_geometry, load_thresholds, rerun)
+from support.synthetic import synthetic_run
 
 REALBAGS = sorted(Path("/work/shared/realbags").glob("*.mcap"))
 
 
 @pytest.fixture(scope="module")
 def syn_bag(tmp_path_factory):
-    setup, result = bagio.synthetic_run(duration=6.0, dt=0.01, n_followers=3)
-    return bagio.write_offline_bag(setup, result, tmp_path_factory.mktemp("syn") / "syn")
+    setup, result = synthetic_run(duration=6.0, dt=0.01, n_followers=3)
+    return bagmod.write_offline_bag(setup, result, tmp_path_factory.mktemp("syn") / "syn")
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +34,7 @@ def vshape_bag(tmp_path_factory):
     offline = pytest.importorskip("sim_world.offline")
     setup = scenario.build_setup("v_shape", overrides={"t_end": 4.0})
     result = offline.run_offline(setup)
-    path = bagio.write_offline_bag(setup, result, tmp_path_factory.mktemp("vs") / "v_shape")
+    path = bagmod.write_offline_bag(setup, result, tmp_path_factory.mktemp("vs") / "v_shape")
     return path, result
 
 
@@ -109,30 +110,30 @@ def test_synthetic_run_metrics_are_analytic(syn_bag):
 def _write_small_bag(path: Path, *, drop=(), late=(), dt=0.01, n=100, with_info=True,
                      with_status=False):
     """Leader straight at 10 m/s, f1 exactly 10 m behind; cmd log times 1 ms (late: 8 ms)."""
-    topics = bagio.layout_topics(["leader", "f1"], ["f1"])
+    topics = bagmod.layout_topics(["leader", "f1"], ["f1"])
     if not with_info:
-        topics.pop(bagio.RUN_INFO_TOPIC)
-    with bagio.BagRecorder(path, topics, flush_period_s=None) as bag:
+        topics.pop(bagmod.RUN_INFO_TOPIC)
+    with bagmod.BagRecorder(path, topics, flush_period_s=None) as bag:
         if with_info:
             info = {"run_id": "small", "scheme": "nn_leader_follower", "mode": "realtime",
                     "dt": dt, "t_start": 0.0, "n_steps": n, "world_vehicles": ["leader", "f1"],
                     "follower_names": ["f1"], "reference_names": ["leader"],
                     "followers": {"f1": {"spec.distance": 10.0, "spec.bearing": 0.0}}}
-            bag.write_raw(bagio.RUN_INFO_TOPIC, 0, bagio.encode_string(bagio.dump_yaml(info)))
+            bag.write_raw(bagmod.RUN_INFO_TOPIC, 0, bagmod.encode_string(bagmod.dump_yaml(info)))
         for k in range(n):
-            ns = bagio.stamp_ns(k, dt)
+            ns = bagmod.step_stamp_ns(k, dt)
             recv = 10**12 + ns
             x = 10.0 * k * dt
-            bag.write_raw("/leader/pose", recv, bagio.encode_pose_stamped(
+            bag.write_raw("/leader/pose", recv, bagmod.encode_pose_stamped(
                 np.array([x, 0, 0, 0, 0, 0, 1.0]), ns))
-            bag.write_raw("/f1/pose", recv + 100_000, bagio.encode_pose_stamped(
+            bag.write_raw("/f1/pose", recv + 100_000, bagmod.encode_pose_stamped(
                 np.array([x - 10, 0, 0, 0, 0, 0, 1.0]), ns))
             if k not in drop:
                 delay = 8_000_000 if k in late else 1_000_000
                 bag.write_raw("/f1/cmd_vel", recv + 100_000 + delay,
-                              bagio.encode_twist_stamped(np.array([10, 0, 0, 0, 0, 0.0]), ns))
+                              bagmod.encode_twist_stamped(np.array([10, 0, 0, 0, 0, 0.0]), ns))
             if with_status:
-                bag.write("/f1/status", recv + 200_000, bagio.make_status(
+                bag.write("/f1/status", recv + 200_000, bagmod.make_status(
                     {"vehicle": "f1", "commanded": {"reference": "leader", "distance": 10.0}},
                     ns))
     return path
@@ -302,9 +303,9 @@ def test_rerun_is_identical_for_unchanged_controller(vshape_bag):
 
 
 def test_25s_four_vehicle_bag_table_under_2s(tmp_path):
-    setup, result = bagio.synthetic_run(duration=25.0, dt=0.01, n_followers=3)
-    bag = bagio.write_offline_bag(setup, result, tmp_path / "long")
-    assert bagio.read_bag(bag).n_messages > 37_000
+    setup, result = synthetic_run(duration=25.0, dt=0.01, n_followers=3)
+    bag = bagmod.write_offline_bag(setup, result, tmp_path / "long")
+    assert bagmod.read_bag(bag).n_messages > 37_000
     t0 = time.perf_counter()
     text = format_table(evaluate(bag))
     elapsed = time.perf_counter() - t0
@@ -320,7 +321,7 @@ def test_every_scheme_bag_agrees_with_the_controllers_status(scenario, tmp_path)
     offline = pytest.importorskip("sim_world.offline")
     setup = sc.build_setup(scenario, overrides={"t_end": setup_end(scenario)})
     result = offline.run_offline(setup)
-    bag = bagio.write_offline_bag(setup, result, tmp_path / scenario)
+    bag = bagmod.write_offline_bag(setup, result, tmp_path / scenario)
     ev = evaluate(bag)
     assert ev.report["run"]["references"] == sorted(setup.reference_names)
     for j, f in enumerate(setup.follower_names):
@@ -338,7 +339,7 @@ def setup_end(scenario: str) -> float:
 
 def test_car_commands_are_evaluated_as_acceleration_and_steering(tmp_path):
     """Multibody cars publish msg_defs/DriveCommand on cmd_drive: evaluation reads it."""
-    from formation_ctrl.bagio import write_offline_bag
+    from formation_ctrl.bag import write_offline_bag
     from formation_ctrl.evaluation import evaluate, make_figures
     from sim_world.offline import run_offline
     from sim_world.scenario import build_setup

@@ -26,7 +26,8 @@ import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
-from formation_ctrl import bagio  # noqa: E402
+from formation_ctrl import bag as bagmod  # noqa: E402
+from support.synthetic import synthetic_run  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TALKER = Path("/work/shared/realbags/rosbag2_py_test_resources_mcap_talker_talker.mcap")
@@ -99,8 +100,8 @@ def _replay_into(listener, domain: int, *args: str) -> None:
 
 @pytest.fixture(scope="module")
 def small_bag(tmp_path_factory):
-    setup, result = bagio.synthetic_run(duration=1.0, dt=0.01, n_followers=1)
-    return bagio.write_offline_bag(setup, result, tmp_path_factory.mktemp("rp") / "small")
+    setup, result = synthetic_run(duration=1.0, dt=0.01, n_followers=1)
+    return bagmod.write_offline_bag(setup, result, tmp_path_factory.mktemp("rp") / "small")
 
 
 def test_replay_publishes_every_message_with_recorded_timing(small_bag):
@@ -165,7 +166,7 @@ def test_rerun_cli_reports_identical(tmp_path):
     from formation_ctrl.cli.replay import main
 
     setup = build_setup("v_shape", overrides={"t_end": 1.0})
-    bag = bagio.write_offline_bag(setup, run_offline(setup), tmp_path / "vs")
+    bag = bagmod.write_offline_bag(setup, run_offline(setup), tmp_path / "vs")
     assert main([str(bag), "--rerun", "--expect-identical", "--json",
                  str(tmp_path / "cmp.json")]) == 0
     assert main([str(bag), "--rerun", "--preset", "no_nn", "--expect-identical"]) == 1

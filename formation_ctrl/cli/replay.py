@@ -23,9 +23,9 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from formation_ctrl import bagio
+from formation_ctrl import bag as bagmod
 
-LATCHED_TOPICS = (bagio.RUN_INFO_TOPIC, bagio.SUMMARY_TOPIC)
+LATCHED_TOPICS = (bagmod.RUN_INFO_TOPIC, bagmod.SUMMARY_TOPIC)
 
 
 def message_class(type_name: str):
@@ -36,7 +36,7 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
-def replay_plan(bag: bagio.BagData, topics: Sequence[str] | None = None, clock: bool = True
+def replay_plan(bag: bagmod.BagData, topics: Sequence[str] | None = None, clock: bool = True
                 ) -> tuple[list[tuple[int, str, bytes]], dict[str, str], list[str]]:
     """Messages to publish ``(log_ns, topic, raw)`` by log time, their types, and warnings.
 
@@ -135,7 +135,7 @@ class Replayer:
             if pub is None:
                 continue
             if self.synth_clock and log_ns != last_clock:
-                self.clock_pub.publish(bagio.encode_clock(log_ns))
+                self.clock_pub.publish(bagmod.encode_clock(log_ns))
                 last_clock = log_ns
             pub.publish(raw)
             self.published += 1
@@ -224,8 +224,8 @@ def main(argv: list[str] | None = None) -> int:
         print("formation-replay: error: --rate must be > 0", file=sys.stderr)
         return 2
     try:
-        bag = bagio.read_bag(args.bag, topics=[*args.topics, "/clock"] if args.topics else None)
-    except bagio.BagError as err:
+        bag = bagmod.read_bag(args.bag, topics=[*args.topics, "/clock"] if args.topics else None)
+    except bagmod.BagError as err:
         print(f"formation-replay: error: {err}", file=sys.stderr)
         return 2
     for p in bag.problems:

@@ -98,8 +98,8 @@ def safety_distance(setup) -> float:
 
 
 def record_topics(setup, markers: bool = False) -> list[str]:
-    """Every topic of a run, as 'topic|type' entries for the recorder (bagio's one layout)."""
-    from formation_ctrl.bagio import layout_topics
+    """Every topic of a run, as 'topic|type' entries for the recorder (the one layout of formation_ctrl.bag)."""
+    from formation_ctrl.bag import layout_topics
     topics = layout_topics(setup.world_vehicles, setup.follower_names,
                            [r for r in setup.reference_names if r not in setup.world_vehicles],
                            command_kind=setup.command_kind, sensing="sensing" in setup.scenario,

@@ -4,32 +4,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from formation_ctrl.bag import BagData
 from formation_ctrl.commands import COMMAND_SUFFIXES
 
 
-def topic_counts(bag_path: Path) -> dict[str, int]:
-    """Messages per topic, from the MCAP summary section (no message is read)."""
-    from mcap.reader import make_reader
-    counts: dict[str, int] = {}
-    for mcap_file in sorted(bag_path.glob("*.mcap")):
-        with open(mcap_file, "rb") as stream:
-            summary = make_reader(stream).get_summary()
-            if summary is None or summary.statistics is None:
-                continue
-            for channel_id, n in summary.statistics.channel_message_counts.items():
-                topic = summary.channels[channel_id].topic
-                counts[topic] = counts.get(topic, 0) + n
-    return counts
+def topic_counts(data: BagData) -> dict[str, int]:
+    """Messages per topic of a bag read by :func:`formation_ctrl.bag.read_bag`."""
+    return {name: t.count for name, t in data.topics.items()}
 
 
 def summarise_bag(bag_path: Path, setup) -> int:
     """Print final/worst formation error per follower, misses and the bag path; 0 if complete."""
     from formation_ctrl.evaluation import EvaluationError, evaluate
     try:
-        report = evaluate(bag_path).report
+        evaluation = evaluate(bag_path)
     except EvaluationError as err:
         print(f"bag {bag_path}: cannot be evaluated: {err}")
         return 1
+    report = evaluation.report
     recorded = report.get("summary") or {}
     run = report["run"]
     print(f"run {run['run_id']}: {setup.scenario['name']} ({run['scheme']}, "
@@ -63,7 +55,7 @@ def summarise_bag(bag_path: Path, setup) -> int:
     if not recorded:
         print("bag incomplete: no /formation/summary (the world did not finish)")
         return 1
-    counts = topic_counts(bag_path)
+    counts = topic_counts(evaluation.run.bag)   # the bag as read for the evaluation
     per_step = {t: c for t, c in counts.items() if not t.startswith("/formation/")}
     incomplete = {t: c for t, c in per_step.items() if c != setup.n_steps}
     if recorded.get("mode") == "realtime":   # a real-time follower may skip a pose: not a defect

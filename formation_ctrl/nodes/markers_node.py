@@ -24,7 +24,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from formation_ctrl.bagio import MARKERS_TOPIC  # noqa: E402
+from formation_ctrl.bag import MARKERS_TOPIC  # noqa: E402
 from formation_ctrl.markers import formation_markers  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 

@@ -1,7 +1,7 @@
 """Recorder node: writes every listed topic, as raw CDR, into a rosbag2 bag (MCAP storage).
 
 Generic: it subscribes to each ``topic|package/msg/Type`` of its ``topics`` parameter without
-deserializing (``raw=True``) and hands the bytes to :class:`formation_ctrl.bagio.BagRecorder`
+deserializing (``raw=True``) and hands the bytes to :class:`formation_ctrl.bag.BagRecorder`
 (rosbags writer), so any topic can be added. Subscriptions are reliable and transient-local, so
 samples published just before the recorder matched are still delivered.
 
@@ -28,7 +28,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import UInt64  # noqa: E402
 
-from formation_ctrl.bagio import BagRecorder  # noqa: E402
+from formation_ctrl.bag import BagRecorder  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,

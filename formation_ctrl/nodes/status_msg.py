@@ -6,7 +6,7 @@ from typing import Any
 
 from msg_defs.msg import FollowerStatus
 
-from formation_ctrl.bagio import fill_status
+from formation_ctrl.bag import fill_status
 from formation_ctrl.nodes.ros_common import MAP_FRAME
 
 

@@ -1,0 +1,88 @@
+"""What a formation bag holds: its topics, its stamp convention and the run_info/summary YAML.
+
+Layout (see the project README): ``/clock``, ``/<v>/pose``, ``/<v>/odom``, the follower command
+topic (``/<f>/cmd_vel``, ``cmd_drive`` or ``cmd_wrench``), ``/<f>/status``, optionally
+``/<f>/neighbors`` and ``/formation/markers``, ``/formation/run_info`` (YAML, once, first) and
+``/formation/summary`` (YAML, once, last). Header stamps are ROS time ``k * round(dt * 1e9)`` ns
+for world step k (:func:`step_stamp_ns`); scenario time is ``t_start + stamp``. Bag log times are
+receive times (ns).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import yaml
+
+from formation_ctrl.bag.types import (CLOCK_TYPE, COMMAND_TOPICS, MARKERS_TOPIC, MARKERS_TYPE,
+                                      NEIGHBORS_TYPE, ODOM_TYPE, POSE_TYPE, RUN_INFO_TOPIC,
+                                      STATUS_TYPE, STRING_TYPE, SUMMARY_TOPIC)
+
+
+def step_stamp_ns(k: int | np.ndarray, dt: float) -> int | np.ndarray:
+    """ROS header stamp (ns) of world step k with step dt (s): ``k * round(dt * 1e9)``."""
+    return k * int(round(dt * 1e9))
+
+
+def layout_topics(world_vehicles: Iterable[str], follower_names: Iterable[str],
+                  extra_pose_vehicles: Iterable[str] = (), command_kind: str = "twist",
+                  sensing: bool = False, markers: bool = False) -> dict[str, str]:
+    """``{topic: msgtype}`` of the project bag layout (see the module docstring).
+
+    The one definition of what a run records: used by formation-run for the recorder and by
+    :func:`formation_ctrl.bag.write_offline_bag`.
+    """
+    topics = {"/clock": CLOCK_TYPE, RUN_INFO_TOPIC: STRING_TYPE}
+    for v in list(world_vehicles):
+        topics[f"/{v}/pose"] = POSE_TYPE
+        topics[f"/{v}/odom"] = ODOM_TYPE
+    for v in extra_pose_vehicles:
+        topics[f"/{v}/pose"] = POSE_TYPE
+    suffix, cmd_type = COMMAND_TOPICS[command_kind]
+    for f in follower_names:
+        topics[f"/{f}/{suffix}"] = cmd_type
+        topics[f"/{f}/status"] = STATUS_TYPE
+        if sensing:
+            topics[f"/{f}/neighbors"] = NEIGHBORS_TYPE
+    if markers:
+        topics[MARKERS_TOPIC] = MARKERS_TYPE
+    topics[SUMMARY_TOPIC] = STRING_TYPE
+    return topics
+
+
+def _plain(obj: Any) -> Any:
+    """Numpy values -> plain Python, for YAML."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = None
+                  ) -> dict[str, Any]:
+    """The ``/formation/run_info`` mapping of a :class:`~sim_world.scheme.Setup`."""
+    return _plain({
+        "run_id": run_id,
+        "scenario": setup.scenario,
+        "scheme": setup.scenario.get("scheme"),
+        "preset": preset,
+        "mode": mode,
+        "dt": float(setup.dt),
+        "t_start": float(setup.t_start),
+        "n_steps": int(setup.n_steps),
+        "world_vehicles": list(setup.world_vehicles),
+        "follower_names": list(setup.follower_names),
+        "reference_names": list(setup.reference_names),
+        "followers": {f: dict(setup.controller_params(f)) for f in setup.follower_names},
+    })
+
+
+def dump_yaml(data: Mapping[str, Any]) -> str:
+    """YAML text of a run_info/summary mapping (numpy values converted)."""
+    return yaml.safe_dump(_plain(dict(data)), sort_keys=False)

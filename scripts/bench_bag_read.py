@@ -1,0 +1,105 @@
+#!/usr/bin/env python3
+"""Benchmark: the numpy fixed-layout decoder against the library decoder (rosbags).
+
+Usage: ``python scripts/bench_bag_read.py [--n N] [--repeat R]``. For PoseStamped, TwistStamped
+and Odometry, ``N`` messages (default 10 000, mixed frame-id lengths) are decoded to the arrays
+the evaluation needs (stamps (n,) ns and values (n, k)) by
+
+* A: :func:`formation_ctrl.bag.decode_stamped` (numpy, all messages at once), and
+* B: rosbags ``typestore.deserialize_cdr`` per message plus
+  :func:`formation_ctrl.bag.pose_from_msg` / ``twist_from_msg``,
+
+in the order A B A B in one run (best of ``R`` each); prints msg/s of each and the speed-up
+A/B. The arrays of A and B are checked equal before timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from formation_ctrl import bag  # noqa: E402
+
+
+def _messages(kind: str, n: int) -> list[bytes]:
+    rng = np.random.default_rng(0)
+    frames = ["map", "f1/base_link", "odom_long_frame"]
+    out = []
+    for i in range(n):
+        pose, twist, frame = rng.normal(size=7), rng.normal(size=6), frames[i % 3]
+        if kind == "pose":
+            out.append(bag.encode_pose_stamped(pose, 10_000_000 * i, frame))
+        elif kind == "twist":
+            out.append(bag.encode_twist_stamped(twist, 10_000_000 * i, frame))
+        else:
+            out.append(bag.encode_odometry(pose, twist, 10_000_000 * i, frame, frames[-1 - i % 3]))
+    return out
+
+
+def fast(kind: str, raws: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """A: numpy bulk decode."""
+    if kind == "pose":
+        return bag.decode_stamped(raws, 7)
+    if kind == "twist":
+        return bag.decode_stamped(raws, 6)
+    st, p = bag.decode_stamped(raws, 7, child_frame=True)
+    _, tw = bag.decode_stamped(raws, 6, child_frame=True, skip_doubles=43)
+    return st, np.hstack([p, tw])
+
+
+TYPES = {"pose": bag.POSE_TYPE, "twist": bag.TWIST_TYPE, "odom": bag.ODOM_TYPE}
+
+
+def library(kind: str, raws: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """B: rosbags deserialization of every message, then the array conversion."""
+    store, msgtype = bag.typestore(), TYPES[kind]
+    msgs = [store.deserialize_cdr(r, msgtype) for r in raws]
+    stamps = np.array([bag.stamp_of(m) for m in msgs], dtype=np.int64)
+    if kind == "pose":
+        vals = [bag.pose_from_msg(m) for m in msgs]
+    elif kind == "twist":
+        vals = [bag.twist_from_msg(m) for m in msgs]
+    else:
+        vals = [np.concatenate([bag.pose_from_msg(m), bag.twist_from_msg(m)]) for m in msgs]
+    return stamps, np.array(vals)
+
+
+def best(fn: Callable[[], object], repeat: int) -> float:
+    """Best wall time (s) of ``repeat`` calls."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--n", type=int, default=10_000, help="messages per type (default 10000)")
+    p.add_argument("--repeat", type=int, default=3, help="repetitions, best time (default 3)")
+    args = p.parse_args(argv)
+    bag.typestore()
+    for kind in TYPES:
+        raws = _messages(kind, args.n)
+        a, b = fast(kind, raws), library(kind, raws)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]), kind
+        rates = {"A": [], "B": []}
+        for which in "ABAB":
+            fn = fast if which == "A" else library
+            rates[which].append(args.n / best(lambda: fn(kind, raws), args.repeat))
+        print(f"{TYPES[kind]:<30} A numpy {rates['A'][0]:>12,.0f} {rates['A'][1]:>12,.0f} msg/s"
+              f"   B rosbags {rates['B'][0]:>10,.0f} {rates['B'][1]:>10,.0f} msg/s"
+              f"   A/B x{min(rates['A']) / max(rates['B']):.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Test support shared by the tests and the benchmark scripts (not part of the product)."""
