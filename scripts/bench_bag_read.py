@@ -11,6 +11,11 @@ the evaluation needs (stamps (n,) ns and values (n, k)) by
 
 in the order A B A B in one run (best of ``R`` each); prints msg/s of each and the speed-up
 A/B. The arrays of A and B are checked equal before timing.
+
+Then the reading of a whole 25 s, four-vehicle bag (synthetic run, ~37.5k messages) as raw CDR:
+A :func:`formation_ctrl.bag.read_bag` (mcap stream reader for the file, chunk records split with
+``struct``) against B iterating the same file with the mcap library's ``StreamReader`` alone
+(``mcap.records.Message.read`` per message), A B A B.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
 from formation_ctrl import bag  # noqa: E402
 
@@ -71,6 +77,39 @@ def library(kind: str, raws: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     return stamps, np.array(vals)
 
 
+def library_stream(mcap_file: Path) -> int:
+    """B for a whole file: messages collected by the mcap library's stream reader alone."""
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    data: dict[int, list[bytes]] = {}
+    with open(mcap_file, "rb") as f:
+        for rec in StreamReader(f).records:
+            if isinstance(rec, Message):
+                data.setdefault(rec.channel_id, []).append(rec.data)
+    return sum(len(v) for v in data.values())
+
+
+def bench_file(repeat: int) -> None:
+    """read_bag against the mcap library's stream reader on a 25 s bag."""
+    import tempfile
+
+    from support.synthetic import synthetic_run
+    with tempfile.TemporaryDirectory() as tmp:
+        setup, result = synthetic_run(duration=25.0, dt=0.01, n_followers=3)
+        path = bag.write_offline_bag(setup, result, Path(tmp) / "syn")
+        mcap_file = next(path.glob("*.mcap"))
+        n = bag.read_bag(path).n_messages
+        assert library_stream(mcap_file) == n
+        rates = {"A": [], "B": []}
+        for which in "ABAB":
+            fn = (lambda: bag.read_bag(path)) if which == "A" else (
+                lambda: library_stream(mcap_file))
+            rates[which].append(n / best(fn, repeat))
+        print(f"{'whole bag, ' + str(n) + ' messages':<30} A read_bag {rates['A'][0]:>9,.0f} "
+              f"{rates['A'][1]:>9,.0f} msg/s   B mcap StreamReader {rates['B'][0]:>9,.0f} "
+              f"{rates['B'][1]:>9,.0f} msg/s   A/B x{min(rates['A']) / max(rates['B']):.1f}")
+
+
 def best(fn: Callable[[], object], repeat: int) -> float:
     """Best wall time (s) of ``repeat`` calls."""
     times = []
@@ -98,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{TYPES[kind]:<30} A numpy {rates['A'][0]:>12,.0f} {rates['A'][1]:>12,.0f} msg/s"
               f"   B rosbags {rates['B'][0]:>10,.0f} {rates['B'][1]:>10,.0f} msg/s"
               f"   A/B x{min(rates['A']) / max(rates['B']):.0f}")
+    bench_file(args.repeat)
     return 0
 
 

@@ -301,3 +301,69 @@ def test_status_and_spec_field_lists_come_from_the_msg_definition():
 def test_step_stamp_ns():
     assert bagmod.step_stamp_ns(3, 0.01) == 30_000_000
     assert np.array_equal(bagmod.step_stamp_ns(np.arange(3), 0.1), [0, 100_000_000, 200_000_000])
+
+
+def _chunk_offsets(buf: bytes) -> list[int]:
+    import struct
+    pos, out = 8, []
+    while pos + 9 <= len(buf):
+        op, ln = buf[pos], struct.unpack_from("<Q", buf, pos + 1)[0]
+        if op == 0x06:
+            out.append(pos)
+        if op in (0x0F, 0x02):
+            break
+        pos += 9 + ln
+    return out
+
+
+def test_flipped_payload_byte_skips_its_chunk_by_crc_and_evaluates_the_rest(tmp_path):
+    """Issue 15 item 7: chunks carry a CRC; a chunk that fails it is skipped with a warning
+    naming it (byte offset, topics), and the rest of the bag is read and evaluated."""
+    import struct
+
+    from formation_ctrl.evaluation import evaluate
+    setup, result = synthetic_run(duration=6.0, dt=0.01, n_followers=3)
+    path = bagmod.write_offline_bag(setup, result, tmp_path / "syn")
+    mcap_file = next(path.glob("*.mcap"))
+    buf = bytearray(mcap_file.read_bytes())
+    chunks = _chunk_offsets(bytes(buf))
+    assert len(chunks) >= 3
+    crc = struct.unpack_from("<I", buf, chunks[1] + 9 + 24)[0]
+    assert crc != 0                                            # the writer stores the CRC
+    size = struct.unpack_from("<Q", buf, chunks[1] + 9 + 28 + 4)[0]
+    records = chunks[1] + 9 + 28 + 4 + 8                       # uncompressed chunk data
+    buf[records + size - 3] ^= 0xFF                            # inside the last message's payload
+    mcap_file.write_bytes(bytes(buf))
+    data = bagmod.read_bag(path)
+    (problem,) = [p for p in data.problems if f"chunk at byte {chunks[1]}" in p]
+    assert "crc" in problem.lower() and "topics /" in problem and "/f1/pose" in problem
+    intact = bagmod.read_bag(tmp_path / "syn", topics=["/f1/pose"]).topics["/f1/pose"].count
+    assert 0 < intact < setup.n_steps + 1                      # the others are kept
+    ev = evaluate(path)
+    assert any(f"chunk at byte {chunks[1]}" in p for p in ev.report["problems"])
+    assert ev.report["run"]["t_end"] == pytest.approx(6.0)
+
+
+def test_metadata_file_paths_must_stay_inside_the_bag(tmp_path):
+    """Issue 15 item 7: relative_file_paths leading out of the bag directory are refused."""
+    import shutil
+
+    import yaml
+
+    from formation_ctrl.evaluation import EvaluationError, evaluate
+    setup, result = synthetic_run(duration=0.5, dt=0.05, n_followers=1)
+    src = bagmod.write_offline_bag(setup, result, tmp_path / "src")
+    shutil.copy(next(src.glob("*.mcap")), tmp_path / "x.mcap")     # a file outside the bag
+    bag_dir = tmp_path / "a" / "bag"
+    shutil.copytree(src, bag_dir)
+    for name in ("../../x.mcap", "/etc/passwd", "sub/../../../x.mcap"):
+        meta = yaml.safe_load((src / "metadata.yaml").read_text())
+        meta["rosbag2_bagfile_information"]["relative_file_paths"] = [name]
+        (bag_dir / "metadata.yaml").write_text(yaml.safe_dump(meta))
+        with pytest.raises(bagmod.BagReadError, match="outside the bag directory"):
+            bagmod.read_bag(bag_dir)
+        with pytest.raises(EvaluationError, match="outside the bag directory"):
+            evaluate(bag_dir)
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = ["./src.mcap"]
+    (bag_dir / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    assert bagmod.read_bag(bag_dir).topics["/f1/pose"].count == setup.n_steps + 1

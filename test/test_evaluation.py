@@ -260,8 +260,8 @@ def test_corrupted_bags_report_and_go_on(syn_bag, tmp_path):
     buf = bytearray(_mcap_of(syn_bag).read_bytes())
     chunks = _chunk_offsets(bytes(buf))
     assert len(chunks) >= 3
-    # garbage over a record header inside the second chunk: that chunk is cut short there,
-    # the rest is read (rosbags writes no chunk CRC, so garbage inside a payload is invisible)
+    # garbage over a record header inside the second chunk: that chunk fails its CRC and is
+    # skipped, the rest is read
     inner = bytearray(buf)
     records = chunks[1] + 9 + 28 + 4 + 0 + 8             # uncompressed chunk: records start
     first_len = struct.unpack_from("<Q", buf, records + 1)[0]

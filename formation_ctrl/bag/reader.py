@@ -15,6 +15,9 @@ fixed-layout types.
 
 from __future__ import annotations
 
+import io
+import os
+import struct
 from pathlib import Path
 from typing import Any, BinaryIO, Iterable
 
@@ -24,6 +27,10 @@ from formation_ctrl.bag.types import BagError, typestore
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+# Header, Footer, Schema, Channel, Message, Chunk, DataEnd: the records the reader uses
+_WANTED_OPCODES = frozenset((0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F))
+_RECORD_HEAD = struct.Struct("<BQ")        # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQ")      # channel id, sequence, log time (then publish time)
 
 
 class BagReadError(BagError):
@@ -123,6 +130,8 @@ def _stream_reader(f: BinaryIO, size: int, skip_magic: bool = False):
                 raise _Damage(f"record at byte {start} (opcode 0x{opcode:02x}) needs {length} "
                               f"bytes but only {size - start - 9} remain (file truncated or "
                               "corrupted)", start)
+            if opcode not in _WANTED_OPCODES:
+                return None        # StreamReader then skips the record's bytes unparsed
             return super()._read_record(opcode, length)
 
     return _Reader(f, skip_magic=skip_magic, emit_chunks=True, record_size_limit=None)
@@ -157,14 +166,14 @@ class _McapFile:
             return
         self.channels[cid] = info
 
-    def _message(self, rec: Any, where: str) -> None:
-        info = self.channels.get(rec.channel_id)
+    def _message(self, channel_id: int, log_ns: int, data: bytes, where: str) -> None:
+        info = self.channels.get(channel_id)
         if info is not None and (self.wanted is None or info.name in self.wanted):
-            info.log_ns.append(rec.log_time)
-            info.data.append(rec.data)
-        elif rec.channel_id not in self.channels and rec.channel_id not in self.bad_channels:
-            self.bad_channels.add(rec.channel_id)
-            self.out.problems.append(f"{where}: message on unknown channel {rec.channel_id} "
+            info.log_ns.append(log_ns)
+            info.data.append(data)
+        elif channel_id not in self.channels and channel_id not in self.bad_channels:
+            self.bad_channels.add(channel_id)
+            self.out.problems.append(f"{where}: message on unknown channel {channel_id} "
                                      "(its Channel record was lost); skipped")
         self.out.n_messages += 1
 
@@ -178,48 +187,77 @@ class _McapFile:
         where = f"{self.path.name}: chunk at byte {start}"
         try:
             stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+            data = stream.read(size)
         except Exception as err:  # noqa: BLE001 - any decoder error means: chunk unreadable
+            topics = self._chunk_topics(chunk)
             self.out.problems.append(
                 f"{where} (log times {chunk.message_start_time / 1e9:.3f}.."
-                f"{chunk.message_end_time / 1e9:.3f} s) unreadable: {err}; its messages are "
-                "skipped")
+                f"{chunk.message_end_time / 1e9:.3f} s"
+                + (f", topics {', '.join(topics)}" if topics else "")
+                + f") unreadable: {err}; its messages are skipped")
             return
-        self._chunk_records(stream, size, where)
+        self._chunk_records(data, where)
 
-    def _chunk_records(self, stream: Any, size: int, where: str) -> None:
-        """Parse the records of a decompressed chunk, keeping those before any damage."""
-        from mcap.records import Channel, Message, Schema
+    def _chunk_topics(self, chunk: Any) -> list[str]:
+        """Topics of the messages in a chunk that failed its check (best effort, not kept)."""
+        from mcap.stream_reader import get_chunk_data_stream
 
-        while stream.count < size:
-            pos = stream.count
+        probe = _TopicProbe(self)
+        try:
+            stream, size = get_chunk_data_stream(chunk, validate_crc=False)
+            probe._chunk_records(stream.read(size), "")
+        except Exception:  # noqa: BLE001 - the chunk cannot even be parsed: no topics to name
+            pass
+        return sorted(probe.seen)
+
+    def _chunk_records(self, data: bytes, where: str) -> None:
+        """Split the records of a decompressed, CRC-checked chunk, keeping those before any damage.
+
+        Message records are split here with ``struct`` (their 22-byte header: channel id,
+        sequence, log and publish time) rather than by ``mcap.records.Message.read``, which reads
+        field by field through a stream: ``scripts/bench_bag_read.py`` measured the whole
+        :func:`read_bag` at 465-614 k msg/s against 139-189 k msg/s for iterating the same
+        25 s bag with the mcap library's stream reader alone (x2.5 at least, 2-core machine under
+        load). Schema and Channel records go through the library's record classes.
+        """
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel, Schema
+
+        pos, size = 0, len(data)
+        while pos < size:
             if pos + 9 > size:
                 self.out.problems.append(f"{where}: ends inside a record header at byte {pos} "
                                          "(truncated)")
                 return
-            op, ln = stream.read1(), stream.read8()
-            if ln > size - pos - 9:
+            op, ln = _RECORD_HEAD.unpack_from(data, pos)
+            body, end = pos + 9, pos + 9 + ln
+            if end > size or (op == 0x05 and ln < _MESSAGE_HEAD.size + 8):
                 self.out.problems.append(
                     f"{where}: record at byte {pos} (opcode 0x{op:02x}) needs {ln} bytes but "
-                    f"only {size - pos - 9} remain (file truncated or corrupted)")
+                    f"only {size - body} remain (file truncated or corrupted)")
                 return
-            end = pos + 9 + ln
-            try:
-                if op == 0x05:
-                    self._message(Message.read(stream, ln), where)
-                elif op == 0x04:
-                    self._channel(Channel.read(stream))
-                elif op == 0x03:
-                    self._schema(Schema.read(stream))
-            except Exception as err:  # noqa: BLE001 - a malformed record: stop in this chunk
-                self.out.problems.append(f"{where}: record at byte {pos} (opcode 0x{op:02x}) "
-                                         f"malformed ({err}); the rest of the chunk is skipped")
-                return
-            if stream.count > end:
-                self.out.problems.append(f"{where}: record at byte {pos} (opcode 0x{op:02x}) "
-                                         "overruns its length; the rest of the chunk is skipped")
-                return
-            if stream.count < end:
-                stream.read(end - stream.count)
+            if op == 0x05:
+                channel_id, _, log_ns = _MESSAGE_HEAD.unpack_from(data, body)
+                info = self.channels.get(channel_id)
+                if info is not None and (self.wanted is None or info.name in self.wanted):
+                    info.log_ns.append(log_ns)          # the common case of _message, inline
+                    info.data.append(data[body + 22:end])
+                    self.out.n_messages += 1
+                else:
+                    self._message(channel_id, log_ns, data[body + 22:end], where)
+            elif op in (0x03, 0x04):
+                try:
+                    stream = ReadDataStream(io.BytesIO(data[body:end]))
+                    if op == 0x03:
+                        self._schema(Schema.read(stream))
+                    else:
+                        self._channel(Channel.read(stream))
+                except Exception as err:  # noqa: BLE001 - a malformed record: stop in this chunk
+                    self.out.problems.append(
+                        f"{where}: record at byte {pos} (opcode 0x{op:02x}) malformed ({err}); "
+                        "the rest of the chunk is skipped")
+                    return
+            pos = end
 
     def _scan(self, f: BinaryIO, size: int) -> int | None:
         """Linear scan of the data section; returns where it stopped on damage, else None."""
@@ -233,7 +271,7 @@ class _McapFile:
                 if isinstance(rec, Chunk):
                     self._chunk(rec, reader.record_start)
                 elif isinstance(rec, Message):
-                    self._message(rec, name)
+                    self._message(rec.channel_id, rec.log_time, rec.data, name)
                 elif isinstance(rec, Channel):
                     self._channel(rec)
                 elif isinstance(rec, Schema):
@@ -310,6 +348,20 @@ class _McapFile:
                 self._resume(f, size, stop)
 
 
+class _TopicProbe(_McapFile):
+    """Parses records like the file it probes for, noting message topics instead of keeping them."""
+
+    def __init__(self, parent: _McapFile) -> None:
+        super().__init__(parent.path, BagData(parent.path), set())   # wants nothing: every
+        # message goes through _message below, none is added to the parent's topics
+        self.schemas, self.channels = dict(parent.schemas), dict(parent.channels)
+        self.seen: set[str] = set()
+
+    def _message(self, channel_id: int, log_ns: int, data: bytes, where: str) -> None:
+        info = self.channels.get(channel_id)
+        self.seen.add(info.name if info is not None else f"channel {channel_id}")
+
+
 # --------------------------------------------------------------------------------------------
 # rosbag2 directories
 
@@ -328,6 +380,21 @@ def _read_sqlite(path: Path, out: BagData, wanted: set[str] | None) -> None:
                 out.topics[conn.topic].data.append(bytes(raw))
 
 
+def _inside(bag_dir: Path, name: Any, meta_path: Path) -> Path:
+    """``bag_dir / name`` for a data file listed in metadata.yaml, which must stay inside the bag.
+
+    Raises:
+        BagReadError: the name is not a string, is absolute, or leads out of the bag directory.
+    """
+    if not isinstance(name, str) or not name:
+        raise BagReadError(f"{meta_path}: relative_file_paths entry {name!r} is not a file name")
+    norm = os.path.normpath(name)
+    if os.path.isabs(norm) or norm == os.pardir or norm.startswith(os.pardir + os.sep):
+        raise BagReadError(f"{meta_path}: data file {name!r} lies outside the bag directory; "
+                           "refused")
+    return bag_dir / norm
+
+
 def _bag_files(path: Path, out: BagData) -> tuple[list[Path], str]:
     """Data files of a bag directory and its storage identifier (from metadata.yaml)."""
     meta_path = path / "metadata.yaml"
@@ -338,8 +405,8 @@ def _bag_files(path: Path, out: BagData) -> tuple[list[Path], str]:
             info = meta["rosbag2_bagfile_information"]
             out.metadata = info
             storage = str(info.get("storage_identifier", "mcap"))
-            files = [path / f for f in info.get("relative_file_paths", [])]
-        except (yaml.YAMLError, KeyError, TypeError) as err:
+            files = [_inside(path, f, meta_path) for f in info.get("relative_file_paths", [])]
+        except (yaml.YAMLError, KeyError, TypeError, AttributeError) as err:
             out.problems.append(f"{meta_path}: unreadable ({err}); reading the data files")
             files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
     else:

@@ -12,14 +12,18 @@ flushes too). A killed process leaves a valid MCAP data section without summary 
 complete chunk (all data up to at most ``flush_period_s`` before the kill) is read back by
 :func:`formation_ctrl.bag.read_bag` (the ``mcap`` library's stream reader), which reports the bag
 as truncated. There is no ``metadata.yaml`` then, so rosbags' ``AnyReader`` cannot open such a
-directory. Chunks are uncompressed (compression would cost CPU in the recorder; bags are small).
+directory. Chunks are uncompressed (compression would cost CPU in the recorder; bags are small)
+and carry the CRC-32 of their records (rosbags writes 0; :func:`_write_chunk_crcs`), so the reader
+skips a damaged chunk instead of evaluating wrong numbers.
 ``os.fsync`` is not called: a SIGKILL does not lose the OS page cache; only a power loss would.
 """
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
+import zlib
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -31,6 +35,31 @@ from formation_ctrl.bag.layout import dump_yaml, layout_topics, run_info_dict, s
 from formation_ctrl.bag.messages import make_status
 from formation_ctrl.bag.types import (COMMAND_TOPICS, RUN_INFO_TOPIC, STATUS_SPECS, SUMMARY_TOPIC,
                                       BagError, msg_class, typestore)
+
+
+_CRC_OFFSET = 1 + 8 + 8 + 8 + 8     # opcode, record length, start, end, uncompressed size
+
+
+def _write_chunk_crcs(storage: Any) -> None:
+    """Make rosbags' MCAP writer (<0.12, which writes CRC 0) store each chunk's CRC-32.
+
+    Wraps ``storage.close_chunk`` (called at 1 MiB, by :meth:`BagRecorder.flush` and at close):
+    the CRC of the uncompressed chunk records is patched into the chunk record just written, so
+    a reader can tell a damaged chunk (:func:`formation_ctrl.bag.read_bag` skips it).
+    """
+    close_chunk = storage.close_chunk
+
+    def close_chunk_with_crc() -> None:
+        with storage.chunk.bio.getbuffer() as records:
+            crc = zlib.crc32(records)
+        start = storage.bio.tell()
+        close_chunk()
+        end = storage.bio.tell()
+        storage.bio.seek(start + _CRC_OFFSET)
+        storage.bio.write(struct.pack("<I", crc))
+        storage.bio.seek(end)
+
+    storage.close_chunk = close_chunk_with_crc
 
 
 class BagRecorder:
@@ -65,6 +94,7 @@ class BagRecorder:
             self._writer.open()
         except (WriterError, OSError) as err:
             raise BagError(f"cannot create bag {self.path}: {err}") from err
+        _write_chunk_crcs(self._writer.storage)
         for topic, msgtype in (topics or {}).items():
             self.add_topic(topic, msgtype)
         self._stop = threading.Event()
