@@ -67,8 +67,9 @@ setup(
         "pyyaml>=6",
         "matplotlib>=3.8",
         "rosbags>=0.11,<0.12",
-        "mcap>=1.2",
+        "mcap>=1.6",              # StreamReader(record_size_limit=...) used by formation_ctrl.bag.reader
         "mcap-ros2-support>=0.5",
+        "zstandard>=0.21",        # rosbag2 zstd file/message compression (formation_ctrl.bag.reader)
         "tqdm>=4.66",
         "psutil>=5.9",
         "clarabel>=0.11,<0.12",   # QP of the collision-avoidance safety filter (several constraints)

@@ -367,3 +367,63 @@ def test_metadata_file_paths_must_stay_inside_the_bag(tmp_path):
     meta["rosbag2_bagfile_information"]["relative_file_paths"] = ["./src.mcap"]
     (bag_dir / "metadata.yaml").write_text(yaml.safe_dump(meta))
     assert bagmod.read_bag(bag_dir).topics["/f1/pose"].count == setup.n_steps + 1
+
+
+def _rewrite(plain, dst: Path, how: str) -> Path:
+    """The messages of ``plain`` (BagData) written again, compressed as ``how`` says."""
+    if how == "lz4 chunks":                       # a bare .mcap with lz4 chunks (mcap library)
+        from mcap.writer import CompressionType, Writer
+        with open(dst.with_suffix(".mcap"), "wb") as f:
+            w = Writer(f, compression=CompressionType.LZ4, chunk_size=64 * 1024)
+            w.start("ros2", "test")
+            ids = {}
+            for name, t in plain.topics.items():
+                sid = w.register_schema(t.msgtype, "ros2msg", t.msgdef.encode())
+                ids[name] = w.register_channel(name, "cdr", sid)
+            for ns, name, raw in plain.messages():
+                w.add_message(ids[name], ns, raw, ns)
+            w.finish()
+        return dst.with_suffix(".mcap")
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+    w = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
+    w.set_compression({"zstd chunks": CompressionMode.STORAGE, "zstd file": CompressionMode.FILE,
+                       "zstd messages": CompressionMode.MESSAGE}[how], CompressionFormat.ZSTD)
+    w.open()
+    conns = {name: w.add_connection(name, t.msgtype, typestore=bagmod.typestore())
+             for name, t in plain.topics.items()}
+    for ns, name, raw in plain.messages():
+        w.write(conns[name], ns, raw)
+    w.close()
+    return dst
+
+
+@pytest.mark.parametrize("how", ["zstd chunks", "lz4 chunks", "zstd file", "zstd messages"])
+def test_compressed_bags_read_like_the_plain_one(tmp_path, how):
+    """Issue 15 item 7: zstd / lz4 chunks and rosbag2's zstd file and message compression (as
+    ``ros2 bag record --compression-mode file|message`` writes them) read and evaluate."""
+    from formation_ctrl.evaluation import evaluate
+    setup, result = synthetic_run(duration=2.0, dt=0.01, n_followers=2)
+    plain_path = bagmod.write_offline_bag(setup, result, tmp_path / "plain")
+    plain = bagmod.read_bag(plain_path)
+    path = _rewrite(plain, tmp_path / "packed", how)
+    if how == "zstd file":
+        assert [f.name for f in path.iterdir() if "mcap" in f.name] == ["packed.mcap.zstd"]
+    data = bagmod.read_bag(path)
+    assert data.problems == []
+    assert {n: (t.log_ns, t.data) for n, t in data.topics.items()} == {
+        n: (t.log_ns, t.data) for n, t in plain.topics.items()}
+    want = evaluate(plain_path).report["followers"]
+    got = evaluate(path).report["followers"]
+    assert {f: r["final"] for f, r in got.items()} == {f: r["final"] for f, r in want.items()}
+
+
+def test_truncated_zstd_file_bag_reads_what_precedes_the_cut(tmp_path):
+    setup, result = synthetic_run(duration=8.0, dt=0.01, n_followers=3)   # several 1 MiB chunks
+    plain = bagmod.read_bag(bagmod.write_offline_bag(setup, result, tmp_path / "plain"))
+    path = _rewrite(plain, tmp_path / "packed", "zstd file")
+    packed = path / "packed.mcap.zstd"
+    packed.write_bytes(packed.read_bytes()[: packed.stat().st_size * 6 // 10])
+    data = bagmod.read_bag(path)
+    assert any("zstd" in p for p in data.problems) and any("truncated" in p for p in data.problems)
+    assert 0 < data.topics["/f1/pose"].count < plain.topics["/f1/pose"].count

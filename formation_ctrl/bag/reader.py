@@ -6,7 +6,10 @@ recorder was killed is read up to the damage and reported as truncated. Damage i
 plain words in :attr:`BagData.problems` and reading goes on with what is left: a chunk that
 cannot be decompressed or whose CRC does not match is skipped; a destroyed record header stops
 the linear scan, and the chunks after it are found through the summary index when the file still
-has its footer. SQLite3 rosbag2 bags are read with rosbags' ``AnyReader``.
+has its footer. Compression: zstd and lz4 chunks (decompressed by the mcap library), and
+rosbag2's zstd file mode (``*.mcap.zstd``) and message mode (``compression_mode`` in
+``metadata.yaml``). The data files listed in ``metadata.yaml`` must lie inside the bag directory.
+SQLite3 rosbag2 bags are read with rosbags' ``AnyReader``.
 
 Messages are kept as raw CDR (:class:`TopicInfo`); :meth:`TopicInfo.decode_all` deserializes them
 with the rosbags typestore, :func:`formation_ctrl.bag.decode_stamped` bulk-decodes the
@@ -29,6 +32,8 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 # Header, Footer, Schema, Channel, Message, Chunk, DataEnd: the records the reader uses
 _WANTED_OPCODES = frozenset((0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F))
+_ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+_DATA_FILES = ("*.mcap", "*.mcap.zstd", "*.db3")   # without metadata.yaml: what is read
 _RECORD_HEAD = struct.Struct("<BQ")        # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQ")      # channel id, sequence, log time (then publish time)
 
@@ -324,28 +329,50 @@ class _McapFile:
                                      "found through the summary index")
 
     def run(self) -> None:
-        with open(self.path, "rb") as f:
-            f.seek(0, 2)
-            size = f.tell()
-            f.seek(0)
-            head = f.read(17)
-            if head[:8] != MCAP_MAGIC:
-                if head[:16] == _SQLITE_MAGIC:
-                    raise BagReadError(f"{self.path}: SQLite3 storage is handled by rosbags")
-                raise BagReadError(f"{self.path}: not an MCAP file (bad magic bytes)")
-            if len(head) < 17 or head[8] != 0x01:
-                raise BagReadError(f"{self.path}: MCAP header record missing (file empty or "
-                                   "truncated right after the magic)")
-            f.seek(size - 8)
-            has_footer = size >= 16 + 9 and f.read(8) == MCAP_MAGIC
-            if not has_footer:
-                self.out.problems.append(f"{self.path.name}: no MCAP footer (file truncated, or "
-                                         "the writer was killed before closing it); read what "
-                                         "is there")
-            f.seek(0)
-            stop = self._scan(f, size)
-            if stop is not None and has_footer:
-                self._resume(f, size, stop)
+        with open(self.path, "rb") as raw:
+            if raw.read(4) == _ZSTD_MAGIC:          # rosbag2 file compression (*.mcap.zstd)
+                raw.seek(0)
+                self._read(io.BytesIO(self._unzstd(raw)))
+            else:
+                raw.seek(0)
+                self._read(raw)
+
+    def _unzstd(self, raw: BinaryIO) -> bytes:
+        """The whole decompressed file; a truncated one gives what precedes the damage."""
+        import zstandard
+
+        parts = []
+        try:
+            with zstandard.ZstdDecompressor().stream_reader(raw) as reader:
+                while part := reader.read(1 << 20):
+                    parts.append(part)
+        except zstandard.ZstdError as err:
+            self.out.problems.append(f"{self.path.name}: zstd-compressed file damaged or "
+                                     f"truncated ({err}); read what precedes it")
+        return b"".join(parts)
+
+    def _read(self, f: BinaryIO) -> None:
+        f.seek(0, 2)
+        size = f.tell()
+        f.seek(0)
+        head = f.read(17)
+        if head[:8] != MCAP_MAGIC:
+            if head[:16] == _SQLITE_MAGIC:
+                raise BagReadError(f"{self.path}: SQLite3 storage is handled by rosbags")
+            raise BagReadError(f"{self.path}: not an MCAP file (bad magic bytes)")
+        if len(head) < 17 or head[8] != 0x01:
+            raise BagReadError(f"{self.path}: MCAP header record missing (file empty or "
+                               "truncated right after the magic)")
+        f.seek(size - 8)
+        has_footer = size >= 16 + 9 and f.read(8) == MCAP_MAGIC
+        if not has_footer:
+            self.out.problems.append(f"{self.path.name}: no MCAP footer (file truncated, or "
+                                     "the writer was killed before closing it); read what "
+                                     "is there")
+        f.seek(0)
+        stop = self._scan(f, size)
+        if stop is not None and has_footer:
+            self._resume(f, size, stop)
 
 
 class _TopicProbe(_McapFile):
@@ -380,6 +407,31 @@ def _read_sqlite(path: Path, out: BagData, wanted: set[str] | None) -> None:
                 out.topics[conn.topic].data.append(bytes(raw))
 
 
+def _data_files(bag_dir: Path) -> list[Path]:
+    return [f for pattern in _DATA_FILES for f in sorted(bag_dir.glob(pattern))]
+
+
+def _decompress_messages(out: BagData) -> None:
+    """Undo rosbag2's per-message compression (``compression_mode: message``, zstd)."""
+    import zstandard
+
+    fmt = str((out.metadata or {}).get("compression_format") or "").lower()
+    if fmt != "zstd":
+        raise BagReadError(f"{out.path}: message compression {fmt!r} is not supported "
+                           "(only zstd)")
+    dctx = zstandard.ZstdDecompressor()
+    for info in out.topics.values():
+        kept_ns, kept = [], []
+        for ns, data in zip(info.log_ns, info.data):
+            try:
+                kept.append(dctx.decompressobj().decompress(data))
+                kept_ns.append(ns)
+            except zstandard.ZstdError as err:
+                out.problems.append(f"{info.name}: a message at log time {ns * 1e-9:.3f} s "
+                                    f"cannot be decompressed ({err}); skipped")
+        info.log_ns, info.data = kept_ns, kept
+
+
 def _inside(bag_dir: Path, name: Any, meta_path: Path) -> Path:
     """``bag_dir / name`` for a data file listed in metadata.yaml, which must stay inside the bag.
 
@@ -408,9 +460,9 @@ def _bag_files(path: Path, out: BagData) -> tuple[list[Path], str]:
             files = [_inside(path, f, meta_path) for f in info.get("relative_file_paths", [])]
         except (yaml.YAMLError, KeyError, TypeError, AttributeError) as err:
             out.problems.append(f"{meta_path}: unreadable ({err}); reading the data files")
-            files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
+            files = _data_files(path)
     else:
-        files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
+        files = _data_files(path)
         if files:
             out.problems.append(f"{path}: no metadata.yaml (the recorder did not close the "
                                 "bag: crashed or killed?); reading the data files directly")
@@ -419,7 +471,8 @@ def _bag_files(path: Path, out: BagData) -> tuple[list[Path], str]:
             out.problems.append(f"{f}: listed in metadata.yaml but missing")
     files = [f for f in files if f.is_file()]
     if not files:
-        raise BagReadError(f"{path}: a directory without bag files (no .mcap or .db3)")
+        raise BagReadError(f"{path}: a directory without bag files (no .mcap, .mcap.zstd or "
+                           ".db3)")
     return files, storage
 
 
@@ -461,4 +514,6 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> BagData:
         out.files.append(f)
     if not out.files:
         raise BagReadError(f"{path}: none of its files could be read")
+    if str((out.metadata or {}).get("compression_mode") or "").lower() == "message":
+        _decompress_messages(out)
     return out
