@@ -51,7 +51,7 @@ from formation_ctrl.pose import planar
 from sim_world import metrics
 
 THRESHOLDS_M = (0.1, 0.01)
-KIND_NAMES = {0: "distance_bearing", 1: "virtual_leader", 2: "body_offset"}
+KIND_NAMES = {v: k.lower() for k, v in bagmod.SPEC_KINDS.items()}   # from FormationSpec.msg
 SCHEME_KIND = {"nn_leader_follower": 0, "virtual_leader": 1, "multibody": 2}
 
 
