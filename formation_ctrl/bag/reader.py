@@ -236,10 +236,15 @@ class _McapFile:
                 return
             op, ln = _RECORD_HEAD.unpack_from(data, pos)
             body, end = pos + 9, pos + 9 + ln
-            if end > size or (op == 0x05 and ln < _MESSAGE_HEAD.size + 8):
+            if end > size:
                 self.out.problems.append(
                     f"{where}: record at byte {pos} (opcode 0x{op:02x}) needs {ln} bytes but "
                     f"only {size - body} remain (file truncated or corrupted)")
+                return
+            if op == 0x05 and ln < _MESSAGE_HEAD.size + 8:
+                self.out.problems.append(f"{where}: message record at byte {pos} is {ln} bytes, "
+                                         "shorter than its header (corrupted); the rest of the "
+                                         "chunk is skipped")
                 return
             if op == 0x05:
                 channel_id, _, log_ns = _MESSAGE_HEAD.unpack_from(data, body)
@@ -379,8 +384,8 @@ class _TopicProbe(_McapFile):
     """Parses records like the file it probes for, noting message topics instead of keeping them."""
 
     def __init__(self, parent: _McapFile) -> None:
-        super().__init__(parent.path, BagData(parent.path), set())   # wants nothing: every
-        # message goes through _message below, none is added to the parent's topics
+        # wanted = set(): every message goes through _message below, none joins parent's topics
+        super().__init__(parent.path, BagData(parent.path), set())
         self.schemas, self.channels = dict(parent.schemas), dict(parent.channels)
         self.seen: set[str] = set()
 
