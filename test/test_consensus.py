@@ -214,7 +214,7 @@ def test_lockstep_dds_run_equals_offline_and_reruns_identically(consensus_bag):
     from dds_util import read_bag
 
     from formation_ctrl.evaluation import evaluate
-    from formation_ctrl.bagio import pose_from_msg
+    from formation_ctrl.bag import pose_from_msg
     from sim_world.rerun import rerun
     setup = build_setup("consensus_line", None, {"t_end": T_DDS})
     offline = run_offline(setup)

@@ -19,7 +19,7 @@ from __future__ import annotations
 from formation_ctrl.evaluation.figures import make_figures
 from formation_ctrl.evaluation.follower import FollowerEval, default_windows, evaluate_follower
 from formation_ctrl.evaluation.gates import GATES, check_thresholds, load_thresholds, verdict
-from formation_ctrl.evaluation.load import (KIND_NAMES, EvaluationError, RunData, decode_string,
+from formation_ctrl.evaluation.load import (KIND_NAMES, EvaluationError, RunData,
                                             load_run, scheme_of_spec_kind, spec_from_params,
                                             spec_kind_of)
 from formation_ctrl.evaluation.metrics import (first_and_settle, first_time_below,
@@ -29,7 +29,7 @@ from formation_ctrl.evaluation.report import (Evaluation, evaluate, format_table
                                               jsonable, parse_window, write_json)
 
 __all__ = ["GATES", "KIND_NAMES", "EvaluationError", "Evaluation", "FollowerEval", "RunData",
-           "check_thresholds", "decode_string", "default_windows", "evaluate",
+           "check_thresholds", "default_windows", "evaluate",
            "evaluate_follower", "first_and_settle", "first_time_below", "format_table",
            "format_value", "formation_geometry", "in_window", "jsonable", "load_run",
            "load_thresholds", "make_figures", "parse_window", "scheme_of_spec_kind",
