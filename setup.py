@@ -73,7 +73,9 @@ setup(
         "psutil>=5.9",
         "clarabel>=0.11,<0.12",   # QP of the collision-avoidance safety filter (several constraints)
     ],
-    extras_require={"build": ROS_GENERATORS, "test": ["pytest>=8"]},
+    extras_require={"build": ROS_GENERATORS,
+                    # colcon: test/test_ros_install.py builds the package as a ROS workspace would
+                    "test": ["pytest>=8", "colcon-core>=0.15", "colcon-ros>=0.5"]},
     zip_safe=True,
     maintainer="formation_ctrl developers",
     description="Decentralized formation control of unmanned vehicles (ROS 2 Jazzy).",
