@@ -60,6 +60,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/scenarios", glob("sim_world/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml") + glob(f"{PACKAGE}/config/*.xml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),   # ros2 launch formation_ctrl ...
     ],
     python_requires=">=3.10",
     install_requires=ROS_JAZZY + [

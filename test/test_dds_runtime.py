@@ -148,7 +148,7 @@ def test_follower_subscribes_only_to_leader_and_own_pose():
     from rclpy.node import Node
     env = private_env()
     setup = build_setup("v_shape")
-    from formation_ctrl.cli.run import follower_params
+    from formation_ctrl.cli.launch_specs import follower_params
     from formation_ctrl.nodes.ros_common import params_file_text
     import tempfile
     params = Path(tempfile.mkdtemp()) / "f2.yaml"

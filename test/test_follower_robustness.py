@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dds_util import RosProbe, private_env, start_follower
-from formation_ctrl.cli.run import follower_params
+from formation_ctrl.cli.launch_specs import follower_params
 from formation_ctrl.pose import from_planar
 from sim_world.scenario import build_setup
 

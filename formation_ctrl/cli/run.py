@@ -89,36 +89,6 @@ def check_bag_dir(bag_dir: Path, name: str) -> Path:
     return path
 
 
-def safety_distance(setup) -> float:
-    """The followers' safety distance (m) where their controllers have one, else 0."""
-    values = [setup.controller_params(f).get("safety.distance", 0.0)
-              for f in setup.follower_names
-              if setup.controller_params(f).get("safety.enabled", False)]
-    return float(max(values, default=0.0))
-
-
-def record_topics(setup, markers: bool = False) -> list[str]:
-    """Every topic of a run, as 'topic|type' entries for the recorder (bagio's one layout)."""
-    from formation_ctrl.bagio import layout_topics
-    topics = layout_topics(setup.world_vehicles, setup.follower_names,
-                           [r for r in setup.reference_names if r not in setup.world_vehicles],
-                           command_kind=setup.command_kind, sensing="sensing" in setup.scenario,
-                           markers=markers)
-    return [f"{topic}|{kind}" for topic, kind in topics.items()]
-
-
-def follower_params(setup, name: str, mode: str, qos: str = "reliable",
-                    checkpoint_dir: Path | None = None) -> dict:
-    params = dict(setup.controller_params(name))
-    params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
-                  command_kind=setup.command_kind,
-                  t_start=float(setup.t_start), sync="exact" if mode == "lockstep" else "latest",
-                  qos_reliability=qos, use_sim_time=True)
-    if checkpoint_dir is not None:
-        params["checkpoint_file"] = str(checkpoint_dir / f"{name}_learned.npz")
-    return params
-
-
 def _progress_reader(stream, total: int, quiet: bool) -> threading.Thread:
     def read() -> None:
         bar = None
@@ -173,8 +143,8 @@ def _keep_logs(work: Path, bag_path: Path | None) -> None:
 def run(args: argparse.Namespace, group_factory=None) -> int:
     """One run. ``group_factory(log_dir, env)`` builds the process group (default ProcessGroup;
     scripts/link_study.py passes one that starts each child in its own network namespace)."""
+    from formation_ctrl.cli.launch_specs import RunOptions, node_specs, processes
     from formation_ctrl.cli.processes import ProcessGroup, executable
-    from formation_ctrl.nodes.ros_common import params_file_text
     from sim_world.scenario import build_setup
 
     overrides = {} if args.t_end is None else {"t_end": args.t_end}
@@ -185,49 +155,19 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
     work = Path(tempfile.mkdtemp(prefix=f"formation_run_{name}_"))
     env = dict(os.environ)
     group = (group_factory or ProcessGroup)(work, env)
-    ros = ["--ros-args"]
     try:
-        per = max(1, args.followers_per_process)
-        names = setup.follower_names
-        for chunk in (names[i:i + per] for i in range(0, len(names), per)):
-            params = work / f"{chunk[0]}.yaml"
-            params.write_text("".join(params_file_text(f"/{f}/follower",
-                                                       follower_params(setup, f, args.mode,
-                                                                       args.qos, work))
-                                      for f in chunk))
-            if len(chunk) == 1:
-                group.start(chunk[0], [executable("follower"), *ros, "-r", f"__ns:=/{chunk[0]}",
-                                       "-r", "__node:=follower", "--params-file", str(params)])
-            else:
-                group.start(f"followers_{chunk[0]}-{chunk[-1]}",
-                            [executable("follower"), "--vehicles", ",".join(chunk), "--batched", *ros,
-                             "--params-file", str(params)])
-        if setup.reference_source is not None:
-            vp = work / "virtual_leaders.yaml"
-            vp.write_text(params_file_text("/virtual_leaders", {
-                "scenario": str(args.scenario), "preset": args.preset, "use_sim_time": True}))
-            group.start("virtual_leaders", [executable("virtual_leaders"), *ros,
-                                            "--params-file", str(vp)])
-        if args.markers:
-            mp = work / "markers.yaml"
-            mp.write_text(params_file_text("/markers", {
-                "references": list(setup.reference_names), "followers": list(setup.follower_names),
-                "safety_distance": safety_distance(setup)}))
-            group.start("markers", [executable("markers"), *ros, "--params-file", str(mp)])
-        if bag_path is not None:
-            rec = work / "recorder.yaml"
-            rec.write_text(params_file_text("/recorder", {
-                "bag_path": str(bag_path), "topics": record_topics(setup, args.markers),
-                "n_steps": setup.n_steps}))
-            recorder = group.start("recorder", [executable("recorder"), *ros, "--params-file", str(rec)])
-        world_params = {"scenario": str(args.scenario), "preset": args.preset, "mode": args.mode,
-                        "command_timeout": args.command_timeout, "wait_for_recorder": bag_path is not None,
-                        "run_id": name, "progress": True, "qos_reliability": args.qos,
-                        "t_end": float(args.t_end) if args.t_end is not None else float("nan")}
-        wp = work / "world.yaml"
-        wp.write_text(params_file_text("/world", world_params))
-        world = group.start("world", [executable("world"), *ros, "--params-file", str(wp)],
-                            stdout_pipe=True)
+        options = RunOptions(scenario=str(args.scenario), preset=args.preset, mode=args.mode,
+                             qos=args.qos, command_timeout=args.command_timeout, t_end=args.t_end,
+                             run_id=name, bag_path=bag_path, markers=args.markers,
+                             checkpoint_dir=work, progress=True)
+        started = {}
+        for proc in processes(node_specs(setup, options), args.followers_per_process):
+            params = work / f"{proc.params_name}.yaml"
+            params.write_text(proc.params_text())
+            started[proc.label] = group.start(proc.label,
+                                              proc.argv(executable(proc.executable), str(params)),
+                                              stdout_pipe=proc.executable == "world")
+        world, recorder = started["world"], started.get("recorder")
         reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
         world_code = wait_for_world(group, world, args.timeout, setup.follower_names)
         reader.join(timeout=2)

@@ -1,0 +1,195 @@
+"""A scenario as plain node specifications: the one process list of formation-run and of
+``launch/formation.launch.py``, so the two cannot drift.
+
+:func:`node_specs` turns a scenario's :class:`~sim_world.scheme.Setup` and the run options into
+one :class:`NodeSpec` per ROS node (executable in ``lib/formation_ctrl``, node name, namespace,
+parameters): one follower per vehicle, the virtual leaders where the scenario has them, the
+markers, the recorder, and the world last (it waits for the others). ``formation-run`` groups
+them into processes with :func:`processes` (``--followers-per-process``) and writes one
+parameter file per process; the launch file makes one ``launch_ros`` ``Node`` per spec.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+PACKAGE = "formation_ctrl"
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One ROS node of a run."""
+
+    executable: str              # name under lib/formation_ctrl (ros2 run formation_ctrl <it>)
+    name: str                    # node name
+    namespace: str               # "" (root) or "/<vehicle>"
+    parameters: dict[str, Any]   # ROS parameters of the node
+
+    @property
+    def fqn(self) -> str:
+        """Fully qualified node name, e.g. ``/f1/follower``."""
+        return f"{self.namespace}/{self.name}"
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What a run adds to the scenario (formation-run's options, the launch file's arguments)."""
+
+    scenario: str                    # shipped name or path, as given (world and VL nodes load it)
+    preset: str = ""                 # controller preset ('' = the scenario's default)
+    mode: str = "lockstep"           # lockstep or realtime
+    qos: str = "reliable"            # reliability of command and pose subscriptions
+    command_timeout: float = 2.0     # lockstep: max wait for one step's commands (s, wall)
+    t_end: float | None = None       # end time override (s); None = the scenario's
+    run_id: str = ""                 # recorded in run_info
+    bag_path: Path | None = None     # None: no recorder
+    markers: bool = True             # run the markers node
+    checkpoint_dir: Path | None = None  # where followers save learned weights (None: nowhere)
+    progress: bool = False           # world prints 'progress k n' lines (for formation-run)
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of formation-run: one node, or several followers stepping one batch."""
+
+    label: str                   # process name (its log file, ``<label>.log``)
+    nodes: tuple[NodeSpec, ...]
+    params_name: str             # parameter file name (without .yaml)
+
+    @property
+    def executable(self) -> str:
+        return self.nodes[0].executable
+
+    def params_text(self) -> str:
+        """The process's ``--params-file`` YAML text (one section per node)."""
+        from formation_ctrl.nodes.ros_common import params_file_text
+        return "".join(params_file_text(n.fqn, n.parameters) for n in self.nodes)
+
+    def argv(self, executable_path: str, params_file: str) -> list[str]:
+        """Command line of the process, given its executable's path and its parameter file."""
+        if len(self.nodes) > 1:
+            vehicles = ",".join(n.namespace.strip("/") for n in self.nodes)
+            return [executable_path, "--vehicles", vehicles, "--batched", "--ros-args",
+                    "--params-file", params_file]
+        node = self.nodes[0]
+        remap = ["-r", f"__ns:={node.namespace}", "-r", f"__node:={node.name}"] if node.namespace else []
+        return [executable_path, "--ros-args", *remap, "--params-file", params_file]
+
+
+def safety_distance(setup) -> float:
+    """The followers' safety distance (m) where their controllers have one, else 0."""
+    values = [setup.controller_params(f).get("safety.distance", 0.0)
+              for f in setup.follower_names
+              if setup.controller_params(f).get("safety.enabled", False)]
+    return float(max(values, default=0.0))
+
+
+def record_topics(setup, markers: bool = False) -> list[str]:
+    """Every topic of a run, as 'topic|type' entries for the recorder (bagio's one layout)."""
+    from formation_ctrl.bagio import layout_topics
+    topics = layout_topics(setup.world_vehicles, setup.follower_names,
+                           [r for r in setup.reference_names if r not in setup.world_vehicles],
+                           command_kind=setup.command_kind, sensing="sensing" in setup.scenario,
+                           markers=markers)
+    return [f"{topic}|{kind}" for topic, kind in topics.items()]
+
+
+def follower_params(setup, name: str, mode: str, qos: str = "reliable",
+                    checkpoint_dir: Path | None = None) -> dict:
+    """ROS parameters of follower ``name``: its controller's, plus the run's wiring and timing."""
+    params = dict(setup.controller_params(name))
+    params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
+                  command_kind=setup.command_kind,
+                  t_start=float(setup.t_start), sync="exact" if mode == "lockstep" else "latest",
+                  qos_reliability=qos, use_sim_time=True)
+    if checkpoint_dir is not None:
+        params["checkpoint_file"] = str(checkpoint_dir / f"{name}_learned.npz")
+    return params
+
+
+def node_specs(setup, options: RunOptions) -> list[NodeSpec]:
+    """Every node of a run of ``setup`` (built from ``options.scenario``), world last."""
+    specs = [NodeSpec("follower", "follower", f"/{f}",
+                      follower_params(setup, f, options.mode, options.qos, options.checkpoint_dir))
+             for f in setup.follower_names]
+    if setup.reference_source is not None:
+        specs.append(NodeSpec("virtual_leaders", "virtual_leaders", "", {
+            "scenario": str(options.scenario), "preset": options.preset, "use_sim_time": True}))
+    if options.markers:
+        specs.append(NodeSpec("markers", "markers", "", {
+            "references": list(setup.reference_names), "followers": list(setup.follower_names),
+            "safety_distance": safety_distance(setup)}))
+    if options.bag_path is not None:
+        specs.append(NodeSpec("recorder", "recorder", "", {
+            "bag_path": str(options.bag_path), "topics": record_topics(setup, options.markers),
+            "n_steps": setup.n_steps}))
+    specs.append(NodeSpec("world", "world", "", {
+        "scenario": str(options.scenario), "preset": options.preset, "mode": options.mode,
+        "command_timeout": options.command_timeout,
+        "wait_for_recorder": options.bag_path is not None, "run_id": options.run_id,
+        "progress": options.progress, "qos_reliability": options.qos,
+        "t_end": float(options.t_end) if options.t_end is not None else math.nan}))
+    return specs
+
+
+def processes(specs: list[NodeSpec], followers_per_process: int = 1) -> list[ProcessSpec]:
+    """The specs grouped into processes: the followers first, ``followers_per_process`` at a
+    time (one batched process each), then every other node alone, in the order of ``specs``."""
+    per = max(1, followers_per_process)
+    out: list[ProcessSpec] = []
+    followers = [s for s in specs if s.executable == "follower"]
+    for i in range(0, len(followers), per):
+        chunk = tuple(followers[i:i + per])
+        first, last = (c.namespace.strip("/") for c in (chunk[0], chunk[-1]))
+        out.append(ProcessSpec(first if len(chunk) == 1 else f"followers_{first}-{last}",
+                               chunk, first))
+    out += [ProcessSpec(s.name, (s,), s.name) for s in specs if s.executable != "follower"]
+    return out
+
+
+# Arguments of launch/formation.launch.py: name -> (default, description); all strings.
+LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
+    "scenario": ("v_shape", "scenario name or path to a scenario YAML file"),
+    "preset": ("", "controller preset ('' = the scenario's default)"),
+    "mode": ("lockstep", "lockstep (deterministic) or realtime (wall clock)"),
+    "qos": ("reliable", "reliability of command and pose subscriptions: reliable or best_effort"),
+    "command_timeout": ("2.0", "lockstep: max wait for one step's commands (s)"),
+    "t_end": ("", "end time override (s); '' = the scenario's"),
+    "record": ("true", "record the run to <bag_dir>/<name> (true/false)"),
+    "bag_dir": ("bags", "directory for bags"),
+    "name": ("", "run name ('' = <scenario>_<time>)"),
+    "markers": ("true", "run the markers node (true/false)"),
+}
+
+
+def _flag(value: str, name: str) -> bool:
+    if value.lower() not in ("true", "false", "1", "0"):
+        raise ValueError(f"launch argument {name}: '{value}' is not true or false")
+    return value.lower() in ("true", "1")
+
+
+def launch_options(values: dict[str, str]):
+    """The scenario's Setup and the :class:`RunOptions` of the launch file's arguments
+    (``values``: argument -> string; missing ones take :data:`LAUNCH_ARGUMENTS` defaults).
+
+    Raises:
+        ScenarioError: bad scenario; ValueError: bad argument; RunError: unusable bag dir.
+    """
+    from formation_ctrl.cli.run import check_bag_dir
+    from sim_world.scenario import build_setup
+    v = {name: str(values.get(name, default)) for name, (default, _) in LAUNCH_ARGUMENTS.items()}
+    for arg, allowed in (("mode", ("lockstep", "realtime")), ("qos", ("reliable", "best_effort"))):
+        if v[arg] not in allowed:
+            raise ValueError(f"launch argument {arg}: '{v[arg]}' is not one of {', '.join(allowed)}")
+    t_end = float(v["t_end"]) if v["t_end"].strip() else None
+    setup = build_setup(v["scenario"], v["preset"] or None, {} if t_end is None else {"t_end": t_end})
+    name = v["name"] or f"{setup.scenario['name']}_{dt.datetime.now():%Y%m%d_%H%M%S}"
+    bag_path = check_bag_dir(Path(v["bag_dir"]), name) if _flag(v["record"], "record") else None
+    options = RunOptions(scenario=v["scenario"], preset=v["preset"], mode=v["mode"], qos=v["qos"],
+                         command_timeout=float(v["command_timeout"]), t_end=t_end, run_id=name,
+                         bag_path=bag_path, markers=_flag(v["markers"], "markers"))
+    return setup, options

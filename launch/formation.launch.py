@@ -1,0 +1,35 @@
+"""``ros2 launch formation_ctrl formation.launch.py scenario:=v_shape``: a formation run on a
+ROS 2 Jazzy install (the world, one follower per vehicle, the virtual leaders where the scenario
+has them, the markers and the recorder).
+
+A thin adapter: the nodes and their parameters come from
+:func:`formation_ctrl.cli.launch_specs.node_specs`, the same function formation-run starts its
+processes from. Arguments: :data:`formation_ctrl.cli.launch_specs.LAUNCH_ARGUMENTS`
+(``ros2 launch formation_ctrl formation.launch.py --show-args``). ``launch`` and ``launch_ros``
+are imported only when the file is launched.
+"""
+
+from __future__ import annotations
+
+
+def _nodes(context, *_args, **_kwargs) -> list:
+    """One launch_ros ``Node`` per node specification of the scenario (launch time)."""
+    from launch_ros.actions import Node
+
+    from formation_ctrl.cli.launch_specs import PACKAGE, launch_options, node_specs
+    setup, options = launch_options(dict(context.launch_configurations))
+    return [Node(package=PACKAGE, executable=spec.executable, name=spec.name,
+                 namespace=spec.namespace or None, parameters=[spec.parameters], output="screen")
+            for spec in node_specs(setup, options)]
+
+
+def generate_launch_description():
+    """The launch arguments, then the nodes built from them."""
+    from launch import LaunchDescription
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+
+    from formation_ctrl.cli.launch_specs import LAUNCH_ARGUMENTS
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=help_text)
+         for name, (default, help_text) in LAUNCH_ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])
