@@ -1,6 +1,7 @@
 """``ros2 launch formation_ctrl formation.launch.py scenario:=v_shape``: a formation run on a
 ROS 2 Jazzy install (the world, one follower per vehicle, the virtual leaders where the scenario
-has them, the markers and the recorder).
+has them, the markers and the recorder); it ends when the run is complete (the recorder, or
+without one the world, exits).
 
 A thin adapter: the nodes and their parameters come from
 :func:`formation_ctrl.cli.launch_specs.node_specs`, the same function formation-run starts its
@@ -13,14 +14,19 @@ from __future__ import annotations
 
 
 def _nodes(context, *_args, **_kwargs) -> list:
-    """One launch_ros ``Node`` per node specification of the scenario (launch time)."""
+    """One launch_ros ``Node`` per node specification of the scenario (launch time); the exit
+    of the final node (recorder, else world) shuts the launch down, as formation-run stops."""
+    from launch.actions import Shutdown
     from launch_ros.actions import Node
 
-    from formation_ctrl.cli.launch_specs import PACKAGE, launch_options, node_specs
+    from formation_ctrl.cli.launch_specs import PACKAGE, final_node, launch_options, node_specs
     setup, options = launch_options(dict(context.launch_configurations))
+    specs = node_specs(setup, options)
+    last = final_node(specs)
     return [Node(package=PACKAGE, executable=spec.executable, name=spec.name,
-                 namespace=spec.namespace or None, parameters=[spec.parameters], output="screen")
-            for spec in node_specs(setup, options)]
+                 namespace=spec.namespace or None, parameters=[spec.parameters], output="screen",
+                 on_exit=[Shutdown(reason=f"{spec.fqn} finished")] if spec is last else None)
+            for spec in specs]
 
 
 def generate_launch_description():

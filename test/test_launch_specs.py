@@ -117,6 +117,7 @@ def stub_launch(monkeypatch: pytest.MonkeyPatch) -> None:
         "DeclareLaunchArgument", (), {"__init__": lambda self, name, default_value, description:
                                       self.__dict__.update(name=name, default=default_value)})
     mods["launch.actions"].OpaqueFunction = action("OpaqueFunction")
+    mods["launch.actions"].Shutdown = action("Shutdown")
     mods["launch_ros.actions"].Node = action("Node")
     for name, module in mods.items():
         monkeypatch.setitem(sys.modules, name, module)
@@ -191,12 +192,14 @@ def test_launch_file_starts_what_formation_run_starts(scenario, tmp_path, monkey
         assert dumped({k: v for k, v in params.items() if k not in RUN_OWN}) \
             == dumped({k: v for k, v in ran[fqn][1].items() if k not in RUN_OWN}), fqn
     assert launched["/recorder"][1]["bag_path"] == str(tmp_path / "launch" / "l")
+    assert [n.name for n in nodes if n.on_exit] == ["recorder"]     # a complete bag ends it
 
 
 def test_launch_arguments_choose_the_nodes(tmp_path, monkeypatch, launch_module):
     nodes = launched_nodes(launch_module, monkeypatch, scenario="v_shape", record="false",
                            markers="false", mode="realtime", t_end="3.5")
     assert [n.name for n in nodes] == ["follower"] * 3 + ["world"]
+    assert [n.name for n in nodes if n.on_exit] == ["world"]        # no recorder: the world
     world = nodes[-1].parameters[0]
     assert (world["mode"], world["t_end"], world["wait_for_recorder"]) == ("realtime", 3.5, False)
     assert {n.parameters[0]["sync"] for n in nodes[:-1]} == {"latest"}

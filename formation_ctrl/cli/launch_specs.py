@@ -15,7 +15,10 @@ import datetime as dt
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sim_world.scheme import Setup
 
 PACKAGE = "formation_ctrl"
 
@@ -80,7 +83,7 @@ class ProcessSpec:
         return [executable_path, "--ros-args", *remap, "--params-file", params_file]
 
 
-def safety_distance(setup) -> float:
+def safety_distance(setup: Setup) -> float:
     """The followers' safety distance (m) where their controllers have one, else 0."""
     values = [setup.controller_params(f).get("safety.distance", 0.0)
               for f in setup.follower_names
@@ -88,7 +91,7 @@ def safety_distance(setup) -> float:
     return float(max(values, default=0.0))
 
 
-def record_topics(setup, markers: bool = False) -> list[str]:
+def record_topics(setup: Setup, markers: bool = False) -> list[str]:
     """Every topic of a run, as 'topic|type' entries for the recorder (bagio's one layout)."""
     from formation_ctrl.bagio import layout_topics
     topics = layout_topics(setup.world_vehicles, setup.follower_names,
@@ -98,8 +101,8 @@ def record_topics(setup, markers: bool = False) -> list[str]:
     return [f"{topic}|{kind}" for topic, kind in topics.items()]
 
 
-def follower_params(setup, name: str, mode: str, qos: str = "reliable",
-                    checkpoint_dir: Path | None = None) -> dict:
+def follower_params(setup: Setup, name: str, mode: str, qos: str = "reliable",
+                    checkpoint_dir: Path | None = None) -> dict[str, Any]:
     """ROS parameters of follower ``name``: its controller's, plus the run's wiring and timing."""
     params = dict(setup.controller_params(name))
     params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
@@ -111,7 +114,7 @@ def follower_params(setup, name: str, mode: str, qos: str = "reliable",
     return params
 
 
-def node_specs(setup, options: RunOptions) -> list[NodeSpec]:
+def node_specs(setup: Setup, options: RunOptions) -> list[NodeSpec]:
     """Every node of a run of ``setup`` (built from ``options.scenario``), world last."""
     specs = [NodeSpec("follower", "follower", f"/{f}",
                       follower_params(setup, f, options.mode, options.qos, options.checkpoint_dir))
@@ -134,6 +137,13 @@ def node_specs(setup, options: RunOptions) -> list[NodeSpec]:
         "progress": options.progress, "qos_reliability": options.qos,
         "t_end": float(options.t_end) if options.t_end is not None else math.nan}))
     return specs
+
+
+def final_node(specs: list[NodeSpec]) -> NodeSpec:
+    """The node whose exit ends a run: the recorder (it stops by itself once the bag is
+    complete), else the world (it exits after the last step)."""
+    return next((s for s in specs if s.executable == "recorder"),
+                next(s for s in specs if s.executable == "world"))
 
 
 def processes(specs: list[NodeSpec], followers_per_process: int = 1) -> list[ProcessSpec]:
@@ -172,7 +182,7 @@ def _flag(value: str, name: str) -> bool:
     return value.lower() in ("true", "1")
 
 
-def launch_options(values: dict[str, str]):
+def launch_options(values: dict[str, str]) -> tuple[Setup, RunOptions]:
     """The scenario's Setup and the :class:`RunOptions` of the launch file's arguments
     (``values``: argument -> string; missing ones take :data:`LAUNCH_ARGUMENTS` defaults).
 
