@@ -60,6 +60,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/scenarios", glob("sim_world/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml") + glob(f"{PACKAGE}/config/*.xml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),   # ros2 launch formation_ctrl ...
     ],
     python_requires=">=3.10",
     install_requires=ROS_JAZZY + [
@@ -74,7 +75,9 @@ setup(
         "psutil>=5.9",
         "clarabel>=0.11,<0.12",   # QP of the collision-avoidance safety filter (several constraints)
     ],
-    extras_require={"build": ROS_GENERATORS, "test": ["pytest>=8"]},
+    extras_require={"build": ROS_GENERATORS,
+                    # colcon: test/test_ros_install.py builds the package as a ROS workspace would
+                    "test": ["pytest>=8", "colcon-core>=0.15", "colcon-ros>=0.5"]},
     zip_safe=True,
     maintainer="formation_ctrl developers",
     description="Decentralized formation control of unmanned vehicles (ROS 2 Jazzy).",
