@@ -1,18 +1,18 @@
 """Offline (ROS-free) simulation of a scenario :class:`~sim_world.scheme.Setup`.
 
 The reference loop is exactly the lockstep DDS order: at step k, ``poses = world.poses()``,
-every controller steps on (t_k, reference poses, own pose) in follower order, then
-``world.step(commands)``. Step k = n_steps is recorded too (poses and the command that would be
-applied), so series cover t_start ... t_start + n_steps dt inclusive.
+every follower's :class:`~formation_ctrl.runtime.FollowerRuntime` (exact sync, stamps
+``k * round(dt * 1e9)`` ns as the world publishes them) takes its inputs and steps its controller
+on (t_k, reference poses, own pose) in follower order, then ``world.step(commands)``. Step
+k = n_steps is recorded too (poses and the command that would be applied), so series cover
+t_start ... t_start + n_steps dt inclusive.
 
-Controllers with ``needs_neighbors = True`` (the collision-avoidance filter,
-:mod:`formation_ctrl.safety`) get the keyword ``neighbors = world.neighbors()[j]``: the ``(m, 3)``
-body-frame relative positions follower j's range sensor reports at step k (over DDS the world
-publishes the same on ``/<f>/neighbors``).
-
-Comparison baselines that need ground truth (a controller with ``needs_leader_twist = True``,
-e.g. nn_adaptive's ``true_delta``) get the first reference vehicle's true body twist as the
-keyword ``leader_twist``; normal controllers never see it.
+The inputs a follower takes besides the poses come from its scheme's ``needs(params)``:
+``neighbors`` (the collision-avoidance filter, :mod:`formation_ctrl.safety`) is
+``world.neighbors()[j]``, the ``(m, 3)`` body-frame relative positions follower j's range sensor
+reports at step k (over DDS the world publishes the same on ``/<f>/neighbors``);
+``leader_twist`` (comparison baselines that need ground truth, e.g. the ``true_delta`` law) is
+the first reference vehicle's true body twist; normal controllers never see it.
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl.pose import planar
+from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
+from formation_ctrl.runtime.stamps import dt_to_ns
+from formation_ctrl.schemes import get_scheme
 from sim_world.scheme import Setup
 
 
@@ -93,9 +96,9 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
         return _run_batched(setup)
     world = setup.make_world()
     names, fidx, src, ridx = _layout(setup)
-    ctrls = [setup.make_controller(n) for n in setup.follower_names]
-    truth = [bool(getattr(c, "needs_leader_twist", False)) for c in ctrls]
-    sensing = [bool(getattr(c, "needs_neighbors", False)) for c in ctrls]
+    followers = runtimes(setup, "exact")
+    sensing = any(f.needs.neighbors for f in followers)
+    dt_ns = dt_to_ns(setup.dt)
     n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
     t = np.empty(n_k)
     poses = np.empty((n_k, nv, 7))
@@ -105,18 +108,19 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     refs_log = np.empty((n_k, n_ref, 7))
     rows: list[list[dict[str, Any]]] = []
     for k in range(n_k):
-        tk = setup.time(k)
+        tk, ns = setup.time(k), k * dt_ns
         p = world.poses()
         tw = world.twists()
         refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
+        nbrs = world.neighbors() if sensing else None
         row = []
-        nbrs = world.neighbors() if any(sensing) else None
-        for j, c in enumerate(ctrls):
-            kw: dict[str, Any] = {"neighbors": nbrs[j]} if sensing[j] else {}
-            if truth[j] and ridx:
-                kw["leader_twist"] = tw[ridx[0]]
-            cmds[k, j] = c.step(tk, refs, p[fidx[j]], **kw)
-            row.append(c.status())
+        for j, f in enumerate(followers):
+            feed(f, ns, refs, p[fidx[j]], ns,
+                 neighbors=nbrs[j] if f.needs.neighbors else None,
+                 leader_twist=tw[ridx[0]] if f.needs.leader_twist and ridx else None)
+            out = f.step(ns)
+            cmds[k, j] = out.command
+            row.append(out.controller_status)
         rows.append(row)
         t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
         if k < setup.n_steps:
@@ -124,6 +128,40 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
     out.update(_stack_status(rows))
     return out
+
+
+def runtimes(setup: Setup, sync: str, **settings: Any) -> list[FollowerRuntime]:
+    """One :class:`~formation_ctrl.runtime.FollowerRuntime` per follower of ``setup`` (its
+    controller from ``setup.make_controller``; ``settings``: :class:`~formation_ctrl.runtime.
+    RuntimeConfig` fields). The input guard is off: the simulator's own poses are trusted (and
+    a guard passes unit quaternions through unchanged anyway)."""
+    scheme = get_scheme(setup.scenario["scheme"])
+    out = []
+    for name in setup.follower_names:
+        config = RuntimeConfig(name=name, references=tuple(setup.reference_names), sync=sync,
+                               t_start=setup.t_start, dt=setup.dt,
+                               command_kind=setup.command_kind,
+                               **{"input_guard": False, **settings})
+        out.append(FollowerRuntime(scheme, setup.controller_params(name), config,
+                                   controller=setup.make_controller(name)))
+    return out
+
+
+def feed(follower: FollowerRuntime, ns: int, references: np.ndarray | None,
+         own: np.ndarray | None, now_ns: int, neighbors: np.ndarray | None = None,
+         leader_twist: np.ndarray | None = None) -> None:
+    """Hand one stamp's inputs (those not None) to a follower: reference poses ``(n_ref, 7)``,
+    own pose ``(7,)`` (received at host time ``now_ns``), neighbours ``(m, 3)``, leader twist
+    ``(6,)``; all stamped ``ns``, frame ``map``."""
+    if references is not None:
+        for name, pose in zip(follower.refs, references):
+            follower.on_reference(name, ns, "map", pose)
+    if neighbors is not None:
+        follower.on_neighbors(ns, neighbors)
+    if leader_twist is not None:
+        follower.on_leader_twist(ns, leader_twist)
+    if own is not None:
+        follower.on_own_pose(ns, "map", own, now_ns)
 
 
 def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
@@ -186,28 +224,31 @@ def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.
     ``k + down_steps``, a command sent at step k reaches the world at ``k + up_steps`` (the world
     then holds it, like the real-time world), and each message (the follower's own pose, each of
     its reference poses, its command) is lost with probability ``loss``. A follower steps when its
-    own pose arrives. ``own_over_link=False``: only the reference poses cross the link (a vehicle
-    that localises itself on board and drives its own actuators).
+own pose arrives. ``own_over_link=False``:
+    only the reference poses cross the link (a vehicle that localises itself on board and drives
+    its own actuators).
 
-    The follower does what :class:`~formation_ctrl.nodes.follower_node.FollowerNode` does in
-    real time: it extrapolates the references (:class:`~formation_ctrl.prediction.
-    ReferencePredictor`) and, with ``compensate`` (delay compensation, the node's default), also
-    predicts its own pose (:class:`~formation_ctrl.prediction.OwnMotionPredictor`), both to the
-    step its command will act on; without, the references go to its own pose's stamp only.
+    Each follower is a :class:`~formation_ctrl.runtime.FollowerRuntime` in real-time mode
+    (``latest``), exactly as the node runs it: it steps when a new own pose arrives, extrapolates
+    the references and, with ``compensate`` (delay compensation, the node's default), also
+    predicts its own pose, both to the step its command will act on; without, the references go
+    to its own pose's stamp only. Its host clock is simulated: the world published step 0 at
+    ``origin`` (the time origin it is given) and the inputs of step k arrive half a step after
+    ``origin + k dt``; the uplink delay is ``up_steps dt`` (the node's ``uplink_delay``).
 
     Returns the series of :func:`run_offline` (``status.*`` from each follower's newest step).
     """
-    from formation_ctrl.prediction import OwnMotionPredictor, ReferencePredictor
-
     rng = np.random.default_rng(seed)
     world = setup.make_world()
     names, fidx, src, ridx = _layout(setup)
-    ctrls = [setup.make_controller(n) for n in setup.follower_names]
-    n_k, nv, nf, n_ref = setup.n_steps + 1, len(names), len(fidx), len(setup.reference_names)
     up = up_steps if own_over_link else 0
-    dt_ns = round(setup.dt * 1e9)
-    ref_pred = [[ReferencePredictor(max_prediction) for _ in range(n_ref)] for _ in range(nf)]
-    own_pred = [OwnMotionPredictor(setup.dt) for _ in range(nf)]
+    dt_ns = dt_to_ns(setup.dt)
+    followers = runtimes(setup, "latest", input_guard=True, delay_compensation=compensate,
+                         uplink_delay=up * setup.dt, max_prediction=max_prediction)
+    origin = 10**18                                             # host time of world step 0 (ns)
+    for f in followers:
+        f.on_time_origin(origin)
+    n_k, nv, nf, n_ref = setup.n_steps + 1, len(names), len(fidx), len(setup.reference_names)
     t, poses = np.empty(n_k), np.empty((n_k, nv, 7))
     twists, cmds = np.empty((n_k, nv, 6)), np.zeros((n_k, nf, 6))
     refs_log = np.empty((n_k, n_ref, 7))
@@ -219,24 +260,23 @@ def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.
         p, tw = world.poses(), world.twists()
         refs = p[ridx] if src is None else np.asarray(src.poses(setup.time(k)), dtype=float)
         t[k], poses[k], twists[k], refs_log[k] = setup.time(k), p, tw, refs
+        now = origin + k * dt_ns + dt_ns // 2                  # host time the inputs arrive
         s = k - down_steps                                       # step of the poses arriving now
-        for j, c in enumerate(ctrls):
+        for j, f in enumerate(followers):
             if s >= 0:
-                for r in range(n_ref):
+                for name, pose in zip(f.refs, refs_log[s]):
                     if rng.random() >= loss:
-                        ref_pred[j][r].add(s * dt_ns, refs_log[s, r])
+                        f.on_reference(name, s * dt_ns, "map", pose)
             s_own = s if own_over_link else k
-            if s_own < 0 or (own_over_link and rng.random() < loss) or any(
-                    not rp.samples for rp in ref_pred[j]):
+            if s_own < 0 or (own_over_link and rng.random() < loss):
                 continue                                         # own pose lost: no step
-            target = k + up if compensate else s_own
-            own = own_pred[j].predict(poses[s_own, fidx[j]], s_own, target)
-            ref = np.stack([rp.predict(target * dt_ns) for rp in ref_pred[j]])
-            cmd = c.step(setup.time(target), ref, own)
-            status[j] = c.status()
-            own_pred[j].record(k + up, cmd)
+            f.on_own_pose(s_own * dt_ns, "map", poses[s_own, fidx[j]], now)
+            out = f.step(now)
+            if out is None:
+                continue
+            status[j] = out.controller_status
             if not own_over_link or rng.random() >= loss:
-                in_flight.setdefault(k + up, []).append((j, cmd))
+                in_flight.setdefault(k + up, []).append((j, out.command))
         for j, cmd in in_flight.pop(k, []):
             applied[j] = cmd
         cmds[k] = applied

@@ -12,7 +12,7 @@ Time modes:
     then integrate. The result does not depend on machine load.
   * ``realtime``: a wall-clock timer steps the world at the scenario rate with the newest commands.
     The system time of step 0 goes out on ``/formation/time_origin`` (latched, repeated every
-    second): followers use it to compensate link delays (:class:`formation_ctrl.prediction.LinkClock`).
+    second): followers use it to compensate link delays (:class:`formation_ctrl.runtime.prediction.LinkClock`).
 
 In both modes the world measures the pose->command latency of every command (wall clock, from
 publishing the pose to receiving the answer) and reports it in ``/formation/summary``.
@@ -41,7 +41,7 @@ from std_msgs.msg import String, UInt64  # noqa: E402
 from formation_ctrl.bagio import dump_yaml, run_info_dict  # noqa: E402
 from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
-from formation_ctrl.watchdog import ReferenceWatchdog  # noqa: E402
+from formation_ctrl.runtime.watchdog import ReferenceWatchdog  # noqa: E402
 from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2

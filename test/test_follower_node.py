@@ -89,7 +89,7 @@ def test_checkpoint_saves_and_restores_the_learned_state(tmp_path):
     import numpy as np
 
     from formation_ctrl.schemes.nn_leader_follower.controller import controller_from_params
-    from formation_ctrl.nodes.follower_node import Checkpoint
+    from formation_ctrl.runtime.checkpoint import Checkpoint
     params = build_setup("v_shape").controller_params("f2")
     trained = controller_from_params(params)
     trained.core.W += 0.25                       # stands for weights learned during a run

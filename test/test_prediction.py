@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from formation_ctrl.pose import from_planar, planar
-from formation_ctrl.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
+from formation_ctrl.runtime.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
 from sim_world.metrics import position_error_leader_axes, window_max, worst_norm
 from sim_world.offline import run_offline, run_over_link
 from sim_world.scenario import build_setup

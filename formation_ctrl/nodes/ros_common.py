@@ -14,12 +14,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from formation_ctrl.bagio import (  # noqa: F401
     RUN_INFO_TOPIC, SUMMARY_TOPIC, fill_pose, fill_twist, pose_from_msg, twist_from_msg)
 from formation_ctrl.params import ParamSpec
+from formation_ctrl.runtime.stamps import dt_to_ns, time_of_ns  # noqa: F401
 
 MAP_FRAME = "map"
 WORLD_NODE = "world"          # node name of sim_world.world_node (followers check it hears them)
 RECORDER_PROGRESS_TOPIC = "/formation/recorder_progress"
 # builtin_interfaces/Time, latched: system time (CLOCK_REALTIME) at which the real-time world
-# published step 0; followers use it for delay compensation (formation_ctrl.prediction.LinkClock)
+# published step 0; followers use it for delay compensation (formation_ctrl.runtime.prediction.LinkClock)
 TIME_ORIGIN_TOPIC = "/formation/time_origin"
 # std_msgs/String, latched per follower: its vehicle name once its link works both ways
 READY_TOPIC = "/formation/ready"
@@ -90,17 +91,6 @@ def step_stamp(k: int, dt_ns: int) -> Time:
 
 def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def dt_to_ns(dt: float) -> int:
-    return int(round(dt * 1e9))
-
-
-def time_of_ns(ns: int, t_start: float, dt: float) -> float:
-    """Scenario time (s) of a stamp in ns; on the step grid exactly ``t_start + k * dt``, the
-    same float the offline simulator uses."""
-    k, rem = divmod(ns, dt_to_ns(dt))
-    return t_start + k * dt if rem == 0 else t_start + ns * 1e-9
 
 
 def scenario_time(stamp: Time, t_start: float, dt: float) -> float:

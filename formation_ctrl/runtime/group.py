@@ -1,0 +1,91 @@
+"""Followers of one process that step one batched controller together (ROS-free).
+
+Same numbers as one controller per follower (the batch is the same math, vectorized), at a
+fraction of the cost: the way to run dozens of followers on few cores.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from formation_ctrl.params import ParameterError
+from formation_ctrl.runtime.follower import FollowerRuntime, StepInputs, StepOutput
+
+
+class RuntimeGroup:
+    """:class:`FollowerRuntime` members stepping one batched controller of their scheme.
+
+    Every member steps on the same stamp, with the same reference poses (taken once for the
+    group: members with the first member's references share its validated samples, guards and
+    predictors, so only the first needs to be fed them; :attr:`shared` lists them). A runtime
+    parameter update goes to the member's row of the batch where the scheme supports it.
+
+    Raises:
+        ParameterError: the scheme has no batched controller, or the members cannot be batched.
+    """
+
+    def __init__(self, members: list[FollowerRuntime]) -> None:
+        self.members = members
+        scheme = members[0].scheme
+        if scheme.batch_from_params is None:
+            raise ParameterError(f"scheme {scheme.name!r} has no batched controller")
+        self.batch = scheme.batch_from_params([m.params for m in members])
+        for i, member in enumerate(members):
+            member.controller = _BatchMember(self.batch, i)
+        self.shared = self._share_references()
+
+    def _share_references(self) -> list[int]:
+        """Indices of the members (besides the first) that use the first member's references."""
+        first = self.members[0]
+        shared = []
+        for i, member in enumerate(self.members[1:], start=1):
+            if member.refs != first.refs:
+                continue
+            member.ref_poses, member.predictors = first.ref_poses, first.predictors
+            member.guards.update({r: first.guards[r] for r in first.refs})
+            shared.append(i)
+        return shared
+
+    def step(self, now_ns: int) -> list[tuple[int, StepOutput]]:
+        """(member index, output) of the members that produced one now (host time ns)."""
+        if not any(m.pending for m in self.members):
+            return []
+        stamps = [m.ready_stamp() for m in self.members]
+        if stamps[0] is None or any(s != stamps[0] for s in stamps):
+            return []       # members wait for each other (the world sends all poses at once)
+        for m in self.members:
+            m.pending = False
+        ns = stamps[0]
+        target = self.members[0].command_target(ns, now_ns)     # one step for the whole batch
+        inputs = [m.take_inputs(ns, now_ns, references=i == 0, target=target)
+                  for i, m in enumerate(self.members)]
+        if not all(isinstance(i, StepInputs) for i in inputs):
+            # stale references: every member braked (or is still waiting to start)
+            return [(i, out) for i, out in enumerate(inputs) if isinstance(out, StepOutput)]
+        first = inputs[0]
+        extra = dict(first.extra)
+        if "neighbors" in extra:
+            extra["neighbors"] = [i.extra["neighbors"] for i in inputs]
+        own = np.stack([i.own for i in inputs])
+        commands = self.batch.step(first.t, first.references, own, **extra)
+        return [(i, m.finish_step(ns, command, status)) for i, (m, command, status)
+                in enumerate(zip(self.members, commands, self.batch.statuses()))]
+
+
+class _BatchMember:
+    """A member's view of a :class:`RuntimeGroup` batch (parameter updates, status)."""
+
+    def __init__(self, batch: Any, index: int) -> None:
+        self.batch, self.index = batch, index
+
+    def update_params(self, changed: Mapping[str, Any]) -> None:
+        try:
+            self.batch.update_params(changed, index=self.index)
+        except (TypeError, AttributeError):
+            raise ParameterError("this scheme's batched followers cannot change parameters one "
+                                 "at a time; run one follower per process for that") from None
+
+    def status(self) -> dict[str, Any]:
+        return self.batch.statuses()[self.index]
