@@ -2,6 +2,9 @@
 
 Simulator side (it rebuilds the recorded scenario's world for a closed-loop re-run); used by
 ``formation-replay --rerun``. The bag is read and evaluated with :mod:`formation_ctrl.evaluation`.
+Each follower is a :class:`~formation_ctrl.runtime.FollowerRuntime` in lockstep (exact) mode, as
+the DDS follower node runs it, fed the inputs its scheme needs (reference poses, own pose,
+neighbours, the leader's twist for a comparison baseline).
 """
 
 from __future__ import annotations
@@ -14,15 +17,31 @@ import numpy as np
 from formation_ctrl.evaluation import (EvaluationError, _fmt, _in_window, default_windows,
                                        evaluate_follower, formation_geometry, load_run,
                                        spec_kind_of, window_metrics)
-from formation_ctrl.schemes import SchemeError, get_scheme
+from formation_ctrl import bagio
+from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
+from formation_ctrl.schemes import Scheme, SchemeError, get_scheme
 from sim_world.scenario import build_setup
 
 
-def _controller_factory(scheme: str):
+def _scheme(name: str) -> Scheme:
     try:
-        return get_scheme(scheme).controller_from_params
+        return get_scheme(name)
     except SchemeError as err:
-        raise EvaluationError(f"scheme {scheme!r} is not available for a re-run: {err}") from err
+        raise EvaluationError(f"scheme {name!r} is not available for a re-run: {err}") from err
+
+
+def recorded_neighbors(run: Any, follower: str) -> dict[int, np.ndarray]:
+    """``{stamp ns: (m, 3)}`` body-frame detections recorded on ``/<follower>/neighbors``."""
+    topic = run.bag.topics.get(f"/{follower}/neighbors")
+    if topic is None or not topic.count:
+        return {}
+    store = bagio.typestore()
+    out = {}
+    for raw in topic.data:
+        msg = store.deserialize_cdr(raw, topic.msgtype)
+        out[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = np.array(
+            [[p.x, p.y, p.z] for p in msg.positions], float).reshape(-1, 3)
+    return out
 
 
 def rerun(path: str | Path, preset: str | None = None,
@@ -34,11 +53,14 @@ def rerun(path: str | Path, preset: str | None = None,
     The controllers are built by the scheme's ``controller_from_params`` from the parameters in
     ``/formation/run_info`` (``preset`` given: from the scenario rebuilt with that preset;
     ``overrides``: parameter values replaced in every follower). The reference (leader / virtual
-    leader) poses and the leader's odometry come from the bag.
+    leader) poses and the leader's odometry come from the bag; a follower whose scheme senses
+    its neighbours gets them from the rebuilt world (closed loop) or from the recorded
+    ``/<f>/neighbors`` (open loop). A step whose inputs are rejected holds the last command.
 
     Args:
-        input_guard: pass every input pose through :class:`formation_ctrl.input_guard.PoseGuard`
-            (quaternion normalisation, rejection) exactly as the DDS follower node does.
+        input_guard: pass every input pose through the follower runtime's
+            :class:`~formation_ctrl.runtime.input_guard.PoseGuard` (quaternion normalisation,
+            rejection) exactly as the DDS follower node does.
             None: on for DDS bags (mode lockstep/realtime), off for offline bags, so an unchanged
             controller reproduces either bitwise.
         closed_loop: True: the followers are simulated with the scenario's world model driven by
@@ -58,7 +80,7 @@ def rerun(path: str | Path, preset: str | None = None,
     if not run.info.get("followers"):
         raise EvaluationError(f"{run.path}: no controller parameters in /formation/run_info: "
                               "cannot re-run")
-    factory = _controller_factory(run.scheme)
+    scheme = _scheme(run.scheme)
     names = list(followers or run.followers)
     params = {f: dict(run.info["followers"][f]) for f in names}
     setup = None
@@ -72,11 +94,15 @@ def rerun(path: str | Path, preset: str | None = None,
             params = {f: dict(setup.controller_params(f)) for f in names}
     for f in names:
         params[f].update(overrides or {})
+    if input_guard is None:
+        input_guard = run.info.get("mode") in ("lockstep", "realtime")
+    refs_names = {f: run.references[f] for f in names}
     try:
-        ctrls = {f: factory(params[f]) for f in names}
+        runtimes = {f: FollowerRuntime(scheme, params[f], RuntimeConfig(
+            name=f, references=tuple(refs_names[f]), sync="exact", t_start=run.t_start,
+            dt=run.dt, input_guard=bool(input_guard))) for f in names}
     except Exception as err:  # noqa: BLE001 - ParameterError etc.
         raise EvaluationError(f"cannot build the controllers: {err}") from err
-    refs_names = {f: run.references[f] for f in names}
     all_refs = sorted({r for f in names for r in refs_names[f]})
     stamps = run.poses[all_refs[0]].stamp_ns
     for r in all_refs[1:]:
@@ -93,18 +119,22 @@ def rerun(path: str | Path, preset: str | None = None,
     if lead0 in run.odom:
         i, ok = run.odom[lead0].at(stamps)
         lead_tw = np.where(ok[:, None], run.odom[lead0].values[i, 7:13], np.nan)
-    times = run.time(stamps)
-    if input_guard is None:
-        input_guard = run.info.get("mode") in ("lockstep", "realtime")
-    guards = {}
-    if input_guard:
-        from formation_ctrl.input_guard import PoseGuard
-        guards = {f: {r: PoseGuard(r) for r in [*refs_names[f], "own"]} for f in names}
+    if lead_tw is None and any(rt.needs.leader_twist for rt in runtimes.values()):
+        raise EvaluationError(f"{run.path}: no /{lead0}/odom: the scheme's comparison baseline "
+                              "needs the leader's twist")
+    sensing = {f for f in names if runtimes[f].needs.neighbors}
+    seen = {} if closed_loop else {f: recorded_neighbors(run, f) for f in sensing}
+    for f in seen:
+        if not seen[f]:
+            raise EvaluationError(f"{run.path}: no /{f}/neighbors recorded: an open-loop re-run "
+                                  "of its safety filter needs them")
     for k in range(n):
-        t = float(times[k])
+        ns = int(stamps[k])
         wp = world.poses() if closed_loop else None
+        nbrs = world.neighbors() if closed_loop and sensing else None
         step_cmd = []
         for f in names:
+            rt = runtimes[f]
             if closed_loop:
                 own = wp[wnames.index(f)]
             else:
@@ -113,23 +143,23 @@ def rerun(path: str | Path, preset: str | None = None,
                     step_cmd.append(np.zeros(6))
                     continue
                 own = run.poses[f].values[i[0]]
-            refs = np.stack([ref_pose[r][k] for r in refs_names[f]])
-            if guards:
-                checked = [guards[f][r].check(int(stamps[k]), "map", refs[j])[0]
-                           for j, r in enumerate(refs_names[f])]
-                own_c = guards[f]["own"].check(int(stamps[k]), "map", np.asarray(own))[0]
-                if own_c is None or any(p is None for p in checked):
-                    step_cmd.append(cmds[f][k - 1] if k else np.zeros(6))   # held command
-                    continue
-                refs, own = np.stack(checked), own_c
-            c = ctrls[f]
-            if getattr(c, "needs_leader_twist", False) and lead_tw is not None:
-                u = c.step(t, refs, own, leader_twist=lead_tw[k])
-            else:
-                u = c.step(t, refs, own)
-            u = np.asarray(u, dtype=float).reshape(6)
-            cmds[f][k], own_log[f][k] = u, own
-            st = c.status().get("commanded") or {}
+            for j, r in enumerate(refs_names[f]):
+                rt.on_reference(r, ns, "map", ref_pose[r][k])
+            if f in sensing:
+                detections = (nbrs[setup.follower_names.index(f)] if closed_loop
+                              else seen[f].get(ns))
+                if detections is not None:
+                    rt.on_neighbors(ns, detections)
+            if rt.needs.leader_twist:
+                rt.on_leader_twist(ns, lead_tw[k])
+            rt.on_own_pose(ns, "map", np.asarray(own), ns)
+            out = rt.step(ns)
+            if out is None:                     # an input rejected or missing: command held
+                step_cmd.append(rt.last_command())
+                continue
+            u = np.asarray(out.command, dtype=float).reshape(6)
+            cmds[f][k], own_log[f][k] = u, rt.own[1]
+            st = out.controller_status.get("commanded") or {}
             spec_log[f][k] = (int(st.get("kind", spec_kind_of(run.scheme))),
                               float(st.get("distance", 0.0)), float(st.get("bearing", 0.0)),
                               float(st.get("elevation", 0.0)),

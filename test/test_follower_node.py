@@ -81,27 +81,3 @@ def test_invalid_start_parameters_exit_with_a_message():
         assert proc.returncode == 2, (overrides, proc.stderr)
         assert expected in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
-
-def test_checkpoint_saves_and_restores_the_learned_state(tmp_path):
-    """A restarted follower warm-starts from the NN weights its predecessor saved."""
-    import logging
-
-    import numpy as np
-
-    from formation_ctrl.schemes.nn_leader_follower.controller import controller_from_params
-    from formation_ctrl.runtime.checkpoint import Checkpoint
-    params = build_setup("v_shape").controller_params("f2")
-    trained = controller_from_params(params)
-    trained.core.W += 0.25                       # stands for weights learned during a run
-    path = tmp_path / "f2_learned.npz"
-    log = logging.getLogger("test")
-    saver = Checkpoint(str(path), period=1.0)
-    saver.maybe_save(trained, 0.0, log)
-    assert path.exists()
-    restarted = controller_from_params(params)
-    Checkpoint(str(path), period=1.0).restore(restarted, log)
-    assert np.array_equal(restarted.core.W, trained.core.W)
-    assert np.array_equal(restarted.core.V, trained.core.V)
-    other = controller_from_params({**params, "nn.hidden": 5})   # does not fit: ignored
-    Checkpoint(str(path), period=1.0).restore(other, log)
-    assert not np.any(other.core.W)

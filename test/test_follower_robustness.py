@@ -1,4 +1,6 @@
-"""A follower node survives bad input and a lost leader (real process over DDS, loopback).
+"""A follower node wires its runtime's input checks and stale-leader watchdog (real process over
+DDS, loopback): the policies themselves (every kind of bad input, brake, resume, start wait,
+delay compensation) are unit-tested without DDS in test_follower_runtime.py.
 
 The test plays the world: it publishes the leader's and the follower's poses with step stamps
 and waits for the command answering each own pose (lockstep with the node, no sleeps).
@@ -123,8 +125,7 @@ def test_stale_leader_brakes_and_resumes_smoothly(follower):
 
 
 @pytest.mark.parametrize("follower", ["lockstep"], indirect=True)
-@pytest.mark.parametrize("bad", ["nan", "inf", "zero_quat", "unnormalised", "frame",
-                                 "jump", "backwards", "repeat", "future"])
+@pytest.mark.parametrize("bad", ["nan", "frame", "backwards"])   # value, header, stamp wiring
 def test_bad_leader_input_is_rejected_and_command_stays_bounded(follower, bad):
     for k in range(30):
         cmd, status = follower(k, *straight(k))

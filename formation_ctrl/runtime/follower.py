@@ -221,6 +221,11 @@ class FollowerRuntime:
                           "compensation on")
         self.link.set_origin(origin_ns)
 
+    def last_command(self) -> np.ndarray:
+        """The last command sent ``(6,)`` (zero before the first): what the world holds."""
+        last = self.watchdog.last
+        return np.zeros(6) if last is None else last.copy()
+
     def update_params(self, changed: Mapping[str, Any]) -> None:
         """Runtime change of controller parameters (raises ParameterError, nothing changed)."""
         self.controller.update_params(dict(changed))
