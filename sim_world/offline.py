@@ -185,8 +185,10 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
     world = setup.make_world()
     names, fidx, src, ridx = _layout(setup)
     ctrl = setup.extra["make_batch_controller"]()
-    truth = bool(getattr(ctrl, "needs_leader_twist", False)) and bool(ridx)
-    sensing = bool(getattr(ctrl, "needs_neighbors", False))
+    scheme = get_scheme(setup.scenario["scheme"])
+    needs = [scheme.needs(setup.controller_params(n)) for n in setup.follower_names]
+    truth = any(n.leader_twist for n in needs) and bool(ridx)
+    sensing = any(n.neighbors for n in needs)
     n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
     t = np.empty(n_k)
     poses = np.empty((n_k, nv, 7))

@@ -33,6 +33,7 @@ gives one batched controller for all followers (identical math to the per-follow
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from typing import Any, Mapping
@@ -254,57 +255,36 @@ def slot_positions(setup: Setup, t: float) -> np.ndarray:
 
 def simulate(setup: Setup, *, exact_reference: bool = False, batched: bool = True,
              n_steps: int | None = None) -> dict[str, np.ndarray]:
-    """Offline lockstep run: poses(t_k) -> controllers -> world.step (same order as DDS).
+    """Offline lockstep run (:func:`sim_world.offline.run_offline`, the one step loop) with the
+    spec's series: poses(t_k) -> controllers -> world.step, as over DDS.
 
     Args:
         exact_reference: controllers get the analytic VL derivatives (tests only).
-        batched: one batched controller for all followers (fast) or one per follower
-            (``setup.make_controller``, exactly what ROS followers run).
+        batched: one batched controller for all followers (fast) or one follower runtime per
+            follower (``setup.make_controller``, exactly what ROS followers run).
+        n_steps: run this many steps instead of ``setup.n_steps``.
 
     Returns:
         ``t (K+1,)``, ``pos (K+1, N, 3)``, ``slot (K+1, N, 3)``, ``error (K+1, N)`` (m, true
         distance to the slot), ``speed (K+1, N)``, ``cmd (K, N, 6)``, ``wall`` (s).
     """
-    k_end = setup.n_steps if n_steps is None else n_steps
-    world = setup.make_world()
-    names = setup.follower_names
-    if batched:
-        ctl = setup.extra["make_batch_controller"](exact_reference)
-    else:
-        ctls = [setup.make_controller(nm) if not exact_reference else
-                wrap_safety(VirtualLeaderController(setup.controller_params(nm),
-                                                    exact_reference=setup.reference_source),
-                            setup.controller_params(nm)) for nm in names]
-    n = len(names)
-    t = np.empty(k_end + 1)
-    pos = np.empty((k_end + 1, n, 3))
-    slot = np.empty((k_end + 1, n, 3))
-    speed = np.empty((k_end + 1, n))
-    cmd = np.empty((k_end, n, 6))
+    from sim_world.offline import run_offline
+    run = dataclasses.replace(setup, n_steps=setup.n_steps if n_steps is None else n_steps)
+    if exact_reference:
+        params, motion = setup.controller_params, setup.reference_source
+        run = dataclasses.replace(
+            run, make_controller=lambda nm: wrap_safety(VirtualLeaderController(
+                params(nm), exact_reference=motion), params(nm)),
+            extra={**setup.extra,
+                   "make_batch_controller": lambda: setup.extra["make_batch_controller"](True)})
     wall = time.perf_counter()
-    for k in range(k_end + 1):
-        tk = setup.time(k)
-        poses = world.poses()
-        t[k], pos[k], speed[k] = tk, poses[:, 0:3], world.twists()[:, 0]
-        slot[k] = slot_positions(setup, tk)
-        if k == k_end:
-            break
-        ref = setup.reference_source.poses(tk)
-        if batched:
-            kw = {"neighbors": world.neighbors()} if getattr(ctl, "needs_neighbors", False) else {}
-            c = ctl.step(tk, ref, poses, **kw)
-        else:
-            nb = world.neighbors() if any(getattr(ci, "needs_neighbors", False)
-                                          for ci in ctls) else None
-            c = np.stack([ci.step(tk, ref, poses[i], neighbors=nb[i])
-                          if getattr(ci, "needs_neighbors", False) else ci.step(tk, ref, poses[i])
-                          for i, ci in enumerate(ctls)])
-        cmd[k] = c
-        world.step(c)
+    res = run_offline(run, fast=batched)
     wall = time.perf_counter() - wall
+    t, pos = res["t"], res["poses"][..., 0:3]
+    slot = np.stack([slot_positions(setup, tk) for tk in t])
     error = np.linalg.norm(pos - slot, axis=-1)
-    return {"t": t, "pos": pos, "slot": slot, "error": error, "speed": speed, "cmd": cmd,
-            "wall": np.array(wall)}
+    return {"t": t, "pos": pos, "slot": slot, "error": error, "speed": res["twists"][..., 0],
+            "cmd": res["commands"][:-1], "wall": np.array(wall)}
 
 
 def settle_time(t: np.ndarray, emax: np.ndarray, eps: float) -> float:
