@@ -26,6 +26,7 @@ from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
 from formation_ctrl.runtime.stamps import dt_to_ns
 from formation_ctrl.schemes import get_scheme
 from sim_world.scheme import Setup
+from sim_world.stepping import WorldSample, WorldStepper
 
 
 _NUM = (bool, int, float, np.floating, np.integer, np.bool_)
@@ -67,13 +68,25 @@ def _stack_status(rows: list[list[dict[str, Any]]]) -> dict[str, np.ndarray]:
     return out
 
 
-def _layout(setup: Setup) -> tuple[list[str], list[int], Any, list[int]]:
-    """(world vehicle names, follower rows, reference source or None, reference rows)."""
-    names = list(setup.world_vehicles)
-    fidx = [names.index(n) for n in setup.follower_names]
-    src = setup.reference_source
-    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
-    return names, fidx, src, ridx
+class _Log:
+    """The recorded series of a run: :meth:`add` each step's world sample and commands."""
+
+    def __init__(self, setup: Setup, stepper: WorldStepper) -> None:
+        n_k, nv = setup.n_steps + 1, len(setup.world_vehicles)
+        nf, n_ref = len(setup.follower_names), len(setup.reference_names)
+        self.setup, self.stepper = setup, stepper
+        self.t, self.poses = np.empty(n_k), np.empty((n_k, nv, 7))
+        self.twists, self.cmds = np.empty((n_k, nv, 6)), np.zeros((n_k, nf, 6))
+        self.refs = np.empty((n_k, n_ref, 7))
+
+    def add(self, w: WorldSample) -> None:
+        k = w.k
+        self.t[k], self.poses[k], self.twists[k], self.refs[k] = w.t, w.poses, w.twists, \
+            w.references
+
+    def series(self) -> dict[str, Any]:
+        return _series(self.setup, self.t, self.poses, self.twists, self.cmds, self.refs,
+                       self.stepper.reference_rows)
 
 
 def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
@@ -94,38 +107,26 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     """
     if fast and "make_batch_controller" in setup.extra:
         return _run_batched(setup)
-    world = setup.make_world()
-    names, fidx, src, ridx = _layout(setup)
     followers = runtimes(setup, "exact")
-    sensing = any(f.needs.neighbors for f in followers)
-    dt_ns = dt_to_ns(setup.dt)
-    n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
-    t = np.empty(n_k)
-    poses = np.empty((n_k, nv, 7))
-    twists = np.empty((n_k, nv, 6))
-    cmds = np.zeros((n_k, nf, 6))
-    n_ref = len(setup.reference_names)
-    refs_log = np.empty((n_k, n_ref, 7))
+    stepper = WorldStepper(setup, sensing=any(f.needs.neighbors for f in followers))
+    log = _Log(setup, stepper)
+    fidx, ridx = stepper.follower_rows, stepper.reference_rows
     rows: list[list[dict[str, Any]]] = []
-    for k in range(n_k):
-        tk, ns = setup.time(k), k * dt_ns
-        p = world.poses()
-        tw = world.twists()
-        refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
-        nbrs = world.neighbors() if sensing else None
+    for k in range(setup.n_steps + 1):
+        w = stepper.sample(k)
         row = []
         for j, f in enumerate(followers):
-            feed(f, ns, refs, p[fidx[j]], ns,
-                 neighbors=nbrs[j] if f.needs.neighbors else None,
-                 leader_twist=tw[ridx[0]] if f.needs.leader_twist and ridx else None)
-            out = f.step(ns)
-            cmds[k, j] = out.command
+            feed(f, w.stamp_ns, w.references, w.poses[fidx[j]], w.stamp_ns,
+                 neighbors=w.neighbors[j] if f.needs.neighbors else None,
+                 leader_twist=w.twists[ridx[0]] if f.needs.leader_twist and ridx else None)
+            out = f.step(w.stamp_ns)
+            log.cmds[k, j] = out.command
             row.append(out.controller_status)
         rows.append(row)
-        t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
+        log.add(w)
         if k < setup.n_steps:
-            world.step(cmds[k])
-    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+            stepper.advance(log.cmds[k])
+    out = log.series()
     out.update(_stack_status(rows))
     return out
 
@@ -182,38 +183,28 @@ def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
 
 def _run_batched(setup: Setup) -> dict[str, Any]:
     """Fast path: one batch controller for all followers (same loop order otherwise)."""
-    world = setup.make_world()
-    names, fidx, src, ridx = _layout(setup)
     ctrl = setup.extra["make_batch_controller"]()
     scheme = get_scheme(setup.scenario["scheme"])
     needs = [scheme.needs(setup.controller_params(n)) for n in setup.follower_names]
+    stepper = WorldStepper(setup, sensing=any(n.neighbors for n in needs))
+    log = _Log(setup, stepper)
+    fidx, ridx = stepper.follower_rows, stepper.reference_rows
     truth = any(n.leader_twist for n in needs) and bool(ridx)
-    sensing = any(n.neighbors for n in needs)
-    n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
-    t = np.empty(n_k)
-    poses = np.empty((n_k, nv, 7))
-    twists = np.empty((n_k, nv, 6))
-    cmds = np.zeros((n_k, nf, 6))
-    refs_log = np.empty((n_k, len(setup.reference_names), 7))
     status: dict[str, list] = {}
-    for k in range(n_k):
-        tk = setup.time(k)
-        p = world.poses()
-        tw = world.twists()
-        refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
-        kw: dict[str, Any] = {"neighbors": world.neighbors()} if sensing else {}
+    for k in range(setup.n_steps + 1):
+        w = stepper.sample(k)
+        kw: dict[str, Any] = {"neighbors": w.neighbors} if stepper.sensing else {}
         if truth:
-            kw["leader_twist"] = tw[ridx[0]]
-        cmds[k] = ctrl.step(tk, refs, p[fidx], **kw)
+            kw["leader_twist"] = w.twists[ridx[0]]
+        log.cmds[k] = ctrl.step(w.t, w.references, w.poses[fidx], **kw)
         for key, val in ctrl.status_arrays().items():
             status.setdefault(key, []).append(val)
-        t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
+        log.add(w)
         if k < setup.n_steps:
-            world.step(cmds[k])
-    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+            stepper.advance(log.cmds[k])
+    out = log.series()
     out.update({key: np.array(vals) for key, vals in status.items()})
     return out
-
 
 
 def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.0,
@@ -241,8 +232,6 @@ own pose arrives. ``own_over_link=False``:
     Returns the series of :func:`run_offline` (``status.*`` from each follower's newest step).
     """
     rng = np.random.default_rng(seed)
-    world = setup.make_world()
-    names, fidx, src, ridx = _layout(setup)
     up = up_steps if own_over_link else 0
     dt_ns = dt_to_ns(setup.dt)
     followers = runtimes(setup, "latest", input_guard=True, delay_compensation=compensate,
@@ -250,29 +239,26 @@ own pose arrives. ``own_over_link=False``:
     origin = 10**18                                             # host time of world step 0 (ns)
     for f in followers:
         f.on_time_origin(origin)
-    n_k, nv, nf, n_ref = setup.n_steps + 1, len(names), len(fidx), len(setup.reference_names)
-    t, poses = np.empty(n_k), np.empty((n_k, nv, 7))
-    twists, cmds = np.empty((n_k, nv, 6)), np.zeros((n_k, nf, 6))
-    refs_log = np.empty((n_k, n_ref, 7))
+    stepper = WorldStepper(setup)
+    log = _Log(setup, stepper)
+    fidx, nf = stepper.follower_rows, len(followers)
     in_flight: dict[int, list[tuple[int, np.ndarray]]] = {}    # arrival step -> (follower, cmd)
     applied = np.zeros((nf, 6))
     status: list[dict[str, Any] | None] = [None] * nf
     rows: list[list[dict[str, Any] | None]] = []
-    for k in range(n_k):
-        p, tw = world.poses(), world.twists()
-        refs = p[ridx] if src is None else np.asarray(src.poses(setup.time(k)), dtype=float)
-        t[k], poses[k], twists[k], refs_log[k] = setup.time(k), p, tw, refs
+    for k in range(setup.n_steps + 1):
+        log.add(stepper.sample(k))
         now = origin + k * dt_ns + dt_ns // 2                  # host time the inputs arrive
         s = k - down_steps                                       # step of the poses arriving now
         for j, f in enumerate(followers):
             if s >= 0:
-                for name, pose in zip(f.refs, refs_log[s]):
+                for name, pose in zip(f.refs, log.refs[s]):
                     if rng.random() >= loss:
                         f.on_reference(name, s * dt_ns, "map", pose)
             s_own = s if own_over_link else k
             if s_own < 0 or (own_over_link and rng.random() < loss):
                 continue                                         # own pose lost: no step
-            f.on_own_pose(s_own * dt_ns, "map", poses[s_own, fidx[j]], now)
+            f.on_own_pose(s_own * dt_ns, "map", log.poses[s_own, fidx[j]], now)
             out = f.step(now)
             if out is None:
                 continue
@@ -281,11 +267,11 @@ own pose arrives. ``own_over_link=False``:
                 in_flight.setdefault(k + up, []).append((j, out.command))
         for j, cmd in in_flight.pop(k, []):
             applied[j] = cmd
-        cmds[k] = applied
+        log.cmds[k] = applied
         rows.append(list(status))
         if k < setup.n_steps:
-            world.step(applied)
-    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+            stepper.advance(applied)
+    out = log.series()
     first = next((i for i, row in enumerate(rows) if all(st is not None for st in row)), None)
     if first is not None:             # before every follower stepped: its first status, repeated
         out.update(_stack_status([[st if st is not None else rows[first][j]

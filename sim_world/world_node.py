@@ -5,6 +5,8 @@ truth for evaluation only), ``/clock`` and, once, ``/formation/run_info`` (the s
 follower's parameters, latched). Subscribes each follower's command (``/<f>/cmd_vel``
 TwistStamped in the body frame, or ``cmd_drive`` / ``cmd_wrench`` for cars and fully actuated
 bodies, see :mod:`formation_ctrl.commands`; stamp = the pose stamp the command answers).
+Each step is sampled and advanced by :class:`sim_world.stepping.WorldStepper`, the same step
+the offline simulator uses.
 
 Time modes:
   * ``lockstep`` (default): publish step k, wait until every follower's command for step k has
@@ -43,6 +45,7 @@ from formation_ctrl.commands import command_kind  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog  # noqa: E402
 from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
+from sim_world.stepping import WorldStepper  # noqa: E402
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
@@ -75,8 +78,8 @@ class WorldNode(Node):
             raise ScenarioError(f"parameter 'mode': {self.mode!r} is not one of lockstep, realtime")
         overrides = {} if math.isnan(t_end) else {"t_end": float(t_end)}
         self.setup = build_setup(scenario, preset or None, overrides)
-        self.world = self.setup.make_world()
-        self.dt_ns = rc.dt_to_ns(self.setup.dt)
+        self.stepper = WorldStepper(self.setup, sensing=None)
+        self.dt_ns = self.stepper.dt_ns
         self._make_interfaces()
         self.misses = {f: 0 for f in self.setup.follower_names}
         lost_steps = int(rc.declare(self, "lost_after_steps", 3, "consecutive missed steps after "
@@ -116,8 +119,7 @@ class WorldNode(Node):
         self.cmd_subs = [self.create_subscription(
             cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m),
             rc.control_qos(self.qos_reliability)) for i, f in enumerate(s.follower_names)]
-        self.sensing = getattr(self.world, "sensor", None) is not None
-        if self.sensing:
+        if self.stepper.sensing:
             from msg_defs.msg import Neighbors
             self.neighbor_pubs = [self.create_publisher(Neighbors, f"/{f}/neighbors", rc.DATA_QOS)
                                   for f in s.follower_names]
@@ -183,16 +185,17 @@ class WorldNode(Node):
     def publish_step(self, k: int) -> None:
         """Poses of step k first (followers wait for them), then odometry and /clock."""
         stamp = rc.step_stamp(k, self.dt_ns)
-        poses, twists = self.world.poses(), self.world.twists()
-        self.sent_wall[k * self.dt_ns] = time.monotonic()
-        for pose_pub, pose in zip(self.pose_pubs, poses):
+        sample = self.stepper.sample(k)
+        self.sent_wall[sample.stamp_ns] = time.monotonic()
+        for pose_pub, pose in zip(self.pose_pubs, sample.poses):
             msg = PoseStamped()
             msg.header.stamp, msg.header.frame_id = stamp, rc.MAP_FRAME
             rc.fill_pose(msg.pose, pose)
             pose_pub.publish(msg)
-        if self.sensing:
-            self.publish_neighbors(stamp)
-        for v, odom_pub, pose, twist in zip(self.setup.world_vehicles, self.odom_pubs, poses, twists):
+        if sample.neighbors is not None:
+            self.publish_neighbors(stamp, sample.neighbors)
+        for v, odom_pub, pose, twist in zip(self.setup.world_vehicles, self.odom_pubs,
+                                            sample.poses, sample.twists):
             odom = Odometry()
             odom.header.stamp, odom.header.frame_id = stamp, rc.MAP_FRAME
             odom.child_frame_id = f"{v}/base_link"
@@ -201,12 +204,11 @@ class WorldNode(Node):
             odom_pub.publish(odom)
         self.clock_pub.publish(Clock(clock=stamp))
 
-    def publish_neighbors(self, stamp) -> None:
-        """Each follower's range-sensor view (body frame) of this step."""
+    def publish_neighbors(self, stamp, detections: list) -> None:
+        """Each follower's range-sensor view (body frame, ``(m, 3)`` m) of this step."""
         from geometry_msgs.msg import Point
         from msg_defs.msg import Neighbors
-        for f, pub, seen in zip(self.setup.follower_names, self.neighbor_pubs,
-                                self.world.neighbors()):
+        for f, pub, seen in zip(self.setup.follower_names, self.neighbor_pubs, detections):
             msg = Neighbors()
             msg.header.stamp, msg.header.frame_id = stamp, f"{f}/base_link"
             msg.positions = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in seen]
@@ -224,7 +226,7 @@ class WorldNode(Node):
             rc.spin_until(executor, self.cmd_subs, answered, self.command_timeout)
             rc.drain(self.cmd_subs)   # a lost follower that answered again is back
             self._account(k, self._late(target))
-            self.world.step(self._applied_commands())
+            self.stepper.advance(self._applied_commands())
             self.sent_wall.pop(target, None)
             self._report_progress(k)
 
@@ -291,7 +293,7 @@ class WorldNode(Node):
                     executor.spin_once(timeout_sec=remaining)
             target = k * self.dt_ns
             self._account(k, self._late(target))
-            self.world.step(self._applied_commands())
+            self.stepper.advance(self._applied_commands())
             self.sent_wall.pop(target - 50 * self.dt_ns, None)
             self._report_progress(k)
 
