@@ -21,6 +21,7 @@ from formation_ctrl import bagio
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
 from formation_ctrl.schemes import Scheme, SchemeError, get_scheme
 from sim_world.scenario import build_setup
+from sim_world.stepping import WorldStepper
 
 
 def _scheme(name: str) -> Scheme:
@@ -107,8 +108,6 @@ def rerun(path: str | Path, preset: str | None = None,
     stamps = run.poses[all_refs[0]].stamp_ns
     for r in all_refs[1:]:
         stamps = np.intersect1d(stamps, run.poses[r].stamp_ns, assume_unique=True)
-    world = setup.make_world() if closed_loop else None
-    wnames = list(setup.world_vehicles) if closed_loop else []
     lead0 = all_refs[0]
     n = len(stamps)
     cmds = {f: np.full((n, 6), np.nan) for f in names}
@@ -123,6 +122,8 @@ def rerun(path: str | Path, preset: str | None = None,
         raise EvaluationError(f"{run.path}: no /{lead0}/odom: the scheme's comparison baseline "
                               "needs the leader's twist")
     sensing = {f for f in names if runtimes[f].needs.neighbors}
+    stepper = WorldStepper(setup, sensing=bool(sensing)) if closed_loop else None
+    wnames = list(setup.world_vehicles) if closed_loop else []
     seen = {} if closed_loop else {f: recorded_neighbors(run, f) for f in sensing}
     for f in seen:
         if not seen[f]:
@@ -130,23 +131,22 @@ def rerun(path: str | Path, preset: str | None = None,
                                   "of its safety filter needs them")
     for k in range(n):
         ns = int(stamps[k])
-        wp = world.poses() if closed_loop else None
-        nbrs = world.neighbors() if closed_loop and sensing else None
+        sample = stepper.sample(k) if closed_loop else None
         step_cmd = []
         for f in names:
             rt = runtimes[f]
             if closed_loop:
-                own = wp[wnames.index(f)]
+                own = sample.poses[wnames.index(f)]
             else:
                 i, ok = run.poses[f].at(stamps[k:k + 1])
                 if not ok[0]:
                     step_cmd.append(np.zeros(6))
                     continue
                 own = run.poses[f].values[i[0]]
-            for j, r in enumerate(refs_names[f]):
+            for r in refs_names[f]:
                 rt.on_reference(r, ns, "map", ref_pose[r][k])
             if f in sensing:
-                detections = (nbrs[setup.follower_names.index(f)] if closed_loop
+                detections = (sample.neighbors[setup.follower_names.index(f)] if closed_loop
                               else seen[f].get(ns))
                 if detections is not None:
                     rt.on_neighbors(ns, detections)
@@ -172,7 +172,7 @@ def rerun(path: str | Path, preset: str | None = None,
                     full[j] = step_cmd[names.index(f)]
                 else:
                     full[j] = run.cmds[f].values[run.cmds[f].at(stamps[k:k + 1])[0][0]]
-            world.step(full)
+            stepper.advance(full)
     t_all = run.time(stamps)
     t0 = max(0.0, float(t_all[0])) if t_all[-1] > 0 else float(t_all[0])
     wins = default_windows(run, t0, float(t_all[-1]))
