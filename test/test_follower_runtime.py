@@ -141,7 +141,8 @@ def test_bad_leader_input_is_rejected_counted_and_the_command_stays_bounded(bad)
     assert np.all(np.isfinite(cmd)) and 0.0 <= cmd[0] <= 60.0 and abs(cmd[5]) <= 1.0
     for k in range(31, 40):                        # and it carries on normally
         out = feed(rt, k, *straight(k))
-        assert not out.input_rejected and out.missed_inputs == 1 and np.all(np.isfinite(out.command))
+        assert not out.input_rejected and out.missed_inputs == 1
+        assert np.all(np.isfinite(out.command))
 
 
 def test_bad_own_pose_is_skipped_and_the_next_one_answered():

@@ -23,11 +23,13 @@ its link works both ways (the world starts when all followers did), and with
 ``delay_compensation`` (default on, twist commands) it answers the pose of step s with the
 command for the step k at which that command will reach the world: its own pose is predicted
 from s to k by replaying the commands it sent (a Smith predictor,
-:class:`~formation_ctrl.runtime.prediction.OwnMotionPredictor`), the references are extrapolated to k,
-and the controller steps at t(k). k comes from the world's ``/formation/time_origin``, the host
-clock (synchronised between hosts, NTP/PTP) and the link delay (measured world->follower,
-assumed the same back unless ``uplink_delay`` says otherwise; :class:`~formation_ctrl.
-runtime.prediction.LinkClock`). On loopback k = s and nothing changes.
+:class:`~formation_ctrl.runtime.prediction.OwnMotionPredictor`), the references are
+extrapolated to k, and the controller steps at t(k). k comes from the world's
+``/formation/time_origin``, the host clock (synchronised between hosts, NTP/PTP) and the link
+delay (measured world->follower, assumed the same back unless ``uplink_delay`` says otherwise;
+:class:`~formation_ctrl.runtime.prediction.LinkClock`). On loopback k = s and nothing changes.
+All of this is the runtime's; the node declares the parameters, converts messages to arrays
+and publishes what the runtime returns.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.nodes.status_msg import status_message  # noqa: E402
 from formation_ctrl.params import ParameterError  # noqa: E402
 from builtin_interfaces.msg import Time  # noqa: E402
-from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup, StepOutput  # noqa: E402
+from formation_ctrl.runtime import (FollowerRuntime, RuntimeConfig, RuntimeGroup,  # noqa: E402
+                                    StepOutput)
 from formation_ctrl.runtime.follower import SYNC_MODES  # noqa: E402
 from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names  # noqa: E402
 
