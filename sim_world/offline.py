@@ -1,18 +1,18 @@
 """Offline (ROS-free) simulation of a scenario :class:`~sim_world.scheme.Setup`.
 
 The reference loop is exactly the lockstep DDS order: at step k, ``poses = world.poses()``,
-every controller steps on (t_k, reference poses, own pose) in follower order, then
-``world.step(commands)``. Step k = n_steps is recorded too (poses and the command that would be
-applied), so series cover t_start ... t_start + n_steps dt inclusive.
+every follower's :class:`~formation_ctrl.runtime.FollowerRuntime` (exact sync, stamps
+``k * round(dt * 1e9)`` ns as the world publishes them) takes its inputs and steps its controller
+on (t_k, reference poses, own pose) in follower order, then ``world.step(commands)``. Step
+k = n_steps is recorded too (poses and the command that would be applied), so series cover
+t_start ... t_start + n_steps dt inclusive.
 
-Controllers with ``needs_neighbors = True`` (the collision-avoidance filter,
-:mod:`formation_ctrl.safety`) get the keyword ``neighbors = world.neighbors()[j]``: the ``(m, 3)``
-body-frame relative positions follower j's range sensor reports at step k (over DDS the world
-publishes the same on ``/<f>/neighbors``).
-
-Comparison baselines that need ground truth (a controller with ``needs_leader_twist = True``,
-e.g. nn_adaptive's ``true_delta``) get the first reference vehicle's true body twist as the
-keyword ``leader_twist``; normal controllers never see it.
+The inputs a follower takes besides the poses come from its scheme's ``needs(params)``:
+``neighbors`` (the collision-avoidance filter, :mod:`formation_ctrl.safety`) is
+``world.neighbors()[j]``, the ``(m, 3)`` body-frame relative positions follower j's range sensor
+reports at step k (over DDS the world publishes the same on ``/<f>/neighbors``);
+``leader_twist`` (comparison baselines that need ground truth, e.g. the ``true_delta`` law) is
+the first reference vehicle's true body twist; normal controllers never see it.
 """
 
 from __future__ import annotations
@@ -22,7 +22,11 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl.pose import planar
+from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
+from formation_ctrl.runtime.stamps import dt_to_ns
+from formation_ctrl.schemes import get_scheme
 from sim_world.scheme import Setup
+from sim_world.stepping import WorldSample, WorldStepper
 
 
 _NUM = (bool, int, float, np.floating, np.integer, np.bool_)
@@ -64,13 +68,25 @@ def _stack_status(rows: list[list[dict[str, Any]]]) -> dict[str, np.ndarray]:
     return out
 
 
-def _layout(setup: Setup) -> tuple[list[str], list[int], Any, list[int]]:
-    """(world vehicle names, follower rows, reference source or None, reference rows)."""
-    names = list(setup.world_vehicles)
-    fidx = [names.index(n) for n in setup.follower_names]
-    src = setup.reference_source
-    ridx = [names.index(n) for n in setup.reference_names] if src is None else []
-    return names, fidx, src, ridx
+class _Log:
+    """The recorded series of a run: :meth:`add` each step's world sample and commands."""
+
+    def __init__(self, setup: Setup, stepper: WorldStepper) -> None:
+        n_k, nv = setup.n_steps + 1, len(setup.world_vehicles)
+        nf, n_ref = len(setup.follower_names), len(setup.reference_names)
+        self.setup, self.stepper = setup, stepper
+        self.t, self.poses = np.empty(n_k), np.empty((n_k, nv, 7))
+        self.twists, self.cmds = np.empty((n_k, nv, 6)), np.zeros((n_k, nf, 6))
+        self.refs = np.empty((n_k, n_ref, 7))
+
+    def add(self, w: WorldSample) -> None:
+        k = w.k
+        self.t[k], self.poses[k], self.twists[k], self.refs[k] = w.t, w.poses, w.twists, \
+            w.references
+
+    def series(self) -> dict[str, Any]:
+        return _series(self.setup, self.t, self.poses, self.twists, self.cmds, self.refs,
+                       self.stepper.reference_rows)
 
 
 def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
@@ -91,39 +107,62 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     """
     if fast and "make_batch_controller" in setup.extra:
         return _run_batched(setup)
-    world = setup.make_world()
-    names, fidx, src, ridx = _layout(setup)
-    ctrls = [setup.make_controller(n) for n in setup.follower_names]
-    truth = [bool(getattr(c, "needs_leader_twist", False)) for c in ctrls]
-    sensing = [bool(getattr(c, "needs_neighbors", False)) for c in ctrls]
-    n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
-    t = np.empty(n_k)
-    poses = np.empty((n_k, nv, 7))
-    twists = np.empty((n_k, nv, 6))
-    cmds = np.zeros((n_k, nf, 6))
-    n_ref = len(setup.reference_names)
-    refs_log = np.empty((n_k, n_ref, 7))
+    followers = runtimes(setup, "exact")
+    stepper = WorldStepper(setup, sensing=any(f.needs.neighbors for f in followers))
+    log = _Log(setup, stepper)
+    fidx, ridx = stepper.follower_rows, stepper.reference_rows
     rows: list[list[dict[str, Any]]] = []
-    for k in range(n_k):
-        tk = setup.time(k)
-        p = world.poses()
-        tw = world.twists()
-        refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
+    for k in range(setup.n_steps + 1):
+        w = stepper.sample(k)
         row = []
-        nbrs = world.neighbors() if any(sensing) else None
-        for j, c in enumerate(ctrls):
-            kw: dict[str, Any] = {"neighbors": nbrs[j]} if sensing[j] else {}
-            if truth[j] and ridx:
-                kw["leader_twist"] = tw[ridx[0]]
-            cmds[k, j] = c.step(tk, refs, p[fidx[j]], **kw)
-            row.append(c.status())
+        for j, f in enumerate(followers):
+            feed(f, w.stamp_ns, w.references, w.poses[fidx[j]], w.stamp_ns,
+                 neighbors=w.neighbors[j] if f.needs.neighbors else None,
+                 leader_twist=w.twists[ridx[0]] if f.needs.leader_twist and ridx else None)
+            out = f.step(w.stamp_ns)
+            log.cmds[k, j] = out.command
+            row.append(out.controller_status)
         rows.append(row)
-        t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
+        log.add(w)
         if k < setup.n_steps:
-            world.step(cmds[k])
-    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+            stepper.advance(log.cmds[k])
+    out = log.series()
     out.update(_stack_status(rows))
     return out
+
+
+def runtimes(setup: Setup, sync: str, **settings: Any) -> list[FollowerRuntime]:
+    """One :class:`~formation_ctrl.runtime.FollowerRuntime` per follower of ``setup`` (its
+    controller from ``setup.make_controller``; ``settings``: :class:`~formation_ctrl.runtime.
+    RuntimeConfig` fields). The input guard is off: the simulator's own poses are trusted (and
+    a guard passes unit quaternions through unchanged anyway)."""
+    scheme = get_scheme(setup.scenario["scheme"])
+    out = []
+    for name in setup.follower_names:
+        config = RuntimeConfig(name=name, references=tuple(setup.reference_names), sync=sync,
+                               t_start=setup.t_start, dt=setup.dt,
+                               command_kind=setup.command_kind,
+                               **{"input_guard": False, **settings})
+        out.append(FollowerRuntime(scheme, setup.controller_params(name), config,
+                                   controller=setup.make_controller(name)))
+    return out
+
+
+def feed(follower: FollowerRuntime, ns: int, references: np.ndarray | None,
+         own: np.ndarray | None, now_ns: int, neighbors: np.ndarray | None = None,
+         leader_twist: np.ndarray | None = None) -> None:
+    """Hand one stamp's inputs (those not None) to a follower: reference poses ``(n_ref, 7)``,
+    own pose ``(7,)`` (received at host time ``now_ns``), neighbours ``(m, 3)``, leader twist
+    ``(6,)``; all stamped ``ns``, frame ``map``."""
+    if references is not None:
+        for name, pose in zip(follower.refs, references):
+            follower.on_reference(name, ns, "map", pose)
+    if neighbors is not None:
+        follower.on_neighbors(ns, neighbors)
+    if leader_twist is not None:
+        follower.on_leader_twist(ns, leader_twist)
+    if own is not None:
+        follower.on_own_pose(ns, "map", own, now_ns)
 
 
 def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
@@ -144,36 +183,28 @@ def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
 
 def _run_batched(setup: Setup) -> dict[str, Any]:
     """Fast path: one batch controller for all followers (same loop order otherwise)."""
-    world = setup.make_world()
-    names, fidx, src, ridx = _layout(setup)
     ctrl = setup.extra["make_batch_controller"]()
-    truth = bool(getattr(ctrl, "needs_leader_twist", False)) and bool(ridx)
-    sensing = bool(getattr(ctrl, "needs_neighbors", False))
-    n_k, nv, nf = setup.n_steps + 1, len(names), len(fidx)
-    t = np.empty(n_k)
-    poses = np.empty((n_k, nv, 7))
-    twists = np.empty((n_k, nv, 6))
-    cmds = np.zeros((n_k, nf, 6))
-    refs_log = np.empty((n_k, len(setup.reference_names), 7))
+    scheme = get_scheme(setup.scenario["scheme"])
+    needs = [scheme.needs(setup.controller_params(n)) for n in setup.follower_names]
+    stepper = WorldStepper(setup, sensing=any(n.neighbors for n in needs))
+    log = _Log(setup, stepper)
+    fidx, ridx = stepper.follower_rows, stepper.reference_rows
+    truth = any(n.leader_twist for n in needs) and bool(ridx)
     status: dict[str, list] = {}
-    for k in range(n_k):
-        tk = setup.time(k)
-        p = world.poses()
-        tw = world.twists()
-        refs = p[ridx] if src is None else np.asarray(src.poses(tk), dtype=float)
-        kw: dict[str, Any] = {"neighbors": world.neighbors()} if sensing else {}
+    for k in range(setup.n_steps + 1):
+        w = stepper.sample(k)
+        kw: dict[str, Any] = {"neighbors": w.neighbors} if stepper.sensing else {}
         if truth:
-            kw["leader_twist"] = tw[ridx[0]]
-        cmds[k] = ctrl.step(tk, refs, p[fidx], **kw)
+            kw["leader_twist"] = w.twists[ridx[0]]
+        log.cmds[k] = ctrl.step(w.t, w.references, w.poses[fidx], **kw)
         for key, val in ctrl.status_arrays().items():
             status.setdefault(key, []).append(val)
-        t[k], poses[k], twists[k], refs_log[k] = tk, p, tw, refs
+        log.add(w)
         if k < setup.n_steps:
-            world.step(cmds[k])
-    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+            stepper.advance(log.cmds[k])
+    out = log.series()
     out.update({key: np.array(vals) for key, vals in status.items()})
     return out
-
 
 
 def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.0,
@@ -186,64 +217,61 @@ def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.
     ``k + down_steps``, a command sent at step k reaches the world at ``k + up_steps`` (the world
     then holds it, like the real-time world), and each message (the follower's own pose, each of
     its reference poses, its command) is lost with probability ``loss``. A follower steps when its
-    own pose arrives. ``own_over_link=False``: only the reference poses cross the link (a vehicle
-    that localises itself on board and drives its own actuators).
+own pose arrives. ``own_over_link=False``:
+    only the reference poses cross the link (a vehicle that localises itself on board and drives
+    its own actuators).
 
-    The follower does what :class:`~formation_ctrl.nodes.follower_node.FollowerNode` does in
-    real time: it extrapolates the references (:class:`~formation_ctrl.prediction.
-    ReferencePredictor`) and, with ``compensate`` (delay compensation, the node's default), also
-    predicts its own pose (:class:`~formation_ctrl.prediction.OwnMotionPredictor`), both to the
-    step its command will act on; without, the references go to its own pose's stamp only.
+    Each follower is a :class:`~formation_ctrl.runtime.FollowerRuntime` in real-time mode
+    (``latest``), exactly as the node runs it: it steps when a new own pose arrives, extrapolates
+    the references and, with ``compensate`` (delay compensation, the node's default), also
+    predicts its own pose, both to the step its command will act on; without, the references go
+    to its own pose's stamp only. Its host clock is simulated: the world published step 0 at
+    ``origin`` (the time origin it is given) and the inputs of step k arrive half a step after
+    ``origin + k dt``; the uplink delay is ``up_steps dt`` (the node's ``uplink_delay``).
 
     Returns the series of :func:`run_offline` (``status.*`` from each follower's newest step).
     """
-    from formation_ctrl.prediction import OwnMotionPredictor, ReferencePredictor
-
     rng = np.random.default_rng(seed)
-    world = setup.make_world()
-    names, fidx, src, ridx = _layout(setup)
-    ctrls = [setup.make_controller(n) for n in setup.follower_names]
-    n_k, nv, nf, n_ref = setup.n_steps + 1, len(names), len(fidx), len(setup.reference_names)
     up = up_steps if own_over_link else 0
-    dt_ns = round(setup.dt * 1e9)
-    ref_pred = [[ReferencePredictor(max_prediction) for _ in range(n_ref)] for _ in range(nf)]
-    own_pred = [OwnMotionPredictor(setup.dt) for _ in range(nf)]
-    t, poses = np.empty(n_k), np.empty((n_k, nv, 7))
-    twists, cmds = np.empty((n_k, nv, 6)), np.zeros((n_k, nf, 6))
-    refs_log = np.empty((n_k, n_ref, 7))
+    dt_ns = dt_to_ns(setup.dt)
+    followers = runtimes(setup, "latest", input_guard=True, delay_compensation=compensate,
+                         uplink_delay=up * setup.dt, max_prediction=max_prediction)
+    origin = 10**18                                             # host time of world step 0 (ns)
+    for f in followers:
+        f.on_time_origin(origin)
+    stepper = WorldStepper(setup)
+    log = _Log(setup, stepper)
+    fidx, nf = stepper.follower_rows, len(followers)
     in_flight: dict[int, list[tuple[int, np.ndarray]]] = {}    # arrival step -> (follower, cmd)
     applied = np.zeros((nf, 6))
     status: list[dict[str, Any] | None] = [None] * nf
     rows: list[list[dict[str, Any] | None]] = []
-    for k in range(n_k):
-        p, tw = world.poses(), world.twists()
-        refs = p[ridx] if src is None else np.asarray(src.poses(setup.time(k)), dtype=float)
-        t[k], poses[k], twists[k], refs_log[k] = setup.time(k), p, tw, refs
+    for k in range(setup.n_steps + 1):
+        log.add(stepper.sample(k))
+        now = origin + k * dt_ns + dt_ns // 2                  # host time the inputs arrive
         s = k - down_steps                                       # step of the poses arriving now
-        for j, c in enumerate(ctrls):
+        for j, f in enumerate(followers):
             if s >= 0:
-                for r in range(n_ref):
+                for name, pose in zip(f.refs, log.refs[s]):
                     if rng.random() >= loss:
-                        ref_pred[j][r].add(s * dt_ns, refs_log[s, r])
+                        f.on_reference(name, s * dt_ns, "map", pose)
             s_own = s if own_over_link else k
-            if s_own < 0 or (own_over_link and rng.random() < loss) or any(
-                    not rp.samples for rp in ref_pred[j]):
+            if s_own < 0 or (own_over_link and rng.random() < loss):
                 continue                                         # own pose lost: no step
-            target = k + up if compensate else s_own
-            own = own_pred[j].predict(poses[s_own, fidx[j]], s_own, target)
-            ref = np.stack([rp.predict(target * dt_ns) for rp in ref_pred[j]])
-            cmd = c.step(setup.time(target), ref, own)
-            status[j] = c.status()
-            own_pred[j].record(k + up, cmd)
+            f.on_own_pose(s_own * dt_ns, "map", log.poses[s_own, fidx[j]], now)
+            out = f.step(now)
+            if out is None:
+                continue
+            status[j] = out.controller_status
             if not own_over_link or rng.random() >= loss:
-                in_flight.setdefault(k + up, []).append((j, cmd))
+                in_flight.setdefault(k + up, []).append((j, out.command))
         for j, cmd in in_flight.pop(k, []):
             applied[j] = cmd
-        cmds[k] = applied
+        log.cmds[k] = applied
         rows.append(list(status))
         if k < setup.n_steps:
-            world.step(applied)
-    out = _series(setup, t, poses, twists, cmds, refs_log, ridx)
+            stepper.advance(applied)
+    out = log.series()
     first = next((i for i, row in enumerate(rows) if all(st is not None for st in row)), None)
     if first is not None:             # before every follower stepped: its first status, repeated
         out.update(_stack_status([[st if st is not None else rows[first][j]

@@ -31,5 +31,5 @@ SCHEME = Scheme(
     world=f"{__name__}.world:build_setup",
     monte_carlo=f"{__name__}.monte_carlo:HOOKS",
     scenario_sections=("dimension", "virtual_leaders", "controller", "followers",
-                       "default_preset", "presets", "safety", "sensing"),
+                       "default_preset", "presets", "preset", "safety", "sensing"),
 )
