@@ -68,7 +68,43 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "subscriptions (default reliable; over a lossy link use best_effort: "
                              "with reliable, a lost sample holds back the newer ones and stalls "
                              "the control loop, README 'Links between hosts')")
-    return parser.parse_args(argv)
+    lead = parser.add_argument_group(
+        "recorded leader", "drive the scenario's leader from a rosbag2 recording (MCAP or SQLite3 "
+        "bag directory, or a bare .mcap): poses interpolated to the world step and moved to "
+        "start at the scenario leader's initial pose; the run lasts the recording unless "
+        "--t-end is shorter")
+    lead.add_argument("--leader-bag", default=None, metavar="BAG", help="the bag")
+    lead.add_argument("--leader-topic", default=None, metavar="T",
+                      help="its pose topic: PoseStamped, PoseWithCovarianceStamped, Odometry or "
+                           "TFMessage (/tf); default: the bag's only pose topic")
+    lead.add_argument("--leader-frame", default=None, metavar="FRAME",
+                      help="TFMessage topics: the leader's child_frame_id")
+    lead.add_argument("--leader-max-gap", type=float, default=0.5, metavar="S",
+                      help="longest allowed time between two poses (s, default 0.5)")
+    args = parser.parse_args(argv)
+    if args.leader_bag is None and (args.leader_topic or args.leader_frame):
+        parser.error("--leader-topic / --leader-frame need --leader-bag")
+    if not args.leader_max_gap > 0:
+        parser.error("--leader-max-gap must be > 0")
+    return args
+
+
+def leader_recording(args: argparse.Namespace) -> dict:
+    """Scenario overrides for ``--leader-bag`` (none without it): the leader section with its
+    ``recording`` and ``t_end`` (the recording's duration unless ``--t-end`` is given)."""
+    if args.leader_bag is None:
+        return {}
+    from sim_world.recorded_leader import recording_overrides
+    from sim_world.scenario import load_scenario
+    return recording_overrides(load_scenario(args.scenario), args.leader_bag, args.leader_topic,
+                               args.leader_frame, args.t_end, args.leader_max_gap)
+
+
+def write_scenario(setup, path: Path) -> str:
+    """Write the run's scenario mapping (overrides applied) to ``path``; returns the path."""
+    import yaml
+    path.write_text(yaml.safe_dump(setup.scenario, sort_keys=False))
+    return str(path)
 
 
 def check_bag_dir(bag_dir: Path, name: str) -> Path:
@@ -178,11 +214,17 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
     from sim_world.scenario import build_setup
 
     overrides = {} if args.t_end is None else {"t_end": args.t_end}
+    overrides.update(leader_recording(args))
     setup = build_setup(args.scenario, args.preset or None, overrides)
+    if args.leader_bag is not None:
+        from sim_world.recorded_leader import check_replayed
+        check_replayed(setup)
     name = args.name or f"{setup.scenario['name']}_{dt.datetime.now():%Y%m%d_%H%M%S}"
     bag_path = None if args.no_record else check_bag_dir(Path(args.bag_dir), name)
 
     work = Path(tempfile.mkdtemp(prefix=f"formation_run_{name}_"))
+    if args.leader_bag is not None:     # the nodes read the scenario with its leader.recording
+        args.scenario = write_scenario(setup, work / "scenario.yaml")
     env = dict(os.environ)
     group = (group_factory or ProcessGroup)(work, env)
     ros = ["--ros-args"]

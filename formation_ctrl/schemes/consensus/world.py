@@ -9,7 +9,9 @@ neighbours' rows and its own pose).
 
 Scenario sections (see ``scenarios/consensus_line.yaml``):
 
-* ``leader``: ``name`` (default "leader") plus :func:`sim_world.leader_model.leader_config`.
+* ``leader``: ``name`` (default "leader") plus :func:`sim_world.leader_model.leader_config`,
+  or a ``recording`` replayed from ``initial`` (:func:`sim_world.recorded_leader.scenario_leader`;
+  ``t_end`` is then at most the recording's end).
 * ``followers``: list of ``{name, offset: [x, y], initial: {x, y, heading}, neighbors?}``;
   ``offset`` is the slot in the leader's body frame (m), ``initial`` the start position in the
   leader's axes at ``t_start`` (m) and the yaw relative to the leader's (rad, default 0).
@@ -31,7 +33,8 @@ import numpy as np
 from formation_ctrl.params import ParameterError
 from formation_ctrl.schemes.consensus.controller import (PARAMETERS, controller_from_params,
                                                          resolve_params)
-from sim_world.leader_model import leader_trajectory
+from sim_world.recorded_leader import scenario_leader
+from sim_world.scenario import ScenarioError
 from sim_world.scenario import field_error as _err
 from sim_world.scenario import finite_number as _num
 from sim_world.scheme import Setup
@@ -118,7 +121,9 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         raise _err("leader", "missing or not a mapping")
     leader_name = str(leader_sec.get("name", "leader"))
     try:
-        traj = leader_trajectory({k: v for k, v in leader_sec.items() if k != "name"}, dt, t_end)
+        traj, t_end = scenario_leader(leader_sec, dt, t_start, t_end)
+    except ScenarioError:
+        raise
     except ValueError as exc:
         text = str(exc)
         raise _err(text.split(":")[0], text.partition(":")[2].strip()) from None

@@ -7,8 +7,10 @@ unicycles (:class:`sim_world.vehicles.Unicycle`). Every follower runs
 
 Scenario sections (see ``scenarios/v_shape.yaml``):
 
-* ``leader``: ``name`` (default "leader") plus :func:`sim_world.leader_model.leader_config`.
-  For t < 0 (pre-initialisation) the leader drives straight at u(0), reaching its t = 0 pose.
+* ``leader``: ``name`` (default "leader") plus :func:`sim_world.leader_model.leader_config`,
+  or a ``recording`` replayed from ``initial`` (:func:`sim_world.recorded_leader.scenario_leader`;
+  ``t_end`` is then at most the recording's end). For t < 0 (pre-initialisation) the leader
+  drives straight at u(0), reaching its t = 0 pose.
 * ``formation``: ``{type: v_shape, d1, d2}`` (followers in order behind / rear-left /
   rear-right) or ``{type: explicit}`` with a ``spec: {distance, bearing}`` per follower.
 * ``followers``: list of ``{name, initial: {x, y, heading}, spec?}``; the initial position is
@@ -31,7 +33,8 @@ from formation_ctrl.geometry import v_shape_specs
 from formation_ctrl.schemes.nn_leader_follower.controller import (
     PARAM_NAMES, PARAMETERS, PRESETS, NNAdaptivePoseBatch, controller_from_params, resolve_params)
 from formation_ctrl.params import ParameterError
-from sim_world.leader_model import LeaderTrajectory, leader_trajectory
+from sim_world.leader_model import LeaderTrajectory
+from sim_world.recorded_leader import scenario_leader
 from sim_world.scheme import Setup
 from sim_world.vehicles import PlanarWorld, Unicycle
 
@@ -115,7 +118,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         raise _err("leader", "missing or not a mapping")
     leader_name = str(leader_sec.get("name", "leader"))
     try:
-        traj = leader_trajectory({k: v for k, v in leader_sec.items() if k != "name"}, dt, t_end)
+        traj, t_end = scenario_leader(leader_sec, dt, t_start, t_end)
     except ScenarioError:
         raise
     except ValueError as exc:

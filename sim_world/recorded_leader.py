@@ -1,0 +1,386 @@
+"""A leader driven by a real recording: poses from a rosbag2 bag replayed as the scenario leader.
+
+A scenario's ``leader`` section may carry ``recording: {bag, topic, frame, max_gap}``
+(``formation-run --leader-bag BAG --leader-topic T [--leader-frame F]`` fills it in). The topic
+carries ``geometry_msgs/PoseStamped``, ``geometry_msgs/PoseWithCovarianceStamped``,
+``nav_msgs/Odometry`` or ``tf2_msgs/TFMessage`` (``/tf``; ``frame`` picks the transform by its
+``child_frame_id`` when there are several). The bag is a rosbag2 directory (MCAP or SQLite3
+storage, with ``metadata.yaml``) or a bare ``.mcap`` file; a relative path is relative to the
+working directory.
+
+* :func:`load_recording` reads and validates the planar poses [x, y, yaw] (m, m, rad; the
+  recording's frame) with times from the message *header* stamps (not the log times): at least
+  2 poses, finite values, strictly increasing stamps, no gap longer than ``max_gap`` (s).
+* :func:`recorded_trajectory` moves the recording rigidly (rotation, then translation) so that
+  its first pose is the scenario leader's initial pose ``leader.initial`` {x, y, psi} at t = 0,
+  and samples it every dt (position linear, heading linear along the shortest angle). The
+  result, :class:`RecordedTrajectory`, *is* a :class:`sim_world.leader_model.LeaderTrajectory`,
+  so the world, the offline simulator and the evaluation use it unchanged.
+* :func:`scenario_leader` is what a scheme's world builder calls for its leader: the recorded
+  trajectory when the section has a ``recording`` (and ``t_end`` clipped to the recording's
+  end), otherwise the single-track model of :mod:`sim_world.leader_model`.
+
+Every problem is one :class:`RecordingError` naming the bag and the topic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+from formation_ctrl import bagio
+from sim_world.leader_model import LeaderTrajectory, leader_config, leader_trajectory
+from sim_world.scenario import ScenarioError, field_error, finite_number, mapping
+
+MAX_GAP = 0.5   # s, default longest allowed time between two consecutive poses
+# message type -> how to reach the pose (TFMessage: per transform)
+POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
+              "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage")
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+RECORDING_KEYS = ("bag", "topic", "frame", "max_gap")
+
+
+class RecordingError(ScenarioError):
+    """A leader recording cannot be used; the message names the bag and the topic."""
+
+
+def _error(bag: Any, topic: str | None, problem: str) -> RecordingError:
+    where = f"leader bag {bag}" + (f", topic {topic}" if topic else "")
+    return RecordingError(f"{where}: {problem}")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Validated planar poses of one topic of a bag.
+
+    Attributes:
+        bag: the bag path (as given); topic: the topic; msgtype: its message type.
+        frame: the header ``frame_id`` the poses are in; child_frame: the TF child frame
+            (TFMessage), else the message's ``child_frame_id`` (Odometry) or "".
+        stamp0_ns: header stamp of the first pose (ns).
+        t_ns: ``(N,)`` header stamps minus ``stamp0_ns`` (ns), strictly increasing.
+        pose: ``(N, 3)`` [x, y, yaw] (m, m, rad) in ``frame``; yaw unwrapped (shortest angle
+            between consecutive poses).
+    """
+
+    bag: str
+    topic: str
+    msgtype: str
+    frame: str
+    child_frame: str
+    stamp0_ns: int
+    t_ns: np.ndarray
+    pose: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        """Time from the first to the last pose (s)."""
+        return float(self.t_ns[-1]) * 1e-9
+
+
+@dataclass(frozen=True)
+class RecordedTrajectory(LeaderTrajectory):
+    """A :class:`LeaderTrajectory` sampled from a :class:`Recording` (shifted to the scenario's
+    start). ``nu`` and ``lateral_acc`` are finite differences of the sampled motion (central,
+    one-sided at the ends); ``delta`` is not recorded: NaN. For t < 0 the leader drives straight
+    at ``initial_speed`` = u(0) (as the model leader does)."""
+
+    recording: Recording
+
+
+class _Topics(NamedTuple):
+    types: dict[str, str]                          # every topic of the bag -> message type
+    encodings: dict[str, str]                      # every topic -> serialization ("cdr")
+    messages: dict[str, list[tuple[int, bytes]]]   # topics read: (log time ns, CDR), by log time
+    problems: list[str]                            # damage met while reading
+
+
+def _read_bag(bag: Path, topic: str | None) -> _Topics:
+    """The one function reading the bag (:func:`formation_ctrl.bagio.read_bag`): every topic's
+    type, and the messages of ``topic`` (of every topic if None). Raises ``bagio.BagError``."""
+    data = bagio.read_bag(bag, None if topic is None else [topic])
+    return _Topics({n: _normal_type(t.msgtype) for n, t in data.topics.items()},
+                   {n: t.encoding for n, t in data.topics.items()},
+                   {n: sorted(zip(t.log_ns, t.data), key=lambda m: m[0])
+                    for n, t in data.topics.items()}, list(data.problems))
+
+
+def _normal_type(msgtype: str) -> str:
+    """``pkg/Name`` -> ``pkg/msg/Name`` (both spellings occur in bags)."""
+    parts = msgtype.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else msgtype
+
+
+def _listing(types: Mapping[str, str], limit: int = 20) -> str:
+    items = [f"{n} ({t})" for n, t in sorted(types.items())]
+    more = f", ... ({len(items) - limit} more)" if len(items) > limit else ""
+    return ", ".join(items[:limit]) + more if items else "no topics at all"
+
+
+def _pick_topic(bag: Any, topic: str | None, types: Mapping[str, str]) -> str:
+    """The requested topic, checked to exist and to carry poses (or the bag's only pose
+    topic when none is requested)."""
+    poses = {n: t for n, t in types.items() if t in POSE_TYPES}
+    kinds = ", ".join(t.rsplit("/", 1)[1] for t in POSE_TYPES)
+    if topic is None or topic not in types:
+        if not poses:
+            raise _error(bag, topic, f"no pose topic in this bag (none of type {kinds}); it "
+                         f"contains: {_listing(types)}")
+        if topic is None and len(poses) == 1:
+            return next(iter(poses))
+        what = "choose one" if topic is None else f"no topic {topic}"
+        raise _error(bag, topic, f"{what}; pose topics of this bag: {_listing(poses)} (all "
+                     f"topics: {_listing(types)})")
+    if types[topic] not in POSE_TYPES:
+        raise _error(bag, topic, f"is of type {types[topic]}, not one of {kinds}; pose topics "
+                     f"of this bag: {_listing(poses) if poses else 'none'}")
+    return topic
+
+
+def _yaw(q: Any, bag: Any, topic: str, i: int) -> float:
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    n = x * x + y * y + z * z + w * w
+    if not math.isfinite(n) or n < 1e-12:
+        raise _error(bag, topic, f"message {i}: orientation quaternion {[x, y, z, w]} is not a "
+                     "finite non-zero rotation")
+    return math.atan2(2.0 * (w * z + x * y), n - 2.0 * (y * y + z * z))
+
+
+def _poses(msgtype: str, msgs: list[Any], frame: str | None, bag: Any, topic: str
+           ) -> tuple[list[tuple[int, float, float, float]], str, str]:
+    """``[(stamp ns, x, y, yaw)]``, the header frame and the child frame of the messages."""
+    rows, frames, children = [], set(), set()
+    if msgtype == TF_TYPE:
+        found: set[str] = set()
+        for i, m in enumerate(msgs):
+            for tr in m.transforms:
+                found.add(tr.child_frame_id)
+                if frame is None or tr.child_frame_id == frame:
+                    frames.add(tr.header.frame_id)
+                    children.add(tr.child_frame_id)
+                    rows.append((bagio.stamp_of(tr), float(tr.transform.translation.x),
+                                 float(tr.transform.translation.y),
+                                 _yaw(tr.transform.rotation, bag, topic, i)))
+        if frame is None and len(found) > 1 or frame is not None and frame not in found:
+            what = "several transforms" if frame is None else f"no transform to {frame}"
+            raise _error(bag, topic, f"{what}; choose the leader's frame among the child frames "
+                         f"{', '.join(sorted(found)) or '(none)'}")
+    else:
+        if frame is not None:
+            raise _error(bag, topic, f"a frame ({frame}) picks a transform of a {TF_TYPE} "
+                         f"topic; this topic is {msgtype}")
+        for i, m in enumerate(msgs):
+            p = m.pose if msgtype == POSE_TYPES[0] else m.pose.pose
+            frames.add(m.header.frame_id)
+            children.add(getattr(m, "child_frame_id", ""))
+            rows.append((bagio.stamp_of(m), float(p.position.x), float(p.position.y),
+                         _yaw(p.orientation, bag, topic, i)))
+    if len(frames) > 1:
+        raise _error(bag, topic, f"poses in several frames ({', '.join(sorted(frames))}); "
+                     "a leader recording needs one")
+    return rows, next(iter(frames), ""), next(iter(children), "")
+
+
+def _check(stamps: np.ndarray, pose: np.ndarray, max_gap: float, bag: Any, topic: str) -> None:
+    """At least 2 poses, finite, strictly increasing stamps, no gap > max_gap (s)."""
+    if len(stamps) < 2:
+        raise _error(bag, topic, f"{len(stamps)} pose(s); a leader recording needs at least 2")
+    bad = np.flatnonzero(~np.isfinite(pose).all(axis=1))
+    if bad.size:
+        raise _error(bag, topic, f"{bad.size} pose(s) with non-finite values (first: message "
+                     f"{bad[0]}, {pose[bad[0]].tolist()})")
+    step = np.diff(stamps)
+    if np.all(step == 0):
+        raise _error(bag, topic, f"all {len(stamps)} header stamps are equal ({stamps[0]} ns): "
+                     "the publisher did not set header.stamp")
+    back = np.flatnonzero(step <= 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise _error(bag, topic, f"header stamps not increasing: message {i} is stamped "
+                     f"{(stamps[i] - stamps[0]) * 1e-9:.9f} s, message {i - 1} "
+                     f"{(stamps[i - 1] - stamps[0]) * 1e-9:.9f} s (after the first stamp); "
+                     f"{back.size} such step(s)")
+    gap = int(np.argmax(step))
+    if step[gap] * 1e-9 > max_gap:
+        raise _error(bag, topic, f"gap of {step[gap] * 1e-9:.3f} s without a pose after "
+                     f"t = {(stamps[gap] - stamps[0]) * 1e-9:.3f} s (the limit is {max_gap} s)")
+
+
+_CACHE: dict[tuple, Recording] = {}
+
+
+def load_recording(bag: str | Path, topic: str | None = None, frame: str | None = None,
+                   max_gap: float = MAX_GAP) -> Recording:
+    """Read and validate the leader poses of ``topic`` in ``bag`` (cached per file state).
+
+    Args:
+        bag: rosbag2 directory or bare ``.mcap`` file.
+        topic: the pose topic; None takes the bag's only pose topic.
+        frame: TFMessage topics: the ``child_frame_id`` of the leader (needed when the topic
+            carries several transforms); must be None for the other types.
+        max_gap: longest allowed time between consecutive poses (s).
+
+    Raises:
+        RecordingError: naming the bag and the topic (unreadable bag, missing topic with the
+            topics that exist, wrong type, < 2 poses, gaps, stamps not increasing, non-finite).
+    """
+    path = Path(bag)
+    try:
+        key = (str(path.resolve()), path.stat().st_mtime_ns, topic, frame, float(max_gap))
+    except OSError as err:
+        raise _error(bag, topic, f"cannot open: {err.strerror}") from None
+    if key not in _CACHE:
+        _CACHE[key] = _load(path, bag, topic, frame, float(max_gap))
+    return _CACHE[key]
+
+
+def _load(path: Path, bag: Any, topic: str | None, frame: str | None,
+          max_gap: float) -> Recording:
+    try:
+        found = _read_bag(path, topic)
+    except Exception as err:  # noqa: BLE001 - whatever the reader meets: not a usable bag
+        raise _error(bag, topic, f"not a readable rosbag2 bag: {err}") from None
+    topic = _pick_topic(bag, topic, found.types)
+    msgtype = found.types[topic]
+    if found.encodings[topic] != "cdr":
+        raise _error(bag, topic, f"serialization {found.encodings[topic]!r}, not cdr")
+    if found.problems:
+        raise _error(bag, topic, "damaged bag: " + "; ".join(found.problems[:3]))
+    store = bagio.typestore()
+    msgs = []
+    for i, (_, raw) in enumerate(found.messages[topic]):
+        try:
+            msgs.append(store.deserialize_cdr(raw, msgtype))
+        except Exception as err:  # noqa: BLE001 - any decoder error: this message is broken
+            raise _error(bag, topic, f"message {i} cannot be decoded as {msgtype}: {err}"
+                         ) from None
+    rows, parent, child = _poses(msgtype, msgs, frame, bag, topic)
+    stamps = np.array([r[0] for r in rows], dtype=np.int64)
+    pose = np.array([r[1:] for r in rows], dtype=float).reshape(-1, 3)
+    _check(stamps, pose, max_gap, bag, topic)
+    pose[:, 2] = np.unwrap(pose[:, 2])
+    return Recording(str(bag), topic, msgtype, parent, child, int(stamps[0]),
+                     stamps - stamps[0], pose)
+
+
+def recorded_trajectory(rec: Recording, initial: tuple[float, float, float],
+                        dt: float) -> RecordedTrajectory:
+    """The recording moved to start at ``initial`` [x, y, psi] (m, m, rad; scenario frame) and
+    sampled at t = 0, dt, ... up to its last pose (s).
+
+    Raises:
+        RecordingError: the recording is shorter than one step dt.
+    """
+    step_ns = int(round(dt * 1e9))
+    n = int(rec.t_ns[-1] // step_ns) + 1
+    if n < 2:
+        raise _error(rec.bag, rec.topic, f"lasts {rec.duration:.3f} s, less than one world "
+                     f"step ({dt} s)")
+    rot = float(initial[2]) - rec.pose[0, 2]
+    c, s = math.cos(rot), math.sin(rot)
+    d = rec.pose[:, :2] - rec.pose[0, :2]
+    moved = np.column_stack([initial[0] + c * d[:, 0] - s * d[:, 1],
+                             initial[1] + s * d[:, 0] + c * d[:, 1], rec.pose[:, 2] + rot])
+    tk = (np.arange(n, dtype=np.int64) * step_ns).astype(float)
+    tr = rec.t_ns.astype(float)
+    state = np.column_stack([np.interp(tk, tr, moved[:, j]) for j in range(3)])
+    vx, vy, r = (np.gradient(state[:, j], dt) for j in range(3))
+    cp, sp = np.cos(state[:, 2]), np.sin(state[:, 2])
+    u, v = cp * vx + sp * vy, -sp * vx + cp * vy
+    return RecordedTrajectory(t=np.arange(n) * dt, state=state, nu=np.column_stack([u, v, r]),
+                              delta=np.full(n, np.nan), lateral_acc=np.gradient(v, dt) + u * r,
+                              dt=float(dt), initial_speed=float(u[0]), recording=rec)
+
+
+def recording_config(section: Any) -> dict[str, Any]:
+    """Validated ``leader.recording`` mapping: ``bag`` (path), ``topic`` (None: the bag's only
+    pose topic), ``frame`` (TF child frame or None), ``max_gap`` (s, default :data:`MAX_GAP`).
+
+    Raises:
+        ScenarioError: naming the field.
+    """
+    sec = mapping(section, "leader.recording")
+    unknown = sorted(set(sec) - set(RECORDING_KEYS))
+    if unknown:
+        raise field_error("leader.recording", f"unknown keys {unknown}; known: "
+                          f"{', '.join(RECORDING_KEYS)}")
+    out: dict[str, Any] = {}
+    for key in ("bag", "topic", "frame"):
+        value = sec.get(key)
+        if (value is None and key != "bag") or (isinstance(value, str) and value):
+            out[key] = value
+        else:
+            raise field_error(f"leader.recording.{key}", f"expected a non-empty string, got "
+                              f"{value!r}")
+    out["max_gap"] = finite_number(sec.get("max_gap", MAX_GAP), "leader.recording.max_gap")
+    if not out["max_gap"] > 0:
+        raise field_error("leader.recording.max_gap", "must be > 0 (s)")
+    return out
+
+
+def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end: float
+                    ) -> tuple[LeaderTrajectory, float]:
+    """The leader trajectory of a scenario ``leader`` section and the run's end time (s).
+
+    With ``recording``: :func:`recorded_trajectory` of :func:`load_recording`, started at
+    ``leader.initial`` {x, y, psi}, and ``t_end`` clipped to the recording's last sample.
+    Without: :func:`sim_world.leader_model.leader_trajectory` of the section, ``t_end``
+    unchanged.
+
+    Raises:
+        ScenarioError: naming the field (``leader.recording`` for a recording's problems).
+    """
+    model = {k: v for k, v in section.items() if k not in ("name", "recording")}
+    if "recording" not in section:
+        return leader_trajectory(model, dt, t_end), t_end
+    rec_cfg = recording_config(section["recording"])
+    start = leader_config(model)["initial"]
+    try:
+        traj = recorded_trajectory(load_recording(**rec_cfg), (start["x"], start["y"],
+                                                               start["psi"]), dt)
+    except RecordingError as err:
+        raise field_error("leader.recording", str(err)) from None
+    end = min(t_end, float(traj.t[-1]))
+    if end <= max(t_start, 0.0):
+        raise field_error("leader.recording", f"the recording ({traj.t[-1]:.3f} s) ends before "
+                          f"the run starts (t_start = {t_start} s)")
+    return traj, end
+
+
+def recording_overrides(scenario: Mapping[str, Any], bag: str | Path, topic: str | None,
+                        frame: str | None = None, t_end: float | None = None,
+                        max_gap: float = MAX_GAP) -> dict[str, Any]:
+    """Top-level scenario overrides that drive the scenario's leader from a recording
+    (``formation-run --leader-bag``): its ``leader`` section with ``recording`` (absolute bag
+    path), and ``t_end``: the recording's duration unless ``t_end`` (s) is given.
+
+    Raises:
+        RecordingError: the scenario has no leader vehicle, or the recording is unusable.
+    """
+    from formation_ctrl.schemes import get_scheme
+    scheme = get_scheme(scenario["scheme"])
+    leader = scenario.get("leader")
+    if "leader" not in (scheme.scenario_sections or ("leader",)) or not isinstance(leader, dict):
+        raise _error(bag, topic, f"scenario {scenario.get('name')} (scheme {scheme.name}) has no "
+                     "leader vehicle to drive: its references are not a world leader")
+    rec = load_recording(bag, topic, frame, max_gap)
+    cfg = {"bag": str(Path(bag).resolve()), "topic": rec.topic, "frame": frame,
+           "max_gap": float(max_gap)}
+    return {"leader": {**leader, "recording": cfg},
+            "t_end": float(rec.duration if t_end is None else t_end)}
+
+
+def check_replayed(setup: Any) -> None:
+    """Refuse a setup whose world does not replay its ``leader.recording`` (the scheme
+    simulates its leader's own dynamics instead)."""
+    traj = setup.extra.get("leader_trajectory")
+    if not isinstance(traj, RecordedTrajectory):
+        rec = setup.scenario["leader"]["recording"]
+        raise _error(rec["bag"], rec["topic"], f"scheme {setup.scenario['scheme']} cannot "
+                     "replay a recorded leader: its world integrates the leader's own dynamics "
+                     "(its controllers need the leader's accelerations and inputs, which a pose "
+                     "recording does not give)")
