@@ -229,6 +229,8 @@ def load_recording(bag: str | Path, topic: str | None = None, frame: str | None 
             topics that exist, wrong type, < 2 poses, gaps, stamps not increasing, non-finite).
     """
     path = Path(bag)
+    if not path.exists():
+        raise _error(bag, topic, "no such file or directory")
     try:
         key = (str(path.resolve()), path.stat().st_mtime_ns, topic, frame, float(max_gap))
     except OSError as err:
