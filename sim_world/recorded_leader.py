@@ -150,35 +150,53 @@ def _yaw(q: Any, bag: Any, topic: str, i: int) -> float:
     return math.atan2(2.0 * (w * z + x * y), n - 2.0 * (y * y + z * z))
 
 
-def _poses(msgtype: str, msgs: list[Any], frame: str | None, bag: Any, topic: str
-           ) -> tuple[list[tuple[int, float, float, float]], str, str]:
-    """``[(stamp ns, x, y, yaw)]``, the header frame and the child frame of the messages."""
+_Rows = list[tuple[int, float, float, float]]     # (header stamp ns, x, y, yaw)
+
+
+def _tf_rows(msgs: list[Any], frame: str | None, bag: Any, topic: str
+             ) -> tuple[_Rows, set[str], set[str]]:
+    """Rows, parent frames and child frames of the transforms to ``frame`` (the only child
+    frame of the topic if None)."""
+    rows, frames, found = [], set(), set()
+    for i, m in enumerate(msgs):
+        for tr in m.transforms:
+            found.add(tr.child_frame_id)
+            if frame is None or tr.child_frame_id == frame:
+                frames.add(tr.header.frame_id)
+                rows.append((bagio.stamp_of(tr), float(tr.transform.translation.x),
+                             float(tr.transform.translation.y),
+                             _yaw(tr.transform.rotation, bag, topic, i)))
+    if frame is None and len(found) > 1 or frame is not None and frame not in found:
+        what = "several transforms" if frame is None else f"no transform to {frame}"
+        raise _error(bag, topic, f"{what}; choose the leader's frame among the child frames "
+                     f"{', '.join(sorted(found)) or '(none)'}")
+    return rows, frames, found if frame is None else {frame}
+
+
+def _pose_rows(msgtype: str, msgs: list[Any], bag: Any, topic: str
+               ) -> tuple[_Rows, set[str], set[str]]:
+    """Rows, header frames and child frames (Odometry) of PoseStamped, PoseWithCovariance-
+    Stamped or Odometry messages."""
     rows, frames, children = [], set(), set()
+    for i, m in enumerate(msgs):
+        p = m.pose if msgtype == POSE_TYPES[0] else m.pose.pose
+        frames.add(m.header.frame_id)
+        children.add(getattr(m, "child_frame_id", ""))
+        rows.append((bagio.stamp_of(m), float(p.position.x), float(p.position.y),
+                     _yaw(p.orientation, bag, topic, i)))
+    return rows, frames, children
+
+
+def _poses(msgtype: str, msgs: list[Any], frame: str | None, bag: Any, topic: str
+           ) -> tuple[_Rows, str, str]:
+    """``[(stamp ns, x, y, yaw)]``, the header frame and the child frame of the messages."""
     if msgtype == TF_TYPE:
-        found: set[str] = set()
-        for i, m in enumerate(msgs):
-            for tr in m.transforms:
-                found.add(tr.child_frame_id)
-                if frame is None or tr.child_frame_id == frame:
-                    frames.add(tr.header.frame_id)
-                    children.add(tr.child_frame_id)
-                    rows.append((bagio.stamp_of(tr), float(tr.transform.translation.x),
-                                 float(tr.transform.translation.y),
-                                 _yaw(tr.transform.rotation, bag, topic, i)))
-        if frame is None and len(found) > 1 or frame is not None and frame not in found:
-            what = "several transforms" if frame is None else f"no transform to {frame}"
-            raise _error(bag, topic, f"{what}; choose the leader's frame among the child frames "
-                         f"{', '.join(sorted(found)) or '(none)'}")
+        rows, frames, children = _tf_rows(msgs, frame, bag, topic)
+    elif frame is not None:
+        raise _error(bag, topic, f"a frame ({frame}) picks a transform of a {TF_TYPE} "
+                     f"topic; this topic is {msgtype}")
     else:
-        if frame is not None:
-            raise _error(bag, topic, f"a frame ({frame}) picks a transform of a {TF_TYPE} "
-                         f"topic; this topic is {msgtype}")
-        for i, m in enumerate(msgs):
-            p = m.pose if msgtype == POSE_TYPES[0] else m.pose.pose
-            frames.add(m.header.frame_id)
-            children.add(getattr(m, "child_frame_id", ""))
-            rows.append((bagio.stamp_of(m), float(p.position.x), float(p.position.y),
-                         _yaw(p.orientation, bag, topic, i)))
+        rows, frames, children = _pose_rows(msgtype, msgs, bag, topic)
     if len(frames) > 1:
         raise _error(bag, topic, f"poses in several frames ({', '.join(sorted(frames))}); "
                      "a leader recording needs one")
@@ -383,6 +401,6 @@ def check_replayed(setup: Any) -> None:
     if not isinstance(traj, RecordedTrajectory):
         rec = setup.scenario["leader"]["recording"]
         raise _error(rec["bag"], rec["topic"], f"scheme {setup.scenario['scheme']} cannot "
-                     "replay a recorded leader: its world integrates the leader's own dynamics "
-                     "(its controllers need the leader's accelerations and inputs, which a pose "
-                     "recording does not give)")
+                     "replay a recorded leader: its world integrates the leader's dynamics from "
+                     "their inputs instead of replaying a trajectory, and a pose recording gives "
+                     "no inputs (accelerations, steering) to drive them")

@@ -83,10 +83,12 @@ def _message(kind: str, ns: int, p, frame: str = "map"):
 
 def write_bag(path: Path, kind: str, poses: np.ndarray, stamps: np.ndarray | None = None,
               topic: str = "/leader", storage: StoragePlugin = StoragePlugin.MCAP,
-              bare: bool = False, extra_topic: bool = True) -> Path:
+              bare: bool = False, extra_topic: bool = True, frames: list[str] | None = None
+              ) -> Path:
     """A rosbag2 bag of ``poses`` on ``topic`` (header stamps ``stamps``, default 20 Hz from
     T0_NS; log times 1-40 ms later, jittered) plus a std_msgs/String topic; ``bare``: only
-    the .mcap file. Returns the bag path."""
+    the .mcap file; ``frames``: header frame of each message (default map). Returns the bag
+    path."""
     store = typestore()
     stamps = T0_NS + PERIOD_NS * np.arange(len(poses)) if stamps is None else stamps
     delay = np.random.default_rng(3).integers(1_000_000, 40_000_000, len(poses))
@@ -96,7 +98,8 @@ def write_bag(path: Path, kind: str, poses: np.ndarray, stamps: np.ndarray | Non
             if extra_topic else None
         for i, (ns, p) in enumerate(zip(stamps, poses)):
             w.write(conn, int(T0_NS + PERIOD_NS * i + delay[i]),
-                    store.serialize_cdr(_message(kind, int(ns), p), TYPES[kind]))
+                    store.serialize_cdr(_message(kind, int(ns), p, frames[i] if frames else
+                                                 "map"), TYPES[kind]))
             if chat is not None and i % 10 == 0:
                 w.write(chat, int(T0_NS + PERIOD_NS * i), store.serialize_cdr(
                     store.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String"))
@@ -279,6 +282,14 @@ def _case(tmp: Path, name: str):
             "other/base_link"
     if name == "tf frame":
         return write_bag(tmp / name, "tf", p, topic="/tf"), "/tf", "odom", "no transform to odom"
+    if name == "two frames":
+        return write_bag(tmp / name, "pose", p, frames=["map"] * 20 + ["odom"] * 20), \
+            "/leader", None, "poses in several frames (map, odom)"
+    if name == "truncated":
+        bag = write_bag(tmp / name, "pose", p)
+        mcap = bag / f"{name}.mcap"
+        mcap.write_bytes(mcap.read_bytes()[:mcap.stat().st_size * 2 // 3])
+        return bag, "/leader", None, "damaged bag: "
     if name == "not a bag":
         (tmp / "x.mcap").write_text("hello")
         return tmp / "x.mcap", "/leader", None, "not a readable rosbag2 bag"
@@ -292,7 +303,8 @@ def _case(tmp: Path, name: str):
 
 
 ERRORS = ["missing topic", "wrong type", "one pose", "gap", "non-monotonic", "unset stamps",
-          "non-finite", "tf several", "tf frame", "not a bag", "no such bag", "too short"]
+          "non-finite", "tf several", "tf frame", "two frames", "truncated", "not a bag",
+          "no such bag", "too short"]
 
 
 @pytest.mark.parametrize("name", ERRORS)
@@ -353,15 +365,22 @@ def test_formation_run_bad_bag_exits_2_without_traceback(tmp_path) -> None:
 
 
 def test_formation_run_over_dds_behind_a_recorded_odometry(bags, tmp_path) -> None:
+    """Lockstep over DDS == offline (1e-9) with the leader replayed from a bare .mcap."""
     from dds_util import formation_run, read_bag
+
+    from formation_ctrl.bagio import pose_from_msg
     res = formation_run("v_shape", "--leader-bag", str(bags["odom"]), "--leader-topic", "/odom",
                         "--t-end", "2", "--bag-dir", str(tmp_path), "--name", "r", "--no-markers")
     assert res.returncode == 0, res.stdout + res.stderr
     sc = load_scenario("v_shape")
-    tr = build_setup(sc, None, recording_overrides(sc, bags["odom"], "/odom", t_end=2.0)
-                     ).extra["leader_trajectory"]
-    got = read_bag(tmp_path / "r")["/leader/pose"]
-    assert len(got) >= 250
-    t = -0.5 + np.array([stamp for stamp, _ in got]) * 1e-9              # stamps count from t_start
-    xy = np.array([[m.pose.position.x, m.pose.position.y] for _, m in got])
-    np.testing.assert_allclose(xy, [tr.sample(float(tk))[0][:2] for tk in t], atol=1e-9)
+    setup = build_setup(sc, None, recording_overrides(sc, bags["odom"], "/odom", t_end=2.0))
+    offline = run_offline(setup)
+    topics = read_bag(tmp_path / "r")
+    for i, vehicle in enumerate(setup.world_vehicles):
+        recorded = topics[f"/{vehicle}/pose"]
+        assert [stamp // 10_000_000 for stamp, _ in recorded] == list(range(setup.n_steps))
+        dds = np.array([pose_from_msg(m) for _, m in recorded])
+        assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
+    # the run's scenario (in the bag's logs) carries the recording
+    logged = load_scenario(tmp_path / "r" / "logs" / "scenario.yaml")
+    assert logged["leader"]["recording"]["topic"] == "/odom" and logged["t_end"] == 2.0
