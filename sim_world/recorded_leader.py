@@ -32,7 +32,7 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from formation_ctrl import bagio
+from formation_ctrl import bag as bagmod
 from sim_world.leader_model import LeaderTrajectory, leader_config, leader_trajectory
 from sim_world.scenario import ScenarioError, field_error, finite_number, mapping
 
@@ -100,9 +100,9 @@ class _Topics(NamedTuple):
 
 
 def _read_bag(bag: Path, topic: str | None) -> _Topics:
-    """The one function reading the bag (:func:`formation_ctrl.bagio.read_bag`): every topic's
-    type, and the messages of ``topic`` (of every topic if None). Raises ``bagio.BagError``."""
-    data = bagio.read_bag(bag, None if topic is None else [topic])
+    """The one function reading the bag (:func:`formation_ctrl.bag.read_bag`): every topic's
+    type, and the messages of ``topic`` (of every topic if None). Raises ``formation_ctrl.bag.BagError``."""
+    data = bagmod.read_bag(bag, None if topic is None else [topic])
     return _Topics({n: _normal_type(t.msgtype) for n, t in data.topics.items()},
                    {n: t.encoding for n, t in data.topics.items()},
                    {n: sorted(zip(t.log_ns, t.data), key=lambda m: m[0])
@@ -163,7 +163,7 @@ def _tf_rows(msgs: list[Any], frame: str | None, bag: Any, topic: str
             found.add(tr.child_frame_id)
             if frame is None or tr.child_frame_id == frame:
                 frames.add(tr.header.frame_id)
-                rows.append((bagio.stamp_of(tr), float(tr.transform.translation.x),
+                rows.append((bagmod.stamp_of(tr), float(tr.transform.translation.x),
                              float(tr.transform.translation.y),
                              _yaw(tr.transform.rotation, bag, topic, i)))
     if frame is None and len(found) > 1 or frame is not None and frame not in found:
@@ -182,7 +182,7 @@ def _pose_rows(msgtype: str, msgs: list[Any], bag: Any, topic: str
         p = m.pose if msgtype == POSE_TYPES[0] else m.pose.pose
         frames.add(m.header.frame_id)
         children.add(getattr(m, "child_frame_id", ""))
-        rows.append((bagio.stamp_of(m), float(p.position.x), float(p.position.y),
+        rows.append((bagmod.stamp_of(m), float(p.position.x), float(p.position.y),
                      _yaw(p.orientation, bag, topic, i)))
     return rows, frames, children
 
@@ -270,7 +270,7 @@ def _load(path: Path, bag: Any, topic: str | None, frame: str | None,
         raise _error(bag, topic, f"serialization {found.encodings[topic]!r}, not cdr")
     if found.problems:
         raise _error(bag, topic, "damaged bag: " + "; ".join(found.problems[:3]))
-    store = bagio.typestore()
+    store = bagmod.typestore()
     msgs = []
     for i, (_, raw) in enumerate(found.messages[topic]):
         try:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from formation_ctrl.bagio import typestore
+from formation_ctrl.bag import typestore
 from formation_ctrl.cli import run as run_cli
 from formation_ctrl.geometry import wrap
 from sim_world.offline import run_offline
@@ -334,7 +334,7 @@ def test_recording_field_errors_name_the_field(bags) -> None:
 @pytest.mark.skipif(not REALBAGS.is_dir(), reason="no /work/shared/realbags")
 @pytest.mark.parametrize("bag", sorted(p.name for p in REALBAGS.glob("*.mcap")))
 def test_real_rosbag2_bags_have_no_pose_topic(bag) -> None:
-    from formation_ctrl.bagio import read_bag
+    from formation_ctrl.bag import read_bag
     topics = read_bag(REALBAGS / bag, topics=[]).topics
     with pytest.raises(RecordingError) as err:
         load_recording(REALBAGS / bag, "/odom")
@@ -368,7 +368,7 @@ def test_formation_run_over_dds_behind_a_recorded_odometry(bags, tmp_path) -> No
     """Lockstep over DDS == offline (1e-9) with the leader replayed from a bare .mcap."""
     from dds_util import formation_run, read_bag
 
-    from formation_ctrl.bagio import pose_from_msg
+    from formation_ctrl.bag import pose_from_msg
     res = formation_run("v_shape", "--leader-bag", str(bags["odom"]), "--leader-topic", "/odom",
                         "--t-end", "2", "--bag-dir", str(tmp_path), "--name", "r", "--no-markers")
     assert res.returncode == 0, res.stdout + res.stderr
