@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl.pose import planar
+from formation_ctrl.runtime.health import HealthLimits, HealthMonitor
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
 from formation_ctrl.runtime.stamps import dt_to_ns
 from formation_ctrl.schemes import get_scheme
@@ -121,7 +122,8 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
                  leader_twist=w.twists[ridx[0]] if f.needs.leader_twist and ridx else None)
             out = f.step(w.stamp_ns)
             log.cmds[k, j] = out.command
-            row.append(out.controller_status)
+            row.append({**out.controller_status, "fault": bool(out.fault),
+                        "fault_trips": out.fault_trips})
         rows.append(row)
         log.add(w)
         if k < setup.n_steps:
@@ -182,8 +184,11 @@ def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
 
 
 def _run_batched(setup: Setup) -> dict[str, Any]:
-    """Fast path: one batch controller for all followers (same loop order otherwise)."""
+    """Fast path: one batch controller for all followers (same loop order otherwise), watched by
+    the same health monitor as the followers' runtimes; a trip (the reference loop would brake
+    that follower) hands the whole run to the reference loop, so both paths agree always."""
     ctrl = setup.extra["make_batch_controller"]()
+    health = HealthMonitor(HealthLimits(), setup.dt, rows=len(setup.follower_names))
     scheme = get_scheme(setup.scenario["scheme"])
     needs = [scheme.needs(setup.controller_params(n)) for n in setup.follower_names]
     stepper = WorldStepper(setup, sensing=any(n.neighbors for n in needs))
@@ -197,7 +202,12 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
         if truth:
             kw["leader_twist"] = w.twists[ridx[0]]
         log.cmds[k] = ctrl.step(w.t, w.references, w.poses[fidx], **kw)
-        for key, val in ctrl.status_arrays().items():
+        arrays = ctrl.status_arrays()
+        if any(health.check(w.t, log.cmds[k], {key[7:]: v for key, v in arrays.items()})):
+            return run_offline(setup)
+        arrays.update({"status.fault": health.tripped.copy(),
+                       "status.fault_trips": health.trips.copy()})
+        for key, val in arrays.items():
             status.setdefault(key, []).append(val)
         log.add(w)
         if k < setup.n_steps:

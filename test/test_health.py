@@ -1,4 +1,4 @@
-"""Health monitor (formation_ctrl.health): trips on what a diverging controller does, never on
+"""Health monitor (formation_ctrl.runtime.health): trips on what a diverging controller does, never on
 a shipped scenario, and times the recovery."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation_ctrl.health import HealthLimits, HealthMonitor, LearnedStateHistory
+from formation_ctrl.runtime.health import HealthLimits, HealthMonitor, LearnedStateHistory
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
 
@@ -34,28 +34,26 @@ def test_no_shipped_scenario_trips_the_monitor(scenario, preset):
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",
                             "ignore:invalid value encountered:RuntimeWarning")
-def test_a_diverging_nn_trips_before_its_commands_go_non_finite():
-    """G = F = 1e6 without the weight projection: the commands turn NaN at t = 4.82 s; the
-    monitor trips earlier, on the estimate, never first on a NaN."""
+def test_a_diverging_nn_is_stopped_and_never_commands_nan():
+    """G = F = 1e6 without the weight projection drove the commands to NaN at t = 4.82 s. The
+    followers' runtimes trip earlier, on the estimate, brake to rest at 3 m/s^2 and publish
+    only finite commands; each recovery is counted."""
     scenario = load_scenario("v_shape")
-    scenario["t_end"] = 6.0
+    scenario["t_end"] = 8.0
     scenario["controller"] = {"preset": "engineered", "overrides": {
         "nn.G": 1e6, "nn.F": 1e6, "nn.weight_bound_V": 0.0, "nn.weight_bound_W": 0.0}}
     setup = build_setup(scenario)
-    run = run_offline(setup, fast=True)
-    assert not np.all(np.isfinite(run["commands"]))            # the defect is still there
-    mon = HealthMonitor(HealthLimits(), setup.dt, rows=3)
-    status = {k[7:]: v for k, v in run.items() if k.startswith("status.")}
-    first_trip = None
-    for k, t in enumerate(run["t"]):
-        reasons = mon.check(float(t), run["commands"][k], {n: v[k] for n, v in status.items()})
-        if any(reasons) and first_trip is None:
-            first_trip = (float(t), reasons)
-    assert first_trip is not None
-    t_trip, reasons = first_trip
-    first_nan = float(run["t"][np.flatnonzero(~np.all(np.isfinite(run["commands"]),
-                                                      axis=(1, 2)))[0]])
-    assert t_trip < first_nan and not any("non-finite" in r for r in reasons), (t_trip, reasons)
+    run = run_offline(setup)
+    assert np.all(np.isfinite(run["commands"]))
+    fault = run["status.fault"].astype(bool)
+    assert fault.any(axis=0).all()                                   # every follower tripped
+    k_trip = int(np.flatnonzero(fault.any(axis=1))[0])
+    assert run["t"][k_trip] < 4.82
+    speed = run["commands"][:, :, 0]
+    braking = fault[1:] & fault[:-1]
+    drop = speed[:-1][braking] - speed[1:][braking]
+    assert np.all((np.abs(drop - 3.0 * setup.dt) < 1e-9) | (speed[1:][braking] == 0.0))
+    assert np.all(run["status.fault_trips"][-1] >= 1)
 
 
 def _healthy_status(err: float = 1.0) -> dict:
@@ -121,3 +119,24 @@ def test_the_restored_learned_state_is_at_least_one_period_old():
         hist.record(k * 0.1, ctrl)
     assert float(hist.pending["w"][0]) == pytest.approx(3.0)
     assert float(hist.good["w"][0]) == pytest.approx(2.0)
+
+
+def test_over_dds_a_tripped_follower_brakes_and_publishes_no_nan(tmp_path):
+    """The follower node runs the same monitor: absurd in-range gains over DDS (lockstep) give
+    finite commands only and statuses that say fault, with the reason."""
+    import yaml
+
+    from dds_util import formation_run, read_bag
+    scenario = load_scenario("v_shape")
+    scenario["controller"] = {"preset": "engineered", "overrides": {
+        "nn.G": 1e6, "nn.F": 1e6, "nn.weight_bound_V": 0.0, "nn.weight_bound_W": 0.0}}
+    path = tmp_path / "absurd.yaml"
+    path.write_text(yaml.safe_dump(scenario, sort_keys=False))
+    result = formation_run(str(path), "--t-end", "1.0", "--no-markers", "--bag-dir",
+                           str(tmp_path / "bags"), "--name", "absurd")
+    bag = read_bag(tmp_path / "bags" / "absurd")
+    commands = np.array([[m.twist.linear.x, m.twist.angular.z] for _, m in bag["/f1/cmd_vel"]])
+    assert len(commands) > 50 and np.all(np.isfinite(commands)), result.stdout + result.stderr
+    statuses = [m for _, m in bag["/f1/status"]]
+    assert any(m.fault for m in statuses)
+    assert any("leader-term estimate" in m.fault_reason for m in statuses)

@@ -59,12 +59,15 @@ from builtin_interfaces.msg import Time  # noqa: E402
 from formation_ctrl.runtime import (FollowerRuntime, RuntimeConfig, RuntimeGroup,  # noqa: E402
                                     StepOutput)
 from formation_ctrl.runtime.follower import SYNC_MODES  # noqa: E402
+from formation_ctrl.runtime.health import PARAM_NAMES as HEALTH_PARAM_NAMES  # noqa: E402
+from formation_ctrl.runtime.health import PARAMETERS as HEALTH_PARAMETERS  # noqa: E402
+from formation_ctrl.runtime.health import HealthLimits  # noqa: E402
 from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names  # noqa: E402
 
 NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
                "stale_timeout", "brake_deceleration", "resume_acceleration",
                "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
-               "delay_compensation", "uplink_delay")
+               "delay_compensation", "uplink_delay", *HEALTH_PARAM_NAMES)
 USAGE = ("usage: follower [--vehicles f1,f2,... [--batched]] --ros-args [-r __ns:=/f1] "
          "--params-file FILE\n  --batched: the followers of this process step one vectorized "
          "controller (same numbers, much less CPU)")
@@ -83,12 +86,20 @@ class RosLogger:
 
     def warning(self, msg: str, key: str = "", throttle_s: float = 0.0,
                 once: bool = False) -> None:
+        if self._due(key, throttle_s, once):
+            self.logger.warning(msg)
+
+    def error(self, msg: str, key: str = "", throttle_s: float = 0.0) -> None:
+        if self._due(key, throttle_s):
+            self.logger.error(msg)
+
+    def _due(self, key: str, throttle_s: float, once: bool = False) -> bool:
         now = time.monotonic()
         last = self.last.get(key)
         if last is not None and (once or now - last < throttle_s):
-            return
+            return False
         self.last[key] = now
-        self.logger.warning(msg)
+        return True
 
 
 class FollowerNode(Node):
@@ -160,7 +171,14 @@ class FollowerNode(Node):
                                           "(NTP/PTP)"),
             uplink_delay=rc.declare(self, "uplink_delay", -1.0, "follower->world delay (s) for "
                                     "the compensation; < 0: equal to the measured "
-                                    "world->follower delay"))
+                                    "world->follower delay"),
+            health=self._declare_health())
+
+    def _declare_health(self) -> HealthLimits:
+        """The health monitor's ``health.*`` parameters (fixed at start-up)."""
+        rc.declare_specs(self, HEALTH_PARAMETERS)
+        return HealthLimits.from_params({p.name: self.get_parameter(p.name).value
+                                         for p in HEALTH_PARAMETERS})
 
     def _create_endpoints(self) -> None:
         """Publishers, the subscriptions the scheme needs, and the ready announcement."""

@@ -8,15 +8,18 @@ goes stale and resumes rate-limited (:class:`~formation_ctrl.runtime.watchdog.
 ReferenceWatchdog`), extrapolates references (:class:`~formation_ctrl.runtime.prediction.
 ReferencePredictor`), compensates link delays (:class:`~formation_ctrl.runtime.prediction.
 LinkClock`, :class:`~formation_ctrl.runtime.prediction.OwnMotionPredictor`), waits for a fresh
-start after a restart, and checkpoints the learned state. The follower node, the offline
-simulator, the link model and the bag re-run all drive it.
+start after a restart, checkpoints the learned state, and watches the controller's health
+(:class:`~formation_ctrl.runtime.health.HealthMonitor`: a trip brakes the vehicle to rest like a
+lost leader, reports ``fault``, and hands back to a controller rebuilt from the last good
+learned state once the inputs were healthy for ``health.recover_time``). The follower node, the
+offline simulator, the link model and the bag re-run all drive it.
 
 Stamps are ROS times in ns (world step k: ``k * dt_ns``); host (wall) time is always passed in
 (``now_ns``, the system clock in ns), never read here, so every policy is deterministic. Poses are
 ``(7,)`` [x, y, z, qx, qy, qz, qw] in ``map``, twists ``(6,)`` in the body frame (m, m/s, rad/s).
 
-Between the controller's output and the command sent sits :meth:`FollowerRuntime.finish_step`
-(today: the watchdog's resume limit); a health monitor belongs there.
+Between the controller's output and the command sent sits :meth:`FollowerRuntime.finish_step`:
+the health check, then the watchdog's resume limit.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import Any, Mapping, Protocol
 import numpy as np
 
 from formation_ctrl.runtime.checkpoint import Checkpoint
+from formation_ctrl.runtime.health import HealthLimits, HealthMonitor, LearnedStateHistory, status_rows
 from formation_ctrl.runtime.input_guard import PoseGuard
 from formation_ctrl.runtime.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
 from formation_ctrl.runtime.stamps import dt_to_ns, time_of_ns
@@ -49,6 +53,9 @@ class RuntimeLogger(Protocol):
                 once: bool = False) -> None:
         ...
 
+    def error(self, msg: str, key: str = "", throttle_s: float = 0.0) -> None:
+        ...
+
 
 class QuietLogger:
     """A :class:`RuntimeLogger` that drops everything (offline runs)."""
@@ -58,6 +65,9 @@ class QuietLogger:
 
     def warning(self, msg: str, key: str = "", throttle_s: float = 0.0,
                 once: bool = False) -> None:
+        pass
+
+    def error(self, msg: str, key: str = "", throttle_s: float = 0.0) -> None:
         pass
 
 
@@ -81,6 +91,7 @@ class RuntimeConfig:
     delay_compensation: bool = True             # latest + twist: Smith predictor to the target
     uplink_delay: float = -1.0                  # s; < 0: equal to the measured downlink delay
     input_guard: bool = True                    # check every pose (off: trusted offline poses)
+    health: HealthLimits = HealthLimits()       # the health monitor's bounds
 
     def __post_init__(self) -> None:
         if self.sync not in SYNC_MODES:
@@ -104,15 +115,18 @@ class StepOutput:
     leader_stale: bool = False         # braking: a reference is older than stale_timeout
     input_rejected: bool = False       # an input was rejected since the previous step
     missed_inputs: int = 0             # poses rejected so far (all streams)
+    fault: str = ""                    # the health monitor's trip reason ("" = healthy)
+    fault_trips: int = 0               # trips so far
 
     @property
     def status(self) -> dict[str, Any]:
         """The ``FollowerStatus`` fields the follower publishes for this step."""
         out = dict(self.controller_status)
-        if self.leader_stale:
-            out.update(leader_stale=True, commanded_speed=float(self.command[0]),
+        if self.leader_stale or self.fault:
+            out.update(leader_stale=self.leader_stale, commanded_speed=float(self.command[0]),
                        commanded_yaw_rate=0.0)
-        out.update(input_rejected=self.input_rejected, missed_inputs=self.missed_inputs)
+        out.update(input_rejected=self.input_rejected, missed_inputs=self.missed_inputs,
+                   fault=bool(self.fault), fault_reason=self.fault, fault_trips=self.fault_trips)
         return out
 
 
@@ -142,6 +156,7 @@ class FollowerRuntime:
                  logger: RuntimeLogger | None = None, controller: Any = None) -> None:
         self.scheme, self.params, self.config = scheme, dict(params), config
         self.log = logger if logger is not None else QuietLogger()
+        self.owns_controller = controller is None      # built here: may be rebuilt after a fault
         self.controller = controller if controller is not None else \
             scheme.controller_from_params(self.params)
         self.needs = scheme.needs(self.params)
@@ -158,6 +173,8 @@ class FollowerRuntime:
         self.checkpoint = Checkpoint(config.checkpoint_file, config.checkpoint_period)
         self.checkpoint.restore(self.controller, self.log)
         self.guards = {name: PoseGuard(name) for name in self.refs + ["own"]}
+        self.health = HealthMonitor(config.health, self.dt)
+        self.learned = LearnedStateHistory(config.health.snapshot_period)
         self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}
         self.own: tuple[int, np.ndarray] | None = None
         self.neighbors: tuple[int, np.ndarray] | None = None
@@ -310,6 +327,8 @@ class FollowerRuntime:
             # before the first step: a (re)started follower still receiving the reference's
             # history has commanded nothing yet, so there is nothing to brake from
             return self._brake(ns) if self.stepped else None
+        if self.health.tripped[0] and not self._recovers(ns):
+            return self._brake(ns, fault=True)
         extra: dict[str, Any] = {}
         if self.needs.leader_twist:
             extra["leader_twist"] = self.leader_twist[1]
@@ -328,25 +347,55 @@ class FollowerRuntime:
         return StepInputs(t, refs, own, extra)
 
     def finish_step(self, ns: int, command: np.ndarray, status: dict[str, Any]) -> StepOutput:
-        """The output of step ``ns`` from the controller's command and status: checkpoint,
-        then the command through the watchdog (rate-limited right after a stale period)."""
+        """The output of step ``ns`` from the controller's command and status: the health check
+        (a trip brakes instead), checkpoint, then the command through the watchdog
+        (rate-limited right after a stale or fault period)."""
         self.stepped = True
+        t = time_of_ns(self.target_ns, self.config.t_start, self.dt)
+        reason = self.health.check(t, np.asarray(command, float)[None], status_rows(status))[0]
+        if reason:
+            self.log.error(f"{self.config.name}: controller fault: {reason}: braking to rest",
+                           key="fault", throttle_s=1.0)
+            return self._brake(ns, fault=True)
+        self.learned.record(t, self.controller)
         self.checkpoint.maybe_save(self.controller, ns * 1e-9, self.log)
         command = self.watchdog.passthrough(self.config.command_kind, command, self.dt)
         return self._output(ns, command, status)
 
-    def _brake(self, ns: int) -> StepOutput:
-        """Reference lost: brake to a stop (controller not stepped) and say so in the status."""
+    def _recovers(self, ns: int) -> bool:
+        """While tripped: True once the inputs were healthy for ``health.recover_time`` s; the
+        controller is then rebuilt from the last good learned state (or, for a member of a
+        batch, that state restored into its row where the scheme supports it)."""
+        t = time_of_ns(ns, self.config.t_start, self.dt)
+        if not self.health.inputs(t, not self.rejected_since_step)[0]:
+            return False
+        good = self.learned.good
+        if self.owns_controller:
+            self.controller = self.scheme.controller_from_params(self.params)
+        if good is not None and hasattr(self.controller, "restore_learned_state"):
+            self.controller.restore_learned_state(good)
+        self.health.recovered(0)
+        self.log.info(f"{self.config.name}: inputs healthy for {self.config.health.recover_time} "
+                      f"s: controller rebuilt{' from its last good learned state' if good else ''}"
+                      f", taking over again (trip {int(self.health.trips[0])})")
+        return True
+
+    def _brake(self, ns: int, fault: bool = False) -> StepOutput:
+        """Reference lost, or the controller faulted: brake to a stop (controller not stepped)
+        and say so in the status."""
         command = self.watchdog.braking(self.config.command_kind, self.dt)
-        self.log.warning(f"{self.config.name}: reference pose older than "
-                         f"{self.watchdog.timeout} s: braking", key="stale", throttle_s=1.0)
-        return self._output(ns, command, dict(self.controller.status()), stale=True)
+        if not fault:
+            self.log.warning(f"{self.config.name}: reference pose older than "
+                             f"{self.watchdog.timeout} s: braking", key="stale", throttle_s=1.0)
+        status = dict(self.controller.status()) if self.stepped else {}
+        return self._output(ns, command, status, stale=not fault)
 
     def _output(self, ns: int, command: np.ndarray, status: dict[str, Any],
                 stale: bool = False) -> StepOutput:
         out = StepOutput(ns, self.target_ns, command, status, leader_stale=stale,
                          input_rejected=self.rejected_since_step,
-                         missed_inputs=sum(g.rejected for g in self.guards.values()))
+                         missed_inputs=sum(g.rejected for g in self.guards.values()),
+                         fault=self.health.reason[0], fault_trips=int(self.health.trips[0]))
         self.rejected_since_step = False
         if self.compensate:
             self.own_motion.record(self.target_ns // self.dt_ns, command)

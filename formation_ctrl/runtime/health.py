@@ -193,6 +193,12 @@ class HealthMonitor:
         self.estimate_seen[i] = False
 
 
+def status_rows(status: Mapping[str, Any]) -> dict[str, Any]:
+    """One follower's status dict as the row-axis arrays :meth:`HealthMonitor.check` takes."""
+    return {k: [status[k]] for k in ("position_error", "leader_term_estimate", "heading_flip",
+                                     *SATURATION_FIELDS) if k in status}
+
+
 class LearnedStateHistory:
     """The learned state of one controller recorded every ``period`` s; :attr:`good` is the one
     at least a period old (restored after a trip)."""
