@@ -12,6 +12,11 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
 
+MAX_VEHICLE_SPEED = 200.0   # m/s: no vehicle of this project moves faster; speed limits stay
+#   below it and a follower's input guard rejects pose jumps faster than it (one bound, so a
+#   follower never commands a speed at which it would reject its own poses)
+
+
 class ParameterError(ValueError):
     """A parameter value is missing, of the wrong type or out of its allowed range."""
 

@@ -132,7 +132,7 @@ def test_bad_leader_input_is_rejected_counted_and_the_command_stays_bounded(bad)
         stamp = 10**9 * DT_NS
     elif bad == "frame":
         frame = "odom"
-    rt.on_reference("leader", stamp, frame, bad_leader)
+    rt.on_reference("leader", stamp, frame, bad_leader, clock_ns=30 * DT_NS)   # receiver clock
     assert rt.guards["leader"].rejected == 1
     out = feed(rt, 30, leader, own)                # exact: the good pose of stamp 30 releases it
     assert out.input_rejected and out.missed_inputs == 1
@@ -389,3 +389,36 @@ def test_hexagon_safe_rerun_without_neighbours_differs(hexagon_safe_bag, monkeyp
                         lambda self, ns, seen: original(self, ns, np.zeros((0, 3))))
     res = rerun(hexagon_safe_bag)
     assert not res["identical"]
+
+
+def test_a_spoofed_future_stamp_is_rejected_against_the_receivers_clock():
+    """One leader pose stamped 4 s ahead used to be accepted and then lock out the genuine poses
+    as 'stamp went backwards' for 4 s; measured against the receiver's clock it is rejected and
+    the genuine stream goes on."""
+    from formation_ctrl.runtime.input_guard import PoseGuard
+    guard = PoseGuard("leader")
+    pose = np.array([0.0, 0, 0, 0, 0, 0, 1])
+    dt = 10_000_000
+    assert guard.check(dt, "map", pose, now_ns=dt)[1] is None
+    spoof = guard.check(dt + 4_000_000_000, "map", pose, now_ns=2 * dt)[1]
+    assert spoof and "ahead of the receiver's clock" in spoof
+    genuine = [guard.check(k * dt, "map", pose, now_ns=k * dt)[1] for k in range(2, 400)]
+    assert genuine == [None] * len(genuine) and guard.rejected == 1
+
+
+def test_a_reference_rejected_for_longer_than_the_stale_timeout_brakes():
+    """A spoof inside the tolerance (0.4 s ahead) is accepted, and the genuine poses after it
+    are rejected as going backwards: after stale_timeout (0.3 s) of rejections the follower
+    brakes and says leader_stale, instead of steering on the spoofed reference."""
+    rt = v_shape_runtime(sync="latest", delay_compensation=False)
+    outs = []
+    for k in range(1, 121):
+        ns = k * DT_NS
+        leader, own = straight(k)
+        leader_ns = ns + 400_000_000 if k == 50 else ns
+        rt.on_reference("leader", leader_ns, "map", leader, clock_ns=ns)
+        rt.on_own_pose(ns, "map", own, ns, clock_ns=ns)
+        outs.append(rt.step(ns))
+    stale = [k for k, out in enumerate(outs, start=1) if out is not None and out.leader_stale]
+    assert stale and 50 + 30 <= stale[0] <= 50 + 32, stale[:3]
+    assert outs[-1] is not None and not outs[-1].leader_stale      # genuine again past 0.4 s

@@ -211,3 +211,19 @@ def test_the_projection_leaves_weights_inside_the_ball_untouched():
     assert np.array_equal(out[inside], w[inside])
     assert np.allclose(np.linalg.norm(out[~inside].reshape((~inside).sum(), -1), axis=1), bound)
     assert _project(w, 0.0) is w
+
+
+def test_speed_limits_cannot_exceed_what_the_input_guard_believes():
+    """limits.speed_max accepted 1000 m/s while the guard rejects motion faster than 200 m/s:
+    with 1000 the follower commanded 1000 m/s and then rejected its own poses as jumps."""
+    from formation_ctrl.params import MAX_VEHICLE_SPEED
+    from formation_ctrl.runtime.input_guard import MAX_SPEED
+    from formation_ctrl.schemes import schemes
+    assert MAX_SPEED == MAX_VEHICLE_SPEED == 200.0
+    with pytest.raises(ParameterError, match="limits.speed_max"):
+        resolve_params({"limits.speed_max": 1000.0})
+    assert resolve_params({"limits.speed_max": 200.0})["limits.speed_max"] == 200.0
+    for scheme in schemes().values():               # no scheme's speed limit goes beyond it
+        for spec in scheme.parameters:
+            if spec.name in ("limits.speed", "limits.speed_min", "limits.speed_max"):
+                assert spec.max <= MAX_VEHICLE_SPEED, (scheme.name, spec.name)

@@ -245,11 +245,16 @@ class FollowerNode(Node):
     # --- inputs (messages -> arrays) -------------------------------------------------------
     def _on_reference(self, ref: str, msg: PoseStamped) -> None:
         self.runtime.on_reference(ref, rc.stamp_ns(msg.header.stamp), msg.header.frame_id,
-                                  rc.pose_from_msg(msg))
+                                  rc.pose_from_msg(msg), self._clock_ns())
 
     def _on_own_pose(self, msg: PoseStamped) -> None:
         self.runtime.on_own_pose(rc.stamp_ns(msg.header.stamp), msg.header.frame_id,
-                                 rc.pose_from_msg(msg), time.time_ns())
+                                 rc.pose_from_msg(msg), time.time_ns(), self._clock_ns())
+
+    def _clock_ns(self) -> int:
+        """This node's ROS clock (ns; sim time from /clock under use_sim_time, 0 before the
+        first /clock): the receiver's clock a pose stamp must not be ahead of."""
+        return self.get_clock().now().nanoseconds
 
     def _on_neighbors(self, msg) -> None:
         seen = np.array([[p.x, p.y, p.z] for p in msg.positions], float).reshape(-1, 3)

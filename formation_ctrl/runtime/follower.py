@@ -176,6 +176,7 @@ class FollowerRuntime:
         self.health = HealthMonitor(config.health, self.dt)
         self.learned = LearnedStateHistory(config.health.snapshot_period)
         self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}
+        self.ref_accepted_at: dict[str, int] = {}   # receiver clock (ns) at each one's last acceptance
         self.own: tuple[int, np.ndarray] | None = None
         self.neighbors: tuple[int, np.ndarray] | None = None
         self.leader_twist: tuple[int, np.ndarray] | None = None
@@ -187,11 +188,13 @@ class FollowerRuntime:
         self.rejected_since_step = False
 
     # --- inputs ----------------------------------------------------------------------------
-    def _accept(self, who: str, stamp_ns: int, frame_id: str, pose: np.ndarray
-                ) -> tuple[int, np.ndarray] | None:
+    def _accept(self, who: str, stamp_ns: int, frame_id: str, pose: np.ndarray,
+                clock_ns: int | None) -> tuple[int, np.ndarray] | None:
         if not self.config.input_guard:
             return stamp_ns, pose
-        checked, problem = self.guards[who].check(stamp_ns, frame_id, pose)
+        known = clock_ns is not None and clock_ns > 0        # 0: no clock received yet
+        checked, problem = self.guards[who].check(stamp_ns, frame_id, pose,
+                                                  clock_ns if known else None)
         if problem:
             self.rejected_since_step = True
             self.log.warning(f"{self.config.name}: {who} pose rejected: {problem}",
@@ -199,17 +202,22 @@ class FollowerRuntime:
             return None
         return stamp_ns, checked
 
-    def on_reference(self, name: str, stamp_ns: int, frame_id: str, pose: np.ndarray) -> None:
-        """A pose ``(7,)`` of reference ``name`` (stamp ns, frame ``map``)."""
-        accepted = self._accept(name, stamp_ns, frame_id, pose)
+    def on_reference(self, name: str, stamp_ns: int, frame_id: str, pose: np.ndarray,
+                     clock_ns: int | None = None) -> None:
+        """A pose ``(7,)`` of reference ``name`` (stamp ns, frame ``map``); ``clock_ns``: the
+        receiver's ROS clock (ns) for the future-stamp check (None: not checked)."""
+        accepted = self._accept(name, stamp_ns, frame_id, pose, clock_ns)
         if accepted is not None:
+            self.ref_accepted_at[name] = clock_ns if clock_ns else stamp_ns
             self.ref_poses[name] = accepted
             self.predictors[name].add(*accepted)
             self.pending = True
 
-    def on_own_pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, now_ns: int) -> None:
-        """The own pose ``(7,)`` (stamp ns), received at host time ``now_ns``."""
-        accepted = self._accept("own", stamp_ns, frame_id, pose)
+    def on_own_pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, now_ns: int,
+                    clock_ns: int | None = None) -> None:
+        """The own pose ``(7,)`` (stamp ns), received at host time ``now_ns`` (system clock,
+        for the link delay); ``clock_ns`` as in :meth:`on_reference`."""
+        accepted = self._accept("own", stamp_ns, frame_id, pose, clock_ns)
         if accepted is not None:
             self.link.arrival(stamp_ns, now_ns)
             self.own_history.add(*accepted)
@@ -323,7 +331,10 @@ class FollowerRuntime:
             return None
         self.target_ns = self.command_target(ns, now_ns) if target is None else target
         latest = self.config.sync == "latest"
-        if latest and self.watchdog.is_stale(ns, [self.ref_poses[r][0] for r in self.refs]):
+        if latest and (self.watchdog.is_stale(ns, [self.ref_poses[r][0] for r in self.refs])
+                       or self.watchdog.is_stale(ns, [self.ref_accepted_at.get(r, ns)
+                                                      for r in self.refs])):
+            # a reference is old, or every sample of it was rejected for stale_timeout
             # before the first step: a (re)started follower still receiving the reference's
             # history has commanded nothing yet, so there is nothing to brake from
             return self._brake(ns) if self.stepped else None

@@ -44,6 +44,7 @@ class RuntimeGroup:
             if member.refs != first.refs:
                 continue
             member.ref_poses, member.predictors = first.ref_poses, first.predictors
+            member.ref_accepted_at = first.ref_accepted_at
             member.guards.update({r: first.guards[r] for r in first.refs})
             shared.append(i)
         return shared

@@ -2,8 +2,10 @@
 
 A follower must survive what real links and sensors deliver. :class:`PoseGuard` rejects, with a
 reason, a pose that is non-finite or absurd, has a zero or badly unnormalised quaternion, the
-wrong frame, a stamp going backwards or repeating, a stamp too far in the future, or a jump
-that no vehicle can make in the elapsed time. A slightly unnormalised quaternion (|q| within
+wrong frame, a stamp going backwards or repeating, a stamp ahead of the receiver's own clock by
+more than ``future_tolerance`` (so one spoofed future stamp cannot lock out the genuine stream:
+"future" is measured against the receiver's clock, not against the last accepted stamp), or a
+jump that no vehicle can make in the elapsed time. A slightly unnormalised quaternion (|q| within
 ``quat_tolerance`` of 1) is normalised and accepted.
 """
 
@@ -11,8 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from formation_ctrl.params import MAX_VEHICLE_SPEED
+
 MAX_ABS_POSITION = 1e6     # m: anything beyond is absurd for this simulation
-MAX_SPEED = 200.0          # m/s: a jump faster than this between two stamps is rejected
+MAX_SPEED = MAX_VEHICLE_SPEED   # m/s: a jump faster than this between two stamps is rejected
 JUMP_ALLOWANCE = 5.0       # m: slack added to MAX_SPEED * elapsed
 REANCHOR_AFTER = 10        # consecutive jump rejections after which the new position is believed
 
@@ -21,20 +25,26 @@ class PoseGuard:
     """Checks one pose stream (one vehicle seen by one follower)."""
 
     def __init__(self, name: str, frame_id: str = "map", quat_tolerance: float = 0.1,
-                 max_future_ns: int = 5_000_000_000) -> None:
+                 future_tolerance_ns: int = 500_000_000) -> None:
         self.name = name
         self.frame_id = frame_id
         self.quat_tolerance = quat_tolerance
-        self.max_future_ns = max_future_ns
+        self.future_tolerance_ns = future_tolerance_ns
         self.last_ns: int | None = None
         self.last_pose: np.ndarray | None = None
         self.rejected = 0
         self.jumps = 0
 
-    def check(self, stamp_ns: int, frame_id: str, pose: np.ndarray
-              ) -> tuple[np.ndarray | None, str | None]:
-        """Return ``(pose, None)`` (normalised) if acceptable, else ``(None, reason)``."""
+    def check(self, stamp_ns: int, frame_id: str, pose: np.ndarray,
+              now_ns: int | None = None) -> tuple[np.ndarray | None, str | None]:
+        """Return ``(pose, None)`` (normalised) if acceptable, else ``(None, reason)``.
+
+        ``now_ns``: the receiver's clock in the stamps' time base (ROS time, ns); None skips
+        the future check (an offline replay of trusted stamps)."""
         problem = self._problem(stamp_ns, frame_id, pose)
+        if problem is None and now_ns is not None and stamp_ns - now_ns > self.future_tolerance_ns:
+            problem = (f"stamp {1e-9 * (stamp_ns - now_ns):.2f} s ahead of the receiver's clock "
+                       f"(tolerance {1e-9 * self.future_tolerance_ns:g} s)")
         if problem:
             self.rejected += 1
             return None, problem
@@ -61,8 +71,6 @@ class PoseGuard:
                 return "repeated stamp"
             if stamp_ns < self.last_ns:
                 return "stamp went backwards"
-            if stamp_ns - self.last_ns > self.max_future_ns:
-                return f"stamp {1e-9 * (stamp_ns - self.last_ns):.1f} s in the future"
             elapsed = 1e-9 * (stamp_ns - self.last_ns)
             jump = float(np.linalg.norm(pose[:3] - self.last_pose[:3]))
             if jump > MAX_SPEED * elapsed + JUMP_ALLOWANCE:

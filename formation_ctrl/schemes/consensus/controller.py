@@ -62,7 +62,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.geometry import wrap
-from formation_ctrl.params import ParameterError, ParamSpec, validate_params
+from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
 from formation_ctrl.schemes.contract import SPEC_KINDS
 
@@ -89,7 +89,7 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("feedforward", True, "add the estimated velocity of the own projected slot"),
     ParamSpec("feedforward.time_constant", 0.1, "first-order filter of the leader velocity "
               "estimate (s; 0 = raw backward difference)", 0.0, 100.0),
-    ParamSpec("limits.speed", 2.0, "speed limit |v| (m/s)", 1e-3, 1e3),
+    ParamSpec("limits.speed", 2.0, "speed limit |v| (m/s)", 1e-3, MAX_VEHICLE_SPEED),
     ParamSpec("limits.yaw_rate", 2.0, "yaw-rate limit |omega| (rad/s)", 1e-3, 1e3),
 ]
 _SPECS = {s.name: s for s in PARAMETERS}

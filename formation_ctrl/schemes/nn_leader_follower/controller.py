@@ -46,7 +46,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from formation_ctrl.geometry import wrap
-from formation_ctrl.params import ParameterError, ParamSpec, validate_params
+from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
 
 PI = math.pi
@@ -93,8 +93,8 @@ PARAMETERS: list[ParamSpec] = [
               1e-4, 1e4),
     ParamSpec("filter.yaw_time_constant", 0.1, "yaw-rate filtered differentiation T_d (s)",
               1e-4, 1e2),
-    ParamSpec("limits.speed_min", 0.0, "lower surge limit (m/s)", 0.0, 1e3),
-    ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, 1e3),
+    ParamSpec("limits.speed_min", 0.0, "lower surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED),
+    ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED),
     ParamSpec("limits.yaw_rate_max", 1.0, "yaw-rate clamp |r| (rad/s)", 1e-6, 1e3),
     ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3),
     ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the heading command is held",
