@@ -5,16 +5,28 @@ to any address but loopback (../shared/STACK.md §2): discovery is confined to l
 domain defaults to a fixed project domain, and logs go to a project directory instead of ~/.ros.
 Fast DDS gets the project's profile file (a faster reliable-protocol heartbeat, nothing else).
 Values the user set explicitly are kept.
+
+Run isolation: a formation run owns its ROS domain for as long as it runs (:func:`claim_domain`,
+an exclusive ``fcntl.flock`` on ``/tmp/formation_ctrl_domains/<id>.lock``; the kernel releases
+it when the process exits or crashes, so a lock left by a dead process never blocks). Ids are
+drawn from the range the ROS 2 "ROS_DOMAIN_ID" concept page calls safe on Linux, 0-101 (higher
+ids collide with the ephemeral port range), minus 0 (the default domain of every other ROS 2
+program); ``FORMATION_CTRL_DOMAINS=A-B`` narrows the pool.
 """
 
 from __future__ import annotations
 
+import fcntl
 import os
 import sys
 import tempfile
+from pathlib import Path
 
 DEFAULT_DOMAIN_ID = "42"
 # Reliable-protocol timing (heartbeat period) for Fast DDS; see the file's comment.
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "formation_ctrl_domains"
+SAFE_DOMAINS = range(1, 102)   # ROS 2 on Linux: 0-101 safe; 0 left to other ROS 2 programs
+POOL_VARIABLE = "FORMATION_CTRL_DOMAINS"
 FASTDDS_PROFILES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "config", "fastdds.xml")
 
 
@@ -38,3 +50,107 @@ def apply_defaults(domain_id: str | int | None = None) -> dict[str, str]:
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", FASTDDS_PROFILES)
     return {k: os.environ[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID",
                                        "ROS_LOG_DIR")}
+
+
+class DomainBusy(RuntimeError):
+    """The requested ROS domain is held by a running formation run (or none is free)."""
+
+
+class DomainLock:
+    """An exclusive hold on one ROS domain id for this process (released by :meth:`release`,
+    on exit, or by the kernel when the process dies)."""
+
+    def __init__(self, domain_id: int, fd: int) -> None:
+        self.domain_id = domain_id
+        self._fd: int | None = fd
+
+    def release(self) -> None:
+        """Give the domain back (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)    # closing the descriptor drops the flock
+            self._fd = None
+
+    def __enter__(self) -> "DomainLock":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
+
+
+def domain_pool() -> range:
+    """The ids :func:`claim_domain` may pick: ``FORMATION_CTRL_DOMAINS=A-B`` or 1-101."""
+    text = os.environ.get(POOL_VARIABLE, "").strip()
+    if not text:
+        return SAFE_DOMAINS
+    try:
+        low, _, high = text.partition("-")
+        pool = range(int(low), int(high or low) + 1)
+    except ValueError:
+        raise DomainBusy(f"{POOL_VARIABLE}={text!r}: expected A-B (domain ids)") from None
+    if not pool or pool.start < 0 or pool.stop > 233:
+        raise DomainBusy(f"{POOL_VARIABLE}={text!r}: ids must lie in 0-232")
+    return pool
+
+
+def try_lock(domain_id: int, owner: str = "") -> DomainLock | None:
+    """Lock ``domain_id`` without waiting; None if another process holds it. ``owner`` (the
+    run's name) and the pid are written into the lock file for the refusal message."""
+    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    fd = os.open(DOMAIN_LOCK_DIR / f"{domain_id}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()} {owner}\n".encode())
+    return DomainLock(domain_id, fd)
+
+
+def lock_holder(domain_id: int) -> str:
+    """'pid NAME' written by the process holding ``domain_id`` (best effort, may be '')."""
+    try:
+        return (DOMAIN_LOCK_DIR / f"{domain_id}.lock").read_text().strip()
+    except OSError:
+        return ""
+
+
+def claim_domain(fixed: str | int | None = None, owner: str = "") -> DomainLock:
+    """Hold a ROS domain no other formation run on this host holds (the caller exports it as
+    ``ROS_DOMAIN_ID`` for its nodes).
+
+    Args:
+        fixed: the user's ``ROS_DOMAIN_ID`` (kept if free); None or '' = pick a free id of
+            :func:`domain_pool`, starting at an offset from the pid so concurrent runs spread.
+        owner: name of the run (shown to a run refused for the same id).
+
+    Raises:
+        DomainBusy: ``fixed`` is held by a running formation run, is not an id, or every id of
+            the pool is taken.
+    """
+    if fixed not in (None, ""):
+        try:
+            domain_id = int(str(fixed))
+        except ValueError:
+            raise DomainBusy(f"ROS_DOMAIN_ID={fixed!r} is not a number") from None
+        lock = try_lock(domain_id, owner)
+        if lock is None:
+            holder = lock_holder(domain_id)
+            raise DomainBusy(f"ROS_DOMAIN_ID={domain_id} is in use by a running formation run"
+                             f"{' (pid ' + holder.replace(' ', ', run ', 1) + ')' if holder else ''};"
+                             " two runs in one domain mix into each other's bags: unset "
+                             "ROS_DOMAIN_ID (a free id is picked) or choose another")
+    else:
+        pool = domain_pool()
+        start = os.getpid() % len(pool)
+        for i in range(len(pool)):
+            domain_id = pool[(start + i) % len(pool)]
+            if (lock := try_lock(domain_id, owner)) is not None:
+                break
+        else:
+            raise DomainBusy(f"every ROS domain id {pool.start}-{pool.stop - 1} is held by a "
+                             "running formation run")
+    return lock

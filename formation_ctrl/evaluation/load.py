@@ -241,6 +241,34 @@ def _no_formation_reason(bag: bagio.BagData) -> str:
             "(/<follower>/status or /<follower>/cmd_vel) and its reference")
 
 
+def mixed_runs(bag: bagio.BagData) -> list[str]:
+    """Problems if the bag holds more than one run: run_info records with different run ids,
+    or a /clock (in log order) that repeats or goes back (two worlds in one ROS domain)."""
+    out = []
+    info = bag.topics.get(bagio.RUN_INFO_TOPIC)
+    ids = set()
+    for raw in (info.data if info is not None else []):
+        try:
+            data = yaml.safe_load(decode_string(raw))
+        except (bagio.BagError, yaml.YAMLError):
+            continue
+        if isinstance(data, dict):
+            ids.add(str(data.get("run_id")))
+    if len(ids) > 1:
+        out.append(f"two runs mixed in one bag: /formation/run_info of runs {', '.join(sorted(ids))}")
+    clock = bag.topics.get("/clock")
+    if clock is not None and clock.count > 1:
+        try:
+            stamps = bagio.decode_clock(clock.data)
+        except bagio.BagError:
+            return out
+        stamps = stamps[np.argsort(np.asarray(clock.log_ns, np.int64), kind="stable")]
+        back = int(np.count_nonzero(np.diff(stamps) <= 0))
+        if back:
+            out.append(f"two runs mixed in one bag? /clock repeats or goes back {back} time(s)")
+    return out
+
+
 def load_run(path: str | Path) -> RunData:
     """Read and decode a formation bag.
 
@@ -281,6 +309,7 @@ def load_run(path: str | Path) -> RunData:
             info = data
         else:
             summary = data
+    problems += mixed_runs(bag)
     try:
         pose_t = _vehicle_topics(bag, "/pose", bagio.POSE_TYPE, problems)
         odom_t = _vehicle_topics(bag, "/odom", bagio.ODOM_TYPE, problems)
