@@ -14,6 +14,15 @@ Time modes:
     The system time of step 0 goes out on ``/formation/time_origin`` (latched, repeated every
     second): followers use it to compensate link delays (:class:`formation_ctrl.prediction.LinkClock`).
 
+Run isolation: a run's nodes share nothing but their ROS domain, and the stamps of two runs of
+one scenario are the same, so nothing in a message tells two runs apart. The world therefore
+steps only while it is alone: ``/clock``, ``/formation/run_info`` and the world vehicles' poses
+have no publisher but itself, the virtual leaders' poses one (not another world, a bag replay). Before step 0 it waits for that (a
+killed node's endpoints linger until their lease ends) and gives up at ``start_timeout``; during
+the run it checks once a second and stops at once, publishing the summary with ``aborted`` (the
+reason). formation-run also gives each run a domain of its own (:func:`formation_ctrl.rosenv.
+claim_domain`), and formation-eval lists a bag with two run ids or a /clock that runs backwards.
+
 In both modes the world measures the pose->command latency of every command (wall clock, from
 publishing the pose to receiving the answer) and reports it in ``/formation/summary``.
 """
@@ -97,6 +106,8 @@ class WorldNode(Node):
                          for f in self.setup.follower_names}
         self.latencies: list[float] = []
         self.recorder_progress = -1
+        self.aborted = ""              # why the run stopped early (another run in the domain)
+        self._next_check = 0.0
 
     def _make_interfaces(self) -> None:
         s = self.setup
@@ -152,6 +163,29 @@ class WorldNode(Node):
         return run_info_dict(self.setup, mode=self.mode, run_id=self.run_id,
                              preset=self.setup.extra.get("preset", ""))
 
+    def intruder(self) -> str:
+        """'' if no other node publishes the world's own topics, else which topic and nodes."""
+        own = ["/clock", rc.RUN_INFO_TOPIC, *(p.topic_name for p in self.pose_pubs),
+               *(rc.pose_topic(r) for r in self.setup.reference_names
+                 if r not in self.setup.world_vehicles)]   # virtual leaders: one node
+        for topic in own:
+            infos = self.get_publishers_info_by_topic(topic)
+            if len(infos) > 1:
+                nodes = ", ".join(f"{e.node_namespace.rstrip('/')}/{e.node_name}" for e in infos)
+                return f"another run is in this ROS domain: {topic} has {len(infos)} publishers ({nodes})"
+        return ""
+
+    def _intruded(self) -> bool:
+        """Once a second (wall): stop the run if another run has joined the domain."""
+        now = time.monotonic()
+        if now < self._next_check:
+            return False
+        self._next_check = now + 1.0
+        self.aborted = self.intruder()
+        if self.aborted:
+            self.get_logger().error(f"{self.aborted}; run stopped (its data would mix into ours)")
+        return bool(self.aborted)
+
     def wait_for_peers(self, executor: SingleThreadedExecutor) -> bool:
         """Wait until every follower listens to its pose and publishes commands (and the recorder)."""
         s = self.setup
@@ -169,7 +203,7 @@ class WorldNode(Node):
             followers_ok &= self.mode != "realtime" or self.ready >= set(s.follower_names)
             references_ok = all(self.count_publishers(rc.pose_topic(r)) >= 1
                                 for r in s.reference_names if r not in own)
-            if followers_ok and recorder_ok and references_ok:
+            if followers_ok and recorder_ok and references_ok and not self.intruder():
                 return True
             executor.spin_once(timeout_sec=0.05)
         missing = [f for i, f in enumerate(s.follower_names)
@@ -177,7 +211,7 @@ class WorldNode(Node):
                    or (self.mode == "realtime" and f not in self.ready)]
         self.get_logger().error(f"start timeout after {self.start_timeout} s: followers not "
                                 f"connected: {missing or 'none'}; recorder ready: "
-                                f"{self.recorder_progress >= 0}")
+                                f"{self.recorder_progress >= 0}; {self.intruder() or 'alone'}")
         return False
 
     def publish_step(self, k: int) -> None:
@@ -215,6 +249,8 @@ class WorldNode(Node):
     def run_lockstep(self, executor: SingleThreadedExecutor) -> None:
         n = len(self.setup.follower_names)
         for k in range(self.setup.n_steps):
+            if self._intruded():
+                break
             self._throttle_to_recorder(executor, k)
             self.publish_step(k)
             target = k * self.dt_ns
@@ -282,6 +318,8 @@ class WorldNode(Node):
             executor.spin_once(timeout_sec=remaining)
         every = max(1, round(1.0 / self.setup.dt))
         for k in range(self.setup.n_steps):
+            if self._intruded():
+                break
             if k and k % every == 0:   # latched; again every second (a lossy link may drop it)
                 self.origin_pub.publish(origin_msg)
             self.publish_step(k)
@@ -314,7 +352,8 @@ class WorldNode(Node):
         steps = self.setup.n_steps
         return {"run_id": self.run_id, "mode": self.mode, "steps": steps,
                 "wall_time_s": wall, "real_time_factor": steps * self.setup.dt / max(wall, 1e-9),
-                "misses": self.misses, "lost": self.lost, "latency": stats}
+                "misses": self.misses, "lost": self.lost, "latency": stats,
+                **({"aborted": self.aborted} if self.aborted else {})}
 
 
 def run(node: WorldNode) -> int:
@@ -337,6 +376,8 @@ def run(node: WorldNode) -> int:
     while (node.summary_pub.get_subscription_count() > 0 and time.monotonic() < deadline
            and not node.summary_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5))):
         executor.spin_once(timeout_sec=0.05)
+    if node.aborted or any(node.lost.values()):   # stopped early, or a follower went silent
+        return EXIT_FAILED
     return EXIT_FAILED if any(node.misses.values()) and node.mode == "lockstep" else EXIT_OK
 
 

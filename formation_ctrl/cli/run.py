@@ -4,7 +4,13 @@ Starts the world node, one follower process per follower, the virtual-leader nod
 scenarios) and the recorder; the world waits until all of them are connected, runs the scenario
 (lockstep by default), then every child is stopped cleanly and the bag is summarised.
 Exit code 0 on success, 1 if the run failed (a node crashed, commands were missed in lockstep,
-the bag is incomplete), 2 for bad input (unknown scenario, bad option, unwritable bag directory).
+the bag is incomplete), 2 for bad input (unknown scenario, bad option, unwritable bag directory,
+a ROS_DOMAIN_ID held by another running formation run).
+
+Run isolation: the run holds its ROS domain for its whole life (:func:`formation_ctrl.rosenv.
+claim_domain`): without ROS_DOMAIN_ID a domain no other formation run on the host uses is picked;
+a fixed ROS_DOMAIN_ID another formation run holds is refused. The world refuses to step beside
+another run's nodes in its domain (:mod:`sim_world.world_node`, "Run isolation").
 """
 
 from __future__ import annotations
@@ -68,6 +74,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "subscriptions (default reliable; over a lossy link use best_effort: "
                              "with reliable, a lost sample holds back the newer ones and stalls "
                              "the control loop, README 'Links between hosts')")
+    parser.add_argument("--max-missed", type=float, default=0.05, metavar="SHARE",
+                        help="fail the run if a follower missed more than this share of its "
+                             "commands (default 0.05; lockstep fails on any miss)")
     return parser.parse_args(argv)
 
 
@@ -238,6 +247,8 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
                 pass
         crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
                    if c is not world]
+        world_errors = [] if world_code == 0 else [
+            line for line in world.log_path.read_text().splitlines() if "[ERROR]" in line][-3:]
         if world_code not in (0, 1) or (world_code == 1 and bag_path is None):
             tail = world.log_path.read_text().strip().splitlines()[-5:]
             raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
@@ -253,15 +264,28 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
             print(f"bag: {bag_path}")
             code = 0 if world_code == 0 else 1
         else:
-            code = max(summarise_bag(bag_path, setup), 0 if world_code == 0 else 1)
+            code = max(summarise_bag(bag_path, setup, args.max_missed),
+                       0 if world_code == 0 else 1)
     if crashed:
         print(f"node(s) failed during the run: {', '.join(crashed)}")
         code = 1
+    for line in world_errors:
+        print(f"world: {line.strip()}")
     return code
 
 
 def main(argv: list[str] | None = None) -> int:
-    rosenv.apply_defaults(domain_id=os.environ.get("ROS_DOMAIN_ID") or 100 + os.getpid() % 100)
+    # the domain is this run's until main returns (the lock is released with it, or on a crash)
+    fixed = os.environ.get("ROS_DOMAIN_ID")
+    try:
+        domain = rosenv.claim_domain(fixed, owner=" ".join(sys.argv[1:] if argv is None else argv))
+    except rosenv.DomainBusy as err:
+        print(f"formation-run: {err}", file=sys.stderr)
+        return 2
+    os.environ["ROS_DOMAIN_ID"] = str(domain.domain_id)
+    if not fixed:
+        print(f"formation-run: ROS_DOMAIN_ID={domain.domain_id} (free on this host)", file=sys.stderr)
+    rosenv.apply_defaults()
     args = parse_args(argv)
     from sim_world.scenario import ScenarioError
     try:

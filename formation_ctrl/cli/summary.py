@@ -22,8 +22,12 @@ def topic_counts(bag_path: Path) -> dict[str, int]:
     return counts
 
 
-def summarise_bag(bag_path: Path, setup) -> int:
-    """Print final/worst formation error per follower, misses and the bag path; 0 if complete."""
+DEFAULT_MAX_MISSED = 0.05   # share of a follower's commands a real-time run may miss
+
+
+def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) -> int:
+    """Print final/worst formation error per follower, misses and the bag path; 0 if the bag is
+    complete and the run passed (:func:`run_failures`), else 1 (the summary says why)."""
     from formation_ctrl.evaluation import EvaluationError, evaluate
     try:
         report = evaluate(bag_path).report
@@ -72,5 +76,40 @@ def summarise_bag(bag_path: Path, setup) -> int:
     if incomplete:
         print("bag incomplete: " + ", ".join(f"{t} {c}/{setup.n_steps}"
                                              for t, c in sorted(incomplete.items())))
-        return 1
-    return 0
+    failures = run_failures(report, setup, max_missed)
+    for reason in failures:
+        print(f"FAILED: {reason}")
+    return 1 if failures or incomplete else 0
+
+
+def run_failures(report: dict, setup, max_missed: float = DEFAULT_MAX_MISSED) -> list[str]:
+    """Why a complete run failed ([] = passed): the bag's read problems (e.g. two runs mixed),
+    the world stopped early, a follower lost, tripped (its status ``fault`` set: counted by the
+    evaluation as ``faults``, when the follower has a health monitor) or missing more than
+    ``max_missed`` of its commands, or a gate of the scenario's ``thresholds:`` exceeded
+    (:mod:`formation_ctrl.evaluation.gates`)."""
+    from formation_ctrl.evaluation import EvaluationError
+    from formation_ctrl.evaluation.gates import apply_thresholds, check_thresholds
+    recorded = report.get("summary") or {}
+    out = [f"bag problem: {p}" for p in report["problems"]]
+    if recorded.get("aborted"):
+        out.append(f"the world stopped the run: {recorded['aborted']}")
+    out += [f"follower {f} was lost" for f, spans in (recorded.get("lost") or {}).items() if spans]
+    n = max(1, int(recorded.get("steps") or setup.n_steps))
+    for f, missed in (recorded.get("misses") or {}).items():
+        if missed / n > max_missed:
+            out.append(f"follower {f} missed {missed} of {n} commands ({100 * missed / n:.1f} %, "
+                       f"limit {100 * max_missed:g} %, --max-missed)")
+    for f, fr in report["followers"].items():
+        if fr.get("faults"):   # health monitor trips (statuses with `fault` set)
+            out.append(f"follower {f} tripped its health monitor ({fr['faults']} status(es) "
+                       "with a fault)")
+    thresholds = setup.scenario.get("thresholds") or {}
+    if isinstance(thresholds, dict) and set(thresholds) - {"window"}:
+        try:
+            apply_thresholds(report, check_thresholds(thresholds, "scenario thresholds"))
+        except EvaluationError as err:
+            return out + [str(err)]
+        out += [f"scenario gate {c['name']}: {c['value']} (limit {c['op']} {c['limit']:g}, "
+                f"window {c['window']})" for c in report["checks"] if not c["passed"]]
+    return out

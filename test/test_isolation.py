@@ -1,0 +1,259 @@
+"""Run isolation and honest exit codes of formation-run (issue 15, items 5 and 6).
+
+Two runs in one ROS domain used to mix into each other's bags; a run with a lost follower or a
+scenario gate exceeded used to exit 0. Domains here come from the pool 60-79
+(``FORMATION_CTRL_DOMAINS``), so these tests meet no other test session.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from dds_util import BIN, read_bag
+from formation_ctrl import rosenv
+from formation_ctrl.bagio import pose_from_msg
+
+POOL = "60-79"
+T_END = "3"
+HOLD = ("import sys, time\nfrom formation_ctrl import rosenv\n"
+        "lock = rosenv.claim_domain(sys.argv[1], owner='holder')\nprint('held', flush=True)\n"
+        "time.sleep(60)\n")
+
+
+def _env(domain: int | None = None) -> dict[str, str]:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               FORMATION_CTRL_DOMAINS=POOL)
+    env.pop("ROS_DOMAIN_ID", None)
+    if domain is not None:
+        env["ROS_DOMAIN_ID"] = str(domain)
+    return env
+
+
+def _free_domain() -> int:
+    """A domain of the pool no formation run holds right now."""
+    with rosenv.claim_domain(None, owner="test") as lock:
+        return lock.domain_id
+
+
+def _start_run(tmp_path: Path, name: str, *args: str, domain: int | None = None
+               ) -> subprocess.Popen:
+    return subprocess.Popen([str(BIN / "formation-run"), "--quiet", "--bag-dir", str(tmp_path),
+                             "--name", name, *args], env=_env(domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _holder(domain: int) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(domain)], env=_env(),
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+# --- domain locks --------------------------------------------------------------------------
+def test_fixed_domain_held_by_a_run_is_refused(tmp_path):
+    domain = _free_domain()
+    holder = _holder(domain)
+    try:
+        with pytest.raises(rosenv.DomainBusy, match=f"ROS_DOMAIN_ID={domain} is in use"):
+            rosenv.claim_domain(str(domain))
+        result = subprocess.run([str(BIN / "formation-run"), "v_shape", "--t-end", T_END,
+                                 "--bag-dir", str(tmp_path)], env=_env(domain),
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2, result.stdout + result.stderr
+        assert f"ROS_DOMAIN_ID={domain} is in use" in result.stderr
+        assert "holder" in result.stderr and "Traceback" not in result.stderr
+        assert not list(tmp_path.iterdir())      # refused before anything started
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_lock_of_a_dead_process_does_not_block():
+    domain = _free_domain()
+    holder = _holder(domain)
+    holder.send_signal(signal.SIGKILL)
+    holder.wait()
+    assert (rosenv.DOMAIN_LOCK_DIR / f"{domain}.lock").exists()   # the file stays, the lock not
+    with rosenv.claim_domain(str(domain)) as lock:
+        assert lock.domain_id == domain
+
+
+def test_free_ids_come_from_the_pool_and_differ(monkeypatch):
+    monkeypatch.setenv("FORMATION_CTRL_DOMAINS", POOL)
+    with rosenv.claim_domain(None) as a, rosenv.claim_domain(None) as b:
+        assert a.domain_id != b.domain_id and {a.domain_id, b.domain_id} <= set(range(60, 80))
+    monkeypatch.delenv("FORMATION_CTRL_DOMAINS")
+    assert rosenv.domain_pool() == range(1, 102)     # ROS 2 on Linux: 0-101 is safe
+
+
+# --- two runs started together ----------------------------------------------------------------
+def _clock_and_ids(bag: Path) -> tuple[list[int], set[str]]:
+    topics = read_bag(bag)
+    ids = {yaml.safe_load(m.data)["run_id"] for _, m in topics["/formation/run_info"]}
+    return [s for s, _ in topics["/clock"]], ids
+
+
+def _assert_own_run(bag: Path, name: str) -> None:
+    """The bag is exactly its own run: one run id, /clock strictly increasing, the poses the
+    deterministic offline run gives (the test of lockstep == offline, at 1e-9)."""
+    from sim_world.offline import run_offline
+    from sim_world.scenario import build_setup
+    clock, ids = _clock_and_ids(bag)
+    setup = build_setup("v_shape", None, {"t_end": float(T_END)})
+    assert ids == {name}
+    assert clock == sorted(set(clock)) and len(clock) == setup.n_steps
+    offline = run_offline(setup)
+    topics = read_bag(bag)
+    for i, vehicle in enumerate(setup.world_vehicles):
+        dds = np.array([pose_from_msg(m) for _, m in topics[f"/{vehicle}/pose"]])
+        assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
+
+
+def test_two_runs_with_one_fixed_domain_the_second_is_refused(tmp_path):
+    domain = _free_domain()
+    first = _start_run(tmp_path, "a", "v_shape", "--t-end", T_END, domain=domain)
+    time.sleep(0.5)   # "together": the first has claimed the domain, its nodes are starting
+    second = _start_run(tmp_path, "b", "v_shape", "--t-end", T_END, domain=domain)
+    out2, err2 = second.communicate(timeout=60)
+    out1, err1 = first.communicate(timeout=120)
+    assert second.returncode == 2 and "is in use by a running formation run" in err2, out2 + err2
+    assert first.returncode == 0, out1 + err1
+    _assert_own_run(tmp_path / "a", "a")
+
+
+def test_two_runs_without_domain_get_their_own_and_each_bag_is_its_own_run(tmp_path):
+    runs = {n: _start_run(tmp_path, n, "v_shape", "--t-end", T_END) for n in ("a", "b")}
+    domains = set()
+    for name, proc in runs.items():
+        out, err = proc.communicate(timeout=180)
+        assert proc.returncode == 0, out + err          # a clean run exits 0
+        domains.add(int(re.search(r"ROS_DOMAIN_ID=(\d+)", err).group(1)))
+        _assert_own_run(tmp_path / name, name)
+    assert len(domains) == 2 and domains <= set(range(60, 80))
+
+
+# --- the world refuses to step beside another run ------------------------------------------------
+def test_world_stops_when_another_world_joins_its_domain(tmp_path):
+    domain = _free_domain()
+    run = _start_run(tmp_path, "a", "v_shape", "--t-end", "30", domain=domain)
+    intruder = None
+    try:
+        deadline = time.monotonic() + 60
+        while not list((tmp_path / "a").glob("*.mcap")) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(2.0)                                   # the run is stepping
+        intruder = subprocess.Popen([str(BIN / "world"), "--ros-args", "-p",
+                                     "start_timeout:=20.0"], env=_env(domain),
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        out, err = run.communicate(timeout=90)
+    finally:
+        if intruder is not None:
+            intruder.send_signal(signal.SIGINT)
+            intruder.wait(timeout=20)
+    assert run.returncode == 1, out + err
+    assert "another run is in this ROS domain" in out
+    assert "FAILED: the world stopped the run" in out
+
+
+# --- formation-eval refuses a mixed bag --------------------------------------------------------
+def test_eval_lists_a_bag_of_two_runs_and_strict_fails(tmp_path):
+    from formation_ctrl.bagio import read_bag as read_raw
+    from formation_ctrl.bagio import write_offline_bag
+    from formation_ctrl.evaluation import evaluate, verdict
+    from formation_ctrl.evaluation.load import mixed_runs
+    from sim_world.offline import run_offline
+    from sim_world.scenario import build_setup
+    setup = build_setup("v_shape", None, {"t_end": 0.5})
+    write_offline_bag(setup, run_offline(setup), tmp_path / "one", run_id="one")
+    assert mixed_runs(read_raw(tmp_path / "one")) == []
+    bag = read_raw(tmp_path / "one")                    # the second run's records mixed in
+    info, clock = bag.topics["/formation/run_info"], bag.topics["/clock"]
+    info.data.append(info.data[0].replace(b"run_id: one", b"run_id: two"))
+    info.log_ns.append(info.log_ns[0] + 1)
+    clock.data[:] = [c for pair in zip(clock.data, clock.data) for c in pair]
+    clock.log_ns[:] = sorted(clock.log_ns + clock.log_ns)
+    problems = mixed_runs(bag)
+    assert any("run_info of runs one, two" in p for p in problems)
+    assert any("/clock repeats or goes back" in p for p in problems)
+    mixed = tmp_path / "mixed"
+    _write_bag(mixed, bag)
+    report = evaluate(mixed).report
+    assert any("two runs mixed" in p for p in report["problems"])
+    assert verdict(report, strict=True)[0] == 1
+
+
+def _write_bag(path: Path, bag) -> None:
+    from formation_ctrl.bagio import BagRecorder
+    messages = sorted((ns, topic, raw) for topic, t in bag.topics.items()
+                      for ns, raw in zip(t.log_ns, t.data))
+    with BagRecorder(str(path), {t: info.msgtype for t, info in bag.topics.items()}) as out:
+        for ns, topic, raw in messages:
+            out.write_raw(topic, ns, raw)
+
+
+# --- honest exit codes ---------------------------------------------------------------------------
+def _report(lost=None, misses=None, faults=0) -> dict:
+    follower = {"windows": {}, "commands": {"missed": 0, "late": 0}}
+    if faults:
+        follower["faults"] = faults
+    return {"problems": [], "followers": {"f1": follower},
+            "summary": {"steps": 100, "lost": lost or {}, "misses": misses or {"f1": 0}}}
+
+
+def test_run_failures_name_lost_missed_and_tripped_followers():
+    from formation_ctrl.cli.summary import run_failures
+    from sim_world.scenario import build_setup
+    setup = build_setup("v_shape", None, {"t_end": 1.0})
+    assert run_failures(_report(), setup) == []
+    assert run_failures(_report(misses={"f1": 5}), setup) == []           # 5 % is allowed
+    (missed,) = run_failures(_report(misses={"f1": 6}), setup)
+    assert "f1 missed 6 of 100 commands" in missed and "--max-missed" in missed
+    assert run_failures(_report(misses={"f1": 6}), setup, max_missed=0.1) == []
+    assert run_failures(_report(lost={"f1": [[40, -1]]}), setup) == ["follower f1 was lost"]
+    assert "f1 tripped its health monitor" in run_failures(_report(faults=3), setup)[0]
+
+
+def test_realtime_run_with_a_follower_stopped_mid_run_exits_1(tmp_path):
+    import psutil
+    run = _start_run(tmp_path, "rt", "v_shape", "--mode", "realtime", "--t-end", "6")
+    try:
+        deadline, victim = time.monotonic() + 60, None
+        while victim is None and time.monotonic() < deadline:
+            victim = next((p for p in psutil.Process(run.pid).children()
+                           if "__ns:=/f2" in p.cmdline()), None)
+            time.sleep(0.2)
+        while not list((tmp_path / "rt").glob("*.mcap")) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0)                                   # well inside the run
+        victim.send_signal(signal.SIGTERM)                # stops cleanly: exit code 0
+        out, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 1, out + err
+    assert "FAILED: follower f2 was lost" in out
+    assert "node(s) failed" not in out        # f2 exited 0: the failure is that it was lost
+
+
+def test_scenario_gate_exceeded_exits_1_naming_the_gate(tmp_path):
+    from sim_world.scenario import resolve_path
+    scenario = yaml.safe_load(resolve_path("v_shape").read_text())
+    scenario["thresholds"] = {"window": "all", "max_error": 0.01, "min_separation": 1.0}
+    path = tmp_path / "gated.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    result = subprocess.run([str(BIN / "formation-run"), "--quiet", str(path), "--t-end", T_END,
+                             "--bag-dir", str(tmp_path), "--name", "g"], env=_env(),
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "FAILED: scenario gate max_error" in result.stdout
+    assert "min_separation" not in result.stdout.split("FAILED")[1]   # that gate passed
