@@ -247,8 +247,9 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
                 pass
         crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
                    if c is not world]
-        world_errors = [] if world_code == 0 else [
-            line for line in world.log_path.read_text().splitlines() if "[ERROR]" in line][-3:]
+        world_errors = [] if world_code == 0 else [    # why it failed (lost: in the summary)
+            line for line in world.log_path.read_text().splitlines()
+            if "[ERROR]" in line and " lost (" not in line][-3:]
         if world_code not in (0, 1) or (world_code == 1 and bag_path is None):
             tail = world.log_path.read_text().strip().splitlines()[-5:]
             raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
