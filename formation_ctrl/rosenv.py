@@ -98,15 +98,25 @@ def domain_pool() -> range:
 def try_lock(domain_id: int, owner: str = "") -> DomainLock | None:
     """Lock ``domain_id`` without waiting; None if another process holds it. ``owner`` (the
     run's name) and the pid are written into the lock file for the refusal message."""
-    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    fd = os.open(DOMAIN_LOCK_DIR / f"{domain_id}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    path = DOMAIN_LOCK_DIR / f"{domain_id}.lock"
+    try:
+        if not DOMAIN_LOCK_DIR.is_dir():   # shared by every user of the host, like /tmp
+            DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+            os.chmod(DOMAIN_LOCK_DIR, 0o1777)
+        try:
+            fd, writable = os.open(path, os.O_RDWR | os.O_CREAT, 0o666), True
+        except PermissionError:    # another user's lock file: flock works read-only too
+            fd, writable = os.open(path, os.O_RDONLY), False
+    except OSError as err:
+        raise DomainBusy(f"cannot open the domain lock {path}: {err.strerror}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         os.close(fd)
         return None
-    os.ftruncate(fd, 0)
-    os.write(fd, f"{os.getpid()} {owner}\n".encode())
+    if writable:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()} {owner}\n".encode())
     return DomainLock(domain_id, fd)
 
 
@@ -118,7 +128,8 @@ def lock_holder(domain_id: int) -> str:
         return ""
 
 
-def claim_domain(fixed: str | int | None = None, owner: str = "") -> DomainLock:
+def claim_domain(fixed: str | int | None = None, owner: str = "",
+                 pool: range | None = None) -> DomainLock:
     """Hold a ROS domain no other formation run on this host holds (the caller exports it as
     ``ROS_DOMAIN_ID`` for its nodes).
 
@@ -126,6 +137,7 @@ def claim_domain(fixed: str | int | None = None, owner: str = "") -> DomainLock:
         fixed: the user's ``ROS_DOMAIN_ID`` (kept if free); None or '' = pick a free id of
             :func:`domain_pool`, starting at an offset from the pid so concurrent runs spread.
         owner: name of the run (shown to a run refused for the same id).
+        pool: ids to pick from (default :func:`domain_pool`).
 
     Raises:
         DomainBusy: ``fixed`` is held by a running formation run, is not an id, or every id of
@@ -138,13 +150,13 @@ def claim_domain(fixed: str | int | None = None, owner: str = "") -> DomainLock:
             raise DomainBusy(f"ROS_DOMAIN_ID={fixed!r} is not a number") from None
         lock = try_lock(domain_id, owner)
         if lock is None:
-            holder = lock_holder(domain_id)
-            raise DomainBusy(f"ROS_DOMAIN_ID={domain_id} is in use by a running formation run"
-                             f"{' (pid ' + holder.replace(' ', ', run ', 1) + ')' if holder else ''};"
+            pid, _, run = lock_holder(domain_id).partition(" ")
+            who = f" (pid {pid}, {run or '?'})" if pid else ""
+            raise DomainBusy(f"ROS_DOMAIN_ID={domain_id} is in use by a running formation run{who};"
                              " two runs in one domain mix into each other's bags: unset "
                              "ROS_DOMAIN_ID (a free id is picked) or choose another")
     else:
-        pool = domain_pool()
+        pool = domain_pool() if pool is None else pool
         start = os.getpid() % len(pool)
         for i in range(len(pool)):
             domain_id = pool[(start + i) % len(pool)]

@@ -172,7 +172,8 @@ class WorldNode(Node):
             infos = self.get_publishers_info_by_topic(topic)
             if len(infos) > 1:
                 nodes = ", ".join(f"{e.node_namespace.rstrip('/')}/{e.node_name}" for e in infos)
-                return f"another run is in this ROS domain: {topic} has {len(infos)} publishers ({nodes})"
+                return (f"another run is in this ROS domain: {topic} has {len(infos)} "
+                        f"publishers ({nodes})")
         return ""
 
     def _intruded(self) -> bool:

@@ -24,6 +24,7 @@ from formation_ctrl import rosenv
 from formation_ctrl.bagio import pose_from_msg
 
 POOL = "60-79"
+POOL_IDS = range(60, 80)
 T_END = "3"
 HOLD = ("import sys, time\nfrom formation_ctrl import rosenv\n"
         "lock = rosenv.claim_domain(sys.argv[1], owner='holder')\nprint('held', flush=True)\n"
@@ -41,7 +42,7 @@ def _env(domain: int | None = None) -> dict[str, str]:
 
 def _free_domain() -> int:
     """A domain of the pool no formation run holds right now."""
-    with rosenv.claim_domain(None, owner="test") as lock:
+    with rosenv.claim_domain(None, owner="test", pool=POOL_IDS) as lock:
         return lock.domain_id
 
 
@@ -90,8 +91,9 @@ def test_lock_of_a_dead_process_does_not_block():
 
 def test_free_ids_come_from_the_pool_and_differ(monkeypatch):
     monkeypatch.setenv("FORMATION_CTRL_DOMAINS", POOL)
+    assert rosenv.domain_pool() == POOL_IDS
     with rosenv.claim_domain(None) as a, rosenv.claim_domain(None) as b:
-        assert a.domain_id != b.domain_id and {a.domain_id, b.domain_id} <= set(range(60, 80))
+        assert a.domain_id != b.domain_id and {a.domain_id, b.domain_id} <= set(POOL_IDS)
     monkeypatch.delenv("FORMATION_CTRL_DOMAINS")
     assert rosenv.domain_pool() == range(1, 102)     # ROS 2 on Linux: 0-101 is safe
 

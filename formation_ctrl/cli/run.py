@@ -279,13 +279,15 @@ def main(argv: list[str] | None = None) -> int:
     # the domain is this run's until main returns (the lock is released with it, or on a crash)
     fixed = os.environ.get("ROS_DOMAIN_ID")
     try:
-        domain = rosenv.claim_domain(fixed, owner=" ".join(sys.argv[1:] if argv is None else argv))
+        domain = rosenv.claim_domain(fixed, owner=" ".join(
+            ["formation-run", *(sys.argv[1:] if argv is None else argv)]))
     except rosenv.DomainBusy as err:
         print(f"formation-run: {err}", file=sys.stderr)
         return 2
     os.environ["ROS_DOMAIN_ID"] = str(domain.domain_id)
     if not fixed:
-        print(f"formation-run: ROS_DOMAIN_ID={domain.domain_id} (free on this host)", file=sys.stderr)
+        print(f"formation-run: ROS_DOMAIN_ID={domain.domain_id} (free on this host)",
+              file=sys.stderr)
     rosenv.apply_defaults()
     args = parse_args(argv)
     from sim_world.scenario import ScenarioError

@@ -255,7 +255,8 @@ def mixed_runs(bag: bagio.BagData) -> list[str]:
         if isinstance(data, dict):
             ids.add(str(data.get("run_id")))
     if len(ids) > 1:
-        out.append(f"two runs mixed in one bag: /formation/run_info of runs {', '.join(sorted(ids))}")
+        out.append("two runs mixed in one bag: /formation/run_info of runs "
+                   + ", ".join(sorted(ids)))
     clock = bag.topics.get("/clock")
     if clock is not None and clock.count > 1:
         try:
