@@ -16,12 +16,13 @@ Time modes:
 
 Run isolation: a run's nodes share nothing but their ROS domain, and the stamps of two runs of
 one scenario are the same, so nothing in a message tells two runs apart. The world therefore
-steps only while it is alone: ``/clock``, ``/formation/run_info`` and the world vehicles' poses
-have no publisher but itself, the virtual leaders' poses one (not another world, a bag replay). Before step 0 it waits for that (a
-killed node's endpoints linger until their lease ends) and gives up at ``start_timeout``; during
-the run it checks once a second and stops at once, publishing the summary with ``aborted`` (the
-reason). formation-run also gives each run a domain of its own (:func:`formation_ctrl.rosenv.
-claim_domain`), and formation-eval lists a bag with two run ids or a /clock that runs backwards.
+steps only while it is alone: no node but itself publishes ``/clock``, ``/formation/run_info``
+or a world vehicle's pose, and one node each virtual leader's pose (another world or a bag
+replay would). Before step 0 it waits for that (a killed node's endpoints linger until their
+lease ends) and gives up at ``start_timeout``; during the run it checks once a second and stops
+at once, with the reason as ``aborted`` in the summary (exit 1). formation-run also gives each
+run a domain of its own (:func:`formation_ctrl.rosenv.claim_domain`), and formation-eval lists a
+bag with two run ids or a /clock that goes back.
 
 In both modes the world measures the pose->command latency of every command (wall clock, from
 publishing the pose to receiving the answer) and reports it in ``/formation/summary``.
