@@ -144,27 +144,41 @@ def test_two_runs_without_domain_get_their_own_and_each_bag_is_its_own_run(tmp_p
     assert len(domains) == 2 and domains <= set(range(60, 80))
 
 
+def _wait_until_stepping(name: str, timeout: float = 90.0) -> None:
+    """Until the world of run ``name`` logs that it runs (its log is in the run's temp folder)."""
+    import tempfile
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        logs = Path(tempfile.gettempdir()).glob(f"formation_run_{name}_*/world.log")
+        if any("running v_shape" in log.read_text() for log in logs):
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"the world of {name} did not start within {timeout} s")
+
+
 # --- the world refuses to step beside another run ------------------------------------------------
 def test_world_stops_when_another_world_joins_its_domain(tmp_path):
     domain = _free_domain()
-    run = _start_run(tmp_path, "a", "v_shape", "--t-end", "30", domain=domain)
+    name = f"intruded_{os.getpid()}"      # real time: still running when the intruder is up
+    run = _start_run(tmp_path, name, "v_shape", "--mode", "realtime", "--t-end", "30",
+                     domain=domain)
     intruder = None
     try:
-        deadline = time.monotonic() + 60
-        while not list((tmp_path / "a").glob("*.mcap")) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(2.0)                                   # the run is stepping
+        _wait_until_stepping(name)
+        started = time.monotonic()
         intruder = subprocess.Popen([str(BIN / "world"), "--ros-args", "-p",
                                      "start_timeout:=20.0"], env=_env(domain),
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         out, err = run.communicate(timeout=90)
+        took = time.monotonic() - started
     finally:
         if intruder is not None:
             intruder.send_signal(signal.SIGINT)
             intruder.wait(timeout=20)
     assert run.returncode == 1, out + err
-    assert "another run is in this ROS domain" in out
+    assert "another run is in this ROS domain: /clock has 2 publishers" in out
     assert "FAILED: the world stopped the run" in out
+    assert took < 20.0, (took, out)                           # stopped, not run to its end (30 s)
 
 
 # --- formation-eval refuses a mixed bag --------------------------------------------------------
@@ -185,7 +199,7 @@ def test_eval_lists_a_bag_of_two_runs_and_strict_fails(tmp_path):
     clock.data[:] = [c for pair in zip(clock.data, clock.data) for c in pair]
     clock.log_ns[:] = sorted(clock.log_ns + clock.log_ns)
     problems = mixed_runs(bag)
-    assert any("run_info of runs one, two" in p for p in problems)
+    assert any("run_info of runs 'one', 'two'" in p for p in problems)
     assert any("/clock repeats or goes back" in p for p in problems)
     mixed = tmp_path / "mixed"
     _write_bag(mixed, bag)
@@ -227,16 +241,12 @@ def test_run_failures_name_lost_missed_and_tripped_followers():
 
 def test_realtime_run_with_a_follower_stopped_mid_run_exits_1(tmp_path):
     import psutil
-    run = _start_run(tmp_path, "rt", "v_shape", "--mode", "realtime", "--t-end", "6")
+    name = f"rt_lost_{os.getpid()}"
+    run = _start_run(tmp_path, name, "v_shape", "--mode", "realtime", "--t-end", "8")
     try:
-        deadline, victim = time.monotonic() + 60, None
-        while victim is None and time.monotonic() < deadline:
-            victim = next((p for p in psutil.Process(run.pid).children()
-                           if "__ns:=/f2" in p.cmdline()), None)
-            time.sleep(0.2)
-        while not list((tmp_path / "rt").glob("*.mcap")) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(3.0)                                   # well inside the run
+        _wait_until_stepping(name)
+        time.sleep(2.0)                                   # well inside the run
+        (victim,) = [p for p in psutil.Process(run.pid).children() if "__ns:=/f2" in p.cmdline()]
         victim.send_signal(signal.SIGTERM)                # stops cleanly: exit code 0
         out, err = run.communicate(timeout=120)
     finally:

@@ -242,7 +242,8 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
         reader.join(timeout=2)
         if bag_path is not None:
             try:
-                recorder.proc.wait(timeout=30)
+                # a failed world (another run took the domain?) does not get 30 s of recording
+                recorder.proc.wait(timeout=30 if world_code == 0 else 10)
             except Exception:
                 pass
         crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()

@@ -253,7 +253,7 @@ def mixed_runs(bag: bagio.BagData) -> list[str]:
         except (bagio.BagError, yaml.YAMLError):
             continue
         if isinstance(data, dict):
-            ids.add(str(data.get("run_id")))
+            ids.add(repr(data.get("run_id")))
     if len(ids) > 1:
         out.append("two runs mixed in one bag: /formation/run_info of runs "
                    + ", ".join(sorted(ids)))
