@@ -140,3 +140,4 @@ def test_over_dds_a_tripped_follower_brakes_and_publishes_no_nan(tmp_path):
     statuses = [m for _, m in bag["/f1/status"]]
     assert any(m.fault for m in statuses)
     assert any("leader-term estimate" in m.fault_reason for m in statuses)
+    assert result.returncode == 1 and "f1 tripped its health monitor" in result.stdout

@@ -229,6 +229,7 @@ def evaluate_follower(run: RunData, f: str, windows: Mapping[str, tuple[float, f
         m["convergence"][f"{thr:g}"] = {"first": first, "settle": settle}
     m["effort"] = _effort(run, f, t0)
     m["saturation"] = _saturation(run.status.get(f))
+    m["faults"] = (m["saturation"] or {}).get("fault", 0)      # statuses with a health trip
     m["commands"] = _latency(run, f, stamps)
     est = _estimate(run, f, stamps, t, g, windows, kind)
     series = est.pop("series", None) if est else None

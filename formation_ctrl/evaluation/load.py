@@ -223,6 +223,36 @@ def _no_formation_reason(bag: bagmod.BagData) -> str:
             "(/<follower>/status or /<follower>/cmd_vel) and its reference")
 
 
+def mixed_runs(bag: bagmod.BagData) -> list[str]:
+    """Problems if the bag holds more than one run: run_info records with different run ids,
+    or a /clock (in log order) that repeats or goes back (two worlds in one ROS domain)."""
+    out = []
+    info = bag.topics.get(bagmod.RUN_INFO_TOPIC)
+    ids = set()
+    for i in range(info.count if info is not None else 0):
+        try:
+            data = yaml.safe_load(info.decode(i).data)
+        except (bagmod.BagError, yaml.YAMLError, ValueError):
+            continue
+        if isinstance(data, dict):
+            ids.add(repr(data.get("run_id")))
+    if len(ids) > 1:
+        out.append("two runs mixed in one bag: /formation/run_info of runs "
+                   + ", ".join(sorted(ids)))
+    clock = bag.topics.get("/clock")
+    if clock is not None and clock.count > 1:
+        try:
+            stamps = np.array([m.clock.sec * 1_000_000_000 + m.clock.nanosec
+                               for m in clock.decode_all()], np.int64)
+        except (bagmod.BagError, ValueError):
+            return out
+        stamps = stamps[np.argsort(np.asarray(clock.log_ns, np.int64), kind="stable")]
+        back = int(np.count_nonzero(np.diff(stamps) <= 0))
+        if back:
+            out.append(f"two runs mixed in one bag? /clock repeats or goes back {back} time(s)")
+    return out
+
+
 def load_run(path: str | Path) -> RunData:
     """Read and decode a formation bag.
 
@@ -263,6 +293,7 @@ def load_run(path: str | Path) -> RunData:
             info = data
         else:
             summary = data
+    problems += mixed_runs(bag)
     try:
         pose_t = _vehicle_topics(bag, "/pose", bagmod.POSE_TYPE, problems)
         odom_t = _vehicle_topics(bag, "/odom", bagmod.ODOM_TYPE, problems)
