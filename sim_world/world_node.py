@@ -342,7 +342,7 @@ def run(node: WorldNode) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     return rc.run_nodes(argv, "world", lambda nodes: nodes.append(WorldNode()),
-                        lambda nodes: run(nodes[0]), (ScenarioError,), interrupted=EXIT_FAILED,
+                        lambda nodes: run(nodes[0]), (ScenarioError,),
                         doc=__doc__)
 
 

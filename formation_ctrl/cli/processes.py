@@ -1,7 +1,9 @@
 """Start, watch and stop the node processes of a run (no orphans, no stale shared memory).
 
-Children are started with the venv's own executables, get SIGTERM if this process dies
-(``PR_SET_PDEATHSIG``), and are stopped with SIGINT, then SIGTERM, then SIGKILL. Fast DDS
+Children are started with the venv's own executables, each in a process group of its own (a
+terminal's Ctrl-C reaches only this process, which then stops every child with one signal), get
+SIGTERM if this process dies (``PR_SET_PDEATHSIG``), and are stopped with one SIGINT (or the
+signal this process got), then, each only after a timeout, SIGTERM and SIGKILL. Fast DDS
 shared-memory segments of killed processes are removed with ``fastdds shm clean``.
 """
 
@@ -16,11 +18,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from formation_ctrl import shutdown
+
 BIN = Path(sys.executable).parent
 _PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent() -> None:
+    shutdown.default_in_child()
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:
@@ -54,41 +59,49 @@ class ProcessGroup:
 
     def start(self, name: str, argv: list[str], stdout_pipe: bool = False) -> Child:
         log_path = self.log_dir / f"{name}.log"
-        log = open(log_path, "w")
-        proc = subprocess.Popen(argv, env=self.env, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.PIPE if stdout_pipe else log,
-                                stderr=log, text=True, preexec_fn=_die_with_parent)
-        child = Child(name, proc, log_path, log)
-        self.children.append(child)
+        with shutdown.polled():        # a signal here cannot leave a child unlisted
+            shutdown.check()           # stopping: start nothing more
+            log = open(log_path, "w")
+            proc = subprocess.Popen(argv, env=self.env, stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.PIPE if stdout_pipe else log,
+                                    stderr=log, text=True, preexec_fn=_die_with_parent,
+                                    process_group=0)
+            child = Child(name, proc, log_path, log)
+            self.children.append(child)
         return child
 
     def failed(self) -> list[Child]:
         """Children that exited with a non-zero code."""
         return [c for c in self.children if c.proc.poll() not in (None, 0)]
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop every child still running: SIGINT, then SIGTERM, then SIGKILL."""
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            alive = [c for c in self.children if c.proc.poll() is None]
-            if not alive:
-                break
-            for c in alive:
-                try:
-                    c.proc.send_signal(sig)
-                except ProcessLookupError:
-                    pass
-            self.killed_any |= sig == signal.SIGKILL
-            deadline = time.monotonic() + timeout
-            for c in alive:
-                try:
-                    c.proc.wait(max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
-        for c in self.children:
-            if c.log:
-                c.log.close()
-        if self.killed_any:
-            clean_shared_memory(self.env)
+    def stop(self, signum: int = signal.SIGINT, timeout: float = 10.0) -> None:
+        """Stop every child still running: one ``signum`` (SIGINT or SIGTERM), and only for a
+        child still alive after ``timeout`` s, SIGTERM, then after 5 s more SIGKILL. Never
+        interrupted by a signal to this process (:func:`formation_ctrl.shutdown.polled`)."""
+        with shutdown.polled():
+            steps = [(signum, timeout)] + [(sig, 5.0) for sig in (signal.SIGTERM, signal.SIGKILL)
+                                           if sig != signum]
+            for sig, wait in steps:
+                alive = [c for c in self.children if c.proc.poll() is None]
+                if not alive:
+                    break
+                for c in alive:
+                    try:
+                        c.proc.send_signal(sig)
+                    except ProcessLookupError:
+                        pass
+                self.killed_any |= sig == signal.SIGKILL
+                deadline = time.monotonic() + wait
+                for c in alive:
+                    try:
+                        c.proc.wait(max(0.0, deadline - time.monotonic()))
+                    except subprocess.TimeoutExpired:
+                        pass
+            for c in self.children:
+                if c.log:
+                    c.log.close()
+            if self.killed_any:
+                clean_shared_memory(self.env)
 
 
 def clean_shared_memory(env: dict[str, str] | None = None) -> None:

@@ -13,13 +13,14 @@ import argparse
 import datetime as dt
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-from formation_ctrl import rosenv
+from formation_ctrl import rosenv, shutdown
 
 MIN_FREE_BYTES = 50 * 1024 * 1024
 
@@ -173,8 +174,7 @@ def _keep_logs(work: Path, bag_path: Path | None) -> None:
 def run(args: argparse.Namespace, group_factory=None) -> int:
     """One run. ``group_factory(log_dir, env)`` builds the process group (default ProcessGroup;
     scripts/link_study.py passes one that starts each child in its own network namespace)."""
-    from formation_ctrl.cli.processes import ProcessGroup, executable
-    from formation_ctrl.nodes.ros_common import params_file_text
+    from formation_ctrl.cli.processes import ProcessGroup
     from sim_world.scenario import build_setup
 
     overrides = {} if args.t_end is None else {"t_end": args.t_end}
@@ -185,65 +185,91 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
     work = Path(tempfile.mkdtemp(prefix=f"formation_run_{name}_"))
     env = dict(os.environ)
     group = (group_factory or ProcessGroup)(work, env)
-    ros = ["--ros-args"]
     try:
-        per = max(1, args.followers_per_process)
-        names = setup.follower_names
-        for chunk in (names[i:i + per] for i in range(0, len(names), per)):
-            params = work / f"{chunk[0]}.yaml"
-            params.write_text("".join(params_file_text(f"/{f}/follower",
-                                                       follower_params(setup, f, args.mode,
-                                                                       args.qos, work))
-                                      for f in chunk))
-            if len(chunk) == 1:
-                group.start(chunk[0], [executable("follower"), *ros, "-r", f"__ns:=/{chunk[0]}",
-                                       "-r", "__node:=follower", "--params-file", str(params)])
-            else:
-                group.start(f"followers_{chunk[0]}-{chunk[-1]}",
-                            [executable("follower"), "--vehicles", ",".join(chunk), "--batched", *ros,
-                             "--params-file", str(params)])
-        if setup.reference_source is not None:
-            vp = work / "virtual_leaders.yaml"
-            vp.write_text(params_file_text("/virtual_leaders", {
-                "scenario": str(args.scenario), "preset": args.preset, "use_sim_time": True}))
-            group.start("virtual_leaders", [executable("virtual_leaders"), *ros,
-                                            "--params-file", str(vp)])
-        if args.markers:
-            mp = work / "markers.yaml"
-            mp.write_text(params_file_text("/markers", {
-                "references": list(setup.reference_names), "followers": list(setup.follower_names),
-                "safety_distance": safety_distance(setup)}))
-            group.start("markers", [executable("markers"), *ros, "--params-file", str(mp)])
-        if bag_path is not None:
-            rec = work / "recorder.yaml"
-            rec.write_text(params_file_text("/recorder", {
-                "bag_path": str(bag_path), "topics": record_topics(setup, args.markers),
-                "n_steps": setup.n_steps}))
-            recorder = group.start("recorder", [executable("recorder"), *ros, "--params-file", str(rec)])
-        world_params = {"scenario": str(args.scenario), "preset": args.preset, "mode": args.mode,
-                        "command_timeout": args.command_timeout, "wait_for_recorder": bag_path is not None,
-                        "run_id": name, "progress": True, "qos_reliability": args.qos,
-                        "t_end": float(args.t_end) if args.t_end is not None else float("nan")}
-        wp = work / "world.yaml"
-        wp.write_text(params_file_text("/world", world_params))
-        world = group.start("world", [executable("world"), *ros, "--params-file", str(wp)],
-                            stdout_pipe=True)
-        reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
-        world_code = wait_for_world(group, world, args.timeout, setup.follower_names)
-        reader.join(timeout=2)
-        if bag_path is not None:
-            try:
-                recorder.proc.wait(timeout=30)
-            except Exception:
-                pass
-        crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
-                   if c is not world]
-        if world_code not in (0, 1) or (world_code == 1 and bag_path is None):
-            tail = world.log_path.read_text().strip().splitlines()[-5:]
-            raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
+        with shutdown.raising():
+            shutdown.check()
+            world, recorder = _start_nodes(args, setup, group, work, bag_path, name)
+            world_code, crashed = _wait_for_run(args, setup, group, world, recorder)
     finally:
-        group.stop()
+        group.stop(shutdown.requested() or signal.SIGINT)
         _keep_logs(work, bag_path)
+    shutdown.check()
+    with shutdown.raising():
+        return _report(args, setup, bag_path, name, world_code, crashed)
+
+
+def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: Path | None,
+                 name: str) -> tuple:
+    """Start every node of the run; the world's and the recorder's Child (None: no bag)."""
+    from formation_ctrl.cli.processes import executable
+    from formation_ctrl.nodes.ros_common import params_file_text
+    ros = ["--ros-args"]
+    recorder = None
+    per = max(1, args.followers_per_process)
+    names = setup.follower_names
+    for chunk in (names[i:i + per] for i in range(0, len(names), per)):
+        params = work / f"{chunk[0]}.yaml"
+        params.write_text("".join(params_file_text(f"/{f}/follower",
+                                                   follower_params(setup, f, args.mode,
+                                                                   args.qos, work))
+                                  for f in chunk))
+        if len(chunk) == 1:
+            group.start(chunk[0], [executable("follower"), *ros, "-r", f"__ns:=/{chunk[0]}",
+                                   "-r", "__node:=follower", "--params-file", str(params)])
+        else:
+            group.start(f"followers_{chunk[0]}-{chunk[-1]}",
+                        [executable("follower"), "--vehicles", ",".join(chunk), "--batched", *ros,
+                         "--params-file", str(params)])
+    if setup.reference_source is not None:
+        vp = work / "virtual_leaders.yaml"
+        vp.write_text(params_file_text("/virtual_leaders", {
+            "scenario": str(args.scenario), "preset": args.preset, "use_sim_time": True}))
+        group.start("virtual_leaders", [executable("virtual_leaders"), *ros,
+                                        "--params-file", str(vp)])
+    if args.markers:
+        mp = work / "markers.yaml"
+        mp.write_text(params_file_text("/markers", {
+            "references": list(setup.reference_names), "followers": list(setup.follower_names),
+            "safety_distance": safety_distance(setup)}))
+        group.start("markers", [executable("markers"), *ros, "--params-file", str(mp)])
+    if bag_path is not None:
+        rec = work / "recorder.yaml"
+        rec.write_text(params_file_text("/recorder", {
+            "bag_path": str(bag_path), "topics": record_topics(setup, args.markers),
+            "n_steps": setup.n_steps}))
+        recorder = group.start("recorder", [executable("recorder"), *ros, "--params-file", str(rec)])
+    world_params = {"scenario": str(args.scenario), "preset": args.preset, "mode": args.mode,
+                    "command_timeout": args.command_timeout, "wait_for_recorder": bag_path is not None,
+                    "run_id": name, "progress": True, "qos_reliability": args.qos,
+                    "t_end": float(args.t_end) if args.t_end is not None else float("nan")}
+    wp = work / "world.yaml"
+    wp.write_text(params_file_text("/world", world_params))
+    world = group.start("world", [executable("world"), *ros, "--params-file", str(wp)],
+                        stdout_pipe=True)
+    return world, recorder
+
+
+def _wait_for_run(args: argparse.Namespace, setup, group, world, recorder) -> tuple[int, list[str]]:
+    """Wait for the world, then the recorder; the world's exit code and the crashed nodes."""
+    reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
+    world_code = wait_for_world(group, world, args.timeout, setup.follower_names)
+    reader.join(timeout=2)
+    if recorder is not None:
+        try:
+            recorder.proc.wait(timeout=30)
+        except Exception:
+            pass
+    crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
+               if c is not world]
+    if world_code not in (0, 1) or (world_code == 1 and recorder is None):
+        tail = world.log_path.read_text().strip().splitlines()[-5:]
+        raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
+    return world_code, crashed
+
+
+def _report(args: argparse.Namespace, setup, bag_path: Path | None, name: str, world_code: int,
+            crashed: list[str]) -> int:
+    """The run's summary and exit code."""
     if bag_path is None:
         print(f"run {name}: finished (not recorded)")
         code = 0 if world_code == 0 else 1
@@ -264,14 +290,17 @@ def main(argv: list[str] | None = None) -> int:
     rosenv.apply_defaults(domain_id=os.environ.get("ROS_DOMAIN_ID") or 100 + os.getpid() % 100)
     args = parse_args(argv)
     from sim_world.scenario import ScenarioError
+    shutdown.install()
     try:
         return run(args)
     except (ScenarioError, RunError, FileNotFoundError) as err:
         print(f"formation-run: {err}", file=sys.stderr)
         return err.code if isinstance(err, RunError) else 2
-    except KeyboardInterrupt:
-        print("formation-run: interrupted; children stopped, bag closed", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:      # shutdown.StopRequested: SIGINT / SIGTERM
+        signum = shutdown.requested() or signal.SIGINT
+        print(f"formation-run: stopped by {signal.Signals(signum).name}; every node stopped "
+              "and the bag closed", file=sys.stderr)
+        return shutdown.exit_code(signum)
 
 
 if __name__ == "__main__":

@@ -378,6 +378,8 @@ class FollowerNode(Node):
         self._publish(ns, command, status)
 
     def _publish(self, ns: int, command: np.ndarray, status: dict) -> None:
+        if not self.context.ok():
+            return          # shutting down: never publish on an invalid context
         status = {**status, "input_rejected": self.rejected_since_step,
                   "missed_inputs": sum(g.rejected for g in self.pose_guards.values())}
         self.rejected_since_step = False

@@ -17,13 +17,13 @@ from formation_ctrl import rosenv
 rosenv.apply_defaults()
 
 import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
 from geometry_msgs.msg import Point, PoseStamped  # noqa: E402
 from msg_defs.msg import FollowerStatus  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
+from formation_ctrl import shutdown  # noqa: E402
 from formation_ctrl.bagio import MARKERS_TOPIC  # noqa: E402
 from formation_ctrl.markers import formation_markers  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
@@ -96,11 +96,12 @@ class MarkersNode(Node):
 def main(argv: list[str] | None = None) -> int:
     def body(nodes: list) -> None:
         node = nodes[0]
-        while rclpy.ok():
-            start = time.monotonic()
-            if rc.drain(node.subs):
-                node.publish()
-            time.sleep(max(0.0, node.period - (time.monotonic() - start)))  # publish rate
+        with shutdown.polled():
+            while rc.running():
+                start = time.monotonic()
+                if rc.drain(node.subs):
+                    node.publish()
+                time.sleep(max(0.0, node.period - (time.monotonic() - start)))  # publish rate
 
     return rc.run_nodes(argv, "markers", lambda nodes: nodes.append(MarkersNode()), body,
                         doc=__doc__)

@@ -13,6 +13,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from formation_ctrl.bagio import (  # noqa: F401
     RUN_INFO_TOPIC, SUMMARY_TOPIC, fill_pose, fill_twist, pose_from_msg, twist_from_msg)
+from formation_ctrl import shutdown
 from formation_ctrl.params import ParamSpec
 
 MAP_FRAME = "map"
@@ -201,6 +202,13 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
               usage: str | None = None) -> int:
     """The life of a node process: init, build the nodes, run, always shut down cleanly.
 
+    SIGINT and SIGTERM only request the stop (:mod:`formation_ctrl.shutdown`; rclpy's own
+    handlers, which invalidate the context at once, are not installed): a loop run by
+    :func:`spin_with_fast_path` ends after its iteration, any other ``body`` is interrupted by
+    :class:`~formation_ctrl.shutdown.StopRequested`. ``build`` and ``cleanup`` are never
+    interrupted, a second signal is ignored, and the context is shut down only after the nodes
+    are destroyed, so nothing publishes on an invalid context.
+
     Args:
         build: ``build(nodes)`` appends the nodes it creates to ``nodes`` (so a partly built
             set is still destroyed on error).
@@ -214,14 +222,19 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
     if wants_help(argv, name, doc, usage):
         return 0
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    shutdown.install()
+    rclpy.init(args=argv if argv is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Any] = []
     code = 0
     try:
         build(nodes)
-        code = body(nodes) or 0
+        if not shutdown.requested():
+            with shutdown.raising():
+                code = body(nodes) or 0
     except config_errors as err:
         print(f"{name}: {err}", file=sys.stderr)
         code = 2
@@ -234,20 +247,27 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    return code
+    return interrupted if shutdown.requested() and code != 2 else code
+
+
+def running() -> bool:
+    """True until a stop is requested (signal) or the ROS context is shut down."""
+    import rclpy
+    return rclpy.ok() and not shutdown.requested()
 
 
 def spin_with_fast_path(nodes: list[Any], subscriptions: list[Any], after: Any = None,
                         until: Any = None) -> None:
     """Loop: take waiting messages directly (:func:`drain`), else block in the executor;
-    ``after()`` runs after every batch; stops at shutdown or when ``until()`` is true."""
-    import rclpy
+    ``after()`` runs after every batch; stops when a stop is requested (:func:`running`), at
+    shutdown or when ``until()`` is true. A signal never interrupts an iteration."""
     from rclpy.executors import SingleThreadedExecutor
     executor = SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)
-    while rclpy.ok() and not (until is not None and until()):
-        if not drain(subscriptions):
-            executor.spin_once(timeout_sec=0.1)
-        if after is not None:
-            after()
+    with shutdown.polled():
+        while running() and not (until is not None and until()):
+            if not drain(subscriptions):
+                executor.spin_once(timeout_sec=0.1)
+            if after is not None:
+                after()

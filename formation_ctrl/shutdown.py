@@ -1,0 +1,99 @@
+"""One stop path for every process of the project: SIGINT and SIGTERM only *request* a stop.
+
+ROS-free. :func:`install` replaces the handlers of SIGINT and SIGTERM (rclpy's own are not
+installed, see :func:`formation_ctrl.nodes.ros_common.run_nodes`). The first signal records the
+request; what happens then depends on where the main thread is:
+
+- by default, and inside :func:`polled` (a loop that checks :func:`requested` itself, a cleanup
+  that must not be torn, such as closing a bag): nothing more; the code finishes and returns;
+- inside :func:`raising` (code that does not poll, e.g. a node's own step loop):
+  :class:`StopRequested` is raised there.
+
+Every further SIGINT / SIGTERM is ignored (``SIG_IGN``): a second Ctrl-C while a process is
+stopping cannot break what it is finishing. Children started later would inherit that, so a
+process that is stopping starts none (:func:`check`) and resets both for its children
+(:func:`default_in_child`). The process exits with :func:`exit_code` (128 + signal) or 0.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from typing import Iterator
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopRequested(KeyboardInterrupt):
+    """A stop was requested by ``signum`` (raised where the stop is not polled)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class _State:
+    signum = 0                  # first signal received, 0 = none
+    modes: list[bool] = []      # innermost last: True = raising(), False = polled()
+
+
+def _on_signal(signum: int, frame) -> None:  # noqa: ARG001
+    if _State.signum:
+        return                      # already stopping: ignored
+    _State.signum = signum
+    for sig in SIGNALS:             # even while the interpreter shuts down (it resets handlers)
+        signal.signal(sig, signal.SIG_IGN)
+    if _State.modes and _State.modes[-1]:
+        raise StopRequested(signum)    # only the first signal ever raises
+
+
+def install() -> None:
+    """Handle SIGINT and SIGTERM by a stop request (call from the main thread)."""
+    for sig in SIGNALS:
+        signal.signal(sig, _on_signal)
+
+
+def requested() -> int:
+    """The signal number that requested the stop, 0 if none."""
+    return _State.signum
+
+
+@contextlib.contextmanager
+def _mode(raise_: bool) -> Iterator[None]:
+    _State.modes.append(raise_)
+    try:
+        yield
+    finally:
+        _State.modes.pop()
+
+
+def polled() -> contextlib.AbstractContextManager[None]:
+    """Within: a signal only records the request; the code polls :func:`requested`."""
+    return _mode(False)
+
+
+def raising() -> contextlib.AbstractContextManager[None]:
+    """Within: the first signal raises :class:`StopRequested` where the main thread is."""
+    return _mode(True)
+
+
+def check() -> None:
+    """Raise :class:`StopRequested` if a stop was requested (for polling code)."""
+    if _State.signum:
+        raise StopRequested(_State.signum)
+
+
+def default_in_child() -> None:
+    """Default SIGINT / SIGTERM handling (use in a child's ``preexec_fn``)."""
+    for sig in SIGNALS:
+        signal.signal(sig, signal.SIG_DFL)
+
+
+def exit_code(signum: int) -> int:
+    """Shell convention for a process ended by a signal: 128 + signal (130 SIGINT, 143 SIGTERM)."""
+    return 128 + int(signum)
+
+
+def reset() -> None:
+    """Forget a request (tests running several lifecycles in one process)."""
+    _State.signum = 0
