@@ -86,7 +86,7 @@ def test_formation_run_stops_with_a_complete_bag(tmp_path, signals, whole_group,
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == code, out + err
     assert "Traceback" not in err, err
-    assert len(err.strip().splitlines()) == 1, err
+    assert len(err.strip().splitlines()) == 1 and "complete" in err, err
     assert_bag_complete(bag)
     no_traceback_in_logs(bag)
 

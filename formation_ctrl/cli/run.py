@@ -5,6 +5,11 @@ scenarios) and the recorder; the world waits until all of them are connected, ru
 (lockstep by default), then every child is stopped cleanly and the bag is summarised.
 Exit code 0 on success, 1 if the run failed (a node crashed, commands were missed in lockstep,
 the bag is incomplete), 2 for bad input (unknown scenario, bad option, unwritable bag directory).
+
+Stopping: SIGINT (a terminal's Ctrl-C) or SIGTERM stops the run by one path
+(:mod:`formation_ctrl.shutdown`): every child, each in a process group of its own, gets that one
+signal and is waited for (SIGTERM / SIGKILL only after a timeout), the recorder finishes the bag,
+one line says so, exit code 130 (SIGINT) or 143 (SIGTERM). Further signals are ignored.
 """
 
 from __future__ import annotations
@@ -31,6 +36,14 @@ class RunError(RuntimeError):
     def __init__(self, message: str, code: int = 1) -> None:
         super().__init__(message)
         self.code = code
+
+
+class RunStopped(shutdown.StopRequested):
+    """The run was stopped by a signal; ``text`` says what it left."""
+
+    def __init__(self, signum: int, text: str) -> None:
+        super().__init__(signum)
+        self.text = text
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -186,16 +199,30 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
     env = dict(os.environ)
     group = (group_factory or ProcessGroup)(work, env)
     try:
+        try:
+            with shutdown.raising():
+                shutdown.check()
+                world, recorder = _start_nodes(args, setup, group, work, bag_path, name)
+                world_code, crashed = _wait_for_run(args, setup, group, world, recorder)
+        finally:      # one signal to each child (the one this process got), bounded waits
+            group.stop(shutdown.requested() or signal.SIGINT)
+            _keep_logs(work, bag_path)
+        shutdown.check()
         with shutdown.raising():
-            shutdown.check()
-            world, recorder = _start_nodes(args, setup, group, work, bag_path, name)
-            world_code, crashed = _wait_for_run(args, setup, group, world, recorder)
-    finally:
-        group.stop(shutdown.requested() or signal.SIGINT)
-        _keep_logs(work, bag_path)
-    shutdown.check()
-    with shutdown.raising():
-        return _report(args, setup, bag_path, name, world_code, crashed)
+            return _report(args, setup, bag_path, name, world_code, crashed)
+    except shutdown.StopRequested as stop:
+        raise RunStopped(stop.signum, _stopped_text(group, bag_path)) from None
+
+
+def _stopped_text(group, bag_path: Path | None) -> str:
+    """What a stopped run left: the bag, and whether its recorder finished it."""
+    if bag_path is None:
+        return "not recorded"
+    recorder = next((c for c in group.children if c.name == "recorder"), None)
+    code = None if recorder is None else recorder.proc.returncode
+    if code == 0:
+        return f"bag {bag_path} complete"
+    return f"bag {bag_path} may be incomplete (recorder exit code {code})"
 
 
 def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: Path | None,
@@ -288,18 +315,18 @@ def _report(args: argparse.Namespace, setup, bag_path: Path | None, name: str, w
 
 def main(argv: list[str] | None = None) -> int:
     rosenv.apply_defaults(domain_id=os.environ.get("ROS_DOMAIN_ID") or 100 + os.getpid() % 100)
+    shutdown.install()
     args = parse_args(argv)
     from sim_world.scenario import ScenarioError
-    shutdown.install()
     try:
         return run(args)
     except (ScenarioError, RunError, FileNotFoundError) as err:
         print(f"formation-run: {err}", file=sys.stderr)
         return err.code if isinstance(err, RunError) else 2
-    except KeyboardInterrupt:      # shutdown.StopRequested: SIGINT / SIGTERM
+    except KeyboardInterrupt as stop:      # RunStopped: SIGINT / SIGTERM, nodes stopped
         signum = shutdown.requested() or signal.SIGINT
-        print(f"formation-run: stopped by {signal.Signals(signum).name}; every node stopped "
-              "and the bag closed", file=sys.stderr)
+        print(f"formation-run: stopped by {signal.Signals(signum).name}; every node stopped, "
+              f"{getattr(stop, 'text', 'nothing started')}", file=sys.stderr)
         return shutdown.exit_code(signum)
 
 

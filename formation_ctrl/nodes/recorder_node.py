@@ -10,8 +10,10 @@ Readiness and flow control: once every topic has a publisher, it publishes on
 world waits for the first value and never runs more than a window ahead of it.
 
 It stops by itself after ``/formation/summary`` arrived and every per-step topic holds
-``n_steps`` messages (or nothing arrived for ``idle_timeout`` s). Ctrl-C / SIGTERM finish the bag
-cleanly, and the writer flushes at least every ``flush_period`` s, so a SIGKILL loses at most that.
+``n_steps`` messages (or nothing arrived for ``idle_timeout`` s). SIGINT / SIGTERM only request the
+stop (:func:`formation_ctrl.nodes.ros_common.run_nodes`): the loop ends, the bag is finished
+(metadata.yaml, MCAP footer) and exit 0; further signals are ignored, so nothing interrupts
+closing. The writer flushes at least every ``flush_period`` s, so a SIGKILL loses at most that.
 """
 
 from __future__ import annotations
