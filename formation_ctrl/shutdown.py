@@ -92,8 +92,3 @@ def default_in_child() -> None:
 def exit_code(signum: int) -> int:
     """Shell convention for a process ended by a signal: 128 + signal (130 SIGINT, 143 SIGTERM)."""
     return 128 + int(signum)
-
-
-def reset() -> None:
-    """Forget a request (tests running several lifecycles in one process)."""
-    _State.signum = 0

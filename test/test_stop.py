@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -214,3 +215,47 @@ def test_every_node_stops_cleanly_while_it_works(tmp_path, signals):
 
 def _logs(tmp: Path, procs: dict) -> str:
     return "\n".join(f"--- {name}:\n{(tmp / f'{name}.err').read_text()[-2000:]}" for name in procs)
+
+
+STOP_SCRIPT = """
+import os, signal, sys
+from formation_ctrl import shutdown
+shutdown.install()
+with shutdown.polled():
+    os.kill(os.getpid(), signal.SIGTERM)          # recorded, not raised
+    assert shutdown.requested() == signal.SIGTERM
+    os.kill(os.getpid(), signal.SIGINT)           # ignored: already stopping
+try:
+    with shutdown.raising():
+        shutdown.check()
+except shutdown.StopRequested as stop:
+    assert stop.signum == signal.SIGTERM
+os.kill(os.getpid(), signal.SIGINT)               # SIG_IGN now, also at interpreter exit
+sys.exit(shutdown.exit_code(shutdown.requested()))
+"""
+
+
+def test_a_signal_only_requests_the_stop_and_a_second_is_ignored():
+    result = subprocess.run([sys.executable, "-c", STOP_SCRIPT], capture_output=True, text=True,
+                            timeout=30)
+    assert result.returncode == 143, result.stderr
+
+
+RAISE_SCRIPT = """
+import os, signal, time
+from formation_ctrl import shutdown
+shutdown.install()
+try:
+    with shutdown.raising():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)
+        raise SystemExit(1)
+except shutdown.StopRequested as stop:
+    raise SystemExit(stop.signum)
+"""
+
+
+def test_the_first_signal_raises_where_the_stop_is_not_polled():
+    result = subprocess.run([sys.executable, "-c", RAISE_SCRIPT], capture_output=True, text=True,
+                            timeout=30)
+    assert result.returncode == signal.SIGINT, result.stderr

@@ -11,9 +11,9 @@ from typing import Any, Iterable
 from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from formation_ctrl import shutdown
 from formation_ctrl.bagio import (  # noqa: F401
     RUN_INFO_TOPIC, SUMMARY_TOPIC, fill_pose, fill_twist, pose_from_msg, twist_from_msg)
-from formation_ctrl import shutdown
 from formation_ctrl.params import ParamSpec
 
 MAP_FRAME = "map"
