@@ -148,6 +148,7 @@ def test_every_node_stops_cleanly_while_it_works(tmp_path, signals):
     import numpy as np
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import UInt64
 
     from formation_ctrl.nodes import ros_common as rc
     from formation_ctrl.pose import from_planar
@@ -163,6 +164,9 @@ def test_every_node_stops_cleanly_while_it_works(tmp_path, signals):
             for topic in ("/clock", "/f1/cmd_vel"):
                 kind = Clock if topic == "/clock" else TwistStamped
                 run.node.create_subscription(kind, topic, count(topic), rc.CONTROL_QOS)
+            recorded = [0]       # newest /clock step the recorder has written
+            run.node.create_subscription(UInt64, rc.RECORDER_PROGRESS_TOPIC,
+                                         lambda m: recorded.__setitem__(0, m.data), rc.LATCHED_QOS)
             drive.node.create_subscription(TwistStamped, "/s1/cmd_vel", count("s1"),
                                            rc.CONTROL_QOS)
             drive.node.create_subscription(PoseStamped, "/vl1/pose", count("vl1"),
@@ -187,11 +191,11 @@ def test_every_node_stops_cleanly_while_it_works(tmp_path, signals):
             def working() -> bool:
                 drive_step()
                 names = {n for n, _ in run.node.get_node_names_and_namespaces()}
-                return ({"recorder", "markers"} <= names
+                return ("markers" in names and recorded[0] > 0
                         and all(seen.get(t, 0) >= 3 for t in ("/clock", "/f1/cmd_vel", "s1",
                                                                "vl1")))
 
-            assert run.spin_until(working, 40.0), (seen, _logs(tmp_path, procs))
+            assert run.spin_until(working, 40.0), (seen, recorded, _logs(tmp_path, procs))
             for i, sig in enumerate(signals):
                 if i:
                     drive_step()
