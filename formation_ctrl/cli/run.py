@@ -264,9 +264,11 @@ def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: P
         rec.write_text(params_file_text("/recorder", {
             "bag_path": str(bag_path), "topics": record_topics(setup, args.markers),
             "n_steps": setup.n_steps}))
-        recorder = group.start("recorder", [executable("recorder"), *ros, "--params-file", str(rec)])
+        recorder = group.start("recorder", [executable("recorder"), *ros,
+                                            "--params-file", str(rec)])
     world_params = {"scenario": str(args.scenario), "preset": args.preset, "mode": args.mode,
-                    "command_timeout": args.command_timeout, "wait_for_recorder": bag_path is not None,
+                    "command_timeout": args.command_timeout,
+                    "wait_for_recorder": bag_path is not None,
                     "run_id": name, "progress": True, "qos_reliability": args.qos,
                     "t_end": float(args.t_end) if args.t_end is not None else float("nan")}
     wp = work / "world.yaml"
