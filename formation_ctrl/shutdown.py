@@ -10,9 +10,9 @@ request; what happens then depends on where the main thread is:
   :class:`StopRequested` is raised there.
 
 Every further SIGINT / SIGTERM is ignored (``SIG_IGN``): a second Ctrl-C while a process is
-stopping cannot break what it is finishing. Children started later would inherit that, so a
-process that is stopping starts none (:func:`check`) and resets both for its children
-(:func:`default_in_child`). The process exits with :func:`exit_code` (128 + signal) or 0.
+stopping cannot break what it is finishing. Children would inherit that, so a process that is
+stopping starts none (:func:`check`), and a child gets both back, held until it is ready for
+them (:func:`defer_in_child`; only for children that call :func:`install`). The process exits with :func:`exit_code` (128 + signal) or 0.
 """
 
 from __future__ import annotations
@@ -48,9 +48,11 @@ def _on_signal(signum: int, frame) -> None:  # noqa: ARG001
 
 
 def install() -> None:
-    """Handle SIGINT and SIGTERM by a stop request (call from the main thread)."""
+    """Handle SIGINT and SIGTERM by a stop request (call from the main thread); a signal held
+    back since the process started (:func:`defer_in_child`) is delivered now."""
     for sig in SIGNALS:
         signal.signal(sig, _on_signal)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)
 
 
 def requested() -> int:
@@ -83,10 +85,13 @@ def check() -> None:
         raise StopRequested(_State.signum)
 
 
-def default_in_child() -> None:
-    """Default SIGINT / SIGTERM handling (use in a child's ``preexec_fn``)."""
+def defer_in_child() -> None:
+    """In a child's ``preexec_fn``: SIGINT / SIGTERM back to their default, and blocked until
+    the child's :func:`install`, so a signal that arrives while the child is still starting
+    (importing) is held and then delivered to its handler, not a traceback or a kill."""
     for sig in SIGNALS:
         signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
 
 
 def exit_code(signum: int) -> int:

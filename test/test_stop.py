@@ -26,15 +26,16 @@ from formation_ctrl.nodes.ros_common import params_file_text
 from sim_world.scenario import build_setup
 
 
-def assert_bag_complete(bag: Path) -> None:
-    """The bag opens with rosbags (metadata.yaml) and its MCAP file has a summary (footer)."""
+def assert_bag_complete(bag: Path, messages: bool = True) -> None:
+    """The bag opens with rosbags (metadata.yaml) and its MCAP file has a summary (footer);
+    ``messages``: it holds some."""
     from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
 
     from formation_ctrl.bagio import typestore
     assert (bag / "metadata.yaml").is_file(), sorted(p.name for p in bag.iterdir())
     with AnyReader([bag], default_typestore=typestore()) as reader:
-        assert reader.message_count > 0
+        assert reader.message_count > 0 or not messages
     mcaps = list(bag.glob("*.mcap"))
     assert mcaps
     for path in mcaps:
@@ -52,6 +53,30 @@ def wait_for_growth(bag: Path, proc: subprocess.Popen, timeout: float = 40.0) ->
             return
         time.sleep(0.05)   # polling the file: the event is the recorder's flush
     pytest.fail("the bag did not grow")
+
+
+def test_ctrl_c_while_the_nodes_are_still_starting(tmp_path):
+    """A signal that reaches a node before it has set up its handlers is held until then."""
+    import psutil
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "20", "--quiet",
+                             "--bag-dir", str(tmp_path), "--name", "early"],
+                            env=private_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        parent = psutil.Process(proc.pid)
+        deadline = time.monotonic() + 30.0
+        while not any(c.name() == "world" for c in parent.children()):   # the last one started
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=40)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, out + err
+    assert len(err.strip().splitlines()) == 1 and "complete" in err, err
+    assert_bag_complete(tmp_path / "early", messages=False)
+    no_traceback_in_logs(tmp_path / "early")
 
 
 def no_traceback_in_logs(bag: Path) -> None:

@@ -25,7 +25,7 @@ _PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent() -> None:
-    shutdown.default_in_child()
+    shutdown.defer_in_child()      # every child is a node: run_nodes() installs the handlers
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:
