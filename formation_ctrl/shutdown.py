@@ -7,7 +7,8 @@ request; what happens then depends on where the main thread is:
 - by default, and inside :func:`polled` (a loop that checks :func:`requested` itself, a cleanup
   that must not be torn, such as closing a bag): nothing more; the code finishes and returns;
 - inside :func:`raising` (code that does not poll, e.g. a node's own step loop):
-  :class:`StopRequested` is raised there.
+  :class:`StopRequested` is raised there; also on entering it, and on leaving a :func:`polled`
+  section nested in it, if a stop was requested meanwhile (a request is never lost).
 
 Every further SIGINT / SIGTERM is ignored (``SIG_IGN``): a second Ctrl-C while a process is
 stopping cannot break what it is finishing. Children would inherit that, so a process that is
@@ -62,11 +63,15 @@ def requested() -> int:
 
 @contextlib.contextmanager
 def _mode(raise_: bool) -> Iterator[None]:
+    if raise_:
+        check()
     _State.modes.append(raise_)
     try:
         yield
     finally:
         _State.modes.pop()
+    if _State.modes and _State.modes[-1]:
+        check()         # back in raising(): a stop recorded meanwhile is raised now
 
 
 def polled() -> contextlib.AbstractContextManager[None]:

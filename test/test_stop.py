@@ -80,8 +80,9 @@ def test_ctrl_c_while_the_nodes_are_still_starting(tmp_path):
 
 
 def no_traceback_in_logs(bag: Path) -> None:
+    """No node log has a traceback, and the world was stopped before the end of the run."""
     logs = list((bag / "logs").glob("*.log"))
-    assert logs
+    assert "done:" not in (bag / "logs" / "world.log").read_text()
     for log in logs:
         assert "Traceback" not in log.read_text(), f"{log.name}:\n{log.read_text()[-3000:]}"
 
@@ -288,3 +289,23 @@ def test_the_first_signal_raises_where_the_stop_is_not_polled():
     result = subprocess.run([sys.executable, "-c", RAISE_SCRIPT], capture_output=True, text=True,
                             timeout=30)
     assert result.returncode == signal.SIGINT, result.stderr
+
+
+NESTED_SCRIPT = """
+import os, signal
+from formation_ctrl import shutdown
+shutdown.install()
+try:
+    with shutdown.raising():
+        with shutdown.polled():
+            os.kill(os.getpid(), signal.SIGTERM)   # recorded while polled
+        raise SystemExit(1)                        # not reached: raised on leaving polled()
+except shutdown.StopRequested as stop:
+    raise SystemExit(stop.signum)
+"""
+
+
+def test_a_stop_recorded_while_polled_is_raised_when_back_in_raising_code():
+    result = subprocess.run([sys.executable, "-c", NESTED_SCRIPT], capture_output=True,
+                            text=True, timeout=30)
+    assert result.returncode == signal.SIGTERM, result.stderr

@@ -201,7 +201,6 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
     try:
         try:
             with shutdown.raising():
-                shutdown.check()
                 world, recorder = _start_nodes(args, setup, group, work, bag_path, name)
                 world_code, crashed = _wait_for_run(args, setup, group, world, recorder)
         finally:      # one signal to each child (the one this process got), bounded waits
