@@ -11,6 +11,11 @@ Run isolation: the run holds its ROS domain for its whole life (:func:`formation
 claim_domain`): without ROS_DOMAIN_ID a domain no other formation run on the host uses is picked;
 a fixed ROS_DOMAIN_ID another formation run holds is refused. The world refuses to step beside
 another run's nodes in its domain (:mod:`sim_world.world_node`, "Run isolation").
+
+Stopping: SIGINT (a terminal's Ctrl-C) or SIGTERM stops the run by one path
+(:mod:`formation_ctrl.shutdown`): every child, each in a process group of its own, gets that one
+signal and is waited for (SIGTERM / SIGKILL only after a timeout), the recorder finishes the bag,
+one line says so, exit code 130 (SIGINT) or 143 (SIGTERM). Further signals are ignored.
 """
 
 from __future__ import annotations
@@ -19,15 +24,24 @@ import argparse
 import datetime as dt
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-from formation_ctrl import rosenv
+from formation_ctrl import rosenv, shutdown
 
 MIN_FREE_BYTES = 50 * 1024 * 1024
+
+
+class RunStopped(shutdown.StopRequested):
+    """The run was stopped by a signal; ``text`` says what it left."""
+
+    def __init__(self, signum: int, text: str) -> None:
+        super().__init__(signum)
+        self.text = text
 
 
 class RunError(RuntimeError):
@@ -187,9 +201,12 @@ def _keep_logs(work: Path, bag_path: Path | None) -> None:
 
 def run(args: argparse.Namespace, group_factory=None) -> int:
     """One run. ``group_factory(log_dir, env)`` builds the process group (default ProcessGroup;
-    scripts/link_study.py passes one that starts each child in its own network namespace)."""
-    from formation_ctrl.cli.launch_specs import RunOptions, node_specs, processes
-    from formation_ctrl.cli.processes import ProcessGroup, executable
+    scripts/link_study.py passes one that starts each child in its own network namespace).
+
+    Raises:
+        RunStopped: a SIGINT / SIGTERM stopped it (every child got that one signal).
+    """
+    from formation_ctrl.cli.processes import ProcessGroup
     from sim_world.scenario import build_setup
 
     overrides = {} if args.t_end is None else {"t_end": args.t_end}
@@ -207,38 +224,79 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
     env = dict(os.environ)
     group = (group_factory or ProcessGroup)(work, env)
     try:
-        options = RunOptions(scenario=str(args.scenario), preset=args.preset, mode=args.mode,
-                             qos=args.qos, command_timeout=args.command_timeout, t_end=args.t_end,
-                             run_id=name, bag_path=bag_path, markers=args.markers,
-                             checkpoint_dir=work, progress=True)
-        started = {}
-        for proc in processes(node_specs(setup, options), args.followers_per_process):
-            params = work / f"{proc.params_name}.yaml"
-            params.write_text(proc.params_text())
-            started[proc.label] = group.start(proc.label,
-                                              proc.argv(executable(proc.executable), str(params)),
-                                              stdout_pipe=proc.executable == "world")
-        world, recorder = started["world"], started.get("recorder")
-        reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
-        world_code = wait_for_world(group, world, args.timeout, setup.follower_names)
-        reader.join(timeout=2)
-        if bag_path is not None:
-            try:
-                # a failed world (another run took the domain?) does not get 30 s of recording
-                recorder.proc.wait(timeout=30 if world_code == 0 else 10)
-            except Exception:
-                pass
-        crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
-                   if c is not world]
-        world_errors = [] if world_code == 0 else [    # why it failed (lost: in the summary)
-            line for line in world.log_path.read_text().splitlines()
-            if "[ERROR]" in line and " lost (" not in line][-3:]
-        if world_code not in (0, 1) or (world_code == 1 and bag_path is None):
-            tail = world.log_path.read_text().strip().splitlines()[-5:]
-            raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
-    finally:
-        group.stop()
-        _keep_logs(work, bag_path)
+        try:
+            with shutdown.raising():
+                world, recorder = _start_nodes(args, setup, group, work, bag_path, name)
+                outcome = _wait_for_run(args, setup, group, world, recorder)
+        finally:      # one signal to each child (the one this process got), bounded waits
+            group.stop(shutdown.requested() or signal.SIGINT)
+            _keep_logs(work, bag_path)
+        shutdown.check()
+        with shutdown.raising():
+            return _report(args, setup, bag_path, name, *outcome)
+    except shutdown.StopRequested as stop:
+        raise RunStopped(stop.signum, _stopped_text(group, bag_path)) from None
+
+
+def _stopped_text(group, bag_path: Path | None) -> str:
+    """What a stopped run left: the bag, and whether its recorder finished it."""
+    if bag_path is None:
+        return "not recorded"
+    recorder = next((c for c in group.children if c.name == "recorder"), None)
+    code = None if recorder is None else recorder.proc.returncode
+    if code == 0:
+        return f"bag {bag_path} complete"
+    return f"bag {bag_path} may be incomplete (recorder exit code {code})"
+
+
+def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: Path | None,
+                 name: str) -> tuple:
+    """Start every node of the run (the node specifications of :mod:`formation_ctrl.cli.
+    launch_specs`, shared with the launch file); the world's and the recorder's Child (None:
+    no bag)."""
+    from formation_ctrl.cli.launch_specs import RunOptions, node_specs, processes
+    from formation_ctrl.cli.processes import executable
+    options = RunOptions(scenario=str(args.scenario), preset=args.preset, mode=args.mode,
+                         qos=args.qos, command_timeout=args.command_timeout, t_end=args.t_end,
+                         run_id=name, bag_path=bag_path, markers=args.markers,
+                         checkpoint_dir=work, progress=True)
+    started = {}
+    for proc in processes(node_specs(setup, options), args.followers_per_process):
+        params = work / f"{proc.params_name}.yaml"
+        params.write_text(proc.params_text())
+        started[proc.label] = group.start(proc.label,
+                                          proc.argv(executable(proc.executable), str(params)),
+                                          stdout_pipe=proc.executable == "world")
+    return started["world"], started.get("recorder")
+
+
+def _wait_for_run(args: argparse.Namespace, setup, group, world, recorder
+                  ) -> tuple[int, list[str], list[str]]:
+    """Wait for the world, then the recorder: the world's exit code, the crashed nodes and the
+    world's error lines (why it failed; lost followers are in the summary)."""
+    reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
+    world_code = wait_for_world(group, world, args.timeout, setup.follower_names)
+    reader.join(timeout=2)
+    if recorder is not None:
+        try:
+            # a failed world (another run took the domain?) does not get 30 s of recording
+            recorder.proc.wait(timeout=30 if world_code == 0 else 10)
+        except Exception:
+            pass
+    crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
+               if c is not world]
+    world_errors = [] if world_code == 0 else [
+        line for line in world.log_path.read_text().splitlines()
+        if "[ERROR]" in line and " lost (" not in line][-3:]
+    if world_code not in (0, 1) or (world_code == 1 and recorder is None):
+        tail = world.log_path.read_text().strip().splitlines()[-5:]
+        raise RunError(f"world exited with code {world_code}:\n  " + "\n  ".join(tail))
+    return world_code, crashed, world_errors
+
+
+def _report(args: argparse.Namespace, setup, bag_path: Path | None, name: str, world_code: int,
+            crashed: list[str], world_errors: list[str]) -> int:
+    """The run's summary and exit code."""
     if bag_path is None:
         print(f"run {name}: finished (not recorded)")
         code = 0 if world_code == 0 else 1
@@ -259,6 +317,7 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    shutdown.install()
     # the domain is this run's until main returns (the lock is released with it, or on a crash)
     fixed = os.environ.get("ROS_DOMAIN_ID")
     try:
@@ -279,9 +338,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, RunError, FileNotFoundError) as err:
         print(f"formation-run: {err}", file=sys.stderr)
         return err.code if isinstance(err, RunError) else 2
-    except KeyboardInterrupt:
-        print("formation-run: interrupted; children stopped, bag closed", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as stop:      # RunStopped: SIGINT / SIGTERM, nodes stopped
+        signum = shutdown.requested() or signal.SIGINT
+        print(f"formation-run: stopped by {signal.Signals(signum).name}; every node stopped, "
+              f"{getattr(stop, 'text', 'nothing started')}", file=sys.stderr)
+        return shutdown.exit_code(signum)
 
 
 if __name__ == "__main__":

@@ -274,7 +274,10 @@ class FollowerNode(Node):
             self.publish(out)
 
     def publish(self, out: StepOutput) -> None:
-        """Publish the command and status of one step (stamp: the own pose answered)."""
+        """Publish the command and status of one step (stamp: the own pose answered); nothing
+        once the context is shut down (a stop signal arrived)."""
+        if not self.context.ok():
+            return
         status = out.status
         stamp = rc.step_stamp(out.stamp_ns, 1)
         msg = self.cmd_type()
