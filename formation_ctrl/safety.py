@@ -512,7 +512,7 @@ class SafeController:
     follower's detections (body frame, m) or, for a batch of N, a list of N such arrays or a
     dense ``(rel (N, K, 3), valid (N, K))`` pair. The inner controller must expose ``u`` (its
     dead-reckoned speed, ``(N,)``), ``dt`` and ``override_command(a, r, mask)`` (to follow the
-    applied command), like :class:`formation_ctrl.schemes.virtual_leader.controller.VirtualLeaderController`.
+    applied command); the two-virtual-leader controller does.
 
     Status: the inner status with the applied command in ``commanded_*`` and ``safety_active``,
     ``safety_correction`` (``|[da, dr]|``, m/s^2 and rad/s). ``safety.*`` parameters can change

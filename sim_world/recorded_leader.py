@@ -342,6 +342,27 @@ def recording_config(section: Any) -> dict[str, Any]:
     return out
 
 
+def world_leader(scenario: Mapping[str, Any], dt: float, t_start: float, t_end: float
+                 ) -> tuple[str, LeaderTrajectory, float]:
+    """The leader of a scheme whose world has one (the scenario's ``leader`` section): its name
+    (default "leader"), its trajectory and the run's end time (s), see :func:`scenario_leader`.
+
+    Raises:
+        ScenarioError: naming the field.
+    """
+    section = scenario.get("leader")
+    if not isinstance(section, Mapping):
+        raise field_error("leader", "missing or not a mapping")
+    try:
+        traj, t_end = scenario_leader(section, dt, t_start, t_end)
+    except ScenarioError:
+        raise
+    except ValueError as exc:
+        text = str(exc)
+        raise field_error(text.split(":")[0], text.partition(":")[2].strip()) from None
+    return str(section.get("name", "leader")), traj, t_end
+
+
 def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end: float
                     ) -> tuple[LeaderTrajectory, float]:
     """The leader trajectory of a scenario ``leader`` section and the run's end time (s).

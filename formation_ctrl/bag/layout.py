@@ -15,6 +15,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import yaml
 
+from formation_ctrl.plain import plain
 from formation_ctrl.bag.types import (CLOCK_TYPE, COMMAND_TOPICS, MARKERS_TOPIC, MARKERS_TYPE,
                                       NEIGHBORS_TYPE, ODOM_TYPE, POSE_TYPE, RUN_INFO_TOPIC,
                                       STATUS_TYPE, STRING_TYPE, SUMMARY_TOPIC)
@@ -51,23 +52,10 @@ def layout_topics(world_vehicles: Iterable[str], follower_names: Iterable[str],
     return topics
 
 
-def _plain(obj: Any) -> Any:
-    """Numpy values -> plain Python, for YAML."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = None
                   ) -> dict[str, Any]:
     """The ``/formation/run_info`` mapping of a :class:`~sim_world.scheme.Setup`."""
-    return _plain({
+    return plain({
         "run_id": run_id,
         "scenario": setup.scenario,
         "scheme": setup.scenario.get("scheme"),
@@ -85,4 +73,4 @@ def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = No
 
 def dump_yaml(data: Mapping[str, Any]) -> str:
     """YAML text of a run_info/summary mapping (numpy values converted)."""
-    return yaml.safe_dump(_plain(dict(data)), sort_keys=False)
+    return yaml.safe_dump(plain(dict(data)), sort_keys=False)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -21,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from formation_ctrl.plain import plain
 
 EPILOG = """configuration file (YAML; every field optional, defaults shown by --show-config):
   runs, seed, initial_pose: {position_std, heading_std}, maneuver: {acceleration_scale,
@@ -88,23 +89,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--show-config", action="store_true",
                    help="print the effective configuration as YAML and exit")
     return p
-
-
-def _jsonable(value: Any) -> Any:
-    """Plain JSON values (NaN/inf -> null, numpy -> Python)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer, int)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    return value
 
 
 def format_table(result: dict[str, Any], elapsed: float) -> str:
@@ -235,7 +219,7 @@ def _run(args: argparse.Namespace) -> int:
                          __import__("dataclasses").fields(var) if f.name != "seed"},
         }
         path = out / "report.json"
-        path.write_text(json.dumps(_jsonable(report), indent=1))
+        path.write_text(json.dumps(plain(report, finite=True), indent=1))
         print(f"report: {path}")
         if not args.no_plots:
             figs = write_histograms(result["per_run"], out, scenario["name"])

@@ -18,6 +18,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from formation_ctrl.plain import plain
 from formation_ctrl.evaluation.follower import (FollowerEval, default_windows, evaluate_follower,
                                                 min_separation)
 from formation_ctrl.evaluation.gates import apply_thresholds, check_thresholds, worst_of
@@ -193,18 +194,8 @@ def format_table(ev: Evaluation, window: str = "steady") -> str:
 
 
 def jsonable(obj: Any) -> Any:
-    """``obj`` with numpy arrays/scalars as lists/numbers and non-finite floats as None."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+    """``obj`` as JSON data: numpy as Python, non-finite floats as None."""
+    return plain(obj, finite=True)
 
 
 def write_json(ev: Evaluation, path: str | Path) -> Path:

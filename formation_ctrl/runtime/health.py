@@ -30,7 +30,7 @@ of one.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import field, make_dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -57,24 +57,17 @@ PARAM_NAMES = frozenset(p.name for p in PARAMETERS)
 SATURATION_FIELDS = ("speed_saturated", "yaw_rate_saturated", "steering_saturated")
 
 
-@dataclass(frozen=True)
-class HealthLimits:
-    """The monitor's bounds (see the module docstring); from ROS parameters with
-    :meth:`from_params`."""
+def _limits_from(params: Mapping[str, Any]) -> "HealthLimits":
+    """Limits from the flat ``health.*`` parameters (defaults for the missing ones)."""
+    return HealthLimits(**{p.name[7:]: params.get(p.name, p.default) for p in PARAMETERS})
 
-    enabled: bool = True
-    max_position_error: float = 100.0
-    max_estimate: float = 1e3
-    saturation_time: float = 5.0
-    max_flips: int = 3
-    flip_window: float = 2.0
-    recover_time: float = 2.0
-    snapshot_period: float = 1.0
 
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "HealthLimits":
-        """Limits from the flat ``health.*`` parameters (defaults for the missing ones)."""
-        return cls(**{p.name[7:]: params.get(p.name, p.default) for p in PARAMETERS})
+# The monitor's bounds, one field per ``health.*`` parameter (same names without the prefix,
+# same defaults: PARAMETERS is the one list); ``HealthLimits.from_params(params)`` reads them.
+HealthLimits = make_dataclass(
+    "HealthLimits", [(p.name[7:], type(p.default), field(default=p.default)) for p in PARAMETERS],
+    frozen=True, namespace={"from_params": staticmethod(_limits_from),
+                            "__doc__": "The health monitor's bounds (module docstring)."})
 
 
 def _row_array(value: Any, rows: int) -> np.ndarray:

@@ -18,6 +18,8 @@ Array conventions are those of :mod:`formation_ctrl.pose`: poses ``(7,)`` in ``m
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Protocol, Sequence
@@ -121,3 +123,27 @@ class Scheme:
     def monte_carlo_hooks(self) -> Any | None:
         """The scheme's Monte-Carlo hooks (see :mod:`sim_world.monte_carlo`), or None."""
         return load_object(self.monte_carlo) if self.monte_carlo else None
+
+
+def scheme_folder(package: str, name: str, summary: str, spec_kind: str,
+                  **declared: Any) -> Scheme:
+    """The :class:`Scheme` of a folder laid out by the convention of this package:
+    ``controller.py`` defines ``PARAMETERS``, ``controller_from_params`` and optionally
+    ``batch_from_params``; ``world.py`` defines ``build_setup``; an optional ``monte_carlo.py``
+    defines ``HOOKS``; an optional ``scenarios/`` folder holds its scenarios. ``declared`` gives
+    (or overrides) any other field: ``needs``, ``scenario_sections``, ...
+
+    Args:
+        package: the folder's package name (``__name__`` in its ``__init__``).
+    """
+    controller = importlib.import_module(f"{package}.controller")
+    folder = Path(sys.modules[package].__file__).parent
+    fields: dict[str, Any] = {
+        "parameters": controller.PARAMETERS,
+        "controller_from_params": controller.controller_from_params,
+        "batch_from_params": getattr(controller, "batch_from_params", None),
+        "world": f"{package}.world:build_setup",
+        "monte_carlo": (f"{package}.monte_carlo:HOOKS"
+                        if importlib.util.find_spec(f"{package}.monte_carlo") else None),
+        "scenario_dir": folder / "scenarios" if (folder / "scenarios").is_dir() else None}
+    return Scheme(name=name, summary=summary, spec_kind=spec_kind, **{**fields, **declared})

@@ -8,18 +8,9 @@ unicycle by the near-identity diffeomorphism); a comparison baseline.
 
 from __future__ import annotations
 
-from pathlib import Path
+from formation_ctrl.schemes.contract import scheme_folder
 
-from formation_ctrl.schemes.consensus.controller import PARAMETERS, controller_from_params
-from formation_ctrl.schemes.contract import Scheme
-
-SCHEME = Scheme(
-    name="consensus",
-    summary="distributed consensus formation of unicycles, Robotarium style (baseline)",
-    spec_kind="body_offset",
-    parameters=PARAMETERS,
-    controller_from_params=controller_from_params,
-    world=f"{__name__}.world:build_setup",
-    scenario_dir=Path(__file__).parent / "scenarios",
-    scenario_sections=("leader", "graph", "followers", "controller"),
-)
+SCHEME = scheme_folder(
+    __name__, "consensus", spec_kind="body_offset", scenario_sections=(
+        "leader", "graph", "followers", "controller"),
+    summary="distributed consensus formation of unicycles, Robotarium style (baseline)")

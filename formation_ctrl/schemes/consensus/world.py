@@ -10,7 +10,7 @@ neighbours' rows and its own pose).
 Scenario sections (see ``scenarios/consensus_line.yaml``):
 
 * ``leader``: ``name`` (default "leader") plus :func:`sim_world.leader_model.leader_config`,
-  or a ``recording`` replayed from ``initial`` (:func:`sim_world.recorded_leader.scenario_leader`;
+  or a ``recording`` replayed from ``initial`` (:func:`sim_world.recorded_leader.world_leader`;
   ``t_end`` is then at most the recording's end).
 * ``followers``: list of ``{name, offset: [x, y], initial: {x, y, heading}, neighbors?}``;
   ``offset`` is the slot in the leader's body frame (m), ``initial`` the start position in the
@@ -33,8 +33,7 @@ import numpy as np
 from formation_ctrl.params import ParameterError
 from formation_ctrl.schemes.consensus.controller import (PARAMETERS, controller_from_params,
                                                          resolve_params)
-from sim_world.recorded_leader import scenario_leader
-from sim_world.scenario import ScenarioError
+from sim_world.recorded_leader import world_leader
 from sim_world.scenario import field_error as _err
 from sim_world.scenario import finite_number as _num
 from sim_world.scheme import Setup
@@ -116,17 +115,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     dt, t_start, t_end = (_num(scenario.get(k), k) for k in ("dt", "t_start", "t_end"))
     if t_start < 0 or t_end <= t_start:
         raise _err("t_start", "need 0 <= t_start < t_end")
-    leader_sec = scenario.get("leader")
-    if not isinstance(leader_sec, Mapping):
-        raise _err("leader", "missing or not a mapping")
-    leader_name = str(leader_sec.get("name", "leader"))
-    try:
-        traj, t_end = scenario_leader(leader_sec, dt, t_start, t_end)
-    except ScenarioError:
-        raise
-    except ValueError as exc:
-        text = str(exc)
-        raise _err(text.split(":")[0], text.partition(":")[2].strip()) from None
+    leader_name, traj, t_end = world_leader(scenario, dt, t_start, t_end)
     names, offsets = _followers(scenario, leader_name)
     neighbors = neighbor_lists(scenario, names)
     overrides = _overrides(scenario, preset)

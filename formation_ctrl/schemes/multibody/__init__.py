@@ -6,16 +6,9 @@
 
 from __future__ import annotations
 
-from formation_ctrl.schemes.contract import Scheme
-from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
+from formation_ctrl.schemes.contract import scheme_folder
 
-SCHEME = Scheme(
-    name="multibody",
-    summary="constraint-force (Lagrange multiplier) multibody formation of cars (seed 000 §5.3)",
-    spec_kind="body_offset",
-    parameters=PARAMETERS,
-    controller_from_params=controller_from_params,
-    world=f"{__name__}.world:build_setup",
-    scenario_sections=("world", "vehicle", "plant", "leader", "followers", "controller",
-                       "default_preset", "presets"),
-)
+SCHEME = scheme_folder(
+    __name__, "multibody", spec_kind="body_offset", scenario_sections=(
+        "world", "vehicle", "plant", "leader", "followers", "controller", "default_preset",
+        "presets"), summary="constraint-force multibody formation of cars (seed 000 §5.3)")

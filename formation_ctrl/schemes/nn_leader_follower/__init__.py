@@ -9,10 +9,8 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from formation_ctrl.schemes.contract import InputNeeds, Scheme
-from formation_ctrl.schemes.nn_leader_follower.controller import (PARAMETERS, batch_from_params,
-                                                                  controller_from_params,
-                                                                  resolve_params)
+from formation_ctrl.schemes.contract import InputNeeds, scheme_folder
+from formation_ctrl.schemes.nn_leader_follower.controller import resolve_params
 
 
 def _needs(params: Mapping[str, Any]) -> InputNeeds:
@@ -20,15 +18,7 @@ def _needs(params: Mapping[str, Any]) -> InputNeeds:
     return InputNeeds(leader_twist=resolve_params(params)["law"] == "true_delta")
 
 
-SCHEME = Scheme(
-    name="nn_leader_follower",
-    summary="NN adaptive leader-follower, underactuated ground vehicles (seed 000 §5.2)",
-    spec_kind="distance_bearing",
-    parameters=PARAMETERS,
-    controller_from_params=controller_from_params,
-    batch_from_params=batch_from_params,
-    needs=_needs,
-    world=f"{__name__}.world:build_setup",
-    monte_carlo=f"{__name__}.monte_carlo:HOOKS",
+SCHEME = scheme_folder(
+    __name__, "nn_leader_follower", spec_kind="distance_bearing", needs=_needs,
     scenario_sections=("leader", "formation", "followers", "controller"),
-)
+    summary="NN adaptive leader-follower, underactuated ground vehicles (seed 000 §5.2)")

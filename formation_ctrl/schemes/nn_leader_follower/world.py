@@ -8,7 +8,7 @@ unicycles (:class:`sim_world.vehicles.Unicycle`). Every follower runs
 Scenario sections (see ``scenarios/v_shape.yaml``):
 
 * ``leader``: ``name`` (default "leader") plus :func:`sim_world.leader_model.leader_config`,
-  or a ``recording`` replayed from ``initial`` (:func:`sim_world.recorded_leader.scenario_leader`;
+  or a ``recording`` replayed from ``initial`` (:func:`sim_world.recorded_leader.world_leader`;
   ``t_end`` is then at most the recording's end). For t < 0 (pre-initialisation) the leader
   drives straight at u(0), reaching its t = 0 pose.
 * ``formation``: ``{type: v_shape, d1, d2}`` (followers in order behind / rear-left /
@@ -34,13 +34,12 @@ from formation_ctrl.schemes.nn_leader_follower.controller import (
     PARAM_NAMES, PARAMETERS, PRESETS, NNAdaptivePoseBatch, controller_from_params, resolve_params)
 from formation_ctrl.params import ParameterError
 from sim_world.leader_model import LeaderTrajectory
-from sim_world.recorded_leader import scenario_leader
+from sim_world.recorded_leader import world_leader
 from sim_world.scheme import Setup
 from sim_world.vehicles import PlanarWorld, Unicycle
 
 from sim_world.scenario import field_error as _err
 from sim_world.scenario import finite_number as _num
-from sim_world.scenario import ScenarioError
 from sim_world.scenario import mapping as _mapping
 
 
@@ -113,17 +112,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     dt, t_start, t_end = (_num(scenario.get(k), k) for k in ("dt", "t_start", "t_end"))
     if t_end <= max(t_start, 0.0):
         raise _err("t_end", "must be > max(t_start, 0)")
-    leader_sec = scenario.get("leader")
-    if not isinstance(leader_sec, Mapping):
-        raise _err("leader", "missing or not a mapping")
-    leader_name = str(leader_sec.get("name", "leader"))
-    try:
-        traj, t_end = scenario_leader(leader_sec, dt, t_start, t_end)
-    except ScenarioError:
-        raise
-    except ValueError as exc:
-        text = str(exc)
-        raise _err(text.split(":")[0], text.partition(":")[2].strip()) from None
+    leader_name, traj, t_end = world_leader(scenario, dt, t_start, t_end)
     followers = scenario.get("followers")
     if not isinstance(followers, list) or not followers:
         raise _err("followers", "expected a non-empty list")

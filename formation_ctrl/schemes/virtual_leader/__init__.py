@@ -10,9 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from formation_ctrl.schemes.contract import InputNeeds, Scheme
-from formation_ctrl.schemes.virtual_leader.controller import (PARAMETERS, batch_from_params,
-                                                              controller_from_params)
+from formation_ctrl.schemes.contract import InputNeeds, scheme_folder
 
 
 def _needs(params: Mapping[str, Any]) -> InputNeeds:
@@ -20,16 +18,7 @@ def _needs(params: Mapping[str, Any]) -> InputNeeds:
     return InputNeeds(neighbors=bool(params.get("safety.enabled", False)))
 
 
-SCHEME = Scheme(
-    name="virtual_leader",
-    summary="two virtual leaders, feedback linearization, USV 2-D / UUV 3-D (seed 001)",
-    spec_kind="virtual_leader",
-    parameters=PARAMETERS,
-    controller_from_params=controller_from_params,
-    batch_from_params=batch_from_params,
-    needs=_needs,
-    world=f"{__name__}.world:build_setup",
-    monte_carlo=f"{__name__}.monte_carlo:HOOKS",
-    scenario_sections=("dimension", "virtual_leaders", "controller", "followers",
-                       "default_preset", "presets", "preset", "safety", "sensing"),
-)
+SCHEME = scheme_folder(
+    __name__, "virtual_leader", spec_kind="virtual_leader", needs=_needs, scenario_sections=(
+        "dimension", "virtual_leaders", "controller", "followers", "default_preset", "presets",
+        "preset", "safety", "sensing"), summary="two virtual leaders, USV 2-D / UUV 3-D (seed 001)")

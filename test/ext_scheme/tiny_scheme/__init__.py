@@ -6,17 +6,7 @@ own and found by formation_ctrl through the ``formation_ctrl.schemes`` entry poi
 
 from __future__ import annotations
 
-from pathlib import Path
+from formation_ctrl.schemes.contract import scheme_folder
 
-from formation_ctrl.schemes.contract import Scheme
-from tiny_scheme.controller import PARAMETERS, controller_from_params
-
-SCHEME = Scheme(
-    name="tiny",
-    summary="proportional go-to-slot formation of unicycles (entry-point example)",
-    spec_kind="body_offset",
-    parameters=PARAMETERS,
-    controller_from_params=controller_from_params,
-    world="tiny_scheme.world:build_setup",
-    scenario_dir=Path(__file__).parent / "scenarios",
-)
+SCHEME = scheme_folder(__name__, "tiny", spec_kind="body_offset",
+                       summary="proportional go-to-slot formation of unicycles (entry point)")
