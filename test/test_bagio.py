@@ -14,6 +14,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from support.scripted import chunk_offsets
+
 from formation_ctrl import bag as bagmod
 from formation_ctrl.bag.messages import _header, _set_float_seq, _time
 from support.synthetic import synthetic_run
@@ -306,19 +308,6 @@ def test_step_stamp_ns():
     assert np.array_equal(bagmod.step_stamp_ns(np.arange(3), 0.1), [0, 100_000_000, 200_000_000])
 
 
-def _chunk_offsets(buf: bytes) -> list[int]:
-    import struct
-    pos, out = 8, []
-    while pos + 9 <= len(buf):
-        op, ln = buf[pos], struct.unpack_from("<Q", buf, pos + 1)[0]
-        if op == 0x06:
-            out.append(pos)
-        if op in (0x0F, 0x02):
-            break
-        pos += 9 + ln
-    return out
-
-
 def test_flipped_payload_byte_skips_its_chunk_by_crc_and_evaluates_the_rest(tmp_path):
     """Issue 15 item 7: chunks carry a CRC; a chunk that fails it is skipped with a warning
     naming it (byte offset, topics), and the rest of the bag is read and evaluated."""
@@ -329,7 +318,7 @@ def test_flipped_payload_byte_skips_its_chunk_by_crc_and_evaluates_the_rest(tmp_
     path = bagmod.write_offline_bag(setup, result, tmp_path / "syn")
     mcap_file = next(path.glob("*.mcap"))
     buf = bytearray(mcap_file.read_bytes())
-    chunks = _chunk_offsets(bytes(buf))
+    chunks = chunk_offsets(bytes(buf))
     assert len(chunks) >= 3
     crc = struct.unpack_from("<I", buf, chunks[1] + 9 + 24)[0]
     assert crc != 0                                            # the writer stores the CRC

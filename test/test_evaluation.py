@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from support.scripted import chunk_offsets
+
 from formation_ctrl import bag as bagmod
 from formation_ctrl.cli.evaluate import main as eval_main
 from formation_ctrl.evaluation import (EvaluationError, evaluate, first_and_settle,
@@ -267,21 +269,9 @@ def test_truncated_bag_evaluates_what_is_there(syn_bag, tmp_path, capsys):
         evaluate(tiny)
 
 
-def _chunk_offsets(buf: bytes) -> list[int]:
-    pos, out = 8, []
-    while pos + 9 <= len(buf):
-        op, ln = buf[pos], struct.unpack_from("<Q", buf, pos + 1)[0]
-        if op == 0x06:
-            out.append(pos)
-        if op in (0x0F, 0x02):
-            break
-        pos += 9 + ln
-    return out
-
-
 def test_corrupted_bags_report_and_go_on(syn_bag, tmp_path):
     buf = bytearray(_mcap_of(syn_bag).read_bytes())
-    chunks = _chunk_offsets(bytes(buf))
+    chunks = chunk_offsets(bytes(buf))
     assert len(chunks) >= 3
     # garbage over a record header inside the second chunk: that chunk fails its CRC and is
     # skipped, the rest is read

@@ -13,14 +13,13 @@ import math
 import numpy as np
 import pytest
 
+from support.scripted import DT, DT_NS, MiniWorld, straight, bad_pose
+
 from dds_util import RosProbe, private_env, start_follower
 from formation_ctrl.cli.launch_specs import follower_params
 from formation_ctrl.pose import from_planar
 from sim_world.scenario import build_setup
 
-DT = 0.01
-DT_NS = 10_000_000
-LEADER_SPEED = 25.0
 
 
 @pytest.fixture(params=["realtime"])
@@ -75,38 +74,18 @@ def follower(request):
     proc.wait(timeout=10)
 
 
-def straight(k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Leader and follower poses at step k: both driving +x, the follower 10 m behind."""
-    x = LEADER_SPEED * k * DT
-    return from_planar([x, 0.0, 0.0]), from_planar([x - 10.0, 0.0, 0.0])
-
-
-class MiniWorld:
-    """The leader drives straight at 25 m/s; the follower moves with its own commands."""
-
-    def __init__(self) -> None:
-        self.own = np.array([-14.0, 0.0, 0.0])
-
-    def leader(self, k: int) -> np.ndarray:
-        return from_planar([LEADER_SPEED * k * DT, 0.0, 0.0])
-
-    def step(self, cmd: np.ndarray) -> None:
-        from formation_ctrl.geometry import unicycle_arc
-        self.own = np.asarray(unicycle_arc(self.own, cmd[0], cmd[1], DT), dtype=float)
-
-
 def test_stale_leader_brakes_and_resumes_smoothly(follower):
     world = MiniWorld()
     for k in range(150):                           # pre-init and the first second of following
         cmd, status = follower(k, world.leader(k), from_planar(world.own))
         assert not status.leader_stale
-        world.step(cmd)
+        world.step(cmd[0], cmd[1])
     speed_before = cmd[0]
     assert speed_before > 5.0
     speeds, stale_at = [], None
     for k in range(150, 250):                      # the leader falls silent for 1 s
         cmd, status = follower(k, None, from_planar(world.own))
-        world.step(cmd)
+        world.step(cmd[0], cmd[1])
         speeds.append(cmd[0])
         if status.leader_stale and stale_at is None:
             stale_at = k
@@ -117,7 +96,7 @@ def test_stale_leader_brakes_and_resumes_smoothly(follower):
     resumed = []
     for k in range(250, 400):                      # the leader is back
         cmd, status = follower(k, world.leader(k), from_planar(world.own))
-        world.step(cmd)
+        world.step(cmd[0], cmd[1])
         assert not status.leader_stale
         resumed.append(cmd[0])
     assert np.max(np.diff([braking[-1]] + resumed)) <= 3.0 * DT + 1e-9   # no jump on resume
@@ -130,25 +109,7 @@ def test_bad_leader_input_is_rejected_and_command_stays_bounded(follower, bad):
     for k in range(30):
         cmd, status = follower(k, *straight(k))
     leader, own = straight(30)
-    bad_leader = leader.copy()
-    stamp = None
-    if bad == "nan":
-        bad_leader[0] = math.nan
-    elif bad == "inf":
-        bad_leader[1] = math.inf
-    elif bad == "zero_quat":
-        bad_leader[3:7] = 0.0
-    elif bad == "unnormalised":
-        bad_leader[3:7] *= 3.0
-    elif bad == "jump":
-        bad_leader[0] += 100.0
-    elif bad == "backwards":
-        stamp = 10 * DT_NS
-    elif bad == "repeat":
-        stamp = 29 * DT_NS
-    elif bad == "future":
-        stamp = 10**9 * DT_NS
-    frame = "odom" if bad == "frame" else "map"
+    bad_leader, stamp, frame = bad_pose(bad, leader, 30, DT_NS)
     msg = follower.message(30, bad_leader, frame, stamp)
     # lockstep: the step waits for a leader pose of its stamp, so the bad one (sent first, same
     # topic, reliable: in order) is certainly processed before the good one that releases it

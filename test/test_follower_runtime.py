@@ -10,15 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from support.scripted import DT, DT_NS, MiniWorld, straight, BAD_POSES, bad_pose
+
 from formation_ctrl.pose import from_planar
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup, StepInputs
 from formation_ctrl.runtime.follower import START_WAIT_NS
 from formation_ctrl.schemes import get_scheme
 from sim_world.scenario import build_setup, load_scenario
 
-DT = 0.01
-DT_NS = 10_000_000
-LEADER_SPEED = 25.0
 ORIGIN = 10**18          # host time (ns) of world step 0
 
 
@@ -28,12 +27,6 @@ def v_shape_runtime(name: str = "f1", **settings) -> FollowerRuntime:
                            **settings)
     return FollowerRuntime(get_scheme("nn_leader_follower"), setup.controller_params(name),
                            config)
-
-
-def straight(k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Leader and follower poses at step k: both driving +x, the follower 10 m behind."""
-    x = LEADER_SPEED * k * DT
-    return from_planar([x, 0.0, 0.0]), from_planar([x - 10.0, 0.0, 0.0])
 
 
 def feed(rt: FollowerRuntime, k: int, leader: np.ndarray | None, own: np.ndarray,
@@ -46,20 +39,6 @@ def feed(rt: FollowerRuntime, k: int, leader: np.ndarray | None, own: np.ndarray
     return rt.step(now)
 
 
-class MiniWorld:
-    """The leader drives straight at 25 m/s; the follower moves with its own commands."""
-
-    def __init__(self) -> None:
-        self.own = np.array([-14.0, 0.0, 0.0])
-
-    def leader(self, k: int) -> np.ndarray:
-        return from_planar([LEADER_SPEED * k * DT, 0.0, 0.0])
-
-    def step(self, cmd: np.ndarray) -> None:
-        from formation_ctrl.geometry import unicycle_arc
-        self.own = np.asarray(unicycle_arc(self.own, cmd[0], cmd[5], DT), dtype=float)
-
-
 # --- stale leader ------------------------------------------------------------------------------
 
 def test_stale_leader_brakes_then_resumes_rate_limited():
@@ -68,12 +47,12 @@ def test_stale_leader_brakes_then_resumes_rate_limited():
     for k in range(150):
         out = feed(rt, k, world.leader(k), from_planar(world.own))
         assert not out.leader_stale and "leader_stale" not in out.status
-        world.step(out.command)
+        world.step(out.command[0], out.command[5])
     assert out.command[0] > 5.0
     speeds, stale_at = [], None
     for k in range(150, 250):                      # the leader falls silent for 1 s
         out = feed(rt, k, None, from_planar(world.own))
-        world.step(out.command)
+        world.step(out.command[0], out.command[5])
         speeds.append(out.command[0])
         if out.leader_stale and stale_at is None:
             stale_at = k
@@ -87,7 +66,7 @@ def test_stale_leader_brakes_then_resumes_rate_limited():
     resumed = []
     for k in range(250, 400):                      # the leader is back
         out = feed(rt, k, world.leader(k), from_planar(world.own))
-        world.step(out.command)
+        world.step(out.command[0], out.command[5])
         assert not out.leader_stale
         resumed.append(out.command[0])
     steps = np.diff([braking[-1]] + resumed)
@@ -105,33 +84,14 @@ def test_stale_before_the_first_step_waits_instead_of_braking():
 
 # --- bad input ---------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("bad", ["nan", "inf", "zero_quat", "unnormalised", "frame", "jump",
-                                 "backwards", "repeat", "future"])
+@pytest.mark.parametrize("bad", BAD_POSES)
 def test_bad_leader_input_is_rejected_counted_and_the_command_stays_bounded(bad):
     rt = v_shape_runtime()
     for k in range(30):
         out = feed(rt, k, *straight(k))
         assert out is not None and not out.input_rejected
     leader, own = straight(30)
-    bad_leader, stamp, frame = leader.copy(), 30 * DT_NS, "map"
-    if bad == "nan":
-        bad_leader[0] = math.nan
-    elif bad == "inf":
-        bad_leader[1] = math.inf
-    elif bad == "zero_quat":
-        bad_leader[3:7] = 0.0
-    elif bad == "unnormalised":
-        bad_leader[3:7] *= 3.0
-    elif bad == "jump":
-        bad_leader[0] += 100.0
-    elif bad == "backwards":
-        stamp = 10 * DT_NS
-    elif bad == "repeat":
-        stamp = 29 * DT_NS
-    elif bad == "future":
-        stamp = 10**9 * DT_NS
-    elif bad == "frame":
-        frame = "odom"
+    bad_leader, stamp, frame = bad_pose(bad, leader, 30, DT_NS)
     rt.on_reference("leader", stamp, frame, bad_leader, clock_ns=30 * DT_NS)   # receiver clock
     assert rt.guards["leader"].rejected == 1
     out = feed(rt, 30, leader, own)                # exact: the good pose of stamp 30 releases it
@@ -310,7 +270,7 @@ def test_runtime_checkpoint_round_trip(tmp_path):
     world = MiniWorld()
     for k in range(101):                         # saved after the steps at 0, 0.5 and 1 s
         out = feed(rt, k, world.leader(k), from_planar(world.own))
-        world.step(out.command)
+        world.step(out.command[0], out.command[5])
     assert path.exists() and rt.checkpoint.last == pytest.approx(1.0)
     saved = {k: v.copy() for k, v in rt.controller.learned_state().items()}
     restarted = v_shape_runtime(checkpoint_file=str(path))
