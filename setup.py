@@ -82,5 +82,7 @@ setup(
     maintainer="formation_ctrl developers",
     description="Decentralized formation control of unmanned vehicles (ROS 2 Jazzy).",
     license="Apache-2.0",
-    entry_points={"console_scripts": ENTRY_POINTS},
+    entry_points={"console_scripts": ENTRY_POINTS,
+                  # pytest plugin: the formation_run / formation_follower fixtures
+                  "pytest11": ["formation_ctrl = formation_ctrl.testing.plugin"]},
 )
