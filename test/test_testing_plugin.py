@@ -30,6 +30,23 @@ def test_my_formation(formation_run):
     assert r.min_distance > 2.0 and not any(r.commands_missed.values())
 '''
 
+DOC_FOLLOWER_TEST = '''\
+import numpy as np
+from formation_ctrl.cli.launch_specs import follower_params
+from formation_ctrl.geometry import unicycle_arc
+from sim_world.scenario import build_setup
+
+
+def test_my_follower_catches_up(formation_follower):
+    f = formation_follower(follower_params(build_setup("v_shape"), "f1", "lockstep"))
+    own = np.array([-14.0, 0.0, 0.0])                     # x, y, yaw (m, rad)
+    for k in range(150):                                  # leader along +x at 25 m/s
+        cmd, status = f.step(k, own, [25.0 * k * 0.01, 0.0, 0.0])
+        own = unicycle_arc(own, cmd[0], cmd[5], 0.01)      # cmd: vx, vy, vz, wx, wy, wz
+    assert cmd[0] > 5.0 and not status.leader_stale
+    assert f.close() == 0                                 # SIGINT: a clean exit
+'''
+
 FOLLOWER_TEST = '''
 from formation_ctrl.cli.launch_specs import follower_params
 from sim_world.scenario import build_setup
@@ -91,14 +108,20 @@ def test_plugin_is_registered_by_entry_point():
     assert eps.get("formation_ctrl") == "formation_ctrl.testing.plugin"
 
 
+def test_the_documented_tests_are_the_ones_run_here():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "testing_fixture.md").read_text()
+    assert USER_TEST in doc and DOC_FOLLOWER_TEST in doc
+
+
 def test_readme_user_test_passes_in_a_users_pytest(tmp_path):
     (tmp_path / "test_user.py").write_text(USER_TEST)
+    (tmp_path / "test_user_doc_follower.py").write_text(DOC_FOLLOWER_TEST)
     pid_file = tmp_path / "follower.pid"
     (tmp_path / "test_user_follower.py").write_text(f"PID_FILE = {str(pid_file)!r}\n"
                                                     + FOLLOWER_TEST)
     result = _pytest(tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "2 passed" in result.stdout
+    assert "3 passed" in result.stdout
     pid = int(pid_file.read_text())                  # the fixture stopped the follower it started
     assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
 
