@@ -52,6 +52,9 @@ def apply_defaults(domain_id: str | int | None = None) -> dict[str, str]:
                                        "ROS_LOG_DIR")}
 
 
+LEASE_VARIABLE = "FORMATION_CTRL_DOMAIN_LEASE"   # "<id>:<pid of the holder>", see lease()
+
+
 class DomainBusy(RuntimeError):
     """The requested ROS domain is held by a running formation run (or none is free)."""
 
@@ -60,7 +63,7 @@ class DomainLock:
     """An exclusive hold on one ROS domain id for this process (released by :meth:`release`,
     on exit, or by the kernel when the process dies)."""
 
-    def __init__(self, domain_id: int, fd: int) -> None:
+    def __init__(self, domain_id: int, fd: int | None) -> None:
         self.domain_id = domain_id
         self._fd: int | None = fd
 
@@ -120,6 +123,21 @@ def try_lock(domain_id: int, owner: str = "") -> DomainLock | None:
     return DomainLock(domain_id, fd)
 
 
+def lease(lock: DomainLock) -> dict[str, str]:
+    """Environment that lends a held domain to a child (e.g. a test harness starting
+    ``formation-run``): the child's :func:`claim_domain` accepts the fixed id although this
+    process holds its lock."""
+    return {"ROS_DOMAIN_ID": str(lock.domain_id),
+            LEASE_VARIABLE: f"{lock.domain_id}:{os.getpid()}"}
+
+
+def leased(domain_id: int) -> bool:
+    """True if this process's environment holds a lease of ``domain_id`` from the process that
+    holds its lock."""
+    holder = lock_holder(domain_id).partition(" ")[0]
+    return bool(holder) and os.environ.get(LEASE_VARIABLE) == f"{domain_id}:{holder}"
+
+
 def lock_holder(domain_id: int) -> str:
     """'pid NAME' written by the process holding ``domain_id`` (best effort, may be '')."""
     try:
@@ -149,6 +167,8 @@ def claim_domain(fixed: str | int | None = None, owner: str = "",
         except ValueError:
             raise DomainBusy(f"ROS_DOMAIN_ID={fixed!r} is not a number") from None
         lock = try_lock(domain_id, owner)
+        if lock is None and leased(domain_id):
+            return DomainLock(domain_id, None)      # the holder (a test harness) lent it to us
         if lock is None:
             pid, _, run = lock_holder(domain_id).partition(" ")
             who = f" (pid {pid}, {run or '?'})" if pid else ""
@@ -166,3 +186,14 @@ def claim_domain(fixed: str | int | None = None, owner: str = "",
             raise DomainBusy(f"every ROS domain id {pool.start}-{pool.stop - 1} is held by a "
                              "running formation run")
     return lock
+
+
+def clean_shared_memory(env: dict[str, str] | None = None) -> None:
+    """Remove Fast DDS shared-memory segments left by killed processes (``fastdds shm clean``
+    of this environment)."""
+    import subprocess
+    from pathlib import Path
+    tool = Path(sys.executable).parent / "fastdds"
+    if tool.exists():
+        subprocess.run([str(tool), "shm", "clean"], env=env, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, timeout=30, check=False)

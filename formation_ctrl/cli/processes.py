@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import IO
 
 from formation_ctrl import shutdown
+from formation_ctrl.rosenv import clean_shared_memory
 
 BIN = Path(sys.executable).parent
 _PR_SET_PDEATHSIG = 1
@@ -102,11 +103,3 @@ class ProcessGroup:
                     c.log.close()
             if self.killed_any:
                 clean_shared_memory(self.env)
-
-
-def clean_shared_memory(env: dict[str, str] | None = None) -> None:
-    """Remove Fast DDS shared-memory segments left by killed processes."""
-    tool = BIN / "fastdds"
-    if tool.exists():
-        subprocess.run([str(tool), "shm", "clean"], env=env, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL, timeout=30, check=False)

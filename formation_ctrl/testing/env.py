@@ -1,43 +1,28 @@
 """Environments for child node processes of a test: loopback-only DDS in a private domain.
 
 Each call of :func:`private_env` gets a ROS domain (100..199) that no other process using this
-module holds at the same time (an advisory lock file per domain in the temp directory, held
-until the process exits). A process holds at most :data:`MAX_HELD` domains and then reuses
+module or any formation run holds at the same time (the lock files of
+:func:`formation_ctrl.rosenv.try_lock`, held until the process exits); the environment lends the
+domain to the children (:func:`formation_ctrl.rosenv.lease`), so a ``formation-run`` started
+with it runs in that domain. A process holds at most :data:`MAX_HELD` domains and then reuses
 them in turn, so a run must be finished before :data:`MAX_HELD` newer environments are made.
 """
 
 from __future__ import annotations
 
-import fcntl
 import itertools
 import os
 import sys
-import tempfile
 from pathlib import Path
-from typing import IO
+
+from formation_ctrl.rosenv import DOMAIN_LOCK_DIR, DomainLock, lease, try_lock
 
 BIN = Path(sys.executable).parent       # the environment's executables (formation-run, follower)
 DOMAINS = range(100, 200)               # private domains (the project default is 42)
 MAX_HELD = 16
 
-_held: list[tuple[int, IO]] = []
+_held: list[tuple[int, DomainLock]] = []
 _calls = itertools.count()
-
-
-def _lock_dir() -> Path:
-    path = Path(tempfile.gettempdir()) / "formation_ctrl_domains"
-    path.mkdir(exist_ok=True)
-    return path
-
-
-def _try_lock(domain: int) -> IO | None:
-    handle = open(_lock_dir() / f"{domain}.lock", "a")
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        handle.close()
-        return None
-    return handle
 
 
 def allocate_domain() -> int:
@@ -50,13 +35,13 @@ def allocate_domain() -> int:
             domain = DOMAINS[(start + i) % len(DOMAINS)]
             if domain in mine:
                 continue
-            handle = _try_lock(domain)
+            handle = try_lock(domain, "formation_ctrl.testing")
             if handle is not None:
                 _held.append((domain, handle))
                 return domain
     if not _held:
         raise RuntimeError(f"no free ROS domain in {DOMAINS.start}..{DOMAINS.stop - 1}: every "
-                           f"one is held by another process (locks in {_lock_dir()})")
+                           f"one is held by another process (locks in {DOMAIN_LOCK_DIR})")
     return _held[n % len(_held)][0]
 
 
@@ -69,6 +54,7 @@ def private_env(**extra: str) -> dict[str, str]:
     """
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(allocate_domain())
+    domain = allocate_domain()
+    env.update(lease(next(lock for d, lock in _held if d == domain)))   # formation-run may use it
     env.update(extra)
     return env

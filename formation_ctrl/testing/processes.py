@@ -10,15 +10,7 @@ import os
 import signal
 import subprocess
 
-from formation_ctrl.testing.env import BIN
-
-
-def clean_shared_memory(env: dict[str, str] | None = None) -> None:
-    """Remove Fast DDS shared-memory segments left by killed processes."""
-    tool = BIN / "fastdds"
-    if tool.exists():
-        subprocess.run([str(tool), "shm", "clean"], env=env, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL, timeout=30, check=False)
+from formation_ctrl.rosenv import clean_shared_memory
 
 
 def _group_alive(pgid: int) -> bool:
