@@ -69,7 +69,8 @@ class VirtualLeadersNode(Node):
         self.last_t: float | None = None
         self.pubs = [self.create_publisher(PoseStamped, rc.pose_topic(name), rc.DATA_QOS)
                      for name in self.setup.reference_names]
-        self.clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, rc.DATA_QOS)
+        self.clock_sub = self.create_subscription(Clock, "/clock", self._on_clock,  # every step
+                                                  rc.control_qos("reliable"))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _on_set_parameters(self, params) -> SetParametersResult:

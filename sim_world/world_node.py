@@ -68,8 +68,9 @@ class WorldNode(Node):
         self.recorder_window = p("recorder_window", 400, "lockstep: max steps the recorder may lag behind")
         self.run_id = p("run_id", "", "run identifier recorded in run_info")
         t_end = p("t_end", math.nan, "override the scenario's end time (s); NaN = keep")
-        self.qos_reliability = p("qos_reliability", "reliable",
-                                 "command subscriptions: reliable or best_effort")
+        self.qos_reliability = p("qos_reliability", rc.DEFAULT_RELIABILITY,
+                                 "command subscriptions (volatile): best_effort (matches every "
+                                 "publisher) or reliable (lockstep)")
         self.progress = p("progress", False, "print 'progress k n' lines on stdout (for formation-run)")
         if self.qos_reliability not in rc.QOS_RELIABILITY:
             raise ScenarioError(f"parameter 'qos_reliability': {self.qos_reliability!r} is not "
@@ -123,6 +124,8 @@ class WorldNode(Node):
             from msg_defs.msg import Neighbors
             self.neighbor_pubs = [self.create_publisher(Neighbors, f"/{f}/neighbors", rc.DATA_QOS)
                                   for f in s.follower_names]
+        self.data_pubs = ([self.clock_pub, *self.pose_pubs, *self.odom_pubs]
+                          + getattr(self, "neighbor_pubs", []))
         self.progress_sub = self.create_subscription(
             UInt64, rc.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, rc.LATCHED_QOS)
         self.ready: set[str] = set()
@@ -138,7 +141,7 @@ class WorldNode(Node):
                                    "ignored", throttle_duration_sec=1.0)
             return
         if ns < self.answered.get(i, -1):
-            return  # an old answer (re-sent history): the newer one is already in force
+            return  # an older answer arriving late: the newer one is already in force
         sent = self.sent_wall.get(ns)
         if sent is not None and ns != self.answered.get(i):
             self.latencies.append(time.monotonic() - sent)
@@ -167,8 +170,12 @@ class WorldNode(Node):
                                 >= len(s.follower_names)
                                 for r in s.reference_names if r in own)
             recorder_ok = not self.wait_for_recorder or self.recorder_progress >= 0
-            # real time: every follower says its link works both ways (no lockstep to wait in)
-            followers_ok &= self.mode != "realtime" or self.ready >= set(s.follower_names)
+            # data is volatile: every reader must have matched before step 0 (the recorder
+            # records every data topic of the world); every follower says its own endpoints
+            # matched (its link works both ways)
+            recorder_ok = recorder_ok and rc.writers_matched(
+                self, self.data_pubs, expected=int(self.wait_for_recorder))
+            followers_ok &= self.ready >= set(s.follower_names)
             references_ok = all(self.count_publishers(rc.pose_topic(r)) >= 1
                                 for r in s.reference_names if r not in own)
             if followers_ok and recorder_ok and references_ok:
@@ -176,7 +183,7 @@ class WorldNode(Node):
             executor.spin_once(timeout_sec=0.05)
         missing = [f for i, f in enumerate(s.follower_names)
                    if self.cmd_subs[i].get_publisher_count() < 1
-                   or (self.mode == "realtime" and f not in self.ready)]
+                   or f not in self.ready]
         self.get_logger().error(f"start timeout after {self.start_timeout} s: followers not "
                                 f"connected: {missing or 'none'}; recorder ready: "
                                 f"{self.recorder_progress >= 0}")

@@ -116,8 +116,9 @@ class FollowerNode(Node):
                                  f"{', '.join(scheme_names())}") from None
         self.vehicle = self.get_namespace().strip("/") or self.get_name()
         config = self._declare_config()
-        qos_reliability = rc.declare(self, "qos_reliability", "reliable",
-                                        "pose subscriptions: reliable or best_effort")
+        qos_reliability = rc.declare(self, "qos_reliability", rc.DEFAULT_RELIABILITY,
+                                     "input subscriptions (volatile): best_effort (matches "
+                                     "every publisher) or reliable (lockstep)")
         try:
             self.control_qos = rc.control_qos(qos_reliability)
         except ValueError as err:
@@ -222,6 +223,9 @@ class FollowerNode(Node):
         if not any(e.node_name == rc.WORLD_NODE for e in
                    self.get_subscriptions_info_by_topic(self.cmd_pub.topic_name)):
             return
+        if not (rc.writers_matched(self, [self.cmd_pub], expected=1)
+                and rc.writers_matched(self, [self.status_pub])):
+            return      # volatile: a reader (world, recorder) not matched yet would miss samples
         self.ready_pub.publish(String(data=self.vehicle))
         self.ready_timer.cancel()
 

@@ -21,14 +21,14 @@ import rclpy  # noqa: E402
 from geometry_msgs.msg import Point, PoseStamped  # noqa: E402
 from msg_defs.msg import FollowerStatus  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from rclpy.qos import QoSProfile  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from formation_ctrl.bag import MARKERS_TOPIC  # noqa: E402
 from formation_ctrl.markers import formation_markers  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 
-LATEST = QoSProfile(depth=1)
+LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # newest wins; matches any
 
 
 def slot_of(status: FollowerStatus, refs: np.ndarray, own: np.ndarray) -> np.ndarray | None:

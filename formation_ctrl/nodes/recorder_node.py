@@ -2,12 +2,15 @@
 
 Generic: it subscribes to each ``topic|package/msg/Type`` of its ``topics`` parameter without
 deserializing (``raw=True``) and hands the bytes to :class:`formation_ctrl.bag.BagRecorder`
-(rosbags writer), so any topic can be added. Subscriptions are reliable and transient-local, so
-samples published just before the recorder matched are still delivered.
+(rosbags writer), so any topic can be added. Subscriptions are reliable and volatile (data
+topics; they match every reliable publisher) or transient local (the latched one-off topics run
+info and summary): see docs/qos.md.
 
 Readiness and flow control: once every topic has a publisher, it publishes on
-``/formation/recorder_progress`` (latched) the newest ``/clock`` step it has written; a lockstep
-world waits for the first value and never runs more than a window ahead of it.
+``/formation/recorder_progress`` (latched) the newest ``/clock`` step it has written; the world
+waits for the first value (and for its writers to match the recorder's readers) before step 0,
+so every sample of the run is recorded, and a lockstep world never runs more than a window
+ahead of it (within the writers' send buffer, ``ros_common.DATA_DEPTH``).
 
 It stops by itself after ``/formation/summary`` arrived and every per-step topic holds
 ``n_steps`` messages (or nothing arrived for ``idle_timeout`` s). Ctrl-C / SIGTERM finish the bag
@@ -31,10 +34,11 @@ from std_msgs.msg import UInt64  # noqa: E402
 from formation_ctrl.bag import BagRecorder  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 
-RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
+# Data topics: reliable, volatile; the reader's history holds what it has not taken yet.
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=rc.DATA_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-ONE_OFF_TOPICS = (rc.RUN_INFO_TOPIC, rc.SUMMARY_TOPIC)
+                        durability=DurabilityPolicy.VOLATILE)
+ONE_OFF_TOPICS = (rc.RUN_INFO_TOPIC, rc.SUMMARY_TOPIC)   # latched (rc.LATCHED_QOS)
 
 
 class RecorderNode(Node):
@@ -60,7 +64,8 @@ class RecorderNode(Node):
                                                   rc.LATCHED_QOS)
         self.subs = [self.create_subscription(rc.message_class(kind), topic,
                                               lambda raw, t=topic: self._on_message(t, raw),
-                                              RECORD_QOS, raw=True)
+                                              rc.LATCHED_QOS if topic in ONE_OFF_TOPICS
+                                              else RECORD_QOS, raw=True)
                      for topic, kind in self.topics.items()]
 
     def _on_message(self, topic: str, raw: bytes) -> None:

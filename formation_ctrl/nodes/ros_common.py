@@ -24,35 +24,49 @@ RECORDER_PROGRESS_TOPIC = "/formation/recorder_progress"
 TIME_ORIGIN_TOPIC = "/formation/time_origin"
 # std_msgs/String, latched per follower: its vehicle name once its link works both ways
 READY_TOPIC = "/formation/ready"
-READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,   # one sample per follower
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# QoS (the table of every topic is docs/qos.md). Matching: a reliable reader does not match a
+# best-effort writer; a transient-local reader does not match a volatile writer. So readers of
+# data are volatile, and best effort by default: they match every publisher, including ordinary
+# ROS nodes (reliable or sensor-data QoS).
 
-# Every data topic: reliable; publishers keep a deep transient-local history so a recorder that
-# matched a moment late still receives every sample, and a slow reader is re-sent what it missed.
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Readers of the control loop (followers, world). Transient-local: a sample published before
-# the reader matched its writer (e.g. the first virtual-leader pose) is still delivered.
-CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-QOS_RELIABILITY = ("reliable", "best_effort")
-# Latched one-off topics (run info, summary, readiness).
+# Latched one-off topics (run info, summary, time origin, recorder progress, readiness):
+# reliable, transient local, so a reader that comes later still gets the last sample.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Reader of /formation/ready: latched, one sample per follower (each follower is its writer).
+READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Send buffer of a data writer, in samples: a reliable reader may lag this far before it loses a
+# sample (the recorder: a lockstep world stays within ``recorder_window`` (400) steps of it; in
+# real time 10 s at 100 Hz). Volatile: it is never re-sent to a reader that joins late.
+DATA_DEPTH = 1000
+# Every data publisher (poses, odometry, /clock, commands, status, neighbours, markers):
+# reliable and volatile. Matches every volatile reader, reliable or best effort (ROS default
+# and sensor-data QoS), and delivers every sample published after a reliable reader matched.
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+# Readers of the control loop (followers, world) by default: best effort and volatile, so they
+# match every publisher; a lost sample stays lost and the newest is delivered at once (the
+# readers act on the newest sample). ``qos_reliability: reliable`` (formation-run) makes them
+# reliable: lockstep needs every sample, in order.
+CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                         reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.VOLATILE)
+QOS_RELIABILITY = ("best_effort", "reliable")
+DEFAULT_RELIABILITY = "best_effort"
 
 
-def control_qos(reliability: str = "reliable") -> QoSProfile:
+def control_qos(reliability: str = DEFAULT_RELIABILITY) -> QoSProfile:
     """CONTROL_QOS with the reliability named by the ``qos_reliability`` parameter.
 
-    ``reliable`` (default): lost samples are re-sent and delivered in order, so over a lossy link
-    newer samples wait behind a lost one. ``best_effort``: a lost sample stays lost and the newest
-    sample is delivered at once (the readers act on the newest sample anyway). A best-effort
-    reader matches the reliable publishers (DATA_QOS) unchanged; it is volatile (history is
-    not re-sent to a best-effort reader anyway).
+    ``best_effort`` (default): matches every publisher (reliable or best effort); a lost sample
+    stays lost and the newest is delivered at once. ``reliable``: lost samples are re-sent and
+    delivered in order (over a lossy link newer samples wait behind a lost one); matches only
+    reliable publishers (every publisher of this project, ROS's default QoS; not sensor-data
+    QoS). Both are volatile: a reader that starts late receives only new samples.
     """
     if reliability not in QOS_RELIABILITY:
         raise ValueError(f"parameter 'qos_reliability': {reliability!r} is not one of "
@@ -60,8 +74,14 @@ def control_qos(reliability: str = "reliable") -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CONTROL_QOS.depth,
                       reliability=(ReliabilityPolicy.RELIABLE if reliability == "reliable"
                                    else ReliabilityPolicy.BEST_EFFORT),
-                      durability=(CONTROL_QOS.durability if reliability == "reliable"
-                                  else DurabilityPolicy.VOLATILE))
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def writers_matched(node: Any, publishers: Iterable[Any], expected: int = 0) -> bool:
+    """Every publisher has matched at least ``expected`` readers and every reader of its topic
+    that the graph knows (volatile data reaches only readers matched before it is published)."""
+    return all(pub.get_subscription_count() >= max(expected, node.count_subscribers(pub.topic_name))
+               for pub in publishers)
 
 
 def pose_topic(vehicle: str) -> str:
