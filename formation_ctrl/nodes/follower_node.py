@@ -11,7 +11,11 @@ another follower or to any velocity of the leader.
     follower --ros-args -r __ns:=/f1 --params-file f1.yaml      (ros2 run formation_ctrl follower ...)
 
 Parameters are the controller's (``PARAMETERS`` of its module, declared with descriptors) plus
-``scheme``, ``references``, ``t_start`` and ``sync``. The formation specification (and any other
+``scheme``, ``references``, ``t_start`` and ``sync``. Message types (:mod:`.adapters`):
+``pose_type`` / ``reference_pose_type`` PoseStamped (default), PoseWithCovarianceStamped,
+Odometry (topic ``odom``) or tf (``/tf``, the direct transform ``pose_frame_pair`` /
+``reference_child_frames``); ``cmd_type`` TwistStamped (default) or Twist. Input
+subscriptions are volatile, best effort unless ``qos_reliability: reliable`` (docs/qos.md). The formation specification (and any other
 controller parameter) can be changed at runtime with a parameter update; an invalid update is
 rejected with a message naming the parameter and its range, and the running configuration stays.
 
@@ -43,7 +47,6 @@ from formation_ctrl import rosenv
 rosenv.apply_defaults()
 
 import numpy as np  # noqa: E402
-from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import SetParametersResult  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
@@ -51,6 +54,7 @@ from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from formation_ctrl.commands import command_kind  # noqa: E402
+from formation_ctrl.nodes import adapters  # noqa: E402
 from msg_defs.msg import FollowerStatus  # noqa: E402
 from formation_ctrl.nodes import ros_common as rc  # noqa: E402
 from formation_ctrl.nodes.status_msg import status_message  # noqa: E402
@@ -65,6 +69,8 @@ from formation_ctrl.runtime.health import HealthLimits  # noqa: E402
 from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names  # noqa: E402
 
 NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
+               "pose_type", "reference_pose_type", "pose_frame_pair", "reference_child_frames",
+               "cmd_type",
                "stale_timeout", "brake_deceleration", "resume_acceleration",
                "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
                "delay_compensation", "uplink_delay", *HEALTH_PARAM_NAMES)
@@ -123,6 +129,7 @@ class FollowerNode(Node):
             self.control_qos = rc.control_qos(qos_reliability)
         except ValueError as err:
             raise ParameterError(str(err)) from None
+        self._declare_adapters(config.references)
         rc.declare_specs(self, self.scheme.parameters)
         values = {s.name: self.get_parameter(s.name).value for s in self.scheme.parameters}
         config = replace(config, dt=float(values.get("dt", 0.01)))
@@ -175,6 +182,39 @@ class FollowerNode(Node):
                                     "world->follower delay"),
             health=self._declare_health())
 
+    def _declare_adapters(self, refs: tuple[str, ...]) -> None:
+        """Message types of the pose inputs and of the command (:mod:`.adapters`)."""
+        own = rc.declare(self, "pose_type", "PoseStamped", "own pose message: "
+                         + ", ".join(adapters.POSE_TYPES) + " (tf: the transform pose_frame_pair)")
+        ref = rc.declare(self, "reference_pose_type", "PoseStamped", "reference pose messages: "
+                         + ", ".join(adapters.POSE_TYPES) + " (tf: pose_frame_pair's parent -> "
+                         "reference_child_frames)")
+        pair = rc.declare(self, "pose_frame_pair", ["map", "base_link"],
+                          "tf: [parent, child] frames of the own pose")
+        children = rc.declare(self, "reference_child_frames", [""], "tf: child frame of each "
+                              "reference, in the order of 'references' ([''] = <ref>/base_link)")
+        cmd = rc.declare(self, "cmd_type", "TwistStamped", "twist command message: "
+                         + ", ".join(adapters.CMD_TYPES))
+        try:
+            parent_child = adapters.frame_pair(list(pair), "pose_frame_pair")
+            children = [c for c in children if c] or [f"{r}/base_link" for r in refs]
+            if len(children) != len(refs):
+                raise adapters.AdapterError(f"parameter 'reference_child_frames': one frame per "
+                                            f"reference {list(refs)} expected, got {children}")
+            self.own_input = adapters.pose_input(own, None, parent_child, "pose_type")
+            self.ref_inputs = {r: adapters.pose_input(ref, r, (parent_child[0], c),
+                                                      "reference_pose_type")
+                               for r, c in zip(refs, children)}
+            if cmd != "TwistStamped" and self.command.name != "twist":
+                raise adapters.AdapterError(f"parameter 'cmd_type': {cmd!r} applies to "
+                                            "command_kind twist only")
+            self.cmd_type_name = (adapters.command_type(cmd) if self.command.name == "twist"
+                                  else self.command.type_name)
+            self.own_class = self.own_input.msg_class()
+            self.ref_classes = {r: i.msg_class() for r, i in self.ref_inputs.items()}
+        except adapters.AdapterError as err:
+            raise ParameterError(str(err)) from None
+
     def _declare_health(self) -> HealthLimits:
         """The health monitor's ``health.*`` parameters (fixed at start-up)."""
         rc.declare_specs(self, HEALTH_PARAMETERS)
@@ -184,14 +224,14 @@ class FollowerNode(Node):
     def _create_endpoints(self) -> None:
         """Publishers, the subscriptions the scheme needs, and the ready announcement."""
         runtime = self.runtime
-        self.cmd_type = rc.message_class(self.command.type_name)
+        self.cmd_type = rc.message_class(self.cmd_type_name)
         self.cmd_pub = self.create_publisher(self.cmd_type, self.command.topic_suffix, rc.DATA_QOS)
         self.status_pub = self.create_publisher(FollowerStatus, "status", rc.DATA_QOS)
         self.reference_subs = [self.create_subscription(
-            PoseStamped, rc.pose_topic(ref), lambda m, r=ref: self._on_reference(r, m),
-            self.control_qos) for ref in runtime.refs]
-        self.own_sub = self.create_subscription(PoseStamped, "pose", self._on_own_pose,
-                                                self.control_qos)
+            self.ref_classes[ref], self.ref_inputs[ref].topic,
+            lambda m, r=ref: self._on_reference(r, m), self.control_qos) for ref in runtime.refs]
+        self.own_sub = self.create_subscription(self.own_class, self.own_input.topic,
+                                                self._on_own_pose, self.control_qos)
         self.input_subs = self.reference_subs + [self.own_sub]
         if runtime.needs.neighbors:
             from msg_defs.msg import Neighbors
@@ -247,13 +287,13 @@ class FollowerNode(Node):
         return SetParametersResult(successful=True)
 
     # --- inputs (messages -> arrays) -------------------------------------------------------
-    def _on_reference(self, ref: str, msg: PoseStamped) -> None:
-        self.runtime.on_reference(ref, rc.stamp_ns(msg.header.stamp), msg.header.frame_id,
-                                  rc.pose_from_msg(msg))
+    def _on_reference(self, ref: str, msg) -> None:
+        for stamp_ns, frame_id, pose in self.ref_inputs[ref].convert(msg):
+            self.runtime.on_reference(ref, stamp_ns, frame_id, pose)
 
-    def _on_own_pose(self, msg: PoseStamped) -> None:
-        self.runtime.on_own_pose(rc.stamp_ns(msg.header.stamp), msg.header.frame_id,
-                                 rc.pose_from_msg(msg), time.time_ns())
+    def _on_own_pose(self, msg) -> None:
+        for stamp_ns, frame_id, pose in self.own_input.convert(msg):
+            self.runtime.on_own_pose(stamp_ns, frame_id, pose, time.time_ns())
 
     def _on_neighbors(self, msg) -> None:
         seen = np.array([[p.x, p.y, p.z] for p in msg.positions], float).reshape(-1, 3)
@@ -277,7 +317,8 @@ class FollowerNode(Node):
         status = out.status
         stamp = rc.step_stamp(out.stamp_ns, 1)
         msg = self.cmd_type()
-        msg.header.stamp, msg.header.frame_id = stamp, f"{self.vehicle}/base_link"
+        if hasattr(msg, "header"):            # not a plain Twist
+            msg.header.stamp, msg.header.frame_id = stamp, f"{self.vehicle}/base_link"
         self.command.fill(msg, out.command)
         if hasattr(msg, "speed"):
             msg.speed = float(status.get("commanded_speed", 0.0))
