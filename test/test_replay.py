@@ -51,7 +51,7 @@ class Listener:
         self.times: dict[str, list[float]] = {t: [] for t in topics}
         self.done = threading.Event()
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                         durability=DurabilityPolicy.VOLATILE)   # as RViz or ros2 topic echo
         for topic, cls in topics.items():
             self.node.create_subscription(cls, topic, lambda m, t=topic: self._on(t, m), qos)
         self.executor = SingleThreadedExecutor(context=self.context)

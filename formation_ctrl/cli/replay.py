@@ -77,9 +77,9 @@ class Replayer:
         self.node, self.plan, self.rate, self.loop = node, plan, rate, loop
         self.stop_event = threading.Event()
         self.published = 0
-        # the project's own QoS: reliable and transient-local, so a transient-local reader
-        # that matches a moment late still gets the first samples (volatile readers such as
-        # RViz are compatible and simply get live data)
+        # the project's own QoS (docs/qos.md): data reliable and volatile (matches every
+        # volatile reader, reliable or best effort; the replay waits for its subscribers before
+        # it starts), the one-off topics latched
         from formation_ctrl.nodes.ros_common import DATA_QOS as data_qos
         from formation_ctrl.nodes.ros_common import LATCHED_QOS as latched
         self.pubs = {}
