@@ -54,7 +54,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_world", "sim_world.*"]),
-    package_data={"sim_world": ["scenarios/*.yaml"], PACKAGE: ["config/*.yaml", "config/*.xml", "schemes/*/scenarios/*.yaml"]},
+    package_data={"sim_world": ["scenarios/*.yaml"],
+                  PACKAGE: ["config/*.yaml", "config/*.xml", "schemes/*/scenarios/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -77,7 +78,7 @@ setup(
     ],
     extras_require={"build": ROS_GENERATORS,
                     # colcon: test/test_ros_install.py builds the package as a ROS workspace would
-                    "test": ["pytest>=8", "colcon-core>=0.15", "colcon-ros>=0.5"]},
+                    "test": ["pytest>=8", "ruff>=0.6", "colcon-core>=0.15", "colcon-ros>=0.5"]},
     zip_safe=True,
     maintainer="formation_ctrl developers",
     description="Decentralized formation control of unmanned vehicles (ROS 2 Jazzy).",

@@ -13,7 +13,8 @@ request; what happens then depends on where the main thread is:
 Every further SIGINT / SIGTERM is ignored (``SIG_IGN``): a second Ctrl-C while a process is
 stopping cannot break what it is finishing. Children would inherit that, so a process that is
 stopping starts none (:func:`check`), and a child gets both back, held until it is ready for
-them (:func:`defer_in_child`; only for children that call :func:`install`). The process exits with :func:`exit_code` (128 + signal) or 0.
+them (:func:`defer_in_child`; only for children that call :func:`install`). The process exits with
+:func:`exit_code` (128 + signal) or 0.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ class _State:
     modes: list[bool] = []      # innermost last: True = raising(), False = polled()
 
 
-def _on_signal(signum: int, frame) -> None:  # noqa: ARG001
+def _on_signal(signum: int, frame) -> None:
     if _State.signum:
         return                      # already stopping: ignored
     _State.signum = signum

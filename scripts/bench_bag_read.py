@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
-from formation_ctrl import bag  # noqa: E402
+from formation_ctrl import bag
 
 
 def _messages(kind: str, n: int) -> list[bytes]:

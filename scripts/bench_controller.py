@@ -13,12 +13,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch, controller_from_params  # noqa: E402
-from formation_ctrl.schemes.nn_leader_follower.summary import nn_leader_follower_summary  # noqa: E402
-from formation_ctrl.pose import from_planar  # noqa: E402
-from sim_world.offline import run_offline  # noqa: E402
-from sim_world.scenario import load_scenario  # noqa: E402
-from formation_ctrl.schemes.nn_leader_follower.world import build_setup  # noqa: E402
+from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch, controller_from_params
+from formation_ctrl.schemes.nn_leader_follower.summary import nn_leader_follower_summary
+from formation_ctrl.pose import from_planar
+from sim_world.offline import run_offline
+from sim_world.scenario import load_scenario
+from formation_ctrl.schemes.nn_leader_follower.world import build_setup
 
 
 def step_time(preset: str, n: int = 3000) -> tuple[float, float, float]:

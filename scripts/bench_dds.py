@@ -31,11 +31,11 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from formation_ctrl import rosenv  # noqa: E402
+from formation_ctrl import rosenv
 
 rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
 
-from sim_world.scenario import load_scenario  # noqa: E402
+from sim_world.scenario import load_scenario
 
 
 NODE_EXECUTABLES = ("world", "follower", "recorder", "markers", "virtual_leaders")

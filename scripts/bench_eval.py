@@ -24,9 +24,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
-from formation_ctrl import bag as bagmod  # noqa: E402
-from formation_ctrl.evaluation import evaluate, format_table  # noqa: E402
-from support.synthetic import synthetic_run  # noqa: E402
+from formation_ctrl import bag as bagmod
+from formation_ctrl.evaluation import evaluate, format_table
+from support.synthetic import synthetic_run
 
 
 def make_bag(directory: Path, sim: bool) -> Path:

@@ -1,7 +1,8 @@
 """Benchmark of the Monte-Carlo evaluation: 1000 runs of the 25 s V-shape, batched vs looped.
 
 Batched: :func:`sim_world.monte_carlo.run_batched` (the scheme's batched runner; for the V-shape
-one NNAdaptiveBatch of 3000 rows, all runs stepped together), with the default randomization of :class:`~sim_world.monte_carlo.MCConfig`
+one NNAdaptiveBatch of 3000 rows, all runs stepped together), with the default randomization of
+:class:`~sim_world.monte_carlo.MCConfig`
 (so the leader is re-simulated per run). Looped: the *same* runs one by one through
 ``run_offline`` (:func:`run_looped`); only the first ``--loop-runs`` are run and the time is
 extrapolated linearly to N (said so in the output), and their metrics are compared with the
@@ -22,8 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_world import monte_carlo as mc  # noqa: E402
-from sim_world.scenario import build_setup, load_scenario  # noqa: E402
+from sim_world import monte_carlo as mc
+from sim_world.scenario import build_setup, load_scenario
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_world.scenario import load_scenario  # noqa: E402
-from formation_ctrl.schemes.virtual_leader.world import (build_setup, random_start_states,  # noqa: E402
+from sim_world.scenario import load_scenario
+from formation_ctrl.schemes.virtual_leader.world import (build_setup, random_start_states,
                                               simulate_random_starts)
 
 

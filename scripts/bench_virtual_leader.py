@@ -22,8 +22,8 @@ import yaml
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from sim_world.scenario import build_setup  # noqa: E402
-from formation_ctrl.schemes.virtual_leader.world import (scaled_hexagon_scenario, simulate,  # noqa: E402
+from sim_world.scenario import build_setup
+from formation_ctrl.schemes.virtual_leader.world import (scaled_hexagon_scenario, simulate,
                                               summarize)
 
 

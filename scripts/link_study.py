@@ -45,12 +45,12 @@ from typing import Callable, Iterator, Sequence
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.append(str(ROOT))   # after PYTHONPATH: a patched tree given there wins
 sys.path.append(str(ROOT / "test"))   # test support: the network-namespace lab
-from formation_ctrl import rosenv  # noqa: E402
+from formation_ctrl import rosenv
 
 rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
 
-from formation_ctrl.cli import processes as procs  # noqa: E402
-from support.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
+from formation_ctrl.cli import processes as procs
+from support.netns import LinkSpec, NetnsUnavailable, TestNetwork
 
 WORLD_HOST = "world"
 QOS_CHOICES = ("reliable", "best_effort")

@@ -26,9 +26,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_world.offline import run_offline  # noqa: E402
-from sim_world.scenario import build_setup, load_scenario  # noqa: E402
-from formation_ctrl.schemes.multibody.world import summarize  # noqa: E402
+from sim_world.offline import run_offline
+from sim_world.scenario import build_setup, load_scenario
+from formation_ctrl.schemes.multibody.world import summarize
 
 NONLINEAR = {"tyre": "tanh"}
 # label, plant changes, controller changes, variant, spec figures (t01, steady max/RMS, e(25))

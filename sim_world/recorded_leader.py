@@ -262,7 +262,7 @@ def _load(path: Path, bag: Any, topic: str | None, frame: str | None,
           max_gap: float) -> Recording:
     try:
         found = _read_bag(path, topic)
-    except Exception as err:  # noqa: BLE001 - whatever the reader meets: not a usable bag
+    except Exception as err:
         raise _error(bag, topic, f"not a readable rosbag2 bag: {err}") from None
     topic = _pick_topic(bag, topic, found.types)
     msgtype = found.types[topic]
@@ -275,7 +275,7 @@ def _load(path: Path, bag: Any, topic: str | None, frame: str | None,
     for i, (_, raw) in enumerate(found.messages[topic]):
         try:
             msgs.append(store.deserialize_cdr(raw, msgtype))
-        except Exception as err:  # noqa: BLE001 - any decoder error: this message is broken
+        except Exception as err:
             raise _error(bag, topic, f"message {i} cannot be decoded as {msgtype}: {err}"
                          ) from None
     rows, parent, child = _poses(msgtype, msgs, frame, bag, topic)

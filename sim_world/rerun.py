@@ -85,7 +85,7 @@ def rerun(path: str | Path, preset: str | None = None,
     if preset is not None or closed_loop:
         try:
             setup = build_setup(run.info["scenario"], preset)
-        except Exception as err:  # noqa: BLE001 - ScenarioError and scheme errors: one message
+        except Exception as err:
             raise EvaluationError(f"{run.path}: cannot rebuild the recorded scenario: {err}"
                                   ) from err
         if preset is not None:
@@ -99,7 +99,7 @@ def rerun(path: str | Path, preset: str | None = None,
         runtimes = {f: FollowerRuntime(scheme, params[f], RuntimeConfig(
             name=f, references=tuple(refs_names[f]), sync="exact", t_start=run.t_start,
             dt=run.dt, input_guard=bool(input_guard))) for f in names}
-    except Exception as err:  # noqa: BLE001 - ParameterError etc.
+    except Exception as err:
         raise EvaluationError(f"cannot build the controllers: {err}") from err
     all_refs = sorted({r for f in names for r in refs_names[f]})
     stamps = run.poses[all_refs[0]].stamp_ns

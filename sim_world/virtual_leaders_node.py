@@ -22,15 +22,15 @@ from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-import numpy as np  # noqa: E402
-from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rcl_interfaces.msg import SetParametersResult  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 
-from formation_ctrl.nodes import ros_common as rc  # noqa: E402
-from formation_ctrl.pose import quat_to_euler, euler_to_quat  # noqa: E402
-from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
+from formation_ctrl.nodes import ros_common as rc
+from formation_ctrl.pose import quat_to_euler, euler_to_quat
+from sim_world.scenario import ScenarioError, build_setup
 
 TRANSFORM_PARAMS = ("offset_x", "offset_y", "offset_z", "rotation")
 

@@ -14,7 +14,8 @@ Time modes:
     then integrate. The result does not depend on machine load.
   * ``realtime``: a wall-clock timer steps the world at the scenario rate with the newest commands.
     The system time of step 0 goes out on ``/formation/time_origin`` (latched, repeated every
-    second): followers use it to compensate link delays (:class:`formation_ctrl.runtime.prediction.LinkClock`).
+    second): followers use it to compensate link delays
+    (:class:`formation_ctrl.runtime.prediction.LinkClock`).
 
 Run isolation: a run's nodes share nothing but their ROS domain, and the stamps of two runs of
 one scenario are the same, so nothing in a message tells two runs apart. The world therefore
@@ -40,22 +41,22 @@ from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
-from builtin_interfaces.msg import Time  # noqa: E402
-from geometry_msgs.msg import PoseStamped  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from std_msgs.msg import String, UInt64  # noqa: E402
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String, UInt64
 
-from formation_ctrl.bag import dump_yaml, run_info_dict  # noqa: E402
-from formation_ctrl.commands import command_kind  # noqa: E402
-from formation_ctrl.nodes import ros_common as rc  # noqa: E402
-from formation_ctrl.runtime.watchdog import ReferenceWatchdog  # noqa: E402
-from sim_world.scenario import ScenarioError, build_setup  # noqa: E402
-from sim_world.stepping import WorldStepper  # noqa: E402
+from formation_ctrl.bag import dump_yaml, run_info_dict
+from formation_ctrl.commands import command_kind
+from formation_ctrl.nodes import ros_common as rc
+from formation_ctrl.runtime.watchdog import ReferenceWatchdog
+from sim_world.scenario import ScenarioError, build_setup
+from sim_world.stepping import WorldStepper
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
@@ -73,8 +74,10 @@ class WorldNode(Node):
         preset = p("preset", "", "controller preset ('' = the scenario's default)")
         self.mode = p("mode", "lockstep", "time mode: lockstep or realtime")
         self.command_timeout = p("command_timeout", 2.0, "lockstep: max wait for a step's commands (s, wall)")
-        self.start_timeout = p("start_timeout", 60.0, "max wait for followers and recorder to appear (s, wall)")
-        self.wait_for_recorder = p("wait_for_recorder", False, "wait for the recorder before step 0 and throttle to it")
+        self.start_timeout = p("start_timeout", 60.0,
+                               "max wait for followers and recorder to appear (s, wall)")
+        self.wait_for_recorder = p("wait_for_recorder", False,
+                                   "wait for the recorder before step 0 and throttle to it")
         self.recorder_window = p("recorder_window", 400, "lockstep: max steps the recorder may lag behind")
         self.run_id = p("run_id", "", "run identifier recorded in run_info")
         t_end = p("t_end", math.nan, "override the scenario's end time (s); NaN = keep")

@@ -39,7 +39,8 @@ def test_jacobian_matches_finite_differences(ell):
                           for e in np.eye(3)])
     np.testing.assert_allclose(w, fd, atol=1e-8)
     # W' eta' = d/dt(W(eta(t))) eta'
-    dw = (mb.jacobian(eta + eps * eta_dot, ell, True) - mb.jacobian(eta - eps * eta_dot, ell, True)) / (2 * eps)
+    dw = (mb.jacobian(eta + eps * eta_dot, ell, True)
+          - mb.jacobian(eta - eps * eta_dot, ell, True)) / (2 * eps)
     np.testing.assert_allclose(mb.jacobian_dot_eta_dot(eta, eta_dot, ell, True), dw @ eta_dot, atol=1e-6)
 
 
@@ -51,9 +52,15 @@ def test_slot_derivatives_match_finite_differences():
         return np.array([-10 + math.sin(t), 3 * math.cos(0.5 * t)])
 
     t, e = 1.3, 1e-4
-    d1 = lambda f, t: (f(t + e) - f(t - e)) / (2 * e)
-    d2 = lambda f, t: (f(t + e) - 2 * f(t) + f(t - e)) / e ** 2
-    h_of = lambda s: mb.slot(leader(s), d1(leader, s), d2(leader, s), offset(s), d1(offset, s), d2(offset, s))[0]
+    def d1(f, t):
+        return (f(t + e) - f(t - e)) / (2 * e)
+
+    def d2(f, t):
+        return (f(t + e) - 2 * f(t) + f(t - e)) / e ** 2
+
+    def h_of(s):
+        return mb.slot(leader(s), d1(leader, s), d2(leader, s), offset(s), d1(offset, s),
+                       d2(offset, s))[0]
     h, hd, hdd = mb.slot(leader(t), d1(leader, t), d2(leader, t), offset(t), d1(offset, t), d2(offset, t))
     np.testing.assert_allclose(hd, d1(h_of, t), atol=1e-6)
     np.testing.assert_allclose(hdd, d2(h_of, t), atol=2e-3)

@@ -60,8 +60,8 @@ if __name__ == "__main__":
     sys.exit(0)
 
 
-from support import netns  # noqa: E402
-from support.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
+from support import netns
+from support.netns import LinkSpec, NetnsUnavailable, TestNetwork
 
 
 def _backend_or_skip(impair: str = "auto") -> str:

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from formation_ctrl.geometry import formation_spec, unicycle_arc, wrap
-from formation_ctrl.schemes.nn_leader_follower.controller import (PARAMETERS, NNAdaptiveBatch, NNAdaptiveController,
-                                        controller_from_params, resolve_params)
+from formation_ctrl.schemes.nn_leader_follower.controller import (
+    PARAMETERS, NNAdaptiveBatch, NNAdaptiveController, controller_from_params, resolve_params)
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 

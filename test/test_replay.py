@@ -18,16 +18,16 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 # Domains 200..229 (test/dds_util.py uses 100..199, the project default is 42).
 _BASE_DOMAIN = 200
 os.environ["ROS_DOMAIN_ID"] = str(_BASE_DOMAIN + os.getpid() % 30)
-from formation_ctrl import rosenv  # noqa: E402
+from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from formation_ctrl import bag as bagmod  # noqa: E402
-from support.synthetic import synthetic_run  # noqa: E402
+from formation_ctrl import bag as bagmod
+from support.synthetic import synthetic_run
 
 REPO = Path(__file__).resolve().parents[1]
 TALKER = Path("/work/shared/realbags/rosbag2_py_test_resources_mcap_talker_talker.mcap")
@@ -69,7 +69,7 @@ class Listener:
         while self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - context shut down under us
+            except Exception:
                 break
 
     def close(self) -> None:

@@ -67,7 +67,7 @@ class TopicInfo:
         """
         try:
             return typestore().deserialize_cdr(self.data[index], self.msgtype)
-        except Exception as err:  # noqa: BLE001 - rosbags raises assorted decode errors
+        except Exception as err:
             raise BagError(f"{self.name}: message {index} is not a valid {self.msgtype} "
                            f"({type(err).__name__}: {err})") from err
 
@@ -193,7 +193,7 @@ class _McapFile:
         try:
             stream, size = get_chunk_data_stream(chunk, validate_crc=True)
             data = stream.read(size)
-        except Exception as err:  # noqa: BLE001 - any decoder error means: chunk unreadable
+        except Exception as err:
             topics = self._chunk_topics(chunk)
             self.out.problems.append(
                 f"{where} (log times {chunk.message_start_time / 1e9:.3f}.."
@@ -211,7 +211,7 @@ class _McapFile:
         try:
             stream, size = get_chunk_data_stream(chunk, validate_crc=False)
             probe._chunk_records(stream.read(size), "")
-        except Exception:  # noqa: BLE001 - the chunk cannot even be parsed: no topics to name
+        except Exception:
             pass
         return sorted(probe.seen)
 
@@ -262,7 +262,7 @@ class _McapFile:
                         self._schema(Schema.read(stream))
                     else:
                         self._channel(Channel.read(stream))
-                except Exception as err:  # noqa: BLE001 - a malformed record: stop in this chunk
+                except Exception as err:
                     self.out.problems.append(
                         f"{where}: record at byte {pos} (opcode 0x{op:02x}) malformed ({err}); "
                         "the rest of the chunk is skipped")
@@ -295,7 +295,7 @@ class _McapFile:
             self.out.problems.append(f"{name}: ends inside a record header at byte "
                                      f"{reader.record_end} (truncated)")
             return reader.record_end
-        except Exception as err:  # noqa: BLE001 - a malformed record stops the linear scan
+        except Exception as err:
             self.out.problems.append(f"{name}: record at byte {reader.record_start} "
                                      f"unreadable ({err}); stopped reading there")
             return reader.record_start
@@ -309,7 +309,7 @@ class _McapFile:
         try:
             f.seek(0)
             summary = make_reader(f).get_summary()
-        except Exception:  # noqa: BLE001 - no usable summary: nothing to resume from
+        except Exception:
             return
         if summary is None:
             return
@@ -325,7 +325,7 @@ class _McapFile:
             reader = _stream_reader(f, size, skip_magic=True)
             try:
                 rec = next(iter(reader.records))
-            except Exception:  # noqa: BLE001 - the indexed chunk is damaged too
+            except Exception:
                 continue
             if isinstance(rec, Chunk):
                 self._chunk(rec, off)
@@ -502,7 +502,7 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> BagData:
             raise BagReadError(f"{path}: SQLite3 bags need their directory with metadata.yaml")
         try:
             _read_sqlite(path, out, wanted)
-        except Exception as err:  # noqa: BLE001 - rosbags' own errors, one message
+        except Exception as err:
             raise BagReadError(f"{path}: cannot read SQLite3 bag: {err}") from err
         out.files.extend(files)
         return out

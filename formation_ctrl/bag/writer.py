@@ -169,7 +169,7 @@ class BagRecorder:
         while not self._stop.wait(self.flush_period_s):
             try:
                 self.flush()
-            except Exception:  # noqa: BLE001 - a failed flush must not kill the writer thread
+            except Exception:
                 pass
 
     def _check_open(self) -> None:
@@ -198,7 +198,7 @@ class BagRecorder:
         try:
             if not self._closed and self._thread is not None:
                 self._stop.set()
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
 
 
@@ -220,7 +220,7 @@ def _unflatten_status(setup: Any, result: Mapping[str, Any], n_steps: int
     for f in setup.follower_names:
         try:
             st = setup.make_controller(f).status()
-        except Exception:  # noqa: BLE001 - strings are cosmetic; never fail the bag on them
+        except Exception:
             st = {}
         c = {"vehicle": f, "controller": str(st.get("controller", ""))}
         for key in STATUS_SPECS:

@@ -92,7 +92,8 @@ def safety_distance(setup: Setup) -> float:
 
 
 def record_topics(setup: Setup, markers: bool = False) -> list[str]:
-    """Every topic of a run, as 'topic|type' entries for the recorder (the one layout of formation_ctrl.bag)."""
+    """Every topic of a run, as 'topic|type' entries for the recorder (the one layout of
+    formation_ctrl.bag)."""
     from formation_ctrl.bag import layout_topics
     topics = layout_topics(setup.world_vehicles, setup.follower_names,
                            [r for r in setup.reference_names if r not in setup.world_vehicles],

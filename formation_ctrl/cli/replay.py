@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
         if replayer is not None:
             replayer.stop()
         print("interrupted", file=sys.stderr)
-    except Exception:      # noqa: BLE001
+    except Exception:
         # Ctrl-C shuts the context down (rclpy's handler) a moment before KeyboardInterrupt is
         # raised; a publish in between fails with "context invalid". That is the interrupt too.
         if rclpy.ok():

@@ -315,7 +315,7 @@ def load_run(path: str | Path) -> RunData:
         for v, t in stat_t.items():
             try:
                 status[v] = decode_status(t.decode_all(), t.log_ns)
-            except Exception as err:  # noqa: BLE001 - rosbags raises assorted decode errors
+            except Exception as err:
                 problems.append(f"/{v}/status: cannot decode ({err}); statuses ignored")
     except bagmod.BagError as err:
         raise EvaluationError(f"{path}: {err}", describe_contents(bag)) from err

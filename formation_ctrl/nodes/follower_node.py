@@ -2,11 +2,12 @@
 runtime (:class:`~formation_ctrl.runtime.FollowerRuntime`: checks, sync, watchdog, prediction,
 delay compensation, start wait, checkpoint).
 
-Subscribes only to the reference poses (``/leader/pose``, or ``/vl1/pose`` and ``/vl2/pose``) and
-its own pose (``pose`` in its namespace); publishes its command (``cmd_vel`` TwistStamped in the body frame, or for
-cars ``cmd_drive`` msg_defs/DriveCommand, see :mod:`formation_ctrl.commands`; stamp = the own-pose
-stamp it answers) and ``status`` (msg_defs/FollowerStatus). It never subscribes to
-another follower or to any velocity of the leader.
+Subscribes only to the poses of its references (its scheme's: ``/leader/pose``, or ``/vl1/pose``
+and ``/vl2/pose``; the consensus baseline also its neighbours') and its own pose (``pose`` in its
+namespace); publishes its command (``cmd_vel`` TwistStamped in the body frame, or for cars
+``cmd_drive`` msg_defs/DriveCommand, see :mod:`formation_ctrl.commands`; stamp = the own-pose
+stamp it answers) and ``status`` (msg_defs/FollowerStatus). It reads the leader's velocity only
+in the ``true_delta`` comparison baseline.
 
     follower --ros-args -r __ns:=/f1 --params-file f1.yaml      (ros2 run formation_ctrl follower ...)
 
@@ -15,9 +16,11 @@ Parameters are the controller's (``PARAMETERS`` of its module, declared with des
 ``pose_type`` / ``reference_pose_type`` PoseStamped (default), PoseWithCovarianceStamped,
 Odometry (topic ``odom``) or tf (``/tf``, the direct transform ``pose_frame_pair`` /
 ``reference_child_frames``); ``cmd_type`` TwistStamped (default) or Twist. Input
-subscriptions are volatile, best effort unless ``qos_reliability: reliable`` (docs/qos.md). The formation specification (and any other
-controller parameter) can be changed at runtime with a parameter update; an invalid update is
-rejected with a message naming the parameter and its range, and the running configuration stays.
+subscriptions are volatile, best effort unless ``qos_reliability: reliable`` (README, QoS). The
+formation specification (and any other controller parameter) can be changed at runtime with a
+parameter update; an invalid update is rejected with a message naming the parameter and its
+range, and the running configuration stays. ``health.*`` parameters: the health monitor
+(:mod:`formation_ctrl.runtime.health`).
 
 Sync: ``exact`` (lockstep) steps when its own pose and every reference pose of the same stamp are
 in; ``latest`` (real time) steps on each own pose with the newest reference poses.
@@ -46,27 +49,27 @@ from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-import numpy as np  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rcl_interfaces.msg import SetParametersResult  # noqa: E402
-from rclpy.clock import Clock, ClockType  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
+import numpy as np
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import String
 
-from formation_ctrl.commands import command_kind  # noqa: E402
-from formation_ctrl.nodes import adapters  # noqa: E402
-from msg_defs.msg import FollowerStatus  # noqa: E402
-from formation_ctrl.nodes import ros_common as rc  # noqa: E402
-from formation_ctrl.nodes.status_msg import status_message  # noqa: E402
-from formation_ctrl.params import ParameterError  # noqa: E402
-from builtin_interfaces.msg import Time  # noqa: E402
-from formation_ctrl.runtime import (FollowerRuntime, RuntimeConfig, RuntimeGroup,  # noqa: E402
+from formation_ctrl.commands import command_kind
+from formation_ctrl.nodes import adapters
+from msg_defs.msg import FollowerStatus
+from formation_ctrl.nodes import ros_common as rc
+from formation_ctrl.nodes.status_msg import status_message
+from formation_ctrl.params import ParameterError
+from builtin_interfaces.msg import Time
+from formation_ctrl.runtime import (FollowerRuntime, RuntimeConfig, RuntimeGroup,
                                     StepOutput)
-from formation_ctrl.runtime.follower import SYNC_MODES  # noqa: E402
-from formation_ctrl.runtime.health import PARAM_NAMES as HEALTH_PARAM_NAMES  # noqa: E402
-from formation_ctrl.runtime.health import PARAMETERS as HEALTH_PARAMETERS  # noqa: E402
-from formation_ctrl.runtime.health import HealthLimits  # noqa: E402
-from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names  # noqa: E402
+from formation_ctrl.runtime.follower import SYNC_MODES
+from formation_ctrl.runtime.health import PARAM_NAMES as HEALTH_PARAM_NAMES
+from formation_ctrl.runtime.health import PARAMETERS as HEALTH_PARAMETERS
+from formation_ctrl.runtime.health import HealthLimits
+from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names
 
 NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
                "pose_type", "reference_pose_type", "pose_frame_pair", "reference_child_frames",

@@ -16,17 +16,17 @@ from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-import numpy as np  # noqa: E402
-from geometry_msgs.msg import Point, PoseStamped  # noqa: E402
-from msg_defs.msg import FollowerStatus  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
+import numpy as np
+from geometry_msgs.msg import Point, PoseStamped
+from msg_defs.msg import FollowerStatus
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from visualization_msgs.msg import Marker, MarkerArray
 
-from formation_ctrl import shutdown  # noqa: E402
-from formation_ctrl.bag import MARKERS_TOPIC  # noqa: E402
-from formation_ctrl.markers import formation_markers  # noqa: E402
-from formation_ctrl.nodes import ros_common as rc  # noqa: E402
+from formation_ctrl import shutdown
+from formation_ctrl.bag import MARKERS_TOPIC
+from formation_ctrl.markers import formation_markers
+from formation_ctrl.nodes import ros_common as rc
 
 LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # newest wins; matches any
 

@@ -29,12 +29,12 @@ from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from std_msgs.msg import UInt64  # noqa: E402
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt64
 
-from formation_ctrl.bag import BagRecorder  # noqa: E402
-from formation_ctrl.nodes import ros_common as rc  # noqa: E402
+from formation_ctrl.bag import BagRecorder
+from formation_ctrl.nodes import ros_common as rc
 
 # Data topics: reliable, volatile; the reader's history holds what it has not taken yet.
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=rc.DATA_DEPTH,

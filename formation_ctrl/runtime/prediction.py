@@ -102,7 +102,8 @@ class OwnMotionPredictor:
     ``vz dt``; roll and pitch are kept (the predictor is for planar and level-flight vehicles).
     Before the first recorded command the vehicle is assumed to move with ``prior`` (the follower
     sets it to its measured motion when it starts: a follower restarted mid-run does not know what
-    its predecessor or the world's failsafe commanded). A lost command makes the prediction wrong for the steps it covered; the error is
+    its predecessor or the world's failsafe commanded). A lost command makes the prediction wrong
+    for the steps it covered; the error is
     bounded by the change of consecutive commands and is removed by the next measurement.
     """
 

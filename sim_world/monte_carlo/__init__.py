@@ -46,10 +46,10 @@ from sim_world.monte_carlo.runner import (Progress, can_batch, monte_carlo, run_
 from sim_world.monte_carlo.variants import (BatchedMeasurement, MeasuredController, Variants,
                                             noise_generator, noisy_poses, sample_variants)
 
-__all__ = ["BatchMetrics", "BatchedMeasurement", "GENERIC", "METRICS", "METRIC_INFO", "MCConfig", "MCConfigError", "MeasuredController",
-           "MonteCarloHooks", "NO_HOOKS", "Progress", "RANDOMIZATION_FIELDS", "Variants",
-           "can_batch", "check_support", "config_from_dict", "distributions",
-           "failure_summary", "finish_metrics", "hooks_for", "load_config", "monte_carlo",
-           "noise_generator", "noisy_poses", "pair_min", "run_batched", "run_batched_parallel",
-           "run_looped", "run_metrics", "sample_variants", "steady_start", "supported",
-           "variant_setup", "zero_config"]
+__all__ = ["BatchMetrics", "BatchedMeasurement", "GENERIC", "METRICS", "METRIC_INFO", "MCConfig",
+           "MCConfigError", "MeasuredController", "MonteCarloHooks", "NO_HOOKS", "Progress",
+           "RANDOMIZATION_FIELDS", "Variants", "can_batch", "check_support", "config_from_dict",
+           "distributions", "failure_summary", "finish_metrics", "hooks_for", "load_config",
+           "monte_carlo", "noise_generator", "noisy_poses", "pair_min", "run_batched",
+           "run_batched_parallel", "run_looped", "run_metrics", "sample_variants", "steady_start",
+           "supported", "variant_setup", "zero_config"]

@@ -369,7 +369,7 @@ class TestNetwork:
         self.created.clear()
         try:
             atexit.unregister(self.close)
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
 
     def __enter__(self) -> "TestNetwork":

@@ -26,7 +26,8 @@ Scenario sections (see ``scenarios/v_shape_multibody.yaml``):
   of P from its slot at t = 0 in the leader frame (m), and ``initial_speed`` is u at t = 0 (m/s).
   At t = 0 the heading is 0 and v = r = 0. For t_start < 0 the followers drive straight at
   constant speed ("hold") and reach these states at t = 0.
-* ``controller``: parameters of :data:`formation_ctrl.schemes.multibody.controller.PARAMETERS` for every follower
+* ``controller``: parameters of :data:`formation_ctrl.schemes.multibody.controller.PARAMETERS` for
+every follower
   (nested mappings are flattened with dots, e.g. ``gains: {kp: 1}``).
 * ``presets``: ``{name: {controller overrides}}``, and ``default_preset``.
 """

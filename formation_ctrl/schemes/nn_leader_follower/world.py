@@ -3,7 +3,8 @@
 World vehicles ``[leader, f1, ..., fn]``: the leader replays its precomputed single-track
 trajectory (:mod:`sim_world.leader_model`, ignores commands), the followers are kinematic
 unicycles (:class:`sim_world.vehicles.Unicycle`). Every follower runs
-:class:`formation_ctrl.schemes.nn_leader_follower.controller.NNAdaptiveController` on the leader's and its own pose.
+:class:`formation_ctrl.schemes.nn_leader_follower.controller.NNAdaptiveController` on the leader's
+and its own pose.
 
 Scenario sections (see ``scenarios/v_shape.yaml``):
 
