@@ -71,8 +71,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--name", default="", help="run name (default: <scenario>_<time>)")
     parser.add_argument("--t-end", type=float, default=None, help="override the end time (s)")
     parser.add_argument("--no-record", action="store_true", help="do not record a bag")
-    parser.add_argument("--timeout", type=float, default=600.0,
-                        help="abort the run after this many wall seconds (default 600)")
+    parser.add_argument("--timeout", type=float, default=120.0, metavar="S",
+                        help="abort a run that made no step for this many wall seconds "
+                             "(default 120; a run that progresses is never aborted, however "
+                             "slow)")
     parser.add_argument("--command-timeout", type=float, default=2.0,
                         help="lockstep: max wait for a step's commands (s, default 2)")
     parser.add_argument("--followers-per-process", type=int, default=1, metavar="K",
@@ -148,7 +150,20 @@ def check_bag_dir(bag_dir: Path, name: str) -> Path:
     return path
 
 
-def _progress_reader(stream, total: int, quiet: bool) -> threading.Thread:
+class Progress:
+    """The world's progress (its 'progress k n' lines): the last step and when it came."""
+
+    def __init__(self) -> None:
+        self.step = 0
+        self.since = time.monotonic()      # wall time of the last new step (or of the start)
+
+    def advance(self, step: int) -> None:
+        if step > self.step:
+            self.step, self.since = step, time.monotonic()
+
+
+def _progress_reader(stream, total: int, quiet: bool, progress: Progress) -> threading.Thread:
+    """Read the world's progress lines into ``progress`` and a bar (steps/s, time left)."""
     def read() -> None:
         bar = None
         if not quiet:
@@ -157,8 +172,10 @@ def _progress_reader(stream, total: int, quiet: bool) -> threading.Thread:
                        mininterval=0.1 if sys.stderr.isatty() else 0.5)
         for line in stream:
             parts = line.split()
-            if len(parts) == 3 and parts[0] == "progress" and bar is not None:
-                bar.update(int(parts[1]) - bar.n)
+            if len(parts) == 3 and parts[0] == "progress":
+                progress.advance(int(parts[1]))
+                if bar is not None:
+                    bar.update(progress.step - bar.n)
         if bar is not None:
             bar.close()
     thread = threading.Thread(target=read, daemon=True)
@@ -166,10 +183,12 @@ def _progress_reader(stream, total: int, quiet: bool) -> threading.Thread:
     return thread
 
 
-def wait_for_world(group, world, timeout: float, followers: list[str]) -> int:
-    """Exit code of the world; raises RunError if another node fails first or time runs out."""
+def wait_for_world(group, world, stall_timeout: float, followers: list[str],
+                   progress: Progress | None = None) -> int:
+    """Exit code of the world; raises RunError if another node fails first, or if the world
+    made no step for ``stall_timeout`` s (wall; a slow run that progresses is not aborted)."""
     import subprocess
-    deadline = time.monotonic() + timeout
+    progress = progress if progress is not None else Progress()
     while True:
         try:
             return world.proc.wait(timeout=0.2)
@@ -182,8 +201,9 @@ def wait_for_world(group, world, timeout: float, followers: list[str]) -> int:
             tail = failed[0].log_path.read_text().strip().splitlines()[-3:]
             raise RunError(f"node {failed[0].name} exited with code {failed[0].proc.returncode}"
                            ":\n  " + "\n  ".join(tail))
-        if time.monotonic() > deadline:
-            raise RunError(f"run did not finish within {timeout} s")
+        if time.monotonic() - progress.since > stall_timeout:
+            raise RunError(f"run stopped progressing: no step for {stall_timeout:g} s (at step "
+                           f"{progress.step}; --timeout)")
 
 
 def _keep_logs(work: Path, bag_path: Path | None) -> None:
@@ -274,8 +294,9 @@ def _wait_for_run(args: argparse.Namespace, setup, group, world, recorder
                   ) -> tuple[int, list[str], list[str]]:
     """Wait for the world, then the recorder: the world's exit code, the crashed nodes and the
     world's error lines (why it failed; lost followers are in the summary)."""
-    reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet)
-    world_code = wait_for_world(group, world, args.timeout, setup.follower_names)
+    progress = Progress()
+    reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet, progress)
+    world_code = wait_for_world(group, world, args.timeout, setup.follower_names, progress)
     reader.join(timeout=2)
     if recorder is not None:
         try:
