@@ -6,8 +6,9 @@ worst-follower error for t > ``t_steady``, default: the last 40 % of the run),
 ``min_pair_distance`` (m, between any two world vehicles over the whole run), ``effort_accel``
 (m^2/s^3, mean over followers of the integral of du_cmd/dt squared for t >= 0; command twist
 vx), ``effort_yaw`` (rad/s, mean |r_cmd| (twist wz) over followers and t >= 0), ``flip_steps``
-(heading-flip alarm count). A run has ``failed`` on a non-finite state or command, any heading
-flip, or a steady error > ``fail_error`` (or NaN).
+(heading-flip alarm count), ``health_trips`` (trips of the followers' health monitor,
+:mod:`formation_ctrl.runtime.health`). A run has ``failed`` on a non-finite state or command, any
+heading flip, a health-monitor trip, or a steady error > ``fail_error`` (or NaN).
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ def steady_start(t: np.ndarray, cfg: MCConfig) -> float:
 
 def finish_metrics(t: np.ndarray, worst: np.ndarray, cfg: MCConfig,
                    min_pair: np.ndarray, effort_accel: np.ndarray, effort_yaw: np.ndarray,
-                   flips: np.ndarray, nonfinite: np.ndarray) -> dict[str, np.ndarray]:
+                   flips: np.ndarray, nonfinite: np.ndarray,
+                   trips: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-run metric arrays ``(N,)`` from the worst-follower error series ``(K, N)`` and the
     accumulated quantities (see the module docstring)."""
     n = worst.shape[1]
@@ -57,11 +59,12 @@ def finish_metrics(t: np.ndarray, worst: np.ndarray, cfg: MCConfig,
     with np.errstate(invalid="ignore"):
         steady = worst[sel].max(axis=0) if sel.any() else np.full(n, np.nan)
     bad_err = ~(steady <= cfg.fail_error)
-    failed = nonfinite | (flips > 0) | bad_err
+    trips = np.zeros(n) if trips is None else np.asarray(trips, float)
+    failed = nonfinite | (flips > 0) | bad_err | (trips > 0)
     return {"settle_time": settle, "steady_error": steady, "min_pair_distance": min_pair,
             "effort_accel": effort_accel, "effort_yaw": effort_yaw,
             "flip_steps": flips.astype(float), "nonfinite": nonfinite,
-            "error_above_limit": bad_err, "failed": failed}
+            "error_above_limit": bad_err, "health_trips": trips, "failed": failed}
 
 
 class BatchMetrics:
@@ -97,10 +100,12 @@ class BatchMetrics:
             self.n_pos += 1
             self._u_prev = u
 
-    def finish(self, t: np.ndarray, cfg: MCConfig) -> dict[str, np.ndarray]:
-        """The per-run metric arrays (:func:`finish_metrics`) over the times ``t`` ``(K,)``."""
+    def finish(self, t: np.ndarray, cfg: MCConfig,
+               trips: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The per-run metric arrays (:func:`finish_metrics`) over the times ``t`` ``(K,)``;
+        ``trips`` ``(N,)``: health-monitor trips of each run's followers."""
         return finish_metrics(t, self.worst, cfg, self.min_pair, self.e_accel,
-                              self.e_yaw / max(self.n_pos, 1), self.flips, self.nonfinite)
+                              self.e_yaw / max(self.n_pos, 1), self.flips, self.nonfinite, trips)
 
 
 def run_metrics(run: Mapping[str, Any], cfg: MCConfig, true_error: bool) -> dict[str, float]:
@@ -134,8 +139,10 @@ def run_metrics(run: Mapping[str, Any], cfg: MCConfig, true_error: bool) -> dict
     effort_accel = float(np.mean(np.sum(np.diff(u, axis=0) ** 2, axis=0) / dt))
     effort_yaw = float(np.mean(np.abs(r)))
     flips = float(np.sum(run["status.heading_flip"])) if "status.heading_flip" in run else 0.0
+    trips = float(np.sum(run["status.fault_trips"][-1])) if "status.fault_trips" in run else 0.0
     out = finish_metrics(t, worst[:, None], cfg, np.array([min_pair]), np.array([effort_accel]),
-                         np.array([effort_yaw]), np.array([flips]), np.array([nonfinite]))
+                         np.array([effort_yaw]), np.array([flips]), np.array([nonfinite]),
+                         np.array([trips]))
     return {k: (bool(v[0]) if v.dtype == bool else float(v[0])) for k, v in out.items()}
 
 

@@ -34,6 +34,7 @@ from formation_ctrl.schemes.nn_leader_follower.world import _initial_state
 from formation_ctrl.evaluation import metrics as M
 from sim_world.leader_model import (leader_config, sample_trajectories, scaled_leader_section,
                                     simulate_leader_batch)
+from formation_ctrl.runtime.health import HealthLimits, HealthMonitor
 from sim_world.monte_carlo import (BatchedMeasurement, BatchMetrics, MCConfig, MonteCarloHooks,
                                    Progress, Variants)
 from sim_world.scheme import Setup
@@ -164,6 +165,7 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants,
     lag_c = lag_coefficients(lag, setup.dt)
     measure = BatchedMeasurement(cfg, var, n_k, nf, 2)
     acc = BatchMetrics(n, n_k, setup.dt)
+    health = HealthMonitor(HealthLimits(), setup.dt, rows=n * nf)   # the followers' own monitor
     rec_pl = np.empty((n_k, n, nf + 1, 3)) if record else None
     rec_cmd = np.empty((n_k, n, nf, 2)) if record else None
     for k in range(n_k):
@@ -187,6 +189,12 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants,
         # metrics on the truth (the published poses)
         worst = M.worst_norm(M.position_error_leader_axes(pl[:, 0], pl[:, 1:], f_c))
         acc.add(k, tk, worst, allp, pl[:, :, 0:2], u2, r2, ctrl.flip.reshape(n, nf).sum(axis=1))
+        commands = np.zeros((n * nf, 6))
+        commands[:, 0], commands[:, 5] = u, r
+        health.check(tk, commands, {"position_error": ctrl.position_error,
+                                    "leader_term_estimate": ctrl.delta_hat,
+                                    "speed_saturated": ctrl.u_sat, "yaw_rate_saturated": ctrl.r_sat,
+                                    "heading_flip": ctrl.flip})
         if record:
             rec_pl[k], rec_cmd[k, ..., 0], rec_cmd[k, ..., 1] = pl, u2, r2
         if k < setup.n_steps:
@@ -196,7 +204,7 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants,
                 states = unicycle_arc(states, u2, r2, setup.dt)
         if progress is not None:
             progress(1)
-    per_run = acc.finish(times, cfg)
+    per_run = acc.finish(times, cfg, health.trips.reshape(n, nf).sum(axis=1))
     out: dict[str, Any] = {"t": times, "per_run": per_run, "worst_error": acc.worst}
     if record:
         out["planar"], out["commands"] = rec_pl, rec_cmd
