@@ -1,6 +1,15 @@
-"""Test-session environment: loopback-only DDS, a private domain and log dir, set before rclpy loads."""
+"""Test-session environment: loopback-only DDS, a private domain and log dir, set before rclpy loads.
+
+``--cpu-hog`` (or ``FORMATION_TEST_CPU_HOG=1``) runs the session beside one busy process per core,
+the hostile condition of a loaded CI machine; ``pytest -m realtime --cpu-hog`` runs the real-time
+tests that way (docs/realtime_tests.md).
+"""
+
+from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import tempfile
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -13,6 +22,42 @@ rosenv.apply_defaults()
 
 
 import pytest  # noqa: E402
+
+HOG_ENV = "FORMATION_TEST_CPU_HOG"
+_hogs: list[subprocess.Popen] = []
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--cpu-hog", action="store_true", default=False,
+                     help=f"run beside one busy process per core (also: {HOG_ENV}=1)")
+
+
+def cpu_hog_requested(config: pytest.Config) -> bool:
+    """True when the session runs beside the CPU hog (option or environment variable)."""
+    return bool(config.getoption("--cpu-hog")) or os.environ.get(HOG_ENV, "") not in ("", "0")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Start the hog: one busy interpreter per core, for the whole session."""
+    if not cpu_hog_requested(config) or hasattr(config, "workerinput"):
+        return
+    for _ in range(os.cpu_count() or 1):
+        _hogs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                                      stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Stop the hog processes, each by its PID (no leftovers)."""
+    while _hogs:
+        proc = _hogs.pop()
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+def pytest_report_header(config: pytest.Config) -> str | None:
+    if _hogs:
+        return f"cpu hog: {len(_hogs)} busy processes (pids {', '.join(str(p.pid) for p in _hogs)})"
+    return None
 
 
 @pytest.fixture(scope="session")
