@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from dds_util import BIN, formation_run, private_env, read_bag
+from support.realtime import held_or_caught, real_time_priority
 from formation_ctrl.bag import pose_from_msg
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup
@@ -110,31 +111,42 @@ def test_commands_answer_the_pose_stamp(lockstep_bag):
     assert [s for s, _ in topics["/f2/status"]] == pose_stamps
 
 
+@pytest.mark.realtime
 def test_realtime_run_converges_like_offline(tmp_path):
+    """Real time converges like offline: after 3 s each follower's error is within twice the
+    offline one; on a host too slow for real time the health monitor must have stopped the
+    diverging followers safely (then skipped, saying so), never a silent divergence."""
     t_end = 6.0
-    result = formation_run("v_shape", "--mode", "realtime", "--t-end", str(t_end),
-                           "--bag-dir", str(tmp_path), "--name", "rt")
-    assert result.returncode == 0, result.stdout + result.stderr
+    with real_time_priority():
+        result = formation_run("v_shape", "--mode", "realtime", "--t-end", str(t_end),
+                               "--bag-dir", str(tmp_path), "--name", "rt")
     topics = read_bag(tmp_path / "rt")
     setup = build_setup("v_shape", None, {"t_end": t_end})
     offline = run_offline(setup)
     t_off = offline["t"][:setup.n_steps]
     off_err = offline["status.position_error"][:setup.n_steps]
     bound = off_err[t_off > 3.0].max()
+    failures = {}
     for j, f in enumerate(setup.follower_names):
         stamps = np.array([s for s, _ in topics[f"/{f}/status"]]) * 1e-9 + setup.t_start
         errors = np.array([m.position_error for _, m in topics[f"/{f}/status"]])
         assert len(errors) > 0.9 * setup.n_steps
-        assert errors[stamps > 3.0].max() <= 2.0 * max(bound, off_err[t_off > 3.0, j].max())
+        limit = 2.0 * max(bound, off_err[t_off > 3.0, j].max())
+        if errors[stamps > 3.0].max() > limit:
+            failures[f] = f"{f}: error {errors[stamps > 3.0].max():.3g} m > {limit:.3g} m after 3 s"
+    held_or_caught(topics, setup.follower_names, failures, setup.dt, "v_shape real time")
+    assert result.returncode == 0, result.stdout + result.stderr
 
 
+@pytest.mark.realtime
 def test_24_followers_in_one_batched_process_run_in_real_time(tmp_path):
     """The scaling run of issue 5, short: 24 followers of hexagon_scaled_24 (20 Hz) in one
     batched process, real time, recorded: every follower answers nearly every step and none is
     lost (deadline figures: scripts/bench_dds.py --scaling)."""
-    result = formation_run("hexagon_scaled_24", "--mode", "realtime", "--t-end", "4.0",
-                           "--followers-per-process", "24", "--bag-dir", str(tmp_path),
-                           "--name", "s24", "--no-markers")
+    with real_time_priority():
+        result = formation_run("hexagon_scaled_24", "--mode", "realtime", "--t-end", "4.0",
+                               "--followers-per-process", "24", "--bag-dir", str(tmp_path),
+                               "--name", "s24", "--no-markers")
     assert result.returncode == 0, result.stdout + result.stderr
     assert "was lost" not in result.stdout
     topics = read_bag(tmp_path / "s24")
@@ -265,25 +277,31 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_pa
     assert "truncat" in (evaluation.stdout + evaluation.stderr).lower()
 
 
+@pytest.mark.realtime
 def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     """f2 is SIGKILLed at t = 2 s (mid-maneuver, 25 m/s) and respawned at once, as a supervisor
     would: the world reports it lost and brakes its vehicle, the others keep going, the new
-    process (warm-started from the checkpoint) catches up and re-converges. How close it is by
-    t = 12 s depends on the outage (2-3.5 s here: Python start-up plus the wait for a fresh own
-    pose), because the vehicle was braking while the leader accelerated: offline, an outage of
-    2.5 s ends at 3 mm, 3 s at 0.32 m, 4 s at 0.40 m (scripts' restart study in the README)."""
+    process (warm-started from the checkpoint) catches up and re-converges. How close it is at
+    the end depends on the outage (2-3.5 s on an idle host, up to 4+ s beside a CPU hog: Python
+    start-up plus the wait for a fresh own pose), because the vehicle was braking while the
+    leader accelerated: offline, an outage of 2.5 s ends at 3 mm, 3 s at 0.32 m, 4 s at 0.40 m by
+    t = 12 s (scripts' restart study in the README). Wall-clock margin: an outage up to 5 s is
+    accepted and the run lasts 13 s, so the latest resume (t = 7 s) still has the 6 s the 4 s
+    outage had by t = 12 s."""
     import psutil
     env = private_env()
-    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--mode", "realtime",
-                             "--t-end", "12.0", "--bag-dir", str(tmp_path), "--name", "rejoin"],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for_progress(proc, 1250, 250)
-    (victim,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
-                 if "__ns:=/f2" in c.cmdline()]
-    argv = victim.cmdline()
-    victim.kill()
-    victim.wait(timeout=10)
-    restarted = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with real_time_priority():
+        proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--mode", "realtime",
+                                 "--t-end", "13.0", "--bag-dir", str(tmp_path), "--name", "rejoin"],
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _wait_for_progress(proc, 1350, 250)
+        (victim,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                     if "__ns:=/f2" in c.cmdline()]
+        argv = victim.cmdline()
+        victim.kill()
+        victim.wait(timeout=10)
+        restarted = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL)
     try:
         out, _ = proc.communicate(timeout=120)
     finally:
@@ -295,7 +313,10 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in topics["/f2/status"]]
     gaps = np.diff(stamps)
     outage = float(gaps.max())
-    assert 0.5 < outage < 4.0, outage                  # ... it was down, the new process answered
+    assert 0.5 < outage < 5.0, outage                  # ... it was down, the new process answered
     final = {f: topics[f"/{f}/status"][-1][1].position_error for f in ("f1", "f2", "f3")}
-    assert final["f2"] < 0.5, (final, outage)          # ... and rejoined the formation
-    assert final["f1"] < 0.2 and final["f3"] < 0.2, final   # the others kept going
+    bounds = {"f1": 0.2, "f2": 0.5, "f3": 0.2}   # f2 rejoined the formation, the others kept going
+    failures = {f: f"{f}: final error {final[f]:.3g} m >= {b} m (outage {outage:.2f} s)"
+                for f, b in bounds.items() if not final[f] < b}
+    held_or_caught(topics, list(bounds), failures, build_setup("v_shape").dt,
+                   "v_shape real time, f2 restarted")

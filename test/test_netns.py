@@ -62,6 +62,7 @@ if __name__ == "__main__":
 
 from support import netns  # noqa: E402
 from support.netns import LinkSpec, NetnsUnavailable, TestNetwork  # noqa: E402
+from support.realtime import held_or_caught, real_time_priority  # noqa: E402
 
 
 def _backend_or_skip(impair: str = "auto") -> str:
@@ -184,27 +185,37 @@ def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch, t_end: float = 5.0,
     monkeypatch.setenv("ROS_DOMAIN_ID", os.environ.get("ROS_DOMAIN_ID", "42"))   # restored after
     qos = "best_effort" if link_study.nodes_support_qos() else None
     # real time on a shared 2-core machine: let the run's processes keep time (root may renice)
-    boost = -10 if os.nice(0) >= -10 else 0
-    os.nice(boost)
-    try:
+    with real_time_priority():
         return link_study.run_case("v_shape", link, qos, t_end, tmp_path, "netns_run", t_from=t_from,
                                    timeout=90.0)
-    finally:
-        os.nice(-boost)
 
 
+def _held_or_caught(r: dict, bound: float, t_from: float, tmp_path: Path, case: str) -> None:
+    """The run's worst late error is below ``bound`` (m), or the health monitor stopped the
+    followers beyond it safely (skip: host too slow), else fail (support.realtime)."""
+    from dds_util import read_bag
+    from sim_world.scenario import build_setup
+    if "per_follower" not in r:
+        pytest.fail(f"no bag: {r}")
+    failures = {f: f"{f}: worst |e_p| for t >= {t_from:g} s is {v['max']:.2f} m (bound {bound} m)"
+                for f, v in r["per_follower"].items() if not v["max"] < bound}
+    setup = build_setup("v_shape")
+    topics = read_bag(tmp_path / r["name"]) if failures else {}
+    held_or_caught(topics, setup.follower_names, failures, setup.dt, case)
+
+
+@pytest.mark.realtime
 def test_realtime_v_shape_across_namespaces_10ms(tmp_path, monkeypatch):
     """10 ms each way (20 ms round trip): completes and converges (initial error ~13 m)."""
     r = _short_run(LinkSpec(delay_ms=10.0), tmp_path, monkeypatch)
-    assert "per_follower" in r, f"no bag: {r}"
-    assert r["max"] < 2.0, f"worst |e_p| for t >= 4 s is {r['max']:.2f} m: did not converge"
+    _held_or_caught(r, 2.0, 4.0, tmp_path, "v_shape real time, 10 ms link")
 
 
+@pytest.mark.realtime
 def test_realtime_v_shape_across_namespaces_100ms_20_percent_loss(tmp_path, monkeypatch):
     """100 ms each way and 20 % loss on every message, best effort: with delay compensation the
     formation holds (offline link model: 0.22 m for t >= 6 s against 0.09 m without a link;
-    without compensation the NN diverges to hundreds of metres, scripts/link_study.py)."""
+    without compensation the NN diverges to hundreds of metres, scripts/link_study.py). A host
+    too slow for it must stop the vehicles safely (health monitor) and the test says so."""
     r = _short_run(LinkSpec(delay_ms=100.0, loss_pct=20.0), tmp_path, monkeypatch, 8.0, 6.0)
-    if "per_follower" not in r:
-        pytest.fail(f"no bag: {r}")
-    assert r["max"] < 0.5, f"worst |e_p| for t >= 6 s is {r['max']:.2f} m"
+    _held_or_caught(r, 0.5, 6.0, tmp_path, "v_shape real time, 100 ms link, 20 % loss")

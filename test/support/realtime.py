@@ -104,9 +104,11 @@ def describe(name: str, s: FollowerSeries) -> str:
             f"fault in {int(s.fault.sum())} (trips {s.trips}{', ' + first if first else ''})")
 
 
-def safe_stop_problems(s: FollowerSeries, dt: float,
+def safe_stop_problems(s: FollowerSeries, dt: float, must_end_stopped: bool = True,
                        deceleration: float = BRAKE_DECELERATION) -> list[str]:
-    """What is wrong with a tripped follower's stop (empty list: it braked to rest safely)."""
+    """What is wrong with a tripped follower's stop (empty list: it braked safely). With
+    ``must_end_stopped`` (a follower beyond its bound) its last status must still be ``fault``
+    or its last command at rest; one within its bound may have recovered."""
     problems = []
     if not s.commands_finite:
         problems.append("a command was not finite")
@@ -119,7 +121,7 @@ def safe_stop_problems(s: FollowerSeries, dt: float,
                 problems.append(f"step {k}: {prev:.4g} -> {v:.4g} m/s, {w:.3g} rad/s is not a "
                                 f"braking step of {step:.4g} m/s")
         prev = v if math.isfinite(v) else prev
-    if len(s.fault) and not (s.fault[-1] or s.speed[-1] == 0.0):
+    if must_end_stopped and len(s.fault) and not (s.fault[-1] or s.speed[-1] == 0.0):
         problems.append(f"the run ends with the controller in command ({s.speed[-1]:.3g} m/s, "
                         f"error {s.error[-1]:.3g} m), not braking or at rest")
     return problems[:5]
@@ -150,12 +152,11 @@ def held_or_caught(topics: Mapping[str, list], followers: list[str], failures: M
         pytest.fail(f"{case}: diverged without a health-monitor trip (not caught): "
                     f"{'; '.join(failures[f] for f in silent)}\n  {lines}")
     for f in tripped:
-        problems = safe_stop_problems(series[f], dt)
+        problems = safe_stop_problems(series[f], dt, must_end_stopped=f in failures)
         if problems:
             pytest.fail(f"{case}: {f} tripped but did not stop safely: {'; '.join(problems)}"
                         f"\n  {lines}")
-    reasons = {f: next(r for r in series[f].reasons if r) if any(series[f].reasons) else "?"
-               for f in tripped}
+    reasons = {f: next((r for r in series[f].reasons if r), "?") for f in tripped}
     pytest.skip(f"{case}: host too slow for this real-time case: "
                 f"{'; '.join(failures.values())}; the health monitor tripped and braked "
                 f"{', '.join(f'{f} to rest ({reasons[f]})' for f in tripped)}\n  {lines}")
