@@ -98,10 +98,13 @@ def describe(name: str, s: FollowerSeries) -> str:
     n = len(s.error)
     est = np.nanmax(s.estimate) if np.isfinite(s.estimate).any() else math.nan
     first = next((r for r in s.reasons if r), "")
+    ok = ~s.fault          # a fault status repeats the controller's last status: not counted
     return (f"{name}: {n} statuses, max error {np.nanmax(s.error) if n else math.nan:.3g} m, "
             f"final {s.error[-1] if n else math.nan:.3g} m, max |estimate| {est:.3g}, "
-            f"saturated {int(s.saturated.sum())}/{n}, heading flips {int(s.flips.sum())}, "
-            f"fault in {int(s.fault.sum())} (trips {s.trips}{', ' + first if first else ''})")
+            f"in command {int(ok.sum())}: saturated {int(s.saturated[ok].sum())}, heading flips "
+            f"{int(s.flips[ok].sum())}; fault in {int(s.fault.sum())} (trips {s.trips}"
+            f"{', first: ' + first if first else ''}), "
+            f"last {'fault' if n and s.fault[-1] else 'in command'}")
 
 
 def safe_stop_problems(s: FollowerSeries, dt: float, must_end_stopped: bool = True,
