@@ -19,7 +19,8 @@ def _topics(speeds: list[float], faults: list[bool], errors: list[float], turn: 
     """One follower f1: statuses and commands at stamps k * DT."""
     stamps = [k * 10_000_000 for k in range(len(speeds))]
     status = [SimpleNamespace(position_error=e, fault=f,
-                              fault_reason="4 heading flips" if f else "", fault_trips=int(any(faults[:k + 1])), leader_term_estimate=[1.0],
+                              fault_reason="4 heading flips" if f else "",
+                              fault_trips=int(any(faults[:k + 1])), leader_term_estimate=[1.0],
                               speed_saturated=False, yaw_rate_saturated=False, heading_flip=False)
               for k, (f, e) in enumerate(zip(faults, errors))]
     cmd = [SimpleNamespace(twist=SimpleNamespace(linear=SimpleNamespace(x=v, y=0.0, z=0.0),
