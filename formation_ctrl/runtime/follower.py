@@ -374,11 +374,15 @@ class FollowerRuntime:
         return self._output(ns, command, status)
 
     def _recovers(self, ns: int) -> bool:
-        """While tripped: True once the inputs were healthy for ``health.recover_time`` s; the
-        controller is then rebuilt from the last good learned state (or, for a member of a
+        """While tripped: True once the vehicle is at rest and the inputs were healthy for
+        ``health.recover_time`` s (never after ``health.max_trips`` trips); the controller is then
+        rebuilt from the last good learned state (or, for a member of a
         batch, that state restored into its row where the scheme supports it)."""
         t = time_of_ns(ns, self.config.t_start, self.dt)
-        if not self.health.inputs(t, not self.rejected_since_step)[0]:
+        last = self.watchdog.last
+        at_rest = last is None or not np.any(last)          # the braking command reached zero
+        if not self.health.may_recover(0) or not self.health.inputs(
+                t, at_rest and not self.rejected_since_step)[0]:
             return False
         good = self.learned.good
         if self.owns_controller:

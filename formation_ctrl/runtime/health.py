@@ -13,15 +13,18 @@ A follower's runtime asks the monitor after every controller step. A check trips
   times within ``flip_window`` s.
 
 After a trip the runtime brakes the vehicle to rest (the same safe stop as a lost leader) and
-reports ``fault`` with the reason. The controller may take over again only after the inputs have
-been healthy for ``recover_time`` s; it is then rebuilt from the last learned state that was
-recorded at least one ``snapshot_period`` before the trip (a state taken just before a trip may
-already be corrupted), and the trip is counted.
+reports ``fault`` with the reason. The controller may take over again only once the vehicle is at
+rest and the inputs have been healthy for ``recover_time`` s; it is then rebuilt from the last
+learned state that was recorded at least one ``snapshot_period`` before the trip (a state taken
+just before a trip may already be corrupted), and the trip is counted. After ``max_trips`` trips
+the follower stays stopped (a controller that keeps diverging on this host is not retried
+forever); its error bound is never re-based to a later, larger error.
 
 Defaults (decision, measured on every shipped scenario offline, see README "Robustness"): no
 shipped run comes near them: position error <= 1.0x its first value, |Delta_hat| <= 36,
 saturation runs <= 1.6 s, 0 heading flips; the divergences of issue 15 reached 250-523 m,
-|Delta_hat| 5.9e4, 883 of 1017 steps saturated and 15 flips.
+|Delta_hat| 5.9e4 (332 with the NN weight projection), 883 of 1017 steps saturated and 15 flips;
+real-time runs on a starved host tripped 2-6 s in on "4 heading flips within 2 s".
 
 Arrays carry a leading row axis (one row per follower of a batch); a single follower is a batch
 of one.
@@ -41,15 +44,17 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("health.enabled", True, "health monitor on/off (trip: brake to rest, status fault)"),
     ParamSpec("health.max_position_error", 100.0, "trip when the position error exceeds this (m) "
               "and 1.5 times the first error seen", 0.1, 1e6),
-    ParamSpec("health.max_estimate", 1e3, "trip when a component of the leader-term estimate "
+    ParamSpec("health.max_estimate", 200.0, "trip when a component of the leader-term estimate "
               "exceeds this (NN Delta_hat, m/s or rad/s)", 1e-3, 1e9),
-    ParamSpec("health.saturation_time", 5.0, "trip after speed or yaw rate stayed saturated this "
+    ParamSpec("health.saturation_time", 3.0, "trip after speed or yaw rate stayed saturated this "
               "long (s)", 0.01, 1e4),
     ParamSpec("health.max_flips", 3, "trip when the heading command flips more often than this "
               "within health.flip_window", 0, 100000),
     ParamSpec("health.flip_window", 2.0, "window of the heading-flip count (s)", 0.01, 1e4),
-    ParamSpec("health.recover_time", 2.0, "inputs healthy this long (s) before the controller "
-              "takes over again", 0.0, 1e4),
+    ParamSpec("health.recover_time", 2.0, "at rest with healthy inputs this long (s) before the "
+              "controller takes over again", 0.0, 1e4),
+    ParamSpec("health.max_trips", 3, "after this many trips the follower stays stopped (a "
+              "restart clears it)", 1, 1000),
     ParamSpec("health.snapshot_period", 1.0, "the learned state is recorded this often (s); a "
               "recovery restores the one at least this old at the trip", 0.01, 1e4),
 ]
@@ -177,12 +182,16 @@ class HealthMonitor:
             ready[i] = t - self.healthy_since[i] >= self.limits.recover_time - 1e-9
         return ready
 
+    def may_recover(self, i: int) -> bool:
+        """False once row ``i`` tripped ``max_trips`` times: it stays stopped."""
+        return self.trips[i] < self.limits.max_trips
+
     def recovered(self, i: int) -> None:
-        """Row ``i``'s controller was rebuilt and takes over: watch it afresh."""
+        """Row ``i``'s controller was rebuilt and takes over: watch it afresh (its error bound
+        stays the one of the first error seen: a recovery far off is no new start)."""
         self.tripped[i], self.reason[i], self.healthy_since[i] = False, "", None
         self.saturated_steps[i] = 0
         self.flip_times[i] = []
-        self.first_error[i] = np.nan
         self.estimate_seen[i] = False
 
 
