@@ -66,8 +66,9 @@ def encode_twist_stamped(twist: np.ndarray, ns: int, frame_id: str = "base_link"
 def encode_command(kind: str, command: np.ndarray, ns: int, frame_id: str) -> bytes:
     """CDR of the command message of ``kind`` (see :mod:`formation_ctrl.commands` packing)."""
     c = np.asarray(command, float).reshape(6)
-    if kind == "drive":   # steering_angle, steering_angle_velocity, speed, acceleration, jerk
-        return encode_header_doubles([c[1], 0.0, 0.0, c[0], 0.0], ns, frame_id)
+    if kind == "drive":
+        from formation_ctrl.commands import drive_fields     # (commands imports this package)
+        return encode_header_doubles(drive_fields(c), ns, frame_id)
     return encode_header_doubles(c, ns, frame_id)   # TwistStamped / WrenchStamped
 
 

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from formation_ctrl import bag as bagmod
-from formation_ctrl.commands import COMMAND_KINDS
+from formation_ctrl.commands import COMMAND_KINDS, drive_command
 from formation_ctrl.schemes import SchemeError, get_scheme, schemes
 from formation_ctrl.schemes.contract import SPEC_KINDS
 
@@ -357,11 +357,9 @@ def load_run(path: str | Path) -> RunData:
 
 def _command_series(kind: str, t: bagmod.TopicInfo) -> Series:
     """Commands of one follower as the (n, 6) packing of :mod:`formation_ctrl.commands`."""
-    if kind == "drive":   # DriveCommand: steering, steering rate, speed, acceleration, jerk
+    if kind == "drive":   # DriveCommand: its 5 fields (formation_ctrl.commands.DRIVE_FIELDS)
         st, recv, vals = _dec(t, 5)
-        packed = np.zeros((len(vals), 6))
-        packed[:, 0], packed[:, 1] = vals[:, 3], vals[:, 0]
-        return _sorted_series(st, recv, packed)
+        return _sorted_series(st, recv, drive_command(vals))
     return _sorted_series(*_dec(t, 6))   # TwistStamped, WrenchStamped: 6 doubles after header
 
 

@@ -32,8 +32,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.geometry import (desired_position, formation_spec, to_leader_axes,
-                                     wrap)
+from formation_ctrl.geometry import (DegenerateBaselineError, desired_position, formation_spec,
+                                     level_frame, to_leader_axes, wrap)
 from formation_ctrl.pose import planar
 
 # FormationSpec.kind values (msg_defs/msg/FormationSpec.msg)
@@ -134,13 +134,16 @@ def formation_geometry(kind: np.ndarray, spec: np.ndarray, refs: np.ndarray, own
 
 
 def _level_frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Level frame B of a VL baseline ``p`` ``(n, 3)`` (spec A §4.2): x along p, z up-ish."""
-    x_b = p / np.linalg.norm(p, axis=-1, keepdims=True)
-    ez = np.array([0.0, 0.0, 1.0])
-    z_b = ez - x_b[:, 2:3] * x_b
-    z_b /= np.linalg.norm(z_b, axis=-1, keepdims=True)
-    y_b = np.cross(z_b, x_b)
-    return x_b, y_b, z_b
+    """Axes x_B, y_B, z_B ``(n, 3)`` of the level frame of VL baselines ``p`` ``(n, 3)``
+    (:func:`formation_ctrl.geometry.level_frame`, the controller's); NaN where a recorded
+    baseline is degenerate (the evaluation reports what it cannot place, it does not stop)."""
+    rot = np.full((len(p), 3, 3), np.nan)
+    for i, q in enumerate(np.asarray(p, float)):
+        try:
+            rot[i] = level_frame(q)
+        except DegenerateBaselineError:
+            pass
+    return rot[:, :, 0], rot[:, :, 1], rot[:, :, 2]
 
 
 # --------------------------------------------------------------------------------------------
