@@ -1,0 +1,17 @@
+# tf2_msgs, TFMessage only (ros2/geometry2 jazzy, tf2_msgs/CMakeLists.txt without the other
+# interfaces, the C++ flags and the linter tests). Built by scripts/setup_env.sh, never by colcon.
+cmake_minimum_required(VERSION 3.8)
+project(tf2_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/TFMessage.msg"
+  DEPENDENCIES builtin_interfaces geometry_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
