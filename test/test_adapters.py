@@ -223,6 +223,24 @@ def test_follower_commands_from_an_outside_publisher(dds, name, qos_name):
             node.destroy_publisher(own_pub)
 
 
+@pytest.mark.skipif(not HAS_TF2, reason="tf2_msgs not installed")
+def test_tf_subscription_has_upstream_jazzy_type_hash(dds):
+    """The follower's /tf reader announces tf2_msgs/msg/TFMessage with Jazzy's RIHS01 hash (the
+    vendored msg_defs/tf2_msgs of setup_env.sh included), so real /tf publishers match it."""
+    from rosbags.typesys import Stores, get_typestore
+    probe, procs = dds
+    want = get_typestore(Stores.ROS2_JAZZY).hash_rihs01("tf2_msgs/msg/TFMessage")
+    infos: list = []
+
+    def found() -> bool:
+        infos[:] = [i for i in probe.node.get_subscriptions_info_by_topic("/tf")
+                    if i.node_namespace == "/ftf"]
+        return bool(infos)
+    assert probe.spin_until(found, 30.0), procs["ftf"].poll()
+    assert {i.topic_type for i in infos} == {"tf2_msgs/msg/TFMessage"}
+    assert {str(i.topic_type_hash) for i in infos} == {want}, infos
+
+
 @pytest.mark.skipif(HAS_TF2, reason="tf2_msgs is installed")
 def test_tf_without_tf2_msgs_is_one_clear_error():
     from formation_ctrl.cli.launch_specs import follower_params
