@@ -57,7 +57,7 @@ build_interfaces() {
      && "$VENV/bin/python" -c "import $name.msg" 2>/dev/null; then
     return 0
   fi
-  log "building $name (rosidl + cmake, about 30 s)"
+  log "building $name (rosidl + cmake, 10-40 s)"
   fix_wheel_cmake_paths
   build="$VENV/build/$name"
   rm -rf "$build"; mkdir -p "$build"
