@@ -93,14 +93,9 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
         axs[0].plot(fe.t, g["d_c"], "--", color=c, lw=0.8)
         axs[1].plot(fe.t, g["phi"], color=c, label=f"{'θ' if vl else 'φ'} {fe.name}")
         axs[1].plot(fe.t, g["phi_c"], "--", color=c, lw=0.8)
-    axs[0].set_ylabel("distance (m)")
-    axs[1].set_ylabel("angle (rad)")
-    axs[1].set_xlabel("t (s)")
-    axs[0].set_title("Convergence of formation specifications (dashed: commanded)")
-    for a in axs:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7, ncol=3)
-    written.append(_save(fig, out / "spec.png"))
+    written.append(_finish_pair(fig, axs, ("distance (m)", "angle (rad)"),
+                                "Convergence of formation specifications (dashed: commanded)",
+                                out / "spec.png"))
 
     # commands vs leader (cars: acceleration and steering, the seed's control-signal figure)
     fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
@@ -134,14 +129,7 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
                            "Control signals: acceleration and road-wheel steering angle") if cars
                           else ("speed (m/s)", "yaw rate (rad/s)",
                                 "Control signals and reference velocity"))
-    axs[0].set_ylabel(top)
-    axs[1].set_ylabel(bottom)
-    axs[1].set_xlabel("t (s)")
-    axs[0].set_title(title)
-    for a in axs:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7, ncol=4)
-    written.append(_save(fig, out / "commands.png"))
+    written.append(_finish_pair(fig, axs, (top, bottom), title, out / "commands.png", ncol=4))
 
     # estimate vs truth
     with_est = [fe for fe in fes if fe.estimate is not None]
@@ -169,15 +157,23 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
         c = colors[i % len(colors)]
         axs[0].plot(fe.t, fe.geometry["e_long"], color=c, label=fe.name)
         axs[1].plot(fe.t, fe.geometry["e_lat"], color=c, label=fe.name)
-    axs[0].set_ylabel("x (m), longitudinal")
-    axs[1].set_ylabel("y (m), lateral")
+    written.append(_finish_pair(fig, axs, ("x (m), longitudinal", "y (m), lateral"),
+                                "Formation x-y position errors (reference axes, desired − actual)",
+                                out / "position_errors.png"))
+    return written
+
+
+def _finish_pair(fig: Any, axs: Any, ylabels: tuple[str, str], title: str, path: Path,
+                 ncol: int = 3) -> Path:
+    """Label, grid and save a figure of two stacked axes over time (s)."""
+    axs[0].set_ylabel(ylabels[0])
+    axs[1].set_ylabel(ylabels[1])
     axs[1].set_xlabel("t (s)")
-    axs[0].set_title("Formation x-y position errors (reference axes, desired − actual)")
+    axs[0].set_title(title)
     for a in axs:
         a.grid(alpha=0.3)
-        a.legend(fontsize=7, ncol=3)
-    written.append(_save(fig, out / "position_errors.png"))
-    return written
+        a.legend(fontsize=7, ncol=ncol)
+    return _save(fig, path)
 
 
 def _save(fig: Any, path: Path) -> Path:
