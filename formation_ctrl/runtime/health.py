@@ -91,7 +91,9 @@ class HealthMonitor:
         self.first_error = np.full(rows, np.nan)
         self.estimate_seen = np.zeros(rows, dtype=bool)    # NaN before a controller starts is fine
         self.saturated_steps = np.zeros(rows, dtype=int)
-        self.flip_times: list[list[float]] = [[] for _ in range(rows)]
+        # the last max_flips + 1 heading-flip times of each row (s; -inf: none yet)
+        self.flip_times = np.full((rows, limits.max_flips + 1), -np.inf)
+        self.flip_count = np.zeros(rows, dtype=int)
         self.tripped = np.zeros(rows, dtype=bool)
         self.reason: list[str] = [""] * rows
         self.trips = np.zeros(rows, dtype=int)
@@ -129,17 +131,34 @@ class HealthMonitor:
         self.saturated_steps = np.where(sat, self.saturated_steps + 1, 0)
         flips = (np.asarray(status["heading_flip"], dtype=bool).reshape(self.rows)
                  if "heading_flip" in status else np.zeros(self.rows, dtype=bool))
-        for i in range(self.rows):
-            times = self.flip_times[i]
-            if flips[i]:
-                times.append(t)
-            while times and times[0] <= t - lim.flip_window:
-                times.pop(0)
-            reasons[i] = self._reason(i, cmd[i], err[i], est[i] if seen_before[i] else est[i, :0],
-                                      len(times))
+        rows = np.flatnonzero(flips)
+        self.flip_times[rows, self.flip_count[rows] % self.flip_times.shape[1]] = t
+        self.flip_count[rows] += 1
+        recent = np.sum(self.flip_times > t - lim.flip_window, axis=1)
+        checked = est if est.size else np.zeros((self.rows, 0))
+        for i in np.flatnonzero(self._suspect(cmd, err, checked, seen_before, recent)):
+            reasons[i] = self._reason(i, cmd[i], err[i],
+                                      est[i] if seen_before[i] else est[i, :0], int(recent[i]))
             if reasons[i]:
                 self.trip(i, reasons[i])
         return reasons
+
+    def _suspect(self, cmd: np.ndarray, err: np.ndarray, est: np.ndarray,
+                 est_seen: np.ndarray, recent_flips: np.ndarray) -> np.ndarray:
+        """Rows that fail a check (vectorized; :meth:`_reason` then names the check)."""
+        lim = self.limits
+        first = self.first_error
+        bound = np.where(np.isfinite(first), np.maximum(lim.max_position_error, 1.5 * first),
+                         lim.max_position_error)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.all(np.isfinite(cmd), axis=1)
+            bad |= np.isfinite(first) & ~np.isfinite(err)
+            bad |= np.isfinite(err) & (err > bound)
+            if est.shape[1]:
+                bad |= est_seen & ~(np.abs(est).max(axis=1) <= lim.max_estimate)
+        bad |= self.saturated_steps * self.dt > lim.saturation_time
+        bad |= recent_flips > lim.max_flips
+        return bad
 
     def _reason(self, i: int, cmd: np.ndarray, err: float, est: np.ndarray, flips: int) -> str:
         lim = self.limits
@@ -191,7 +210,8 @@ class HealthMonitor:
         stays the one of the first error seen: a recovery far off is no new start)."""
         self.tripped[i], self.reason[i], self.healthy_since[i] = False, "", None
         self.saturated_steps[i] = 0
-        self.flip_times[i] = []
+        self.flip_times[i] = -np.inf
+        self.flip_count[i] = 0
         self.estimate_seen[i] = False
 
 
