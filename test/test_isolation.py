@@ -231,9 +231,10 @@ def test_run_failures_name_lost_missed_and_tripped_followers():
     from sim_world.scenario import build_setup
     setup = build_setup("v_shape", None, {"t_end": 1.0})
     assert run_failures(_report(), setup) == []
-    assert run_failures(_report(misses={"f1": 5}), setup) == []           # 5 % is allowed
-    (missed,) = run_failures(_report(misses={"f1": 6}), setup)
-    assert "f1 missed 6 of 100 commands" in missed and "--max-missed" in missed
+    assert run_failures(_report(misses={"f1": 20}), setup) == []          # 20 % is allowed
+    (missed,) = run_failures(_report(misses={"f1": 21}), setup)
+    assert "f1 missed 21 of 100 commands" in missed and "--max-missed" in missed
+    assert run_failures(_report(misses={"f1": 6}), setup, max_missed=0.05) != []
     assert run_failures(_report(misses={"f1": 6}), setup, max_missed=0.1) == []
     assert run_failures(_report(lost={"f1": [[40, -1]]}), setup) == ["follower f1 was lost"]
     assert "f1 tripped its health monitor" in run_failures(_report(faults=3), setup)[0]

@@ -90,9 +90,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "subscriptions (default reliable; over a lossy link use best_effort: "
                              "with reliable, a lost sample holds back the newer ones and stalls "
                              "the control loop, README 'Links between hosts')")
-    parser.add_argument("--max-missed", type=float, default=0.05, metavar="SHARE",
+    parser.add_argument("--max-missed", type=float, default=0.2, metavar="SHARE",
                         help="fail the run if a follower missed more than this share of its "
-                             "commands (default 0.05; lockstep fails on any miss)")
+                             "commands (default 0.2: the held command covers a few late ones; lockstep "
+                             "fails on any miss)")
     lead = parser.add_argument_group(
         "recorded leader", "drive the scenario's leader from a rosbag2 recording (MCAP or SQLite3 "
         "bag directory, or a bare .mcap): poses interpolated to the world step and moved to "

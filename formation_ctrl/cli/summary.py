@@ -13,7 +13,9 @@ def topic_counts(data: BagData) -> dict[str, int]:
     return {name: t.count for name, t in data.topics.items()}
 
 
-DEFAULT_MAX_MISSED = 0.05   # share of a follower's commands a real-time run may miss
+DEFAULT_MAX_MISSED = 0.2    # share of a follower's commands a real-time run may miss (late
+#   commands are covered by the world holding the last one; a run that loses a fifth of them,
+#   like the 2024 of 2050 of issue 15, fails; 5 % failed healthy 3-follower runs on loopback)
 
 
 def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) -> int:
