@@ -35,20 +35,24 @@ def stamp_of(msg: Any) -> int:
 # poses and twists
 
 
+def _inner(msg: Any, field: str, via: str) -> Any:
+    """The (nested) part of ``msg`` that has ``field``, descending through ``via`` (e.g. the
+    Pose inside PoseStamped, Odometry, PoseWithCovariance...: field "position", via "pose")."""
+    while not hasattr(msg, field):
+        msg = getattr(msg, via)
+    return msg
+
+
 def pose_from_msg(msg: Any) -> np.ndarray:
     """``(7,)`` [x, y, z, qx, qy, qz, qw] of a PoseStamped, Pose, Odometry or PoseWithCovariance."""
-    p = msg
-    while not hasattr(p, "position"):
-        p = p.pose
+    p = _inner(msg, "position", "pose")
     pos, q = p.position, p.orientation
     return np.array([pos.x, pos.y, pos.z, q.x, q.y, q.z, q.w], dtype=float)
 
 
 def fill_pose(msg: Any, pose: np.ndarray) -> Any:
     """Write a ``(7,)`` pose into ``msg`` (PoseStamped, Pose or Odometry) in place; returns msg."""
-    p = msg
-    while not hasattr(p, "position"):
-        p = p.pose
+    p = _inner(msg, "position", "pose")
     v = [float(a) for a in np.asarray(pose, dtype=float).reshape(7)]
     p.position.x, p.position.y, p.position.z = v[0], v[1], v[2]
     p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = v[3], v[4], v[5], v[6]
@@ -57,18 +61,14 @@ def fill_pose(msg: Any, pose: np.ndarray) -> Any:
 
 def twist_from_msg(msg: Any) -> np.ndarray:
     """``(6,)`` [vx, vy, vz, wx, wy, wz] of a TwistStamped, Twist or Odometry (body frame)."""
-    t = msg
-    while not hasattr(t, "linear"):
-        t = t.twist
+    t = _inner(msg, "linear", "twist")
     return np.array([t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z],
                     dtype=float)
 
 
 def fill_twist(msg: Any, twist: np.ndarray) -> Any:
     """Write a ``(6,)`` body twist into ``msg`` (TwistStamped, Twist or Odometry); returns msg."""
-    t = msg
-    while not hasattr(t, "linear"):
-        t = t.twist
+    t = _inner(msg, "linear", "twist")
     v = [float(a) for a in np.asarray(twist, dtype=float).reshape(6)]
     t.linear.x, t.linear.y, t.linear.z = v[0], v[1], v[2]
     t.angular.x, t.angular.y, t.angular.z = v[3], v[4], v[5]
