@@ -300,20 +300,23 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
         argv = victim.cmdline()
         victim.kill()
         victim.wait(timeout=10)
-        restarted = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.DEVNULL)
+        restarted_log = (tmp_path / "restarted_f2.log").open("w")
+        restarted = subprocess.Popen(argv, env=env, stdout=restarted_log, stderr=restarted_log)
     try:
         out, _ = proc.communicate(timeout=120)
     finally:
         restarted.send_signal(signal.SIGINT)
         restarted.wait(timeout=10)
+        restarted_log.close()
     assert "f2 (exit code -9)" in out                  # the crash is reported ...
     assert "follower f2 was lost" in out
     topics = read_bag(tmp_path / "rejoin")
     stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in topics["/f2/status"]]
     gaps = np.diff(stamps)
     outage = float(gaps.max())
-    assert 0.5 < outage < 5.0, outage                  # ... it was down, the new process answered
+    restarted_said = (tmp_path / "restarted_f2.log").read_text()[-3000:]
+    assert 0.5 < outage < 5.0, (f"outage {outage} s, {len(stamps)} statuses of f2; formation-run "
+                                f"said:\n{out[-1500:]}\nthe restarted f2 said:\n{restarted_said}")
     final = {f: topics[f"/{f}/status"][-1][1].position_error for f in ("f1", "f2", "f3")}
     bounds = {"f1": 0.2, "f2": 0.5, "f3": 0.2}   # f2 rejoined the formation, the others kept going
     failures = {f: f"{f}: final error {final[f]:.3g} m >= {b} m (outage {outage:.2f} s)"
