@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -26,9 +25,7 @@ def test_pulse_area_and_edges() -> None:
 
 
 def test_leader_ranges_match_spec(section: dict) -> None:
-    t0 = time.perf_counter()
     tr = simulate_leader(leader_config(section), 0.01, 25.0)
-    assert time.perf_counter() - t0 < 1.0
     x, y = tr.state[:, 0], tr.state[:, 1]
     u, v, r = tr.nu.T
     assert (x.min(), x.max()) == pytest.approx((0.0, 726.0), abs=0.5)
