@@ -206,3 +206,24 @@ def test_launch_arguments_choose_the_nodes(tmp_path, monkeypatch, launch_module)
     for bad in ({"mode": "fast"}, {"record": "maybe"}, {"qos": "loose"}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             launch_options({"scenario": "v_shape", **bad})
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_recorder_stops_on_complete_step_topics_not_on_the_markers(mode):
+    """The recorder finishes the bag once the topics with a message per step are complete: in
+    lockstep every per-step topic but the markers (10 Hz); in real time (commands may be missed)
+    the world's own topics, then 0.5 s of quiet for the followers' last answers."""
+    setup = build_setup("hexagon_safe", None, {"t_end": 1.0})
+    specs = node_specs(setup, RunOptions(scenario="hexagon_safe", mode=mode, markers=True,
+                                         bag_path=Path("/tmp/never_written"), t_end=1.0))
+    (recorder,) = [s for s in specs if s.executable == "recorder"]
+    recorded = {e.split("|", 1)[0] for e in recorder.parameters["topics"]}
+    step_topics = recorder.parameters.get("step_topics")
+    if mode == "lockstep":
+        assert step_topics is None and recorder.parameters["settle_time"] == 0.0
+        return
+    assert recorder.parameters["settle_time"] == 0.5
+    assert set(step_topics) <= recorded
+    assert {"/clock", "/f1/pose", "/f1/odom", "/vl1/pose", "/f1/neighbors"} <= set(step_topics)
+    assert not {"/f1/cmd_vel", "/f1/status", "/formation/markers",
+                "/formation/summary"} & set(step_topics)

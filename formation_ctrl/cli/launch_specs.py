@@ -102,6 +102,20 @@ def record_topics(setup: Setup, markers: bool = False) -> list[str]:
     return [f"{topic}|{kind}" for topic, kind in topics.items()]
 
 
+def recorder_completion(setup: Setup, mode: str) -> dict[str, Any]:
+    """When the recorder may stop: lockstep, once every per-step topic is complete (a command
+    and a status per step); real time (followers may miss steps), once the world's own topics
+    are complete and 0.5 s passed without a message (the followers' last answers)."""
+    if mode == "lockstep":
+        return {"settle_time": 0.0}
+    from formation_ctrl.bag import COMMAND_TOPICS, MARKERS_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC
+    suffix = COMMAND_TOPICS[setup.command_kind][0]
+    answers = {f"/{f}/{kind}" for f in setup.follower_names for kind in (suffix, "status")}
+    world_topics = [t for t in (e.split("|", 1)[0] for e in record_topics(setup))
+                    if t not in answers | {MARKERS_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC}]
+    return {"settle_time": 0.5, "step_topics": world_topics}
+
+
 def follower_params(setup: Setup, name: str, mode: str, qos: str = "reliable",
                     checkpoint_dir: Path | None = None) -> dict[str, Any]:
     """ROS parameters of follower ``name``: its controller's, plus the run's wiring and timing."""
@@ -130,7 +144,7 @@ def node_specs(setup: Setup, options: RunOptions) -> list[NodeSpec]:
     if options.bag_path is not None:
         specs.append(NodeSpec("recorder", "recorder", "", {
             "bag_path": str(options.bag_path), "topics": record_topics(setup, options.markers),
-            "n_steps": setup.n_steps}))
+            "n_steps": setup.n_steps, **recorder_completion(setup, options.mode)}))
     specs.append(NodeSpec("world", "world", "", {
         "scenario": str(options.scenario), "preset": options.preset, "mode": options.mode,
         "command_timeout": options.command_timeout,

@@ -12,11 +12,14 @@ waits for the first value (and for its writers to match the recorder's readers) 
 so every sample of the run is recorded, and a lockstep world never runs more than a window
 ahead of it (within the writers' send buffer, ``ros_common.DATA_DEPTH``).
 
-It stops by itself after ``/formation/summary`` arrived and every per-step topic holds
-``n_steps`` messages (or nothing arrived for ``idle_timeout`` s). SIGINT / SIGTERM only request the
-stop (:func:`formation_ctrl.nodes.ros_common.run_nodes`): the loop ends, the bag is finished
-(metadata.yaml, MCAP footer) and exit 0; further signals are ignored, so nothing interrupts
-closing. The writer flushes at least every ``flush_period`` s, so a SIGKILL loses at most that.
+It stops by itself after ``/formation/summary`` arrived and every topic of ``step_topics`` (those
+that carry one message per step: every topic but the latched ones and the markers by default)
+holds ``n_steps`` messages, then ``settle_time`` s without a message (for the topics not counted,
+e.g. real-time commands); or after ``idle_timeout`` s without a message once the summary arrived.
+SIGINT / SIGTERM only request the stop (:func:`formation_ctrl.nodes.ros_common.run_nodes`): the
+loop ends, the bag is finished (metadata.yaml, MCAP footer) and exit 0; further signals are
+ignored, so nothing interrupts closing. The writer flushes at least every ``flush_period`` s, so
+a SIGKILL loses at most that.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt64
 
-from formation_ctrl.bag import BagRecorder
+from formation_ctrl.bag import MARKERS_TOPIC, BagRecorder
 from formation_ctrl.nodes import ros_common as rc
 
 # Data topics: reliable, volatile; the reader's history holds what it has not taken yet.
@@ -50,6 +53,10 @@ class RecorderNode(Node):
         bag = p("bag_path", "", "bag directory to create (must not exist)")
         entries = p("topics", [""], "topics to record, each 'topic|package/msg/Type'")
         self.n_steps = p("n_steps", 0, "messages expected per per-step topic (0 = unknown)")
+        step_topics = p("step_topics", [""], "topics with one message per step (default: all "
+                                             "but the latched ones and the markers)")
+        self.settle_time = p("settle_time", 0.0, "once every step topic is complete, stop after "
+                                                 "this long without a message (s)")
         self.idle_timeout = p("idle_timeout", 3.0, "stop this long after the last message (s) "
                                                    "once the summary arrived")
         flush = p("flush_period", 0.5, "flush the bag at least this often (s)")
@@ -58,6 +65,11 @@ class RecorderNode(Node):
             raise ValueError("parameters 'bag_path' and 'topics' are required")
         self.writer = BagRecorder(Path(bag), self.topics, flush_period_s=flush)
         self.counts = {t: 0 for t in self.topics}
+        self.step_topics = [t for t in step_topics if t] or [
+            t for t in self.topics if t not in ONE_OFF_TOPICS and t != MARKERS_TOPIC]
+        unknown = set(self.step_topics) - set(self.topics)
+        if unknown:
+            raise ValueError(f"step_topics not recorded: {sorted(unknown)}")
         self.clock_steps = 0
         self.last_message = time.monotonic()
         self.summary_seen = False
@@ -91,9 +103,10 @@ class RecorderNode(Node):
     def finished(self) -> bool:
         if not self.summary_seen:
             return False
-        per_step = [c for t, c in self.counts.items() if t not in ONE_OFF_TOPICS]
-        complete = self.n_steps > 0 and all(c >= self.n_steps for c in per_step)
-        return complete or time.monotonic() - self.last_message > self.idle_timeout
+        quiet = time.monotonic() - self.last_message
+        complete = self.n_steps > 0 and all(self.counts[t] >= self.n_steps
+                                            for t in self.step_topics)
+        return (complete and quiet >= self.settle_time) or quiet > self.idle_timeout
 
 
 def main(argv: list[str] | None = None) -> int:
