@@ -48,6 +48,7 @@ def lockstep_bag(lockstep_run) -> Path:
     return lockstep_run[0]
 
 
+@pytest.mark.exclusive     # host-wide: every process and /dev/shm (the module's run starts here)
 def test_run_leaves_no_processes_and_no_shared_memory(lockstep_run):
     bag, result, new_segments = lockstep_run
     assert not _our_processes("formation_run_lockstep_")

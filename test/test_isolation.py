@@ -165,12 +165,10 @@ def test_world_stops_when_another_world_joins_its_domain(tmp_path):
     intruder = None
     try:
         _wait_until_stepping(name)
-        started = time.monotonic()
         intruder = subprocess.Popen([str(BIN / "world"), "--ros-args", "-p",
                                      "start_timeout:=20.0"], env=_env(domain),
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         out, err = run.communicate(timeout=90)
-        took = time.monotonic() - started
     finally:
         if intruder is not None:
             intruder.send_signal(signal.SIGINT)
@@ -178,7 +176,8 @@ def test_world_stops_when_another_world_joins_its_domain(tmp_path):
     assert run.returncode == 1, out + err
     assert "another run is in this ROS domain: /clock has 2 publishers" in out
     assert "FAILED: the world stopped the run" in out
-    assert took < 20.0, (took, out)                           # stopped, not run to its end (30 s)
+    steps = len(read_bag(tmp_path / name)["/clock"])
+    assert steps < 3000, (steps, out)                  # stopped, not run to its end (30 s)
 
 
 # --- formation-eval refuses a mixed bag --------------------------------------------------------

@@ -190,6 +190,7 @@ def test_private_domains_are_not_shared_between_processes():
 
 # --- the follower fixture -------------------------------------------------------------------
 
+@pytest.mark.exclusive     # host-wide: the shared-memory segments of every process
 def test_follower_fixture_answers_scripted_poses_and_stops_cleanly(formation_follower,
                                                                    v_shape_params):
     import psutil
