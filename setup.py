@@ -78,7 +78,8 @@ setup(
     ],
     extras_require={"build": ROS_GENERATORS,
                     # colcon: test/test_ros_install.py builds the package as a ROS workspace would
-                    "test": ["pytest>=8", "pytest-xdist>=3.6", "ruff>=0.6", "colcon-core>=0.15", "colcon-ros>=0.5"]},
+                    "test": ["pytest>=8", "pytest-xdist>=3.6", "ruff>=0.6", "colcon-core>=0.15",
+                             "colcon-ros>=0.5"]},
     zip_safe=True,
     maintainer="formation_ctrl developers",
     description="Decentralized formation control of unmanned vehicles (ROS 2 Jazzy).",

@@ -237,6 +237,7 @@ def _kill_follower(proc, name: str) -> None:
 def test_lockstep_world_reports_a_killed_follower_instead_of_hanging(tmp_path):
     env = private_env()
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "6.0",
+                             "--followers-per-process", "1",
                              "--bag-dir", str(tmp_path), "--name", "killed",
                              "--command-timeout", "0.5"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -293,6 +294,7 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     env = private_env()
     with real_time_priority():
         proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--mode", "realtime",
+                                 "--followers-per-process", "1",
                                  "--t-end", "13.0", "--bag-dir", str(tmp_path), "--name", "rejoin"],
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         _wait_for_progress(proc, 1350, 250)

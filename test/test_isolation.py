@@ -242,7 +242,8 @@ def test_run_failures_name_lost_missed_and_tripped_followers():
 def test_realtime_run_with_a_follower_stopped_mid_run_exits_1(tmp_path):
     import psutil
     name = f"rt_lost_{os.getpid()}"
-    run = _start_run(tmp_path, name, "v_shape", "--mode", "realtime", "--t-end", "8")
+    run = _start_run(tmp_path, name, "v_shape", "--mode", "realtime", "--t-end", "8",
+                     "--followers-per-process", "1")
     try:
         _wait_until_stepping(name)
         time.sleep(2.0)                                   # well inside the run

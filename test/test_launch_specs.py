@@ -19,7 +19,8 @@ import pytest
 import yaml
 
 from formation_ctrl.cli import run as run_cli
-from formation_ctrl.cli.launch_specs import (LAUNCH_ARGUMENTS, RunOptions, launch_options,
+from formation_ctrl.cli.launch_specs import (LAUNCH_ARGUMENTS, RunOptions,
+                                             auto_followers_per_process, launch_options,
                                              node_specs, processes)
 from formation_ctrl.cli.processes import executable
 from sim_world.scenario import build_setup, scenario_names
@@ -137,7 +138,8 @@ def launched_nodes(module, monkeypatch: pytest.MonkeyPatch, **arguments: str) ->
 
 @pytest.mark.parametrize("scenario", scenario_names())
 def test_formation_run_starts_the_node_specs(scenario, tmp_path):
-    started = formation_run_starts(scenario, tmp_path)
+    """One process per vehicle (``--followers-per-process 1``), as the launch file starts them."""
+    started = formation_run_starts(scenario, tmp_path, "--followers-per-process", "1")
     setup = build_setup(scenario)
     work = Path(started[0][1][started[0][1].index("--params-file") + 1]).parent
     options = RunOptions(scenario=scenario, run_id="r", bag_path=tmp_path / "r", checkpoint_dir=work,
@@ -156,6 +158,20 @@ def test_formation_run_starts_the_node_specs(scenario, tmp_path):
     for name, argv, params, _ in started[:len(setup.follower_names)]:
         assert argv[-4:-2] == ["-r", "__node:=follower"] and f"__ns:=/{name}" in argv
         assert list(params) == [f"/{name}/follower"]
+
+
+@pytest.mark.parametrize("n_followers, cores, per_process", [
+    (3, 2, 2), (6, 2, 3), (24, 2, 12), (3, 8, 1), (1, 1, 1), (96, 4, 24)])
+def test_auto_batching_gives_at_most_one_follower_process_per_core(n_followers, cores,
+                                                                   per_process):
+    assert auto_followers_per_process(n_followers, cores) == per_process
+
+
+def test_formation_run_batches_by_itself(tmp_path):
+    import os
+    started = formation_run_starts("hexagon", tmp_path, "--no-markers")
+    batches = [s for s in started if "follower" in s[1][0]]
+    assert len(batches) == min(6, os.cpu_count() or 1)
 
 
 def test_batched_followers_come_from_the_same_specs(tmp_path):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -159,6 +160,15 @@ def final_node(specs: list[NodeSpec]) -> NodeSpec:
     complete), else the world (it exits after the last step)."""
     return next((s for s in specs if s.executable == "recorder"),
                 next(s for s in specs if s.executable == "world"))
+
+
+def auto_followers_per_process(n_followers: int, cores: int | None = None) -> int:
+    """Followers per process when the user does not choose: at most one follower process per
+    core (``cores``: default the host's). Every process costs an interpreter and a wake-up per
+    message; more follower processes than cores only add context switches to each step, while a
+    batched process steps its followers' controllers as one vectorized call."""
+    cores = max(1, cores if cores is not None else (os.cpu_count() or 1))
+    return max(1, math.ceil(n_followers / cores))
 
 
 def processes(specs: list[NodeSpec], followers_per_process: int = 1) -> list[ProcessSpec]:

@@ -52,6 +52,19 @@ class RunError(RuntimeError):
         self.code = code
 
 
+def _per_process(text: str) -> int | str:
+    """``--followers-per-process``: 'auto' or a positive integer."""
+    if text == "auto":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"'{text}' is not 'auto' or a positive integer")
+    return value
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     from sim_world.scenario import scenario_names
     parser = argparse.ArgumentParser(
@@ -77,10 +90,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "slow)")
     parser.add_argument("--command-timeout", type=float, default=2.0,
                         help="lockstep: max wait for a step's commands (s, default 2)")
-    parser.add_argument("--followers-per-process", type=int, default=1, metavar="K",
+    parser.add_argument("--followers-per-process", type=_per_process, default="auto",
+                        metavar="K",
                         help="host K follower nodes per process, stepping one batched "
-                             "controller (default 1: one process per follower; use more for "
-                             "large formations on few cores)")
+                             "controller; 1 = one process per follower (each vehicle its own "
+                             "node, as on real vehicles); default auto: at most one follower "
+                             "process per core")
     parser.add_argument("--no-markers", dest="markers", action="store_false",
                         help="do not run the markers node (/formation/markers for RViz/Foxglove)")
     parser.add_argument("--no-eval", action="store_true", help="do not read the bag back for the summary")
@@ -275,14 +290,18 @@ def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: P
     """Start every node of the run (the node specifications of :mod:`formation_ctrl.cli.
     launch_specs`, shared with the launch file); the world's and the recorder's Child (None:
     no bag)."""
-    from formation_ctrl.cli.launch_specs import RunOptions, node_specs, processes
+    from formation_ctrl.cli.launch_specs import (RunOptions, auto_followers_per_process,
+                                                 node_specs, processes)
     from formation_ctrl.cli.processes import executable
     options = RunOptions(scenario=str(args.scenario), preset=args.preset, mode=args.mode,
                          qos=args.qos, command_timeout=args.command_timeout, t_end=args.t_end,
                          run_id=name, bag_path=bag_path, markers=args.markers,
                          checkpoint_dir=work, progress=True)
     started = {}
-    for proc in processes(node_specs(setup, options), args.followers_per_process):
+    per = args.followers_per_process
+    if per == "auto":
+        per = auto_followers_per_process(len(setup.follower_names))
+    for proc in processes(node_specs(setup, options), per):
         params = work / f"{proc.params_name}.yaml"
         params.write_text(proc.params_text())
         started[proc.label] = group.start(proc.label,
