@@ -6,11 +6,15 @@
 * real-time mode pose->command latency median / p99 (measured by the world, wall clock),
 * CPU (% of one core) and peak RSS (MiB) per process kind;
 
+with ``--ratio``: ``formation-run v_shape`` (lockstep, recorded, markers on) interleaved with the
+bare rclpy ceiling of :mod:`bench_ceiling` (A B A B ..., ``--pairs`` pairs): each run's steps/s,
+the medians and the ratio project / ceiling (issue 14 target >= 0.50), with CPU ms per step;
+
 with ``--scaling``: the 24-vehicle hexagon (``hexagon_scaled_24``) in real time, recorded, all
 followers in one batched process, at 100 / 50 / 20 Hz control: command deadlines missed (a
 command not in by the end of its step), latency and CPU per process.
 
-    .venv/bin/python scripts/bench_dds.py [--t-end 10] [--scaling]
+    .venv/bin/python scripts/bench_dds.py [--t-end 10] [--scaling | --ratio [--pairs 3]]
 
 Targets (issue 3): >= 20x real time in lockstep for 1 + 3 at 100 Hz; latency p99 <= 2 ms.
 """
@@ -20,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -33,7 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from formation_ctrl import rosenv
 
-rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
+USER_DOMAIN = os.environ.get("ROS_DOMAIN_ID")   # kept if free, else a free one is claimed
+rosenv.apply_defaults()
 
 from sim_world.scenario import load_scenario
 
@@ -70,6 +76,7 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
     proc = psutil.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak: dict[int, float] = {}
     cpu: dict[int, tuple[str, float]] = {}
+    samples: dict[int, list[tuple[float, float]]] = {}   # pid -> [(monotonic s, CPU s)]
     while proc.poll() is None:
         for child in proc.children(recursive=True):
             try:
@@ -78,6 +85,7 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
                     kind = next((n for n in names if n in NODE_EXECUTABLES), names[0])
                     t = child.cpu_times()
                     cpu[child.pid] = (kind, t.user + t.system)
+                    samples.setdefault(child.pid, []).append((time.monotonic(), t.user + t.system))
                     peak[child.pid] = max(peak.get(child.pid, 0.0), child.memory_info().rss)
             except (psutil.NoSuchProcess, psutil.AccessDenied, IndexError):
                 pass
@@ -97,7 +105,49 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
     for pid, (kind, seconds) in cpu.items():
         kinds.setdefault(kind, []).append((100.0 * seconds / wall, peak[pid] / 2**20))
     summary["processes"] = kinds
+    summary["cpu_ms_per_step"] = step_cpu(cpu, samples, summary["steps"], wall)
     return summary
+
+
+def step_cpu(cpu: dict[int, tuple[str, float]], samples: dict[int, list[tuple[float, float]]],
+             steps: int, wall: float) -> dict[str, float]:
+    """CPU ms per step of each process kind (mean over its processes), in the stepping window:
+    the ``wall`` s before the world's last sample (start-up and imports excluded; 0.2 s
+    sampling, so approximate)."""
+    world = [pid for pid, (kind, _) in cpu.items() if kind == "world"]
+    if not world or not samples.get(world[0]):
+        return {}
+    end = samples[world[0]][-1][0]
+    kinds: dict[str, list[float]] = {}
+    for pid, (kind, _) in cpu.items():
+        series = samples.get(pid, [])
+        inside = [c for t, c in series if end - wall <= t <= end]
+        before = [c for t, c in series if t < end - wall]
+        if inside:
+            kinds.setdefault(kind, []).append(inside[-1] - (before[-1] if before else inside[0]))
+    return {k: 1e3 * sum(v) / len(v) / steps for k, v in kinds.items()}
+
+
+def ratio(pairs: int, t_end: float, work: Path) -> None:
+    """``formation-run v_shape`` against the bare ceiling, interleaved A B A B ...; prints each
+    run's steps/s and CPU ms per step, the medians and the ratio project / ceiling."""
+    import bench_ceiling
+    env = bench_ceiling.bench_env(int(os.environ["ROS_DOMAIN_ID"]))
+    project, ceiling = [], []
+    print(f"{'run':<22} {'steps/s':>8}  CPU ms per step (stepping window)")
+    for i in range(pairs):
+        s = run("v_shape", "lockstep", t_end, work, f"ratio_{i}")
+        project.append(s["steps"] / s["wall_time_s"])
+        print(f"{f'A{i + 1} formation-run':<22} {project[-1]:>8.1f}  "
+              f"{bench_ceiling.cpu_text(s['cpu_ms_per_step'])}", flush=True)
+        c = bench_ceiling.run_ceiling("waitset", s["steps"], env)
+        ceiling.append(c["steps_per_s"])
+        print(f"{f'B{i + 1} ceiling (waitset)':<22} {ceiling[-1]:>8.1f}  "
+              f"{bench_ceiling.cpu_text(c['cpu_ms_per_step'])}", flush=True)
+    a, b = statistics.median(project), statistics.median(ceiling)
+    print(f"median: project {a:.1f} steps/s, ceiling {b:.1f} steps/s, "
+          f"ratio project/ceiling {a / b:.2f} (target >= 0.50); per pair: "
+          + ", ".join(f"{x / y:.2f}" for x, y in zip(project, ceiling)))
 
 
 def rate_variant(name: str, dt: float, path: Path) -> Path:
@@ -130,11 +180,23 @@ def main() -> None:
     parser.add_argument("--t-end", type=float, default=10.0, help="simulated seconds per run")
     parser.add_argument("--scaling", action="store_true",
                         help="only the 24-vehicle real-time runs at 100 / 50 / 20 Hz")
+    parser.add_argument("--ratio", action="store_true",
+                        help="only formation-run v_shape against the bare rclpy ceiling")
+    parser.add_argument("--pairs", type=int, default=3, help="--ratio: A B pairs (default 3)")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_dds_"))
-    if args.scaling:
-        scaling(args.t_end, work)
-        return
+    with rosenv.claim_domain(USER_DOMAIN, owner="bench_dds") as lock:
+        os.environ.update(rosenv.lease(lock))   # formation-run accepts the held domain
+        if args.ratio:
+            ratio(args.pairs, args.t_end, work)
+        elif args.scaling:
+            scaling(args.t_end, work)
+        else:
+            table(args.t_end, work)
+
+
+def table(t_end: float, work: Path) -> None:
+    """The default table: lockstep 1+3, 1+12, 1+12 batched, real time 1+3."""
     twelve = twelve_follower_scenario(work / "v_shape_12.yaml")
     batched = ("--followers-per-process", "12")
     runs = [("lockstep 1+3", "v_shape", "lockstep", ()),
@@ -144,7 +206,7 @@ def main() -> None:
     print(f"{'run':<15} {'steps':>6} {'wall s':>7} {'x real time':>11} {'lat med ms':>10} "
           f"{'lat p99 ms':>10}  processes: kind CPU% (of one core) / peak RSS MiB")
     for label, scenario, mode, extra in runs:
-        s = run(scenario, mode, args.t_end, work, label.replace(" ", "_").replace("+", "p"), extra)
+        s = run(scenario, mode, t_end, work, label.replace(" ", "_").replace("+", "p"), extra)
         lat = s.get("latency") or {}
         procs = "; ".join(f"{k} x{len(v)}: {sum(c for c, _ in v) / len(v):.0f}% / "
                           f"{max(r for _, r in v):.0f}" for k, v in sorted(s["processes"].items()))
