@@ -110,7 +110,7 @@ class VirtualLeadersNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     return rc.run_nodes(argv, "virtual_leaders", lambda nodes: nodes.append(VirtualLeadersNode()),
-                        lambda nodes: rc.spin_with_fast_path(nodes, [nodes[0].clock_sub]),
+                        lambda nodes: rc.NodeLoop(nodes, [nodes[0].clock_sub]).spin(),
                         (ScenarioError,), doc=__doc__)
 
 

@@ -46,7 +46,6 @@ import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String, UInt64
@@ -196,7 +195,7 @@ class WorldNode(Node):
             self.get_logger().error(f"{self.aborted}; run stopped (its data would mix into ours)")
         return bool(self.aborted)
 
-    def wait_for_peers(self, executor: SingleThreadedExecutor) -> bool:
+    def wait_for_peers(self, loop: rc.NodeLoop) -> bool:
         """Wait until every follower listens to its pose and publishes commands (and the recorder)."""
         s = self.setup
         deadline = time.monotonic() + self.start_timeout
@@ -219,7 +218,7 @@ class WorldNode(Node):
                                 for r in s.reference_names if r not in own)
             if followers_ok and recorder_ok and references_ok and not self.intruder():
                 return True
-            executor.spin_once(timeout_sec=0.05)
+            loop.spin(timeout=0.05)      # the graph queries above are polled at <= 20 Hz
         missing = [f for i, f in enumerate(s.follower_names)
                    if self.cmd_subs[i].get_publisher_count() < 1
                    or f not in self.ready]
@@ -260,19 +259,19 @@ class WorldNode(Node):
             msg.positions = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in seen]
             pub.publish(msg)
 
-    def run_lockstep(self, executor: SingleThreadedExecutor) -> None:
+    def run_lockstep(self, loop: rc.NodeLoop) -> None:
         n = len(self.setup.follower_names)
         for k in range(self.setup.n_steps):
             if self._intruded():
                 break
-            self._throttle_to_recorder(executor, k)
+            self._throttle_to_recorder(loop, k)
             self.publish_step(k)
             target = k * self.dt_ns
             names = self.setup.follower_names
             waited = [i for i in range(n) if not self._is_lost(names[i])]
             answered = lambda: all(self.answered.get(i, -1) >= target for i in waited)  # noqa: E731
-            rc.spin_until(executor, self.cmd_subs, answered, self.command_timeout)
-            rc.drain(self.cmd_subs)   # a lost follower that answered again is back
+            loop.spin(until=answered, timeout=self.command_timeout)
+            loop.spin_once(0.0)       # a lost follower that answered again is back
             self._account(k, self._late(target))
             self.stepper.advance(self._applied_commands())
             self.sent_wall.pop(target, None)
@@ -321,15 +320,14 @@ class WorldNode(Node):
             self.get_logger().warn(f"step {k}: no command from {', '.join(late)}; holding the "
                                    "last one", throttle_duration_sec=1.0)
 
-    def run_realtime(self, executor: SingleThreadedExecutor) -> None:
+    def run_realtime(self, loop: rc.NodeLoop) -> None:
         # scheduled start: the time origin goes out START_LEAD before step 0, so followers
         # behind a slow link have it (and compensate) from the first pose on
         start = time.monotonic() + START_LEAD
         origin = time.time_ns() + round((start - time.monotonic()) * 1e9)
         origin_msg = Time(sec=origin // 10**9, nanosec=origin % 10**9)
         self.origin_pub.publish(origin_msg)
-        while (remaining := start - time.monotonic()) > 0:
-            executor.spin_once(timeout_sec=remaining)
+        loop.spin(timeout=start - time.monotonic())
         every = max(1, round(1.0 / self.setup.dt))
         for k in range(self.setup.n_steps):
             if self._intruded():
@@ -338,21 +336,17 @@ class WorldNode(Node):
                 self.origin_pub.publish(origin_msg)
             self.publish_step(k)
             wake = start + (k + 1) * self.setup.dt
-            while (remaining := wake - time.monotonic()) > 0:
-                if not rc.drain(self.cmd_subs):
-                    executor.spin_once(timeout_sec=remaining)
+            loop.spin(timeout=wake - time.monotonic())     # commands until the next step
             target = k * self.dt_ns
             self._account(k, self._late(target))
             self.stepper.advance(self._applied_commands())
             self.sent_wall.pop(target - 50 * self.dt_ns, None)
             self._report_progress(k)
 
-    def _throttle_to_recorder(self, executor: SingleThreadedExecutor, k: int) -> None:
-        if not self.wait_for_recorder:
-            return
-        deadline = time.monotonic() + self.start_timeout
-        while k - self.recorder_progress > self.recorder_window and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.1)
+    def _throttle_to_recorder(self, loop: rc.NodeLoop, k: int) -> None:
+        if self.wait_for_recorder and k - self.recorder_progress > self.recorder_window:
+            loop.spin(until=lambda: k - self.recorder_progress <= self.recorder_window,
+                      timeout=self.start_timeout)
 
     def _report_progress(self, k: int) -> None:
         n = self.setup.n_steps
@@ -372,15 +366,14 @@ class WorldNode(Node):
 
 def run(node: WorldNode) -> int:
     """Publish the run info, wait for the peers, run the scenario, publish the summary."""
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    loop = rc.NodeLoop([node])   # commands, recorder progress, readiness; parameter services
     node.info_pub.publish(String(data=dump_yaml(node.run_info())))
-    if not node.wait_for_peers(executor):
+    if not node.wait_for_peers(loop):
         return EXIT_FAILED
     node.get_logger().info(f"running {node.setup.scenario['name']}: {node.setup.n_steps} "
                            f"steps of {node.setup.dt} s, mode {node.mode}")
     start = time.monotonic()
-    (node.run_lockstep if node.mode == "lockstep" else node.run_realtime)(executor)
+    (node.run_lockstep if node.mode == "lockstep" else node.run_realtime)(loop)
     summary = node.summary(time.monotonic() - start)
     node.summary_pub.publish(String(data=dump_yaml(summary)))
     node.get_logger().info(f"done: {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
@@ -389,7 +382,7 @@ def run(node: WorldNode) -> int:
     deadline = time.monotonic() + 5.0     # let the recorder take the summary before we go
     while (node.summary_pub.get_subscription_count() > 0 and time.monotonic() < deadline
            and not node.summary_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5))):
-        executor.spin_once(timeout_sec=0.05)
+        loop.spin(timeout=0.05)
     if node.aborted or any(node.lost.values()):   # stopped early, or a follower went silent
         return EXIT_FAILED
     return EXIT_FAILED if any(node.misses.values()) and node.mode == "lockstep" else EXIT_OK

@@ -300,7 +300,13 @@ class FollowerNode(Node):
 
     def _clock_ns(self) -> int:
         """This node's ROS clock (ns; sim time from /clock under use_sim_time, 0 before the
-        first /clock): the receiver's clock a pose stamp must not be ahead of."""
+        first /clock): the receiver's clock a pose stamp must not be ahead of.
+
+        Under use_sim_time the newest ``/clock`` is taken here, when a pose needs it: rclpy's
+        ``/clock`` subscription (depth 1) is not in the node loop, so ``/clock`` wakes nothing
+        (issue 14); only the future-stamp check and, in ``latest`` sync, the staleness of
+        rejected references read this clock."""
+        rc.NodeLoop.take(sub for sub in self.subscriptions if sub.topic_name == "/clock")
         return self.get_clock().now().nanoseconds
 
     def _on_neighbors(self, msg) -> None:
@@ -397,9 +403,9 @@ def main(argv: list[str] | None = None) -> int:
                 steppers = [FollowerGroup(nodes)]
             except (ParameterError, AttributeError) as err:   # different gains; no batch form
                 nodes[0].get_logger().warn(f"followers not batched: {err}")
-        inputs = [sub for node in nodes for sub in node.input_subs]
-        rc.spin_with_fast_path(nodes, inputs,
-                               after=lambda: [stepper.step_pending() for stepper in steppers])
+        inputs = [sub for node in nodes for sub in node.input_subs]   # not /clock: on demand
+        rc.NodeLoop(nodes, inputs).spin(
+            after=lambda: [stepper.step_pending() for stepper in steppers])
 
     return rc.run_nodes(argv, "follower", build, body, (ParameterError,), doc=__doc__,
                         usage=USAGE)

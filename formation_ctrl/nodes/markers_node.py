@@ -96,10 +96,11 @@ class MarkersNode(Node):
 def main(argv: list[str] | None = None) -> int:
     def body(nodes: list) -> None:
         node = nodes[0]
+        loop = rc.NodeLoop(nodes, node.subs)
         with shutdown.polled():
-            while rc.running():
+            while loop.running():
                 start = time.monotonic()
-                if rc.drain(node.subs):
+                if loop.spin_once(0.0):     # the newest of each (depth 1), no wake per message
                     node.publish()
                 time.sleep(max(0.0, node.period - (time.monotonic() - start)))  # publish rate
 

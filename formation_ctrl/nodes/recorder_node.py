@@ -99,7 +99,7 @@ class RecorderNode(Node):
 def main(argv: list[str] | None = None) -> int:
     def body(nodes: list) -> None:
         node = nodes[0]
-        rc.spin_with_fast_path(nodes, node.subs, after=node.check_ready, until=node.finished)
+        rc.NodeLoop(nodes, node.subs).spin(until=node.finished, after=node.check_ready)
 
     def close_bag(nodes: list) -> None:
         if nodes:

@@ -1,4 +1,5 @@
-"""Wiring shared by the project's nodes: QoS, topic names, message <-> array conversion.
+"""Wiring shared by the project's nodes: QoS, topic names, message <-> array conversion, the
+process life (:func:`run_nodes`) and the one event loop of every node (:class:`NodeLoop`).
 
 Only this package's ``nodes`` (and ``sim_world.world_node``) import rclpy. Arrays follow
 :mod:`formation_ctrl.pose`: pose ``(7,)`` [x, y, z, qx, qy, qz, qw] in ``map``, twist ``(6,)`` body.
@@ -6,6 +7,8 @@ Only this package's ``nodes`` (and ``sim_world.world_node``) import rclpy. Array
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any, Iterable
 
 from builtin_interfaces.msg import Time
@@ -146,43 +149,6 @@ def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
     return yaml.safe_dump({node_fqn: {"ros__parameters": dict(params)}}, sort_keys=True)
 
 
-def drain(subscriptions: Iterable[Any], limit: int = 1000) -> int:
-    """Take every message waiting on ``subscriptions`` and run each one's callback.
-
-    A fast path beside the executor: taking directly avoids rebuilding the executor's wait set
-    per message (the dominant per-message cost of rclpy), so a node can keep up with thousands of
-    messages per second. Block in ``executor.spin_once`` only when this returns 0.
-
-    Returns:
-        Number of messages handled.
-    """
-    handled = 0
-    for sub in subscriptions:
-        while handled < limit:
-            with sub.handle:
-                info = sub.handle.take_message(sub.msg_type, sub.raw)
-            if info is None:
-                break
-            sub.callback(info[0])
-            handled += 1
-    return handled
-
-
-def spin_until(executor: Any, subscriptions: Iterable[Any], done: Any, timeout: float) -> bool:
-    """Handle messages (fast path first) until ``done()`` is true or ``timeout`` s pass."""
-    import time
-    subscriptions = list(subscriptions)
-    deadline = time.monotonic() + timeout
-    while not done():
-        if drain(subscriptions):
-            continue
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            return False
-        executor.spin_once(timeout_sec=min(remaining, 0.1))
-    return True
-
-
 def declare(node: Any, name: str, default: Any, description: str) -> Any:
     """Declare one ROS parameter with a description and return its value."""
     from rcl_interfaces.msg import ParameterDescriptor
@@ -213,8 +179,8 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
     """The life of a node process: init, build the nodes, run, always shut down cleanly.
 
     SIGINT and SIGTERM only request the stop (:mod:`formation_ctrl.shutdown`; rclpy's own
-    handlers, which invalidate the context at once, are not installed): a loop run by
-    :func:`spin_with_fast_path` ends after its iteration, any other ``body`` is interrupted by
+    handlers, which invalidate the context at once, are not installed): a :class:`NodeLoop`
+    ends its ``spin`` after the iteration, any other ``body`` is interrupted by
     :class:`~formation_ctrl.shutdown.StopRequested`. ``build`` and ``cleanup`` are never
     interrupted, a second signal is ignored, and the context is shut down only after the nodes
     are destroyed, so nothing publishes on an invalid context.
@@ -260,24 +226,115 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
     return interrupted if shutdown.requested() and code != 2 else code
 
 
-def running() -> bool:
-    """True until a stop is requested (signal) or the ROS context is shut down."""
-    import rclpy
-    return rclpy.ok() and not shutdown.requested()
+STOP_POLL = 0.1      # s: longest single wait of NodeLoop.spin, so a stop is honoured within it
+SERVICE_POLL = 0.1   # s: how often a NodeLoop looks for service requests and due timers
 
 
-def spin_with_fast_path(nodes: list[Any], subscriptions: list[Any], after: Any = None,
-                        until: Any = None) -> None:
-    """Loop: take waiting messages directly (:func:`drain`), else block in the executor;
-    ``after()`` runs after every batch; stops when a stop is requested (:func:`running`), at
-    shutdown or when ``until()`` is true. A signal never interrupts an iteration."""
-    from rclpy.executors import SingleThreadedExecutor
-    executor = SingleThreadedExecutor()
-    for node in nodes:
-        executor.add_node(node)
-    with shutdown.polled():
-        while running() and not (until is not None and until()):
-            if not drain(subscriptions):
-                executor.spin_once(timeout_sec=0.1)
-            if after is not None:
-                after()
+class NodeLoop:
+    """The one event loop of every node process: one persistent rclpy wait set over the given
+    subscriptions; it blocks until one is ready and takes only the ready ones (every message
+    waiting on a ready subscription, each through its callback).
+
+    rclpy's executor rebuilds its wait set and a generator of handlers per callback; that was
+    the dominant per-message cost (issue 14). Services (the parameter services of
+    ``ros2 param``) and timers are not in that wait set (a batched process has six services
+    per node: adding them to every wait would cost more than the messages): every
+    :data:`SERVICE_POLL` s a second wait set over them is polled (no wait), and only if one is
+    ready an executor serves it (``spin_once(0)``), so their rclpy semantics stay; a request
+    or a timer is late by at most that. Subscriptions not listed (e.g. the ``/clock`` of
+    ``use_sim_time``) never wake the loop; :meth:`take` reads one on demand. Entities created
+    after the loop are not waited on.
+
+    Args:
+        nodes: the process's nodes (one context).
+        subscriptions: what wakes the loop (default: every subscription of ``nodes``).
+    """
+
+    def __init__(self, nodes: Iterable[Any], subscriptions: Iterable[Any] | None = None) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        self.nodes = list(nodes)
+        subs = (list(subscriptions) if subscriptions is not None
+                else [s for node in self.nodes for s in node.subscriptions])
+        self.context = self.nodes[0].context
+        self._subs = {s.handle.pointer: (s.handle, s.msg_type, s.raw, s.callback) for s in subs}
+        self._sub_handles = [s.handle for s in subs]
+        self._wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, self.context.handle)
+        self._services = [s.handle for node in self.nodes for s in node.services]
+        self._timers = [t.handle for node in self.nodes for t in node.timers]
+        self._service_set = _rclpy.WaitSet(0, 0, len(self._timers), 0, len(self._services), 0,
+                                           self.context.handle)
+        self._next_poll = 0.0
+        self._executor: Any = None
+
+    def spin_once(self, timeout: float) -> int:
+        """Wait at most ``timeout`` s (0: poll) for a ready subscription and take what is
+        ready; then serve services and timers if :data:`SERVICE_POLL` s passed since the last
+        look.
+
+        Returns:
+            Number of messages taken.
+        """
+        ws = self._wait_set
+        ws.clear_entities()
+        for handle in self._sub_handles:
+            ws.add_subscription(handle)
+        ws.wait(max(0, int(timeout * 1e9)))
+        handled = 0
+        for pointer in ws.get_ready_entities("subscription"):
+            handle, msg_type, raw, callback = self._subs[pointer]
+            while (info := handle.take_message(msg_type, raw)) is not None:
+                callback(info[0])
+                handled += 1
+        if (self._services or self._timers) and time.monotonic() >= self._next_poll:
+            self._next_poll = time.monotonic() + SERVICE_POLL
+            self._serve()
+        return handled
+
+    def _serve(self) -> None:
+        """Ready service requests and timers (no wait): the executor runs them."""
+        ws = self._service_set
+        ws.clear_entities()
+        for handle in self._timers:
+            ws.add_timer(handle)
+        for handle in self._services:
+            ws.add_service(handle)
+        ws.wait(0)
+        work = len(ws.get_ready_entities("timer")) + len(ws.get_ready_entities("service"))
+        if work and self._executor is None:
+            from rclpy.executors import SingleThreadedExecutor
+            self._executor = SingleThreadedExecutor(context=self.context)
+            for node in self.nodes:
+                self._executor.add_node(node)
+        for _ in range(work):
+            self._executor.spin_once(timeout_sec=0.0)
+
+    def running(self) -> bool:
+        """True until a stop is requested (signal) or the nodes' context is shut down."""
+        return not shutdown.requested() and self.context.ok()
+
+    def spin(self, until: Any = None, after: Any = None, timeout: float = math.inf) -> bool:
+        """Handle what arrives until ``until()`` is true (returns True), ``timeout`` s pass, a
+        stop is requested or the context is shut down (False). ``after()`` runs after every
+        wake (a batch of messages, or a wait of at most :data:`STOP_POLL` s). A signal never
+        interrupts an iteration; a stop is honoured within :data:`STOP_POLL` s."""
+        deadline = time.monotonic() + timeout
+        with shutdown.polled():
+            while until is None or not until():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self.running():
+                    return False
+                self.spin_once(min(remaining, STOP_POLL))
+                if after is not None:
+                    after()
+        return True
+
+    @staticmethod
+    def take(subscriptions: Iterable[Any]) -> int:
+        """Take every message waiting on ``subscriptions`` now (no wait) through each one's
+        callback; for subscriptions read on demand rather than waited on. Returns the count."""
+        handled = 0
+        for sub in subscriptions:
+            while (info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                sub.callback(info[0])
+                handled += 1
+        return handled
