@@ -13,7 +13,11 @@ world and followers, the recorder's reliable depth-1000 readers). ``--loop`` pic
 process waits: ``waitset`` (one persistent rclpy ``WaitSet`` + take), ``events``
 (``rclpy.experimental.EventsExecutor``) or ``nodeloop`` (the project's
 ``ros_common.NodeLoop``). Prints steps/s (world's stepping loop, wall clock) and CPU per step
-(ms) of each process kind, measured inside the stepping window.
+(ms) of each process kind, measured inside the stepping window. On the 2-core machine of
+issue 14 (loaded by other jobs) waitset and events gave the same steps/s within the noise
+(median 415 / 420 of 3 interleaved runs each) and waitset the lower CPU per step (world
+0.74-0.81 ms against 0.85-0.88): NodeLoop is a persistent wait set; ``--ratio`` of
+``bench_dds.py`` compares against ``waitset``.
 
     .venv/bin/python scripts/bench_ceiling.py [--loop waitset|events|nodeloop|all] [--steps 1000]
 

@@ -145,9 +145,11 @@ def ratio(pairs: int, t_end: float, work: Path) -> None:
         print(f"{f'B{i + 1} ceiling (waitset)':<22} {ceiling[-1]:>8.1f}  "
               f"{bench_ceiling.cpu_text(c['cpu_ms_per_step'])}", flush=True)
     a, b = statistics.median(project), statistics.median(ceiling)
+    pairs_ratio = [x / y for x, y in zip(project, ceiling)]
     print(f"median: project {a:.1f} steps/s, ceiling {b:.1f} steps/s, "
           f"ratio project/ceiling {a / b:.2f} (target >= 0.50); per pair: "
-          + ", ".join(f"{x / y:.2f}" for x, y in zip(project, ceiling)))
+          + ", ".join(f"{r:.2f}" for r in pairs_ratio)
+          + f" (median {statistics.median(pairs_ratio):.2f})")
 
 
 def rate_variant(name: str, dt: float, path: Path) -> Path:
