@@ -137,7 +137,9 @@ def node_specs(setup: Setup, options: RunOptions) -> list[NodeSpec]:
              for f in setup.follower_names]
     if setup.reference_source is not None:
         specs.append(NodeSpec("virtual_leaders", "virtual_leaders", "", {
-            "scenario": str(options.scenario), "preset": options.preset, "use_sim_time": True}))
+            "scenario": str(options.scenario), "preset": options.preset}))
+        # no use_sim_time: it stamps with /clock's own stamps (a second /clock reader, the
+        # time source's, would cost the world one more delivery per step)
     if options.markers:
         specs.append(NodeSpec("markers", "markers", "", {
             "references": list(setup.reference_names), "followers": list(setup.follower_names),
