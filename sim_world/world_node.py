@@ -51,7 +51,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String, UInt64
 
-from formation_ctrl.bag import dump_yaml, run_info_dict
+from formation_ctrl.bag import (dump_yaml, encode_clock, encode_odometry,
+                                encode_pose_stamped, run_info_dict)
 from formation_ctrl.commands import command_kind
 from formation_ctrl.nodes import ros_common as rc
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog
@@ -124,6 +125,7 @@ class WorldNode(Node):
                           for v in s.world_vehicles]
         self.odom_pubs = [self.create_publisher(Odometry, rc.odom_topic(v), rc.DATA_QOS)
                           for v in s.world_vehicles]
+        self.odom_children = [f"{v}/base_link" for v in s.world_vehicles]
         self.info_pub = self.create_publisher(String, rc.RUN_INFO_TOPIC, rc.LATCHED_QOS)
         self.summary_pub = self.create_publisher(String, rc.SUMMARY_TOPIC, rc.LATCHED_QOS)
         self.origin_pub = self.create_publisher(Time, rc.TIME_ORIGIN_TOPIC, rc.LATCHED_QOS)
@@ -229,26 +231,19 @@ class WorldNode(Node):
         return False
 
     def publish_step(self, k: int) -> None:
-        """Poses of step k first (followers wait for them), then odometry and /clock."""
-        stamp = rc.step_stamp(k, self.dt_ns)
+        """Poses of step k first (followers wait for them), then odometry and /clock; serialized
+        here (fixed-layout CDR, :mod:`formation_ctrl.bag.codec`), published raw."""
         sample = self.stepper.sample(k)
-        self.sent_wall[sample.stamp_ns] = time.monotonic()
+        ns = sample.stamp_ns                     # k * dt_ns: the header stamp of step k
+        self.sent_wall[ns] = time.monotonic()
         for pose_pub, pose in zip(self.pose_pubs, sample.poses):
-            msg = PoseStamped()
-            msg.header.stamp, msg.header.frame_id = stamp, rc.MAP_FRAME
-            rc.fill_pose(msg.pose, pose)
-            pose_pub.publish(msg)
+            pose_pub.publish(encode_pose_stamped(pose, ns, rc.MAP_FRAME))
         if sample.neighbors is not None:
-            self.publish_neighbors(stamp, sample.neighbors)
-        for v, odom_pub, pose, twist in zip(self.setup.world_vehicles, self.odom_pubs,
-                                            sample.poses, sample.twists):
-            odom = Odometry()
-            odom.header.stamp, odom.header.frame_id = stamp, rc.MAP_FRAME
-            odom.child_frame_id = f"{v}/base_link"
-            rc.fill_pose(odom.pose.pose, pose)
-            rc.fill_twist(odom.twist.twist, twist)
-            odom_pub.publish(odom)
-        self.clock_pub.publish(Clock(clock=stamp))
+            self.publish_neighbors(rc.step_stamp(k, self.dt_ns), sample.neighbors)
+        for child, odom_pub, pose, twist in zip(self.odom_children, self.odom_pubs,
+                                                sample.poses, sample.twists):
+            odom_pub.publish(encode_odometry(pose, twist, ns, rc.MAP_FRAME, child))
+        self.clock_pub.publish(encode_clock(ns))
 
     def publish_neighbors(self, stamp, detections: list) -> None:
         """Each follower's range-sensor view (body frame, ``(m, 3)`` m) of this step."""

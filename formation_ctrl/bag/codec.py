@@ -18,79 +18,276 @@ library (:meth:`formation_ctrl.bag.TopicInfo.decode_all`).
 from __future__ import annotations
 
 import struct
-from typing import Sequence
+from functools import lru_cache
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from formation_ctrl.bag.messages import split_ns
-from formation_ctrl.bag.types import BagError
+from formation_ctrl.bag.types import STATUS_TYPE, BagError
 
 CDR_LE = b"\x00\x01\x00\x00"
+_STAMP = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+_HEAD = struct.Struct("<iII")      # stamp sec, nanosec, frame_id length
 
 
 def _cdr_string(text: str, pos: int) -> tuple[bytes, int]:
     """CDR bytes of a string starting at payload offset ``pos`` (4-aligned), and the new pos."""
     raw = text.encode() + b"\x00"
     pad = (-pos) % 4
-    return b"\x00" * pad + struct.pack("<I", len(raw)) + raw, pos + pad + 4 + len(raw)
+    return b"\x00" * pad + _U32.pack(len(raw)) + raw, pos + pad + 4 + len(raw)
 
 
-def _cdr_header(ns: int, frame_id: str) -> tuple[bytes, int]:
+@lru_cache(maxsize=256)
+def _after_stamp(frame_id: str, child_frame_id: str | None = None) -> bytes:
+    """The bytes between a header stamp and the first float64 of a fixed-layout message:
+    frame_id, [child_frame_id], padding to 8 (cached per frame pair)."""
+    head, pos = _cdr_string(frame_id, 8)
+    if child_frame_id is not None:
+        child, pos = _cdr_string(child_frame_id, pos)
+        head += child
+    return head + _pad8(pos)
+
+
+def _stamp(ns: int) -> bytes:
     sec, nsec = split_ns(ns)
-    s, pos = _cdr_string(frame_id, 8)
-    return struct.pack("<iI", sec, nsec) + s, pos
+    return _STAMP.pack(sec, nsec)
 
 
 def _pad8(pos: int) -> bytes:
     return b"\x00" * ((-pos) % 8)
 
 
+def _f64_bytes(values: np.ndarray, n: int) -> bytes:
+    """``n`` little-endian float64 (raises ValueError if ``values`` has another size)."""
+    return np.asarray(values, dtype="<f8").reshape(n).tobytes()
+
+
 def encode_pose_stamped(pose: np.ndarray, ns: int, frame_id: str = "map") -> bytes:
     """CDR of a PoseStamped (byte-identical to rosbags/rclpy serialization)."""
-    head, pos = _cdr_header(ns, frame_id)
-    return CDR_LE + head + _pad8(pos) + struct.pack("<7d", *np.asarray(pose, float).reshape(7))
+    return CDR_LE + _stamp(ns) + _after_stamp(frame_id) + _f64_bytes(pose, 7)
 
 
 def encode_header_doubles(values: np.ndarray, ns: int, frame_id: str) -> bytes:
     """CDR of a message made of a std_msgs/Header and float64 fields only."""
-    values = np.asarray(values, float).ravel()
-    head, pos = _cdr_header(ns, frame_id)
-    return CDR_LE + head + _pad8(pos) + struct.pack(f"<{len(values)}d", *values)
+    values = np.asarray(values, dtype="<f8").ravel()
+    return CDR_LE + _stamp(ns) + _after_stamp(frame_id) + values.tobytes()
 
 
 def encode_twist_stamped(twist: np.ndarray, ns: int, frame_id: str = "base_link") -> bytes:
     """CDR of a TwistStamped."""
-    return encode_header_doubles(np.asarray(twist, float).reshape(6), ns, frame_id)
+    return CDR_LE + _stamp(ns) + _after_stamp(frame_id) + _f64_bytes(twist, 6)
 
 
-def encode_command(kind: str, command: np.ndarray, ns: int, frame_id: str) -> bytes:
-    """CDR of the command message of ``kind`` (see :mod:`formation_ctrl.commands` packing)."""
-    c = np.asarray(command, float).reshape(6)
+def encode_command(kind: str, command: np.ndarray, ns: int, frame_id: str,
+                   speed: float = 0.0) -> bytes:
+    """CDR of the command message of ``kind`` (see :mod:`formation_ctrl.commands` packing);
+    ``speed`` (m/s): the informational expected speed of a ``drive`` command."""
     if kind == "drive":
         from formation_ctrl.commands import drive_fields     # (commands imports this package)
-        return encode_header_doubles(drive_fields(c), ns, frame_id)
-    return encode_header_doubles(c, ns, frame_id)   # TwistStamped / WrenchStamped
+        fields = drive_fields(np.asarray(command, float).reshape(6))
+        fields[2] = speed
+        return encode_header_doubles(fields, ns, frame_id)
+    return encode_twist_stamped(command, ns, frame_id)   # TwistStamped / WrenchStamped
+
+
+_ZEROS36 = bytes(36 * 8)
 
 
 def encode_odometry(pose: np.ndarray, twist: np.ndarray, ns: int, frame_id: str = "map",
                     child_frame_id: str = "base_link") -> bytes:
     """CDR of an Odometry with zero covariances (pose in frame_id, twist in child frame)."""
-    head, pos = _cdr_header(ns, frame_id)
-    child, pos = _cdr_string(child_frame_id, pos)
-    zeros36 = b"\x00" * (36 * 8)
-    return (CDR_LE + head + child + _pad8(pos)
-            + struct.pack("<7d", *np.asarray(pose, float).reshape(7)) + zeros36
-            + struct.pack("<6d", *np.asarray(twist, float).reshape(6)) + zeros36)
+    return b"".join((CDR_LE, _stamp(ns), _after_stamp(frame_id, child_frame_id),
+                     _f64_bytes(pose, 7), _ZEROS36, _f64_bytes(twist, 6), _ZEROS36))
 
 
 def encode_clock(ns: int) -> bytes:
     """CDR of a rosgraph_msgs/Clock."""
-    return CDR_LE + struct.pack("<iI", *split_ns(ns))
+    return CDR_LE + _stamp(ns)
 
 
 def encode_string(text: str) -> bytes:
     """CDR of a std_msgs/String."""
     return CDR_LE + _cdr_string(text, 0)[0]
+
+
+def decode_header_doubles(raw: bytes, n_doubles: int, child_frame: bool = False,
+                          skip_doubles: int = 0) -> tuple[int, str, np.ndarray]:
+    """One little-endian CDR message ``Header [string] float64[...]`` (the per-message form of
+    :func:`decode_stamped`, for a live subscription taking raw messages).
+
+    Args:
+        raw: the serialized message (with the 4-byte encapsulation header).
+        n_doubles: float64 to return after the header (PoseStamped: 7).
+        child_frame: a second string follows the header (Odometry).
+        skip_doubles: float64 to skip before them.
+
+    Returns:
+        ``(stamp_ns, frame_id, values (n_doubles,))``.
+
+    Raises:
+        BagError: not little-endian plain CDR (another encapsulation) or truncated.
+    """
+    try:
+        if raw[:2] != CDR_LE[:2]:
+            raise BagError("message is not little-endian plain CDR")
+        sec, nsec, length = _HEAD.unpack_from(raw, 4)
+        end = 16 + length
+        frame_id = raw[16:end - 1].decode()
+        pos = end - 4                                   # payload offset
+        if child_frame:
+            pos += (-pos) % 4
+            pos += 4 + _U32.unpack_from(raw, 4 + pos)[0]
+        off = 4 + pos + (-pos) % 8 + 8 * skip_doubles
+        values = np.frombuffer(raw, dtype="<f8", count=n_doubles, offset=off).astype(float)
+    except (struct.error, ValueError, UnicodeDecodeError) as err:
+        raise BagError(f"truncated or malformed CDR message: {err}") from None
+    return sec * 1_000_000_000 + nsec, frame_id, values
+
+
+# --------------------------------------------------------------------------------------------
+# any message made of numbers, strings, float64 sequences and nested such messages (the
+# msg_defs messages): a field plan compiled from the typestore's definition
+
+
+_PRIMITIVES = {"bool": "?", "byte": "B", "char": "B", "octet": "B", "int8": "b", "uint8": "B",
+               "int16": "h", "uint16": "H", "int32": "i", "uint32": "I", "int64": "q",
+               "uint64": "Q", "float32": "f", "float64": "d"}
+
+
+@lru_cache(maxsize=None)
+def _tree(msgtype: str) -> tuple[tuple[str, Any], ...]:
+    """The fields of ``msgtype`` in wire order: ``(name, code)``, code a struct code, ``"s"``
+    (string), ``"D"`` (float64 sequence) or the tree of a nested message."""
+    from rosbags.typesys.base import Nodetype
+
+    from formation_ctrl.bag.types import typestore
+    out: list[tuple[str, Any]] = []
+    for name, (nodetype, detail) in typestore().fielddefs[msgtype][1]:
+        if nodetype == Nodetype.BASE and detail[0] == "string":
+            out.append((name, "s"))
+        elif nodetype == Nodetype.BASE and detail[0] in _PRIMITIVES:
+            out.append((name, _PRIMITIVES[detail[0]]))
+        elif nodetype == Nodetype.NAME:
+            out.append((name, _tree(detail)))
+        elif nodetype == Nodetype.SEQUENCE and detail[0] == (Nodetype.BASE, ("float64", 0)):
+            out.append((name, "D"))
+        else:
+            raise BagError(f"{msgtype}: field {name!r} has a type the CDR encoder does not "
+                           f"support: {(nodetype, detail)!r}")
+    return tuple(out)
+
+
+def _codes(tree: tuple) -> list[str]:
+    """Leaf codes of a tree in wire order (XCDR1 plain: a nested message is just its fields)."""
+    return [c for _, code in tree for c in (_codes(code) if isinstance(code, tuple) else [code])]
+
+
+def _flatten(values: Mapping[str, Any], tree: tuple, out: list) -> list:
+    """Append the leaf values of ``values`` along ``tree``; a nested message is a mapping or,
+    when made of numbers only (Vector3), a sequence in field order."""
+    for name, code in tree:
+        value = values[name]
+        if not isinstance(code, tuple):
+            out.append(value)
+        elif isinstance(value, (dict, Mapping)):
+            _flatten(value, code, out)
+        else:
+            if len(value) != len(code):
+                raise BagError(f"field {name!r}: {len(code)} values expected, got {len(value)}")
+            out.extend(value)
+    return out
+
+
+class _Run:
+    """Consecutive primitive leaves: one struct per alignment of the run's start (pos % 8)."""
+
+    def __init__(self, codes: list[str]) -> None:
+        self.codes = codes
+        self.n = len(codes)
+        self._structs: dict[int, struct.Struct] = {}
+
+    def struct_at(self, pos: int) -> struct.Struct:
+        mod = pos % 8
+        st = self._structs.get(mod)
+        if st is None:
+            fmt, p = "<", mod
+            for code in self.codes:
+                size = struct.calcsize(code)
+                fmt += "x" * ((-p) % size) + code
+                p += (-p) % size + size
+            st = self._structs[mod] = struct.Struct(fmt)
+        return st
+
+
+@lru_cache(maxsize=None)
+def _plan(msgtype: str) -> tuple[tuple, tuple]:
+    """The field tree of ``msgtype`` and its leaves with consecutive primitives grouped into a
+    :class:`_Run` (strings and sequences stay single codes)."""
+    tree = _tree(msgtype)
+    plan: list = []
+    run: list[str] = []
+    for code in _codes(tree):
+        if code in ("s", "D"):
+            if run:
+                plan.append(_Run(run))
+                run = []
+            plan.append(code)
+        else:
+            run.append(code)
+    if run:
+        plan.append(_Run(run))
+    return tree, tuple(plan)
+
+
+def encode_message(msgtype: str, values: Mapping[str, Any]) -> bytes:
+    """CDR (little endian, plain) of a message of numbers, strings, float64 sequences and
+    nested such messages; deserializes (rclpy) to the same message, byte-identical to rosbags
+    serialization (rclpy leaves its padding bytes uninitialised; here they are 0). Tested.
+
+    Args:
+        msgtype: registered type name, e.g. ``msg_defs/msg/FollowerStatus``.
+        values: field -> value, nested messages as mappings (or number sequences, e.g. a
+            Vector3 as ``[x, y, z]``), ``header`` as ``{"stamp": {"sec", "nanosec"},
+            "frame_id"}``; numbers as struct packs them, strings as ``str``.
+
+    Raises:
+        KeyError: a field is missing; BagError: a field type is not supported.
+    """
+    tree, plan = _plan(msgtype)
+    leaves = _flatten(values, tree, [])
+    parts = [CDR_LE]
+    pos = i = 0
+    for item in plan:
+        if item.__class__ is _Run:
+            st = item.struct_at(pos)
+            parts.append(st.pack(*leaves[i:i + item.n]))
+            pos += st.size
+            i += item.n
+            continue
+        value = leaves[i]
+        i += 1
+        if item == "s":
+            raw, pos = _cdr_string(value, pos)
+            parts.append(raw)
+            continue
+        arr = np.asarray(value, dtype="<f8").ravel()
+        pad = (-pos) % 4
+        parts.append(b"\x00" * pad + _U32.pack(arr.size))
+        pos += pad + 4
+        if arr.size:
+            parts.append(_pad8(pos) + arr.tobytes())
+            pos += (-pos) % 8 + 8 * arr.size
+    return b"".join(parts)
+
+
+def encode_status(fields: Mapping[str, Any], ns: int, frame_id: str = "map") -> bytes:
+    """CDR of a ``msg_defs/FollowerStatus`` of normalised fields
+    (:func:`formation_ctrl.bag.status_fields`) with stamp ``ns``."""
+    sec, nsec = split_ns(ns)
+    return encode_message(STATUS_TYPE, {**fields, "header": {
+        "stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id}})
 
 
 def _rows(raws: Sequence[bytes]) -> list[tuple[np.ndarray, np.ndarray]]:

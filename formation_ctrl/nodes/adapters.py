@@ -21,6 +21,9 @@ Commands (twist kind): ``TwistStamped`` (default) or ``Twist`` (no header) on ``
 Topic names are relative or absolute ROS names, so ``-r`` remaps them.
 
 Only the message classes are ROS-specific; the conversions are duck-typed (no rclpy import).
+``PoseStamped`` inputs are taken raw (:attr:`PoseInput.raw`): the serialized message is decoded
+with numpy (:func:`formation_ctrl.bag.codec.decode_header_doubles`), much cheaper than rclpy's
+deserialization into a message object.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
+
+from formation_ctrl.bag.codec import decode_header_doubles
 
 POSE_TYPES = ("PoseStamped", "PoseWithCovarianceStamped", "Odometry", "tf")
 CMD_TYPES = ("TwistStamped", "Twist")
@@ -56,7 +61,15 @@ def _pose7(pose: Any) -> np.ndarray:
 
 
 def from_pose_stamped(msg: Any) -> list[Sample]:
-    """PoseStamped -> one sample."""
+    """PoseStamped, a message or its serialized CDR (``bytes``, as a raw subscription takes it)
+    -> one sample.
+
+    Raises:
+        BagError: ``bytes`` that are not little-endian plain CDR (another encapsulation) or
+            are truncated; deserialize them and convert the message instead.
+    """
+    if isinstance(msg, bytes):
+        return [decode_header_doubles(msg, 7)]
     return [(_stamp_ns(msg.header.stamp), msg.header.frame_id, _pose7(msg.pose))]
 
 
@@ -96,6 +109,7 @@ class PoseInput:
     type_name: str                              # package/msg/Type
     topic: str                                  # relative or absolute ROS name
     convert: Callable[[Any], list[Sample]]      # message -> samples
+    raw: bool = False                           # convert takes the serialized message (bytes)
 
     def msg_class(self) -> type:
         """The message class (raises AdapterError when its package is not installed)."""
@@ -129,7 +143,8 @@ def pose_input(kind: str, vehicle: str | None, frame_pair: tuple[str, str] = ("m
         return PoseInput(kind, _TYPE_NAMES[kind], TF_TOPIC,
                          lambda msg: from_tf(msg, parent, child))
     suffix = "odom" if kind == "Odometry" else "pose"
-    return PoseInput(kind, _TYPE_NAMES[kind], prefix + suffix, _CONVERTERS[kind])
+    return PoseInput(kind, _TYPE_NAMES[kind], prefix + suffix, _CONVERTERS[kind],
+                     raw=kind == "PoseStamped")
 
 
 def frame_pair(values: list[str], param: str) -> tuple[str, str]:

@@ -54,13 +54,16 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
+from formation_ctrl.bag import BagError
+from formation_ctrl.bag.codec import encode_command
 from formation_ctrl.commands import command_kind
 from formation_ctrl.nodes import adapters
 from msg_defs.msg import FollowerStatus
 from formation_ctrl.nodes import ros_common as rc
-from formation_ctrl.nodes.status_msg import status_message
+from formation_ctrl.nodes.status_msg import status_cdr
 from formation_ctrl.params import ParameterError
 from builtin_interfaces.msg import Time
 from formation_ctrl.runtime import (FollowerRuntime, RuntimeConfig, RuntimeGroup,
@@ -76,7 +79,7 @@ NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "co
                "cmd_type",
                "stale_timeout", "brake_deceleration", "resume_acceleration",
                "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
-               "delay_compensation", "uplink_delay", *HEALTH_PARAM_NAMES)
+               "delay_compensation", "uplink_delay", "status_period", *HEALTH_PARAM_NAMES)
 USAGE = ("usage: follower [--vehicles f1,f2,... [--batched]] --ros-args [-r __ns:=/f1] "
          "--params-file FILE\n  --batched: the followers of this process step one vectorized "
          "controller (same numbers, much less CPU)")
@@ -133,6 +136,12 @@ class FollowerNode(Node):
         except ValueError as err:
             raise ParameterError(str(err)) from None
         self._declare_adapters(config.references)
+        period = rc.declare(self, "status_period", 0.0, "publish the status at most this often "
+                            "(s, ROS time; 0 = every step); a fault status, and the step a "
+                            "fault ends, go out at once")
+        self.status_period_ns = round(max(0.0, float(period)) * 1e9)
+        self._status_stamp: int | None = None       # stamp (ns) of the last status sent
+        self._status_fault = False
         rc.declare_specs(self, self.scheme.parameters)
         values = {s.name: self.get_parameter(s.name).value for s in self.scheme.parameters}
         config = replace(config, dt=float(values.get("dt", 0.01)))
@@ -230,11 +239,15 @@ class FollowerNode(Node):
         self.cmd_type = rc.message_class(self.cmd_type_name)
         self.cmd_pub = self.create_publisher(self.cmd_type, self.command.topic_suffix, rc.DATA_QOS)
         self.status_pub = self.create_publisher(FollowerStatus, "status", rc.DATA_QOS)
+        self.cmd_frame = f"{self.vehicle}/base_link"
+        self.cmd_raw = hasattr(self.cmd_type(), "header")   # stamped: published serialized
         self.reference_subs = [self.create_subscription(
             self.ref_classes[ref], self.ref_inputs[ref].topic,
-            lambda m, r=ref: self._on_reference(r, m), self.control_qos) for ref in runtime.refs]
+            lambda m, r=ref: self._on_reference(r, m), self.control_qos,
+            raw=self.ref_inputs[ref].raw) for ref in runtime.refs]
         self.own_sub = self.create_subscription(self.own_class, self.own_input.topic,
-                                                self._on_own_pose, self.control_qos)
+                                                self._on_own_pose, self.control_qos,
+                                                raw=self.own_input.raw)
         self.input_subs = self.reference_subs + [self.own_sub]
         if runtime.needs.neighbors:
             from msg_defs.msg import Neighbors
@@ -291,12 +304,23 @@ class FollowerNode(Node):
 
     # --- inputs (messages -> arrays) -------------------------------------------------------
     def _on_reference(self, ref: str, msg) -> None:
-        for stamp_ns, frame_id, pose in self.ref_inputs[ref].convert(msg):
+        for stamp_ns, frame_id, pose in self._samples(self.ref_inputs[ref], msg):
             self.runtime.on_reference(ref, stamp_ns, frame_id, pose, self._clock_ns())
 
     def _on_own_pose(self, msg) -> None:
-        for stamp_ns, frame_id, pose in self.own_input.convert(msg):
+        for stamp_ns, frame_id, pose in self._samples(self.own_input, msg):
             self.runtime.on_own_pose(stamp_ns, frame_id, pose, time.time_ns(), self._clock_ns())
+
+    @staticmethod
+    def _samples(pose_input: adapters.PoseInput, msg) -> list[adapters.Sample]:
+        """The samples of a message (raw input: its serialized bytes, decoded with numpy; a
+        writer with another CDR encapsulation is deserialized by rclpy instead)."""
+        try:
+            return pose_input.convert(msg)
+        except BagError:
+            if not pose_input.raw:
+                raise
+            return pose_input.convert(deserialize_message(msg, pose_input.msg_class()))
 
     def _clock_ns(self) -> int:
         """This node's ROS clock (ns; sim time from /clock under use_sim_time, 0 before the
@@ -321,20 +345,30 @@ class FollowerNode(Node):
             self.publish(out)
 
     def publish(self, out: StepOutput) -> None:
-        """Publish the command and status of one step (stamp: the own pose answered); nothing
-        once the context is shut down (a stop signal arrived)."""
+        """Publish the command of one step and, when due (:meth:`_status_due`), its status
+        (stamp: the own pose answered), both serialized here (fixed-layout CDR) and published
+        raw; nothing once the context is shut down (a stop signal arrived)."""
         if not self.context.ok():
             return
         status = out.status
-        stamp = rc.step_stamp(out.stamp_ns, 1)
-        msg = self.cmd_type()
-        if hasattr(msg, "header"):            # not a plain Twist
-            msg.header.stamp, msg.header.frame_id = stamp, f"{self.vehicle}/base_link"
-        self.command.fill(msg, out.command)
-        if hasattr(msg, "speed"):
-            msg.speed = float(status.get("commanded_speed", 0.0))
-        self.cmd_pub.publish(msg)
-        self.status_pub.publish(status_message(status, self.vehicle, stamp))
+        if not self.cmd_raw:                  # a plain Twist (no header): a message
+            self.cmd_pub.publish(self.command.fill(self.cmd_type(), out.command))
+        else:
+            self.cmd_pub.publish(encode_command(
+                self.command.name, out.command, out.stamp_ns, self.cmd_frame,
+                speed=float(status.get("commanded_speed", 0.0))))
+        if self._status_due(out.stamp_ns, bool(status.get("fault", False))):
+            self.status_pub.publish(status_cdr(status, self.vehicle, out.stamp_ns))
+
+    def _status_due(self, stamp_ns: int, fault: bool) -> bool:
+        """Whether this step's status goes out: every ``status_period`` (s of ROS time, from
+        the stamps; 0: every step), and at once while faulted or when the fault state changes."""
+        last = self._status_stamp
+        due = (last is None or fault or fault != self._status_fault or stamp_ns < last
+               or stamp_ns - last >= self.status_period_ns)
+        if due:
+            self._status_stamp, self._status_fault = stamp_ns, fault
+        return due
 
 
 class FollowerGroup:

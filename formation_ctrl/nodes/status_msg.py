@@ -1,20 +1,16 @@
-"""Build a ``msg_defs/FollowerStatus`` message from a controller's ``status()`` dict."""
+"""Serialize a ``msg_defs/FollowerStatus`` of a controller's ``status()`` dict (raw publish)."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from msg_defs.msg import FollowerStatus
-
-from formation_ctrl.bag import fill_status
+from formation_ctrl.bag import status_fields
+from formation_ctrl.bag.codec import encode_status
 from formation_ctrl.nodes.ros_common import MAP_FRAME
 
 
-def status_message(status: dict[str, Any], vehicle: str, stamp: Any) -> FollowerStatus:
-    """A FollowerStatus for ``vehicle`` at ``stamp`` (fields missing from ``status`` keep defaults)."""
-    msg = FollowerStatus()
-    fill_status(msg, {**status, "vehicle": vehicle})
-    if stamp is not None:
-        msg.header.stamp = stamp
-    msg.header.frame_id = MAP_FRAME
-    return msg
+def status_cdr(status: dict[str, Any], vehicle: str, stamp_ns: int) -> bytes:
+    """The CDR of the FollowerStatus of ``vehicle`` at ``stamp_ns`` (ns; frame ``map``) for
+    ``publisher.publish(bytes)``: fields missing from ``status`` keep their defaults, unknown
+    ones raise BagError (:func:`formation_ctrl.bag.status_fields`)."""
+    return encode_status(status_fields({**status, "vehicle": vehicle}), stamp_ns, MAP_FRAME)
