@@ -181,3 +181,10 @@ def test_status_period():
     sent = [k for k in range(30) if FollowerNode._status_due(slow, k * 10_000_000,
                                                              12 <= k <= 13)]
     assert sent == [0, 5, 10, 12, 13, 14, 19, 24, 29]
+
+
+def test_standard_definitions_match_the_typestore():
+    """The embedded standard messages the status encoder knows without loading the typestore."""
+    store = bagmod.typestore()
+    for msgtype in codec._STANDARD:
+        assert codec._fielddefs(msgtype) == list(store.fielddefs[msgtype][1]), msgtype

@@ -156,15 +156,35 @@ _PRIMITIVES = {"bool": "?", "byte": "B", "char": "B", "octet": "B", "int8": "b",
                "uint64": "Q", "float32": "f", "float64": "d"}
 
 
+# the standard messages the msg_defs messages embed (their definitions never change): known
+# here, so that encoding a status does not load the whole typestore (a quarter of a second)
+_STANDARD = {"std_msgs/msg/Header": (("stamp", "builtin_interfaces/msg/Time"),
+                                     ("frame_id", "string")),
+             "builtin_interfaces/msg/Time": (("sec", "int32"), ("nanosec", "uint32")),
+             "geometry_msgs/msg/Vector3": (("x", "float64"), ("y", "float64"), ("z", "float64"))}
+
+
+def _fielddefs(msgtype: str) -> list:
+    """rosbags field definitions ``[(name, (nodetype, detail))]`` of ``msgtype``."""
+    from rosbags.typesys.base import Nodetype
+
+    from formation_ctrl.bag.types import _parsed, typestore
+    if msgtype in _STANDARD:
+        return [(name, (Nodetype.NAME, t) if "/" in t else (Nodetype.BASE, (t, 0)))
+                for name, t in _STANDARD[msgtype]]
+    if msgtype.startswith("msg_defs/msg/"):
+        return _parsed(msgtype)[1]           # parsed from the .msg text (already, at import)
+    return typestore().fielddefs[msgtype][1]
+
+
 @lru_cache(maxsize=None)
 def _tree(msgtype: str) -> tuple[tuple[str, Any], ...]:
     """The fields of ``msgtype`` in wire order: ``(name, code)``, code a struct code, ``"s"``
     (string), ``"D"`` (float64 sequence) or the tree of a nested message."""
     from rosbags.typesys.base import Nodetype
 
-    from formation_ctrl.bag.types import typestore
     out: list[tuple[str, Any]] = []
-    for name, (nodetype, detail) in typestore().fielddefs[msgtype][1]:
+    for name, (nodetype, detail) in _fielddefs(msgtype):
         if nodetype == Nodetype.BASE and detail[0] == "string":
             out.append((name, "s"))
         elif nodetype == Nodetype.BASE and detail[0] in _PRIMITIVES:
