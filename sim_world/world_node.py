@@ -5,6 +5,8 @@ truth for evaluation only), ``/clock`` and, once, ``/formation/run_info`` (the s
 follower's parameters, latched). Subscribes each follower's command (``/<f>/cmd_vel``
 TwistStamped in the body frame, or ``cmd_drive`` / ``cmd_wrench`` for cars and fully actuated
 bodies, see :mod:`formation_ctrl.commands`; stamp = the pose stamp the command answers).
+The per-step messages (poses, odometry, /clock, commands) cross as serialized CDR
+(:mod:`formation_ctrl.bag.codec`): published raw, taken raw and decoded with numpy.
 Each step is sampled and advanced by :class:`sim_world.stepping.WorldStepper`, the same step
 the offline simulator uses.
 
@@ -48,11 +50,13 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String, UInt64
 
-from formation_ctrl.bag import (dump_yaml, encode_clock, encode_odometry,
+from formation_ctrl.bag import (BagError, dump_yaml, encode_clock, encode_odometry,
                                 encode_pose_stamped, run_info_dict)
+from formation_ctrl.bag.codec import decode_command
 from formation_ctrl.commands import command_kind
 from formation_ctrl.nodes import ros_common as rc
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog
@@ -134,9 +138,11 @@ class WorldNode(Node):
         self.sent_wall: dict[int, float] = {}     # stamp (ns) -> wall time the poses were sent
         self.command = command_kind(s.command_kind)
         cmd_type = rc.message_class(self.command.type_name)
+        self.cmd_type = cmd_type
         self.cmd_subs = [self.create_subscription(
             cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m),
-            rc.control_qos(self.qos_reliability)) for i, f in enumerate(s.follower_names)]
+            rc.control_qos(self.qos_reliability), raw=True)
+            for i, f in enumerate(s.follower_names)]
         if self.stepper.sensing:
             from msg_defs.msg import Neighbors
             self.neighbor_pubs = [self.create_publisher(Neighbors, f"/{f}/neighbors", rc.DATA_QOS)
@@ -150,9 +156,17 @@ class WorldNode(Node):
             String, rc.READY_TOPIC, lambda m: self.ready.add(m.data), rc.READY_QOS)
 
     # --- callbacks -------------------------------------------------------------------------
-    def _on_command(self, i: int, msg) -> None:
-        ns = rc.stamp_ns(msg.header.stamp)
-        cmd = self.command.read(msg)
+    def _read_command(self, raw: bytes) -> tuple[int, np.ndarray]:
+        """Stamp (ns) and ``(6,)`` command of a serialized command message (taken raw, decoded
+        with numpy; a writer with another CDR encapsulation is deserialized by rclpy)."""
+        try:
+            return decode_command(self.command.name, raw)
+        except BagError:
+            msg = deserialize_message(raw, self.cmd_type)
+            return rc.stamp_ns(msg.header.stamp), self.command.read(msg)
+
+    def _on_command(self, i: int, raw: bytes) -> None:
+        ns, cmd = self._read_command(raw)
         if not np.all(np.isfinite(cmd)):
             self.get_logger().warn(f"non-finite command from {self.setup.follower_names[i]} "
                                    "ignored", throttle_duration_sec=1.0)

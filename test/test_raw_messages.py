@@ -27,6 +27,7 @@ from formation_ctrl.nodes import ros_common as rc
 from formation_ctrl.nodes.follower_node import FollowerNode
 from formation_ctrl.nodes.status_msg import status_cdr
 from sim_world.scenario import build_setup
+from sim_world.world_node import WorldNode
 
 RNG = np.random.default_rng(14)
 STAMPS = [0, 10_000_000, 999_999_999, 1_000_000_000, 12_345_678_901]
@@ -92,6 +93,9 @@ def test_commands(kind, cls):
             msg.speed = speed
         raw = codec.encode_command(kind, cmd, ns, "f1/base_link", speed=speed)
         _same(deserialize_message(raw, cls), msg)
+        for data in (raw, bytes(serialize_message(msg))):    # the world's raw take
+            got_ns, got = codec.decode_command(kind, data)
+            assert got_ns == ns and np.array_equal(got, ck.read(msg))
     twist = RNG.normal(size=6)
     msg = TwistStamped()
     msg.header.stamp, msg.header.frame_id = _stamp(5), "base_link"
@@ -157,7 +161,8 @@ def test_raw_pose_take_decodes_like_the_message():
 
 
 def test_raw_pose_take_falls_back_for_another_encapsulation():
-    """A big-endian writer (other DDS implementations may be): rclpy deserializes it."""
+    """A big-endian writer (other DDS implementations may be): rclpy deserializes it (follower
+    poses, world commands)."""
     pose = np.array([1.5, -2.0, 0.25, 0.0, 0.0, 0.6, 0.8])
     big = bytes(bagmod.typestore().serialize_cdr(bagmod.make_pose_stamped(pose, 7, "map"),
                                                  bagmod.POSE_TYPE, little_endian=False))
@@ -167,6 +172,12 @@ def test_raw_pose_take_falls_back_for_another_encapsulation():
         codec.decode_header_doubles(codec.encode_pose_stamped(pose, 7)[:40], 7)
     ((ns, frame, got),) = FollowerNode._samples(adapters.pose_input("PoseStamped", None), big)
     assert (ns, frame) == (7, "map") and np.array_equal(got, pose)
+    twist = np.arange(6.0) - 2.5
+    big = bytes(bagmod.typestore().serialize_cdr(bagmod.make_twist_stamped(twist, 9, "f1"),
+                                                 bagmod.TWIST_TYPE, little_endian=False))
+    world = NS(command=command_kind("twist"), cmd_type=TwistStamped)
+    ns, got = WorldNode._read_command(world, big)
+    assert ns == 9 and np.array_equal(got, twist)
 
 
 def test_status_period():

@@ -92,6 +92,17 @@ def encode_command(kind: str, command: np.ndarray, ns: int, frame_id: str,
     return encode_twist_stamped(command, ns, frame_id)   # TwistStamped / WrenchStamped
 
 
+def decode_command(kind: str, raw: bytes) -> tuple[int, np.ndarray]:
+    """``(stamp_ns, command (6,))`` of the serialized command message of ``kind`` (the inverse
+    of :func:`encode_command`; raises BagError like :func:`decode_header_doubles`)."""
+    if kind == "drive":
+        from formation_ctrl.commands import DRIVE_FIELDS, drive_command
+        ns, _, fields = decode_header_doubles(raw, len(DRIVE_FIELDS))
+        return ns, drive_command(fields)
+    ns, _, command = decode_header_doubles(raw, 6)
+    return ns, command
+
+
 _ZEROS36 = bytes(36 * 8)
 
 
