@@ -3,7 +3,12 @@
 The encoders write ``PoseStamped``, ``TwistStamped`` (and the header-plus-float64 command
 types), ``Odometry``, ``Clock`` and ``String`` byte-identical to rosbags/rclpy serialization
 (tested); the writer uses them because building a rosbags message object per sample costs more
-than the whole bag.
+than the whole bag, and the DDS hot path (world, follower) publishes their bytes raw because
+building and converting an rclpy message costs several times more (``Odometry``: ~110 against
+~15 us per publish, 2-core machine). :func:`encode_message` / :func:`encode_status` write any
+message of numbers, strings, float64 sequences and nested such messages (``FollowerStatus``)
+along its definition. :func:`decode_header_doubles` / :func:`decode_command` decode one raw
+message taken from a subscription.
 
 :func:`decode_stamped` decodes many messages of a ``Header [string] float64[...]`` layout at once
 with numpy. It is kept instead of rosbags' ``deserialize_cdr`` per message because it is much
