@@ -128,15 +128,17 @@ def step_cpu(cpu: dict[int, tuple[str, float]], samples: dict[int, list[tuple[fl
     return {k: 1e3 * sum(v) / len(v) / steps for k, v in kinds.items()}
 
 
-def ratio(pairs: int, t_end: float, work: Path) -> None:
-    """``formation-run v_shape`` against the bare ceiling, interleaved A B A B ...; prints each
-    run's steps/s and CPU ms per step, the medians and the ratio project / ceiling."""
+def ratio(pairs: int, t_end: float, work: Path, per_process: str = "auto") -> None:
+    """``formation-run v_shape`` (``--followers-per-process per_process``; auto: as a user runs
+    it) against the bare ceiling (one process per follower), interleaved A B A B ...; prints
+    each run's steps/s and CPU ms per step, the medians and the ratio project / ceiling."""
     import bench_ceiling
     env = bench_ceiling.bench_env(int(os.environ["ROS_DOMAIN_ID"]))
     project, ceiling = [], []
     print(f"{'run':<22} {'steps/s':>8}  CPU ms per step (stepping window)")
     for i in range(pairs):
-        s = run("v_shape", "lockstep", t_end, work, f"ratio_{i}")
+        s = run("v_shape", "lockstep", t_end, work, f"ratio_{i}",
+                ("--followers-per-process", per_process))
         project.append(s["steps"] / s["wall_time_s"])
         print(f"{f'A{i + 1} formation-run':<22} {project[-1]:>8.1f}  "
               f"{bench_ceiling.cpu_text(s['cpu_ms_per_step'])}", flush=True)
@@ -185,12 +187,15 @@ def main() -> None:
     parser.add_argument("--ratio", action="store_true",
                         help="only formation-run v_shape against the bare rclpy ceiling")
     parser.add_argument("--pairs", type=int, default=3, help="--ratio: A B pairs (default 3)")
+    parser.add_argument("--followers-per-process", default="auto", metavar="K",
+                        help="--ratio: formation-run's option (default auto, as a user runs it; "
+                             "1 = one process per follower, as the ceiling)")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_dds_"))
     with rosenv.claim_domain(USER_DOMAIN, owner="bench_dds") as lock:
         os.environ.update(rosenv.lease(lock))   # formation-run accepts the held domain
         if args.ratio:
-            ratio(args.pairs, args.t_end, work)
+            ratio(args.pairs, args.t_end, work, args.followers_per_process)
         elif args.scaling:
             scaling(args.t_end, work)
         else:
