@@ -4,7 +4,10 @@ Simulator side (it rebuilds the recorded scenario's world for a closed-loop re-r
 ``formation-replay --rerun``. The bag is read and evaluated with :mod:`formation_ctrl.evaluation`.
 Each follower is a :class:`~formation_ctrl.runtime.FollowerRuntime` in lockstep (exact) mode, as
 the DDS follower node runs it, fed the inputs its scheme needs (reference poses, own pose,
-neighbours, the leader's twist for a comparison baseline).
+neighbours, the leader's twist for a comparison baseline). Followers that shared a process in
+the run (run_info ``follower_groups``) step one :class:`~formation_ctrl.runtime.RuntimeGroup`
+again: a batched controller is the same math, vectorized, equal only to round-off to one
+controller per follower, and a re-run is compared bit for bit.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 from formation_ctrl.evaluation import (EvaluationError, default_windows, evaluate_follower,
                                        format_value, formation_geometry, in_window, load_run,
                                        spec_kind_of, window_metrics)
-from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
+from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup
 from formation_ctrl.schemes import Scheme, SchemeError, get_scheme
 from sim_world.scenario import build_setup
 from sim_world.stepping import WorldStepper
@@ -40,6 +43,25 @@ def recorded_neighbors(run: Any, follower: str) -> dict[int, np.ndarray]:
         out[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = np.array(
             [[p.x, p.y, p.z] for p in msg.positions], float).reshape(-1, 3)
     return out
+
+
+def _steppers(runtimes: dict[str, FollowerRuntime], groups: list[list[str]]
+              ) -> tuple[list, set[str]]:
+    """One callable per process of the run, ``step(ns) -> {follower: StepOutput}`` (the
+    followers of a recorded group, all of them re-run, step one :class:`RuntimeGroup`), and the
+    followers that share their group's reference inputs (fed through the group's first)."""
+    batched = all(rt.scheme.batch_from_params is not None for rt in runtimes.values())
+    grouped = [list(g) for g in groups
+               if batched and len(g) > 1 and all(f in runtimes for f in g)]
+    alone = [f for f in runtimes if not any(f in g for g in grouped)]
+    steppers, shared = [], set()
+    for group in grouped:
+        batch = RuntimeGroup([runtimes[f] for f in group])
+        shared |= {group[i] for i in batch.shared}
+        steppers.append(lambda ns, b=batch, g=group: {g[i]: out for i, out in b.step(ns)})
+    for f in alone:
+        steppers.append(lambda ns, f=f: {f: runtimes[f].step(ns)})
+    return steppers, shared
 
 
 def rerun(path: str | Path, preset: str | None = None,
@@ -99,6 +121,7 @@ def rerun(path: str | Path, preset: str | None = None,
         runtimes = {f: FollowerRuntime(scheme, params[f], RuntimeConfig(
             name=f, references=tuple(refs_names[f]), sync="exact", t_start=run.t_start,
             dt=run.dt, input_guard=bool(input_guard))) for f in names}
+        steppers, shared_refs = _steppers(runtimes, run.info.get("follower_groups") or [])
     except Exception as err:
         raise EvaluationError(f"cannot build the controllers: {err}") from err
     all_refs = sorted({r for f in names for r in refs_names[f]})
@@ -129,7 +152,7 @@ def rerun(path: str | Path, preset: str | None = None,
     for k in range(n):
         ns = int(stamps[k])
         sample = stepper.sample(k) if closed_loop else None
-        step_cmd = []
+        fed = set()
         for f in names:
             rt = runtimes[f]
             if closed_loop:
@@ -137,10 +160,9 @@ def rerun(path: str | Path, preset: str | None = None,
             else:
                 i, ok = run.poses[f].at(stamps[k:k + 1])
                 if not ok[0]:
-                    step_cmd.append(np.zeros(6))
                     continue
                 own = run.poses[f].values[i[0]]
-            for r in refs_names[f]:
+            for r in refs_names[f] if f not in shared_refs else ():
                 rt.on_reference(r, ns, "map", ref_pose[r][k])
             if f in sensing:
                 detections = (sample.neighbors[setup.follower_names.index(f)] if closed_loop
@@ -150,7 +172,14 @@ def rerun(path: str | Path, preset: str | None = None,
             if rt.needs.leader_twist:
                 rt.on_leader_twist(ns, lead_tw[k])
             rt.on_own_pose(ns, "map", np.asarray(own), ns)
-            out = rt.step(ns)
+            fed.add(f)
+        outputs = {f: out for step_group in steppers for f, out in step_group(ns).items()}
+        step_cmd = []
+        for f in names:
+            rt, out = runtimes[f], outputs.get(f)
+            if f not in fed:
+                step_cmd.append(np.zeros(6))
+                continue
             if out is None:                     # an input rejected or missing: command held
                 step_cmd.append(rt.last_command())
                 continue

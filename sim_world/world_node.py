@@ -84,6 +84,10 @@ class WorldNode(Node):
                                    "wait for the recorder before step 0 and throttle to it")
         self.recorder_window = p("recorder_window", 400, "lockstep: max steps the recorder may lag behind")
         self.run_id = p("run_id", "", "run identifier recorded in run_info")
+        groups = p("follower_groups", [""], "followers stepping one batched controller, one "
+                                            "'f1,f2' entry per process (recorded in run_info, so "
+                                            "a re-run batches them the same way)")
+        self.follower_groups = [g.split(",") for g in groups if g]
         t_end = p("t_end", math.nan, "override the scenario's end time (s); NaN = keep")
         self.qos_reliability = p("qos_reliability", rc.DEFAULT_RELIABILITY,
                                  "command subscriptions (volatile): best_effort (matches every "
@@ -185,7 +189,8 @@ class WorldNode(Node):
     def run_info(self) -> dict:
         """The ``/formation/run_info`` record (the same layout offline bags carry)."""
         return run_info_dict(self.setup, mode=self.mode, run_id=self.run_id,
-                             preset=self.setup.extra.get("preset", ""))
+                             preset=self.setup.extra.get("preset", ""),
+                             follower_groups=self.follower_groups)
 
     def intruder(self) -> str:
         """'' if no other node publishes the world's own topics, else which topic and nodes."""

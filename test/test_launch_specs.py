@@ -201,7 +201,7 @@ def test_launch_file_starts_what_formation_run_starts(scenario, tmp_path, monkey
         assert (node.namespace or "") == spec.namespace
         assert [dumped(p) for p in node.parameters] == [dumped(spec.parameters)]
     launched = {f"{n.namespace or ''}/{n.name}": (n.executable, n.parameters[0]) for n in nodes}
-    ran = sections(formation_run_starts(scenario, tmp_path / "run"))
+    ran = sections(formation_run_starts(scenario, tmp_path / "run", "--followers-per-process", "1"))
     assert list(launched) == list(ran)
     for fqn, (exe, params) in launched.items():
         assert exe == ran[fqn][0], fqn

@@ -52,9 +52,11 @@ def layout_topics(world_vehicles: Iterable[str], follower_names: Iterable[str],
     return topics
 
 
-def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = None
-                  ) -> dict[str, Any]:
-    """The ``/formation/run_info`` mapping of a :class:`~sim_world.scheme.Setup`."""
+def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = None,
+                  follower_groups: list[list[str]] | None = None) -> dict[str, Any]:
+    """The ``/formation/run_info`` mapping of a :class:`~sim_world.scheme.Setup`;
+    ``follower_groups``: followers that stepped one batched controller (one list per process
+    of several; default none)."""
     return plain({
         "run_id": run_id,
         "scenario": setup.scenario,
@@ -68,6 +70,7 @@ def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = No
         "follower_names": list(setup.follower_names),
         "reference_names": list(setup.reference_names),
         "followers": {f: dict(setup.controller_params(f)) for f in setup.follower_names},
+        "follower_groups": [list(g) for g in follower_groups or () if len(g) > 1],
     })
 
 

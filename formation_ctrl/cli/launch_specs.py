@@ -54,6 +54,7 @@ class RunOptions:
     markers: bool = True             # run the markers node
     checkpoint_dir: Path | None = None  # where followers save learned weights (None: nowhere)
     progress: bool = False           # world prints 'progress k n' lines (for formation-run)
+    followers_per_process: int = 1   # followers per process (one batched controller each)
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,8 @@ def node_specs(setup: Setup, options: RunOptions) -> list[NodeSpec]:
         "command_timeout": options.command_timeout,
         "wait_for_recorder": options.bag_path is not None, "run_id": options.run_id,
         "progress": options.progress, "qos_reliability": options.qos,
+        "follower_groups": [",".join(g) for g in follower_groups(
+            setup.follower_names, options.followers_per_process)] or [""],
         "t_end": float(options.t_end) if options.t_end is not None else math.nan}))
     return specs
 
@@ -171,6 +174,14 @@ def auto_followers_per_process(n_followers: int, cores: int | None = None) -> in
     batched process steps its followers' controllers as one vectorized call."""
     cores = max(1, cores if cores is not None else (os.cpu_count() or 1))
     return max(1, math.ceil(n_followers / cores))
+
+
+def follower_groups(names: list[str], followers_per_process: int) -> list[list[str]]:
+    """The followers that share a process (groups of more than one), in :func:`processes`'
+    order."""
+    per = max(1, followers_per_process)
+    return [list(names[i:i + per]) for i in range(0, len(names), per) if per > 1
+            and len(names[i:i + per]) > 1]
 
 
 def processes(specs: list[NodeSpec], followers_per_process: int = 1) -> list[ProcessSpec]:

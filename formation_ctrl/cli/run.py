@@ -293,14 +293,14 @@ def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: P
     from formation_ctrl.cli.launch_specs import (RunOptions, auto_followers_per_process,
                                                  node_specs, processes)
     from formation_ctrl.cli.processes import executable
-    options = RunOptions(scenario=str(args.scenario), preset=args.preset, mode=args.mode,
-                         qos=args.qos, command_timeout=args.command_timeout, t_end=args.t_end,
-                         run_id=name, bag_path=bag_path, markers=args.markers,
-                         checkpoint_dir=work, progress=True)
-    started = {}
     per = args.followers_per_process
     if per == "auto":
         per = auto_followers_per_process(len(setup.follower_names))
+    options = RunOptions(scenario=str(args.scenario), preset=args.preset, mode=args.mode,
+                         qos=args.qos, command_timeout=args.command_timeout, t_end=args.t_end,
+                         run_id=name, bag_path=bag_path, markers=args.markers,
+                         checkpoint_dir=work, progress=True, followers_per_process=per)
+    started = {}
     for proc in processes(node_specs(setup, options), per):
         params = work / f"{proc.params_name}.yaml"
         params.write_text(proc.params_text())
