@@ -225,8 +225,10 @@ class WorldNode(Node):
             followers_ok = all(self.cmd_subs[i].get_publisher_count() >= 1
                                and self.pose_pubs[own[f]].get_subscription_count() >= 1
                                for i, f in enumerate(s.follower_names))
-            followers_ok &= all(self.pose_pubs[own[r]].get_subscription_count()
-                                >= len(s.follower_names)
+            # a reference is heard by every follower process (a batched process subscribes
+            # once for its members: each follower's readiness and writers_matched below say
+            # every reader of the graph has matched)
+            followers_ok &= all(self.pose_pubs[own[r]].get_subscription_count() >= 1
                                 for r in s.reference_names if r in own)
             recorder_ok = not self.wait_for_recorder or self.recorder_progress >= 0
             # data is volatile: every reader must have matched before step 0 (the recorder
