@@ -75,6 +75,7 @@ setup(
         "tqdm>=4.66",
         "psutil>=5.9",
         "clarabel>=0.11,<0.12",   # QP of the collision-avoidance safety filter (several constraints)
+        "dask[distributed]==2026.11.0",  # formation-mc: runs its chunks on a Dask cluster
     ],
     extras_require={"build": ROS_GENERATORS,
                     # colcon: test/test_ros_install.py builds the package as a ROS workspace would

@@ -1,20 +1,28 @@
-"""Benchmark of the Monte-Carlo evaluation: 1000 runs of the 25 s V-shape, batched vs looped.
+"""Benchmark of the Monte-Carlo evaluation: N runs of the V-shape, in process vs on Dask.
 
-Batched: :func:`sim_world.monte_carlo.run_batched` (the scheme's batched runner; for the V-shape
-one NNAdaptiveBatch of 3000 rows, all runs stepped together), with the default randomization of
-:class:`~sim_world.monte_carlo.MCConfig`
-(so the leader is re-simulated per run). Looped: the *same* runs one by one through
-``run_offline`` (:func:`run_looped`); only the first ``--loop-runs`` are run and the time is
-extrapolated linearly to N (said so in the output), and their metrics are compared with the
-batched ones.
+Batched: the scheme's batched runner (for the V-shape one NNAdaptiveBatch of N x 3 rows, all
+runs of a chunk stepped together), with the default randomization of
+:class:`~sim_world.monte_carlo.MCConfig` (so the leader is re-simulated per run), timed
 
-    .venv/bin/python scripts/bench_mc.py [-n 1000] [--loop-runs 20] [--workers 1 2]
+* in process (``formation-mc --workers 0``: one batch of N runs), and
+* on a Dask LocalCluster of W worker processes (``formation-mc --workers W``: W chunks of N / W
+  runs); the time includes starting and closing the cluster (as formation-mc does), the
+  time of the runs alone is printed beside it.
+
+The engines are timed interleaved (A B C A B C ...; other processes load the machine), medians
+printed, and every engine's metrics are checked equal to the first's. Looped: the *same* runs one
+by one through ``run_offline`` (:func:`run_looped`); only the first ``--loop-runs`` are run and
+the time is extrapolated linearly to N (said so in the output), and their metrics are compared
+with the batched ones.
+
+    .venv/bin/python scripts/bench_mc.py [-n 1000] [--t-end 10] [--workers 0 1 2] [--repeat 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -27,16 +35,41 @@ from sim_world import monte_carlo as mc
 from sim_world.scenario import build_setup, load_scenario
 
 
+def timed(scenario: dict, setup, cfg: mc.MCConfig, workers: int) -> tuple[float, float, dict]:
+    """(total s, runs-only s, per-run metrics) of one batched evaluation on ``workers``
+    (0: in process)."""
+    t0 = time.perf_counter()
+    client = mc.local_cluster(workers) if workers > 0 else None
+    try:
+        t1 = time.perf_counter()
+        res = mc.monte_carlo(scenario, setup, cfg, client=client)
+        t2 = time.perf_counter()
+    finally:
+        if client is not None:
+            mc.close_client(client)
+    return time.perf_counter() - t0, t2 - t1, res["per_run"]
+
+
+def _label(workers: int) -> str:
+    return "in process" if workers == 0 else f"LocalCluster, {workers} worker(s)"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-n", type=int, default=1000, help="runs (default 1000)")
-    ap.add_argument("--loop-runs", type=int, default=20, help="looped runs measured (default 20)")
-    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2],
-                    help="process counts of the batched path to time (default 1 2)")
+    ap.add_argument("--t-end", type=float, help="override the scenario's t_end (s)")
+    ap.add_argument("--loop-runs", type=int, default=20,
+                    help="looped runs measured (default 20; 0: skip)")
+    ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2],
+                    help="engines to time: 0 = in process, W = LocalCluster of W workers "
+                    "(default 0 1 2)")
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds (default 3)")
     ap.add_argument("--scenario", default="v_shape")
     args = ap.parse_args(argv)
 
     scenario = load_scenario(args.scenario)
+    if args.t_end is not None:
+        scenario["t_end"] = float(args.t_end)
     setup = build_setup(scenario)
     cfg = mc.MCConfig(runs=args.n)
     var = mc.sample_variants(cfg, len(setup.follower_names))
@@ -46,39 +79,47 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {os.cpu_count()} cores, load average at start "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
-    batched = {}
+    totals: dict[int, list[float]] = {w: [] for w in args.workers}
+    runs_only: dict[int, list[float]] = {w: [] for w in args.workers}
+    first = None
+    for r in range(args.repeat):
+        for w in args.workers:
+            total, only, per_run = timed(scenario, setup, cfg, w)
+            totals[w].append(total)
+            runs_only[w].append(only)
+            first = first or per_run
+            same = all(np.array_equal(first[k], per_run[k], equal_nan=True)
+                       for k in mc.METRICS)
+            print(f"round {r + 1}, {_label(w)}: {args.n / total:.1f} runs/s ({total:.1f} s; "
+                  f"runs alone {only:.1f} s){'' if same else '  METRICS DIFFER'}"
+                  f"  (load {os.getloadavg()[0]:.2f})", flush=True)
+    base = statistics.median(totals[args.workers[0]])
     for w in args.workers:
-        t0 = time.perf_counter()
-        res = mc.run_batched_parallel(setup, cfg, var, workers=w)
-        dt = time.perf_counter() - t0
-        batched[w] = (dt, res)
-        print(f"batched, {w} process(es): {args.n} runs in {dt:.1f} s = {args.n / dt:.1f} runs/s"
-              f"  (load now {os.getloadavg()[0]:.2f})", flush=True)
+        med = statistics.median(totals[w])
+        print(f"median {_label(w)}: {args.n / med:.1f} runs/s ({med:.1f} s, runs alone "
+              f"{statistics.median(runs_only[w]):.1f} s); rate x{base / med:.2f} of "
+              f"{_label(args.workers[0])}")
 
     m = min(args.loop_runs, args.n)
-    t0 = time.perf_counter()
-    loop = mc.run_looped(scenario, setup, cfg, var.subset(np.arange(m)))
-    dt_loop = time.perf_counter() - t0
-    per_run = dt_loop / m
-    print(f"looped (run_offline one by one): {m} runs measured in {dt_loop:.1f} s = "
-          f"{per_run:.2f} s/run -> EXTRAPOLATED {args.n} runs: {per_run * args.n:.0f} s = "
-          f"{1 / per_run:.2f} runs/s")
-    best_w, (best_dt, res) = min(batched.items(), key=lambda kv: kv[1][0])
-    print(f"speed-up batched ({best_w} proc.) vs looped: {per_run * args.n / best_dt:.0f}x; "
-          f"target 1000 runs < 60 s: {'met' if best_dt * 1000 / args.n < 60 else 'NOT met'} "
-          f"({best_dt * 1000 / args.n:.1f} s per 1000 runs)")
-    worst = 0.0
-    for key in mc.METRICS:
-        a, b = res["per_run"][key][:m], loop["per_run"][key]
-        both = np.isfinite(a) & np.isfinite(b)
-        if not np.array_equal(np.isfinite(a), np.isfinite(b)):
-            worst = np.inf
-        elif both.any():
-            worst = max(worst, float(np.max(np.abs(a[both] - b[both]) / (1 + np.abs(b[both])))))
-    print(f"batched vs looped metrics on the {m} common runs: max relative difference {worst:.1e}")
-    fail = mc.failure_summary(res["per_run"])
+    if m > 0:
+        t0 = time.perf_counter()
+        loop = mc.run_looped(scenario, setup, cfg, var.subset(np.arange(m)))
+        per_run = (time.perf_counter() - t0) / m
+        print(f"looped (run_offline one by one): {m} runs measured = {per_run:.2f} s/run -> "
+              f"EXTRAPOLATED {args.n} runs: {per_run * args.n:.0f} s = {1 / per_run:.2f} runs/s")
+        worst = 0.0
+        for key in mc.METRICS:
+            a, b = first[key][:m], loop["per_run"][key]
+            both = np.isfinite(a) & np.isfinite(b)
+            if not np.array_equal(np.isfinite(a), np.isfinite(b)):
+                worst = np.inf
+            elif both.any():
+                worst = max(worst, float(np.max(np.abs(a[both] - b[both]) / (1 + np.abs(b[both])))))
+        print(f"batched vs looped metrics on the {m} common runs: max relative difference "
+              f"{worst:.1e}")
+    fail = mc.failure_summary(first)
     print(f"failures in the {args.n} runs: {fail['failed']} ({100 * fail['rate']:.1f} %)")
-    for key, s in mc.distributions(res["per_run"]).items():
+    for key, s in mc.distributions(first).items():
         print(f"  {key:<18} median {s['median']:.4g}  p95 {s['p95']:.4g}  worst {s['worst']:.4g}"
               f"  n/a {s['n_nan']}")
     return 0

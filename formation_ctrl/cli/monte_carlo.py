@@ -1,12 +1,16 @@
 """``formation-mc SCENARIO``: Monte-Carlo evaluation of a scenario over N randomized variants.
 
 Runs offline (ROS-free, :mod:`sim_world.monte_carlo`): scenarios of a scheme whose Monte-Carlo
-hooks have a batched runner are stepped all runs at once (progress over time steps); other
-schemes, or ``--loop``, run the variants one by one through the offline simulator (progress over
-runs). Which randomizations a scheme applies is the scheme's (``--help`` lists them); one set
-in the configuration that the scheme does not apply is an error. Prints a table of the
+hooks have a batched runner are stepped many runs at once; other schemes, or ``--loop``, run the
+variants one by one through the offline simulator. The runs go in a few large chunks to a Dask
+cluster: a LocalCluster of ``--workers`` processes on 127.0.0.1 (default one per core), or an
+existing scheduler (``--scheduler tcp://host:8786``); ``--workers 0`` runs everything in this
+process (no Dask). Same numbers for the same seed either way. Which randomizations a scheme
+applies is the scheme's (``--help`` lists them); one set in the configuration that the scheme
+does not apply is an error. Prints a table of the
 distributions (median, p95, worst), writes ``report.json`` with every figure and per-run value
-and PNG histograms to ``--out``. Exit code 0 = ran, 2 = bad input (one-line reason on stderr).
+and PNG histograms to ``--out``. Exit code 0 = ran, 2 = bad input or unusable cluster (one-line
+reason on stderr), 130 = interrupted (Ctrl-C; the cluster is closed).
 """
 
 from __future__ import annotations
@@ -33,7 +37,8 @@ EPILOG = """configuration file (YAML; every field optional, defaults shown by --
 examples:
   formation-mc v_shape -n 1000
   formation-mc v_shape -n 200 --config mc.yaml --out results/mc_v
-  formation-mc v_shape -n 4 --t-end 3 --no-plots
+  formation-mc v_shape -n 4 --t-end 3 --no-plots --workers 0   (in this process, no Dask)
+  formation-mc v_shape -n 10000 --scheduler tcp://10.0.0.5:8786  (an existing Dask cluster)
   formation-mc hexagon -n 20            (a scheme without a batched runner: looped)
 """
 
@@ -84,8 +89,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "run_offline even when the batched path is available")
     p.add_argument("--t-end", type=float, metavar="T", help="override the scenario's t_end (s)")
     p.add_argument("--workers", type=int, metavar="W",
-                   help="processes for the batched path, each stepping a share of the runs "
-                   "as one batch (default: min(2, cores) for >= 100 runs, else 1)")
+                   help="worker processes of the local Dask cluster (127.0.0.1), each running "
+                   "its chunk of runs; 0 = everything in this process, no Dask "
+                   f"(default: one per core, {os.cpu_count() or 1} here)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on an existing Dask cluster instead (e.g. tcp://host:8786; its "
+                   "workers need this package installed)")
+    p.add_argument("--chunks", type=int, metavar="C", help="chunks the runs are split into "
+                   "(default: one per worker thread; fewer, larger chunks batch better)")
+    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds to reach --scheduler and find a worker (default 10)")
     p.add_argument("--show-config", action="store_true",
                    help="print the effective configuration as YAML and exit")
     return p
@@ -110,9 +123,8 @@ def format_table(result: dict[str, Any], elapsed: float) -> str:
     for note in result["notes"]:
         lines.append(f"note: {note}")
     n = f["runs"]
-    procs = f", {result['workers']} processes" if result.get("workers", 1) > 1 else ""
-    lines.append(f"{result['mode']}: {n} runs in {elapsed:.2f} s ({n / elapsed:.1f} runs/s"
-                 f"{procs})")
+    lines.append(f"{result['mode']}: {n} runs in {elapsed:.2f} s ({n / elapsed:.1f} runs/s, "
+                 f"{result.get('engine', 'in process')})")
     return "\n".join(lines)
 
 
@@ -152,6 +164,51 @@ def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> l
     return paths
 
 
+def _client(args: argparse.Namespace) -> Any:
+    """The Dask client the runs go to (None: in this process)."""
+    from sim_world import monte_carlo as mc
+
+    if args.scheduler:
+        try:
+            return mc.connect(args.scheduler, args.connect_timeout)
+        except mc.ClusterError as err:
+            raise _Fail(f"--scheduler: {err}") from None
+    workers = (os.cpu_count() or 1) if args.workers is None else args.workers
+    return mc.local_cluster(workers) if workers > 0 else None
+
+
+def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any, cfg: Any,
+                 client: Any) -> dict[str, Any]:
+    """:func:`sim_world.monte_carlo.monte_carlo` with a progress bar (stderr); adds
+    ``engine`` (where the runs ran) and ``workers`` (worker threads, 0 in process)."""
+    from tqdm import tqdm
+
+    from sim_world import monte_carlo as mc
+
+    engine = mc.describe_client(client) if client is not None else "in process"
+    workers = sum(client.nthreads().values()) if client is not None else 0
+    bar: list = []
+
+    def on_start(mode: str, total: int, unit: str) -> None:
+        bar.append(tqdm(total=total, unit=unit, desc=f"formation-mc {scenario['name']} "
+                        f"({mode}, {cfg.runs} runs)", file=sys.stderr, leave=False,
+                        mininterval=0.1 if sys.stderr.isatty() else 0.5,
+                        bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} [{elapsed}<{remaining}, "
+                        "{rate_fmt}]"))
+
+    try:
+        result = mc.monte_carlo(scenario, setup, cfg, loop=args.loop, preset=args.preset,
+                                progress=lambda k: bar[0].update(k), on_start=on_start,
+                                client=client, chunks=args.chunks)
+    except mc.ClusterError as err:
+        raise _Fail(str(err)) from None
+    finally:
+        for b in bar:
+            b.close()
+    result["engine"], result["workers"] = engine, workers
+    return result
+
+
 def _run(args: argparse.Namespace) -> int:
     from formation_ctrl.schemes import SchemeError
     from sim_world import monte_carlo as mc
@@ -167,9 +224,12 @@ def _run(args: argparse.Namespace) -> int:
         if args.seed is not None:
             flags["seed"] = args.seed
         cfg = mc.config_from_dict(flags, "command line", cfg)
-        if args.workers is not None and args.workers < 1:
-            raise _Fail("--workers: must be >= 1")
-        workers = args.workers or (min(2, os.cpu_count() or 1) if cfg.runs >= 100 else 1)
+        if args.workers is not None and args.workers < 0:
+            raise _Fail("--workers: must be >= 0")
+        if args.workers is not None and args.scheduler:
+            raise _Fail("--workers and --scheduler exclude each other")
+        if args.chunks is not None and args.chunks < 1:
+            raise _Fail("--chunks: must be >= 1")
         if args.show_config:
             import yaml
             print(yaml.safe_dump(cfg.as_dict(), sort_keys=False), end="")
@@ -181,25 +241,14 @@ def _run(args: argparse.Namespace) -> int:
     except (ScenarioError, SchemeError, mc.MCConfigError, _Fail) as err:
         raise _Fail(str(err)) from None
 
-    from tqdm import tqdm
-
-    bar: list = []
-
-    def on_start(mode: str, total: int) -> None:
-        bar.append(tqdm(total=total, unit="step" if mode == "batched" else "run",
-                        desc=f"formation-mc {scenario['name']} ({mode}, {cfg.runs} runs)",
-                        file=sys.stderr, leave=False))
-
     t0 = time.perf_counter()
+    client = _client(args)
     try:
-        result = mc.monte_carlo(scenario, setup, cfg, loop=args.loop, preset=args.preset,
-                                progress=lambda k: bar[0].update(k), on_start=on_start,
-                                workers=workers)
+        result = _monte_carlo(args, scenario, setup, cfg, client)
     finally:
-        for b in bar:
-            b.close()
+        if client is not None:
+            mc.close_client(client)
     elapsed = time.perf_counter() - t0
-    result["workers"] = workers if result["mode"] == "batched" else 1
     print(format_table(result, elapsed), flush=True)
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -211,7 +260,7 @@ def _run(args: argparse.Namespace) -> int:
             "scenario": scenario["name"], "scheme": scenario["scheme"], "preset": args.preset,
             "t_end": scenario["t_end"], "mode": result["mode"], "runs": cfg.runs,
             "elapsed_s": elapsed, "runs_per_s": cfg.runs / elapsed,
-            "workers": result["workers"],
+            "engine": result["engine"], "workers": result["workers"],
             "config": cfg.as_dict(), "notes": result["notes"],
             "distributions": result["distributions"], "failures": result["failures"],
             "per_run": {k: v for k, v in result["per_run"].items()},
@@ -230,7 +279,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code (0 ran, 2 bad input)."""
+    """Entry point; returns the exit code (0 ran, 2 bad input or cluster, 130 Ctrl-C)."""
     args = build_parser().parse_args(argv)
     try:
         return _run(args)

@@ -1,11 +1,13 @@
 """Monte-Carlo execution: the runs of a configuration, batched or looped, and the summary.
 
 * batched (:func:`run_batched`): the scheme's hooks step all runs at once
-  (``MonteCarloHooks.batched_runner``); :func:`run_batched_parallel` splits the runs over
-  processes (fork), each a batch; same numbers.
+  (``MonteCarloHooks.batched_runner``).
 * looped (:func:`run_looped`, any scheme): each variant's Setup (:func:`variant_setup`) runs
   through :func:`sim_world.offline.run_offline`; sensor noise and delay wrap the controllers,
   the other randomizations come from the scheme's hooks.
+
+:func:`monte_carlo` runs either in this process or, given a Dask client, in chunks of runs on
+the cluster (:mod:`sim_world.monte_carlo.cluster`); same numbers.
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ from sim_world.monte_carlo.variants import (MeasuredController, Variants, noise_
 from sim_world.offline import run_offline
 from sim_world.scheme import Setup
 
-Progress = Callable[[int], None]
-"""Called with the number of units (time steps or runs) just completed."""
+Progress = Callable[[float], None]
+"""Called with the number of units (time steps or runs) just completed (runs can be
+fractional on a cluster: a chunk's share as it advances)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -60,64 +63,6 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants | None = None,
     return runner(setup, cfg, var, progress, record)
 
 
-_FORKED: tuple | None = None  # (setup, cfg, var) inherited by forked workers
-
-
-def _worker(conn: Any, sel: np.ndarray) -> None:
-    try:
-        setup, cfg, var = _FORKED
-        res = run_batched(setup, cfg, var.subset(sel))
-        conn.send(("ok", res["per_run"], res["worst_error"]))
-    except Exception as err:  # pragma: no cover - reported by the parent
-        conn.send(("error", f"{type(err).__name__}: {err}", None))
-    finally:
-        conn.close()
-
-
-def run_batched_parallel(setup: Setup, cfg: MCConfig, var: Variants | None = None,
-                         workers: int = 2, progress: Progress | None = None) -> dict[str, Any]:
-    """:func:`run_batched` with the runs split over ``workers`` processes (fork; Linux).
-
-    Each worker steps its share of the runs as one batch; this process steps the first share
-    and reports its time steps to ``progress``. Same numbers as one batch (run i keeps its
-    draws and its noise stream).
-    """
-    global _FORKED
-    import multiprocessing as mp
-
-    var = var or sample_variants(cfg, len(setup.follower_names))
-    workers = max(1, min(int(workers), var.n))
-    if workers == 1:
-        return run_batched(setup, cfg, var, progress)
-    ctx = mp.get_context("fork")
-    chunks = np.array_split(np.arange(var.n), workers)
-    _FORKED = (setup, cfg, var)
-    procs = []
-    try:
-        for sel in chunks[1:]:
-            recv, send = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_worker, args=(send, sel), daemon=True)
-            proc.start()
-            send.close()
-            procs.append((proc, recv))
-        first = run_batched(setup, cfg, var.subset(chunks[0]), progress)
-        parts = [(first["per_run"], first["worst_error"])]
-        for proc, recv in procs:
-            status, a, b = recv.recv()
-            if status != "ok":
-                raise RuntimeError(f"Monte-Carlo worker failed: {a}")
-            parts.append((a, b))
-    finally:
-        _FORKED = None
-        for proc, _ in procs:
-            proc.join(timeout=5)
-            if proc.is_alive():  # pragma: no cover
-                proc.terminate()
-    per_run = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
-    return {"t": first["t"], "per_run": per_run,
-            "worst_error": np.concatenate([p[1] for p in parts], axis=1)}
-
-
 # --------------------------------------------------------------------------------------------
 # looped execution (any scheme)
 # --------------------------------------------------------------------------------------------
@@ -142,7 +87,7 @@ def variant_setup(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, var: Va
     noise = None
     if noise_on:
         scale = np.array([cfg.noise_position_std, cfg.noise_position_std, cfg.noise_yaw_std])
-        noise = noise_generator(cfg.seed, i).standard_normal((vs.n_steps + 1, nf, nr + 1, 3))
+        noise = noise_generator(cfg.seed, int(var.ids[i])).standard_normal((vs.n_steps + 1, nf, nr + 1, 3))
         noise *= scale
     base = vs.make_controller
     index = {nm: j for j, nm in enumerate(vs.follower_names)}
@@ -189,13 +134,17 @@ def run_looped(scenario: dict[str, Any], setup: Setup, cfg: MCConfig,
 
 def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: bool = False,
                 preset: str | None = None, progress: Progress | None = None,
-                on_start: Callable[[str, int], None] | None = None,
-                workers: int = 1) -> dict[str, Any]:
+                on_start: Callable[[str, int, str], None] | None = None,
+                client: Any = None, chunks: int | None = None) -> dict[str, Any]:
     """Run ``cfg.runs`` variants (batched when possible unless ``loop``) and summarize.
 
-    ``on_start(mode, total)`` is called before running with mode "batched" (total = time steps)
-    or "looped" (total = runs). ``workers`` > 1 splits a batched run over processes
-    (:func:`run_batched_parallel`).
+    In this process without ``client``; with a :class:`distributed.Client`, in chunks of runs
+    on its cluster (:func:`~sim_world.monte_carlo.cluster.run_on_cluster`; ``chunks`` default:
+    one per worker thread). Same per-run numbers either way.
+
+    ``on_start(mode, total, unit)`` is called before running with mode "batched" or "looped";
+    ``progress(units)`` then counts up to ``total`` ``unit`` s: time steps (batched, in this
+    process) or runs (looped, or on a cluster: fractions of runs as the chunks advance).
 
     Returns:
         dict: ``mode``, ``notes``, ``variants`` (per-run draws), ``per_run``,
@@ -203,17 +152,40 @@ def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: boo
 
     Raises:
         MCConfigError: an explicitly set randomization the scheme does not apply.
+        ClusterError: a chunk failed on the cluster.
     """
     notes = check_support(scenario["scheme"], cfg)
     var = sample_variants(cfg, len(setup.follower_names))
     batched = can_batch(setup) and not loop
-    if on_start is not None:
-        on_start("batched" if batched else "looped", setup.n_steps + 1 if batched else var.n)
-    if batched:
-        res = run_batched_parallel(setup, cfg, var, workers, progress)
+    mode = "batched" if batched else "looped"
+    if client is not None:
+        from sim_world.monte_carlo.cluster import run_on_cluster
+
+        if on_start is not None:
+            on_start(mode, var.n, "run")
+        per_run = run_on_cluster(client, scenario, setup, cfg, var, batched, preset, chunks,
+                                 _runs_done(progress, var.n))
     else:
-        res = run_looped(scenario, setup, cfg, var, preset, progress)
-    per_run = res["per_run"]
-    return {"mode": "batched" if batched else "looped", "notes": notes, "variants": var,
+        if on_start is not None:
+            on_start(mode, setup.n_steps + 1 if batched else var.n, "step" if batched else "run")
+        if batched:
+            per_run = run_batched(setup, cfg, var, progress)["per_run"]
+        else:
+            per_run = run_looped(scenario, setup, cfg, var, preset, progress)["per_run"]
+    return {"mode": mode, "notes": notes, "variants": var,
             "per_run": per_run, "distributions": distributions(per_run),
             "failures": failure_summary(per_run)}
+
+
+def _runs_done(progress: Progress | None, n: int) -> Callable[[float], None] | None:
+    """A cluster's fraction done as ``progress`` increments in runs."""
+    if progress is None:
+        return None
+    last = [0.0]
+
+    def update(frac: float) -> None:
+        step = frac * n - last[0]
+        if step > 0:
+            last[0] += step
+            progress(step)
+    return update
