@@ -66,13 +66,19 @@ def test_batched_equals_looped_with_every_randomization():
     assert not np.allclose(bat["effort_yaw"], nominal["effort_yaw"][0])
 
 
-def test_parallel_workers_equal_one_batch():
-    setup = build_setup(_scenario(1.0))
+def test_chunks_of_runs_equal_one_batch():
+    """What each Dask task runs (run_chunk on a contiguous chunk), here in process: the same
+    numbers as one batch (test_monte_carlo_dask.py runs it on a cluster)."""
+    from sim_world.monte_carlo.cluster import chunk_runs, run_chunk
+
+    sc = _scenario(1.0)
+    setup = build_setup(sc)
     cfg = _all_on(3)
+    var = mc.sample_variants(cfg, 3)
     one = mc.run_batched(setup, cfg)["per_run"]
-    two = mc.run_batched_parallel(setup, cfg, workers=2)["per_run"]
+    two = [run_chunk(sc, setup, cfg, var.subset(sel), True, None) for sel in chunk_runs(3, 2)]
     for key in mc.METRICS:
-        np.testing.assert_array_equal(one[key], two[key])
+        np.testing.assert_array_equal(one[key], np.concatenate([p[key] for p in two]))
 
 
 def test_randomization_reproducible_from_seed():

@@ -19,6 +19,7 @@ The workers need this package installed (same version); the tasks carry the buil
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 import uuid
@@ -52,20 +53,35 @@ def local_cluster(workers: int) -> Any:
     set (Dask sets it to hand memory back to the OS early; it also turns off glibc's adaptive
     mmap threshold, and the batched runner's large temporaries then page-fault afresh every
     step: up to 1.3 M faults and 25 % more CPU per chunk, measured), and the workers' statistical
-    profiler (for the dashboard) is off. ``client.close()`` leaves the cluster running: close
-    both (:func:`close_client`).
+    profiler (for the dashboard) is off. The workers ignore SIGINT: Ctrl-C interrupts this
+    process only, which closes the cluster; one pressed while the cluster starts (1-3 s) is
+    lost. ``client.close()`` leaves the cluster running: close both (:func:`close_client`).
     """
     import logging
 
     import dask
     from distributed import Client, LocalCluster
 
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
-                          "distributed.worker.profile.enabled": False}):
-        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                               host=LOOPBACK, dashboard_address=f"{LOOPBACK}:0",
-                               silence_logs=logging.ERROR)
-    return Client(cluster, set_as_default=False)
+    # SIGINT ignored while the cluster starts: the worker processes spawned now inherit that
+    # (Python then installs no handler of its own), so a Ctrl-C, which the terminal sends to
+    # the whole process group, interrupts this process only, which closes the cluster.
+    # (Blocking SIGINT instead would not lose a Ctrl-C of these 1-3 s, but the threads that
+    # spawn the workers do not inherit the mask.)
+    main = threading.current_thread() is threading.main_thread()
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        with dask.config.set({
+                "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                "distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1,
+                                   processes=True, host=LOOPBACK,
+                                   dashboard_address=f"{LOOPBACK}:0",
+                                   silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, handler)
+    client = Client(cluster, set_as_default=False)
+    return client
 
 
 def connect(address: str, timeout: float = 10.0) -> Any:
@@ -77,6 +93,7 @@ def connect(address: str, timeout: float = 10.0) -> Any:
     """
     from distributed import Client
 
+    _check_address(address)
     try:
         client = Client(address, timeout=timeout, set_as_default=False)
     except (OSError, ValueError, TypeError) as err:
@@ -89,6 +106,20 @@ def connect(address: str, timeout: float = 10.0) -> Any:
         raise ClusterError(f"scheduler {address!r} has no worker (waited {timeout:g} s)"
                            ) from None
     return client
+
+
+def _check_address(address: str) -> None:
+    """A malformed address fails here, before a half-built Client would complain at exit."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, loc = parse_address(address)
+        get_backend(scheme)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(loc)
+    except ValueError as err:
+        raise ClusterError(f"bad scheduler address {address!r}: {_one_line(err)}") from None
 
 
 def close_client(client: Any) -> None:
