@@ -10,7 +10,9 @@ runs of a chunk stepped together), with the default randomization of
   time of the runs alone is printed beside it.
 
 The engines are timed interleaved (A B C A B C ...; other processes load the machine), medians
-printed, and every engine's metrics are checked equal to the first's. Looped: the *same* runs one
+printed with the CPU time used (this process and the workers: the cost per run, less
+sensitive to the load than the wall time), and every engine's metrics are checked equal to the
+first's. Looped: the *same* runs one
 by one through ``run_offline`` (:func:`run_looped`); only the first ``--loop-runs`` are run and
 the time is extrapolated linearly to N (said so in the output), and their metrics are compared
 with the batched ones.
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import time
@@ -35,9 +38,17 @@ from sim_world import monte_carlo as mc
 from sim_world.scenario import build_setup, load_scenario
 
 
-def timed(scenario: dict, setup, cfg: mc.MCConfig, workers: int) -> tuple[float, float, dict]:
-    """(total s, runs-only s, per-run metrics) of one batched evaluation on ``workers``
+def cpu_seconds() -> float:
+    """CPU time (user + system) of this process and its ended children (the workers), s."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed(scenario: dict, setup, cfg: mc.MCConfig,
+          workers: int) -> tuple[float, float, float, dict]:
+    """(total s, runs-only s, CPU s, per-run metrics) of one batched evaluation on ``workers``
     (0: in process)."""
+    c0 = cpu_seconds()
     t0 = time.perf_counter()
     client = mc.local_cluster(workers) if workers > 0 else None
     try:
@@ -47,7 +58,7 @@ def timed(scenario: dict, setup, cfg: mc.MCConfig, workers: int) -> tuple[float,
     finally:
         if client is not None:
             mc.close_client(client)
-    return time.perf_counter() - t0, t2 - t1, res["per_run"]
+    return time.perf_counter() - t0, t2 - t1, cpu_seconds() - c0, res["per_run"]
 
 
 def _label(workers: int) -> str:
@@ -81,23 +92,28 @@ def main(argv: list[str] | None = None) -> int:
 
     totals: dict[int, list[float]] = {w: [] for w in args.workers}
     runs_only: dict[int, list[float]] = {w: [] for w in args.workers}
+    cpus: dict[int, list[float]] = {w: [] for w in args.workers}
     first = None
     for r in range(args.repeat):
         for w in args.workers:
-            total, only, per_run = timed(scenario, setup, cfg, w)
+            total, only, cpu, per_run = timed(scenario, setup, cfg, w)
             totals[w].append(total)
             runs_only[w].append(only)
+            cpus[w].append(cpu)
             first = first or per_run
             same = all(np.array_equal(first[k], per_run[k], equal_nan=True)
                        for k in mc.METRICS)
             print(f"round {r + 1}, {_label(w)}: {args.n / total:.1f} runs/s ({total:.1f} s; "
-                  f"runs alone {only:.1f} s){'' if same else '  METRICS DIFFER'}"
+                  f"runs alone {only:.1f} s; CPU {cpu:.1f} s)"
+                  f"{'' if same else '  METRICS DIFFER'}"
                   f"  (load {os.getloadavg()[0]:.2f})", flush=True)
     base = statistics.median(totals[args.workers[0]])
     for w in args.workers:
         med = statistics.median(totals[w])
+        cpu = statistics.median(cpus[w])
         print(f"median {_label(w)}: {args.n / med:.1f} runs/s ({med:.1f} s, runs alone "
-              f"{statistics.median(runs_only[w]):.1f} s); rate x{base / med:.2f} of "
+              f"{statistics.median(runs_only[w]):.1f} s; CPU {cpu:.1f} s = "
+              f"{args.n / cpu:.1f} runs per CPU-s); rate x{base / med:.2f} of "
               f"{_label(args.workers[0])}")
 
     m = min(args.loop_runs, args.n)

@@ -1,7 +1,7 @@
 """Monte-Carlo runs on a Dask cluster (``dask.distributed``): chunks of runs as futures.
 
 * :func:`local_cluster`: a :class:`distributed.LocalCluster` on this machine (worker
-  processes, one thread each), bound to loopback only (127.0.0.1, no dashboard).
+  processes, one thread each), bound to loopback only (127.0.0.1; no dashboard).
 * :func:`connect`: a client of an existing scheduler (``tcp://host:8786``), with one-line
   errors (:class:`ClusterError`) for an unreachable address or a scheduler without workers.
 * :func:`run_on_cluster`: splits the runs into a few large contiguous chunks (default one per
@@ -35,6 +35,15 @@ LOOPBACK = "127.0.0.1"
 EVENT_INTERVAL = 0.25
 """Seconds between two progress events of a task."""
 
+WORKER_CONFIG = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
+"""Dask settings of the local workers (see :func:`local_cluster`)."""
+
 ChunkProgress = Callable[[float], None]
 """Called with the fraction (0..1) of all units done (chunks weighted by their runs)."""
 
@@ -49,13 +58,16 @@ def local_cluster(workers: int) -> Any:
     scheduler's HTTP endpoints on a free loopback port; the dashboard needs bokeh, not
     installed), Dask's own logs at ERROR.
 
-    Two Dask defaults are changed for these workers: glibc's ``MALLOC_TRIM_THRESHOLD_`` is not
-    set (Dask sets it to hand memory back to the OS early; it also turns off glibc's adaptive
-    mmap threshold, and the batched runner's large temporaries then page-fault afresh every
-    step: up to 1.3 M faults and 25 % more CPU per chunk, measured), and the workers' statistical
-    profiler (for the dashboard) is off. The workers ignore SIGINT: Ctrl-C interrupts this
-    process only, which closes the cluster; one pressed while the cluster starts (1-3 s) is
-    lost. ``client.close()`` leaves the cluster running: close both (:func:`close_client`).
+    Dask defaults changed for these workers (:data:`WORKER_CONFIG`): glibc's
+    ``MALLOC_TRIM_THRESHOLD_`` is not set (Dask sets it to hand memory back to the OS early; it
+    also turns off glibc's adaptive mmap threshold, and the batched runner's large temporaries
+    then page-fault afresh every step: up to 1.3 M faults and 25 % more CPU per chunk,
+    measured); the statistical profiler (for the dashboard) is off and the event-loop tick,
+    memory and system monitors run every 1, 1 and 5 s instead of 20 ms, 100 ms and 0.5 s
+    (each wake-up takes the GIL from the chunk; about 7 % less CPU per chunk, measured). The
+    workers ignore SIGINT: Ctrl-C interrupts this process only, which closes the cluster; one
+    pressed while the cluster starts (1-3 s) is lost. ``client.close()`` leaves the cluster
+    running: close both (:func:`close_client`).
     """
     import logging
 
@@ -70,9 +82,7 @@ def local_cluster(workers: int) -> Any:
     main = threading.current_thread() is threading.main_thread()
     handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        with dask.config.set({
-                "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
-                "distributed.worker.profile.enabled": False}):
+        with dask.config.set(WORKER_CONFIG):
             cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1,
                                    processes=True, host=LOOPBACK,
                                    dashboard_address=f"{LOOPBACK}:0",
@@ -241,11 +251,10 @@ class _Meter:
         self._set(chunk, 1.0)
 
     def _set(self, chunk: int, frac: float) -> None:
-        with self.lock:
+        with self.lock:   # events come on Dask's event-loop thread, completions on this one
             self.frac[chunk] = max(self.frac[chunk], min(frac, 1.0))
-            total = sum(w * f for w, f in zip(self.weights, self.frac))
-        if self.progress is not None:
-            self.progress(total)
+            if self.progress is not None:
+                self.progress(sum(w * f for w, f in zip(self.weights, self.frac)))
 
 
 def _one_line(err: BaseException) -> str:
