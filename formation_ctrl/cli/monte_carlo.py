@@ -95,7 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on an existing Dask cluster instead (e.g. tcp://host:8786; its "
                    "workers need this package installed)")
-    p.add_argument("--chunks", type=int, metavar="C", help="chunks the runs are split into "
+    p.add_argument("--chunks", type=int, metavar="C", help="chunks the runs are split into on "
+                   "the cluster "
                    "(default: one per worker thread; fewer, larger chunks batch better)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to reach --scheduler and find a worker (default 10)")
