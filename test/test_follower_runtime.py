@@ -382,3 +382,39 @@ def test_a_reference_rejected_for_longer_than_the_stale_timeout_brakes():
     stale = [k for k, out in enumerate(outs, start=1) if out is not None and out.leader_stale]
     assert stale and 50 + 30 <= stale[0] <= 50 + 32, stale[:3]
     assert outs[-1] is not None and not outs[-1].leader_stale      # genuine again past 0.4 s
+
+
+def test_a_tripped_member_brakes_alone_and_the_others_stay_in_command():
+    """One member's health monitor trips (here forced): it brakes to rest, the other members
+    keep commanding the same numbers as one runtime each (before: the whole group fell silent,
+    seen as 87 of 1050 statuses of f1 in a real-time link test beside a CPU hog)."""
+    names = ["f1", "f2", "f3"]
+    singles = [v_shape_runtime(n) for n in names]
+    group = RuntimeGroup([v_shape_runtime(n) for n in names])
+    setup = build_setup("v_shape")
+    world = setup.make_world()
+    fidx = [setup.world_vehicles.index(n) for n in names]
+    braking = []
+    for k in range(60):
+        if k == 20:
+            for rt in (singles[0], group.members[0]):      # the member that builds the refs
+                rt.health.trip(0, "forced by the test")
+        p = world.poses()
+        lead = p[setup.world_vehicles.index("leader")]
+        want = []
+        for rt, j in zip(singles, fidx):
+            rt.on_reference("leader", k * DT_NS, "map", lead)
+            rt.on_own_pose(k * DT_NS, "map", p[j], 0)
+            want.append(rt.step(0))
+        group.members[0].on_reference("leader", k * DT_NS, "map", lead)
+        for rt, j in zip(group.members, fidx):
+            rt.on_own_pose(k * DT_NS, "map", p[j], 0)
+        got = group.step(0)
+        assert [i for i, _ in got] == [0, 1, 2], k
+        for (i, out), w in zip(got, want):
+            assert bool(out.fault) == bool(w.fault) == (i == 0 and k >= 20)
+            if i > 0:
+                assert np.array_equal(out.command, w.command), (k, i)
+        braking.append(got[0][1].command[0])
+        world.step(np.stack([w.command for w in want]))
+    assert np.all(np.diff(braking[20:]) <= 0)      # the tripped member only slows down

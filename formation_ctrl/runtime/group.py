@@ -60,19 +60,34 @@ class RuntimeGroup:
             m.pending = False
         ns = stamps[0]
         target = self.members[0].command_target(ns, now_ns)     # one step for the whole batch
-        inputs = [m.take_inputs(ns, now_ns, references=i == 0, target=target)
-                  for i, m in enumerate(self.members)]
-        if not all(isinstance(i, StepInputs) for i in inputs):
+        inputs: list[StepInputs | StepOutput | None] = []
+        first: StepInputs | None = None          # the first member in command builds the refs
+        for m in self.members:
+            taken = m.take_inputs(ns, now_ns, references=first is None, target=target)
+            if first is None and isinstance(taken, StepInputs):
+                first = taken
+            inputs.append(taken)
+        if first is None:
             # stale references: every member braked (or is still waiting to start)
             return [(i, out) for i, out in enumerate(inputs) if isinstance(out, StepOutput)]
-        first = inputs[0]
+        # a member braking on its own (its health monitor tripped) keeps its row stepping on
+        # its measured pose, its command unused: the others stay in command
+        live = [isinstance(x, StepInputs) for x in inputs]
         extra = dict(first.extra)
         if "neighbors" in extra:
-            extra["neighbors"] = [i.extra["neighbors"] for i in inputs]
-        own = np.stack([i.own for i in inputs])
+            extra["neighbors"] = [x.extra["neighbors"] if ok else np.zeros((0, 3))
+                                  for x, ok in zip(inputs, live)]
+        own = np.stack([x.own if ok else m.own[1]
+                        for x, ok, m in zip(inputs, live, self.members)])
         commands = self.batch.step(first.t, first.references, own, **extra)
-        return [(i, m.finish_step(ns, command, status)) for i, (m, command, status)
-                in enumerate(zip(self.members, commands, self.batch.statuses()))]
+        statuses = self.batch.statuses()
+        out = []
+        for i, (m, x, ok) in enumerate(zip(self.members, inputs, live)):
+            if ok:
+                out.append((i, m.finish_step(ns, commands[i], statuses[i])))
+            elif isinstance(x, StepOutput):
+                out.append((i, x))
+        return out
 
 
 class _BatchMember:
