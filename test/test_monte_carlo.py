@@ -12,6 +12,7 @@ import pytest
 from formation_ctrl.cli.monte_carlo import main as mc_main
 from formation_ctrl.geometry import unicycle_arc
 from sim_world import monte_carlo as mc
+from support.mc_cases import all_randomizations, short_v_shape
 from sim_world.leader_model import (leader_config, scaled_leader_section, simulate_leader,
                                     simulate_leader_batch)
 from sim_world.offline import run_offline
@@ -19,22 +20,10 @@ from sim_world.scenario import build_setup, load_scenario
 from sim_world.vehicles import lag_unicycle_step
 
 
-def _scenario(t_end: float) -> dict:
-    sc = load_scenario("v_shape")
-    sc["t_end"] = t_end
-    return sc
-
-
-def _all_on(runs: int) -> mc.MCConfig:
-    """Every randomization active (mild enough to stay stable over a short run)."""
-    return mc.MCConfig(runs=runs, seed=7, position_std=0.5, heading_std=0.02,
-                       acceleration_scale=(0.7, 1.3), steering_scale=(0.7, 1.3),
-                       noise_position_std=0.02, noise_yaw_std=0.003, delay_steps=(0, 3),
-                       yaw_rate_lag=(0.0, 0.02), cornering_stiffness_scale=(0.8, 1.2))
 
 
 def test_zero_randomization_equals_run_offline():
-    sc = _scenario(5.0)
+    sc = short_v_shape(5.0)
     setup = build_setup(sc)
     cfg = mc.zero_config(1)
     bat = mc.run_batched(setup, cfg, record=True)
@@ -52,9 +41,9 @@ def test_zero_randomization_equals_run_offline():
 
 
 def test_batched_equals_looped_with_every_randomization():
-    sc = _scenario(2.5)  # 301 steps: several noise chunks
+    sc = short_v_shape(2.5)  # 301 steps: several noise chunks
     setup = build_setup(sc)
-    cfg = _all_on(2)
+    cfg = all_randomizations(2)
     var = mc.sample_variants(cfg, 3)
     assert var.delay.max() > 0 and var.yaw_rate_lag.max() > 0
     bat = mc.run_batched(setup, cfg, var)["per_run"]
@@ -71,9 +60,9 @@ def test_chunks_of_runs_equal_one_batch():
     numbers as one batch (test_monte_carlo_dask.py runs it on a cluster)."""
     from sim_world.monte_carlo.cluster import chunk_runs, run_chunk
 
-    sc = _scenario(1.0)
+    sc = short_v_shape(1.0)
     setup = build_setup(sc)
-    cfg = _all_on(3)
+    cfg = all_randomizations(3)
     var = mc.sample_variants(cfg, 3)
     one = mc.run_batched(setup, cfg)["per_run"]
     two = [run_chunk(sc, setup, cfg, var.subset(sel), True, None) for sel in chunk_runs(3, 2)]
@@ -82,7 +71,7 @@ def test_chunks_of_runs_equal_one_batch():
 
 
 def test_randomization_reproducible_from_seed():
-    cfg = _all_on(5)
+    cfg = all_randomizations(5)
     a, b = mc.sample_variants(cfg, 3), mc.sample_variants(cfg, 3)
     for f in dataclasses.fields(a):
         np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))
@@ -94,7 +83,7 @@ def test_randomization_reproducible_from_seed():
     lo, hi = cfg.acceleration_scale
     assert np.all((a.acceleration_scale >= lo) & (a.acceleration_scale <= hi))
     assert set(a.delay.tolist()) <= {0, 1, 2, 3}
-    setup = build_setup(_scenario(0.5))
+    setup = build_setup(short_v_shape(0.5))
     r1 = mc.run_batched(setup, dataclasses.replace(cfg, runs=2))["per_run"]
     r2 = mc.run_batched(setup, dataclasses.replace(cfg, runs=2))["per_run"]
     np.testing.assert_array_equal(r1["effort_yaw"], r2["effort_yaw"])
@@ -228,7 +217,7 @@ def test_scheme_without_hooks_runs_generic_randomizations_only(monkeypatch):
     monkeypatch.setitem(schemes(), "nn_leader_follower",
                         dataclasses.replace(get_scheme("nn_leader_follower"), monte_carlo=None))
     assert mc.hooks_for("nn_leader_follower") is mc.NO_HOOKS
-    sc = _scenario(1.0)
+    sc = short_v_shape(1.0)
     setup = build_setup(sc)
     assert not mc.can_batch(setup)
     cfg = dataclasses.replace(mc.zero_config(2, seed=3), noise_position_std=0.05,

@@ -17,23 +17,12 @@ import pytest
 
 from formation_ctrl.cli.monte_carlo import main as mc_main
 from sim_world import monte_carlo as mc
-from sim_world.scenario import build_setup, load_scenario
+from support.mc_cases import all_randomizations, short_v_shape
+from sim_world.scenario import build_setup
 
 BIN = Path(sys.executable).parent
 
 
-def _scenario(t_end: float) -> dict:
-    sc = load_scenario("v_shape")
-    sc["t_end"] = t_end
-    return sc
-
-
-def _all_on(runs: int) -> mc.MCConfig:
-    """Every randomization active (mild enough to stay stable over a short run)."""
-    return mc.MCConfig(runs=runs, seed=7, position_std=0.5, heading_std=0.02,
-                       acceleration_scale=(0.7, 1.3), steering_scale=(0.7, 1.3),
-                       noise_position_std=0.02, noise_yaw_std=0.003, delay_steps=(0, 3),
-                       yaw_rate_lag=(0.0, 0.02), cornering_stiffness_scale=(0.8, 1.2))
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +38,9 @@ def _assert_same(a: dict, b: dict) -> None:
 
 
 def test_same_metrics_in_process_and_on_one_or_two_workers(two_workers):
-    sc = _scenario(1.0)
+    sc = short_v_shape(1.0)
     setup = build_setup(sc)
-    cfg = _all_on(5)
+    cfg = all_randomizations(5)
     ref = mc.monte_carlo(sc, setup, cfg)
     assert ref["mode"] == "batched"
     one = mc.local_cluster(1)
@@ -70,9 +59,9 @@ def test_same_metrics_in_process_and_on_one_or_two_workers(two_workers):
 
 
 def test_progress_is_fed_by_the_chunks(two_workers):
-    sc = _scenario(2.0)
+    sc = short_v_shape(2.0)
     setup = build_setup(sc)
-    cfg = _all_on(6)
+    cfg = all_randomizations(6)
     started, done = [], []
     mc.monte_carlo(sc, setup, cfg, client=two_workers, chunks=3,
                    on_start=lambda *a: started.append(a), progress=done.append)
