@@ -141,7 +141,10 @@ def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float
                                       else 1 + zlib.crc32(name.encode()) % 99)
     args = runmod.parse_args([scenario, "--mode", "realtime", "--t-end", str(t_end),
                               "--bag-dir", str(bag_dir), "--name", name, "--quiet",
-                              "--no-eval", "--timeout", str(timeout)])
+                              "--no-eval", "--timeout", str(timeout),
+                              # each follower on its own host (a batched process would wait for
+                              # all its members' poses of one stamp: 0.8^2 of the steps at 20 %)
+                              "--followers-per-process", "1"])
     net = None
     sniffers: list[subprocess.Popen] = []
     out = io.StringIO()
