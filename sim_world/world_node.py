@@ -49,11 +49,10 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String, UInt64
 
-from formation_ctrl.bag import (BagError, dump_yaml, encode_clock, encode_odometry,
+from formation_ctrl.bag import (dump_yaml, encode_clock, encode_odometry,
                                 encode_pose_stamped, run_info_dict)
 from formation_ctrl.bag.codec import decode_command
 from formation_ctrl.commands import command_kind
@@ -160,13 +159,9 @@ class WorldNode(Node):
 
     # --- callbacks -------------------------------------------------------------------------
     def _read_command(self, raw: bytes) -> tuple[int, np.ndarray]:
-        """Stamp (ns) and ``(6,)`` command of a serialized command message (taken raw, decoded
-        with numpy; a writer with another CDR encapsulation is deserialized by rclpy)."""
-        try:
-            return decode_command(self.command.name, raw)
-        except BagError:
-            msg = deserialize_message(raw, self.cmd_type)
-            return rc.stamp_ns(msg.header.stamp), self.command.read(msg)
+        """Stamp (ns) and ``(6,)`` command of a serialized command message (taken raw)."""
+        return rc.from_raw(raw, lambda r: decode_command(self.command.name, r), self.cmd_type,
+                           lambda m: (rc.stamp_ns(m.header.stamp), self.command.read(m)))
 
     def _on_command(self, i: int, raw: bytes) -> None:
         ns, cmd = self._read_command(raw)

@@ -170,7 +170,8 @@ def test_raw_pose_take_falls_back_for_another_encapsulation():
         codec.decode_header_doubles(big, 7)
     with pytest.raises(bagmod.BagError):
         codec.decode_header_doubles(codec.encode_pose_stamped(pose, 7)[:40], 7)
-    ((ns, frame, got),) = FollowerNode._samples(adapters.pose_input("PoseStamped", None), big)
+    own = adapters.pose_input("PoseStamped", None)
+    ((ns, frame, got),) = FollowerNode._samples(own, own.msg_class(), big)
     assert (ns, frame) == (7, "map") and np.array_equal(got, pose)
     twist = np.arange(6.0) - 2.5
     big = bytes(bagmod.typestore().serialize_cdr(bagmod.make_twist_stamped(twist, 9, "f1"),

@@ -54,10 +54,8 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
-from formation_ctrl.bag import BagError
 from formation_ctrl.bag.codec import encode_command
 from formation_ctrl.commands import command_kind
 from formation_ctrl.nodes import adapters
@@ -304,23 +302,20 @@ class FollowerNode(Node):
 
     # --- inputs (messages -> arrays) -------------------------------------------------------
     def _on_reference(self, ref: str, msg) -> None:
-        for stamp_ns, frame_id, pose in self._samples(self.ref_inputs[ref], msg):
+        pose_input = self.ref_inputs[ref]
+        for stamp_ns, frame_id, pose in self._samples(pose_input, self.ref_classes[ref], msg):
             self.runtime.on_reference(ref, stamp_ns, frame_id, pose, self._clock_ns())
 
     def _on_own_pose(self, msg) -> None:
-        for stamp_ns, frame_id, pose in self._samples(self.own_input, msg):
+        for stamp_ns, frame_id, pose in self._samples(self.own_input, self.own_class, msg):
             self.runtime.on_own_pose(stamp_ns, frame_id, pose, time.time_ns(), self._clock_ns())
 
     @staticmethod
-    def _samples(pose_input: adapters.PoseInput, msg) -> list[adapters.Sample]:
-        """The samples of a message (raw input: its serialized bytes, decoded with numpy; a
-        writer with another CDR encapsulation is deserialized by rclpy instead)."""
-        try:
+    def _samples(pose_input: adapters.PoseInput, msg_class: type, msg) -> list[adapters.Sample]:
+        """The samples of a message (a raw input's serialized bytes: :func:`rc.from_raw`)."""
+        if not pose_input.raw:
             return pose_input.convert(msg)
-        except BagError:
-            if not pose_input.raw:
-                raise
-            return pose_input.convert(deserialize_message(msg, pose_input.msg_class()))
+        return rc.from_raw(msg, pose_input.convert, msg_class, pose_input.convert)
 
     def _clock_ns(self) -> int:
         """This node's ROS clock (ns; sim time from /clock under use_sim_time, 0 before the

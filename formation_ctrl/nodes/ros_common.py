@@ -16,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from formation_ctrl import shutdown
 from formation_ctrl.bag import (  # noqa: F401
-    RUN_INFO_TOPIC, SUMMARY_TOPIC, fill_pose, fill_twist, pose_from_msg, twist_from_msg)
+    RUN_INFO_TOPIC, SUMMARY_TOPIC, BagError, fill_pose, fill_twist, pose_from_msg, twist_from_msg)
 from formation_ctrl.params import ParamSpec
 from formation_ctrl.runtime.stamps import dt_to_ns, time_of_ns  # noqa: F401
 
@@ -147,6 +147,17 @@ def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
     """A ROS 2 ``--params-file`` YAML document for one node."""
     import yaml
     return yaml.safe_dump({node_fqn: {"ros__parameters": dict(params)}}, sort_keys=True)
+
+
+def from_raw(raw: bytes, decode: Any, msg_class: type, convert: Any) -> Any:
+    """What a raw subscription took, read: ``decode(raw)`` (numpy on little-endian plain CDR,
+    :mod:`formation_ctrl.bag.codec`); from a writer with another CDR encapsulation (``decode``
+    raises BagError) rclpy deserializes it into ``msg_class`` and ``convert`` reads that."""
+    try:
+        return decode(raw)
+    except BagError:
+        from rclpy.serialization import deserialize_message
+        return convert(deserialize_message(raw, msg_class))
 
 
 def declare(node: Any, name: str, default: Any, description: str) -> Any:
