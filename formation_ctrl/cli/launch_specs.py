@@ -176,25 +176,28 @@ def auto_followers_per_process(n_followers: int, cores: int | None = None) -> in
     return max(1, math.ceil(n_followers / cores))
 
 
-def follower_groups(names: list[str], followers_per_process: int) -> list[list[str]]:
-    """The followers that share a process (groups of more than one), in :func:`processes`'
-    order."""
+def _per_process(items: list, followers_per_process: int) -> list[list]:
+    """``items`` (the followers) cut into processes of ``followers_per_process`` (the last
+    may be smaller)."""
     per = max(1, followers_per_process)
-    return [list(names[i:i + per]) for i in range(0, len(names), per) if per > 1
-            and len(names[i:i + per]) > 1]
+    return [items[i:i + per] for i in range(0, len(items), per)]
+
+
+def follower_groups(names: list[str], followers_per_process: int) -> list[list[str]]:
+    """The followers that share a process (groups of more than one), as :func:`processes`
+    groups them."""
+    return [list(g) for g in _per_process(list(names), followers_per_process) if len(g) > 1]
 
 
 def processes(specs: list[NodeSpec], followers_per_process: int = 1) -> list[ProcessSpec]:
     """The specs grouped into processes: the followers first, ``followers_per_process`` at a
     time (one batched process each), then every other node alone, in the order of ``specs``."""
-    per = max(1, followers_per_process)
     out: list[ProcessSpec] = []
-    followers = [s for s in specs if s.executable == "follower"]
-    for i in range(0, len(followers), per):
-        chunk = tuple(followers[i:i + per])
+    for chunk in _per_process([s for s in specs if s.executable == "follower"],
+                              followers_per_process):
         first, last = (c.namespace.strip("/") for c in (chunk[0], chunk[-1]))
         out.append(ProcessSpec(first if len(chunk) == 1 else f"followers_{first}-{last}",
-                               chunk, first))
+                               tuple(chunk), first))
     out += [ProcessSpec(s.name, (s,), s.name) for s in specs if s.executable != "follower"]
     return out
 
