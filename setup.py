@@ -43,23 +43,24 @@ ENTRY_POINTS = [
     "virtual_leaders = sim_world.virtual_leaders_node:main",
     "recorder = formation_ctrl.nodes.recorder_node:main",
     "markers = formation_ctrl.nodes.markers_node:main",
-    # user commands
-    "formation-run = formation_ctrl.cli.run:main",
+    # user commands (formation-eval and plain replay are the vehicle side's; a run, its re-run
+    # and Monte-Carlo drive the simulator)
+    "formation-run = sim_world.cli.run:main",
     "formation-eval = formation_ctrl.cli.evaluate:main",
-    "formation-replay = formation_ctrl.cli.replay:main",
-    "formation-mc = formation_ctrl.cli.monte_carlo:main",
+    "formation-replay = sim_world.cli.replay:main",
+    "formation-mc = sim_world.cli.mc:main",
 ]
 
 setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_world", "sim_world.*"]),
-    package_data={"sim_world": ["scenarios/*.yaml"],
-                  PACKAGE: ["config/*.yaml", "config/*.xml", "schemes/*/scenarios/*.yaml"]},
+    package_data={"sim_world": ["schemes/*/scenarios/*.yaml"],
+                  PACKAGE: ["config/*.yaml", "config/*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/scenarios", glob("sim_world/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/scenarios", glob("sim_world/schemes/*/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml") + glob(f"{PACKAGE}/config/*.xml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),   # ros2 launch formation_ctrl ...
     ],
@@ -87,5 +88,5 @@ setup(
     license="Apache-2.0",
     entry_points={"console_scripts": ENTRY_POINTS,
                   # pytest plugin: the formation_run / formation_follower fixtures
-                  "pytest11": ["formation_ctrl = formation_ctrl.testing.plugin"]},
+                  "pytest11": ["formation_ctrl = sim_world.testing.plugin"]},
 )

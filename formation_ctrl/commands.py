@@ -1,7 +1,8 @@
-"""Command messages on the wire, one per kind of follower (ROS-free, duck-typed messages).
+"""The command vocabulary: one command message per kind of follower (ROS-free, duck-typed
+messages): kinds, topics, message types and the array packing.
 
-Controllers return a ``(6,)`` array (see :mod:`sim_world.scheme`); its meaning depends on the
-vehicle, so each kind has its own topic and message type:
+Controllers return a ``(6,)`` array (:class:`formation_ctrl.schemes.contract.Controller`); its
+meaning depends on the vehicle, so each kind has its own topic and message type:
 
 =========  ===============  ==================================  ====================================
 kind       topic            message                             array packing
@@ -22,7 +23,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from formation_ctrl.bag import COMMAND_TOPICS, fill_twist, twist_from_msg
+from formation_ctrl.bag.messages import fill_twist, twist_from_msg
+from formation_ctrl.bag.types import DRIVE_TYPE, TWIST_TYPE, WRENCH_TYPE
+
+# kind -> (topic suffix, message type)
+COMMAND_TOPICS = {"twist": ("cmd_vel", TWIST_TYPE), "drive": ("cmd_drive", DRIVE_TYPE),
+                  "wrench": ("cmd_wrench", WRENCH_TYPE)}
 
 
 DRIVE_FIELDS = ("steering_angle", "steering_angle_velocity", "speed", "acceleration", "jerk")

@@ -1,16 +1,11 @@
-"""Planar leader–follower geometry of seed 000 §5.2 (spec NN_ADAPTIVE_LEADER_FOLLOWER §2–§5, §10).
+"""Planar and spatial geometry shared by the controllers, the world and the evaluation: the one
+angle wrap (:func:`wrap`), planar vector helpers, the leader's body axes, the level frame of a 3-D
+baseline (:func:`level_frame`, spec VIRTUAL_LEADER_FORMATION §4.2) and the exact unicycle arc.
 
-Conventions: inertial x–y plane, yaw psi counter-clockwise from +x (rad); body axes x forward,
-y left. Planar states are ``(..., 3)`` arrays [x, y, psi] (m, m, rad); every function broadcasts
-over leading batch axes.
-
-Formation specification of a follower relative to the leader: ``f = [d, phi_L]`` with
-d the follower→leader distance (m) and phi_L the bearing of that line of sight from the
-leader's heading (rad): phi_L = 0 straight behind, > 0 behind-right, < 0 behind-left.
-
-Also the one angle wrap of the package (:func:`wrap`) and the level frame of a 3-D baseline
-(:func:`level_frame`, spec VIRTUAL_LEADER_FORMATION §4.2), shared by the controllers, the world
-and the evaluation.
+Conventions: inertial x–y plane (z up), yaw psi counter-clockwise from +x (rad); body axes x
+forward, y left. Planar states are ``(..., 3)`` arrays [x, y, psi] (m, m, rad); every function
+broadcasts over leading batch axes. The slot of each kind of formation specification is in
+:mod:`formation_ctrl.slots`.
 """
 
 from __future__ import annotations
@@ -25,6 +20,16 @@ def wrap(a: np.ndarray | float) -> np.ndarray | float:
     if isinstance(a, float):
         return math.atan2(math.sin(a), math.cos(a))
     return np.arctan2(np.sin(a), np.cos(a))
+
+
+def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar cross product ``a_x b_y - a_y b_x`` over the last axis."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def rot90(a: np.ndarray) -> np.ndarray:
+    """``S a``: planar vectors ``(..., 2)`` turned CCW by 90 deg."""
+    return np.stack([-a[..., 1], a[..., 0]], axis=-1)
 
 
 MIN_BASELINE = 1e-6  # m: a baseline shorter than this (horizontally) has no level frame
@@ -64,43 +69,6 @@ def level_frame(p: np.ndarray) -> np.ndarray:
     return np.array([[cg * cf, -sf, -sg * cf], [cg * sf, cf, -sg * sf], [sg, 0.0, cg]])
 
 
-def formation_spec(leader: np.ndarray, follower: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Formation geometry [5.2]–[5.3] of followers relative to a leader.
-
-    Args:
-        leader: ``(..., 3)`` leader planar state [x_L, y_L, psi_L] (m, m, rad), inertial.
-        follower: ``(..., 3)`` follower planar state [x_i, y_i, psi_i] (only x, y are needed
-            for d, phi_L, gamma; psi_i for phi_i), inertial.
-
-    Returns:
-        ``(d, phi_L, gamma, phi_i)``, each ``(...)``: distance d_iL (m), bearing
-        phi_iL = wrap(gamma - psi_L), line-of-sight angle gamma = atan2(dy, dx) from follower
-        to leader (inertial), and phi_i = wrap(gamma - psi_i) (rad).
-    """
-    leader = np.asarray(leader, dtype=float)
-    follower = np.asarray(follower, dtype=float)
-    dx = leader[..., 0] - follower[..., 0]
-    dy = leader[..., 1] - follower[..., 1]
-    d = np.hypot(dx, dy)
-    gamma = np.arctan2(dy, dx)
-    phi_l = wrap(gamma - leader[..., 2])
-    phi_i = wrap(gamma - follower[..., 2])
-    return d, phi_l, gamma, phi_i
-
-
-def desired_position(leader: np.ndarray, distance: np.ndarray | float,
-                     bearing: np.ndarray | float) -> np.ndarray:
-    """Inverse map of §3: position ``(..., 2)`` (m, inertial) realising f = [d, phi].
-
-    ``p_des = p_L - d [cos(psi_L + phi), sin(psi_L + phi)]``.
-    """
-    leader = np.asarray(leader, dtype=float)
-    ang = leader[..., 2] + np.asarray(bearing, dtype=float)
-    d = np.asarray(distance, dtype=float)
-    return np.stack([leader[..., 0] - d * np.cos(ang), leader[..., 1] - d * np.sin(ang)], axis=-1)
-
-
 def to_leader_axes(leader: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """Inertial vectors ``(..., 2)`` expressed in the leader's body axes: ``R^T(psi_L) vec``."""
     leader = np.asarray(leader, dtype=float)
@@ -108,23 +76,6 @@ def to_leader_axes(leader: np.ndarray, vec: np.ndarray) -> np.ndarray:
     c, s = np.cos(leader[..., 2]), np.sin(leader[..., 2])
     return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]],
                     axis=-1)
-
-
-def v_shape_constants(d1: float, d2: float) -> tuple[float, float]:
-    """Distance L (m) and bearing magnitude phi (rad) of the rear V followers (spec §10).
-
-    Follower 1 is d1 straight behind the leader, followers 2 and 3 are d2 from follower 1 on the
-    two 45 deg rear diagonals: ``L = sqrt(d1^2 + d2^2 + sqrt(2) d1 d2)``,
-    ``phi = arcsin(d2 / (sqrt(2) L))``. (10, 7) gives (15.7479 m, 0.3197 rad).
-    """
-    big_l = math.sqrt(d1 * d1 + d2 * d2 + math.sqrt(2.0) * d1 * d2)
-    return big_l, math.asin(d2 / (math.sqrt(2.0) * big_l))
-
-
-def v_shape_specs(d1: float, d2: float) -> np.ndarray:
-    """``(3, 2)`` commands f_c = [d, phi] of followers 1 (behind), 2 (left, phi<0), 3 (right)."""
-    big_l, phi = v_shape_constants(d1, d2)
-    return np.array([[d1, 0.0], [big_l, -phi], [big_l, phi]])
 
 
 def unicycle_arc(state: np.ndarray, u: np.ndarray | float, r: np.ndarray | float, dt: float,
@@ -157,46 +108,3 @@ def unicycle_arc(state: np.ndarray, u: np.ndarray | float, r: np.ndarray | float
     return out
 
 
-def los_velocity(u: np.ndarray, v: np.ndarray, phi_i: np.ndarray) -> np.ndarray:
-    """``c = R^T(phi_i) [u, v]`` ``(..., 2)``: follower velocity in line-of-sight axes (m/s)."""
-    return np.stack([u * np.cos(phi_i) + v * np.sin(phi_i),
-                     -u * np.sin(phi_i) + v * np.cos(phi_i)], axis=-1)
-
-
-def leader_term(d: np.ndarray, phi_l: np.ndarray, nu_l: np.ndarray) -> np.ndarray:
-    """True unknown term Delta ``(..., 2)`` of [5.4] (m/s, rad/s).
-
-    ``Delta = [u_L cos phi_L + v_L sin phi_L, (-u_L sin phi_L + v_L cos phi_L)/d - r_L]``.
-
-    Args:
-        d, phi_l: distance (m) and bearing (rad), ``(...)``.
-        nu_l: ``(..., 3)`` leader body velocity [u_L, v_L, r_L] (m/s, m/s, rad/s).
-    """
-    nu_l = np.asarray(nu_l, dtype=float)
-    ul, vl, rl = nu_l[..., 0], nu_l[..., 1], nu_l[..., 2]
-    c, s = np.cos(phi_l), np.sin(phi_l)
-    return np.stack([ul * c + vl * s, (-ul * s + vl * c) / d - rl], axis=-1)
-
-
-def formation_rate(d: np.ndarray, phi_l: np.ndarray, phi_i: np.ndarray, nu_i: np.ndarray,
-                   nu_l: np.ndarray) -> np.ndarray:
-    """``f_dot = B c + Delta`` ``(..., 2)`` of [5.4], B = -diag(1, 1/d) (m/s, rad/s).
-
-    Args:
-        nu_i, nu_l: ``(..., 3)`` follower / leader body velocities [u, v, r].
-    """
-    nu_i = np.asarray(nu_i, dtype=float)
-    c = los_velocity(nu_i[..., 0], nu_i[..., 1], phi_i)
-    bc = np.stack([-c[..., 0], -c[..., 1] / d], axis=-1)
-    return bc + leader_term(d, phi_l, nu_l)
-
-
-def invert_los_velocity(cbar: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Underactuated inversion [5.6]: surge ``|cbar|`` (m/s) and heading (rad, inertial).
-
-    ``u = sqrt(c1^2 + c2^2)``, ``psi = wrap(atan2(c2, c1) + gamma)``; with v = 0 the follower
-    then has LOS velocity ``c = cbar`` exactly.
-    """
-    cbar = np.asarray(cbar, dtype=float)
-    heading = wrap(np.arctan2(cbar[..., 1], cbar[..., 0]) + gamma)
-    return np.hypot(cbar[..., 0], cbar[..., 1]), heading

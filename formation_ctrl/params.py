@@ -2,7 +2,10 @@
 
 Each controller module lists its parameters as :class:`ParamSpec`. The follower node declares
 them as ROS parameters (with descriptors and ranges); offline code validates plain dicts with
-:func:`validate_params`. One list, two users, so the two cannot drift apart.
+:func:`validate_params`. One list, two users, so the two cannot drift apart. Whether a
+parameter may change while the follower runs is its ``runtime`` attribute, and
+:func:`check_update` is the one check of a change (every scheme's ``update_params``, the
+follower node).
 """
 
 from __future__ import annotations
@@ -10,7 +13,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
-
 
 MAX_VEHICLE_SPEED = 200.0   # m/s: no vehicle of this project moves faster; speed limits stay
 #   below it and a follower's input guard rejects pose jumps faster than it (one bound, so a
@@ -32,6 +34,7 @@ class ParamSpec:
     max: float | None = None          # inclusive upper bound
     choices: Sequence[str] | None = None
     length: int | None = None         # required list length
+    runtime: bool = False             # may change while the follower runs (a parameter update)
 
     def check(self, value: Any) -> Any:
         """Return ``value`` coerced to this parameter's type, or raise :class:`ParameterError`."""
@@ -88,3 +91,31 @@ def validate_params(specs: Iterable[ParamSpec], values: Mapping[str, Any]) -> di
         raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}; "
                              f"known: {', '.join(sorted(known))}")
     return {s.name: s.check(values.get(s.name, s.default)) for s in specs}
+
+
+def runtime_names(specs: Iterable[ParamSpec]) -> frozenset[str]:
+    """Names of the parameters that may change while running."""
+    return frozenset(s.name for s in specs if s.runtime)
+
+
+def check_update(specs: Iterable[ParamSpec], current: Mapping[str, Any],
+                 changed: Mapping[str, Any]) -> None:
+    """Refuse a runtime update that names an unknown parameter or changes one that is not
+    ``runtime`` (setting such a parameter to its current value is no change and passes). The
+    values themselves are checked by :func:`validate_params` afterwards.
+
+    Raises:
+        ParameterError: naming the offending parameters (and the runtime ones).
+    """
+    specs = list(specs)
+    known = {s.name: s for s in specs}
+    unknown = sorted(set(changed) - set(known))
+    if unknown:
+        raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")
+    fixed = sorted(k for k, v in changed.items()
+                   if not known[k].runtime and v != current.get(k, known[k].default))
+    if fixed:
+        runtime = sorted(runtime_names(specs))
+        raise ParameterError(f"parameter(s) {', '.join(fixed)} cannot be changed at runtime "
+                             "(restart the follower)"
+                             + (f"; runtime: {', '.join(runtime)}" if runtime else ""))

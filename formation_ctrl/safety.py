@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -63,36 +63,38 @@ from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 
 SAFETY_PARAMETERS: list[ParamSpec] = [
     ParamSpec("safety.enabled", False, "collision-avoidance safety filter (CBF-QP) on/off; needs "
-              "the neighbours' relative positions (range sensor)"),
+              "the neighbours' relative positions (range sensor)", runtime=True),
     ParamSpec("safety.distance", 2.5, "d_s: minimum allowed distance to any detected vehicle (m): "
-              "2 m plus a 0.5 m margin for noise and sampling", min=0.0, max=1e3),
+              "2 m plus a 0.5 m margin for noise and sampling", min=0.0, max=1e3, runtime=True),
     ParamSpec("safety.gamma", 4.0, "pole of the exponential CBF h'' + 2 g h' + g^2 h >= 0 (1/s); "
-              "larger: acts later and harder", min=1e-3, max=1e3),
+              "larger: acts later and harder", min=1e-3, max=1e3, runtime=True),
     ParamSpec("safety.share", 0.5, "share of each pairwise constraint this vehicle enforces "
-              "(0.5: reciprocal, every vehicle filters; 1: all of it)", min=1e-3, max=1.0),
+              "(0.5: reciprocal, every vehicle filters; 1: all of it)", min=1e-3, max=1.0, runtime=True),
     ParamSpec("safety.neighbor_acceleration", 0.0, "bound on the neighbours' acceleration not "
-              "covered by their own share (m/s^2): robust margin 2|p| * value", min=0.0, max=1e4),
+              "covered by their own share (m/s^2): robust margin 2|p| * value", min=0.0, max=1e4,
+              runtime=True),
     ParamSpec("safety.max_acceleration", 0.0, "|a| limit of the filtered command (m/s^2); 0: "
               "limits.acceleration of the nominal controller (0 there too: none)", min=0.0,
-              max=1e6),
+              max=1e6, runtime=True),
     ParamSpec("safety.max_yaw_rate", 0.0, "|r| limit of the filtered command (rad/s); 0: "
-              "limits.yaw_rate of the nominal controller (0 there too: none)", min=0.0, max=1e6),
+              "limits.yaw_rate of the nominal controller (0 there too: none)", min=0.0, max=1e6,
+              runtime=True),
     ParamSpec("safety.weight_speed", 1.0, "QP metric W = diag(1, max(|u|, this)^2) (m/s): the "
-              "yaw-rate change is weighted as lateral acceleration", min=1e-3, max=1e3),
+              "yaw-rate change is weighted as lateral acceleration", min=1e-3, max=1e3, runtime=True),
     ParamSpec("safety.penalty", 1e6, "exact-penalty weight of a constraint violation (when the "
-              "limits make the QP infeasible)", min=1.0, max=1e12),
+              "limits make the QP infeasible)", min=1.0, max=1e12, runtime=True),
     ParamSpec("safety.solver", "auto", "auto: closed form for one active constraint, Clarabel QP "
-              "for several; qp: always Clarabel", choices=("auto", "qp")),
+              "for several; qp: always Clarabel", choices=("auto", "qp"), runtime=True),
     ParamSpec("safety.tracker.alpha", 0.5, "alpha-beta neighbour tracker: position gain",
-              min=1e-3, max=1.0),
+              min=1e-3, max=1.0, runtime=True),
     ParamSpec("safety.tracker.beta", 0.15, "alpha-beta neighbour tracker: velocity gain",
-              min=1e-4, max=2.0),
+              min=1e-4, max=2.0, runtime=True),
     ParamSpec("safety.tracker.gate", 1.0, "association gate around a predicted track (m)",
-              min=1e-3, max=1e3),
+              min=1e-3, max=1e3, runtime=True),
     ParamSpec("safety.tracker.max_speed", 20.0, "speed assumed for the gate of a track without "
-              "velocity (m/s)", min=0.0, max=1e3),
+              "velocity (m/s)", min=0.0, max=1e3, runtime=True),
     ParamSpec("safety.tracker.timeout", 0.3, "a track not detected for this long is dropped (s)",
-              min=0.0, max=1e3),
+              min=0.0, max=1e3, runtime=True),
 ]
 SAFETY_NAMES = frozenset(s.name for s in SAFETY_PARAMETERS)
 _TOL = 1e-9
@@ -504,15 +506,35 @@ def _dense(neighbors: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     return rel, valid
 
 
+class SpeedStateController(Protocol):
+    """What the filter needs of the controller it wraps (one vehicle or a batch of ``n``): its
+    dead-reckoned speed ``u`` ``(n,)`` (m/s), its step ``dt`` (s), its dimension ``dim`` (2 or
+    3), ``single`` (one vehicle: arrays without the batch axis), and ``override_command(a, r,
+    mask)`` to follow the command actually applied; besides the Controller / BatchController
+    methods. The two-virtual-leader controller is one."""
+
+    u: np.ndarray
+    dt: float
+    dim: int
+    n: int
+    single: bool
+
+    def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray,
+             **inputs: Any) -> np.ndarray: ...
+
+    def override_command(self, a: np.ndarray, r: np.ndarray,
+                         mask: np.ndarray | None = None) -> None: ...
+
+
 class SafeController:
     """A speed-state unicycle controller (or a batch) followed by the CBF safety filter.
 
-    Implements the Controller protocol with ``needs_neighbors = True``: ``step(t,
+    Implements the Controller (and, wrapping a batch, the BatchController) protocol: ``step(t,
     reference_poses, own_pose, neighbors=...)`` where neighbors is the ``(m, 3)`` array of this
     follower's detections (body frame, m) or, for a batch of N, a list of N such arrays or a
-    dense ``(rel (N, K, 3), valid (N, K))`` pair. The inner controller must expose ``u`` (its
-    dead-reckoned speed, ``(N,)``), ``dt`` and ``override_command(a, r, mask)`` (to follow the
-    applied command); the two-virtual-leader controller does.
+    dense ``(rel (N, K, 3), valid (N, K))`` pair; the scheme declares the input
+    (``InputNeeds(neighbors=True)`` when ``safety.enabled``). The inner controller is a
+    :class:`SpeedStateController`.
 
     Status: the inner status with the applied command in ``commanded_*`` and ``safety_active``,
     ``safety_correction`` (``|[da, dr]|``, m/s^2 and rad/s). ``safety.*`` parameters can change
@@ -522,15 +544,13 @@ class SafeController:
         ParameterError: invalid ``safety.*`` values, or an inner controller that is not 2-D.
     """
 
-    needs_neighbors = True
-
-    def __init__(self, inner: Any, params: Mapping[str, Any]) -> None:
-        if getattr(inner, "dim", 2) != 2:
+    def __init__(self, inner: SpeedStateController, params: Mapping[str, Any]) -> None:
+        if inner.dim != 2:
             raise ParameterError("parameter 'safety.enabled': the safety filter supports the 2-D "
                                  "unicycle model only")
         self.inner = inner
-        self.n = int(getattr(inner, "n", 1))
-        self.single = bool(getattr(inner, "single", True))
+        self.n = int(inner.n)
+        self.single = bool(inner.single)
         self.sp = safety_params(params)
         self._nominal = dict(params)
         self.filter = SafetyFilter(self.n, self.sp, _box(self.sp, self._nominal))
@@ -614,6 +634,14 @@ class SafeController:
         self._nominal.update(rest)
         self.sp = new_sp
         self.filter.set_params(new_sp, _box(new_sp, self._nominal))
+
+    def learned_state(self, index: int = 0) -> dict[str, np.ndarray]:
+        """The inner controller's learned state (the filter learns nothing)."""
+        return self.inner.learned_state(index)
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int = 0) -> None:
+        """Restore the inner controller's learned state."""
+        self.inner.restore_learned_state(state, index)
 
     # -- diagnostics --------------------------------------------------------------------------
     def activity(self) -> tuple[np.ndarray, np.ndarray]:

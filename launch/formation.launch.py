@@ -4,8 +4,8 @@ has them, the markers and the recorder); it ends when the run is complete (the r
 without one the world, exits).
 
 A thin adapter: the nodes and their parameters come from
-:func:`formation_ctrl.cli.launch_specs.node_specs`, the same function formation-run starts its
-processes from. Arguments: :data:`formation_ctrl.cli.launch_specs.LAUNCH_ARGUMENTS`
+:func:`sim_world.cli.launch_specs.node_specs`, the same function formation-run starts its
+processes from. Arguments: :data:`sim_world.cli.launch_specs.LAUNCH_ARGUMENTS`
 (``ros2 launch formation_ctrl formation.launch.py --show-args``). ``launch`` and ``launch_ros``
 are imported only when the file is launched.
 """
@@ -19,7 +19,7 @@ def _nodes(context, *_args, **_kwargs) -> list:
     from launch.actions import Shutdown
     from launch_ros.actions import Node
 
-    from formation_ctrl.cli.launch_specs import PACKAGE, final_node, launch_options, node_specs
+    from sim_world.cli.launch_specs import PACKAGE, final_node, launch_options, node_specs
     setup, options = launch_options(dict(context.launch_configurations))
     specs = node_specs(setup, options)
     last = final_node(specs)
@@ -31,10 +31,10 @@ def _nodes(context, *_args, **_kwargs) -> list:
 
 def generate_launch_description():
     """The launch arguments, then the nodes built from them."""
-    from launch import LaunchDescription
     from launch.actions import DeclareLaunchArgument, OpaqueFunction
 
-    from formation_ctrl.cli.launch_specs import LAUNCH_ARGUMENTS
+    from launch import LaunchDescription
+    from sim_world.cli.launch_specs import LAUNCH_ARGUMENTS
     return LaunchDescription(
         [DeclareLaunchArgument(name, default_value=default, description=help_text)
          for name, (default, help_text) in LAUNCH_ARGUMENTS.items()]

@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
 from formation_ctrl import bag
+from formation_ctrl.stamps import stamp_of
 
 
 def _messages(kind: str, n: int) -> list[bytes]:
@@ -67,7 +68,7 @@ def library(kind: str, raws: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     """B: rosbags deserialization of every message, then the array conversion."""
     store, msgtype = bag.typestore(), TYPES[kind]
     msgs = [store.deserialize_cdr(r, msgtype) for r in raws]
-    stamps = np.array([bag.stamp_of(m) for m in msgs], dtype=np.int64)
+    stamps = np.array([stamp_of(m) for m in msgs], dtype=np.int64)
     if kind == "pose":
         vals = [bag.pose_from_msg(m) for m in msgs]
     elif kind == "twist":

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The bare rclpy "ceiling" of the lockstep V-shape (issue 14): the same processes and messages
+"""The bare rclpy "ceiling" of the lockstep V-shape: the same processes and messages
 as ``formation-run v_shape``, computing nothing.
 
 * world: per step publishes 4 ``PoseStamped`` (leader, f1-f3), 4 ``Odometry`` and ``/clock``,
@@ -8,13 +8,13 @@ as ``formation-run v_shape``, computing nothing.
   with a ``TwistStamped`` and a 200-byte ``std_msgs/String`` status (one reused message each);
 * recorder: subscribed raw to every topic (15), takes and drops the bytes.
 
-QoS as the project (``ros_common.DATA_QOS`` writers, ``control_qos('reliable')`` readers of the
+QoS as the project (``formation_ctrl.ros.qos.DATA_QOS`` writers, ``control_qos('reliable')`` readers of the
 world and followers, the recorder's reliable depth-1000 readers). ``--loop`` picks how every
 process waits: ``waitset`` (one persistent rclpy ``WaitSet`` + take), ``events``
 (``rclpy.experimental.EventsExecutor``) or ``nodeloop`` (the project's
-``ros_common.NodeLoop``). Prints steps/s (world's stepping loop, wall clock) and CPU per step
-(ms) of each process kind, measured inside the stepping window. On the 2-core machine of
-issue 14 (loaded by other jobs) waitset and events gave the same steps/s within the noise
+``formation_ctrl.ros.loop.NodeLoop``). Prints steps/s (world's stepping loop, wall clock) and
+CPU per step (ms) of each process kind, measured inside the stepping window. On the 2-core
+machine (loaded by other jobs) waitset and events gave the same steps/s within the noise
 (median 415 / 420 of 3 interleaved runs each) and waitset the lower CPU per step (world
 0.74-0.81 ms against 0.85-0.88): NodeLoop is a persistent wait set; ``--ratio`` of
 ``bench_dds.py`` compares against ``waitset``.
@@ -83,7 +83,7 @@ class EventsLoop:
 
 class ProjectLoop:
     def __init__(self, node: Any, subs: list[Any]) -> None:
-        from formation_ctrl.nodes.ros_common import NodeLoop
+        from formation_ctrl.ros.loop import NodeLoop
         self.loop = NodeLoop([node], subs)
 
     def spin_once(self, timeout: float) -> None:
@@ -105,8 +105,8 @@ def spin_until(loop: Any, done: Callable[[], bool], timeout: float) -> bool:
 
 # --- roles ----------------------------------------------------------------------------------
 def qos() -> tuple[Any, Any, Any]:
-    from formation_ctrl.nodes import ros_common as rc
-    from formation_ctrl.nodes.recorder_node import RECORD_QOS
+    from formation_ctrl import ros as rc
+    from formation_ctrl.ros.qos import DATA_QOS as RECORD_QOS
     return rc.DATA_QOS, rc.control_qos("reliable"), RECORD_QOS
 
 
@@ -118,7 +118,7 @@ def world(loop_kind: str, steps: int) -> dict:
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String
 
-    from formation_ctrl.nodes import ros_common as rc
+    from formation_ctrl import ros as rc
     data, control, _ = qos()
     node = rclpy.create_node("bench_world")
     poses = [node.create_publisher(PoseStamped, f"/{v}/pose", data) for v in VEHICLES]
@@ -170,7 +170,7 @@ def follower(loop_kind: str, steps: int, name: str) -> dict:
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from std_msgs.msg import String
 
-    from formation_ctrl.nodes import ros_common as rc
+    from formation_ctrl import ros as rc
     data, control, _ = qos()
     node = rclpy.create_node("bench_follower", namespace=f"/{name}")
     cmd_pub = node.create_publisher(TwistStamped, "cmd_vel", data)

@@ -13,12 +13,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch, controller_from_params
-from formation_ctrl.schemes.nn_leader_follower.summary import nn_leader_follower_summary
 from formation_ctrl.pose import from_planar
+from formation_ctrl.schemes.nn_leader_follower import SCHEME
+from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch, controller_from_params
 from sim_world.offline import run_offline
 from sim_world.scenario import load_scenario
-from formation_ctrl.schemes.nn_leader_follower.world import build_setup
+from sim_world.schemes.nn_leader_follower.builder import build_setup
+from sim_world.schemes.nn_leader_follower.studies import spec_row
 
 
 def step_time(preset: str, n: int = 3000) -> tuple[float, float, float]:
@@ -26,7 +27,7 @@ def step_time(preset: str, n: int = 3000) -> tuple[float, float, float]:
     ctrl = controller_from_params({"preset": preset})
     lead, own = from_planar(np.array([[0.0, 0.0, 0.0]])), from_planar(np.array([-14, 0.5, 0.0]))
     tw = np.array([25.0, 0, 0, 0, 0, 0])
-    kw = {"leader_twist": tw} if ctrl.needs_leader_twist else {}
+    kw = {"leader_twist": tw} if SCHEME.needs({"preset": preset}).leader_twist else {}
     for k in range(100):
         ctrl.step(0.01 * k, lead, own, **kw)
     t0 = time.perf_counter()
@@ -69,7 +70,7 @@ def main() -> None:
     print("\nV-shape metrics (spec §15 columns; times s, errors m / rad, RMS m/s / rad/s)")
     print(f"{'preset':12s} " + " ".join(f"{k:>11s}" for k in keys))
     for preset in presets:
-        m = nn_leader_follower_summary(run_offline(build_setup(sc, preset), fast=True))
+        m = spec_row(run_offline(build_setup(sc, preset), fast=True))
         print(f"{preset:12s} " + " ".join(f"{m[k]:11.4g}" for k in keys))
 
 

@@ -43,7 +43,6 @@ rosenv.apply_defaults()
 
 from sim_world.scenario import load_scenario
 
-
 NODE_EXECUTABLES = ("world", "follower", "recorder", "markers", "virtual_leaders")
 
 
@@ -93,8 +92,9 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
     out, err = proc.communicate()
     if proc.returncode != 0:
         raise SystemExit(f"{name}: formation-run failed ({proc.returncode}):\n{out}\n{err}")
-    from formation_ctrl.bag import typestore
     from rosbags.highlevel import AnyReader
+
+    from formation_ctrl.bag import typestore
     with AnyReader([bags / name], default_typestore=typestore()) as reader:
         conns = [c for c in reader.connections if c.topic == "/formation/summary"]
         summary = {}

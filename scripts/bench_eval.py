@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
 from formation_ctrl import bag as bagmod
 from formation_ctrl.evaluation import evaluate, format_table
+
 from support.synthetic import synthetic_run
 
 

@@ -35,6 +35,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_world import monte_carlo as mc
+from sim_world.monte_carlo import cluster, runner, study
 from sim_world.scenario import build_setup, load_scenario
 
 
@@ -50,14 +51,14 @@ def timed(scenario: dict, setup, cfg: mc.MCConfig,
     (0: in process)."""
     c0 = cpu_seconds()
     t0 = time.perf_counter()
-    client = mc.local_cluster(workers) if workers > 0 else None
+    client = cluster.local_cluster(workers) if workers > 0 else None
     try:
         t1 = time.perf_counter()
-        res = mc.monte_carlo(scenario, setup, cfg, client=client)
+        res = study.monte_carlo(scenario, setup, cfg, client=client)
         t2 = time.perf_counter()
     finally:
         if client is not None:
-            mc.close_client(client)
+            cluster.close_client(client)
     return time.perf_counter() - t0, t2 - t1, cpu_seconds() - c0, res["per_run"]
 
 
@@ -119,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     m = min(args.loop_runs, args.n)
     if m > 0:
         t0 = time.perf_counter()
-        loop = mc.run_looped(scenario, setup, cfg, var.subset(np.arange(m)))
+        loop = runner.run_looped(scenario, setup, cfg, var.subset(np.arange(m)))
         per_run = (time.perf_counter() - t0) / m
         print(f"looped (run_offline one by one): {m} runs measured = {per_run:.2f} s/run -> "
               f"EXTRAPOLATED {args.n} runs: {per_run * args.n:.0f} s = {1 / per_run:.2f} runs/s")
@@ -133,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                 worst = max(worst, float(np.max(np.abs(a[both] - b[both]) / (1 + np.abs(b[both])))))
         print(f"batched vs looped metrics on the {m} common runs: max relative difference "
               f"{worst:.1e}")
-    fail = mc.failure_summary(first)
+    fail = mc.failure_counts(first)
     print(f"failures in the {args.n} runs: {fail['failed']} ({100 * fail['rate']:.1f} %)")
     for key, s in mc.distributions(first).items():
         print(f"  {key:<18} median {s['median']:.4g}  p95 {s['p95']:.4g}  worst {s['worst']:.4g}"

@@ -22,8 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_world.scenario import load_scenario
-from formation_ctrl.schemes.virtual_leader.world import (build_setup, random_start_states,
-                                              simulate_random_starts)
+from sim_world.schemes.virtual_leader.builder import build_setup
+from sim_world.schemes.virtual_leader.studies import random_start_states, simulate_random_starts
 
 
 def _row(name: str, x: np.ndarray) -> str:

@@ -7,8 +7,9 @@ Usage: python scripts/bench_virtual_leader.py [--t-end 60] [--sizes 6,24,96] [--
 Prints, per N: wall time of the batched offline run (one batched controller step for all
 followers per time step), time per step, per vehicle-step, and the convergence figures.
 ``--per-vehicle`` also times N separate controllers (what N ROS followers would run).
-``--write-scenarios`` (re)writes sim_world/scenarios/hexagon_scaled_<N>.yaml for N != 6 (at
-20 Hz; the timings printed here are at the generator's 100 Hz).
+``--write-scenarios`` (re)writes sim_world/schemes/virtual_leader/scenarios/
+hexagon_scaled_<N>.yaml for N != 6 (at 20 Hz; the timings printed here are at the generator's
+100 Hz).
 """
 
 from __future__ import annotations
@@ -23,8 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sim_world.scenario import build_setup
-from formation_ctrl.schemes.virtual_leader.world import (scaled_hexagon_scenario, simulate,
-                                              summarize)
+from sim_world.schemes.virtual_leader.studies import scaled_hexagon_scenario, simulate, spec_figures
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     for n in (int(s) for s in args.sizes.split(",")):
         scen = ("hexagon" if n == 6 else scaled_hexagon_scenario(n))
         if n != 6 and args.write_scenarios:    # shipped at 20 Hz (real time over DDS, README)
-            path = ROOT / "sim_world" / "scenarios" / f"hexagon_scaled_{n}.yaml"
+            path = (ROOT / "sim_world" / "schemes" / "virtual_leader" / "scenarios"
+                    / f"hexagon_scaled_{n}.yaml")
             shipped = scaled_hexagon_scenario(n, dt=0.05)
             shipped["description"] += (
                 "; 20 Hz control (omega_n = 0.5 rad/s needs no more: offline, 100 Hz and 20 Hz "
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         setup = build_setup(scen, None, {"t_end": args.t_end})
         for batched in ([True, False] if args.per_vehicle else [True]):
             res = simulate(setup, batched=batched)
-            s = summarize(res)
+            s = spec_figures(res)
             k = setup.n_steps
             print(f"{n:>4} {'batched' if batched else 'per-vehicle':>11} {s['wall']:8.2f} "
                   f"{1e3 * s['wall'] / k:8.3f} {1e6 * s['wall'] / (k * n):11.1f} "

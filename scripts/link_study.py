@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Formation error over impaired links between hosts (issue 7, "Links between hosts").
+"""Formation error over impaired links between hosts (README "Links between hosts").
 
 Runs the world (with the recorder, the "ground station") in one network namespace and each
 follower in its own (:mod:`support.netns`), adds one-way delay and loss on every follower
@@ -17,7 +17,7 @@ the namespaces, ``ROS_STATIC_PEERS`` = the other hosts' 10.213.0.x addresses, pl
 ``ROS_DOMAIN_ID`` of its own per case. ``--check-isolation`` captures with tcpdump on the host's
 real interfaces during each case and fails if a single RTPS or 10.213/16 packet shows up.
 
-The processes are started by :func:`formation_ctrl.cli.run.run` itself (same parameters, same
+The processes are started by :func:`sim_world.cli.run.run` itself (same parameters, same
 recorder topics); only the process group is swapped for :class:`NetnsProcessGroup`, which runs
 each child in its host's namespace with its DDS environment and the QoS choice.
 """
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import inspect
 import io
 import json
 import math
@@ -40,7 +39,7 @@ import time
 import warnings
 import zlib
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.append(str(ROOT))   # after PYTHONPATH: a patched tree given there wins
@@ -49,7 +48,8 @@ from formation_ctrl import rosenv
 
 rosenv.apply_defaults(domain_id=100 + os.getpid() % 100)
 
-from formation_ctrl.cli import processes as procs
+from sim_world.cli import processes as procs
+
 from support.netns import LinkSpec, NetnsUnavailable, TestNetwork
 
 WORLD_HOST = "world"
@@ -96,22 +96,6 @@ class NetnsProcessGroup(procs.ProcessGroup):
             self.env = base
 
 
-@contextlib.contextmanager
-def group_factory(factory: Callable[[Path, dict], procs.ProcessGroup]) -> Iterator[None]:
-    """Make ``formation_ctrl.cli.run.run`` build its process group with ``factory``.
-
-    run() imports ProcessGroup from formation_ctrl.cli.processes when it runs, so swapping the
-    module attribute for the duration of one run is enough (see the report: the lead adds a
-    ``group_factory`` argument to run() and this goes away).
-    """
-    original = procs.ProcessGroup
-    procs.ProcessGroup = factory  # type: ignore[assignment]
-    try:
-        yield
-    finally:
-        procs.ProcessGroup = original  # type: ignore[assignment]
-
-
 def nodes_support_qos(pythonpath: str | None = None) -> bool:
     """True if the follower and world nodes that will run declare ``qos_reliability``."""
     roots = [Path(p) for p in (pythonpath or "").split(os.pathsep) if p] + [ROOT]
@@ -132,8 +116,8 @@ def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float
         ``{"max": m, "rms": m, "per_follower": {...}, "misses": {...}, "latency": {...},
         "code": run exit code, "emulator": counters, "leaked": packets on real interfaces}``.
     """
-    from formation_ctrl.cli import run as runmod
     from formation_ctrl.evaluation import evaluate
+    from sim_world.cli import run as runmod
     from sim_world.scenario import build_setup
 
     setup = build_setup(scenario, None, {"t_end": t_end})
@@ -155,12 +139,10 @@ def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float
         if check_isolation:
             sniffers = start_sniffers(bag_dir / f"{name}_leak")
         factory = lambda d, e: NetnsProcessGroup(d, e, net, qos)  # noqa: E731
-        native = "group_factory" in inspect.signature(runmod.run).parameters
-        with (contextlib.nullcontext() if native else group_factory(factory)), \
-                contextlib.redirect_stdout(out), warnings.catch_warnings():
+        with contextlib.redirect_stdout(out), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)     # NaN summaries of lossy runs
             try:
-                code = runmod.run(args, group_factory=factory) if native else runmod.run(args)
+                code = runmod.run(args, group_factory=factory)
             except runmod.RunError as err:
                 print(f"{name}: {err}", file=sys.stderr)
                 code = 1
@@ -238,7 +220,8 @@ def offline_link(scenario: str, delay_ms: float, loss_pct: float, t_end: float,
     """
     import numpy as np
 
-    from formation_ctrl.evaluation import formation_geometry, spec_from_params
+    from formation_ctrl.evaluation import spec_from_params
+    from formation_ctrl.slots import formation_geometry
     from sim_world.offline import run_over_link
     from sim_world.scenario import build_setup
 
@@ -253,7 +236,7 @@ def offline_link(scenario: str, delay_ms: float, loss_pct: float, t_end: float,
     sel = t >= t_from
     worst_max, worst_rms = 0.0, 0.0
     for j, f in enumerate(setup.follower_names):
-        spec = np.tile(spec_from_params(setup.controller_params(f), setup.scenario["scheme"]),
+        spec = np.tile(spec_from_params(setup.controller_params(f), setup.scheme.spec_kind_index),
                        (len(t), 1))
         g = formation_geometry(spec[:, 0].astype(int), spec, np.array(ref_log),
                                np.array(own_log)[:, j])

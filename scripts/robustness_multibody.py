@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
-from formation_ctrl.schemes.multibody.world import summarize
+from sim_world.schemes.multibody.studies import spec_figures as summarize
 
 NONLINEAR = {"tyre": "tanh"}
 # label, plant changes, controller changes, variant, spec figures (t01, steady max/RMS, e(25))
@@ -73,7 +73,7 @@ def _merge(base: dict, extra: dict) -> dict:
 
 
 def measure(plant: dict, controller: dict, variant: str, feedforward: str, t_end: float) -> dict:
-    """Summary figures (see :func:`formation_ctrl.schemes.multibody.world.summarize`) of one run."""
+    """Summary figures (see :func:`sim_world.schemes.multibody.builder.summarize`) of one run."""
     data = load_scenario("v_shape_multibody")
     data["t_end"] = t_end
     data["plant"] = _merge(data.get("plant", {}), plant)

@@ -43,7 +43,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from formation_ctrl.tyres import pacejka_lateral_force
-from sim_world.scenario import field_error, finite_number, mapping
+from sim_world.scenario_fields import field_error, finite_number, mapping
 
 DEFAULT_VEHICLE = {
     "mass": 1500.0,                     # kg

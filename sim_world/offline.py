@@ -1,4 +1,4 @@
-"""Offline (ROS-free) simulation of a scenario :class:`~sim_world.scheme.Setup`.
+"""Offline (ROS-free) simulation of a scenario :class:`~sim_world.setup.Setup`.
 
 The reference loop is exactly the lockstep DDS order: at step k, ``poses = world.poses()``,
 every follower's :class:`~formation_ctrl.runtime.FollowerRuntime` (exact sync, stamps
@@ -22,13 +22,11 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl.pose import planar
-from formation_ctrl.runtime.health import HealthLimits, HealthMonitor
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
-from formation_ctrl.runtime.stamps import dt_to_ns
-from formation_ctrl.schemes import get_scheme
-from sim_world.scheme import Setup
+from formation_ctrl.runtime.health import HealthLimits, HealthMonitor
+from formation_ctrl.stamps import dt_to_ns
+from sim_world.setup import Setup
 from sim_world.stepping import WorldSample, WorldStepper
-
 
 _NUM = (bool, int, float, np.floating, np.integer, np.bool_)
 
@@ -93,8 +91,8 @@ class _Log:
 def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
     """Run a setup and return numpy time series.
 
-    With ``fast=True`` and a scheme that offers ``setup.extra["make_batch_controller"]`` (one
-    object stepping all followers at once: ``step(t, refs (n_ref, 7), own (n_f, 7)[,
+    With ``fast=True`` and a scheme that has a batched controller (``Scheme.batch_from_params``:
+    one object stepping all followers at once, ``step(t, refs (n_ref, 7), own (n_f, 7)[,
     leader_twist]) -> (n_f, 6)`` and ``status_arrays() -> {"status.*": (n_f, ...)}``), the
     followers are stepped together (same numbers, ~3x faster); otherwise the reference loop.
 
@@ -106,7 +104,7 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
         vehicle (else NaN), ``status.*`` ``(K, n_followers, ...)`` and the name lists
         ``vehicle_names``, ``follower_names``, ``reference_names``. K = n_steps + 1.
     """
-    if fast and "make_batch_controller" in setup.extra:
+    if fast and setup.scheme.batch_from_params is not None:
         return _run_batched(setup)
     followers = runtimes(setup, "exact")
     stepper = WorldStepper(setup, sensing=any(f.needs.neighbors for f in followers))
@@ -138,14 +136,13 @@ def runtimes(setup: Setup, sync: str, **settings: Any) -> list[FollowerRuntime]:
     controller from ``setup.make_controller``; ``settings``: :class:`~formation_ctrl.runtime.
     RuntimeConfig` fields). The input guard is off: the simulator's own poses are trusted (and
     a guard passes unit quaternions through unchanged anyway)."""
-    scheme = get_scheme(setup.scenario["scheme"])
     out = []
     for name in setup.follower_names:
         config = RuntimeConfig(name=name, references=tuple(setup.reference_names), sync=sync,
                                t_start=setup.t_start, dt=setup.dt,
                                command_kind=setup.command_kind,
                                **{"input_guard": False, **settings})
-        out.append(FollowerRuntime(scheme, setup.controller_params(name), config,
+        out.append(FollowerRuntime(setup.scheme, setup.controller_params(name), config,
                                    controller=setup.make_controller(name)))
     return out
 
@@ -187,10 +184,10 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
     """Fast path: one batch controller for all followers (same loop order otherwise), watched by
     the same health monitor as the followers' runtimes; a trip (the reference loop would brake
     that follower) hands the whole run to the reference loop, so both paths agree always."""
-    ctrl = setup.extra["make_batch_controller"]()
+    params = [setup.controller_params(n) for n in setup.follower_names]
+    ctrl = setup.scheme.batch_from_params(params)
     health = HealthMonitor(HealthLimits(), setup.dt, rows=len(setup.follower_names))
-    scheme = get_scheme(setup.scenario["scheme"])
-    needs = [scheme.needs(setup.controller_params(n)) for n in setup.follower_names]
+    needs = [setup.scheme.needs(p) for p in params]
     stepper = WorldStepper(setup, sensing=any(n.neighbors for n in needs))
     log = _Log(setup, stepper)
     fidx, ridx = stepper.follower_rows, stepper.reference_rows

@@ -34,7 +34,7 @@ import numpy as np
 
 from formation_ctrl import bag as bagmod
 from sim_world.leader_model import LeaderTrajectory, leader_config, leader_trajectory
-from sim_world.scenario import ScenarioError, field_error, finite_number, mapping
+from sim_world.scenario_fields import ScenarioError, field_error, finite_number, mapping
 
 MAX_GAP = 0.5   # s, default longest allowed time between two consecutive poses
 # message type -> how to reach the pose (TFMessage: per transform)
@@ -394,20 +394,24 @@ def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end
 
 def recording_overrides(scenario: Mapping[str, Any], bag: str | Path, topic: str | None,
                         frame: str | None = None, t_end: float | None = None,
-                        max_gap: float = MAX_GAP) -> dict[str, Any]:
+                        max_gap: float = MAX_GAP,
+                        sections: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Top-level scenario overrides that drive the scenario's leader from a recording
     (``formation-run --leader-bag``): its ``leader`` section with ``recording`` (absolute bag
     path), and ``t_end``: the recording's duration unless ``t_end`` (s) is given.
 
+    Args:
+        sections: the scenario sections the scheme's world reads
+            (``WorldSide.scenario_sections``; None: not declared).
+
     Raises:
         RecordingError: the scenario has no leader vehicle, or the recording is unusable.
     """
-    from formation_ctrl.schemes import get_scheme
-    scheme = get_scheme(scenario["scheme"])
     leader = scenario.get("leader")
-    if "leader" not in (scheme.scenario_sections or ("leader",)) or not isinstance(leader, dict):
-        raise _error(bag, topic, f"scenario {scenario.get('name')} (scheme {scheme.name}) has no "
-                     "leader vehicle to drive: its references are not a world leader")
+    if "leader" not in (sections or ("leader",)) or not isinstance(leader, dict):
+        raise _error(bag, topic, f"scenario {scenario.get('name')} (scheme "
+                     f"{scenario.get('scheme')}) has no leader vehicle to drive: its references "
+                     "are not a world leader")
     rec = load_recording(bag, topic, frame, max_gap)
     cfg = {"bag": str(Path(bag).resolve()), "topic": rec.topic, "frame": frame,
            "max_gap": float(max_gap)}
@@ -418,8 +422,7 @@ def recording_overrides(scenario: Mapping[str, Any], bag: str | Path, topic: str
 def check_replayed(setup: Any) -> None:
     """Refuse a setup whose world does not replay its ``leader.recording`` (the scheme
     simulates its leader's own dynamics instead)."""
-    traj = setup.extra.get("leader_trajectory")
-    if not isinstance(traj, RecordedTrajectory):
+    if not isinstance(setup.leader_trajectory, RecordedTrajectory):
         rec = setup.scenario["leader"]["recording"]
         raise _error(rec["bag"], rec["topic"], f"scheme {setup.scenario['scheme']} cannot "
                      "replay a recorded leader: its world integrates the leader's dynamics from "

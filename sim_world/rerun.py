@@ -17,12 +17,21 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from formation_ctrl.evaluation import (EvaluationError, default_windows, evaluate_follower,
-                                       format_value, formation_geometry, in_window, load_run,
-                                       spec_kind_of, window_metrics)
+from formation_ctrl.evaluation import (
+    EvaluationError,
+    default_windows,
+    evaluate_follower,
+    format_value,
+    in_window,
+    load_run,
+    window_metrics,
+)
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup
 from formation_ctrl.schemes import Scheme, SchemeError, get_scheme
-from sim_world.scenario import build_setup
+from formation_ctrl.slots import formation_geometry
+from formation_ctrl.stamps import stamp_ns
+from formation_ctrl.topics import neighbors_topic
+from sim_world.scenario import WorldBuilderError, build_setup
 from sim_world.stepping import WorldStepper
 
 
@@ -35,12 +44,12 @@ def _scheme(name: str) -> Scheme:
 
 def recorded_neighbors(run: Any, follower: str) -> dict[int, np.ndarray]:
     """``{stamp ns: (m, 3)}`` body-frame detections recorded on ``/<follower>/neighbors``."""
-    topic = run.bag.topics.get(f"/{follower}/neighbors")
+    topic = run.bag.topics.get(neighbors_topic(follower))
     if topic is None or not topic.count:
         return {}
     out = {}
     for msg in topic.decode_all():
-        out[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = np.array(
+        out[stamp_ns(msg.header.stamp)] = np.array(
             [[p.x, p.y, p.z] for p in msg.positions], float).reshape(-1, 3)
     return out
 
@@ -95,6 +104,7 @@ def rerun(path: str | Path, preset: str | None = None,
 
     Raises:
         EvaluationError: no run_info/parameters in the bag, or the scheme cannot be built.
+        WorldBuilderError: the scheme's world builder failed (its bug).
     """
     run = load_run(path)
     if not run.info.get("followers"):
@@ -107,6 +117,8 @@ def rerun(path: str | Path, preset: str | None = None,
     if preset is not None or closed_loop:
         try:
             setup = build_setup(run.info["scenario"], preset)
+        except WorldBuilderError:
+            raise
         except Exception as err:
             raise EvaluationError(f"{run.path}: cannot rebuild the recorded scenario: {err}"
                                   ) from err
@@ -186,7 +198,7 @@ def rerun(path: str | Path, preset: str | None = None,
             u = np.asarray(out.command, dtype=float).reshape(6)
             cmds[f][k], own_log[f][k] = u, rt.own[1]
             st = out.controller_status.get("commanded") or {}
-            spec_log[f][k] = (int(st.get("kind", spec_kind_of(run.scheme))),
+            spec_log[f][k] = (int(st.get("kind", run.spec_kind)),
                               float(st.get("distance", 0.0)), float(st.get("bearing", 0.0)),
                               float(st.get("elevation", 0.0)),
                               *[float(v) for v in (list(st.get("offset", [0, 0, 0])) + [0, 0, 0])[:3]])

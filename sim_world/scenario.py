@@ -1,10 +1,13 @@
-"""Scenario files: find, parse and validate them, and build a run :class:`~sim_world.scheme.Setup`.
+"""Scenario files: find, parse and validate them, and build a run :class:`~sim_world.setup.Setup`.
 
-A scenario is a YAML file (``sim_world/scenarios/<name>.yaml`` or any path) with the top-level
-keys below and the sections of its scheme. One file drives the offline simulator, the DDS run and
-the evaluation, and it is recorded verbatim in every bag.
+A scenario is a YAML file (shipped beside its scheme's world side,
+``sim_world/schemes/<scheme>/scenarios/<name>.yaml``, or any path) with the top-level keys below
+and the sections of its scheme. One file drives the offline simulator, the DDS run and the
+evaluation, and it is recorded verbatim in every bag.
 
-Errors name the file, the line and the field (``ScenarioError``); never a traceback.
+Errors name the file, the line and the field (``ScenarioError``); never a traceback. A world
+builder that fails any other way has a bug: :class:`WorldBuilderError` (an internal error, not
+bad input).
 """
 
 from __future__ import annotations
@@ -19,9 +22,10 @@ from typing import Any
 
 import yaml
 
-from formation_ctrl.schemes import get_scheme, scheme_names, schemes
+from sim_world.scenario_fields import ScenarioError, field_error, finite_number, mapping  # noqa: F401
+from sim_world.schemes import get_world, simulated_scheme_names, worlds
+from sim_world.setup import Setup
 
-SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 # Limits checked before anything is built (a scenario is a page of YAML):
 MAX_SCENARIO_BYTES = 1 << 20      # file size
 MAX_YAML_NODES = 100_000          # YAML nodes after alias expansion (an alias bomb grows 9^k)
@@ -34,37 +38,18 @@ VEHICLE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 # top-level field -> (type, check, meaning)
 _TOP_LEVEL = {
     "name": (str, None, "scenario name"),
-    "scheme": (str, lambda v: v in schemes(), lambda: "one of " + ", ".join(scheme_names())),
+    "scheme": (str, lambda v: v in worlds(), lambda: "one of " + ", ".join(
+        simulated_scheme_names())),
     "dt": ((int, float), lambda v: 1e-5 <= v <= 1.0, "control/world step in s, in [1e-5, 1]"),
     "t_start": ((int, float), lambda v: math.isfinite(v), "start time in s (finite)"),
     "t_end": ((int, float), lambda v: math.isfinite(v), "end time in s (finite, > t_start)"),
 }
 
 
-class ScenarioError(ValueError):
-    """A scenario cannot be found, parsed or validated; the message names file, line and field."""
-
-
-def field_error(field: str, problem: str) -> ScenarioError:
-    """A ScenarioError about ``field`` (dotted path); :func:`build_setup` adds file and line."""
-    return ScenarioError(f"field '{field}': {problem}")
-
-
-def finite_number(value: Any, field: str) -> float:
-    """``value`` as a float, or a :func:`field_error` if it is not a finite number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise field_error(field, f"expected a finite number, got {value!r}")
-    return float(value)
-
-
-def mapping(value: Any, field: str, default: Any = None) -> dict[str, Any]:
-    """``value`` as a mapping (``default`` when it is None and a default is given), or a
-    :func:`field_error` naming ``field``."""
-    if value is None and default is not None:
-        return default
-    if not isinstance(value, dict):
-        raise field_error(field, f"expected a mapping of fields, got {value!r}")
-    return value
+class WorldBuilderError(RuntimeError):
+    """A scheme's world builder failed with something else than a :class:`ScenarioError`: a
+    bug of the builder (exit 1, "internal error"), not bad input; the message names the scheme
+    and the cause."""
 
 
 @dataclass
@@ -85,19 +70,20 @@ class ScenarioSource:
 
 
 def scenario_dirs() -> list[Path]:
-    """Folders of shipped scenarios: the package's, then each scheme's own (``scenario_dir``)."""
-    return [SCENARIO_DIR] + [s.scenario_dir for s in schemes().values() if s.scenario_dir]
+    """Folders of shipped scenarios: each world side's own (``scenario_dir``), in registry
+    order."""
+    return [w.scenario_dir for w in worlds().values() if w.scenario_dir]
 
 
 def _shipped() -> dict[str, Path]:
     found: dict[str, Path] = {}
-    for folder in reversed(scenario_dirs()):          # the package's own win on a name clash
+    for folder in reversed(scenario_dirs()):          # the first scheme wins on a name clash
         found.update({p.stem: p for p in folder.glob("*.yaml")})
     return found
 
 
 def scenario_names() -> list[str]:
-    """Names of the scenarios shipped with the package and with every scheme."""
+    """Names of the scenarios shipped with every scheme."""
     return sorted(_shipped())
 
 
@@ -238,8 +224,8 @@ def _field_named(message: str, source: ScenarioSource, fallback: str) -> str:
 
 
 def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
-                preset: str | None = None, overrides: dict[str, Any] | None = None):
-    """The :class:`~sim_world.scheme.Setup` of a scenario, by name, path, mapping or source.
+                preset: str | None = None, overrides: dict[str, Any] | None = None) -> Setup:
+    """The :class:`~sim_world.setup.Setup` of a scenario, by name, path, mapping or source.
 
     Args:
         scenario: shipped name, file path, parsed mapping or :class:`ScenarioSource`.
@@ -248,6 +234,7 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
 
     Raises:
         ScenarioError: naming the file, line and field of the problem.
+        WorldBuilderError: the scheme's world builder failed otherwise (its bug).
     """
     if isinstance(scenario, ScenarioSource):
         source = scenario
@@ -259,20 +246,22 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
     if overrides:
         data.update(overrides)
         check_top_level(source, data, frozenset(overrides))
-    scheme = get_scheme(data["scheme"])
-    _check_keys(source, data, scheme.scenario_sections)
+    world = get_world(data["scheme"])
+    _check_keys(source, data, world.scenario_sections)
     try:
-        setup = scheme.build_setup(data, preset)
+        setup = world.build_setup(data, preset)
     except ScenarioError as err:
         if str(err).startswith(str(source.path)):
             raise
         problem = str(err).split(": ", 1)[1] if str(err).startswith("field '") else str(err)
         raise source.error(_field_named(str(err), source, data["scheme"]), problem) from None
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as err:
-        text = str(err.args[0]) if err.args else type(err).__name__
-        if isinstance(err, KeyError):
-            text = f"'{text}' missing"
-        raise source.error(_field_named(text, source, data["scheme"]), text) from None
+    except Exception as err:
+        cause = " ".join(str(err).split()) or "(no message)"
+        raise WorldBuilderError(f"internal error in scheme {data['scheme']}'s world builder: "
+                                f"{type(err).__name__}: {cause}") from err
+    if setup.scheme.name != world.name:
+        raise WorldBuilderError(f"internal error in scheme {data['scheme']}'s world builder: "
+                                f"its Setup names scheme {setup.scheme.name!r}")
     _check_names(source, data, setup)
     return setup
 

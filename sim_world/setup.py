@@ -1,10 +1,10 @@
-"""The one interface every formation scheme implements, so one offline simulator, one world
-node, one follower node and one evaluation serve all of them.
+"""What a scheme's world builder returns for a scenario: a :class:`Setup`, so one offline
+simulator, one world node, one follower node and one evaluation serve every scheme.
 
-A scheme turns a scenario (a validated YAML mapping) into a :class:`Setup`. The setup builds
-the ROS-free :class:`World` (integrates every simulated vehicle) and one :class:`Controller` per
-follower. The offline simulator and the DDS runtime call exactly these objects, in the same order
-(poses of step k -> every controller -> world.step), so a lockstep DDS run equals an offline run.
+The setup builds the ROS-free :class:`World` (integrates every simulated vehicle) and one
+controller per follower (the scheme's :class:`formation_ctrl.schemes.contract.Controller`). The
+offline simulator and the DDS runtime call exactly these objects, in the same order (poses of
+step k -> every controller -> world.step), so a lockstep DDS run equals an offline run.
 
 Array conventions are those of :mod:`formation_ctrl.pose`: poses ``(7,)`` in ``map``, twists
 ``(6,)`` in the body frame.
@@ -17,24 +17,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-
-class Controller(Protocol):
-    """One follower's formation controller (ROS-free, explicit state)."""
-
-    def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray) -> np.ndarray:
-        """Command for step time t (s, scenario time).
-
-        Args:
-            t: scenario time of the poses (s).
-            reference_poses: ``(n_ref, 7)`` poses of the references (leader, or vl1 and vl2), map.
-            own_pose: ``(7,)`` pose of this follower, map.
-
-        Returns:
-            ``(6,)`` body-frame twist command, held by the world over [t, t + dt].
-        """
-
-    def status(self) -> dict[str, Any]:
-        """Fields of ``msg_defs/FollowerStatus`` for the last step (plain Python/numpy values)."""
+from formation_ctrl.schemes.contract import Controller, Scheme
 
 
 class ReferenceSource(Protocol):
@@ -42,6 +25,14 @@ class ReferenceSource(Protocol):
 
     def poses(self, t: float) -> np.ndarray:
         """``(n_ref, 7)`` poses at scenario time t (s)."""
+
+
+class LeaderTrajectory(Protocol):
+    """A leader's motion precomputed on the step grid (replayed by the world, see
+    :mod:`sim_world.leader_model` and :mod:`sim_world.recorded_leader`)."""
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(state (3,) [x, y, psi], nu (3,) [u, v, r])`` at scenario time t (s)."""
 
 
 class World(Protocol):
@@ -61,9 +52,14 @@ class World(Protocol):
 
 @dataclass
 class Setup:
-    """Everything a run of one scenario needs, independent of how it is executed."""
+    """Everything a run of one scenario needs, independent of how it is executed.
+
+    The fields are what generic code reads (offline, world node, re-run, Monte-Carlo, the
+    commands); ``extra`` holds what only the scheme's own world side reads.
+    """
 
     scenario: dict[str, Any]             # the validated scenario mapping (recorded in every bag)
+    scheme: Scheme                       # the followers' scheme (vehicle side)
     dt: float                            # control/world step (s)
     t_start: float                       # scenario time of step 0 (s); may be negative (pre-init)
     n_steps: int                         # number of world steps
@@ -73,9 +69,16 @@ class Setup:
     make_world: Callable[[], World]
     make_controller: Callable[[str], Controller]
     controller_params: Callable[[str], dict[str, Any]]  # flat ROS parameters of one follower
+    preset: str | None = None            # the controller preset the run uses (None: the scheme has none)
     reference_source: ReferenceSource | None = None     # None: references are world vehicles
+    leader_trajectory: LeaderTrajectory | None = None   # a leader the world replays (else None)
     command_kind: str = "twist"                          # formation_ctrl.commands.COMMAND_KINDS
-    extra: dict[str, Any] = field(default_factory=dict)  # scheme-specific data (e.g. truth)
+    extra: dict[str, Any] = field(default_factory=dict)  # scheme-private data (its world side)
+
+    @property
+    def spec_kind(self) -> str:
+        """The FormationSpec kind of the followers' specifications (the scheme's)."""
+        return self.scheme.spec_kind
 
     def time(self, k: int) -> float:
         """Scenario time of step k (s)."""

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from formation_ctrl.runtime.stamps import dt_to_ns
-from sim_world.scheme import Setup
+from formation_ctrl.stamps import dt_to_ns
+from sim_world.setup import Setup
 
 
 @dataclass
@@ -36,14 +36,13 @@ class WorldStepper:
     Args:
         setup: the run.
         sensing: read the range sensor each step (the followers need neighbours); None: when
-            the world has one (the world node publishes what it sees).
+            the scenario has one (a ``sensing`` section: the world node publishes what it sees).
     """
 
     def __init__(self, setup: Setup, sensing: bool | None = False) -> None:
         self.setup = setup
         self.world: Any = setup.make_world()
-        self.sensing = (getattr(self.world, "sensor", None) is not None if sensing is None
-                        else sensing)
+        self.sensing = "sensing" in setup.scenario if sensing is None else sensing
         self.dt_ns = dt_to_ns(setup.dt)
         names = list(setup.world_vehicles)
         self.follower_rows = [names.index(n) for n in setup.follower_names]

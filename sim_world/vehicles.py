@@ -2,7 +2,7 @@
 
 A :class:`VehicleModel` integrates a batch of simulated followers of one kind from held body
 twist commands; :class:`PlanarWorld` composes such a batch with *prescribed* vehicles (e.g. a
-leader replaying a precomputed trajectory) into the :class:`sim_world.scheme.World` interface.
+leader replaying a precomputed trajectory) into the :class:`sim_world.setup.World` interface.
 Other models (cars, ...) can be added in their own modules: implement :class:`VehicleModel`.
 
 Arrays: planar states ``(n, state_size)`` whose first three entries are [x, y, psi]

@@ -28,9 +28,9 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from formation_ctrl.nodes import ros_common as rc
-from formation_ctrl.pose import quat_to_euler, euler_to_quat
-from sim_world.scenario import ScenarioError, build_setup
+from formation_ctrl import ros as rc
+from formation_ctrl.pose import euler_to_quat, quat_to_euler
+from sim_world.scenario import ScenarioError, WorldBuilderError, build_setup
 
 TRANSFORM_PARAMS = ("offset_x", "offset_y", "offset_z", "rotation")
 
@@ -111,7 +111,7 @@ class VirtualLeadersNode(Node):
 def main(argv: list[str] | None = None) -> int:
     return rc.run_nodes(argv, "virtual_leaders", lambda nodes: nodes.append(VirtualLeadersNode()),
                         lambda nodes: rc.NodeLoop(nodes, [nodes[0].clock_sub]).spin(),
-                        (ScenarioError,), doc=__doc__)
+                        (ScenarioError,), doc=__doc__, failures=(WorldBuilderError,))
 
 
 if __name__ == "__main__":

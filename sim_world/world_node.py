@@ -52,13 +52,12 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String, UInt64
 
-from formation_ctrl.bag import (dump_yaml, encode_clock, encode_odometry,
-                                encode_pose_stamped, run_info_dict)
+from formation_ctrl import ros as rc
+from formation_ctrl.bag import dump_yaml, encode_clock, encode_odometry, encode_pose_stamped, run_info_dict
 from formation_ctrl.bag.codec import decode_command
 from formation_ctrl.commands import command_kind
-from formation_ctrl.nodes import ros_common as rc
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog
-from sim_world.scenario import ScenarioError, build_setup
+from sim_world.scenario import ScenarioError, WorldBuilderError, build_setup
 from sim_world.stepping import WorldStepper
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
@@ -126,7 +125,7 @@ class WorldNode(Node):
 
     def _make_interfaces(self) -> None:
         s = self.setup
-        self.clock_pub = self.create_publisher(Clock, "/clock", rc.DATA_QOS)
+        self.clock_pub = self.create_publisher(Clock, rc.CLOCK_TOPIC, rc.DATA_QOS)
         self.pose_pubs = [self.create_publisher(PoseStamped, rc.pose_topic(v), rc.DATA_QOS)
                           for v in s.world_vehicles]
         self.odom_pubs = [self.create_publisher(Odometry, rc.odom_topic(v), rc.DATA_QOS)
@@ -147,7 +146,7 @@ class WorldNode(Node):
             for i, f in enumerate(s.follower_names)]
         if self.stepper.sensing:
             from msg_defs.msg import Neighbors
-            self.neighbor_pubs = [self.create_publisher(Neighbors, f"/{f}/neighbors", rc.DATA_QOS)
+            self.neighbor_pubs = [self.create_publisher(Neighbors, rc.neighbors_topic(f), rc.DATA_QOS)
                                   for f in s.follower_names]
         self.data_pubs = ([self.clock_pub, *self.pose_pubs, *self.odom_pubs]
                           + getattr(self, "neighbor_pubs", []))
@@ -184,12 +183,12 @@ class WorldNode(Node):
     def run_info(self) -> dict:
         """The ``/formation/run_info`` record (the same layout offline bags carry)."""
         return run_info_dict(self.setup, mode=self.mode, run_id=self.run_id,
-                             preset=self.setup.extra.get("preset", ""),
+                             preset=self.setup.preset or "",
                              follower_groups=self.follower_groups)
 
     def intruder(self) -> str:
         """'' if no other node publishes the world's own topics, else which topic and nodes."""
-        own = ["/clock", rc.RUN_INFO_TOPIC, *(p.topic_name for p in self.pose_pubs),
+        own = [rc.CLOCK_TOPIC, rc.RUN_INFO_TOPIC, *(p.topic_name for p in self.pose_pubs),
                *(rc.pose_topic(r) for r in self.setup.reference_names
                  if r not in self.setup.world_vehicles)]   # virtual leaders: one node
         for topic in own:
@@ -263,6 +262,7 @@ class WorldNode(Node):
     def publish_neighbors(self, stamp, detections: list) -> None:
         """Each follower's range-sensor view (body frame, ``(m, 3)`` m) of this step."""
         from geometry_msgs.msg import Point
+
         from msg_defs.msg import Neighbors
         for f, pub, seen in zip(self.setup.follower_names, self.neighbor_pubs, detections):
             msg = Neighbors()
@@ -401,8 +401,8 @@ def run(node: WorldNode) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     return rc.run_nodes(argv, "world", lambda nodes: nodes.append(WorldNode()),
-                        lambda nodes: run(nodes[0]), (ScenarioError,),
-                        doc=__doc__)
+                        lambda nodes: run(nodes[0]), (ScenarioError,), doc=__doc__,
+                        failures=(WorldBuilderError,))
 
 
 if __name__ == "__main__":

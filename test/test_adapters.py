@@ -1,4 +1,4 @@
-"""Pose and command adapters of the follower node (formation_ctrl.nodes.adapters).
+"""Pose and command adapters of the follower node (formation_ctrl.ros.adapters).
 
 Unit tests of each conversion, then over DDS (loopback): one follower per input message type,
 fed by an outside rclpy publisher of the test process using ROS's default QoS (reliable,
@@ -16,9 +16,10 @@ from types import SimpleNamespace as NS
 import numpy as np
 import pytest
 
-from dds_util import BIN, RosProbe, private_env
-from formation_ctrl.nodes import adapters
 from formation_ctrl.pose import from_planar
+from formation_ctrl.ros import adapters
+
+from dds_util import BIN, RosProbe, private_env
 
 DT_NS = 10_000_000
 SPEED = 25.0                     # m/s, leader along +x; the follower 10 m behind
@@ -114,8 +115,7 @@ KINDS = [k for k in FOLLOWERS if HAS_TF2 or FOLLOWERS[k][0] != "tf"]
 
 def _start(name: str, env: dict[str, str]) -> subprocess.Popen:
     """A follower of the v_shape scenario's f1 controller, real time (sync latest), default QoS."""
-    from formation_ctrl.cli.launch_specs import follower_params
-    from formation_ctrl.nodes.ros_common import params_file_text
+    from sim_world.cli.launch_specs import follower_params, params_file_text
     from sim_world.scenario import build_setup
     kind, cmd, extra, remaps = FOLLOWERS[name]
     params = follower_params(build_setup("v_shape"), "f1", "realtime")
@@ -148,7 +148,7 @@ def _message(kind: str, name: str, vehicle: str, ns: int, pose: np.ndarray):
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
     from nav_msgs.msg import Odometry
 
-    from formation_ctrl.nodes.ros_common import fill_pose
+    from formation_ctrl.bag.messages import fill_pose
     stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
     if kind == "tf":
         from tf2_msgs.msg import TFMessage
@@ -183,7 +183,7 @@ def test_follower_commands_from_an_outside_publisher(dds, name, qos_name):
     from geometry_msgs.msg import Twist, TwistStamped
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
 
-    from formation_ctrl.nodes import ros_common as rc
+    from formation_ctrl import ros as rc
     probe, procs = dds
     kind, cmd_type, _, _ = FOLLOWERS[name]
     qos = QoSProfile(depth=10) if qos_name == "default" else qos_profile_sensor_data
@@ -243,8 +243,7 @@ def test_tf_subscription_has_upstream_jazzy_type_hash(dds):
 
 @pytest.mark.skipif(HAS_TF2, reason="tf2_msgs is installed")
 def test_tf_without_tf2_msgs_is_one_clear_error():
-    from formation_ctrl.cli.launch_specs import follower_params
-    from formation_ctrl.nodes.ros_common import params_file_text
+    from sim_world.cli.launch_specs import follower_params, params_file_text
     from sim_world.scenario import build_setup
     params = follower_params(build_setup("v_shape"), "f1", "realtime")
     params.update(pose_type="tf")

@@ -14,10 +14,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from support.scripted import chunk_offsets
-
 from formation_ctrl import bag as bagmod
 from formation_ctrl.bag.messages import _header, _set_float_seq, _time
+from formation_ctrl.stamps import stamp_of, step_stamp_ns
+
+from support.scripted import chunk_offsets
 from support.synthetic import synthetic_run
 
 WRITER_SCRIPT = """
@@ -250,7 +251,7 @@ def test_fast_decoder_gives_exactly_what_the_library_decodes(msgtype, n):
         raw, _ = _library_serialized(msgtype, values, ns, frames[i % 5], frames[(i * 3) % 5])
         msg = store.deserialize_cdr(raw, msgtype)          # what the library decodes
         raws.append(raw)
-        want_ns.append(bagmod.stamp_of(msg))
+        want_ns.append(stamp_of(msg))
         if msgtype == bagmod.ODOM_TYPE:
             want.append(np.r_[bagmod.pose_from_msg(msg), bagmod.twist_from_msg(msg)])
         elif msgtype == bagmod.WRENCH_TYPE:
@@ -285,8 +286,8 @@ def test_status_and_spec_field_lists_come_from_the_msg_definition():
               + bagmod.STATUS_FLOATS + bagmod.STATUS_BOOLS + bagmod.STATUS_INTS)
     assert sorted(groups) == sorted(bagmod.STATUS_FIELDS)
     assert bagmod.STATUS_INTS == ("missed_inputs", "fault_trips")
-    from formation_ctrl.schemes.contract import SPEC_KINDS
-    assert {k.upper(): i for i, k in enumerate(SPEC_KINDS)} == bagmod.SPEC_KINDS
+    from formation_ctrl.slots import SPEC_KINDS, kind_name
+    assert {kind_name(v).upper(): v for v in SPEC_KINDS.values()} == bagmod.SPEC_KINDS
     assert bagmod.SPEC_KINDS == {"DISTANCE_BEARING": spec_cls.DISTANCE_BEARING,
                                  "VIRTUAL_LEADER": spec_cls.VIRTUAL_LEADER,
                                  "BODY_OFFSET": spec_cls.BODY_OFFSET}
@@ -304,8 +305,8 @@ def test_status_and_spec_field_lists_come_from_the_msg_definition():
 
 
 def test_step_stamp_ns():
-    assert bagmod.step_stamp_ns(3, 0.01) == 30_000_000
-    assert np.array_equal(bagmod.step_stamp_ns(np.arange(3), 0.1), [0, 100_000_000, 200_000_000])
+    assert step_stamp_ns(3, 0.01) == 30_000_000
+    assert np.array_equal(step_stamp_ns(np.arange(3), 0.1), [0, 100_000_000, 200_000_000])
 
 
 def test_flipped_payload_byte_skips_its_chunk_by_crc_and_evaluates_the_rest(tmp_path):

@@ -11,11 +11,16 @@ import pytest
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 from formation_ctrl.schemes import get_scheme
-from formation_ctrl.schemes.consensus.controller import (LeaderVelocityEstimate,
-                                                         controller_from_params, limit,
-                                                         projected_points, si_to_unicycle)
+from formation_ctrl.schemes.consensus.controller import (
+    LeaderVelocityEstimate,
+    controller_from_params,
+    limit,
+    projected_points,
+    si_to_unicycle,
+)
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
+from sim_world.schemes import get_world
 from sim_world.vehicles import Unicycle
 
 NAMES = ["f1", "f2", "f3", "f4"]
@@ -52,7 +57,7 @@ def _slots(leader: np.ndarray, shift: float = 0.0) -> np.ndarray:
 def test_scheme_is_registered_with_its_scenario():
     scheme = get_scheme("consensus")
     assert scheme.spec_kind == "body_offset" and scheme.batch_from_params is None
-    assert (scheme.scenario_dir / "consensus_line.yaml").is_file()
+    assert (get_world("consensus").scenario_dir / "consensus_line.yaml").is_file()
     setup = build_setup("consensus_line")
     assert setup.reference_names == ["leader", *NAMES] == setup.world_vehicles
     assert setup.controller_params("f2")["graph.neighbors"] == "f1,f3"
@@ -211,11 +216,11 @@ def consensus_bag(tmp_path_factory):
 def test_lockstep_dds_run_equals_offline_and_reruns_identically(consensus_bag):
     """Every follower subscribes to the other followers' poses (they are its references):
     the lockstep run equals the offline one, and the bag re-runs bit for bit."""
-    from dds_util import read_bag
-
-    from formation_ctrl.evaluation import evaluate
     from formation_ctrl.bag import pose_from_msg
+    from formation_ctrl.evaluation import evaluate
     from sim_world.rerun import rerun
+
+    from dds_util import read_bag
     setup = build_setup("consensus_line", None, {"t_end": T_DDS})
     offline = run_offline(setup)
     topics = read_bag(consensus_bag)

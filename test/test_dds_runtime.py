@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dds_util import BIN, formation_run, private_env, read_bag
-from support.realtime import held_or_caught, real_time_priority
 from formation_ctrl.bag import pose_from_msg
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup
+
+from dds_util import BIN, formation_run, private_env, read_bag
+from support.realtime import held_or_caught, real_time_priority
 
 T_END = 4.0  # s: long enough for the transient, the pre-init and the first turn
 
@@ -161,9 +162,9 @@ def test_follower_subscribes_only_to_leader_and_own_pose():
     from rclpy.node import Node
     env = private_env()
     setup = build_setup("v_shape")
-    from formation_ctrl.cli.launch_specs import follower_params
-    from formation_ctrl.nodes.ros_common import params_file_text
     import tempfile
+
+    from sim_world.cli.launch_specs import follower_params, params_file_text
     params = Path(tempfile.mkdtemp()) / "f2.yaml"
     params.write_text(params_file_text("/f2/follower", follower_params(setup, "f2", "lockstep")))
     proc = subprocess.Popen([str(BIN / "follower"), "--ros-args", "-r", "__ns:=/f2", "-r",

@@ -1,6 +1,7 @@
 """A scheme from a separate package (test/ext_scheme, scheme ``tiny``) installed through the
-``formation_ctrl.schemes`` entry-point group: the registry finds it and its scenario, and it runs
-offline and over DDS without any edit to formation_ctrl.
+``formation_ctrl.schemes`` and ``sim_world.schemes`` entry-point groups (its vehicle side and its
+world side): the registries find it and its scenario, and it runs offline and over DDS without
+any edit to formation_ctrl or sim_world.
 
 The package is installed offline (``pip install --no-deps --no-build-isolation --target``) into
 a temporary directory that goes on PYTHONPATH of the subprocesses (the registry's lru_cache and
@@ -17,8 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from dds_util import BIN, formation_run, private_env
 from formation_ctrl.schemes import scheme_names, schemes
+
+from dds_util import BIN, formation_run, private_env
 
 PACKAGE = Path(__file__).parent / "ext_scheme"
 
@@ -52,13 +54,14 @@ def _python(code: str, env: dict[str, str]) -> str:
 
 def test_registry_finds_the_installed_scheme_and_its_scenario(site):
     code = ("import json; from formation_ctrl.schemes import get_scheme, scheme_names; "
-            "from sim_world.scenario import scenario_names; s = get_scheme('tiny'); "
+            "from sim_world.scenario import scenario_names; "
+            "from sim_world.schemes import get_world; s = get_scheme('tiny'); "
             "print(json.dumps([scheme_names(), scenario_names(), s.spec_kind, "
-            "str(s.scenario_dir)]))")
+            "str(get_world('tiny').scenario_dir)]))")
     names, scenarios, kind, folder = json.loads(_python(code, _env(site)))
     assert "tiny" in names and "consensus" in names
     assert "tiny_line" in scenarios and kind == "body_offset"
-    assert Path(folder) == site / "tiny_scheme" / "scenarios"
+    assert Path(folder) == site / "tiny_scheme" / "sim" / "scenarios"
     # without the package on the path the scheme is unknown: the entry point is what adds it
     bare = ("import json; from formation_ctrl.schemes import scheme_names; "
             "print(json.dumps(scheme_names()))")

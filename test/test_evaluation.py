@@ -13,14 +13,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from support.scripted import chunk_offsets
-
 from formation_ctrl import bag as bagmod
 from formation_ctrl.cli.evaluate import main as eval_main
-from formation_ctrl.evaluation import (EvaluationError, evaluate, first_and_settle,
-                                       format_table, format_value, formation_geometry, jsonable,
-                                       load_thresholds, settle_time_below, verdict)
+from formation_ctrl.evaluation import (
+    EvaluationError,
+    evaluate,
+    first_and_settle,
+    format_table,
+    format_value,
+    jsonable,
+    load_thresholds,
+    settle_time_below,
+    verdict,
+)
+from formation_ctrl.slots import formation_geometry
+from formation_ctrl.stamps import step_stamp_ns
+from formation_ctrl.topics import RUN_INFO_TOPIC
 from sim_world.rerun import rerun
+
+from support.scripted import chunk_offsets
 from support.synthetic import synthetic_run
 
 REALBAGS = sorted(Path("/work/shared/realbags").glob("*.mcap"))
@@ -137,16 +148,16 @@ def _write_small_bag(path: Path, *, drop=(), late=(), dt=0.01, n=100, with_info=
     """Leader straight at 10 m/s, f1 exactly 10 m behind; cmd log times 1 ms (late: 8 ms)."""
     topics = bagmod.layout_topics(["leader", "f1"], ["f1"])
     if not with_info:
-        topics.pop(bagmod.RUN_INFO_TOPIC)
+        topics.pop(RUN_INFO_TOPIC)
     with bagmod.BagRecorder(path, topics, flush_period_s=None) as bag:
         if with_info:
             info = {"run_id": "small", "scheme": "nn_leader_follower", "mode": "realtime",
                     "dt": dt, "t_start": 0.0, "n_steps": n, "world_vehicles": ["leader", "f1"],
                     "follower_names": ["f1"], "reference_names": ["leader"],
                     "followers": {"f1": {"spec.distance": 10.0, "spec.bearing": 0.0}}}
-            bag.write_raw(bagmod.RUN_INFO_TOPIC, 0, bagmod.encode_string(bagmod.dump_yaml(info)))
+            bag.write_raw(RUN_INFO_TOPIC, 0, bagmod.encode_string(bagmod.dump_yaml(info)))
         for k in range(n):
-            ns = bagmod.step_stamp_ns(k, dt)
+            ns = step_stamp_ns(k, dt)
             recv = 10**12 + ns
             x = 10.0 * k * dt
             bag.write_raw("/leader/pose", recv, bagmod.encode_pose_stamped(

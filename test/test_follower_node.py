@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from dds_util import BIN, private_env
-from formation_ctrl.cli.launch_specs import follower_params
-from formation_ctrl.nodes.ros_common import params_file_text
+from sim_world.cli.launch_specs import follower_params, params_file_text
 from sim_world.scenario import build_setup
+
+from dds_util import BIN, private_env
 
 
 def _params_file(overrides: dict | None = None) -> Path:

@@ -13,22 +13,21 @@ import math
 import numpy as np
 import pytest
 
-from support.scripted import DT, DT_NS, MiniWorld, straight, bad_pose
-
-from dds_util import RosProbe, private_env, start_follower
-from formation_ctrl.cli.launch_specs import follower_params
 from formation_ctrl.pose import from_planar
+from sim_world.cli.launch_specs import follower_params
 from sim_world.scenario import build_setup
 
+from dds_util import RosProbe, private_env, start_follower
+from support.scripted import DT, DT_NS, MiniWorld, bad_pose, straight
 
 
 @pytest.fixture(params=["realtime"])
 def follower(request):
     """(publish(k, leader_pose or None, own_pose, **tweaks) -> (cmd, status) or None) of f1."""
     from geometry_msgs.msg import PoseStamped, TwistStamped
-    from msg_defs.msg import FollowerStatus
 
-    from formation_ctrl.nodes import ros_common as rc
+    from formation_ctrl import ros as rc
+    from msg_defs.msg import FollowerStatus
     env = private_env()
     params = follower_params(build_setup("v_shape"), "f1", request.param)
     params["delay_compensation"] = False   # this test is the world, stepping faster than real time

@@ -10,13 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from support.scripted import DT, DT_NS, MiniWorld, straight, BAD_POSES, bad_pose
-
+from formation_ctrl.schemes.contract import ControllerBase
 from formation_ctrl.pose import from_planar
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup, StepInputs
 from formation_ctrl.runtime.follower import START_WAIT_NS
 from formation_ctrl.schemes import get_scheme
 from sim_world.scenario import build_setup, load_scenario
+
+from support.scripted import BAD_POSES, DT, DT_NS, MiniWorld, bad_pose, straight
 
 ORIGIN = 10**18          # host time (ns) of world step 0
 
@@ -156,7 +157,7 @@ def test_latest_sync_steps_on_each_own_pose_with_the_newest_inputs():
     seen = []
     inner = rt.controller
 
-    class Spy:
+    class Spy(ControllerBase):
         def step(self, t, refs, own, **kw):
             seen.append((t, refs.copy(), own.copy()))
             return inner.step(t, refs, own, **kw)

@@ -8,10 +8,17 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.geometry import (DegenerateBaselineError, desired_position, formation_rate,
-                                     formation_spec, invert_los_velocity, leader_term,
-                                     level_frame, los_velocity, to_leader_axes, unicycle_arc,
-                                     v_shape_constants, v_shape_specs, wrap)
+from formation_ctrl.geometry import DegenerateBaselineError, level_frame, to_leader_axes, unicycle_arc, wrap
+from formation_ctrl.schemes.nn_leader_follower.geometry import (
+    formation_rate,
+    invert_los_velocity,
+    los_velocity,
+    v_shape_constants,
+    v_shape_specs,
+)
+from formation_ctrl.slots import distance_bearing_of as formation_spec
+from formation_ctrl.slots import distance_bearing_slot as desired_position
+from formation_ctrl.slots import leader_term
 
 RNG = np.random.default_rng(1)
 

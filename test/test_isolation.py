@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 import yaml
 
-from dds_util import BIN, read_bag
 from formation_ctrl import rosenv
 from formation_ctrl.bag import pose_from_msg
+
+from dds_util import BIN, read_bag
 
 POOL = "60-79"
 POOL_IDS = range(60, 80)
@@ -226,7 +227,7 @@ def _report(lost=None, misses=None, faults=0) -> dict:
 
 
 def test_run_failures_name_lost_missed_and_tripped_followers():
-    from formation_ctrl.cli.summary import run_failures
+    from sim_world.cli.run_report import run_failures
     from sim_world.scenario import build_setup
     setup = build_setup("v_shape", None, {"t_end": 1.0})
     assert run_failures(_report(), setup) == []

@@ -1,5 +1,5 @@
 """One process list: formation-run and launch/formation.launch.py both start the nodes of
-:func:`formation_ctrl.cli.launch_specs.node_specs`, for every shipped scenario.
+:func:`sim_world.cli.launch_specs.node_specs`, for every shipped scenario.
 
 formation-run runs here with a fake process group that records what it would start (command
 line and parameter file) and plays a world that ends at once; the launch file runs with stub
@@ -18,11 +18,16 @@ from types import SimpleNamespace
 import pytest
 import yaml
 
-from formation_ctrl.cli import run as run_cli
-from formation_ctrl.cli.launch_specs import (LAUNCH_ARGUMENTS, RunOptions,
-                                             auto_followers_per_process, launch_options,
-                                             node_specs, processes)
-from formation_ctrl.cli.processes import executable
+from sim_world.cli import run as run_cli
+from sim_world.cli.launch_specs import (
+    LAUNCH_ARGUMENTS,
+    RunOptions,
+    auto_followers_per_process,
+    launch_options,
+    node_specs,
+    processes,
+)
+from sim_world.cli.processes import executable
 from sim_world.scenario import build_setup, scenario_names
 
 REPO = Path(__file__).resolve().parents[1]

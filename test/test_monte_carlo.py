@@ -9,24 +9,28 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.cli.monte_carlo import main as mc_main
 from formation_ctrl.geometry import unicycle_arc
 from sim_world import monte_carlo as mc
-from support.mc_cases import all_randomizations, short_v_shape
-from sim_world.leader_model import (leader_config, scaled_leader_section, simulate_leader,
-                                    simulate_leader_batch)
+from sim_world.cli.mc import main as mc_main
+from sim_world.leader_model import (
+    leader_config,
+    scaled_leader_section,
+    simulate_leader,
+    simulate_leader_batch,
+)
+from sim_world.monte_carlo import runner, study
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
 from sim_world.vehicles import lag_unicycle_step
 
-
+from support.mc_cases import all_randomizations, short_v_shape
 
 
 def test_zero_randomization_equals_run_offline():
     sc = short_v_shape(5.0)
     setup = build_setup(sc)
     cfg = mc.zero_config(1)
-    bat = mc.run_batched(setup, cfg, record=True)
+    bat = runner.run_batched(setup, cfg, record=True)
     ref = run_offline(setup)
     assert np.max(np.abs(bat["planar"][:, 0] - ref["planar"])) <= 1e-9
     assert np.max(np.abs(bat["commands"][:, 0, :, 0] - ref["commands"][:, :, 0])) <= 1e-9
@@ -36,7 +40,7 @@ def test_zero_randomization_equals_run_offline():
         a, b = float(bat["per_run"][key][0]), ref_m[key]
         assert (math.isnan(a) and math.isnan(b)) or abs(a - b) <= 1e-9 * max(1.0, abs(b)), key
     # and the looped generic path is the same run
-    loop = mc.run_looped(sc, setup, cfg)
+    loop = runner.run_looped(sc, setup, cfg)
     assert loop["per_run"]["steady_error"][0] == pytest.approx(ref_m["steady_error"], abs=1e-12)
 
 
@@ -46,12 +50,12 @@ def test_batched_equals_looped_with_every_randomization():
     cfg = all_randomizations(2)
     var = mc.sample_variants(cfg, 3)
     assert var.delay.max() > 0 and var.yaw_rate_lag.max() > 0
-    bat = mc.run_batched(setup, cfg, var)["per_run"]
-    loop = mc.run_looped(sc, setup, cfg, var)["per_run"]
+    bat = runner.run_batched(setup, cfg, var)["per_run"]
+    loop = runner.run_looped(sc, setup, cfg, var)["per_run"]
     for key in ("steady_error", "min_pair_distance", "effort_accel", "effort_yaw", "flip_steps"):
         np.testing.assert_allclose(bat[key], loop[key], rtol=1e-7, atol=1e-9, err_msg=key)
     # the randomization had an effect
-    nominal = mc.run_batched(setup, mc.zero_config(1))["per_run"]
+    nominal = runner.run_batched(setup, mc.zero_config(1))["per_run"]
     assert not np.allclose(bat["effort_yaw"], nominal["effort_yaw"][0])
 
 
@@ -64,7 +68,7 @@ def test_chunks_of_runs_equal_one_batch():
     setup = build_setup(sc)
     cfg = all_randomizations(3)
     var = mc.sample_variants(cfg, 3)
-    one = mc.run_batched(setup, cfg)["per_run"]
+    one = runner.run_batched(setup, cfg)["per_run"]
     two = [run_chunk(sc, setup, cfg, var.subset(sel), True, None) for sel in chunk_runs(3, 2)]
     for key in mc.METRICS:
         np.testing.assert_array_equal(one[key], np.concatenate([p[key] for p in two]))
@@ -84,8 +88,8 @@ def test_randomization_reproducible_from_seed():
     assert np.all((a.acceleration_scale >= lo) & (a.acceleration_scale <= hi))
     assert set(a.delay.tolist()) <= {0, 1, 2, 3}
     setup = build_setup(short_v_shape(0.5))
-    r1 = mc.run_batched(setup, dataclasses.replace(cfg, runs=2))["per_run"]
-    r2 = mc.run_batched(setup, dataclasses.replace(cfg, runs=2))["per_run"]
+    r1 = runner.run_batched(setup, dataclasses.replace(cfg, runs=2))["per_run"]
+    r2 = runner.run_batched(setup, dataclasses.replace(cfg, runs=2))["per_run"]
     np.testing.assert_array_equal(r1["effort_yaw"], r2["effort_yaw"])
 
 
@@ -131,7 +135,7 @@ def test_distributions_tiny_n():
     assert d["steady_error"]["p95"] == pytest.approx(0.385)        # 0.3 + 0.85 * 0.1
     assert d["min_pair_distance"]["worst"] == 1.0                  # lower is worse
     assert d["min_pair_distance"]["p95"] == pytest.approx(1.15)    # 5th percentile
-    f = mc.failure_summary(per_run)
+    f = mc.failure_counts(per_run)
     assert (f["failed"], f["heading_flip"], f["error_above_limit"]) == (2, 1, 1)
     assert f["failed_runs"] == [1, 2] and f["rate"] == 0.5
 
@@ -204,42 +208,42 @@ def test_unsupported_randomization_is_an_error_naming_it():
     asked = mc.config_from_dict({"maneuver": {"acceleration_scale": [0.9, 1.1]}})
     with pytest.raises(mc.MCConfigError, match=r"'maneuver\.acceleration_scale' is not "
                                                r"supported for scheme 'virtual_leader'"):
-        mc.check_support("virtual_leader", asked)
-    notes = mc.check_support("virtual_leader", mc.MCConfig())   # only defaults: notes
+        runner.check_support("virtual_leader", asked)
+    notes = runner.check_support("virtual_leader", mc.MCConfig())   # only defaults: notes
     assert any("maneuver.acceleration_scale" in n and "not applied" in n for n in notes)
     assert any(n.startswith("model randomization not supported") for n in notes)
-    assert mc.check_support("nn_leader_follower", asked) == []
+    assert runner.check_support("nn_leader_follower", asked) == []
 
 
 def test_scheme_without_hooks_runs_generic_randomizations_only(monkeypatch):
-    from formation_ctrl.schemes import get_scheme, schemes
+    from sim_world.schemes import get_world, worlds
 
-    monkeypatch.setitem(schemes(), "nn_leader_follower",
-                        dataclasses.replace(get_scheme("nn_leader_follower"), monte_carlo=None))
-    assert mc.hooks_for("nn_leader_follower") is mc.NO_HOOKS
+    monkeypatch.setitem(worlds(), "nn_leader_follower",
+                        dataclasses.replace(get_world("nn_leader_follower"), perturbations=None))
+    assert runner.hooks_for("nn_leader_follower") is mc.NO_HOOKS
     sc = short_v_shape(1.0)
     setup = build_setup(sc)
-    assert not mc.can_batch(setup)
+    assert not runner.can_batch(setup)
     cfg = dataclasses.replace(mc.zero_config(2, seed=3), noise_position_std=0.05,
                               delay_steps=(1, 2))
-    res = mc.monte_carlo(sc, setup, cfg)
+    res = study.monte_carlo(sc, setup, cfg)
     assert res["mode"] == "looped" and res["notes"] == []
-    nominal = mc.run_looped(sc, setup, mc.zero_config(1))["per_run"]
+    nominal = runner.run_looped(sc, setup, mc.zero_config(1))["per_run"]
     assert not np.allclose(res["per_run"]["effort_yaw"], nominal["effort_yaw"][0])
-    notes = mc.check_support("nn_leader_follower", mc.MCConfig())
+    notes = runner.check_support("nn_leader_follower", mc.MCConfig())
     assert {n.split()[0] for n in notes} == {"initial_pose", "maneuver", "model"}
     asked = mc.config_from_dict({"model": {"yaw_rate_lag": [0.0, 0.02]}}, base=cfg)
     with pytest.raises(mc.MCConfigError, match=r"'model\.yaw_rate_lag'"):
-        mc.monte_carlo(sc, setup, asked)
+        study.monte_carlo(sc, setup, asked)
 
 
 def test_hooks_must_be_monte_carlo_hooks(monkeypatch):
-    from formation_ctrl.schemes import SchemeError, get_scheme, schemes
+    from formation_ctrl.schemes import SchemeError
+    from sim_world.schemes import get_world, worlds
 
-    broken = dataclasses.replace(get_scheme("nn_leader_follower"),
-                                 monte_carlo="sim_world.monte_carlo:METRICS")
-    monkeypatch.setitem(schemes(), "nn_leader_follower", broken)
+    broken = dataclasses.replace(get_world("nn_leader_follower"), perturbations=mc.METRICS)
+    monkeypatch.setitem(worlds(), "nn_leader_follower", broken)
     with pytest.raises(SchemeError, match="is not a sim_world.monte_carlo.MonteCarloHooks"):
-        mc.hooks_for("nn_leader_follower")
+        runner.hooks_for("nn_leader_follower")
     with pytest.raises(ValueError, match="unknown manoeuvre"):
         mc.MonteCarloHooks(randomizations=frozenset({"manoeuvre"}))

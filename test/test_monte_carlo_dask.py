@@ -15,10 +15,12 @@ import numpy as np
 import psutil
 import pytest
 
-from formation_ctrl.cli.monte_carlo import main as mc_main
 from sim_world import monte_carlo as mc
-from support.mc_cases import all_randomizations, short_v_shape
+from sim_world.cli.mc import main as mc_main
+from sim_world.monte_carlo import cluster, study
 from sim_world.scenario import build_setup
+
+from support.mc_cases import all_randomizations, short_v_shape
 
 BIN = Path(sys.executable).parent
 
@@ -27,9 +29,9 @@ BIN = Path(sys.executable).parent
 
 @pytest.fixture(scope="module")
 def two_workers():
-    client = mc.local_cluster(2)
+    client = cluster.local_cluster(2)
     yield client
-    mc.close_client(client)
+    cluster.close_client(client)
 
 
 def _assert_same(a: dict, b: dict) -> None:
@@ -41,21 +43,21 @@ def test_same_metrics_in_process_and_on_one_or_two_workers(two_workers):
     sc = short_v_shape(1.0)
     setup = build_setup(sc)
     cfg = all_randomizations(5)
-    ref = mc.monte_carlo(sc, setup, cfg)
+    ref = study.monte_carlo(sc, setup, cfg)
     assert ref["mode"] == "batched"
-    one = mc.local_cluster(1)
+    one = cluster.local_cluster(1)
     try:
-        on_one = mc.monte_carlo(sc, setup, cfg, client=one)["per_run"]
+        on_one = study.monte_carlo(sc, setup, cfg, client=one)["per_run"]
     finally:
-        mc.close_client(one)
+        cluster.close_client(one)
     _assert_same(ref["per_run"], on_one)
-    _assert_same(ref["per_run"], mc.monte_carlo(sc, setup, cfg, client=two_workers)["per_run"])
+    _assert_same(ref["per_run"], study.monte_carlo(sc, setup, cfg, client=two_workers)["per_run"])
     # any chunking, uneven chunks included
-    _assert_same(ref["per_run"], mc.monte_carlo(sc, setup, cfg, client=two_workers,
+    _assert_same(ref["per_run"], study.monte_carlo(sc, setup, cfg, client=two_workers,
                                                 chunks=3)["per_run"])
     # the looped path in chunks too (run i keeps its noise stream)
-    loop = mc.monte_carlo(sc, setup, cfg, loop=True)["per_run"]
-    _assert_same(loop, mc.monte_carlo(sc, setup, cfg, loop=True, client=two_workers)["per_run"])
+    loop = study.monte_carlo(sc, setup, cfg, loop=True)["per_run"]
+    _assert_same(loop, study.monte_carlo(sc, setup, cfg, loop=True, client=two_workers)["per_run"])
 
 
 def test_progress_is_fed_by_the_chunks(two_workers):
@@ -63,7 +65,7 @@ def test_progress_is_fed_by_the_chunks(two_workers):
     setup = build_setup(sc)
     cfg = all_randomizations(6)
     started, done = [], []
-    mc.monte_carlo(sc, setup, cfg, client=two_workers, chunks=3,
+    study.monte_carlo(sc, setup, cfg, client=two_workers, chunks=3,
                    on_start=lambda *a: started.append(a), progress=done.append)
     assert started == [("batched", 6, "run")]
     assert len(done) >= 3 and all(k > 0 for k in done)     # at least one update per chunk

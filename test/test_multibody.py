@@ -8,13 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.schemes.multibody import controller as mb
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
-from formation_ctrl import vehicle_models as dyn
+from formation_ctrl.schemes.multibody import controller as mb
+from formation_ctrl.schemes.multibody import vehicle_model as dyn
+from formation_ctrl.slots import body_offset_slot_rates
 from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
-from formation_ctrl.schemes.multibody.world import summarize
+from sim_world.schemes.multibody.studies import spec_figures as summarize
 
 MODEL = mb.DesignModel()
 RNG = np.random.default_rng(7)
@@ -59,9 +60,10 @@ def test_slot_derivatives_match_finite_differences():
         return (f(t + e) - 2 * f(t) + f(t - e)) / e ** 2
 
     def h_of(s):
-        return mb.slot(leader(s), d1(leader, s), d2(leader, s), offset(s), d1(offset, s),
-                       d2(offset, s))[0]
-    h, hd, hdd = mb.slot(leader(t), d1(leader, t), d2(leader, t), offset(t), d1(offset, t), d2(offset, t))
+        return body_offset_slot_rates(leader(s), d1(leader, s), d2(leader, s), offset(s),
+                                      d1(offset, s), d2(offset, s))[0]
+    h, hd, hdd = body_offset_slot_rates(leader(t), d1(leader, t), d2(leader, t), offset(t),
+                                        d1(offset, t), d2(offset, t))
     np.testing.assert_allclose(hd, d1(h_of, t), atol=1e-6)
     np.testing.assert_allclose(hdd, d2(h_of, t), atol=2e-3)
 
@@ -78,7 +80,8 @@ def test_inertial_transformation_cancels_coriolis():
 
 
 def test_design_model_equals_linear_plant():
-    """M nu' + n = B mu of the controller is the plant formation_ctrl.vehicle_models (linear tyres)."""
+    """M nu' + n = B mu of the controller is the plant
+    formation_ctrl.schemes.multibody.vehicle_model (linear tyres)."""
     p = dyn.VehicleParams()
     x = dyn.initial_state(1.0, 2.0, 0.3, 28.0, 0.4, 0.08)
     mu = np.array([900.0, 0.03])

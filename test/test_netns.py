@@ -193,8 +193,9 @@ def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch, t_end: float = 5.0,
 def _held_or_caught(r: dict, bound: float, t_from: float, tmp_path: Path, case: str) -> None:
     """The run's worst late error is below ``bound`` (m), or the health monitor stopped the
     followers beyond it safely (skip: host too slow), else fail (support.realtime)."""
-    from dds_util import read_bag
     from sim_world.scenario import build_setup
+
+    from dds_util import read_bag
     if "per_follower" not in r:
         pytest.fail(f"no bag: {r}")
     failures = {f: f"{f}: worst |e_p| for t >= {t_from:g} s is {v['max']:.2f} m (bound {bound} m)"

@@ -3,6 +3,7 @@ parameters and status."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -10,11 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_ctrl.geometry import formation_spec, unicycle_arc, wrap
-from formation_ctrl.schemes.nn_leader_follower.controller import (
-    PARAMETERS, NNAdaptiveBatch, NNAdaptiveController, controller_from_params, resolve_params)
+from formation_ctrl.geometry import unicycle_arc, wrap
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
+from formation_ctrl.schemes.nn_leader_follower.controller import (
+    PARAMETERS,
+    NNAdaptiveBatch,
+    NNAdaptiveController,
+    controller_from_params,
+    resolve_params,
+)
+from formation_ctrl.slots import distance_bearing_of as formation_spec
 
 MSG = Path(__file__).resolve().parents[1] / "msg_defs" / "msg" / "FollowerStatus.msg"
 
@@ -190,8 +197,10 @@ def test_absurd_in_range_gains_cannot_make_the_estimate_run_away():
     scenario["t_end"] = 6.0
     scenario["controller"] = {"preset": "engineered", "overrides": {"nn.G": 1e6, "nn.F": 1e6}}
     setup = build_setup(scenario)
-    batch = setup.extra["make_batch_controller"]()
-    setup.extra["make_batch_controller"] = lambda: batch        # keep the one that ran
+    batch = setup.scheme.batch_from_params([setup.controller_params(n)
+                                            for n in setup.follower_names])
+    setup = dataclasses.replace(setup, scheme=dataclasses.replace(   # keep the one that ran
+        setup.scheme, batch_from_params=lambda params: batch))
     run = run_offline(setup, fast=True)
     assert np.all(np.isfinite(run["commands"]))
     inner = batch.core if hasattr(batch, "core") else batch

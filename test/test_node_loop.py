@@ -10,8 +10,9 @@ import time
 
 import pytest
 
-from dds_util import RosProbe, private_env
 from formation_ctrl import shutdown
+
+from dds_util import RosProbe, private_env
 
 
 @pytest.fixture
@@ -23,7 +24,7 @@ def probe():
 def _string_link(probe):
     from std_msgs.msg import String
 
-    from formation_ctrl.nodes import ros_common as rc
+    from formation_ctrl import ros as rc
     got: list[str] = []
     sub = probe.node.create_subscription(String, "/loop_test", lambda m: got.append(m.data),
                                          rc.control_qos("reliable"))
@@ -32,7 +33,7 @@ def _string_link(probe):
 
 
 def test_wakes_on_a_message_and_takes_only_what_is_ready(probe):
-    from formation_ctrl.nodes.ros_common import NodeLoop
+    from formation_ctrl.ros.loop import NodeLoop
     got, sub, pub, String = _string_link(probe)
     loop = NodeLoop([probe.node], [sub])
     assert loop.spin(until=lambda: pub.get_subscription_count() >= 1, timeout=5.0)
@@ -49,7 +50,7 @@ def test_wakes_on_a_message_and_takes_only_what_is_ready(probe):
 
 
 def test_returns_on_timeout(probe):
-    from formation_ctrl.nodes.ros_common import NodeLoop
+    from formation_ctrl.ros.loop import NodeLoop
     _, sub, _, _ = _string_link(probe)
     loop = NodeLoop([probe.node], [sub])
     start = time.monotonic()
@@ -61,7 +62,7 @@ def test_returns_on_timeout(probe):
 
 
 def test_honours_a_stop_request_within_stop_poll(probe):
-    from formation_ctrl.nodes.ros_common import STOP_POLL, NodeLoop
+    from formation_ctrl.ros.loop import STOP_POLL, NodeLoop
     _, sub, _, _ = _string_link(probe)
     loop = NodeLoop([probe.node], [sub])
     old = {sig: signal.getsignal(sig) for sig in shutdown.SIGNALS}
@@ -86,7 +87,7 @@ def test_serves_timers_and_parameter_services(probe):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from formation_ctrl.nodes.ros_common import NodeLoop
+    from formation_ctrl.ros.loop import NodeLoop
     node = probe.node
     node.declare_parameter("gain", 1.0)
     fired: list[float] = []

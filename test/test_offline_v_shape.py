@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.schemes.nn_leader_follower.controller import controller_from_params
-from formation_ctrl.pose import from_planar, planar
 from formation_ctrl.evaluation.metrics import first_time_below, settle_time_below, window_max
-from formation_ctrl.schemes.nn_leader_follower.summary import nn_leader_follower_summary
+from formation_ctrl.pose import from_planar, planar
+from formation_ctrl.schemes import scheme_names
+from formation_ctrl.schemes.nn_leader_follower.controller import controller_from_params
 from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, load_scenario
-from formation_ctrl.schemes import scheme_names
-from formation_ctrl.schemes.nn_leader_follower.world import build_setup
+from sim_world.schemes.nn_leader_follower.builder import build_setup
+from sim_world.schemes.nn_leader_follower.studies import spec_row as nn_leader_follower_summary
 
 _RUNS: dict[str, dict] = {}
 
@@ -33,7 +33,7 @@ def test_setup_contract() -> None:
     setup = build_setup(load_scenario("v_shape"))
     assert setup.world_vehicles == ["leader", "f1", "f2", "f3"]
     assert setup.follower_names == ["f1", "f2", "f3"] and setup.reference_names == ["leader"]
-    assert setup.t_start == -0.5 and setup.n_steps == 2550 and setup.extra["preset"] == "engineered"
+    assert setup.t_start == -0.5 and setup.n_steps == 2550 and setup.preset == "engineered"
     assert "nn_leader_follower" in scheme_names() and "virtual_leader" in scheme_names()
     params = setup.controller_params("f3")
     assert params["spec.distance"] == pytest.approx(15.7479, abs=1e-4)
@@ -66,7 +66,7 @@ def test_offline_series_shapes_and_leader() -> None:
     assert out["poses"].shape == (k, 4, 7) and out["commands"].shape == (k, 3, 6)
     assert out["status.formation_error"].shape == (k, 3, 2)
     assert out["status.leader_term_estimate"].shape == (k, 3, 2)
-    tr = build_setup(load_scenario("v_shape")).extra["leader_trajectory"]
+    tr = build_setup(load_scenario("v_shape")).leader_trajectory
     np.testing.assert_allclose(out["planar"][50:, 0, :2], tr.state[:, :2], atol=1e-9)
     np.testing.assert_allclose(out["leader_velocity"][50:], tr.nu, atol=0)
     assert not out["status.heading_flip"].any()

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from formation_ctrl.evaluation.metrics import position_error_leader_axes, window_max, worst_norm
 from formation_ctrl.pose import from_planar, planar
 from formation_ctrl.runtime.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
-from formation_ctrl.evaluation.metrics import position_error_leader_axes, window_max, worst_norm
 from sim_world.offline import run_offline, run_over_link
 from sim_world.scenario import build_setup
 from sim_world.vehicles import Unicycle

@@ -11,21 +11,20 @@ from types import SimpleNamespace as NS
 
 import numpy as np
 import pytest
-
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
-from msg_defs.msg import DriveCommand, FollowerStatus
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
 from formation_ctrl import bag as bagmod
+from formation_ctrl import ros as rc
 from formation_ctrl.bag import codec
 from formation_ctrl.commands import command_kind
-from formation_ctrl.nodes import adapters
-from formation_ctrl.nodes import ros_common as rc
 from formation_ctrl.nodes.follower_node import FollowerNode
 from formation_ctrl.nodes.status_msg import status_cdr
+from formation_ctrl.ros import adapters
+from msg_defs.msg import DriveCommand, FollowerStatus
 from sim_world.scenario import build_setup
 from sim_world.world_node import WorldNode
 

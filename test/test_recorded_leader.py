@@ -16,12 +16,18 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from formation_ctrl.bag import typestore
-from formation_ctrl.cli import run as run_cli
 from formation_ctrl.geometry import wrap
+from sim_world.cli import run as run_cli
 from sim_world.offline import run_offline
-from sim_world.recorded_leader import (RecordedTrajectory, RecordingError, check_replayed,
-                                       load_recording, recorded_trajectory, recording_overrides,
-                                       scenario_leader)
+from sim_world.recorded_leader import (
+    RecordedTrajectory,
+    RecordingError,
+    check_replayed,
+    load_recording,
+    recorded_trajectory,
+    recording_overrides,
+    scenario_leader,
+)
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
 
 REALBAGS = Path("/work/shared/realbags")
@@ -184,7 +190,7 @@ def test_shift_puts_the_first_pose_at_the_scenario_start(bags) -> None:
     sc = load_scenario("v_shape")
     sc["leader"]["initial"] = {"x": 5.0, "y": -3.0, "psi": 0.7, "u": 25.0}
     setup = build_setup(sc, None, recording_overrides(sc, bags["odom"], "/odom"))
-    tr = setup.extra["leader_trajectory"]
+    tr = setup.leader_trajectory
     np.testing.assert_allclose(tr.state[0], [5.0, -3.0, 0.7], atol=1e-12)
     rec = tr.recording
     # a rigid motion: distances from the start and the turn of the heading are kept
@@ -213,21 +219,21 @@ def test_consensus_takes_a_recorded_leader(bags) -> None:
     setup = build_setup(sc, None, recording_overrides(sc, bags["tf"], "/tf", "base_link",
                                                       t_end=2.0))
     check_replayed(setup)
-    assert isinstance(setup.extra["leader_trajectory"], RecordedTrajectory)
+    assert isinstance(setup.leader_trajectory, RecordedTrajectory)
 
 
 def test_model_leader_unchanged_without_a_recording() -> None:
     sc = load_scenario("v_shape")
     traj, t_end = scenario_leader(sc["leader"], 0.01, -0.5, 25.0)
     assert t_end == 25.0 and not isinstance(traj, RecordedTrajectory)
-    assert traj is build_setup("v_shape").extra["leader_trajectory"]      # the same cache entry
+    assert traj is build_setup("v_shape").leader_trajectory      # the same cache entry
 
 
 def test_offline_v_shape_behind_a_recorded_figure_eight_converges(bags) -> None:
     sc = load_scenario("v_shape")
     setup = build_setup(sc, None, recording_overrides(sc, bags["cov"], "/leader"))
     out = run_offline(setup)
-    lead = setup.extra["leader_trajectory"].state                      # replayed as sampled
+    lead = setup.leader_trajectory.state                      # replayed as sampled
     np.testing.assert_array_equal(out["planar"][50:, 0, :2], lead[:, :2])
     np.testing.assert_allclose(wrap(out["planar"][50:, 0, 2] - lead[:, 2]), 0.0, atol=1e-12)
     err = np.linalg.norm(out["status.formation_error"], axis=2)        # (K, 3) m
@@ -366,9 +372,9 @@ def test_formation_run_bad_bag_exits_2_without_traceback(tmp_path) -> None:
 
 def test_formation_run_over_dds_behind_a_recorded_odometry(bags, tmp_path) -> None:
     """Lockstep over DDS == offline (1e-9) with the leader replayed from a bare .mcap."""
-    from dds_util import formation_run, read_bag
-
     from formation_ctrl.bag import pose_from_msg
+
+    from dds_util import formation_run, read_bag
     res = formation_run("v_shape", "--leader-bag", str(bags["odom"]), "--leader-topic", "/odom",
                         "--t-end", "2", "--bag-dir", str(tmp_path), "--name", "r", "--no-markers")
     assert res.returncode == 0, res.stdout + res.stderr

@@ -27,6 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from formation_ctrl import bag as bagmod
+
 from support.synthetic import synthetic_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -106,8 +107,9 @@ def small_bag(tmp_path_factory):
 
 def test_replay_publishes_every_message_with_recorded_timing(small_bag):
     from geometry_msgs.msg import PoseStamped
-    from msg_defs.msg import FollowerStatus
     from rosgraph_msgs.msg import Clock
+
+    from msg_defs.msg import FollowerStatus
 
     domain = _domain()
     n = 101
@@ -160,10 +162,9 @@ def test_replay_stops_cleanly_on_ctrl_c(small_bag):
 
 def test_rerun_cli_reports_identical(tmp_path):
     pytest.importorskip("sim_world.offline")
+    from formation_ctrl.cli.replay import main
     from sim_world.offline import run_offline
     from sim_world.scenario import build_setup
-
-    from formation_ctrl.cli.replay import main
 
     setup = build_setup("v_shape", overrides={"t_end": 1.0})
     bag = bagmod.write_offline_bag(setup, run_offline(setup), tmp_path / "vs")

@@ -50,7 +50,7 @@ def test_a_slow_run_that_progresses_is_never_aborted_a_stalled_one_is():
     hexagon_safe run); a run with no step for --timeout seconds is stopped, saying so."""
     import pytest
 
-    from formation_ctrl.cli.run import Progress, RunError, wait_for_world
+    from sim_world.cli.run import Progress, RunError, wait_for_world
     progress = Progress()
     slow = _SlowWorld(steps=8, period=0.25, progress=progress)      # 2 s in all, 0.25 s a step
     assert wait_for_world(_Group(), slow, 0.6, [], progress) == 0     # > stall limit overall

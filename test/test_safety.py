@@ -7,16 +7,22 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.schemes.virtual_leader import controller as vl
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
-from formation_ctrl.safety import (SAFETY_PARAMETERS, ClarabelQP, SafeController, cbf_rows,
-                                   single_constraint, solve_filter)
+from formation_ctrl.safety import (
+    SAFETY_PARAMETERS,
+    ClarabelQP,
+    SafeController,
+    cbf_rows,
+    single_constraint,
+    solve_filter,
+)
+from formation_ctrl.schemes.virtual_leader import controller as vl
 from sim_world.offline import run_offline
 from sim_world.range_sensor import RangeSensor, sensor_from_config
 from sim_world.scenario import ScenarioError, load_scenario
-from formation_ctrl.schemes.virtual_leader.world import (build_setup, random_start_states,
-                                              simulate_random_starts)
+from sim_world.schemes.virtual_leader.builder import build_setup
+from sim_world.schemes.virtual_leader.studies import random_start_states, simulate_random_starts
 
 T_END_STEPS = 3000          # 30 s: every run here settles (< 0.1 m) before 27 s
 
@@ -179,7 +185,7 @@ def test_filter_inactive_when_far_apart():
 def test_head_on_pair_is_kept_apart():
     """Two vehicles driven head-on at each other by their nominal law (slots swapped through
     each other): with the filter they never come closer than 2 m."""
-    from sim_world.vl_vehicles import SpeedUnicycleWorld
+    from sim_world.schemes.virtual_leader.vehicles import SpeedUnicycleWorld
     for enabled in (False, True):
         ctl = vl.batch_from_params([
             {"vehicle": "a", "initial_speed": 5.0, "spec.distance": 10.0, "spec.bearing": 0.0,

@@ -9,10 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from sim_world.scenario import (MAX_STEPS, SCENARIO_DIR, ScenarioError, build_setup,
-                                load_scenario)
+from sim_world.scenario import MAX_STEPS, ScenarioError, build_setup, load_scenario, resolve_path
 
-V_SHAPE = (SCENARIO_DIR / "v_shape.yaml").read_text()
+V_SHAPE = resolve_path("v_shape").read_text()
 F1 = "- {name: f1, initial: {x: -14.0, y: 0.0, heading: at_leader}}"
 
 

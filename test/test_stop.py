@@ -20,10 +20,10 @@ from pathlib import Path
 
 import pytest
 
-from dds_util import BIN, RosProbe, private_env
-from formation_ctrl.cli.launch_specs import follower_params, record_topics
-from formation_ctrl.nodes.ros_common import params_file_text
+from sim_world.cli.launch_specs import follower_params, params_file_text, record_topics
 from sim_world.scenario import build_setup
+
+from dds_util import BIN, RosProbe, private_env
 
 
 def assert_bag_complete(bag: Path, messages: bool = True) -> None:
@@ -176,7 +176,7 @@ def test_every_node_stops_cleanly_while_it_works(tmp_path, signals):
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import UInt64
 
-    from formation_ctrl.nodes import ros_common as rc
+    from formation_ctrl import ros as rc
     from formation_ctrl.pose import from_planar
     env_run, env_driven = private_env(), private_env()
     procs = {**_run_nodes(tmp_path, env_run), **_driven_nodes(tmp_path, env_driven)}

@@ -1,4 +1,4 @@
-"""formation_ctrl.testing and its pytest plugin (entry point ``pytest11``), over DDS on loopback.
+"""sim_world.testing and its pytest plugin (entry point ``pytest11``), over DDS on loopback.
 
 The README's user test is run as a user would: a test file outside the repository (no
 conftest), collected by a ``pytest`` subprocess, which finds the fixtures through the entry
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_ctrl.testing import allocate_domain, option_args, private_env
-from formation_ctrl.testing import env as testing_env
+from sim_world.testing import allocate_domain, option_args, private_env
+from sim_world.testing import env as testing_env
 
 USER_TEST = '''\
 def test_my_formation(formation_run):
@@ -32,7 +32,7 @@ def test_my_formation(formation_run):
 
 DOC_FOLLOWER_TEST = '''\
 import numpy as np
-from formation_ctrl.cli.launch_specs import follower_params
+from sim_world.cli.launch_specs import follower_params
 from formation_ctrl.geometry import unicycle_arc
 from sim_world.scenario import build_setup
 
@@ -48,7 +48,7 @@ def test_my_follower_catches_up(formation_follower):
 '''
 
 FOLLOWER_TEST = '''
-from formation_ctrl.cli.launch_specs import follower_params
+from sim_world.cli.launch_specs import follower_params
 from sim_world.scenario import build_setup
 
 
@@ -95,7 +95,7 @@ def _pytest(tmp_path: Path, *extra: str, timeout: float = 240) -> subprocess.Com
 
 @pytest.fixture
 def v_shape_params() -> dict:
-    from formation_ctrl.cli.launch_specs import follower_params
+    from sim_world.cli.launch_specs import follower_params
     from sim_world.scenario import build_setup
     return follower_params(build_setup("v_shape"), "f1", "lockstep")
 
@@ -105,7 +105,7 @@ def v_shape_params() -> dict:
 def test_plugin_is_registered_by_entry_point():
     from importlib.metadata import entry_points
     eps = {e.name: e.value for e in entry_points(group="pytest11")}
-    assert eps.get("formation_ctrl") == "formation_ctrl.testing.plugin"
+    assert eps.get("formation_ctrl") == "sim_world.testing.plugin"
 
 
 def test_the_documented_tests_are_the_ones_run_here():
@@ -137,7 +137,7 @@ def test_plugin_import_sets_loopback_and_does_not_load_rclpy():
     env = {k: v for k, v in os.environ.items() if not k.startswith("ROS_")}
     code = textwrap.dedent("""
         import os, sys
-        import formation_ctrl.testing.plugin
+        import sim_world.testing.plugin
         print(os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"), "rclpy" in sys.modules)
     """)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
@@ -180,7 +180,7 @@ def test_unknown_keyword_is_a_type_error(formation_run):
 
 def test_private_domains_are_not_shared_between_processes():
     mine = {allocate_domain() for _ in range(3)} | {d for d, _ in testing_env._held}
-    code = ("from formation_ctrl.testing import env\n"
+    code = ("from sim_world.testing import env\n"
             "print([env.allocate_domain() for _ in range(env.MAX_HELD)])")
     theirs = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True,
                                        text=True, timeout=60, check=True).stdout)
@@ -194,6 +194,7 @@ def test_private_domains_are_not_shared_between_processes():
 def test_follower_fixture_answers_scripted_poses_and_stops_cleanly(formation_follower,
                                                                    v_shape_params):
     import psutil
+
     from formation_ctrl.geometry import unicycle_arc
     shm_before, session_domain = _shm_segments(), os.environ.get("ROS_DOMAIN_ID")
     f = formation_follower(v_shape_params)

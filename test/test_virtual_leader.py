@@ -14,15 +14,23 @@ from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 from formation_ctrl.schemes.virtual_leader.controller import controller_from_params
 from formation_ctrl.schemes.virtual_leader.estimator import PolyDerivativeEstimator
-from formation_ctrl.schemes.virtual_leader.geometry import (angle_rates, desired_planar,
-                                                            desired_spatial, slot_offsets)
-from formation_ctrl.schemes.virtual_leader.laws import (law_cartesian_2d, law_polar_2d,
-                                                        law_uuv_3d, lyapunov_certificate,
-                                                        uuv_axes)
-from formation_ctrl.schemes.virtual_leader.world import scaled_hexagon_scenario, simulate, summarize
-from sim_world.reference_motion import VirtualLeaderMotion
+from formation_ctrl.schemes.virtual_leader.laws import (
+    law_cartesian_2d,
+    law_polar_2d,
+    law_uuv_3d,
+    uuv_axes,
+)
+from formation_ctrl.slots import angle_rates
+from formation_ctrl.slots import virtual_leader_offsets as slot_offsets
+from formation_ctrl.slots import virtual_leader_slot_rates as desired_spatial
+from formation_ctrl.slots import virtual_leader_slot_rates_planar as desired_planar
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
-from sim_world.vl_vehicles import SpeedUnicycleWorld, UUVWorld
+from sim_world.schemes.virtual_leader.reference_motion import VirtualLeaderMotion
+from sim_world.schemes.virtual_leader.studies import scaled_hexagon_scenario, simulate
+from sim_world.schemes.virtual_leader.studies import spec_figures as summarize
+from sim_world.schemes.virtual_leader.vehicles import SpeedUnicycleWorld, UUVWorld
+
+from support.analysis import lyapunov_certificate
 
 ROOT = Path(__file__).resolve().parent.parent
 RNG = np.random.default_rng(7)
@@ -365,7 +373,8 @@ def test_update_params_reshapes_and_rejects_atomically():
 
 def test_runtime_reshape_in_closed_loop():
     setup = build_setup("hexagon", "rigid_C", {"t_end": 40.0})
-    ctl = setup.extra["make_batch_controller"]()
+    ctl = setup.scheme.batch_from_params([setup.controller_params(n)
+                                          for n in setup.follower_names])
     world = setup.make_world()
     for k in range(setup.n_steps):
         t = setup.time(k)

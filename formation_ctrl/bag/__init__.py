@@ -1,16 +1,17 @@
 """Formation bags: reading, writing and converting the messages of a recorded run.
 
 ROS-free (rosbags, the ``mcap`` library and numpy). Use it as ``from formation_ctrl import bag``
-then ``bag.read_bag(...)``; the modules, one concern each:
+then ``bag.read_bag(...)``: the names below are the modules' (loaded on first use, so that the
+message layer below, which the command vocabulary and the codec build on, imports without the
+reader and writer above it); the modules, one concern each:
 
-* :mod:`~formation_ctrl.bag.types` — message type and topic names, the typestore with the
-  ``msg_defs`` messages, and the FollowerStatus / FormationSpec field lists parsed from their
-  ``.msg`` definition;
+* :mod:`~formation_ctrl.bag.types` — message type names and the typestore with the ``msg_defs``
+  messages (their field lists: :mod:`formation_ctrl.interfaces`);
 * :mod:`~formation_ctrl.bag.messages` — arrays and dicts <-> messages (``make_*``, ``fill_*``,
   ``*_from_msg``);
 * :mod:`~formation_ctrl.bag.codec` — fixed-layout CDR encoders and the bulk numpy decoder;
-* :mod:`~formation_ctrl.bag.layout` — the topics a run records, the stamp convention, the
-  run_info / summary YAML;
+* :mod:`~formation_ctrl.bag.layout` — the topics a run records and the run_info / summary YAML
+  (topic names: :mod:`formation_ctrl.topics`, stamps: :mod:`formation_ctrl.stamps`);
 * :mod:`~formation_ctrl.bag.writer` — the crash-safe recorder and offline-result bags;
 * :mod:`~formation_ctrl.bag.reader` — the one reader (MCAP through the ``mcap`` library, SQLite3
   through rosbags), tolerant of truncation and damage.
@@ -18,43 +19,43 @@ then ``bag.read_bag(...)``; the modules, one concern each:
 
 from __future__ import annotations
 
-from formation_ctrl.bag.codec import (decode_stamped, encode_clock, encode_command,
-                                      encode_header_doubles, encode_odometry,
-                                      encode_pose_stamped, encode_string, encode_twist_stamped)
-from formation_ctrl.bag.layout import dump_yaml, layout_topics, run_info_dict, step_stamp_ns
-from formation_ctrl.bag.messages import (fill_header, fill_pose, fill_spec, fill_status,
-                                         fill_twist, make_pose_stamped, make_spec, make_status,
-                                         make_string, make_twist_stamped, pose_from_msg,
-                                         spec_fields, spec_from_msg, split_ns, stamp_of,
-                                         status_fields, status_from_msg, twist_from_msg)
-from formation_ctrl.bag.reader import BagData, BagReadError, TopicInfo, read_bag
-from formation_ctrl.bag.types import (CLOCK_TYPE, COMMAND_TOPICS, DRIVE_TYPE, MARKERS_TOPIC,
-                                      MARKERS_TYPE, NEIGHBORS_TYPE, ODOM_TYPE, POSE_TYPE,
-                                      RUN_INFO_TOPIC, SPEC_FIELDS, SPEC_KINDS, SPEC_TYPE,
-                                      STATUS_ARRAYS, STATUS_BOOLS, STATUS_FIELDS, STATUS_FLOATS,
-                                      STATUS_INTS, STATUS_SPECS, STATUS_STRINGS, STATUS_TYPE,
-                                      STRING_TYPE, SUMMARY_TOPIC, TWIST_TYPE, WRENCH_TYPE,
-                                      BagError, message_fields, msg_class, msg_dir, typestore)
-from formation_ctrl.bag.writer import BagRecorder, write_offline_bag
+import importlib
+from typing import Any
 
-__all__ = [
-    # types
-    "BagError", "CLOCK_TYPE", "COMMAND_TOPICS", "DRIVE_TYPE", "MARKERS_TOPIC", "MARKERS_TYPE",
-    "NEIGHBORS_TYPE", "ODOM_TYPE", "POSE_TYPE", "RUN_INFO_TOPIC", "SPEC_FIELDS", "SPEC_KINDS",
-    "SPEC_TYPE", "STATUS_ARRAYS", "STATUS_BOOLS", "STATUS_FIELDS", "STATUS_FLOATS",
-    "STATUS_INTS", "STATUS_SPECS", "STATUS_STRINGS", "STATUS_TYPE", "STRING_TYPE",
-    "SUMMARY_TOPIC", "TWIST_TYPE", "WRENCH_TYPE", "message_fields", "msg_class", "msg_dir",
-    "typestore",
-    # messages
-    "fill_header", "fill_pose", "fill_spec", "fill_status", "fill_twist", "make_pose_stamped",
-    "make_spec", "make_status", "make_string", "make_twist_stamped", "pose_from_msg",
-    "spec_fields", "spec_from_msg", "split_ns", "stamp_of", "status_fields", "status_from_msg",
-    "twist_from_msg",
-    # codec
-    "decode_stamped", "encode_clock", "encode_command", "encode_header_doubles",
-    "encode_odometry", "encode_pose_stamped", "encode_string", "encode_twist_stamped",
-    # layout
-    "dump_yaml", "layout_topics", "run_info_dict", "step_stamp_ns",
-    # writer / reader
-    "BagRecorder", "write_offline_bag", "BagData", "BagReadError", "TopicInfo", "read_bag",
-]
+# name -> the module of this package that defines it
+_EXPORTS = {
+    "decode_stamped": "codec", "encode_clock": "codec", "encode_command": "codec",
+    "encode_header_doubles": "codec", "encode_odometry": "codec", "encode_pose_stamped": "codec",
+    "encode_string": "codec", "encode_twist_stamped": "codec",
+    "dump_yaml": "layout", "layout_topics": "layout", "run_info_dict": "layout",
+    "fill_header": "messages", "fill_pose": "messages", "fill_spec": "messages",
+    "fill_status": "messages", "fill_twist": "messages", "make_pose_stamped": "messages",
+    "make_spec": "messages", "make_status": "messages", "make_string": "messages",
+    "make_twist_stamped": "messages", "pose_from_msg": "messages", "spec_fields": "messages",
+    "spec_from_msg": "messages", "status_fields": "messages", "status_from_msg": "messages",
+    "twist_from_msg": "messages",
+    "BagData": "reader", "BagReadError": "reader", "TopicInfo": "reader", "read_bag": "reader",
+    "CLOCK_TYPE": "types", "DRIVE_TYPE": "types", "MARKERS_TYPE": "types",
+    "NEIGHBORS_TYPE": "types", "ODOM_TYPE": "types", "POSE_TYPE": "types", "SPEC_FIELDS": "types",
+    "SPEC_KINDS": "types", "SPEC_TYPE": "types", "STATUS_ARRAYS": "types", "STATUS_BOOLS": "types",
+    "STATUS_FIELDS": "types", "STATUS_FLOATS": "types", "STATUS_INTS": "types",
+    "STATUS_SPECS": "types", "STATUS_STRINGS": "types", "STATUS_TYPE": "types",
+    "STRING_TYPE": "types", "TWIST_TYPE": "types", "WRENCH_TYPE": "types", "BagError": "types",
+    "message_fields": "types", "msg_class": "types", "msg_dir": "types", "typestore": "types",
+    "BagRecorder": "writer", "write_offline_bag": "writer",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    """A name of :data:`_EXPORTS`, imported from its module on first use."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

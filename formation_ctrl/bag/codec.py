@@ -28,8 +28,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from formation_ctrl.bag.messages import split_ns
-from formation_ctrl.bag.types import STATUS_TYPE, BagError
+from formation_ctrl.bag.types import STATUS_TYPE, BagError, typestore
+from formation_ctrl.commands import DRIVE_FIELDS, drive_command, drive_fields
+from formation_ctrl.interfaces import parsed_definition
+from formation_ctrl.stamps import NS_PER_S, split_ns
 
 CDR_LE = b"\x00\x01\x00\x00"
 _STAMP = struct.Struct("<iI")
@@ -90,7 +92,6 @@ def encode_command(kind: str, command: np.ndarray, ns: int, frame_id: str,
     """CDR of the command message of ``kind`` (see :mod:`formation_ctrl.commands` packing);
     ``speed`` (m/s): the informational expected speed of a ``drive`` command."""
     if kind == "drive":
-        from formation_ctrl.commands import drive_fields     # (commands imports this package)
         fields = drive_fields(np.asarray(command, float).reshape(6))
         fields[2] = speed
         return encode_header_doubles(fields, ns, frame_id)
@@ -101,7 +102,6 @@ def decode_command(kind: str, raw: bytes) -> tuple[int, np.ndarray]:
     """``(stamp_ns, command (6,))`` of the serialized command message of ``kind`` (the inverse
     of :func:`encode_command`; raises BagError like :func:`decode_header_doubles`)."""
     if kind == "drive":
-        from formation_ctrl.commands import DRIVE_FIELDS, drive_command
         ns, _, fields = decode_header_doubles(raw, len(DRIVE_FIELDS))
         return ns, drive_command(fields)
     ns, _, command = decode_header_doubles(raw, 6)
@@ -159,7 +159,7 @@ def decode_header_doubles(raw: bytes, n_doubles: int, child_frame: bool = False,
         values = np.frombuffer(raw, dtype="<f8", count=n_doubles, offset=off).astype(float)
     except (struct.error, ValueError, UnicodeDecodeError) as err:
         raise BagError(f"truncated or malformed CDR message: {err}") from None
-    return sec * 1_000_000_000 + nsec, frame_id, values
+    return sec * NS_PER_S + nsec, frame_id, values
 
 
 # --------------------------------------------------------------------------------------------
@@ -184,12 +184,11 @@ def _fielddefs(msgtype: str) -> list:
     """rosbags field definitions ``[(name, (nodetype, detail))]`` of ``msgtype``."""
     from rosbags.typesys.base import Nodetype
 
-    from formation_ctrl.bag.types import _parsed, typestore
     if msgtype in _STANDARD:
         return [(name, (Nodetype.NAME, t) if "/" in t else (Nodetype.BASE, (t, 0)))
                 for name, t in _STANDARD[msgtype]]
     if msgtype.startswith("msg_defs/msg/"):
-        return _parsed(msgtype)[1]           # parsed from the .msg text (already, at import)
+        return parsed_definition(msgtype)[1]           # parsed from the .msg text (already, at import)
     return typestore().fielddefs[msgtype][1]
 
 
@@ -391,6 +390,6 @@ def decode_stamped(raws: Sequence[bytes], n_doubles: int, child_frame: bool = Fa
         off = pos + 4
         if np.any(off + 8 * n_doubles > rows.shape[1]):
             raise BagError("truncated message (shorter than its fixed fields)")
-        stamps[idx] = sec * 1_000_000_000 + nsec
+        stamps[idx] = sec * NS_PER_S + nsec
         values[idx] = _f64(rows, off, n_doubles)
     return stamps, values

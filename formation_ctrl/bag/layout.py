@@ -1,29 +1,40 @@
-"""What a formation bag holds: its topics, its stamp convention and the run_info/summary YAML.
+"""What a formation bag holds: its topics and the run_info/summary YAML.
 
 Layout (see the project README): ``/clock``, ``/<v>/pose``, ``/<v>/odom``, the follower command
 topic (``/<f>/cmd_vel``, ``cmd_drive`` or ``cmd_wrench``), ``/<f>/status``, optionally
 ``/<f>/neighbors`` and ``/formation/markers``, ``/formation/run_info`` (YAML, once, first) and
-``/formation/summary`` (YAML, once, last). Header stamps are ROS time ``k * round(dt * 1e9)`` ns
-for world step k (:func:`step_stamp_ns`); scenario time is ``t_start + stamp``. Bag log times are
-receive times (ns).
+``/formation/summary`` (YAML, once, last) (names: :mod:`formation_ctrl.topics`). Header stamps
+are ROS time ``k * round(dt * 1e9)`` ns for world step k (:func:`formation_ctrl.stamps.
+step_stamp_ns`); scenario time is ``t_start + stamp``. Bag log times are receive times (ns).
 """
 
 from __future__ import annotations
 
 from typing import Any, Iterable, Mapping
 
-import numpy as np
 import yaml
 
+from formation_ctrl.bag.types import (
+    CLOCK_TYPE,
+    MARKERS_TYPE,
+    NEIGHBORS_TYPE,
+    ODOM_TYPE,
+    POSE_TYPE,
+    STATUS_TYPE,
+    STRING_TYPE,
+)
+from formation_ctrl.commands import COMMAND_TOPICS
 from formation_ctrl.plain import plain
-from formation_ctrl.bag.types import (CLOCK_TYPE, COMMAND_TOPICS, MARKERS_TOPIC, MARKERS_TYPE,
-                                      NEIGHBORS_TYPE, ODOM_TYPE, POSE_TYPE, RUN_INFO_TOPIC,
-                                      STATUS_TYPE, STRING_TYPE, SUMMARY_TOPIC)
-
-
-def step_stamp_ns(k: int | np.ndarray, dt: float) -> int | np.ndarray:
-    """ROS header stamp (ns) of world step k with step dt (s): ``k * round(dt * 1e9)``."""
-    return k * int(round(dt * 1e9))
+from formation_ctrl.topics import (
+    CLOCK_TOPIC,
+    MARKERS_TOPIC,
+    RUN_INFO_TOPIC,
+    SUMMARY_TOPIC,
+    neighbors_topic,
+    odom_topic,
+    pose_topic,
+    status_topic,
+)
 
 
 def layout_topics(world_vehicles: Iterable[str], follower_names: Iterable[str],
@@ -34,18 +45,18 @@ def layout_topics(world_vehicles: Iterable[str], follower_names: Iterable[str],
     The one definition of what a run records: used by formation-run for the recorder and by
     :func:`formation_ctrl.bag.write_offline_bag`.
     """
-    topics = {"/clock": CLOCK_TYPE, RUN_INFO_TOPIC: STRING_TYPE}
+    topics = {CLOCK_TOPIC: CLOCK_TYPE, RUN_INFO_TOPIC: STRING_TYPE}
     for v in list(world_vehicles):
-        topics[f"/{v}/pose"] = POSE_TYPE
-        topics[f"/{v}/odom"] = ODOM_TYPE
+        topics[pose_topic(v)] = POSE_TYPE
+        topics[odom_topic(v)] = ODOM_TYPE
     for v in extra_pose_vehicles:
-        topics[f"/{v}/pose"] = POSE_TYPE
+        topics[pose_topic(v)] = POSE_TYPE
     suffix, cmd_type = COMMAND_TOPICS[command_kind]
     for f in follower_names:
         topics[f"/{f}/{suffix}"] = cmd_type
-        topics[f"/{f}/status"] = STATUS_TYPE
+        topics[status_topic(f)] = STATUS_TYPE
         if sensing:
-            topics[f"/{f}/neighbors"] = NEIGHBORS_TYPE
+            topics[neighbors_topic(f)] = NEIGHBORS_TYPE
     if markers:
         topics[MARKERS_TOPIC] = MARKERS_TYPE
     topics[SUMMARY_TOPIC] = STRING_TYPE
@@ -54,13 +65,15 @@ def layout_topics(world_vehicles: Iterable[str], follower_names: Iterable[str],
 
 def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = None,
                   follower_groups: list[list[str]] | None = None) -> dict[str, Any]:
-    """The ``/formation/run_info`` mapping of a :class:`~sim_world.scheme.Setup`;
-    ``follower_groups``: followers that stepped one batched controller (one list per process
-    of several; default none)."""
+    """The ``/formation/run_info`` mapping of a run: ``setup`` is its description (the
+    simulator's ``Setup``: ``scenario``, ``dt``, ``t_start``, ``n_steps``, the name lists,
+    ``controller_params(name)``); ``follower_groups``: followers that stepped one batched
+    controller (one list per process of several; default none)."""
     return plain({
         "run_id": run_id,
         "scenario": setup.scenario,
         "scheme": setup.scenario.get("scheme"),
+        "spec_kind": setup.spec_kind,
         "preset": preset,
         "mode": mode,
         "dt": float(setup.dt),

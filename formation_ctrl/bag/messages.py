@@ -14,22 +14,21 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.bag.types import (POSE_TYPE, SPEC_FIELDS, SPEC_KINDS, SPEC_TYPE,
-                                      STATUS_FIELDS, STATUS_TYPE, STRING_TYPE, TWIST_TYPE,
-                                      VECTOR3_TYPE, BagError, msg_class, typestore)
-
-
-def split_ns(ns: int) -> tuple[int, int]:
-    """``(sec, nanosec)`` of a time in ns (floor division, so nanosec is in [0, 1e9))."""
-    ns = int(ns)
-    return ns // 1_000_000_000, ns % 1_000_000_000
-
-
-def stamp_of(msg: Any) -> int:
-    """Header stamp (ns) of a stamped message (``msg.header.stamp``) or a Time/Clock."""
-    st = msg.header.stamp if hasattr(msg, "header") else getattr(msg, "clock", msg)
-    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
-
+from formation_ctrl.bag.types import (
+    POSE_TYPE,
+    SPEC_FIELDS,
+    SPEC_KINDS,
+    SPEC_TYPE,
+    STATUS_FIELDS,
+    STATUS_TYPE,
+    STRING_TYPE,
+    TWIST_TYPE,
+    VECTOR3_TYPE,
+    BagError,
+    msg_class,
+    typestore,
+)
+from formation_ctrl.stamps import split_ns, stamp_of
 
 # --------------------------------------------------------------------------------------------
 # poses and twists

@@ -4,7 +4,7 @@
 :func:`write_offline_bag` writes an offline-simulation result in the exact layout the DDS
 recorder produces (:mod:`formation_ctrl.bag.layout`), so one evaluation tool serves both.
 
-Crash safety (issue 7): rosbags' MCAP writer keeps the open chunk in memory and closes a chunk
+Crash safety: rosbags' MCAP writer keeps the open chunk in memory and closes a chunk
 only at 1 MiB, and writes the summary and ``metadata.yaml`` only at ``close()``. A SIGKILL would
 lose everything since the last 1 MiB. :class:`BagRecorder` therefore closes the pending chunk and
 flushes the file to the OS every ``flush_period_s`` (from a background thread, so an idle writer
@@ -29,13 +29,26 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.bag.codec import (encode_clock, encode_command, encode_odometry,
-                                      encode_pose_stamped, encode_string)
-from formation_ctrl.bag.layout import dump_yaml, layout_topics, run_info_dict, step_stamp_ns
+from formation_ctrl.bag.codec import (
+    encode_clock,
+    encode_command,
+    encode_odometry,
+    encode_pose_stamped,
+    encode_string,
+)
+from formation_ctrl.bag.layout import dump_yaml, layout_topics, run_info_dict
 from formation_ctrl.bag.messages import make_status
-from formation_ctrl.bag.types import (COMMAND_TOPICS, RUN_INFO_TOPIC, STATUS_SPECS, SUMMARY_TOPIC,
-                                      BagError, msg_class, typestore)
-
+from formation_ctrl.bag.types import STATUS_SPECS, BagError, msg_class, typestore
+from formation_ctrl.commands import COMMAND_TOPICS
+from formation_ctrl.stamps import step_stamp_ns
+from formation_ctrl.topics import (
+    CLOCK_TOPIC,
+    RUN_INFO_TOPIC,
+    SUMMARY_TOPIC,
+    odom_topic,
+    pose_topic,
+    status_topic,
+)
 
 _CRC_OFFSET = 1 + 8 + 8 + 8 + 8     # opcode, record length, start, end, uncompressed size
 
@@ -254,7 +267,10 @@ def write_offline_bag(setup: Any, result: Mapping[str, Any], path: str | Path, *
     transport latency, so nothing is late.
 
     Args:
-        setup: the run's :class:`~sim_world.scheme.Setup`.
+        setup: the run's description (the simulator's ``Setup``): the name lists,
+            ``dt``, ``time(k)``, ``reference_source`` (virtual references, or None),
+            ``command_kind``, ``preset`` and what :func:`~formation_ctrl.bag.layout.run_info_dict`
+            reads.
         result: arrays of ``sim_world.offline.run_offline`` —
             ``poses (n_steps, n_vehicles, 7)`` (world vehicles, ``Setup.world_vehicles`` order),
             ``twists (n_steps, n_vehicles, 6)`` body (optional: zeros),
@@ -283,7 +299,7 @@ def write_offline_bag(setup: Any, result: Mapping[str, Any], path: str | Path, *
     followers = list(setup.follower_names)
     world = list(setup.world_vehicles)
     extra_refs = [r for r in setup.reference_names if r not in world]
-    if extra_refs and refs is None and getattr(setup, "reference_source", None) is not None:
+    if extra_refs and refs is None and setup.reference_source is not None:
         refs = np.stack([setup.reference_source.poses(setup.time(k)) for k in range(n_steps)])
     status = result.get("status", result.get("statuses"))
     if isinstance(status, Mapping):
@@ -291,26 +307,26 @@ def write_offline_bag(setup: Any, result: Mapping[str, Any], path: str | Path, *
     if status is None and any(key.startswith("status.") for key in result):
         status = _unflatten_status(setup, result, n_steps)
     info = run_info_dict(setup, mode="offline", run_id=run_id or path.name,
-                         preset=preset if preset is not None else result.get(
-                             "preset", (getattr(setup, "extra", None) or {}).get("preset")))
+                         preset=preset if preset is not None else result.get("preset",
+                                                                              setup.preset))
     ref_idx = [list(setup.reference_names).index(r) for r in extra_refs]
     t0 = time.perf_counter()
-    kind = getattr(setup, "command_kind", "twist")
+    kind = setup.command_kind
     cmd_suffix = COMMAND_TOPICS[kind][0]
     topics = layout_topics(world, followers, extra_refs, command_kind=kind)
     with BagRecorder(path, topics, flush_period_s=None) as bag:
         bag.write_raw(RUN_INFO_TOPIC, 0, encode_string(dump_yaml(info)))
         for k in range(n_steps):
             ns = step_stamp_ns(k, setup.dt)
-            bag.write_raw("/clock", ns, encode_clock(ns))
+            bag.write_raw(CLOCK_TOPIC, ns, encode_clock(ns))
             for i, v in enumerate(world):
-                bag.write_raw(f"/{v}/pose", ns, encode_pose_stamped(poses[k, i], ns))
+                bag.write_raw(pose_topic(v), ns, encode_pose_stamped(poses[k, i], ns))
             if refs is not None:
                 for j, r in zip(ref_idx, extra_refs):
-                    bag.write_raw(f"/{r}/pose", ns, encode_pose_stamped(refs[k, j], ns))
+                    bag.write_raw(pose_topic(r), ns, encode_pose_stamped(refs[k, j], ns))
             for i, v in enumerate(world):
-                bag.write_raw(f"/{v}/odom", ns, encode_odometry(poses[k, i], twists[k, i], ns,
-                                                                child_frame_id=v))
+                bag.write_raw(odom_topic(v), ns, encode_odometry(poses[k, i], twists[k, i], ns,
+                                                                 child_frame_id=v))
             for i, f in enumerate(followers):
                 if commands is not None:
                     bag.write_raw(f"/{f}/{cmd_suffix}", ns,
@@ -318,7 +334,7 @@ def write_offline_bag(setup: Any, result: Mapping[str, Any], path: str | Path, *
                 if status is not None:
                     st = dict(status[k][i])
                     st.setdefault("vehicle", f)
-                    bag.write(f"/{f}/status", ns, make_status(st, ns))
+                    bag.write(status_topic(f), ns, make_status(st, ns))
         done = {"mode": "offline", "n_steps": n_steps,
                 "misses": {f: 0 for f in followers},
                 "wall_time_s": float(result.get("wall_time_s", time.perf_counter() - t0))}

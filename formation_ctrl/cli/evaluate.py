@@ -12,9 +12,18 @@ import argparse
 import sys
 from pathlib import Path
 
-from formation_ctrl.evaluation import (GATES, EvaluationError, check_thresholds, evaluate,
-                                       format_table, load_thresholds, make_figures, parse_window,
-                                       verdict, write_json)
+from formation_ctrl.evaluation import (
+    GATES,
+    EvaluationError,
+    check_thresholds,
+    evaluate,
+    format_table,
+    load_thresholds,
+    make_figures,
+    parse_window,
+    verdict,
+    write_json,
+)
 
 EPILOG = """thresholds: the --max-*/--min-* flags below, or a YAML file with the same names
 (underscores), at the top level or under 'thresholds:', plus 'window: NAME'; flags override

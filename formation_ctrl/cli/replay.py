@@ -1,39 +1,30 @@
-"""``formation-replay BAG``: republish a bag's topics with the recorded timing, or re-run it.
+"""``formation-replay BAG``: republish a bag's topics with the recorded timing (vehicle side: no
+simulator needed).
 
-Replay: every topic (or ``--topics``) is published as raw CDR through rclpy, with the message
+Every topic (or ``--topics``) is published as raw CDR through rclpy, with the message
 class named by the recorded type (``msg_defs`` types from the generated ``msg_defs.msg``), at
 the recorded log-time spacing divided by ``--rate``. ``/clock`` is republished as recorded; a bag
 without ``/clock`` gets one synthesised from the log times (so ``use_sim_time`` consumers work).
 One-off topics (``/formation/run_info``, ``/formation/summary``) are latched. Ctrl-C stops
 cleanly. DDS stays on loopback (:func:`formation_ctrl.rosenv.apply_defaults`).
 
-Re-run (``--rerun``): no ROS; runs the recorded (or ``--preset``) follower controllers offline
-against the reference poses in the bag and compares their commands and errors with the recorded
-followers (:func:`sim_world.rerun.rerun`). Exit code 1 with ``--expect-identical``
-when the commands differ.
+The installed ``formation-replay`` command is :mod:`sim_world.cli.replay`: this replay, plus
+``--rerun`` (the followers' controllers re-run offline against the bag, which needs the
+simulator); ``python -m formation_ctrl.cli.replay`` is the replay alone.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from formation_ctrl import bag as bagmod
+from formation_ctrl.topics import CLOCK_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC
 
-LATCHED_TOPICS = (bagmod.RUN_INFO_TOPIC, bagmod.SUMMARY_TOPIC)
-
-
-def message_class(type_name: str):
-    """rclpy message class of ``package/msg/Type`` (``package/Type`` accepted)."""
-    package, _, name = type_name.replace("/msg/", "/").partition("/")
-    if not package or not name:
-        raise ImportError(f"bad message type name {type_name!r}")
-    return getattr(importlib.import_module(f"{package}.msg"), name)
+LATCHED_TOPICS = (RUN_INFO_TOPIC, SUMMARY_TOPIC)
 
 
 def replay_plan(bag: bagmod.BagData, topics: Sequence[str] | None = None, clock: bool = True
@@ -45,10 +36,10 @@ def replay_plan(bag: bagmod.BagData, topics: Sequence[str] | None = None, clock:
     """
     warnings = []
     wanted = list(bag.topics) if not topics else list(topics)
-    if clock and "/clock" in bag.topics and "/clock" not in wanted:
-        wanted.append("/clock")
-    if not clock and "/clock" in wanted:
-        wanted.remove("/clock")
+    if clock and CLOCK_TOPIC in bag.topics and CLOCK_TOPIC not in wanted:
+        wanted.append(CLOCK_TOPIC)
+    if not clock and CLOCK_TOPIC in wanted:
+        wanted.remove(CLOCK_TOPIC)
     for t in wanted:
         if t not in bag.topics:
             warnings.append(f"topic {t} is not in the bag")
@@ -80,8 +71,9 @@ class Replayer:
         # the project's own QoS (docs/qos.md): data reliable and volatile (matches every
         # volatile reader, reliable or best effort; the replay waits for its subscribers before
         # it starts), the one-off topics latched
-        from formation_ctrl.nodes.ros_common import DATA_QOS as data_qos
-        from formation_ctrl.nodes.ros_common import LATCHED_QOS as latched
+        from formation_ctrl.ros.node import message_class
+        from formation_ctrl.ros.qos import DATA_QOS as data_qos
+        from formation_ctrl.ros.qos import LATCHED_QOS as latched
         self.pubs = {}
         for topic, msgtype in types.items():
             try:
@@ -92,10 +84,10 @@ class Replayer:
                 continue
             self.pubs[topic] = node.create_publisher(
                 cls, topic, latched if topic in LATCHED_TOPICS else data_qos)
-        self.synth_clock = clock and "/clock" not in types
+        self.synth_clock = clock and CLOCK_TOPIC not in types
         if self.synth_clock:
             from rosgraph_msgs.msg import Clock
-            self.clock_pub = node.create_publisher(Clock, "/clock", data_qos)
+            self.clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, data_qos)
 
     def wait_for_delivery(self, timeout_s: float) -> bool:
         """Wait (bounded) until every subscriber acknowledged every sample, so the last ones
@@ -151,17 +143,16 @@ class Replayer:
         self.stop_event.set()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser."""
+def build_parser(description: str = "Republish a bag's topics with the recorded timing and "
+                                    "/clock (rclpy, loopback-only DDS).",
+                 epilog: str = "") -> argparse.ArgumentParser:
+    """The argument parser of the replay (``description``, ``epilog``: of the command that
+    adds its own options)."""
     p = argparse.ArgumentParser(
-        prog="formation-replay",
-        description="Republish a bag's topics with the recorded timing and /clock (rclpy, "
-                    "loopback-only DDS), or re-run its followers offline (--rerun).",
+        prog="formation-replay", description=description,
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  formation-replay bags/v_shape --rate 2 --loop\n"
-               "  formation-replay run.mcap --topics /leader/pose /clock\n"
-               "  formation-replay bags/v_shape --rerun --expect-identical\n"
-               "  formation-replay bags/v_shape --rerun --preset literal --json cmp.json")
+               "  formation-replay run.mcap --topics /leader/pose /clock\n" + epilog)
     p.add_argument("bag", help="rosbag2 directory or .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
@@ -172,60 +163,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                    help="before publishing, wait up to S seconds until every topic has a "
                         "subscriber (default 0: start at once)")
-    p.add_argument("--rerun", action="store_true",
-                   help="run follower controllers offline against the recorded references and "
-                        "compare with the recorded followers (no ROS)")
-    p.add_argument("--preset", help="with --rerun: controller preset to use instead of the "
-                                    "recorded parameters")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="with --rerun: override a controller parameter (YAML value)")
-    p.add_argument("--open-loop", action="store_true",
-                   help="with --rerun: feed the recorded follower poses instead of simulating "
-                        "the followers")
-    p.add_argument("--expect-identical", action="store_true",
-                   help="with --rerun: exit 1 unless the commands are bitwise identical")
-    p.add_argument("--json", metavar="PATH", help="with --rerun: write the comparison here")
     return p
 
 
-def _rerun_main(args: argparse.Namespace) -> int:
-    import json
-
-    import yaml
-
-    from formation_ctrl.evaluation import EvaluationError, jsonable
-    from sim_world.rerun import format_rerun, rerun
-
-    overrides = {}
-    for item in args.set:
-        name, sep, value = item.partition("=")
-        if not sep:
-            print(f"formation-replay: error: --set {item!r}: expected NAME=VALUE", file=sys.stderr)
-            return 2
-        overrides[name.strip()] = yaml.safe_load(value)
-    try:
-        result = rerun(args.bag, preset=args.preset, overrides=overrides,
-                       closed_loop=not args.open_loop)
-    except EvaluationError as err:
-        print(f"formation-replay: error: {err}", file=sys.stderr)
-        return 2
-    print(format_rerun(result))
-    if args.json:
-        data = {k: v for k, v in result.items() if k != "commands"}
-        Path(args.json).write_text(json.dumps(jsonable(data), indent=1))
-    return 1 if args.expect_identical and not result["identical"] else 0
-
-
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code (0 ok, 1 rerun differs, 2 error)."""
-    args = build_parser().parse_args(argv)
-    if args.rerun:
-        return _rerun_main(args)
+    """Entry point; returns the exit code (0 ok, 2 error)."""
+    return replay(build_parser().parse_args(argv))
+
+
+def replay(args: argparse.Namespace) -> int:
+    """Republish the bag of ``args`` (the options of :func:`build_parser`); the exit code."""
     if args.rate <= 0:
         print("formation-replay: error: --rate must be > 0", file=sys.stderr)
         return 2
     try:
-        bag = bagmod.read_bag(args.bag, topics=[*args.topics, "/clock"] if args.topics else None)
+        bag = bagmod.read_bag(args.bag, topics=[*args.topics, CLOCK_TOPIC] if args.topics else None)
     except bagmod.BagError as err:
         print(f"formation-replay: error: {err}", file=sys.stderr)
         return 2

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from formation_ctrl.evaluation.metrics import VIRTUAL_LEADER
 from formation_ctrl.evaluation.report import Evaluation
 from formation_ctrl.pose import planar
+from formation_ctrl.slots import VIRTUAL_LEADER
 
 
 def _snapshot_times(t: np.ndarray, n: int = 12) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Metrics of the followers of a loaded run (:class:`~formation_ctrl.evaluation.load.RunData`).
 
 Aligns each follower's pose with its references' on common header stamps and computes the
-formation errors (:func:`~formation_ctrl.evaluation.metrics.formation_geometry`), window figures,
+formation errors (:func:`formation_ctrl.slots.formation_geometry`), window figures,
 first/settle times, command timing, effort, saturation and the leader-term estimate.
 
 * Times are evaluated from t0 = 0 (the pre-initialisation before t = 0 is excluded) or from the
@@ -24,12 +24,15 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.evaluation.load import (KIND_NAMES, STATUS_FLAGS, EvaluationError, RunData,
-                                            StatusSeries, commanded_specs)
-from formation_ctrl.evaluation.metrics import (DISTANCE_BEARING, first_and_settle,
-                                               formation_geometry, in_window, max_abs,
-                                               rms, window_metrics)
-from formation_ctrl.geometry import leader_term
+from formation_ctrl.evaluation.load import (
+    STATUS_FLAGS,
+    EvaluationError,
+    RunData,
+    StatusSeries,
+    commanded_specs,
+)
+from formation_ctrl.evaluation.metrics import first_and_settle, in_window, max_abs, rms, window_metrics
+from formation_ctrl.slots import DISTANCE_BEARING, formation_geometry, kind_name, leader_term
 
 THRESHOLDS_M = (0.1, 0.01)
 
@@ -209,7 +212,7 @@ def evaluate_follower(run: RunData, f: str, windows: Mapping[str, tuple[float, f
     t = run.time(stamps)
     windows = dict(windows or {})
     m: dict[str, Any] = {
-        "kind": KIND_NAMES.get(int(kind[-1]), str(kind[-1])),
+        "kind": kind_name(int(kind[-1])),
         "references": run.references[f],
         "controller": run.status[f].controller if f in run.status else None,
         "spec_final": {"distance": float(g["d_c"][-1]), "bearing": float(g["phi_c"][-1]),

@@ -17,7 +17,6 @@ import yaml
 
 from formation_ctrl.evaluation.load import EvaluationError
 
-
 GATES: dict[str, tuple[str, str]] = {
     # name -> (comparison, meaning)
     "max_error": ("<=", "worst follower's max |e_p| in the gate window (m)"),

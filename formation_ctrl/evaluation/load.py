@@ -12,7 +12,8 @@ bag log times (ns); :meth:`RunData.time` turns stamps into scenario time
   packing (a DriveCommand as [acceleration, steering, 0, 0, 0, 0]).
 * Specification: the *commanded* specification f_c of each step (status ``commanded``,
   forward-filled; the run_info parameters when there is no status), see
-  :func:`commanded_specs`; its kind (``FormationSpec.kind``) from the scheme registry.
+  :func:`commanded_specs`; its kind (``FormationSpec.kind``) from the statuses, else from the
+  run_info's ``spec_kind`` (the bag says everything: no scheme needs to be installed).
 """
 
 from __future__ import annotations
@@ -26,10 +27,9 @@ import yaml
 
 from formation_ctrl import bag as bagmod
 from formation_ctrl.commands import COMMAND_KINDS, drive_command
-from formation_ctrl.schemes import SchemeError, get_scheme, schemes
-from formation_ctrl.schemes.contract import SPEC_KINDS
-
-KIND_NAMES = dict(enumerate(SPEC_KINDS))
+from formation_ctrl.slots import DISTANCE_BEARING, kind_value
+from formation_ctrl.stamps import stamp_ns, times_of_ns
+from formation_ctrl.topics import CLOCK_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC
 
 
 class EvaluationError(Exception):
@@ -116,8 +116,7 @@ def decode_status(msgs: Sequence[Any], recv: Sequence[int]) -> StatusSeries:
     specs = {k: np.empty((n, 7)) for k in bagmod.STATUS_SPECS}
     refs, controller = "", ""
     for i, m in enumerate(msgs):
-        st = m.header.stamp
-        stamps[i] = st.sec * 1_000_000_000 + st.nanosec
+        stamps[i] = stamp_ns(m.header.stamp)
         for k in STATUS_SCALARS:
             scal[k][i] = getattr(m, k)
         for k in STATUS_FLAGS:
@@ -166,17 +165,13 @@ class RunData:
     t_start: float
     problems: list[str] = field(default_factory=list)
     command_kind: dict[str, str] = field(default_factory=dict)   # follower -> twist/drive/wrench
+    spec_kind: int = DISTANCE_BEARING    # FormationSpec kind of the run's specifications
 
     def time(self, stamp_ns: np.ndarray) -> np.ndarray:
         """Scenario time (s) of header stamps (ns): on the step grid exactly
         ``t_start + k * dt`` (the float the world and controllers use), else
-        ``t_start + stamp``."""
-        ns = np.asarray(stamp_ns, dtype=np.int64)
-        dt_ns = int(round(self.dt * 1e9))
-        if dt_ns <= 0:
-            return self.t_start + ns * 1e-9
-        k, rem = np.divmod(ns, dt_ns)
-        return np.where(rem == 0, self.t_start + k * self.dt, self.t_start + ns * 1e-9)
+        ``t_start + stamp`` (:func:`formation_ctrl.stamps.times_of_ns`)."""
+        return times_of_ns(stamp_ns, self.t_start, self.dt)
 
 
 def describe_contents(bag: bagmod.BagData) -> str:
@@ -227,7 +222,7 @@ def mixed_runs(bag: bagmod.BagData) -> list[str]:
     """Problems if the bag holds more than one run: run_info records with different run ids,
     or a /clock (in log order) that repeats or goes back (two worlds in one ROS domain)."""
     out = []
-    info = bag.topics.get(bagmod.RUN_INFO_TOPIC)
+    info = bag.topics.get(RUN_INFO_TOPIC)
     ids = set()
     for i in range(info.count if info is not None else 0):
         try:
@@ -239,11 +234,10 @@ def mixed_runs(bag: bagmod.BagData) -> list[str]:
     if len(ids) > 1:
         out.append("two runs mixed in one bag: /formation/run_info of runs "
                    + ", ".join(sorted(ids)))
-    clock = bag.topics.get("/clock")
+    clock = bag.topics.get(CLOCK_TOPIC)
     if clock is not None and clock.count > 1:
         try:
-            stamps = np.array([m.clock.sec * 1_000_000_000 + m.clock.nanosec
-                               for m in clock.decode_all()], np.int64)
+            stamps = np.array([stamp_ns(m.clock) for m in clock.decode_all()], np.int64)
         except (bagmod.BagError, ValueError):
             return out
         stamps = stamps[np.argsort(np.asarray(clock.log_ns, np.int64), kind="stable")]
@@ -273,7 +267,7 @@ def load_run(path: str | Path) -> RunData:
                               describe_contents(bag))
     info: dict[str, Any] = {}
     summary = None
-    for topic, target in ((bagmod.RUN_INFO_TOPIC, "info"), (bagmod.SUMMARY_TOPIC, "summary")):
+    for topic, target in ((RUN_INFO_TOPIC, "info"), (SUMMARY_TOPIC, "summary")):
         t = bag.topics.get(topic)
         if t is None or not t.count:
             if target == "info":
@@ -341,8 +335,7 @@ def load_run(path: str | Path) -> RunData:
     if not followers:
         raise EvaluationError(f"{path}: {_no_formation_reason(bag)}", describe_contents(bag))
     if not scheme:
-        kinds = {int(status[f].specs["commanded"][-1, 0]) for f in followers if f in status}
-        scheme = scheme_of_spec_kind(kinds.pop() if len(kinds) == 1 else -1)
+        scheme = "unknown"
     dt = float(info.get("dt") or 0.0)
     if not dt:
         st = poses[followers[0]].stamp_ns
@@ -352,7 +345,8 @@ def load_run(path: str | Path) -> RunData:
         v for v in poses if v not in {r for f in followers for r in references[f]}
         or v in ("leader",))
     return RunData(path, bag, info, summary, poses, odom, cmds, status, followers, references,
-                   world, scheme, dt, float(info.get("t_start", 0.0)), problems, command_kind)
+                   world, scheme, dt, float(info.get("t_start", 0.0)), problems, command_kind,
+                   _spec_kind(info, status, followers, problems))
 
 
 def _command_series(kind: str, t: bagmod.TopicInfo) -> Series:
@@ -372,25 +366,23 @@ def _dec(t: bagmod.TopicInfo, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
 # specification kinds and the commanded specification
 
 
-def spec_kind_of(scheme: str) -> int:
-    """``FormationSpec.kind`` of a scheme (0, distance/bearing, for an unknown one)."""
-    try:
-        return get_scheme(scheme).spec_kind_index
-    except SchemeError:
-        return 0
+def _spec_kind(info: Mapping[str, Any], status: Mapping[str, StatusSeries],
+               followers: Sequence[str], problems: list[str]) -> int:
+    """The FormationSpec kind of a run: run_info ``spec_kind``, else the kind the followers'
+    statuses report, else DISTANCE_BEARING."""
+    recorded = info.get("spec_kind")
+    if recorded is not None:
+        try:
+            return kind_value(recorded)
+        except ValueError as err:
+            problems.append(f"run_info spec_kind: {err}")
+    kinds = {int(status[f].specs["commanded"][-1, 0]) for f in followers if f in status}
+    return kinds.pop() if len(kinds) == 1 else DISTANCE_BEARING
 
 
-def scheme_of_spec_kind(kind: int) -> str:
-    """The scheme reporting specifications of ``kind``, when exactly one does, else "unknown"
-    (for bags without run_info)."""
-    names = [s.name for s in schemes().values() if s.spec_kind_index == kind]
-    return names[0] if len(names) == 1 else "unknown"
-
-
-def spec_from_params(params: Mapping[str, Any], scheme: str) -> np.ndarray:
+def spec_from_params(params: Mapping[str, Any], kind: int) -> np.ndarray:
     """``(7,)`` spec [kind, d, phi, elevation, offset xyz] (m, rad) from a follower's recorded
-    parameters (``spec.*``) and the kind of its scheme."""
-    kind = spec_kind_of(scheme)
+    parameters (``spec.*``) and the kind of its specification."""
     off = list(params.get("spec.offset", [0.0, 0.0, 0.0])) + [0.0, 0.0, 0.0]
     return np.array([kind, float(params.get("spec.distance", 0.0)),
                      float(params.get("spec.bearing", 0.0)),
@@ -411,5 +403,5 @@ def commanded_specs(run: RunData, f: str, stamps: np.ndarray) -> np.ndarray:
     if params is None:
         raise EvaluationError(f"{run.path}: no status and no recorded parameters for {f}: "
                               "its formation specification is unknown")
-    return np.tile(spec_from_params(params, run.scheme), (len(stamps), 1))
+    return np.tile(spec_from_params(params, run.spec_kind), (len(stamps), 1))
 

@@ -18,11 +18,15 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.plain import plain
-from formation_ctrl.evaluation.follower import (FollowerEval, default_windows, evaluate_follower,
-                                                min_separation)
+from formation_ctrl.evaluation.follower import (
+    FollowerEval,
+    default_windows,
+    evaluate_follower,
+    min_separation,
+)
 from formation_ctrl.evaluation.gates import apply_thresholds, check_thresholds, worst_of
 from formation_ctrl.evaluation.load import EvaluationError, RunData, load_run
+from formation_ctrl.plain import plain
 
 
 @dataclass
@@ -51,7 +55,8 @@ def parse_window(text: str) -> tuple[str, tuple[float | None, float | None]]:
 def evaluate(path: str | Path, thresholds: Mapping[str, Any] | None = None,
              windows: Mapping[str, tuple[float | None, float | None]] | None = None
              ) -> Evaluation:
-    """Evaluate a bag: every metric of issue 4, optionally checked against thresholds.
+    """Evaluate a bag: every metric of the report (module docstring), optionally checked
+    against thresholds.
 
     Args:
         path: rosbag2 directory or ``.mcap`` file.

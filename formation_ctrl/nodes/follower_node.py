@@ -50,34 +50,26 @@ from formation_ctrl import rosenv
 rosenv.apply_defaults()
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from formation_ctrl import ros as rc
 from formation_ctrl.bag.codec import encode_command
 from formation_ctrl.commands import command_kind
-from formation_ctrl.nodes import adapters
-from msg_defs.msg import FollowerStatus
-from formation_ctrl.nodes import ros_common as rc
 from formation_ctrl.nodes.status_msg import status_cdr
-from formation_ctrl.params import ParameterError
-from builtin_interfaces.msg import Time
-from formation_ctrl.runtime import (FollowerRuntime, RuntimeConfig, RuntimeGroup,
-                                    StepOutput)
+from formation_ctrl.params import ParameterError, ParamSpec, check_update
+from formation_ctrl.ros import adapters
+from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup, StepOutput
 from formation_ctrl.runtime.follower import SYNC_MODES
-from formation_ctrl.runtime.health import PARAM_NAMES as HEALTH_PARAM_NAMES
 from formation_ctrl.runtime.health import PARAMETERS as HEALTH_PARAMETERS
 from formation_ctrl.runtime.health import HealthLimits
 from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names
+from msg_defs.msg import FollowerStatus
 
-NODE_PARAMS = ("scheme", "references", "t_start", "sync", "qos_reliability", "command_kind", "use_sim_time",
-               "pose_type", "reference_pose_type", "pose_frame_pair", "reference_child_frames",
-               "cmd_type",
-               "stale_timeout", "brake_deceleration", "resume_acceleration",
-               "predict_references", "max_prediction", "checkpoint_file", "checkpoint_period",
-               "delay_compensation", "uplink_delay", "status_period", *HEALTH_PARAM_NAMES)
 USAGE = ("usage: follower [--vehicles f1,f2,... [--batched]] --ros-args [-r __ns:=/f1] "
          "--params-file FILE\n  --batched: the followers of this process step one vectorized "
          "controller (same numbers, much less CPU)")
@@ -285,19 +277,24 @@ class FollowerNode(Node):
 
     # --- parameters ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
-        changed = {p.name: p.value for p in params if p.name not in NODE_PARAMS}
-        fixed = [p.name for p in params if p.name in NODE_PARAMS and p.name != "use_sim_time"]
-        if fixed:
-            return SetParametersResult(successful=False,
-                                       reason=f"parameter(s) {', '.join(fixed)} are fixed at start-up")
-        if not changed:
-            return SetParametersResult(successful=True)
+        """A parameter update: the node's own parameters are fixed at start-up (ParamSpec
+        ``runtime`` false), the controller's go to the runtime; both through
+        :func:`~formation_ctrl.params.check_update`."""
+        controller = {s.name for s in self.scheme.parameters}
+        changed = {p.name: p.value for p in params if p.name in controller}
+        own = {p.name: p.value for p in params if p.name not in controller
+               and p.name != "use_sim_time"}          # rclpy's own, applied by rclpy
+        current = {name: p.value for name, p in self.get_parameters_by_prefix("").items()}
         try:
-            self.runtime.update_params(changed)
+            check_update([ParamSpec(name, value, "node parameter") for name, value
+                          in current.items() if name not in controller], current, own)
+            if changed:
+                self.runtime.update_params(changed)
         except ParameterError as err:
             self.get_logger().warn(f"rejected parameter update: {err}")
             return SetParametersResult(successful=False, reason=str(err))
-        self.get_logger().info(f"parameters updated: {changed}")
+        if changed:
+            self.get_logger().info(f"parameters updated: {changed}")
         return SetParametersResult(successful=True)
 
     # --- inputs (messages -> arrays) -------------------------------------------------------
@@ -322,10 +319,10 @@ class FollowerNode(Node):
         first /clock): the receiver's clock a pose stamp must not be ahead of.
 
         Under use_sim_time the newest ``/clock`` is taken here, when a pose needs it: rclpy's
-        ``/clock`` subscription (depth 1) is not in the node loop, so ``/clock`` wakes nothing
-        (issue 14); only the future-stamp check and, in ``latest`` sync, the staleness of
+        ``/clock`` subscription (depth 1) is not in the node loop, so ``/clock`` wakes nothing;
+        only the future-stamp check and, in ``latest`` sync, the staleness of
         rejected references read this clock."""
-        rc.NodeLoop.take(sub for sub in self.subscriptions if sub.topic_name == "/clock")
+        rc.NodeLoop.take(sub for sub in self.subscriptions if sub.topic_name == rc.CLOCK_TOPIC)
         return self.get_clock().now().nanoseconds
 
     def _on_neighbors(self, msg) -> None:
@@ -430,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
         if batched and len(nodes) > 1:
             try:
                 steppers = [FollowerGroup(nodes)]
-            except (ParameterError, AttributeError) as err:   # different gains; no batch form
+            except ParameterError as err:     # different gains; no batched controller
                 nodes[0].get_logger().warn(f"followers not batched: {err}")
         inputs = [sub for node in nodes for sub in node.input_subs]   # not /clock: on demand
         rc.NodeLoop(nodes, inputs).spin(

@@ -18,22 +18,22 @@ rosenv.apply_defaults()
 
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
-from msg_defs.msg import FollowerStatus
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import Marker, MarkerArray
 
+from formation_ctrl import ros as rc
 from formation_ctrl import shutdown
-from formation_ctrl.bag import MARKERS_TOPIC
 from formation_ctrl.markers import formation_markers
-from formation_ctrl.nodes import ros_common as rc
+from formation_ctrl.slots import formation_geometry
+from formation_ctrl.topics import MARKERS_TOPIC
+from msg_defs.msg import FollowerStatus
 
 LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # newest wins; matches any
 
 
 def slot_of(status: FollowerStatus, refs: np.ndarray, own: np.ndarray) -> np.ndarray | None:
     """Desired position (3,) of a follower from its commanded spec and its reference poses."""
-    from formation_ctrl.evaluation import formation_geometry
     c = status.commanded
     spec = np.array([[c.kind, c.distance, c.bearing, c.elevation, c.offset.x, c.offset.y,
                       c.offset.z]])

@@ -33,16 +33,12 @@ from formation_ctrl import rosenv
 rosenv.apply_defaults()
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt64
 
-from formation_ctrl.bag import MARKERS_TOPIC, BagRecorder
-from formation_ctrl.nodes import ros_common as rc
+from formation_ctrl import ros as rc
+from formation_ctrl.bag import BagRecorder
+from formation_ctrl.topics import MARKERS_TOPIC
 
-# Data topics: reliable, volatile; the reader's history holds what it has not taken yet.
-RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=rc.DATA_DEPTH,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
 ONE_OFF_TOPICS = (rc.RUN_INFO_TOPIC, rc.SUMMARY_TOPIC)   # latched (rc.LATCHED_QOS)
 
 
@@ -79,7 +75,7 @@ class RecorderNode(Node):
         self.subs = [self.create_subscription(rc.message_class(kind), topic,
                                               lambda raw, t=topic: self._on_message(t, raw),
                                               rc.LATCHED_QOS if topic in ONE_OFF_TOPICS
-                                              else RECORD_QOS, raw=True)
+                                              else rc.DATA_QOS, raw=True)
                      for topic, kind in self.topics.items()]
 
     def _on_message(self, topic: str, raw: bytes) -> None:
@@ -87,7 +83,7 @@ class RecorderNode(Node):
         self.writer.write_raw(topic, now, raw)
         self.counts[topic] += 1
         self.last_message = time.monotonic()
-        if topic == "/clock":
+        if topic == rc.CLOCK_TOPIC:
             self.clock_steps += 1
             if self.clock_steps % 50 == 0:
                 self.progress_pub.publish(UInt64(data=self.clock_steps - 1))

@@ -6,7 +6,7 @@ from typing import Any
 
 from formation_ctrl.bag import status_fields
 from formation_ctrl.bag.codec import encode_status
-from formation_ctrl.nodes.ros_common import MAP_FRAME
+from formation_ctrl.ros.node import MAP_FRAME
 
 
 def status_cdr(status: dict[str, Any], vehicle: str, stamp_ns: int) -> bytes:

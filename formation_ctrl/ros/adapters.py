@@ -34,6 +34,8 @@ from typing import Any, Callable
 import numpy as np
 
 from formation_ctrl.bag.codec import decode_header_doubles
+from formation_ctrl.ros.node import message_class
+from formation_ctrl.stamps import stamp_ns
 
 POSE_TYPES = ("PoseStamped", "PoseWithCovarianceStamped", "Odometry", "tf")
 CMD_TYPES = ("TwistStamped", "Twist")
@@ -48,10 +50,6 @@ Sample = tuple[int, str, np.ndarray]    # (stamp ns, frame_id, pose (7,))
 
 class AdapterError(ValueError):
     """A bad adapter parameter (the message names the parameter and the allowed values)."""
-
-
-def _stamp_ns(stamp: Any) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def _pose7(pose: Any) -> np.ndarray:
@@ -70,18 +68,18 @@ def from_pose_stamped(msg: Any) -> list[Sample]:
     """
     if isinstance(msg, bytes):
         return [decode_header_doubles(msg, 7)]
-    return [(_stamp_ns(msg.header.stamp), msg.header.frame_id, _pose7(msg.pose))]
+    return [(stamp_ns(msg.header.stamp), msg.header.frame_id, _pose7(msg.pose))]
 
 
 def from_pose_with_covariance(msg: Any) -> list[Sample]:
     """PoseWithCovarianceStamped -> one sample (the covariance is not used)."""
-    return [(_stamp_ns(msg.header.stamp), msg.header.frame_id, _pose7(msg.pose.pose))]
+    return [(stamp_ns(msg.header.stamp), msg.header.frame_id, _pose7(msg.pose.pose))]
 
 
 def from_odometry(msg: Any) -> list[Sample]:
     """Odometry -> one sample: the pose of ``child_frame_id`` in ``header.frame_id`` (the twist
     is not used)."""
-    return [(_stamp_ns(msg.header.stamp), msg.header.frame_id, _pose7(msg.pose.pose))]
+    return [(stamp_ns(msg.header.stamp), msg.header.frame_id, _pose7(msg.pose.pose))]
 
 
 def from_tf(msg: Any, parent: str, child: str) -> list[Sample]:
@@ -91,7 +89,7 @@ def from_tf(msg: Any, parent: str, child: str) -> list[Sample]:
     for tf in msg.transforms:
         if tf.header.frame_id.lstrip("/") == parent and tf.child_frame_id.lstrip("/") == child:
             t, q = tf.transform.translation, tf.transform.rotation
-            out.append((_stamp_ns(tf.header.stamp), parent,
+            out.append((stamp_ns(tf.header.stamp), parent,
                         np.array([t.x, t.y, t.z, q.x, q.y, q.z, q.w], dtype=float)))
     return out
 
@@ -113,7 +111,6 @@ class PoseInput:
 
     def msg_class(self) -> type:
         """The message class (raises AdapterError when its package is not installed)."""
-        from formation_ctrl.nodes.ros_common import message_class
         try:
             return message_class(self.type_name)
         except ImportError:

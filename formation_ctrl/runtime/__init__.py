@@ -8,8 +8,14 @@ them; see :mod:`formation_ctrl.runtime.follower`.
 
 from __future__ import annotations
 
-from formation_ctrl.runtime.follower import (FollowerRuntime, QuietLogger, RuntimeConfig,
-                                             RuntimeLogger, StepInputs, StepOutput)
+from formation_ctrl.runtime.follower import (
+                                             FollowerRuntime,
+                                             QuietLogger,
+                                             RuntimeConfig,
+                                             RuntimeLogger,
+                                             StepInputs,
+                                             StepOutput,
+)
 from formation_ctrl.runtime.group import RuntimeGroup
 
 __all__ = ["FollowerRuntime", "QuietLogger", "RuntimeConfig", "RuntimeGroup", "RuntimeLogger",

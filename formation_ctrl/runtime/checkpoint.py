@@ -14,7 +14,7 @@ class Checkpoint:
 
     A restarted adaptive controller would otherwise learn from zero while the leader drives at
     speed (and may not re-converge). Saved atomically (write, then rename), so a crash never
-    leaves a torn file; controllers without ``learned_state`` are simply not checkpointed.
+    leaves a torn file; a controller whose ``learned_state()`` is empty is not checkpointed.
     ``logger`` is anything with ``info(msg)`` and ``warning(msg)``.
     """
 
@@ -25,8 +25,7 @@ class Checkpoint:
 
     def restore(self, controller: Any, logger: Any) -> None:
         """Load the saved state into ``controller`` (if a file exists and fits)."""
-        if not self.path or not os.path.exists(self.path) or not hasattr(
-                controller, "restore_learned_state"):
+        if not self.path or not os.path.exists(self.path) or not controller.learned_state():
             return
         try:
             with np.load(self.path) as data:
@@ -37,13 +36,15 @@ class Checkpoint:
 
     def maybe_save(self, controller: Any, t: float, logger: Any) -> None:
         """Save the learned state if ``period`` s have passed since the last save (t in s)."""
-        if not self.path or t - self.last < self.period or not hasattr(controller,
-                                                                        "learned_state"):
+        if not self.path or t - self.last < self.period:
+            return
+        state = controller.learned_state()
+        if not state:
             return
         self.last = t
         tmp = f"{self.path}.tmp.npz"
         try:
-            np.savez(tmp, **controller.learned_state())
+            np.savez(tmp, **state)
             os.replace(tmp, self.path)
         except OSError as err:
             logger.warning(f"cannot save checkpoint {self.path}: {err}")

@@ -29,13 +29,14 @@ from typing import Any, Mapping, Protocol
 
 import numpy as np
 
+from formation_ctrl.params import check_update
 from formation_ctrl.runtime.checkpoint import Checkpoint
 from formation_ctrl.runtime.health import HealthLimits, HealthMonitor, LearnedStateHistory, status_rows
 from formation_ctrl.runtime.input_guard import PoseGuard
 from formation_ctrl.runtime.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
-from formation_ctrl.runtime.stamps import dt_to_ns, time_of_ns
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog
 from formation_ctrl.schemes.contract import Scheme
+from formation_ctrl.stamps import dt_to_ns, time_of_ns
 
 START_WAIT_NS = 2 * 10**9        # wall time (ns) a compensating follower waits for a fresh start
 STALE_AT_START_NS = 3 * 10**8    # an own pose older than this (ns) is history, not a start
@@ -252,8 +253,12 @@ class FollowerRuntime:
         return np.zeros(6) if last is None else last.copy()
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
-        """Runtime change of controller parameters (raises ParameterError, nothing changed)."""
+        """Runtime change of controller parameters: only ``runtime`` ones
+        (:func:`~formation_ctrl.params.check_update`), then the controller's own checks
+        (raises ParameterError, nothing changed). A controller rebuilt after a fault keeps it."""
+        check_update(self.scheme.parameters, self.params, changed)
         self.controller.update_params(dict(changed))
+        self.params.update(changed)
 
     # --- stepping --------------------------------------------------------------------------
     def step(self, now_ns: int) -> StepOutput | None:
@@ -387,7 +392,7 @@ class FollowerRuntime:
         good = self.learned.good
         if self.owns_controller:
             self.controller = self.scheme.controller_from_params(self.params)
-        if good is not None and hasattr(self.controller, "restore_learned_state"):
+        if good is not None:
             self.controller.restore_learned_state(good)
         self.health.recovered(0)
         self.log.info(f"{self.config.name}: inputs healthy for {self.config.health.recover_time} "

@@ -12,6 +12,7 @@ import numpy as np
 
 from formation_ctrl.params import ParameterError
 from formation_ctrl.runtime.follower import FollowerRuntime, StepInputs, StepOutput
+from formation_ctrl.schemes.contract import BatchController
 
 
 class RuntimeGroup:
@@ -91,17 +92,21 @@ class RuntimeGroup:
 
 
 class _BatchMember:
-    """A member's view of a :class:`RuntimeGroup` batch (parameter updates, status)."""
+    """A member's view of a :class:`RuntimeGroup` batch: its row's parameter updates, learned
+    state and status (the :class:`~formation_ctrl.schemes.contract.Controller` protocol; the
+    batch steps the rows)."""
 
-    def __init__(self, batch: Any, index: int) -> None:
+    def __init__(self, batch: BatchController, index: int) -> None:
         self.batch, self.index = batch, index
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
-        try:
-            self.batch.update_params(changed, index=self.index)
-        except (TypeError, AttributeError):
-            raise ParameterError("this scheme's batched followers cannot change parameters one "
-                                 "at a time; run one follower per process for that") from None
+        self.batch.update_params(changed, self.index)
+
+    def learned_state(self) -> dict[str, np.ndarray]:
+        return self.batch.learned_state(self.index)
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
+        self.batch.restore_learned_state(state, self.index)
 
     def status(self) -> dict[str, Any]:
         return self.batch.statuses()[self.index]

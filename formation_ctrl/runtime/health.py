@@ -22,7 +22,7 @@ forever); its error bound is never re-based to a later, larger error.
 
 Defaults (decision, measured on every shipped scenario offline, see README "Robustness"): no
 shipped run comes near them: position error <= 1.0x its first value, |Delta_hat| <= 36,
-saturation runs <= 1.6 s, 0 heading flips; the divergences of issue 15 reached 250-523 m,
+saturation runs <= 1.6 s, 0 heading flips; the hostile-test divergences reached 250-523 m,
 |Delta_hat| 5.9e4 (332 with the NN weight projection), 883 of 1017 steps saturated and 15 flips;
 real-time runs on a starved host tripped 2-6 s in on "4 heading flips within 2 s".
 
@@ -232,9 +232,13 @@ class LearnedStateHistory:
         self.good: dict[str, np.ndarray] | None = None
 
     def record(self, t: float, controller: Any) -> None:
-        """Record the controller's learned state if a period has passed (healthy steps only)."""
-        if t - self.last_t < self.period or not hasattr(controller, "learned_state"):
+        """Record the controller's learned state if a period has passed (healthy steps only;
+        a controller that learns nothing leaves :attr:`good` None)."""
+        if t - self.last_t < self.period:
+            return
+        state = controller.learned_state()
+        if not state:
             return
         self.good, self.pending = self.pending, {
-            k: np.array(v, copy=True) for k, v in controller.learned_state().items()}
+            k: np.array(v, copy=True) for k, v in state.items()}
         self.last_t = t

@@ -1,35 +1,36 @@
-"""The one contract every formation scheme fulfils (ROS-free).
+"""The one contract every formation scheme fulfils (vehicle side, ROS-free).
 
 A scheme is one folder ``formation_ctrl/schemes/<name>/`` (or a module of another installed
 package, found through the ``formation_ctrl.schemes`` entry-point group) whose ``__init__``
-exposes ``SCHEME``, a :class:`Scheme`. It declares everything the rest of the project needs to
-know about it, so nothing else names a scheme:
+exposes ``SCHEME``, a :class:`Scheme`: everything a follower needs of it, and the only place the
+rest of the project learns about it.
 
-* vehicle side (what a follower runs): the parameters, the single and batched controller
-  factories, which inputs a follower needs besides its own and the reference poses
-  (:class:`InputNeeds`), the kind of formation specification it reports;
-* simulator side, by dotted name so that the vehicle side never imports the simulator: the world
-  builder (scenario mapping -> :class:`sim_world.scheme.Setup`) and the Monte-Carlo hooks.
+* :class:`Controller`: one follower's controller; :class:`BatchController`: several followers
+  of one scheme stepped together (same numbers). Both protocols are the whole interface: the
+  optional capabilities (a learned state to checkpoint and restore, a parameter update of one
+  row of a batch) are methods of the protocol, with the "none" behaviour in
+  :class:`ControllerBase` / :class:`BatchControllerBase`; the rest of the project calls them and
+  never asks a controller what it can do.
+* :class:`InputNeeds`: the inputs a follower takes besides its own and the reference poses (the
+  only route for them).
+* which parameters may change at run time: each parameter's ``ParamSpec.runtime``, checked by
+  :func:`formation_ctrl.params.check_update`.
 
 Array conventions are those of :mod:`formation_ctrl.pose`: poses ``(7,)`` in ``map``, twists
-``(6,)`` in the body frame.
+``(6,)`` in the body frame. The simulator's side of a scheme (its world builder, Monte-Carlo
+perturbations, scenarios) is the folder of the same name in ``sim_world/schemes/``.
 """
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from formation_ctrl.params import ParamSpec
-
-# FormationSpec.kind of msg_defs (the kind of specification a follower reports in its status)
-SPEC_KINDS = ("distance_bearing", "virtual_leader", "body_offset")
+from formation_ctrl.params import ParameterError, ParamSpec
+from formation_ctrl.slots import kind_value
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,8 @@ class InputNeeds:
 
     def keywords(self) -> tuple[str, ...]:
         """Names of the extra keyword arguments of ``Controller.step``."""
-        return tuple(k for k in ("neighbors", "leader_twist") if getattr(self, k))
+        return tuple(k for k, wanted in (("neighbors", self.neighbors),
+                                         ("leader_twist", self.leader_twist)) if wanted)
 
 
 class Controller(Protocol):
@@ -54,8 +56,9 @@ class Controller(Protocol):
 
     def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray,
              **inputs: Any) -> np.ndarray:
-        """Command ``(6,)`` (body twist, or the scheme's command layout) for scenario time t (s)
-        from ``reference_poses (n_ref, 7)`` and ``own_pose (7,)`` (map); ``inputs`` are the
+        """Command ``(6,)`` (body twist, or the scheme's command layout, see
+        :mod:`formation_ctrl.commands`) for scenario time t (s) from ``reference_poses
+        (n_ref, 7)`` and ``own_pose (7,)`` (map), held over [t, t + dt]; ``inputs`` are the
         keywords of :meth:`InputNeeds.keywords`."""
 
     def status(self) -> dict[str, Any]:
@@ -63,6 +66,24 @@ class Controller(Protocol):
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
         """Apply a runtime parameter change (raises ParameterError, state unchanged)."""
+
+    def learned_state(self) -> dict[str, np.ndarray]:
+        """What the controller has learned, for a checkpoint ({}: nothing to keep)."""
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
+        """Warm start from :meth:`learned_state` of an earlier run (raises ValueError if it
+        does not fit)."""
+
+
+class ControllerBase:
+    """The capabilities of :class:`Controller` a scheme's controller does not have: nothing
+    learned (not checkpointed, not restored)."""
+
+    def learned_state(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
+        pass
 
 
 class BatchController(Protocol):
@@ -78,14 +99,29 @@ class BatchController(Protocol):
     def status_arrays(self) -> dict[str, np.ndarray]:
         """Numeric status fields as ``status.<field>`` arrays ``(n, ...)``."""
 
+    def update_params(self, changed: Mapping[str, Any], index: int) -> None:
+        """Runtime parameter change of follower ``index`` (raises ParameterError, unchanged)."""
 
-def load_object(dotted: str) -> Any:
-    """The object named ``"package.module:attribute"`` (imported on use)."""
-    module, _, attr = dotted.partition(":")
-    obj = importlib.import_module(module)
-    for part in attr.split(".") if attr else ():
-        obj = getattr(obj, part)
-    return obj
+    def learned_state(self, index: int) -> dict[str, np.ndarray]:
+        """What follower ``index`` has learned ({}: nothing)."""
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int) -> None:
+        """Warm start of follower ``index``."""
+
+
+class BatchControllerBase:
+    """The capabilities of :class:`BatchController` a scheme's batch does not have: no
+    parameter change of one follower, nothing learned."""
+
+    def update_params(self, changed: Mapping[str, Any], index: int) -> None:
+        raise ParameterError("this scheme's batched followers cannot change parameters one at "
+                             "a time; run one follower per process for that")
+
+    def learned_state(self, index: int) -> dict[str, np.ndarray]:
+        return {}
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int) -> None:
+        pass
 
 
 @dataclass(frozen=True)
@@ -93,57 +129,38 @@ class Scheme:
     """What one formation scheme declares (see the module docstring)."""
 
     name: str
-    summary: str                                          # one line, for --help and listings
-    spec_kind: str                                        # one of SPEC_KINDS
+    description: str                                      # one line, for --help and listings
+    spec_kind: str                                        # FormationSpec kind (lower case)
     parameters: Sequence[ParamSpec]
     controller_from_params: Callable[[Mapping[str, Any]], Controller]
-    world: str                                            # "module:build_setup" (simulator side)
     batch_from_params: Callable[[Sequence[Mapping[str, Any]]], BatchController] | None = None
     needs: Callable[[Mapping[str, Any]], InputNeeds] = lambda params: InputNeeds()
-    monte_carlo: str | None = None                        # "module:HOOKS" (simulator side)
-    scenario_dir: Path | None = None                      # scenarios shipped with the scheme
-    scenario_sections: tuple[str, ...] | None = None      # top-level scenario keys it reads
-    #   (besides name, scheme, description, dt, t_start, t_end, thresholds); None: not declared,
-    #   unknown keys are then not refused
 
     def __post_init__(self) -> None:
-        if self.spec_kind not in SPEC_KINDS:
-            raise ValueError(f"scheme {self.name!r}: spec_kind {self.spec_kind!r} is not one "
-                             f"of {', '.join(SPEC_KINDS)}")
+        try:
+            kind_value(self.spec_kind)
+        except ValueError as err:
+            raise ValueError(f"scheme {self.name!r}: {err}") from None
 
     @property
     def spec_kind_index(self) -> int:
         """``FormationSpec.kind`` value of this scheme's specification."""
-        return SPEC_KINDS.index(self.spec_kind)
-
-    def build_setup(self, scenario: dict[str, Any], preset: str | None = None) -> Any:
-        """The run :class:`~sim_world.scheme.Setup` of a validated scenario mapping."""
-        return load_object(self.world)(scenario, preset)
-
-    def monte_carlo_hooks(self) -> Any | None:
-        """The scheme's Monte-Carlo hooks (see :mod:`sim_world.monte_carlo`), or None."""
-        return load_object(self.monte_carlo) if self.monte_carlo else None
+        return kind_value(self.spec_kind)
 
 
-def scheme_folder(package: str, name: str, summary: str, spec_kind: str,
+def scheme_folder(package: str, name: str, description: str, spec_kind: str,
                   **declared: Any) -> Scheme:
     """The :class:`Scheme` of a folder laid out by the convention of this package:
     ``controller.py`` defines ``PARAMETERS``, ``controller_from_params`` and optionally
-    ``batch_from_params``; ``world.py`` defines ``build_setup``; an optional ``monte_carlo.py``
-    defines ``HOOKS``; an optional ``scenarios/`` folder holds its scenarios. ``declared`` gives
-    (or overrides) any other field: ``needs``, ``scenario_sections``, ...
+    ``batch_from_params``. ``declared`` gives (or overrides) any other field (``needs``, ...).
 
     Args:
         package: the folder's package name (``__name__`` in its ``__init__``).
     """
     controller = importlib.import_module(f"{package}.controller")
-    folder = Path(sys.modules[package].__file__).parent
     fields: dict[str, Any] = {
         "parameters": controller.PARAMETERS,
         "controller_from_params": controller.controller_from_params,
-        "batch_from_params": getattr(controller, "batch_from_params", None),
-        "world": f"{package}.world:build_setup",
-        "monte_carlo": (f"{package}.monte_carlo:HOOKS"
-                        if importlib.util.find_spec(f"{package}.monte_carlo") else None),
-        "scenario_dir": folder / "scenarios" if (folder / "scenarios").is_dir() else None}
-    return Scheme(name=name, summary=summary, spec_kind=spec_kind, **{**fields, **declared})
+        "batch_from_params": vars(controller).get("batch_from_params")}
+    return Scheme(name=name, description=description, spec_kind=spec_kind,
+                  **{**fields, **declared})

@@ -1,7 +1,7 @@
 """A scenario as plain node specifications: the one process list of formation-run and of
 ``launch/formation.launch.py``, so the two cannot drift.
 
-:func:`node_specs` turns a scenario's :class:`~sim_world.scheme.Setup` and the run options into
+:func:`node_specs` turns a scenario's :class:`~sim_world.setup.Setup` and the run options into
 one :class:`NodeSpec` per ROS node (executable in ``lib/formation_ctrl``, node name, namespace,
 parameters): one follower per vehicle, the virtual leaders where the scenario has them, the
 markers, the recorder, and the world last (it waits for the others). ``formation-run`` groups
@@ -14,14 +14,57 @@ from __future__ import annotations
 import datetime as dt
 import math
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from sim_world.scheme import Setup
+import yaml
+
+from formation_ctrl.bag import layout_topics
+from formation_ctrl.commands import COMMAND_TOPICS
+from formation_ctrl.topics import MARKERS_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC, status_topic
+from sim_world.scenario import build_setup
+from sim_world.setup import Setup
 
 PACKAGE = "formation_ctrl"
+MIN_FREE_BYTES = 50 * 1024 * 1024
+
+
+def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
+    """A ROS 2 ``--params-file`` YAML document for one node."""
+    return yaml.safe_dump({node_fqn: {"ros__parameters": dict(params)}}, sort_keys=True)
+
+
+class RunError(RuntimeError):
+    """The run cannot start or failed; the message says why; ``code`` is the exit code."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def run_name(setup: Setup) -> str:
+    """The default name of a run (and of its bag): ``<scenario>_<local time>``."""
+    return f"{setup.scenario['name']}_{dt.datetime.now():%Y%m%d_%H%M%S}"
+
+
+def check_bag_dir(bag_dir: Path, name: str) -> Path:
+    """The bag path for this run, after checking the directory is writable and has space."""
+    try:
+        bag_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunError(f"cannot create bag directory {bag_dir}: {err.strerror}", 2) from None
+    if not os.access(bag_dir, os.W_OK | os.X_OK):
+        raise RunError(f"bag directory {bag_dir} is not writable", 2)
+    free = shutil.disk_usage(bag_dir).free
+    if free < MIN_FREE_BYTES:
+        raise RunError(f"only {free // 2**20} MiB free in {bag_dir}; need at least "
+                       f"{MIN_FREE_BYTES // 2**20} MiB", 2)
+    path = bag_dir / name
+    if path.exists():
+        raise RunError(f"bag {path} already exists; choose another --name", 2)
+    return path
 
 
 @dataclass(frozen=True)
@@ -71,7 +114,6 @@ class ProcessSpec:
 
     def params_text(self) -> str:
         """The process's ``--params-file`` YAML text (one section per node)."""
-        from formation_ctrl.nodes.ros_common import params_file_text
         return "".join(params_file_text(n.fqn, n.parameters) for n in self.nodes)
 
     def argv(self, executable_path: str, params_file: str) -> list[str]:
@@ -96,7 +138,6 @@ def safety_distance(setup: Setup) -> float:
 def record_topics(setup: Setup, markers: bool = False) -> list[str]:
     """Every topic of a run, as 'topic|type' entries for the recorder (the one layout of
     formation_ctrl.bag)."""
-    from formation_ctrl.bag import layout_topics
     topics = layout_topics(setup.world_vehicles, setup.follower_names,
                            [r for r in setup.reference_names if r not in setup.world_vehicles],
                            command_kind=setup.command_kind, sensing="sensing" in setup.scenario,
@@ -110,9 +151,9 @@ def recorder_completion(setup: Setup, mode: str) -> dict[str, Any]:
     are complete and 0.5 s passed without a message (the followers' last answers)."""
     if mode == "lockstep":
         return {"settle_time": 0.0}
-    from formation_ctrl.bag import COMMAND_TOPICS, MARKERS_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC
     suffix = COMMAND_TOPICS[setup.command_kind][0]
-    answers = {f"/{f}/{kind}" for f in setup.follower_names for kind in (suffix, "status")}
+    answers = {f"/{f}/{suffix}" for f in setup.follower_names} | {
+        status_topic(f) for f in setup.follower_names}
     world_topics = [t for t in (e.split("|", 1)[0] for e in record_topics(setup))
                     if t not in answers | {MARKERS_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC}]
     return {"settle_time": 0.5, "step_topics": world_topics}
@@ -176,7 +217,7 @@ def auto_followers_per_process(n_followers: int, cores: int | None = None) -> in
     return max(1, math.ceil(n_followers / cores))
 
 
-def _per_process(items: list, followers_per_process: int) -> list[list]:
+def _chunks(items: list, followers_per_process: int) -> list[list]:
     """``items`` (the followers) cut into processes of ``followers_per_process`` (the last
     may be smaller)."""
     per = max(1, followers_per_process)
@@ -186,15 +227,15 @@ def _per_process(items: list, followers_per_process: int) -> list[list]:
 def follower_groups(names: list[str], followers_per_process: int) -> list[list[str]]:
     """The followers that share a process (groups of more than one), as :func:`processes`
     groups them."""
-    return [list(g) for g in _per_process(list(names), followers_per_process) if len(g) > 1]
+    return [list(g) for g in _chunks(list(names), followers_per_process) if len(g) > 1]
 
 
 def processes(specs: list[NodeSpec], followers_per_process: int = 1) -> list[ProcessSpec]:
     """The specs grouped into processes: the followers first, ``followers_per_process`` at a
     time (one batched process each), then every other node alone, in the order of ``specs``."""
     out: list[ProcessSpec] = []
-    for chunk in _per_process([s for s in specs if s.executable == "follower"],
-                              followers_per_process):
+    for chunk in _chunks([s for s in specs if s.executable == "follower"],
+                         followers_per_process):
         first, last = (c.namespace.strip("/") for c in (chunk[0], chunk[-1]))
         out.append(ProcessSpec(first if len(chunk) == 1 else f"followers_{first}-{last}",
                                tuple(chunk), first))
@@ -230,15 +271,13 @@ def launch_options(values: dict[str, str]) -> tuple[Setup, RunOptions]:
     Raises:
         ScenarioError: bad scenario; ValueError: bad argument; RunError: unusable bag dir.
     """
-    from formation_ctrl.cli.run import check_bag_dir
-    from sim_world.scenario import build_setup
     v = {name: str(values.get(name, default)) for name, (default, _) in LAUNCH_ARGUMENTS.items()}
     for arg, allowed in (("mode", ("lockstep", "realtime")), ("qos", ("reliable", "best_effort"))):
         if v[arg] not in allowed:
             raise ValueError(f"launch argument {arg}: '{v[arg]}' is not one of {', '.join(allowed)}")
     t_end = float(v["t_end"]) if v["t_end"].strip() else None
     setup = build_setup(v["scenario"], v["preset"] or None, {} if t_end is None else {"t_end": t_end})
-    name = v["name"] or f"{setup.scenario['name']}_{dt.datetime.now():%Y%m%d_%H%M%S}"
+    name = v["name"] or run_name(setup)
     bag_path = check_bag_dir(Path(v["bag_dir"]), name) if _flag(v["record"], "record") else None
     options = RunOptions(scenario=v["scenario"], preset=v["preset"], mode=v["mode"], qos=v["qos"],
                          command_timeout=float(v["command_timeout"]), t_end=t_end, run_id=name,

@@ -16,6 +16,7 @@ reason on stderr), 130 = interrupted (Ctrl-C; the cluster is closed).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -24,8 +25,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from formation_ctrl.plain import plain
+from formation_ctrl.schemes import SchemeError
+from sim_world import monte_carlo as mc
+from sim_world.monte_carlo import cluster, runner, study
+from sim_world.scenario import ScenarioError, WorldBuilderError, build_setup, load_scenario
+from sim_world.schemes import simulated_scheme_names
 
 EPILOG = """configuration file (YAML; every field optional, defaults shown by --show-config):
   runs, seed, initial_pose: {position_std, heading_std}, maneuver: {acceleration_scale,
@@ -48,14 +55,11 @@ class _Fail(Exception):
 
 
 def _support_table() -> str:
-    """One line per registered scheme: the randomizations it applies, batched or looped."""
-    from formation_ctrl.schemes import scheme_names
-    from sim_world.monte_carlo import hooks_for
-
+    """One line per simulated scheme: the randomizations it applies, batched or looped."""
     lines = ["schemes (randomizations applied; execution):"]
-    for name in scheme_names():
+    for name in simulated_scheme_names():
         try:
-            hooks = hooks_for(name)
+            hooks = runner.hooks_for(name)
         except Exception as err:  # a broken third-party scheme must not break --help
             lines.append(f"  {name}: hooks unavailable ({type(err).__name__}: {err})")
             continue
@@ -107,11 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def format_table(result: dict[str, Any], elapsed: float) -> str:
     """The distributions as a text table plus failures, notes and timing."""
-    from sim_world.monte_carlo import METRICS
-
     d = result["distributions"]
     lines = [f"{'metric':<20}{'unit':>9}{'median':>12}{'p95':>12}{'worst':>12}{'n/a':>6}"]
-    for name in METRICS:
+    for name in mc.METRICS:
         s = d[name]
         lines.append(f"{name:<20}{s['unit']:>9}{s['median']:>12.4g}{s['p95']:>12.4g}"
                      f"{s['worst']:>12.4g}{s['n_nan']:>6d}")
@@ -135,10 +137,8 @@ def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> l
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sim_world.monte_carlo import METRIC_INFO, METRICS
-
     paths = []
-    for name in METRICS:
+    for name in mc.METRICS:
         x = np.asarray(per_run[name], float)
         ok = x[np.isfinite(x)]
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -153,7 +153,7 @@ def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> l
             ax.hist(inside, bins=min(50, max(5, int(np.sqrt(ok.size)))), color="tab:blue")
             ax.axvline(np.median(ok), color="k", ls="--", label="median")
             ax.legend()
-        ax.set_xlabel(f"{name} ({METRIC_INFO[name][0]})")
+        ax.set_xlabel(f"{name} ({mc.METRIC_INFO[name][0]})")
         ax.set_ylabel("runs")
         ax.set_title(f"{title}: {name} ({ok.size} runs, {x.size - ok.size} n/a{extra})",
                      fontsize=9)
@@ -167,26 +167,22 @@ def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> l
 
 def _client(args: argparse.Namespace) -> Any:
     """The Dask client the runs go to (None: in this process)."""
-    from sim_world import monte_carlo as mc
-
     if args.scheduler:
         try:
-            return mc.connect(args.scheduler, args.connect_timeout)
-        except mc.ClusterError as err:
+            return cluster.connect(args.scheduler, args.connect_timeout)
+        except cluster.ClusterError as err:
             raise _Fail(f"--scheduler: {err}") from None
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
-    return mc.local_cluster(workers) if workers > 0 else None
+    return cluster.local_cluster(workers) if workers > 0 else None
 
 
 def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any, cfg: Any,
                  client: Any) -> dict[str, Any]:
-    """:func:`sim_world.monte_carlo.monte_carlo` with a progress bar (stderr); adds
+    """:func:`sim_world.monte_carlo.study.monte_carlo` with a progress bar (stderr); adds
     ``engine`` (where the runs ran) and ``workers`` (worker threads, 0 in process)."""
     from tqdm import tqdm
 
-    from sim_world import monte_carlo as mc
-
-    engine = mc.describe_client(client) if client is not None else "in process"
+    engine = cluster.describe_client(client) if client is not None else "in process"
     workers = sum(client.nthreads().values()) if client is not None else 0
     bar: list = []
 
@@ -198,10 +194,10 @@ def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any,
                         "{rate_fmt}]"))
 
     try:
-        result = mc.monte_carlo(scenario, setup, cfg, loop=args.loop, preset=args.preset,
-                                progress=lambda k: bar[0].update(k), on_start=on_start,
-                                client=client, chunks=args.chunks)
-    except mc.ClusterError as err:
+        result = study.monte_carlo(scenario, setup, cfg, loop=args.loop, preset=args.preset,
+                                   progress=lambda k: bar[0].update(k), on_start=on_start,
+                                   client=client, chunks=args.chunks)
+    except cluster.ClusterError as err:
         raise _Fail(str(err)) from None
     finally:
         for b in bar:
@@ -211,10 +207,6 @@ def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any,
 
 
 def _run(args: argparse.Namespace) -> int:
-    from formation_ctrl.schemes import SchemeError
-    from sim_world import monte_carlo as mc
-    from sim_world.scenario import ScenarioError, build_setup, load_scenario
-
     try:
         scenario = load_scenario(args.scenario)
         base = mc.MCConfig(runs=1000)
@@ -232,13 +224,12 @@ def _run(args: argparse.Namespace) -> int:
         if args.chunks is not None and args.chunks < 1:
             raise _Fail("--chunks: must be >= 1")
         if args.show_config:
-            import yaml
             print(yaml.safe_dump(cfg.as_dict(), sort_keys=False), end="")
             return 0
         if args.t_end is not None:
             scenario = {**scenario, "t_end": float(args.t_end)}
         setup = build_setup(scenario, args.preset)
-        mc.check_support(scenario["scheme"], cfg)
+        runner.check_support(scenario["scheme"], cfg)
     except (ScenarioError, SchemeError, mc.MCConfigError, _Fail) as err:
         raise _Fail(str(err)) from None
 
@@ -248,7 +239,7 @@ def _run(args: argparse.Namespace) -> int:
         result = _monte_carlo(args, scenario, setup, cfg, client)
     finally:
         if client is not None:
-            mc.close_client(client)
+            cluster.close_client(client)
     elapsed = time.perf_counter() - t0
     print(format_table(result, elapsed), flush=True)
 
@@ -266,7 +257,7 @@ def _run(args: argparse.Namespace) -> int:
             "distributions": result["distributions"], "failures": result["failures"],
             "per_run": {k: v for k, v in result["per_run"].items()},
             "variants": {f.name: getattr(var, f.name) for f in
-                         __import__("dataclasses").fields(var) if f.name != "seed"},
+                         dataclasses.fields(var) if f.name != "seed"},
         }
         path = out / "report.json"
         path.write_text(json.dumps(plain(report, finite=True), indent=1))
@@ -280,13 +271,17 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code (0 ran, 2 bad input or cluster, 130 Ctrl-C)."""
+    """Entry point; returns the exit code (0 ran, 1 a scheme's world builder failed (its bug),
+    2 bad input or cluster, 130 Ctrl-C)."""
     args = build_parser().parse_args(argv)
     try:
         return _run(args)
     except _Fail as err:
         print(f"formation-mc: error: {err}", file=sys.stderr)
         return 2
+    except WorldBuilderError as err:
+        print(f"formation-mc: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
 

@@ -21,7 +21,6 @@ one line says so, exit code 130 (SIGINT) or 143 (SIGTERM). Further signals are i
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import os
 import shutil
 import signal
@@ -31,9 +30,23 @@ import threading
 import time
 from pathlib import Path
 
-from formation_ctrl import rosenv, shutdown
+import yaml
 
-MIN_FREE_BYTES = 50 * 1024 * 1024
+from formation_ctrl import rosenv, shutdown
+from sim_world.cli.launch_specs import (
+    RunError,
+    RunOptions,
+    auto_followers_per_process,
+    check_bag_dir,
+    node_specs,
+    processes,
+    run_name,
+)
+from sim_world.cli.processes import ProcessGroup, executable
+from sim_world.cli.run_report import report_bag
+from sim_world.recorded_leader import check_replayed, recording_overrides
+from sim_world.scenario import ScenarioError, WorldBuilderError, build_setup, load_scenario, scenario_names
+from sim_world.schemes import get_world
 
 
 class RunStopped(shutdown.StopRequested):
@@ -44,15 +57,7 @@ class RunStopped(shutdown.StopRequested):
         self.text = text
 
 
-class RunError(RuntimeError):
-    """The run cannot start or failed; the message says why; ``code`` is the exit code."""
-
-    def __init__(self, message: str, code: int = 1) -> None:
-        super().__init__(message)
-        self.code = code
-
-
-def _per_process(text: str) -> int | str:
+def _followers_per_process(text: str) -> int | str:
     """``--followers-per-process``: 'auto' or a positive integer."""
     if text == "auto":
         return text
@@ -66,7 +71,6 @@ def _per_process(text: str) -> int | str:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    from sim_world.scenario import scenario_names
     parser = argparse.ArgumentParser(
         prog="formation-run",
         description="Run a formation scenario over DDS (world, one process per follower, "
@@ -90,7 +94,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "slow)")
     parser.add_argument("--command-timeout", type=float, default=2.0,
                         help="lockstep: max wait for a step's commands (s, default 2)")
-    parser.add_argument("--followers-per-process", type=_per_process, default="auto",
+    parser.add_argument("--followers-per-process", type=_followers_per_process, default="auto",
                         metavar="K",
                         help="host K follower nodes per process, stepping one batched "
                              "controller; 1 = one process per follower (each vehicle its own "
@@ -135,35 +139,16 @@ def leader_recording(args: argparse.Namespace) -> dict:
     ``recording`` and ``t_end`` (the recording's duration unless ``--t-end`` is given)."""
     if args.leader_bag is None:
         return {}
-    from sim_world.recorded_leader import recording_overrides
-    from sim_world.scenario import load_scenario
-    return recording_overrides(load_scenario(args.scenario), args.leader_bag, args.leader_topic,
-                               args.leader_frame, args.t_end, args.leader_max_gap)
+    scenario = load_scenario(args.scenario)
+    return recording_overrides(scenario, args.leader_bag, args.leader_topic, args.leader_frame,
+                               args.t_end, args.leader_max_gap,
+                               sections=get_world(scenario["scheme"]).scenario_sections)
 
 
 def write_scenario(setup, path: Path) -> str:
     """Write the run's scenario mapping (overrides applied) to ``path``; returns the path."""
-    import yaml
     path.write_text(yaml.safe_dump(setup.scenario, sort_keys=False))
     return str(path)
-
-
-def check_bag_dir(bag_dir: Path, name: str) -> Path:
-    """The bag path for this run, after checking the directory is writable and has space."""
-    try:
-        bag_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise RunError(f"cannot create bag directory {bag_dir}: {err.strerror}", 2) from None
-    if not os.access(bag_dir, os.W_OK | os.X_OK):
-        raise RunError(f"bag directory {bag_dir} is not writable", 2)
-    free = shutil.disk_usage(bag_dir).free
-    if free < MIN_FREE_BYTES:
-        raise RunError(f"only {free // 2**20} MiB free in {bag_dir}; need at least "
-                       f"{MIN_FREE_BYTES // 2**20} MiB", 2)
-    path = bag_dir / name
-    if path.exists():
-        raise RunError(f"bag {path} already exists; choose another --name", 2)
-    return path
 
 
 class Progress:
@@ -242,16 +227,12 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
     Raises:
         RunStopped: a SIGINT / SIGTERM stopped it (every child got that one signal).
     """
-    from formation_ctrl.cli.processes import ProcessGroup
-    from sim_world.scenario import build_setup
-
     overrides = {} if args.t_end is None else {"t_end": args.t_end}
     overrides.update(leader_recording(args))
     setup = build_setup(args.scenario, args.preset or None, overrides)
     if args.leader_bag is not None:
-        from sim_world.recorded_leader import check_replayed
         check_replayed(setup)
-    name = args.name or f"{setup.scenario['name']}_{dt.datetime.now():%Y%m%d_%H%M%S}"
+    name = args.name or run_name(setup)
     bag_path = None if args.no_record else check_bag_dir(Path(args.bag_dir), name)
 
     work = Path(tempfile.mkdtemp(prefix=f"formation_run_{name}_"))
@@ -287,12 +268,9 @@ def _stopped_text(group, bag_path: Path | None) -> str:
 
 def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: Path | None,
                  name: str) -> tuple:
-    """Start every node of the run (the node specifications of :mod:`formation_ctrl.cli.
+    """Start every node of the run (the node specifications of :mod:`sim_world.cli.
     launch_specs`, shared with the launch file); the world's and the recorder's Child (None:
     no bag)."""
-    from formation_ctrl.cli.launch_specs import (RunOptions, auto_followers_per_process,
-                                                 node_specs, processes)
-    from formation_ctrl.cli.processes import executable
     per = args.followers_per_process
     if per == "auto":
         per = auto_followers_per_process(len(setup.follower_names))
@@ -342,12 +320,11 @@ def _report(args: argparse.Namespace, setup, bag_path: Path | None, name: str, w
         print(f"run {name}: finished (not recorded)")
         code = 0 if world_code == 0 else 1
     else:
-        from formation_ctrl.cli.summary import summarise_bag
         if args.no_eval:
             print(f"bag: {bag_path}")
             code = 0 if world_code == 0 else 1
         else:
-            code = max(summarise_bag(bag_path, setup, args.max_missed),
+            code = max(report_bag(bag_path, setup, args.max_missed),
                        0 if world_code == 0 else 1)
     if crashed:
         print(f"node(s) failed during the run: {', '.join(crashed)}")
@@ -373,12 +350,14 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
     rosenv.apply_defaults()
     args = parse_args(argv)
-    from sim_world.scenario import ScenarioError
     try:
         return run(args)
     except (ScenarioError, RunError, FileNotFoundError) as err:
         print(f"formation-run: {err}", file=sys.stderr)
         return err.code if isinstance(err, RunError) else 2
+    except WorldBuilderError as err:
+        print(f"formation-run: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt as stop:      # RunStopped: SIGINT / SIGTERM, nodes stopped
         signum = shutdown.requested() or signal.SIGINT
         print(f"formation-run: stopped by {signal.Signals(signum).name}; every node stopped, "

@@ -1,4 +1,5 @@
-"""The short summary formation-run prints after a run, read back from the bag."""
+"""The short report formation-run prints after a run, read back from the bag (its table,
+the run's ``/formation/summary`` and the pass/fail reasons)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ from pathlib import Path
 
 from formation_ctrl.bag import BagData
 from formation_ctrl.commands import COMMAND_SUFFIXES
+from formation_ctrl.evaluation import EvaluationError, evaluate
+from formation_ctrl.evaluation.gates import apply_thresholds, check_thresholds
 
 
 def topic_counts(data: BagData) -> dict[str, int]:
@@ -15,13 +18,12 @@ def topic_counts(data: BagData) -> dict[str, int]:
 
 DEFAULT_MAX_MISSED = 0.2    # share of a follower's commands a real-time run may miss (late
 #   commands are covered by the world holding the last one; a run that loses a fifth of them,
-#   like the 2024 of 2050 of issue 15, fails; 5 % failed healthy 3-follower runs on loopback)
+#   like one that missed 2024 of 2050, fails; 5 % failed healthy 3-follower runs on loopback)
 
 
-def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) -> int:
+def report_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) -> int:
     """Print final/worst formation error per follower, misses and the bag path; 0 if the bag is
-    complete and the run passed (:func:`run_failures`), else 1 (the summary says why)."""
-    from formation_ctrl.evaluation import EvaluationError, evaluate
+    complete and the run passed (:func:`run_failures`), else 1 (the report says why)."""
     try:
         evaluation = evaluate(bag_path)
     except EvaluationError as err:
@@ -82,8 +84,6 @@ def run_failures(report: dict, setup, max_missed: float = DEFAULT_MAX_MISSED) ->
     evaluation as ``faults``, when the follower has a health monitor) or missing more than
     ``max_missed`` of its commands, or a gate of the scenario's ``thresholds:`` exceeded
     (:mod:`formation_ctrl.evaluation.gates`)."""
-    from formation_ctrl.evaluation import EvaluationError
-    from formation_ctrl.evaluation.gates import apply_thresholds, check_thresholds
     recorded = report.get("summary") or {}
     out = [f"bag problem: {p}" for p in report["problems"]]
     if recorded.get("aborted"):

@@ -25,35 +25,49 @@ Randomization (one variant per run; every draw documented, reproducible from ``s
 ``sensor_noise`` and ``delay`` apply to every scheme. The others are applied by the scheme's
 :class:`MonteCarloHooks` (``Scheme.monte_carlo``), which also say what they mean for the
 scheme; an explicitly set randomization a scheme does not apply is an error, a default one a
-note. Modules: :mod:`~sim_world.monte_carlo.config` (the configuration),
+note. Modules, the first four below the schemes' world sides (which use them), the others above
+the simulator's registry: :mod:`~sim_world.monte_carlo.config` (the configuration),
 :mod:`~sim_world.monte_carlo.variants` (the draws, noise and delay),
-:mod:`~sim_world.monte_carlo.hooks` (the scheme contract),
-:mod:`~sim_world.monte_carlo.metrics` (per-run metrics, failure criteria, distributions),
-:mod:`~sim_world.monte_carlo.runner` (batched and looped execution),
-:mod:`~sim_world.monte_carlo.cluster` (the same in chunks of runs on a Dask cluster).
+:mod:`~sim_world.monte_carlo.hooks` (what a scheme declares),
+:mod:`~sim_world.monte_carlo.metrics` (per-run metrics, failure criteria, distributions);
+:mod:`~sim_world.monte_carlo.runner` (batched and looped execution, the schemes' hooks),
+:mod:`~sim_world.monte_carlo.cluster` (the same in chunks of runs on a Dask cluster),
+:mod:`~sim_world.monte_carlo.study` (a whole configuration run and summarised).
 """
 
 from __future__ import annotations
 
-from sim_world.monte_carlo.cluster import (ClusterError, close_client, connect,
-                                           describe_client, local_cluster, run_on_cluster)
-from sim_world.monte_carlo.config import (RANDOMIZATION_FIELDS, MCConfig, MCConfigError,
-                                          config_from_dict, load_config, zero_config)
-from sim_world.monte_carlo.hooks import (GENERIC, NO_HOOKS, MonteCarloHooks, check_support,
-                                         hooks_for, supported)
-from sim_world.monte_carlo.metrics import (METRIC_INFO, METRICS, BatchMetrics, distributions,
-                                           failure_summary, finish_metrics, pair_min,
-                                           run_metrics, steady_start)
-from sim_world.monte_carlo.runner import (Progress, can_batch, monte_carlo, run_batched,
-                                          run_looped, variant_setup)
-from sim_world.monte_carlo.variants import (BatchedMeasurement, MeasuredController, Variants,
-                                            noise_generator, noisy_poses, sample_variants)
+from sim_world.monte_carlo.config import (
+                                          RANDOMIZATION_FIELDS,
+                                          MCConfig,
+                                          MCConfigError,
+                                          config_from_dict,
+                                          load_config,
+                                          zero_config,
+)
+from sim_world.monte_carlo.hooks import GENERIC, NO_HOOKS, MonteCarloHooks, Progress
+from sim_world.monte_carlo.metrics import (
+                                          METRIC_INFO,
+                                          METRICS,
+                                          BatchMetrics,
+                                          distributions,
+                                          failure_counts,
+                                          finish_metrics,
+                                          pair_min,
+                                          run_metrics,
+                                          steady_start,
+)
+from sim_world.monte_carlo.variants import (
+                                          BatchedMeasurement,
+                                          MeasuredController,
+                                          Variants,
+                                          noise_generator,
+                                          noisy_poses,
+                                          sample_variants,
+)
 
-__all__ = ["BatchMetrics", "BatchedMeasurement", "ClusterError", "GENERIC", "METRICS",
-           "METRIC_INFO", "MCConfig", "MCConfigError", "MeasuredController", "MonteCarloHooks",
-           "NO_HOOKS", "Progress", "RANDOMIZATION_FIELDS", "Variants", "can_batch",
-           "check_support", "close_client", "config_from_dict", "connect", "describe_client",
-           "distributions", "failure_summary", "finish_metrics", "hooks_for", "load_config",
-           "local_cluster", "monte_carlo", "noise_generator", "noisy_poses", "pair_min",
-           "run_batched", "run_looped", "run_metrics", "run_on_cluster", "sample_variants",
-           "steady_start", "supported", "variant_setup", "zero_config"]
+__all__ = ["BatchMetrics", "BatchedMeasurement", "GENERIC", "METRICS", "METRIC_INFO",
+           "MCConfig", "MCConfigError", "MeasuredController", "MonteCarloHooks", "NO_HOOKS",
+           "Progress", "RANDOMIZATION_FIELDS", "Variants", "config_from_dict", "distributions",
+           "failure_counts", "finish_metrics", "load_config", "noise_generator", "noisy_poses",
+           "pair_min", "run_metrics", "sample_variants", "steady_start", "zero_config"]

@@ -14,7 +14,7 @@ Same numbers whatever the chunking: run i draws from ``(seed, i)`` (its variant)
 ``(seed, i, 1)`` (its sensor noise), see :mod:`sim_world.monte_carlo.variants`, and the
 per-run arithmetic of the batched runner does not depend on the other runs of the batch.
 The workers need this package installed (same version); the tasks carry the built
-:class:`~sim_world.scheme.Setup` (cloudpickle), so the scenario files need not be there.
+:class:`~sim_world.setup.Setup` (cloudpickle), so the scenario files need not be there.
 """
 
 from __future__ import annotations
@@ -28,8 +28,9 @@ from typing import Any, Callable
 import numpy as np
 
 from sim_world.monte_carlo.config import MCConfig
+from sim_world.monte_carlo.runner import run_batched, run_looped
 from sim_world.monte_carlo.variants import Variants
-from sim_world.scheme import Setup
+from sim_world.setup import Setup
 
 LOOPBACK = "127.0.0.1"
 EVENT_INTERVAL = 0.25
@@ -206,8 +207,6 @@ def run_chunk(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, var: Varian
     ``report = (topic, chunk)``: progress events ``(chunk, fraction done)`` on the worker's
     event log, at most every :data:`EVENT_INTERVAL` s (none outside a Dask worker).
     """
-    from sim_world.monte_carlo.runner import run_batched, run_looped
-
     total = setup.n_steps + 1 if batched else var.n
     tick = _event_sender(report, total)
     if batched:

@@ -23,7 +23,6 @@ from typing import Any, Callable, Mapping
 
 import yaml
 
-
 # randomization kind -> the MCConfig fields that set it (YAML: "<kind>.<key>", see _FIELDS)
 RANDOMIZATION_FIELDS: dict[str, tuple[str, ...]] = {
     "initial_pose": ("position_std", "heading_std"),

@@ -1,10 +1,11 @@
 """What a scheme adds to the Monte-Carlo evaluation: :class:`MonteCarloHooks`.
 
-A scheme points at its hooks with ``Scheme.monte_carlo = "package.module:HOOKS"`` (simulator
-side, e.g. ``formation_ctrl/schemes/<name>/monte_carlo.py``). Without hooks a scheme runs with
+A scheme's world side declares its hooks (``WorldSide.perturbations``, by convention the
+``HOOKS`` of ``sim_world/schemes/<name>/perturbations.py``). Without hooks a scheme runs with
 the generic randomizations only (:data:`GENERIC`: sensor noise and measurement delay, applied to
 any controller). A randomization the user sets explicitly that the scheme does not apply is an
-error naming it (:func:`check_support`); one that is only active by default is a note.
+error naming it (:func:`sim_world.monte_carlo.runner.check_support`); one that is only active by
+default is a note.
 """
 
 from __future__ import annotations
@@ -12,13 +13,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from sim_world.monte_carlo.config import RANDOMIZATION_FIELDS, MCConfig, MCConfigError, yaml_path
+from sim_world.monte_carlo.config import RANDOMIZATION_FIELDS, MCConfig, yaml_path
 from sim_world.monte_carlo.variants import Variants
 
 GENERIC = frozenset({"sensor_noise", "delay"})
 """Randomization kinds every scheme supports (applied by the generic looped runner)."""
 GENERIC_FIELDS = frozenset(f for kind in GENERIC for f in RANDOMIZATION_FIELDS[kind])
 
+Progress = Callable[[float], None]
+"""Called with the number of units (time steps or runs) just completed (runs can be
+fractional on a cluster: a chunk's share as it advances)."""
 VariantScenario = Callable[[dict, Any, Variants, int], dict]
 """``(scenario, nominal setup, variants, run i) -> scenario mapping of run i``."""
 VariantSetup = Callable[[Any, Variants, int], Any]
@@ -88,53 +92,3 @@ class MonteCarloHooks:
 
 
 NO_HOOKS = MonteCarloHooks()
-
-
-def hooks_for(scheme: str) -> MonteCarloHooks:
-    """The Monte-Carlo hooks of a registered scheme (:data:`NO_HOOKS` when it has none).
-
-    Raises:
-        SchemeError: unknown scheme, or its ``monte_carlo`` does not name a
-            :class:`MonteCarloHooks`.
-    """
-    from formation_ctrl.schemes import SchemeError, get_scheme
-
-    spec = get_scheme(scheme)
-    hooks = spec.monte_carlo_hooks()
-    if hooks is None:
-        return NO_HOOKS
-    if not isinstance(hooks, MonteCarloHooks):
-        raise SchemeError(f"scheme {scheme!r}: monte_carlo = {spec.monte_carlo!r} is not a "
-                        f"sim_world.monte_carlo.MonteCarloHooks")
-    return hooks
-
-
-def supported(scheme: str) -> frozenset[str]:
-    """Randomization kinds available for a scheme (at least in part)."""
-    return hooks_for(scheme).supported()
-
-
-def check_support(scheme: str, cfg: MCConfig) -> list[str]:
-    """Notes on the active randomizations a scheme does not apply, plus the scheme's notes.
-
-    Raises:
-        MCConfigError: such a randomization was set explicitly in the configuration (the
-            message names its fields and what the scheme supports).
-    """
-    hooks = hooks_for(scheme)
-    ok = hooks.supported_fields()
-    active = cfg.active_fields()
-    notes, asked = [], []
-    for kind, fields in RANDOMIZATION_FIELDS.items():
-        missing = [f for f in fields if f in active and f not in ok]
-        asked += [yaml_path(f) for f in missing if f in cfg.explicit]
-        if missing and not set(fields) & ok:
-            notes.append(f"{kind} randomization not supported for scheme {scheme}: not applied")
-        elif missing:
-            notes += [f"{yaml_path(f)} randomization not supported for scheme {scheme}: "
-                      f"not applied" for f in missing]
-    if asked:
-        names = ", ".join(repr(a) for a in asked)
-        raise MCConfigError(f"randomization {names} is not supported for scheme '{scheme}'; "
-                            f"supported: {', '.join(hooks.supported_names())}")
-    return notes + list(hooks.notes(cfg))

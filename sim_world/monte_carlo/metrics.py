@@ -170,7 +170,7 @@ def distributions(per_run: Mapping[str, np.ndarray]) -> dict[str, dict[str, floa
     return out
 
 
-def failure_summary(per_run: Mapping[str, np.ndarray]) -> dict[str, Any]:
+def failure_counts(per_run: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """Counts of the failure kinds and the failed run indices."""
     failed = np.asarray(per_run["failed"], bool)
     return {"runs": int(failed.size), "failed": int(failed.sum()),

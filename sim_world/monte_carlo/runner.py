@@ -1,33 +1,77 @@
-"""Monte-Carlo execution: the runs of a configuration, batched or looped, and the summary.
+"""Monte-Carlo execution: the runs of a configuration, batched or looped.
 
 * batched (:func:`run_batched`): the scheme's hooks step all runs at once
   (``MonteCarloHooks.batched_runner``).
 * looped (:func:`run_looped`, any scheme): each variant's Setup (:func:`variant_setup`) runs
   through :func:`sim_world.offline.run_offline`; sensor noise and delay wrap the controllers,
-  the other randomizations come from the scheme's hooks.
+  the other randomizations come from the scheme's hooks (:func:`hooks_for`, the world side's
+  perturbations).
 
-:func:`monte_carlo` runs either in this process or, given a Dask client, in chunks of runs on
-the cluster (:mod:`sim_world.monte_carlo.cluster`); same numbers.
+:func:`sim_world.monte_carlo.study.monte_carlo` runs a whole configuration, in this process or
+in chunks of runs on a Dask cluster (:mod:`sim_world.monte_carlo.cluster`); same numbers.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from sim_world.monte_carlo.config import MCConfig
-from sim_world.monte_carlo.hooks import check_support, hooks_for
-from sim_world.monte_carlo.metrics import distributions, failure_summary, run_metrics
-from sim_world.monte_carlo.variants import (MeasuredController, Variants, noise_generator,
-                                            sample_variants)
+from sim_world.monte_carlo.config import RANDOMIZATION_FIELDS, MCConfig, MCConfigError, yaml_path
+from sim_world.monte_carlo.hooks import NO_HOOKS, MonteCarloHooks, Progress
+from sim_world.monte_carlo.metrics import run_metrics
+from sim_world.monte_carlo.variants import MeasuredController, Variants, noise_generator, sample_variants
 from sim_world.offline import run_offline
-from sim_world.scheme import Setup
+from sim_world.scenario import build_setup
+from sim_world.schemes import SchemeError, get_world
+from sim_world.setup import Setup
 
-Progress = Callable[[float], None]
-"""Called with the number of units (time steps or runs) just completed (runs can be
-fractional on a cluster: a chunk's share as it advances)."""
+
+def hooks_for(scheme: str) -> MonteCarloHooks:
+    """The Monte-Carlo hooks of a registered scheme (:data:`NO_HOOKS` when it has none).
+
+    Raises:
+        SchemeError: unknown scheme, or its ``perturbations`` are not a MonteCarloHooks.
+    """
+    hooks = get_world(scheme).perturbations
+    if hooks is None:
+        return NO_HOOKS
+    if not isinstance(hooks, MonteCarloHooks):
+        raise SchemeError(f"scheme {scheme!r}: perturbations {hooks!r} is not a "
+                          "sim_world.monte_carlo.MonteCarloHooks")
+    return hooks
+
+
+def supported(scheme: str) -> frozenset[str]:
+    """Randomization kinds available for a scheme (at least in part)."""
+    return hooks_for(scheme).supported()
+
+
+def check_support(scheme: str, cfg: MCConfig) -> list[str]:
+    """Notes on the active randomizations a scheme does not apply, plus the scheme's notes.
+
+    Raises:
+        MCConfigError: such a randomization was set explicitly in the configuration (the
+            message names its fields and what the scheme supports).
+    """
+    hooks = hooks_for(scheme)
+    ok = hooks.supported_fields()
+    active = cfg.active_fields()
+    notes, asked = [], []
+    for kind, fields in RANDOMIZATION_FIELDS.items():
+        missing = [f for f in fields if f in active and f not in ok]
+        asked += [yaml_path(f) for f in missing if f in cfg.explicit]
+        if missing and not set(fields) & ok:
+            notes.append(f"{kind} randomization not supported for scheme {scheme}: not applied")
+        elif missing:
+            notes += [f"{yaml_path(f)} randomization not supported for scheme {scheme}: "
+                      f"not applied" for f in missing]
+    if asked:
+        names = ", ".join(repr(a) for a in asked)
+        raise MCConfigError(f"randomization {names} is not supported for scheme '{scheme}'; "
+                            f"supported: {', '.join(hooks.supported_names())}")
+    return notes + list(hooks.notes(cfg))
 
 
 # --------------------------------------------------------------------------------------------
@@ -70,9 +114,7 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants | None = None,
 def variant_setup(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, var: Variants, i: int,
                   preset: str | None = None) -> tuple[Setup, bool]:
     """The Setup of run i (for :func:`run_offline`) and whether its controllers are wrapped
-    (then run it with ``fast=False``)."""
-    from sim_world.scenario import build_setup
-
+    (then run it with ``fast=False``: one runtime per follower)."""
     hooks = hooks_for(scenario["scheme"])
     vs = setup
     if hooks.variant_scenario is not None and cfg.active_fields() & hooks.own_fields():
@@ -91,10 +133,9 @@ def variant_setup(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, var: Va
         noise *= scale
     base = vs.make_controller
     index = {nm: j for j, nm in enumerate(vs.follower_names)}
-    extra = {k: v for k, v in vs.extra.items() if k != "make_batch_controller"}
     return dataclasses.replace(vs, make_controller=lambda nm: MeasuredController(
         base(nm), index[nm], noise, delay, vs.t_start, vs.dt,
-        noisy_references=vs.reference_source is None), extra=extra), True
+        noisy_references=vs.reference_source is None)), True
 
 
 def run_looped(scenario: dict[str, Any], setup: Setup, cfg: MCConfig,
@@ -126,66 +167,3 @@ def run_looped(scenario: dict[str, Any], setup: Setup, cfg: MCConfig,
     if keep_runs:
         out["runs"] = runs
     return out
-
-
-# --------------------------------------------------------------------------------------------
-# top level
-# --------------------------------------------------------------------------------------------
-
-def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: bool = False,
-                preset: str | None = None, progress: Progress | None = None,
-                on_start: Callable[[str, int, str], None] | None = None,
-                client: Any = None, chunks: int | None = None) -> dict[str, Any]:
-    """Run ``cfg.runs`` variants (batched when possible unless ``loop``) and summarize.
-
-    In this process without ``client``; with a :class:`distributed.Client`, in chunks of runs
-    on its cluster (:func:`~sim_world.monte_carlo.cluster.run_on_cluster`; ``chunks`` default:
-    one per worker thread). Same per-run numbers either way.
-
-    ``on_start(mode, total, unit)`` is called before running with mode "batched" or "looped";
-    ``progress(units)`` then counts up to ``total`` ``unit`` s: time steps (batched, in this
-    process) or runs (looped, or on a cluster: fractions of runs as the chunks advance).
-
-    Returns:
-        dict: ``mode``, ``notes``, ``variants`` (per-run draws), ``per_run``,
-        ``distributions``, ``failures``.
-
-    Raises:
-        MCConfigError: an explicitly set randomization the scheme does not apply.
-        ClusterError: a chunk failed on the cluster.
-    """
-    notes = check_support(scenario["scheme"], cfg)
-    var = sample_variants(cfg, len(setup.follower_names))
-    batched = can_batch(setup) and not loop
-    mode = "batched" if batched else "looped"
-    if client is not None:
-        from sim_world.monte_carlo.cluster import run_on_cluster
-
-        if on_start is not None:
-            on_start(mode, var.n, "run")
-        per_run = run_on_cluster(client, scenario, setup, cfg, var, batched, preset, chunks,
-                                 _runs_done(progress, var.n))
-    else:
-        if on_start is not None:
-            on_start(mode, setup.n_steps + 1 if batched else var.n, "step" if batched else "run")
-        if batched:
-            per_run = run_batched(setup, cfg, var, progress)["per_run"]
-        else:
-            per_run = run_looped(scenario, setup, cfg, var, preset, progress)["per_run"]
-    return {"mode": mode, "notes": notes, "variants": var,
-            "per_run": per_run, "distributions": distributions(per_run),
-            "failures": failure_summary(per_run)}
-
-
-def _runs_done(progress: Progress | None, n: int) -> Callable[[float], None] | None:
-    """A cluster's fraction done as ``progress`` increments in runs."""
-    if progress is None:
-        return None
-    last = [0.0]
-
-    def update(frac: float) -> None:
-        step = frac * n - last[0]
-        if step > 0:
-            last[0] += step
-            progress(step)
-    return update

@@ -10,7 +10,7 @@ other draws are applied by the scheme's hooks (:mod:`sim_world.monte_carlo.hooks
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -112,7 +112,8 @@ def noisy_poses(poses: np.ndarray, noise: np.ndarray) -> np.ndarray:
 
 
 class MeasuredController:
-    """Wraps a :class:`~sim_world.scheme.Controller`: noise and delay on the poses it sees.
+    """Wraps a :class:`~formation_ctrl.schemes.contract.Controller`: noise and delay on the
+    poses it sees (the protocol's other methods are the inner controller's).
 
     Args:
         inner: the controller; j: its follower index; noise: ``(K, n_f, n_ref + 1, 3)``
@@ -127,7 +128,6 @@ class MeasuredController:
         self.inner, self.j, self.noise, self.delay = inner, j, noise, int(delay)
         self.noisy_references = noisy_references
         self.t_start, self.dt = t_start, dt
-        self.needs_leader_twist = bool(getattr(inner, "needs_leader_twist", False))
         self._hist: list[tuple[np.ndarray, np.ndarray]] = []
 
     def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray,
@@ -148,6 +148,15 @@ class MeasuredController:
 
     def status(self) -> dict[str, Any]:
         return self.inner.status()
+
+    def update_params(self, changed: Mapping[str, Any]) -> None:
+        self.inner.update_params(changed)
+
+    def learned_state(self) -> dict[str, np.ndarray]:
+        return self.inner.learned_state()
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
+        self.inner.restore_learned_state(state)
 
 
 class BatchedMeasurement:

@@ -35,7 +35,7 @@ def allocate_domain() -> int:
             domain = DOMAINS[(start + i) % len(DOMAINS)]
             if domain in mine:
                 continue
-            handle = try_lock(domain, "formation_ctrl.testing")
+            handle = try_lock(domain, "sim_world.testing")
             if handle is not None:
                 _held.append((domain, handle))
                 return domain

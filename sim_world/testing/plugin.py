@@ -2,10 +2,10 @@
 
 Fixtures:
 
-* ``formation_run`` – :func:`formation_ctrl.testing.formation_run` with its files (bags, ROS
+* ``formation_run`` – :func:`sim_world.testing.formation_run` with its files (bags, ROS
   logs, scenario files) in the test's ``tmp_path``:
   ``r = formation_run("v_shape", t_end=3.0)``;
-* ``formation_follower`` – a factory of :class:`formation_ctrl.testing.FollowerHarness` (files
+* ``formation_follower`` – a factory of :class:`sim_world.testing.FollowerHarness` (files
   in ``tmp_path``), every follower stopped when the test ends:
   ``f = formation_follower(params); cmd, status = f.step(0, own_pose, leader_pose)``.
 
@@ -33,7 +33,7 @@ def pytest_configure(config: pytest.Config) -> None:
 @pytest.fixture(name="formation_run")
 def formation_run_fixture(tmp_path) -> Callable[..., Any]:
     """``formation_run(scenario, *args, **overrides) -> RunResult`` with files in tmp_path."""
-    from formation_ctrl.testing.run import formation_run
+    from sim_world.testing.run import formation_run
 
     def run(scenario, *args: str, **overrides: Any):
         overrides.setdefault("workdir", tmp_path)
@@ -45,7 +45,7 @@ def formation_run_fixture(tmp_path) -> Callable[..., Any]:
 def formation_follower_fixture(tmp_path) -> Callable[..., Any]:
     """``formation_follower(params, name="f1", **kwargs) -> FollowerHarness`` (stopped at
     the end of the test)."""
-    from formation_ctrl.testing.ros import FollowerHarness
+    from sim_world.testing.ros import FollowerHarness
     started: list[FollowerHarness] = []
 
     def start(params, name: str = "f1", **kwargs: Any) -> FollowerHarness:

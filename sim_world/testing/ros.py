@@ -18,8 +18,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from formation_ctrl.testing.env import BIN, private_env
-from formation_ctrl.testing.processes import stop_process
+from sim_world.testing.env import BIN, private_env
+from sim_world.testing.processes import stop_process
 
 
 class RosProbe:
@@ -132,10 +132,10 @@ class FollowerHarness:
 
     def _connect(self, timeout: float) -> None:
         from geometry_msgs.msg import PoseStamped
-        from msg_defs.msg import FollowerStatus
 
+        from formation_ctrl import ros as rc
         from formation_ctrl.commands import command_kind
-        from formation_ctrl.nodes import ros_common as rc
+        from msg_defs.msg import FollowerStatus
         node = self.probe.node
         self.kind = command_kind(self.params.get("command_kind", "twist"))
         self.reference_pubs = {r: node.create_publisher(PoseStamped, rc.pose_topic(r),
@@ -144,13 +144,13 @@ class FollowerHarness:
         node.create_subscription(rc.message_class(self.kind.type_name), self.kind.topic(self.name),
                                  lambda m: self.commands.__setitem__(rc.stamp_ns(m.header.stamp), m),
                                  rc.CONTROL_QOS)
-        node.create_subscription(FollowerStatus, f"/{self.name}/status",
+        node.create_subscription(FollowerStatus, rc.status_topic(self.name),
                                  lambda m: self.statuses.__setitem__(rc.stamp_ns(m.header.stamp), m),
                                  rc.CONTROL_QOS)
         pubs = [self.pose_pub, *self.reference_pubs.values()]
         ready = self.spin_until(lambda: self.proc.poll() is not None or (
             all(p.get_subscription_count() >= 1 for p in pubs)
-            and node.count_publishers(f"/{self.name}/status") >= 1), timeout)
+            and node.count_publishers(rc.status_topic(self.name)) >= 1), timeout)
         if self.proc.poll() is not None:
             raise RuntimeError(f"follower {self.name} exited with {self.proc.returncode}:\n"
                                f"{self.log}")
@@ -162,7 +162,7 @@ class FollowerHarness:
         """A ``PoseStamped`` of ``pose`` ((7,) or planar (3,)) with stamp ``stamp_ns``."""
         from geometry_msgs.msg import PoseStamped
 
-        from formation_ctrl.nodes import ros_common as rc
+        from formation_ctrl import ros as rc
         msg = PoseStamped()
         msg.header.stamp = rc.step_stamp(int(stamp_ns), 1)
         msg.header.frame_id = frame

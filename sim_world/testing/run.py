@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from formation_ctrl.testing.env import BIN, private_env
-from formation_ctrl.testing.processes import stop_process
+from sim_world.testing.env import BIN, private_env
+from sim_world.testing.processes import stop_process
 
 DEFAULT_WINDOW = "steady"     # the last 40 % of the run, as in formation-run's summary
 STOP_GRACE = 30.0             # s after formation-run's own --timeout before it is stopped
@@ -211,7 +211,8 @@ def read_bag(bag: str | os.PathLike) -> dict[str, list]:
     """Topic -> list of (stamp_ns or None, deserialized message) of a bag, in file order."""
     from rosbags.highlevel import AnyReader
 
-    from formation_ctrl.bag import stamp_of, typestore
+    from formation_ctrl.bag import typestore
+    from formation_ctrl.stamps import stamp_of
     out: dict[str, list] = {}
     with AnyReader([Path(bag)], default_typestore=typestore()) as reader:
         for conn, _, raw in reader.messages():

@@ -17,7 +17,11 @@ from formation_ctrl import pose as posemod
 
 
 class _SyntheticSetup:
-    """The parts of :class:`~sim_world.scheme.Setup` that ``bag.write_offline_bag`` uses."""
+    """The parts of :class:`~sim_world.setup.Setup` that ``bag.write_offline_bag`` uses."""
+
+    spec_kind = "distance_bearing"
+    command_kind = "twist"
+    preset = "synthetic"
 
     def __init__(self, dt: float, t_start: float, n_steps: int, followers: list[str],
                  specs: list[tuple[float, float]]) -> None:
@@ -30,7 +34,6 @@ class _SyntheticSetup:
         self.scenario = {"name": "synthetic", "scheme": "nn_leader_follower",
                          "description": "synthetic run: exact slots plus decaying lateral errors",
                          "dt": dt, "t_start": t_start, "t_end": t_start + n_steps * dt}
-        self.extra = {"preset": "synthetic"}
 
     def time(self, k: int) -> float:
         return self.t_start + k * self.dt
@@ -56,8 +59,10 @@ def synthetic_run(duration: float = 25.0, dt: float = 0.01, n_followers: int = 3
     Returns:
         ``(setup, result)`` for :func:`formation_ctrl.bag.write_offline_bag` (steps k = 0..n_steps inclusive).
     """
-    from formation_ctrl.geometry import (desired_position, formation_spec, leader_term,
-                                         v_shape_specs)
+    from formation_ctrl.schemes.nn_leader_follower.geometry import v_shape_specs
+    from formation_ctrl.slots import distance_bearing_of as formation_spec
+    from formation_ctrl.slots import distance_bearing_slot as desired_position
+    from formation_ctrl.slots import leader_term
 
     n_steps = int(round(duration / dt))
     k = np.arange(n_steps + 1)

@@ -62,12 +62,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.geometry import wrap
-from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
+from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, check_update, validate_params
 from formation_ctrl.pose import planar
-from formation_ctrl.schemes.contract import SPEC_KINDS
+from formation_ctrl.schemes.contract import ControllerBase
+from formation_ctrl.slots import BODY_OFFSET, body_offset_slot
 
 CONTROLLER_NAME = "consensus"
-BODY_OFFSET = SPEC_KINDS.index("body_offset")   # FormationSpec.kind of the status specs
 
 PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle", "f1", "name of the controlled vehicle (its row in graph.references)"),
@@ -78,24 +78,20 @@ PARAMETERS: list[ParamSpec] = [
               "(a_ij = 1; subset of graph.references without the leader and itself)"),
     ParamSpec("graph.offsets", [-2.0, 0.0], "offsets [x, y] (m, leader body frame) of every "
               "follower row of graph.references, in that order (the own entry is not used)",
-              -1e4, 1e4),
+              -1e4, 1e4, runtime=True),
     ParamSpec("spec.offset", [-2.0, 0.0, 0.0], "commanded offset d_i [x, y, z] (m) of this "
               "follower in the leader's body frame (x forward, y left; z ignored)", -1e4, 1e4,
-              length=3),
-    ParamSpec("gain.consensus", 1.0, "consensus gain k_c (1/s)", 0.0, 1e3),
-    ParamSpec("gain.leader", 0.5, "leader-tracking (pinning) gain k_L (1/s)", 0.0, 1e3),
+              length=3, runtime=True),
+    ParamSpec("gain.consensus", 1.0, "consensus gain k_c (1/s)", 0.0, 1e3, runtime=True),
+    ParamSpec("gain.leader", 0.5, "leader-tracking (pinning) gain k_L (1/s)", 0.0, 1e3, runtime=True),
     ParamSpec("projection_distance", 0.2, "projection distance l of the near-identity "
-              "diffeomorphism (m)", 1e-3, 100.0),
-    ParamSpec("feedforward", True, "add the estimated velocity of the own projected slot"),
+              "diffeomorphism (m)", 1e-3, 100.0, runtime=True),
+    ParamSpec("feedforward", True, "add the estimated velocity of the own projected slot", runtime=True),
     ParamSpec("feedforward.time_constant", 0.1, "first-order filter of the leader velocity "
-              "estimate (s; 0 = raw backward difference)", 0.0, 100.0),
-    ParamSpec("limits.speed", 2.0, "speed limit |v| (m/s)", 1e-3, MAX_VEHICLE_SPEED),
-    ParamSpec("limits.yaw_rate", 2.0, "yaw-rate limit |omega| (rad/s)", 1e-3, 1e3),
+              "estimate (s; 0 = raw backward difference)", 0.0, 100.0, runtime=True),
+    ParamSpec("limits.speed", 2.0, "speed limit |v| (m/s)", 1e-3, MAX_VEHICLE_SPEED, runtime=True),
+    ParamSpec("limits.yaw_rate", 2.0, "yaw-rate limit |omega| (rad/s)", 1e-3, 1e3, runtime=True),
 ]
-_SPECS = {s.name: s for s in PARAMETERS}
-RUNTIME_PARAMETERS = frozenset({"spec.offset", "graph.offsets", "gain.consensus", "gain.leader",
-                                "projection_distance", "feedforward",
-                                "feedforward.time_constant", "limits.speed", "limits.yaw_rate"})
 
 
 def names_of(text: str) -> list[str]:
@@ -208,12 +204,13 @@ class LeaderVelocityEstimate:
         return np.zeros(3) if self.value is None else self.value.copy()
 
 
-class ConsensusController:
+class ConsensusController(ControllerBase):
     """One follower's consensus formation law (see the module docstring)."""
 
     def __init__(self, params: Mapping[str, Any]) -> None:
-        self._apply(resolve_params(params))
-        self.estimate = LeaderVelocityEstimate(self.params["feedforward.time_constant"])
+        p = resolve_params(params)
+        self.estimate = LeaderVelocityEstimate(p["feedforward.time_constant"])
+        self._apply(p)
         self.command = np.zeros(6)
         self._status: dict[str, Any] = self._base_status()
         self.rejected = 0
@@ -224,22 +221,15 @@ class ConsensusController:
         self.own_row = self.refs.index(p["vehicle"])
         offsets[self.own_row] = p["spec.offset"][:2]
         self.offsets = offsets                                  # (n_ref, 2), row 0 unused
-        if hasattr(self, "estimate"):
-            self.estimate.tau = p["feedforward.time_constant"]
+        self.estimate.tau = p["feedforward.time_constant"]
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
-        """Change runtime parameters (``RUNTIME_PARAMETERS``); all-or-nothing.
+        """Change ``runtime`` parameters; all-or-nothing.
 
         Raises:
             ParameterError: unknown or fixed name, invalid value; the controller is unchanged.
         """
-        unknown = sorted(set(changed) - set(_SPECS))
-        if unknown:
-            raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")
-        fixed = sorted(set(changed) - RUNTIME_PARAMETERS)
-        if fixed:
-            raise ParameterError(f"parameter(s) {', '.join(fixed)} cannot be changed at runtime; "
-                                 f"runtime: {', '.join(sorted(RUNTIME_PARAMETERS))}")
+        check_update(PARAMETERS, self.params, changed)
         self._apply(resolve_params({**self.params, **changed}))
 
     def projected_errors(self, states: np.ndarray) -> np.ndarray:
@@ -247,7 +237,7 @@ class ConsensusController:
         (row 0 = leader, whose entry is 0)."""
         p = self.params
         lead = states[0]
-        slots = lead[:2] + (self.offsets + [p["projection_distance"], 0.0]) @ rot(lead[2]).T
+        slots = body_offset_slot(lead, self.offsets + [p["projection_distance"], 0.0])
         err = projected_points(states, p["projection_distance"]) - slots
         err[0] = 0.0
         return err

@@ -46,10 +46,11 @@ Information used (decentralised). The follower sees only pose streams: the leade
   integrates the nominal leader model in lockstep, as if the leader broadcast its state.
   Decision (layering): the leader's programme and the single-track car model it drives are
   vehicle-side knowledge here (a leader that broadcasts its plan; the same car model the law is
-  designed on), so the car model lives in :mod:`formation_ctrl.vehicle_models`, which the
-  simulated world uses too. Feeding the truth in from the world instead (like the NN scheme's
-  ``leader_twist``) would need a leader-acceleration input that no other scheme uses and would
-  change the baseline's numbers (the lockstep copy starts from the first received pose).
+  designed on), so the car model lives in this folder
+  (:mod:`formation_ctrl.schemes.multibody.vehicle_model`), which the simulated world uses too.
+  Feeding the truth in from the world instead (like the NN scheme's ``leader_twist``) would need
+  a leader-acceleration input that no other scheme uses and would change the baseline's numbers
+  (the lockstep copy starts from the first received pose).
 * Own velocity: a three-point backward difference of its own poses. It is exact for quadratic
   motion, and its error is about dt^2/3 times the jerk. The first sample uses ``initial_speed``
   (an odometer reading at start). Poses are noise-free in simulation. With noisy poses a
@@ -96,17 +97,17 @@ from typing import Any
 
 import numpy as np
 
-from formation_ctrl import vehicle_models
 from formation_ctrl.geometry import wrap
-from formation_ctrl.params import ParameterError, ParamSpec, validate_params
+from formation_ctrl.params import ParameterError, ParamSpec, check_update, validate_params
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes.contract import ControllerBase
+from formation_ctrl.schemes.multibody import vehicle_model as vehicle_models
+from formation_ctrl.slots import BODY_OFFSET, body_offset_slot, body_offset_slot_rates
 
-S2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 S3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
 VARIANTS = ("underactuated", "fully_actuated")
 LATERAL_LAWS = ("exact", "steady_state")
 FEEDFORWARD = ("estimate", "truth", "truth_no_accel")
-BODY_OFFSET = 2  # FormationSpec.kind
 
 
 # =========================================================================== design model
@@ -181,23 +182,6 @@ def n_inertial(eta: np.ndarray, eta_dot: np.ndarray, n_b: np.ndarray, mass: np.n
 
 
 # =========================================================================== constraints
-
-def slot(leader: np.ndarray, leader_dot: np.ndarray, leader_ddot: np.ndarray,
-         l: np.ndarray, l_dot: np.ndarray, l_ddot: np.ndarray
-         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(h, h', h'')`` ``(2,)`` each: the slot ``p_L + R2(psi_L) l`` and its derivatives (§5.4).
-
-    Args:
-        leader, leader_dot, leader_ddot: ``(3,)`` eta_L, eta_L', eta_L'' (inertial; m, rad, /s, /s^2).
-        l, l_dot, l_ddot: ``(2,)`` offset in the leader frame and its derivatives (m, m/s, m/s^2).
-    """
-    rl = rot2(leader[2])
-    w, wd = leader_dot[2], leader_ddot[2]
-    h = leader[:2] + rl @ l
-    hd = leader_dot[:2] + rl @ (w * S2 @ l + l_dot)
-    hdd = leader_ddot[:2] + rl @ ((wd * S2 - w * w * np.eye(2)) @ l + 2.0 * w * S2 @ l_dot + l_ddot)
-    return h, hd, hdd
-
 
 def constraint(eta: np.ndarray, h: np.ndarray, ell: float, psi_leader: float | None = None
                ) -> np.ndarray:
@@ -372,15 +356,15 @@ PARAMETERS: list[ParamSpec] = [
               "unknown (first command holds resistance at u = 0)", -1.0, 100.0),
     ParamSpec("spec.reference", "leader", "name of the leader vehicle"),
     ParamSpec("spec.offset", [-10.0, 0.0, 0.0], "commanded offset l_c of P in the leader's body "
-              "frame [x fwd, y left, z] (m); z ignored", -1e3, 1e3, length=3),
-    ParamSpec("gains.kp", 1.0, "Baumgarte K_p (1/s^2)", 1e-6, 1e4),
-    ParamSpec("gains.kd", 2.0, "Baumgarte K_d (1/s)", 1e-6, 1e3),
+              "frame [x fwd, y left, z] (m); z ignored", -1e3, 1e3, length=3, runtime=True),
+    ParamSpec("gains.kp", 1.0, "Baumgarte K_p (1/s^2)", 1e-6, 1e4, runtime=True),
+    ParamSpec("gains.kd", 2.0, "Baumgarte K_d (1/s)", 1e-6, 1e3, runtime=True),
     ParamSpec("filter.omega_c", 1.0, "command-filter bandwidth omega_c (rad/s); 0: no filter "
-              "(l = l_c)", 0.0, 100.0),
+              "(l = l_c)", 0.0, 100.0, runtime=True),
     ParamSpec("lookahead", 0.0, "ell: constrained point ahead of the CG (m); must be > -l_r and "
               "> -I_z/(m l_f)", -10.0, 20.0),
     ParamSpec("lateral_law", "exact", "car lateral inversion: exact LPV front-tyre inversion "
-              "(§6.2) or steady-state LPV gain (§6.4, comparison)", choices=LATERAL_LAWS),
+              "(§6.2) or steady-state LPV gain (§6.4, comparison)", choices=LATERAL_LAWS, runtime=True),
     ParamSpec("zoh_compensation", True, "aim the held command at the middle of [t, t + dt] "
               "(model-based half-step prediction); removes the O(dt) hold bias"),
     ParamSpec("leader_feedforward", "estimate", "leader velocity/acceleration: own Kalman "
@@ -396,11 +380,11 @@ PARAMETERS: list[ParamSpec] = [
               0.0, 100.0),
     ParamSpec("vehicle.fr", _VEHICLE.fr, "rolling-resistance coefficient", 0.0, 1.0),
     ParamSpec("vehicle.g", _VEHICLE.g, "gravity (m/s^2)", 0.1, 100.0),
-    ParamSpec("limits.delta_max", 0.5, "steering angle limit |delta| (rad)", 0.0, 1.5),
-    ParamSpec("limits.delta_rate_max", 1.0, "steering rate limit |delta'| (rad/s)", 0.0, 100.0),
-    ParamSpec("limits.accel_min", -8.0, "lower limit of a_x = F_x/m (m/s^2)", -50.0, 0.0),
-    ParamSpec("limits.accel_max", 5.0, "upper limit of a_x = F_x/m (m/s^2)", 0.0, 50.0),
-    ParamSpec("limits.u_min", 5.0, "speed floor of the LPV scheduling (m/s)", 0.1, 100.0),
+    ParamSpec("limits.delta_max", 0.5, "steering angle limit |delta| (rad)", 0.0, 1.5, runtime=True),
+    ParamSpec("limits.delta_rate_max", 1.0, "steering rate limit |delta'| (rad/s)", 0.0, 100.0, runtime=True),
+    ParamSpec("limits.accel_min", -8.0, "lower limit of a_x = F_x/m (m/s^2)", -50.0, 0.0, runtime=True),
+    ParamSpec("limits.accel_max", 5.0, "upper limit of a_x = F_x/m (m/s^2)", 0.0, 50.0, runtime=True),
+    ParamSpec("limits.u_min", 5.0, "speed floor of the LPV scheduling (m/s)", 0.1, 100.0, runtime=True),
     ParamSpec("estimator.position_noise", 0.01, "leader KF: position measurement std (m)", 1e-9, 10.0),
     ParamSpec("estimator.yaw_noise", 0.001, "leader KF: yaw measurement std (rad)", 1e-12, 1.0),
     ParamSpec("estimator.snap_density", 30.0, "leader KF: white-snap density (m/s^4/sqrt(Hz))",
@@ -416,11 +400,6 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("leader.steer_amplitude", [-0.03, 0.02], "truth baseline: sin^2 pulse amplitudes (rad)"),
     ParamSpec("leader.substeps", 2, "truth baseline: RK4 sub-steps per dt (as the world)", 1, 1000),
 ]
-_SPECS = {s.name: s for s in PARAMETERS}
-RUNTIME_PARAMETERS = frozenset({
-    "spec.offset", "gains.kp", "gains.kd", "filter.omega_c", "lateral_law",
-    "limits.delta_max", "limits.delta_rate_max", "limits.accel_min", "limits.accel_max",
-    "limits.u_min"})
 
 
 def _check_consistency(p: dict[str, Any]) -> None:
@@ -495,7 +474,7 @@ class _LeaderTruth:
         return traj["d"][k]
 
 
-class MultibodyController:
+class MultibodyController(ControllerBase):
     """One follower of the multibody formation (see module docstring). Build with
     :func:`controller_from_params`."""
 
@@ -525,18 +504,12 @@ class MultibodyController:
         self.l_cmd = np.asarray(p["spec.offset"][:2], float)
 
     def update_params(self, changed: dict[str, Any]) -> None:
-        """Change runtime parameters (``RUNTIME_PARAMETERS``); all-or-nothing.
+        """Change ``runtime`` parameters; all-or-nothing.
 
         Raises:
             ParameterError: unknown or non-runtime name, invalid value; the controller is unchanged.
         """
-        fixed = sorted(set(changed) - RUNTIME_PARAMETERS)
-        unknown = [n for n in fixed if n not in _SPECS]
-        if unknown:
-            raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")
-        if fixed:
-            raise ParameterError(f"parameter(s) {', '.join(fixed)} cannot be changed at runtime; "
-                                 f"runtime: {', '.join(sorted(RUNTIME_PARAMETERS))}")
+        check_update(PARAMETERS, self.params, changed)
         merged = validate_params(PARAMETERS, {**self.params, **changed})
         _check_consistency(merged)
         self._apply(merged)
@@ -603,7 +576,7 @@ class MultibodyController:
     def _law(self, eta, eta_dot, eta_l, eta_l_dot, eta_l_ddot, l, l_dot, l_ddot) -> dict:
         """Unsaturated law at one instant: constraint terms, raw command, model acceleration."""
         p = self.params
-        h, hd, hdd = slot(eta_l, eta_l_dot, eta_l_ddot, l, l_dot, l_ddot)
+        h, hd, hdd = body_offset_slot_rates(eta_l, eta_l_dot, eta_l_ddot, l, l_dot, l_ddot)
         w = jacobian(eta, self.ell, self.fully)
         c = constraint(eta, h, self.ell, eta_l[2] if self.fully else None)
         c_dot = w @ eta_dot - (np.append(hd, eta_l_dot[2]) if self.fully else hd)
@@ -667,7 +640,7 @@ class MultibodyController:
         l_now = self._l.copy()
         if omega > 0.0:  # advance the command filter to t + dt
             self._l, self._l_dot = filter_step(self._l, self._l_dot, self.l_cmd, omega, dt)
-        slot_cmd = eta_l[:2] + rl @ self.l_cmd
+        slot_cmd = body_offset_slot(eta_l, self.l_cmd)
         st = self._base_status(float(now["nu"][0]), a_x, delta)
         st.update(
             commanded=self._spec_dict(self.l_cmd), desired=self._spec_dict(l_now),

@@ -1,8 +1,8 @@
 """Scheme ``nn_leader_follower``: NN-based adaptive leader-follower formation of underactuated
 ground vehicles (seed 000 §5.2; spec NN_ADAPTIVE_LEADER_FOLLOWER).
 
-``controller`` is the vehicle side (the follower's law); ``world`` builds a run of a scenario
-(the simulator side, imported only by the simulator).
+``controller`` is the vehicle side (the follower's law, with ``geometry``); the simulator's side
+is :mod:`sim_world.schemes.nn_leader_follower`.
 """
 
 from __future__ import annotations
@@ -20,5 +20,4 @@ def _needs(params: Mapping[str, Any]) -> InputNeeds:
 
 SCHEME = scheme_folder(
     __name__, "nn_leader_follower", spec_kind="distance_bearing", needs=_needs,
-    scenario_sections=("leader", "formation", "followers", "controller"),
-    summary="NN adaptive leader-follower, underactuated ground vehicles (seed 000 §5.2)")
+    description="NN adaptive leader-follower, underactuated ground vehicles (seed 000 §5.2)")

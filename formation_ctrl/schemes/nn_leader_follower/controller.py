@@ -1,8 +1,8 @@
 """NN-based adaptive leader–follower formation controller (seed 000 §5.2; spec
 NN_ADAPTIVE_LEADER_FOLLOWER §3–§9, §16). ROS-free.
 
-Each follower i tracks ``f = [d, phi_L]`` (distance m, bearing rad, see
-:mod:`formation_ctrl.geometry`) towards a commanded ``f_c``. The unknown leader term Delta of
+Each follower i tracks ``f = [d, phi_L]`` (distance m, bearing rad: the distance-bearing kind
+of :mod:`formation_ctrl.slots`) towards a commanded ``f_c``. The unknown leader term Delta of
 ``f_dot = B c + Delta`` is estimated by a single-hidden-layer network (N2 hidden sigmoid units,
 8 inputs including the constant 1) tuned online with σ- or e-modification; the LOS-frame
 velocity command ``c_bar = B^-1 (f_d_dot + k_N e - Delta_hat)`` is inverted to surge speed and
@@ -46,8 +46,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from formation_ctrl.geometry import wrap
-from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
+from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, check_update, validate_params
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes.contract import BatchControllerBase, ControllerBase
+from formation_ctrl.slots import DISTANCE_BEARING, distance_bearing_slot
 
 PI = math.pi
 N_IN = 8  # [1, d, phi, d(t-Ts), phi(t-Ts), wrap(psi - psi_L), c1(t-Ts), c2(t-Ts)]
@@ -62,19 +64,19 @@ PARAMETERS: list[ParamSpec] = [
               choices=("nn", "true_delta", "no_nn")),
     ParamSpec("dt", 0.01, "control step Ts (s), equals the scenario time step", 1e-4, 1.0),
     ParamSpec("spec.reference", "leader", "name of the reference (leader) vehicle"),
-    ParamSpec("spec.distance", 10.0, "commanded follower->leader distance d_c (m)", 0.5, 1e4),
+    ParamSpec("spec.distance", 10.0, "commanded follower->leader distance d_c (m)", 0.5, 1e4, runtime=True),
     ParamSpec("spec.bearing", 0.0, "commanded bearing phi_c of the LOS from the leader heading "
-              "(rad; 0 behind, >0 behind-right, <0 behind-left)", -PI, PI),
-    ParamSpec("gain.k1", 3.0, "constant part k1 of the gain k_N (1/s)", 1e-6, 1e3),
-    ParamSpec("gain.k2", 1e-3, "k2 of k_N (weights ||x||^2 ||W^T s'||_F^2)", 0.0, 1e6),
-    ParamSpec("gain.k3", 1e-3, "k3 of k_N (weights ||s' V^T x||^2)", 0.0, 1e6),
+              "(rad; 0 behind, >0 behind-right, <0 behind-left)", -PI, PI, runtime=True),
+    ParamSpec("gain.k1", 3.0, "constant part k1 of the gain k_N (1/s)", 1e-6, 1e3, runtime=True),
+    ParamSpec("gain.k2", 1e-3, "k2 of k_N (weights ||x||^2 ||W^T s'||_F^2)", 0.0, 1e6, runtime=True),
+    ParamSpec("gain.k3", 1e-3, "k3 of k_N (weights ||s' V^T x||^2)", 0.0, 1e6, runtime=True),
     ParamSpec("nn.hidden", 10, "number N2 of hidden units", 1, 1000),
-    ParamSpec("nn.G", 100.0, "adaptation gain G of the input weights V_hat", 0.0, 1e6),
-    ParamSpec("nn.F", 2.0, "adaptation gain F of the output weights W_hat", 0.0, 1e6),
-    ParamSpec("nn.kV", 0.3, "leakage k_V of the V_hat law", 0.0, 1e3),
-    ParamSpec("nn.kW", 0.3, "leakage k_W of the W_hat law", 0.0, 1e3),
+    ParamSpec("nn.G", 100.0, "adaptation gain G of the input weights V_hat", 0.0, 1e6, runtime=True),
+    ParamSpec("nn.F", 2.0, "adaptation gain F of the output weights W_hat", 0.0, 1e6, runtime=True),
+    ParamSpec("nn.kV", 0.3, "leakage k_V of the V_hat law", 0.0, 1e3, runtime=True),
+    ParamSpec("nn.kW", 0.3, "leakage k_W of the W_hat law", 0.0, 1e3, runtime=True),
     ParamSpec("nn.modification", "sigma", "leakage type: sigma (k V) or e (k ||e|| V)",
-              choices=("sigma", "e")),
+              choices=("sigma", "e"), runtime=True),
     ParamSpec("nn.init", "zero", "initial V_hat: zero, or uniform in +-nn.init_range "
               "(W_hat starts at 0 in both)", choices=("zero", "uniform")),
     ParamSpec("nn.init_range", 0.1, "half width of the uniform V_hat initialisation", 0.0, 10.0),
@@ -84,21 +86,21 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("nn.input_scale_cbar", 1.0, "NN inputs c_bar(t-Ts) are divided by this (m/s)",
               1e-6, 1e6),
     ParamSpec("nn.weight_bound_V", 100.0, "projection: V_hat is kept inside the Frobenius ball of "
-              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6),
+              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6, runtime=True),
     ParamSpec("nn.weight_bound_W", 100.0, "projection: W_hat is kept inside the Frobenius ball of "
-              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6),
+              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6, runtime=True),
     ParamSpec("nn.freeze_on_saturation", False, "hold V_hat, W_hat while u or r is clamped "
-              "(anti-windup)"),
+              "(anti-windup)", runtime=True),
     ParamSpec("filter.command_time_constant", 0.5, "command filter time constant T_c (s)",
-              1e-4, 1e4),
+              1e-4, 1e4, runtime=True),
     ParamSpec("filter.yaw_time_constant", 0.1, "yaw-rate filtered differentiation T_d (s)",
-              1e-4, 1e2),
-    ParamSpec("limits.speed_min", 0.0, "lower surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED),
-    ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED),
-    ParamSpec("limits.yaw_rate_max", 1.0, "yaw-rate clamp |r| (rad/s)", 1e-6, 1e3),
-    ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3),
+              1e-4, 1e2, runtime=True),
+    ParamSpec("limits.speed_min", 0.0, "lower surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED, runtime=True),
+    ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED, runtime=True),
+    ParamSpec("limits.yaw_rate_max", 1.0, "yaw-rate clamp |r| (rad/s)", 1e-6, 1e3, runtime=True),
+    ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3, runtime=True),
     ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the heading command is held",
-              0.0, 1e3),
+              0.0, 1e3, runtime=True),
     ParamSpec("preinit.time", 0.5, "NN warm-up before t = 0 (s); the scheme starts the run at "
               "t = -preinit.time, the controller freezes f_d while t < 0", 0.0, 100.0),
 ]
@@ -112,12 +114,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "true_delta": {"law": "true_delta"},
     "no_nn": {"law": "no_nn"},
 }
-
-# Parameters that define the network structure or its learned state: fixed after start.
-RESTART_ONLY = frozenset({"vehicle", "preset", "law", "dt", "nn.hidden", "nn.init",
-                          "nn.init_range", "nn.seed", "nn.input_scale_distance",
-                          "nn.input_scale_cbar", "preinit.time", "spec.reference"})
-
 
 def resolve_params(params: Mapping[str, Any]) -> dict[str, Any]:
     """Full validated parameter dict: defaults < ``PRESETS[params['preset']]`` < ``params``.
@@ -234,15 +230,13 @@ class NNAdaptiveBatch:
         """Runtime change of a subset of the parameters (spec, gains, filters, limits).
 
         ``spec.distance`` / ``spec.bearing`` set the command of every row; the command filter
-        then moves f_d smoothly. Everything is validated first; on error nothing changes.
+        then moves f_d smoothly. The network's structure and its learned state are fixed after
+        the start (``runtime`` false). Everything is validated first; on error nothing changes.
 
         Raises:
-            ParameterError: unknown/invalid value, or a restart-only parameter changed.
+            ParameterError: unknown/invalid value, or a parameter that is not ``runtime``.
         """
-        fixed = sorted(k for k in changed if k in RESTART_ONLY and changed[k] != self.params.get(k))
-        if fixed:
-            raise ParameterError(f"parameter(s) {', '.join(fixed)} cannot change at runtime "
-                                 "(restart the controller)")
+        check_update(PARAMETERS, self.params, changed)
         new = resolve_params({**self.params, **dict(changed)})
         if "spec.distance" in changed or "spec.bearing" in changed:
             f_c = self.f_c.copy()
@@ -401,23 +395,22 @@ class NNAdaptiveBatch:
         if self._poses is None:
             return np.full(self.batch, np.nan)
         leader, own = self._poses
-        ang = leader[:, 2] + self.f_c[:, 1]
-        return np.hypot(leader[:, 0] - self.f_c[:, 0] * np.cos(ang) - own[:, 0],
-                        leader[:, 1] - self.f_c[:, 0] * np.sin(ang) - own[:, 1])
+        err = distance_bearing_slot(leader, self.f_c[:, 0], self.f_c[:, 1]) - own[:, :2]
+        return np.hypot(err[:, 0], err[:, 1])
 
 
 def _spec_dict(reference: str, distance: float, bearing: float) -> dict[str, Any]:
-    return {"kind": 0, "reference": reference, "distance": float(distance),
+    return {"kind": DISTANCE_BEARING, "reference": reference, "distance": float(distance),
             "bearing": float(bearing), "elevation": 0.0, "offset": [0.0, 0.0, 0.0]}
 
 
-class NNAdaptiveController:
-    """One follower's controller (the :class:`sim_world.scheme.Controller` protocol): a thin
-    wrapper of :class:`NNAdaptiveBatch` with B = 1, so both give identical numbers."""
+class NNAdaptiveController(ControllerBase):
+    """One follower's controller (the :class:`~formation_ctrl.schemes.contract.Controller`
+    protocol): a thin wrapper of :class:`NNAdaptiveBatch` with B = 1, so both give identical
+    numbers."""
 
     def __init__(self, params: Mapping[str, Any]) -> None:
         self.core = NNAdaptiveBatch(params)
-        self.needs_leader_twist = self.core.law == "true_delta"
         self._cmd = np.zeros(6)
 
     @property
@@ -506,12 +499,13 @@ def controller_from_params(params: Mapping[str, Any]) -> NNAdaptiveController:
     return NNAdaptiveController(params)
 
 
-class NNAdaptivePoseBatch:
-    """All followers of one leader in one :class:`NNAdaptiveBatch` (offline fast path).
+class NNAdaptivePoseBatch(BatchControllerBase):
+    """All followers of one leader in one :class:`NNAdaptiveBatch` (a
+    :class:`~formation_ctrl.schemes.contract.BatchController`).
 
     ``step`` takes poses like the per-follower controllers and returns ``(n, 6)`` twists;
     :meth:`status_arrays` gives the numeric status fields as ``(n, ...)`` arrays under the
-    flattened names ``status.<field>[.<sub>]`` that :func:`sim_world.offline.run_offline` uses.
+    flattened names ``status.<field>[.<sub>]`` (the offline simulator's batched path).
     """
 
     def __init__(self, params_list: Sequence[Mapping[str, Any]]) -> None:
@@ -522,7 +516,6 @@ class NNAdaptivePoseBatch:
             raise ParameterError("batched followers must share all parameters but the spec")
         specs = [[p["spec.distance"], p["spec.bearing"]] for p in params_list]
         self.core = NNAdaptiveBatch(params_list[0], specs=np.array(specs, dtype=float))
-        self.needs_leader_twist = self.core.law == "true_delta"
         self.vehicles = [str(p.get("vehicle", "")) for p in params_list]
 
     def statuses(self) -> list[dict[str, Any]]:
@@ -549,7 +542,7 @@ class NNAdaptivePoseBatch:
         n = c.batch
         out: dict[str, np.ndarray] = {}
         for name, f in (("commanded", c.f_c), ("desired", c.f_d), ("measured", c.f)):
-            out[f"status.{name}.kind"] = np.zeros(n, dtype=int)
+            out[f"status.{name}.kind"] = np.full(n, DISTANCE_BEARING)
             out[f"status.{name}.distance"] = f[:, 0].copy()
             out[f"status.{name}.bearing"] = f[:, 1].copy()
             out[f"status.{name}.elevation"] = np.zeros(n)

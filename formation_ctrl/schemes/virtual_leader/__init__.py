@@ -3,7 +3,8 @@ feedback linearization, surface (2-D) and underwater (3-D) vehicles (seed 001; s
 VIRTUAL_LEADER_FORMATION), optionally with the collision-avoidance filter of
 :mod:`formation_ctrl.safety`.
 
-``controller`` is the vehicle side; ``world`` builds a run of a scenario (simulator side).
+``controller`` is the vehicle side; the simulator's side (world builder, the virtual leaders'
+motion, the vehicle models, studies) is :mod:`sim_world.schemes.virtual_leader`.
 """
 
 from __future__ import annotations
@@ -19,6 +20,5 @@ def _needs(params: Mapping[str, Any]) -> InputNeeds:
 
 
 SCHEME = scheme_folder(
-    __name__, "virtual_leader", spec_kind="virtual_leader", needs=_needs, scenario_sections=(
-        "dimension", "virtual_leaders", "controller", "followers", "default_preset", "presets",
-        "preset", "safety", "sensing"), summary="two virtual leaders, USV 2-D / UUV 3-D (seed 001)")
+    __name__, "virtual_leader", spec_kind="virtual_leader", needs=_needs,
+    description="two virtual leaders, USV 2-D / UUV 3-D (seed 001)")

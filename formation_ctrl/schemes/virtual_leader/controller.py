@@ -1,11 +1,11 @@
 """Two-virtual-leader scalable formation generation (seed 001; spec VIRTUAL_LEADER_FORMATION).
 
 The follower controller (vehicle side, ROS-free): parameters, :class:`VirtualLeaderController`
-and its factories. The VL geometry (spec §4) is in
-:mod:`~formation_ctrl.schemes.virtual_leader.geometry`, the laws (§5) in
+and its factories. The slot geometry (spec §4) is the VIRTUAL_LEADER kind of
+:mod:`formation_ctrl.slots`, the laws (§5) are in
 :mod:`~formation_ctrl.schemes.virtual_leader.laws`, the pose-stream estimator in
 :mod:`~formation_ctrl.schemes.virtual_leader.estimator`; the VL motions (§6, reference
-generators, simulator side) in :mod:`sim_world.reference_motion`.
+generators, simulator side) in :mod:`sim_world.schemes.virtual_leader.reference_motion`.
 
 Frames and units: inertial ``map`` frame, x east, y north, z **up** (m); angles CCW (rad); the
 body frame of a vehicle is x forward, y left, z up. Vehicle i is told only its distance ``d_i``
@@ -29,7 +29,8 @@ Design decisions (the spec is silent on the runtime; decided here):
     ``u_{k+1} = u_cmd,k`` (exact in simulation, offline and DDS alike); ``u_0`` is the parameter
     ``initial_speed``. ``exact_reference`` (constructor keyword, offline/tests only) replaces the
     estimator with the analytic VL state of a motion object (the world's
-    :class:`sim_world.reference_motion.VirtualLeaderMotion`, passed in, never imported here).
+    :class:`sim_world.schemes.virtual_leader.reference_motion.VirtualLeaderMotion`, passed in,
+    never imported here).
 
 (b) Command on the wire (body twist ``(6,)``). ``linear.x`` = commanded forward speed at the end
     of the held step, ``u_cmd = u + a dt``: the world applies the constant acceleration
@@ -62,15 +63,20 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from formation_ctrl.geometry import MIN_BASELINE, level_frame, wrap
-from formation_ctrl.params import ParameterError, ParamSpec, validate_params
+from formation_ctrl.geometry import MIN_BASELINE, wrap
+from formation_ctrl.params import ParameterError, ParamSpec, check_update, validate_params
 from formation_ctrl.pose import quat_to_euler
-from formation_ctrl.safety import SAFETY_PARAMETERS, SafeController, wrap_safety
+from formation_ctrl.safety import SAFETY_NAMES, SAFETY_PARAMETERS, SafeController, wrap_safety
 from formation_ctrl.schemes.virtual_leader.estimator import PolyDerivativeEstimator
-from formation_ctrl.schemes.virtual_leader.geometry import (angle_rates, desired_spatial,
-                                                            measured_spec, slot_offsets)
-from formation_ctrl.schemes.virtual_leader.laws import (law_cartesian_2d, law_polar_2d,
-                                                        law_uuv_3d, uuv_axes)
+from formation_ctrl.schemes.virtual_leader.laws import law_cartesian_2d, law_polar_2d, law_uuv_3d, uuv_axes
+from formation_ctrl.slots import (
+    VIRTUAL_LEADER,
+    angle_rates,
+    virtual_leader_offsets,
+    virtual_leader_slot,
+    virtual_leader_slot_rates,
+    virtual_leader_spec_of,
+)
 
 PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle", "f1", "name of this follower"),
@@ -82,26 +88,28 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("dt", 0.01, "control step, equal to the world step (s)", min=1e-5, max=1.0),
     ParamSpec("initial_speed", 0.0, "forward speed at the first step (m/s), start of the "
               "dead-reckoned speed state", min=-100.0, max=100.0),
-    ParamSpec("spec.distance", 10.0, "d_i: distance of the slot from VL1 (m)", min=0.0, max=1e4),
+    ParamSpec("spec.distance", 10.0, "d_i: distance of the slot from VL1 (m)", min=0.0, max=1e4,
+              runtime=True),
     ParamSpec("spec.bearing", 0.0, "theta_i: angle of the slot CCW from the VL1->VL2 direction "
-              "(rad)", min=-math.pi, max=math.pi),
+              "(rad)", min=-math.pi, max=math.pi, runtime=True),
     ParamSpec("spec.elevation", 0.0, "alpha_i: elevation of the slot in the level frame (rad, 3-D)",
-              min=-math.pi / 2, max=math.pi / 2),
+              min=-math.pi / 2, max=math.pi / 2, runtime=True),
     ParamSpec("gains.k0", [0.25, 0.25, 0.25], "K0 (J) diagonal: x, y, z (Law P: rho, phi, -) "
-              "(1/s^2)", min=1e-6, max=1e4, length=3),
+              "(1/s^2)", min=1e-6, max=1e4, length=3, runtime=True),
     ParamSpec("gains.k1", [1.0, 1.0, 1.0], "K1 (K) diagonal: x, y, z (Law P: rho, phi, -) (1/s)",
-              min=1e-6, max=1e4, length=3),
+              min=1e-6, max=1e4, length=3, runtime=True),
     ParamSpec("inverse_eps", 0.2, "clamp of the inverse speed 1/max(|u|, eps) (m/s); exact "
-              "wherever |u| >= eps", min=1e-3, max=10.0),
+              "wherever |u| >= eps", min=1e-3, max=10.0, runtime=True),
     ParamSpec("polar.rho_min", 0.5, "Law P: below this distance from VL1 (m) use Law C",
-              min=1e-6, max=1e3),
-    ParamSpec("limits.acceleration", 0.0, "|a| limit (m/s^2), 0 = none", min=0.0, max=1e6),
-    ParamSpec("limits.yaw_rate", 0.0, "|psi'| limit (rad/s), 0 = none", min=0.0, max=1e6),
-    ParamSpec("limits.pitch_rate", 0.0, "|theta'| limit (rad/s, uuv), 0 = none", min=0.0, max=1e6),
+              min=1e-6, max=1e3, runtime=True),
+    ParamSpec("limits.acceleration", 0.0, "|a| limit (m/s^2), 0 = none", min=0.0, max=1e6, runtime=True),
+    ParamSpec("limits.yaw_rate", 0.0, "|psi'| limit (rad/s), 0 = none", min=0.0, max=1e6, runtime=True),
+    ParamSpec("limits.pitch_rate", 0.0, "|theta'| limit (rad/s, uuv), 0 = none", min=0.0, max=1e6,
+              runtime=True),
     ParamSpec("limits.pitch", 1.3, "uuv: |theta| (rad) beyond which outward pitch rate is cut",
-              min=0.1, max=1.5),
+              min=0.1, max=1.5, runtime=True),
     ParamSpec("limits.cos_min", 0.05, "uuv: clamp of cos(theta) in 1/cos(theta)", min=1e-3,
-              max=1.0),
+              max=1.0, runtime=True),
     ParamSpec("midpoint", True, "evaluate the law at the middle of the held step (second-order "
               "compensation of the zero-order hold)"),
     ParamSpec("estimator.order", 3, "degree of the VL pose-stream polynomial fit", min=1, max=5),
@@ -110,11 +118,6 @@ PARAMETERS: list[ParamSpec] = [
 ]
 # collision-avoidance safety filter (formation_ctrl.safety), declared by every VL follower
 PARAMETERS += SAFETY_PARAMETERS
-_SPECS = {s.name: s for s in PARAMETERS}
-RUNTIME_PARAMETERS = frozenset({"spec.distance", "spec.bearing", "spec.elevation", "gains.k0",
-                                "gains.k1", "inverse_eps", "polar.rho_min", "limits.acceleration",
-                                "limits.yaw_rate", "limits.pitch_rate", "limits.pitch",
-                                "limits.cos_min"})
 _SHARED = ("model", "law", "dt", "inverse_eps", "polar.rho_min", "limits.acceleration",
            "limits.yaw_rate", "limits.pitch_rate", "limits.pitch", "limits.cos_min",
            "estimator.order", "estimator.window", "midpoint")
@@ -180,7 +183,7 @@ class VirtualLeaderController:
         self.alpha = np.array([p["spec.elevation"] if self.dim == 3 else 0.0 for p in self._p])
         self.k0 = np.array([p["gains.k0"][:self.dim] for p in self._p])
         self.k1 = np.array([p["gains.k1"][:self.dim] for p in self._p])
-        self.offsets = slot_offsets(self.d, self.theta, self.alpha)
+        self.offsets = virtual_leader_offsets(self.d, self.theta, self.alpha)
 
     @property
     def params(self) -> dict[str, Any] | list[dict[str, Any]]:
@@ -190,15 +193,19 @@ class VirtualLeaderController:
     def update_params(self, changed: Mapping[str, Any], index: int = 0) -> None:
         """Runtime change (e.g. reshape: ``spec.distance``, ``spec.bearing``) of vehicle ``index``.
 
-        Everything is validated first; on any error nothing changes.
+        Everything is validated first; on any error nothing changes. The ``safety.*``
+        parameters belong to the safety filter (:class:`~formation_ctrl.safety.SafeController`
+        handles them); without it they cannot change.
 
         Raises:
             ParameterError: unknown, non-runtime or invalid parameter.
         """
-        bad = sorted(set(changed) - RUNTIME_PARAMETERS)
-        if bad:
-            raise ParameterError(f"parameter(s) {', '.join(bad)} cannot change at runtime; "
-                                 f"runtime: {', '.join(sorted(RUNTIME_PARAMETERS))}")
+        filtered = sorted(k for k in changed if k in SAFETY_NAMES)
+        if filtered:
+            raise ParameterError(f"parameter(s) {', '.join(filtered)} cannot be changed at "
+                                 "runtime: this follower runs without the safety filter "
+                                 "(safety.enabled false at start; restart it)")
+        check_update(PARAMETERS, self._p[index], changed)
         new = [dict(p) for p in self._p]
         shared = [k for k in changed if k in _SHARED]
         for i, p in enumerate(new):
@@ -262,7 +269,7 @@ class VirtualLeaderController:
         c = self._p[0]
         h = 0.5 * self.dt if c["midpoint"] else 0.0
         r1, v1, a1, p, pd, pdd = self._reference(float(t), ref, h)
-        rd, vd, ad = desired_spatial(r1, v1, a1, p, pd, pdd, self.offsets)
+        rd, vd, ad = virtual_leader_slot_rates(r1, v1, a1, p, pd, pdd, self.offsets)
         pos, theta, psi, u = self._own_state(own, h)
         eps = c["inverse_eps"]
         degraded = np.zeros(self.n, bool)
@@ -298,9 +305,9 @@ class VirtualLeaderController:
         if self.dim == 2:
             r1_now[2] = p_now[2] = 0.0
             pos_now[:, 2] = 0.0
-        rd_now = r1_now + self.offsets @ level_frame(p_now).T
+        rd_now = virtual_leader_slot(r1_now, p_now, self.offsets)
         err = pos_now[:, :self.dim] - rd_now[:, :self.dim]
-        meas = measured_spec(r1_now, p_now, pos_now)
+        meas = virtual_leader_spec_of(r1_now, p_now, pos_now)
         ferr = err if self.law == "cartesian" else np.stack(
             [meas[:, 0] - self.d, wrap(meas[:, 1] - self.theta)], axis=-1)
         _, om, omd = angle_rates(p[:2], pd[:2], pdd[:2])
@@ -341,7 +348,7 @@ class VirtualLeaderController:
         last = self._last
         heading = self._commanded_heading()
         for i, p in enumerate(self._p):
-            spec = {"kind": 1, "reference": "vl1,vl2", "distance": float(self.d[i]),
+            spec = {"kind": VIRTUAL_LEADER, "reference": "vl1,vl2", "distance": float(self.d[i]),
                     "bearing": float(self.theta[i]), "elevation": float(self.alpha[i]),
                     "offset": [0.0, 0.0, 0.0]}
             st: dict[str, Any] = {"vehicle": p["vehicle"],
@@ -380,7 +387,7 @@ class VirtualLeaderController:
         meas = last.get("meas", np.full((n, 3), np.nan))
         for name in ("commanded", "desired", "measured"):
             src = meas if name == "measured" else np.stack([self.d, self.theta, self.alpha], -1)
-            out[f"status.{name}.kind"] = np.ones(n, dtype=int)
+            out[f"status.{name}.kind"] = np.full(n, VIRTUAL_LEADER)
             out[f"status.{name}.distance"] = src[:, 0].copy()
             out[f"status.{name}.bearing"] = src[:, 1].copy()
             out[f"status.{name}.elevation"] = src[:, 2].copy() if self.dim == 3 else np.zeros(n)
@@ -422,6 +429,13 @@ class VirtualLeaderController:
     def slots(self) -> np.ndarray:
         """``(N, 3)`` slot coordinates b_i in frame B (m)."""
         return self.offsets.copy()
+
+    def learned_state(self, index: int = 0) -> dict[str, np.ndarray]:
+        """Nothing is learned (the estimator refills from the pose stream in a few samples)."""
+        return {}
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int = 0) -> None:
+        """Nothing to restore (see :meth:`learned_state`)."""
 
 
 def _limit(x: np.ndarray, lim: float) -> tuple[np.ndarray, np.ndarray]:

@@ -8,12 +8,11 @@ dynamics. Pure functions of the own state and the desired slot motion (inertial 
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
 
 import numpy as np
 
-from formation_ctrl.geometry import wrap
-from formation_ctrl.schemes.virtual_leader.geometry import cross2, desired_planar, rot90
+from formation_ctrl.geometry import cross2, rot90, wrap
+from formation_ctrl.slots import virtual_leader_slot_rates_planar
 
 
 def inv_speed(u: np.ndarray, eps: float) -> np.ndarray:
@@ -82,11 +81,12 @@ def law_polar_2d(pos: np.ndarray, psi: np.ndarray, u: np.ndarray, r1: np.ndarray
     a = np.sum(tv * x, axis=-1)
     r = cross2(tv, x) * inv_speed(u, eps)
     if np.any(degraded):
-        rd, vd, ad = desired_planar(r1, v1, a1, np.array([math.cos(phi_b), math.sin(phi_b)]),
-                                    np.array([-math.sin(phi_b), math.cos(phi_b)]) * omega,
-                                    np.array([-math.sin(phi_b), math.cos(phi_b)]) * omega_dot
-                                    - np.array([math.cos(phi_b), math.sin(phi_b)]) * omega ** 2,
-                                    distance, bearing)
+        rd, vd, ad = virtual_leader_slot_rates_planar(
+            r1, v1, a1, np.array([math.cos(phi_b), math.sin(phi_b)]),
+            np.array([-math.sin(phi_b), math.cos(phi_b)]) * omega,
+            np.array([-math.sin(phi_b), math.cos(phi_b)]) * omega_dot
+            - np.array([math.cos(phi_b), math.sin(phi_b)]) * omega ** 2,
+            distance, bearing)
         ac, rc = law_cartesian_2d(pos, psi, u, rd, vd, ad, k0, k1, eps)
         a, r = np.where(degraded, ac, a), np.where(degraded, rc, r)
     return a, r, degraded
@@ -130,28 +130,3 @@ def law_uuv_3d(pos: np.ndarray, theta: np.ndarray, psi: np.ndarray, u: np.ndarra
     r = np.sum(ep * w, axis=-1) * iu / np.maximum(np.cos(theta), cos_min)
     guard = (np.abs(theta) >= pitch_limit) & (q * theta > 0.0)
     return a, np.where(guard, 0.0, q), r, guard
-
-
-def lyapunov_certificate(k0: Sequence[float], k1: Sequence[float]) -> dict[str, Any]:
-    """Lyapunov certificate of ``e'' + K1 e' + K0 e = 0`` (spec §5.2, §5.4).
-
-    Solves ``H^T P + P H = -I`` for ``H = [[0, I], [-K0, -K1]]`` (Kronecker form, exact) and
-    returns ``{"P", "lambda_min", "lambda_max", "rate" = 1/(2 lambda_max) (1/s),
-    "overshoot" = sqrt(lambda_max/lambda_min)}``: ``|X(t)| <= overshoot |X(0)| exp(-rate t)``.
-
-    Raises:
-        ValueError: a gain is not positive.
-    """
-    k0, k1 = np.asarray(k0, float), np.asarray(k1, float)
-    if np.any(k0 <= 0) or np.any(k1 <= 0) or k0.shape != k1.shape:
-        raise ValueError("Lyapunov certificate needs positive K0, K1 of equal size")
-    n = k0.size
-    eye = np.eye(n)
-    h = np.block([[np.zeros((n, n)), eye], [-np.diag(k0), -np.diag(k1)]])
-    m = 2 * n
-    lhs = np.kron(np.eye(m), h.T) + np.kron(h.T, np.eye(m))
-    p = np.linalg.solve(lhs, -np.eye(m).reshape(-1)).reshape(m, m)
-    p = 0.5 * (p + p.T)
-    lam = np.linalg.eigvalsh(p)
-    return {"P": p, "lambda_min": float(lam[0]), "lambda_max": float(lam[-1]),
-            "rate": 1.0 / (2.0 * float(lam[-1])), "overshoot": math.sqrt(lam[-1] / lam[0])}

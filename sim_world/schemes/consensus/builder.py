@@ -1,4 +1,4 @@
-"""Scheme ``consensus``: a scenario -> :class:`sim_world.scheme.Setup` (simulator side).
+"""World builder of ``consensus``: a scenario -> :class:`sim_world.setup.Setup`.
 
 World vehicles ``[leader, f1, ..., fn]``: the leader replays the single-track car trajectory of
 :mod:`sim_world.leader_model` (ignores commands), the followers are kinematic unicycles
@@ -31,12 +31,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.params import ParameterError
-from formation_ctrl.schemes.consensus.controller import (PARAMETERS, controller_from_params,
-                                                         resolve_params)
+from formation_ctrl.schemes.consensus import SCHEME
+from formation_ctrl.schemes.consensus.controller import PARAMETERS, controller_from_params, resolve_params
 from sim_world.recorded_leader import world_leader
-from sim_world.scenario import field_error as _err
-from sim_world.scenario import finite_number as _num
-from sim_world.scheme import Setup
+from sim_world.scenario_fields import field_error as _err
+from sim_world.scenario_fields import finite_number as _num
+from sim_world.setup import Setup
 from sim_world.vehicles import PlanarWorld, Unicycle
 
 GRAPHS = ("chain", "complete", "none", "explicit")
@@ -140,10 +140,10 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     def make_world() -> PlanarWorld:
         return PlanarWorld(refs, {leader_name: traj.sample}, names, Unicycle(), init, dt, t_start)
 
-    return Setup(scenario=scenario, dt=dt, t_start=t_start,
+    return Setup(scenario=scenario, scheme=SCHEME, dt=dt, t_start=t_start,
                  n_steps=int(round((t_end - t_start) / dt)), world_vehicles=list(refs),
                  follower_names=names, reference_names=list(refs), make_world=make_world,
                  make_controller=lambda n: controller_from_params(controller_params(n)),
-                 controller_params=controller_params,
-                 extra={"leader_trajectory": traj, "initial_states": init,
-                        "offsets": dict(zip(names, offsets)), "neighbors": neighbors})
+                 controller_params=controller_params, leader_trajectory=traj,
+                 extra={"initial_states": init, "offsets": dict(zip(names, offsets)),
+                        "neighbors": neighbors})

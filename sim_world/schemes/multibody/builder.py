@@ -1,7 +1,9 @@
-"""Scheme ``multibody``: constraint-force leader–follower formation of dynamic cars (seed 000 §5.3).
+"""World builder of ``multibody``: constraint-force leader–follower formation of dynamic cars
+(seed 000 §5.3).
 
 Spec: MULTIBODY_CONSTRAINT_FORMATION.md (§7 scenario). The world vehicles are
-``["leader", f1, ..., fn]``, and each one is a dynamic planar car (:mod:`formation_ctrl.vehicle_models`),
+``["leader", f1, ..., fn]``, and each one is a dynamic planar car
+(:mod:`formation_ctrl.schemes.multibody.vehicle_model`),
 integrated with fixed-step RK4 (``world.substeps`` per dt, vectorized over the followers). The
 leader is the nominal linear-tyre single-track car driven by its programme (§7). It tracks the
 speed reference exactly through F_x, ignores commands, and its pose is the only reference
@@ -18,43 +20,38 @@ Scenario sections (see ``scenarios/v_shape_multibody.yaml``):
   not know.
 * ``world``: ``substeps`` (RK4 sub-steps per dt; dt/substeps <= 0.01 s, i.e. >= 100 Hz).
 * ``leader``: ``speed: {mean, amplitude, period}`` and ``steering: [{t0, t1, amplitude}]`` (the
-  data of :class:`formation_ctrl.vehicle_models.LeaderProgramme`). At t = 0 the leader is at (0, 0) with
-  heading 0, and it drives straight before its first steering pulse. For ``t_start < 0``
-  (pre-init) it starts where its programme puts it at t_start.
+  data of :class:`formation_ctrl.schemes.multibody.vehicle_model.LeaderProgramme`). At t = 0 the
+  leader is at (0, 0) with heading 0, and it drives straight before its first steering pulse.
+  For ``t_start < 0`` (pre-init) it starts where its programme puts it at t_start.
 * ``followers``: a list of ``{name, offset: [x, y], initial_error: [x, y], initial_speed}``. The
   offset is the commanded slot in the leader frame (m). ``initial_error`` is the position error
   of P from its slot at t = 0 in the leader frame (m), and ``initial_speed`` is u at t = 0 (m/s).
   At t = 0 the heading is 0 and v = r = 0. For t_start < 0 the followers drive straight at
   constant speed ("hold") and reach these states at t = 0.
-* ``controller``: parameters of :data:`formation_ctrl.schemes.multibody.controller.PARAMETERS` for
-every follower
-  (nested mappings are flattened with dots, e.g. ``gains: {kp: 1}``).
+* ``controller``: parameters of :data:`formation_ctrl.schemes.multibody.controller.PARAMETERS`
+  for every follower (nested mappings are flattened with dots, e.g. ``gains: {kp: 1}``).
 * ``presets``: ``{name: {controller overrides}}``, and ``default_preset``.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.evaluation.metrics import settle_time_below
-from formation_ctrl.geometry import wrap
-from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
 from formation_ctrl.params import ParameterError, validate_params
 from formation_ctrl.pose import from_planar, planar_twist
-from formation_ctrl import vehicle_models as dyn
-from sim_world.scheme import Setup
-
-from sim_world.scenario import field_error as _err
-from sim_world.scenario import finite_number as _num
-from sim_world.scenario import mapping
+from formation_ctrl.schemes.multibody import SCHEME
+from formation_ctrl.schemes.multibody import vehicle_model as dyn
+from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
+from sim_world.scenario_fields import field_error as _err
+from sim_world.scenario_fields import finite_number as _num
+from sim_world.scenario_fields import mapping
+from sim_world.setup import Setup
 
 _PARAM_NAMES = {s.name for s in PARAMETERS}
 _VEHICLE_KEYS = ("m", "iz", "lf", "lr", "cf", "cr", "ca", "fr", "g")
 _DERIVED = {"dt", "control_start", "initial_speed", "spec.offset", "spec.reference"}
-
 
 
 
@@ -270,90 +267,12 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         return MultibodyWorld(t_start, dt, substeps, nominal, prog, leader_x0, plant,
                               np.array(x0s), [fully] * len(names))
 
-    return Setup(scenario=dict(scenario), dt=dt, t_start=t_start, n_steps=n_steps,
+    return Setup(scenario=dict(scenario), scheme=SCHEME, dt=dt, t_start=t_start, n_steps=n_steps,
                  world_vehicles=[leader_name] + names, follower_names=names,
                  reference_names=[leader_name], make_world=make_world,
                  make_controller=lambda n: controller_from_params(controller_params(n)),
-                 controller_params=controller_params,
+                 controller_params=controller_params, preset=preset_name,
                  command_kind="wrench" if fully else "drive",
-                 extra={"preset": preset_name, "programme": prog, "nominal": nominal,
+                 extra={"programme": prog, "nominal": nominal,
                         "plant": plant, "offsets": {n: o for n, o in zip(names, offsets)},
                         "lookahead": float(checked["lookahead"]), "fully_actuated": fully})
-
-
-# --------------------------------------------------------------------------- evaluation
-
-def formation_errors(setup: Setup, planar_poses: np.ndarray) -> np.ndarray:
-    """Distance (m) ``(K, n_followers)`` of each P_i from its commanded slot (spec §9 metric).
-
-    Args:
-        planar_poses: ``(K, n_vehicles, 3)`` [x, y, psi] in the order of ``setup.world_vehicles``.
-    """
-    ell = setup.extra["lookahead"]
-    lead = planar_poses[:, 0]
-    c, s = np.cos(lead[:, 2]), np.sin(lead[:, 2])
-    out = []
-    for j, name in enumerate(setup.follower_names):
-        lx, ly = setup.extra["offsets"][name]
-        slot = lead[:, :2] + np.stack([c * lx - s * ly, s * lx + c * ly], axis=-1)
-        f = planar_poses[:, j + 1]
-        pt = f[:, :2] + ell * np.stack([np.cos(f[:, 2]), np.sin(f[:, 2])], axis=-1)
-        out.append(np.linalg.norm(pt - slot, axis=-1))
-    return np.stack(out, axis=-1)
-
-
-def summarize(setup: Setup, run: dict[str, Any], steady_from: float = 10.0) -> dict[str, float]:
-    """Spec §9 figures of a run (``sim_world.offline.run_offline`` output), over t >= 0.
-
-    Keys: peak_error, t_01 (s, error < 0.1 m from then on; NaN = never), t_001, steady_max,
-    steady_rms, error_end, ax_min/ax_max (m/s^2; car a_x or X/m), delta_min/delta_max (all, rad),
-    delta_min_steady/delta_max_steady, delta_rate_max (rad/s; includes the engagement at t = 0),
-    delta_rate_max_engaged (t >= 0.1 s), slip_max (rad, max |front/rear slip angle| of the
-    followers; command delta used as the wheel angle), heading_offset_steady (rad, max
-    |psi_i - psi_L| for t >= steady_from), lat_acc_max (m/s^2, |v' + u r|),
-    lateral_force_per_mass_max |Y/m| and yaw_moment_per_inertia_max |N/I_z| (fully actuated),
-    saturated (any limit active at any step).
-    """
-    t = run["t"]
-    sel = t >= -1e-9
-    err = formation_errors(setup, run["planar"])[sel]
-    tt = t[sel]
-    worst = err.max(axis=1)
-    steady = tt >= steady_from - 1e-9
-    cmd = run["commands"][sel]
-    fully = setup.extra["fully_actuated"]
-    ax = cmd[:, :, 0] / (setup.extra["nominal"].m if fully else 1.0)
-    delta = np.zeros_like(ax) if fully else cmd[:, :, 1]
-    engaged = tt >= 0.1 - 1e-9
-    tw = run["twists"][sel]
-    u, v, r = tw[:, 1:, 0], tw[:, 1:, 1], tw[:, 1:, 5]
-    nom = setup.extra["nominal"]
-    us = np.maximum(u, 1.0)
-    slip_f = delta - np.arctan2(v + nom.lf * r, us)
-    slip_r = -np.arctan2(v - nom.lr * r, us)
-    heading = run["planar"][sel][:, 1:, 2] - run["planar"][sel][:, :1, 2]
-    heading = wrap(heading)
-    # body-frame lateral acceleration a_y = v' + u r of the followers (central differences)
-    lat = np.gradient(v, tt, axis=0) + u * r
-    sat = np.zeros(1, bool)
-    for key in ("status.steering_saturated", "status.speed_saturated"):
-        if key in run:
-            sat = sat | np.any(run[key][sel])
-    return {
-        "peak_error": float(worst.max()),
-        "t_01": settle_time_below(tt, worst, 0.1, -math.inf),
-        "t_001": settle_time_below(tt, worst, 0.01, -math.inf),
-        "steady_max": float(err[steady].max()), "steady_rms": float(np.sqrt(np.mean(err[steady] ** 2))),
-        "error_end": float(worst[-1]),
-        "ax_min": float(ax.min()), "ax_max": float(ax.max()),
-        "delta_min": float(delta.min()), "delta_max": float(delta.max()),
-        "delta_min_steady": float(delta[steady].min()), "delta_max_steady": float(delta[steady].max()),
-        "delta_rate_max": float(np.abs(np.diff(delta, axis=0)).max() / setup.dt),
-        "delta_rate_max_engaged": float(np.abs(np.diff(delta[engaged], axis=0)).max() / setup.dt),
-        "slip_max": float(max(np.abs(slip_f).max(), np.abs(slip_r).max())),
-        "heading_offset_steady": float(np.abs(heading[steady]).max()),
-        "lat_acc_max": float(np.abs(lat).max()),
-        "lateral_force_per_mass_max": float(np.abs(cmd[:, :, 1]).max() / nom.m) if fully else 0.0,
-        "yaw_moment_per_inertia_max": float(np.abs(cmd[:, :, 5]).max() / nom.iz) if fully else 0.0,
-        "saturated": bool(sat.any()),
-    }

@@ -1,4 +1,4 @@
-"""Scheme ``nn_leader_follower``: NN adaptive leader–follower formation (seed 000 §5.2).
+"""World builder of ``nn_leader_follower``: NN adaptive leader–follower formation (seed 000 §5.2).
 
 World vehicles ``[leader, f1, ..., fn]``: the leader replays its precomputed single-track
 trajectory (:mod:`sim_world.leader_model`, ignores commands), the followers are kinematic
@@ -30,20 +30,22 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.geometry import v_shape_specs
-from formation_ctrl.schemes.nn_leader_follower.controller import (
-    PARAM_NAMES, PARAMETERS, PRESETS, NNAdaptivePoseBatch, controller_from_params, resolve_params)
 from formation_ctrl.params import ParameterError
-from sim_world.leader_model import LeaderTrajectory
+from formation_ctrl.schemes.nn_leader_follower import SCHEME
+from formation_ctrl.schemes.nn_leader_follower.controller import (
+    PARAM_NAMES,
+    PARAMETERS,
+    PRESETS,
+    controller_from_params,
+    resolve_params,
+)
+from formation_ctrl.schemes.nn_leader_follower.geometry import v_shape_specs
 from sim_world.recorded_leader import world_leader
-from sim_world.scheme import Setup
+from sim_world.scenario_fields import field_error as _err
+from sim_world.scenario_fields import finite_number as _num
+from sim_world.scenario_fields import mapping as _mapping
+from sim_world.setup import Setup
 from sim_world.vehicles import PlanarWorld, Unicycle
-
-from sim_world.scenario import field_error as _err
-from sim_world.scenario import finite_number as _num
-from sim_world.scenario import mapping as _mapping
-
-
 
 
 def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[float, float]]:
@@ -87,7 +89,9 @@ def _spec_value(param: str, value: Any, field: str) -> float:
         raise _err(field, str(err).partition(": ")[2]) from None
 
 
-def _initial_state(leader: np.ndarray, init: Mapping[str, Any], field: str) -> np.ndarray:
+def initial_state(leader: np.ndarray, init: Mapping[str, Any], field: str) -> np.ndarray:
+    """A follower's initial [x, y, psi] (map) of its ``initial`` section: x, y in the leader's
+    axes (m), ``heading`` at_leader or a yaw relative to the leader's (rad)."""
     xr, yr = _num(init.get("x"), field + ".x"), _num(init.get("y"), field + ".y")
     c, s = math.cos(leader[2]), math.sin(leader[2])
     x, y = leader[0] + c * xr - s * yr, leader[1] + s * xr + c * yr
@@ -126,7 +130,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         raise _err("followers", "vehicle names must be unique")
     specs = _follower_specs(scenario, followers)
     leader0 = traj.sample(t_start)[0]
-    init = np.array([_initial_state(leader0, _mapping(f.get("initial"), f"followers.{i}.initial",
+    init = np.array([initial_state(leader0, _mapping(f.get("initial"), f"followers.{i}.initial",
                                                       {}), f"followers.{i}.initial")
                      for i, f in enumerate(followers)])
 
@@ -161,16 +165,9 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
         return PlanarWorld(world_vehicles, {leader_name: traj.sample}, names, Unicycle(),
                            init, dt, t_start)
 
-    return Setup(scenario=scenario, dt=dt, t_start=t_start,
+    return Setup(scenario=scenario, scheme=SCHEME, dt=dt, t_start=t_start,
                  n_steps=int(round((t_end - t_start) / dt)), world_vehicles=world_vehicles,
                  follower_names=names, reference_names=[leader_name], make_world=make_world,
                  make_controller=make_controller, controller_params=controller_params,
-                 extra={"leader_trajectory": traj, "specs": by_name, "preset": preset,
-                        "initial_states": init,
-                        "make_batch_controller": lambda: NNAdaptivePoseBatch(
-                            [controller_params(n) for n in names])})
-
-
-def leader_truth(setup: Setup) -> LeaderTrajectory:
-    """The precomputed leader trajectory of a setup (t >= 0 samples)."""
-    return setup.extra["leader_trajectory"]
+                 preset=preset, leader_trajectory=traj,
+                 extra={"specs": by_name, "initial_states": init})

@@ -1,4 +1,4 @@
-"""Monte-Carlo hooks of ``nn_leader_follower`` (simulator side): :data:`HOOKS`.
+"""Monte-Carlo perturbations of ``nn_leader_follower``: :data:`HOOKS`.
 
 What the randomizations mean here:
 
@@ -27,17 +27,23 @@ from typing import Any
 
 import numpy as np
 
+from formation_ctrl.evaluation import metrics as M
 from formation_ctrl.geometry import unicycle_arc
 from formation_ctrl.pose import from_planar, planar
-from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch
-from formation_ctrl.schemes.nn_leader_follower.world import _initial_state
-from formation_ctrl.evaluation import metrics as M
-from sim_world.leader_model import (leader_config, sample_trajectories, scaled_leader_section,
-                                    simulate_leader_batch)
 from formation_ctrl.runtime.health import HealthLimits, HealthMonitor
-from sim_world.monte_carlo import (BatchedMeasurement, BatchMetrics, MCConfig, MonteCarloHooks,
-                                   Progress, Variants)
-from sim_world.scheme import Setup
+from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch
+from sim_world.leader_model import (
+    leader_config,
+    sample_trajectories,
+    scaled_leader_section,
+    simulate_leader_batch,
+)
+from sim_world.monte_carlo.config import MCConfig
+from sim_world.monte_carlo.hooks import MonteCarloHooks, Progress
+from sim_world.monte_carlo.metrics import BatchMetrics
+from sim_world.monte_carlo.variants import BatchedMeasurement, Variants
+from sim_world.schemes.nn_leader_follower.builder import initial_state
+from sim_world.setup import Setup
 from sim_world.vehicles import LagUnicycle, PlanarWorld, lag_coefficients, lag_unicycle_step
 
 
@@ -49,13 +55,13 @@ def variant_scenario(scenario: dict[str, Any], setup: Setup, var: Variants,
     sc["leader"] = {**scaled_leader_section(sc["leader"], var.acceleration_scale[i],
                                             var.steering_scale[i], var.stiffness_scale[i])}
     if np.any(var.position_offset[i] != 0) or np.any(var.heading_offset[i] != 0):
-        lead = [float(v) for v in setup.extra["leader_trajectory"].sample(setup.t_start)[0]]
+        lead = [float(v) for v in setup.leader_trajectory.sample(setup.t_start)[0]]
         for j, f in enumerate(sc["followers"]):
             init = dict(f.get("initial", {}))
             init["x"] = float(init["x"]) + float(var.position_offset[i, j, 0])
             init["y"] = float(init["y"]) + float(var.position_offset[i, j, 1])
             if init.get("heading", "at_leader") == "at_leader":
-                psi = _initial_state(lead, init, f"followers.{j}.initial")[2]
+                psi = initial_state(lead, init, f"followers.{j}.initial")[2]
                 rel = float(psi) - lead[2]
             else:
                 rel = float(init["heading"])
@@ -70,7 +76,7 @@ def variant_setup(vs: Setup, var: Variants, i: int) -> Setup:
         return vs
     init = np.concatenate([vs.extra["initial_states"], np.zeros((len(vs.follower_names), 1))],
                           axis=1)
-    traj = vs.extra["leader_trajectory"]
+    traj = vs.leader_trajectory
     lname = vs.reference_names[0]
     model = LagUnicycle(var.yaw_rate_lag[i])
     names, dt, t0 = list(vs.world_vehicles), vs.dt, vs.t_start
@@ -84,7 +90,7 @@ def variant_setup(vs: Setup, var: Variants, i: int) -> Setup:
 # --------------------------------------------------------------------------------------------
 
 def _can_batch(setup: Setup) -> bool:
-    return "leader_trajectory" in setup.extra and "initial_states" in setup.extra
+    return setup.leader_trajectory is not None and "initial_states" in setup.extra
 
 
 def _initial_states(setup: Setup, var: Variants) -> np.ndarray:
@@ -95,14 +101,14 @@ def _initial_states(setup: Setup, var: Variants) -> np.ndarray:
     moved = np.any(var.position_offset != 0, axis=(1, 2)) | np.any(var.heading_offset != 0, 1)
     if not moved.any():
         return out
-    lead = setup.extra["leader_trajectory"].sample(setup.t_start)[0]
+    lead = setup.leader_trajectory.sample(setup.t_start)[0]
     followers = setup.scenario["followers"]
     for i in np.flatnonzero(moved):
         for j, f in enumerate(followers):
             init = dict(f.get("initial", {}))
             init["x"] = float(init["x"]) + var.position_offset[i, j, 0]
             init["y"] = float(init["y"]) + var.position_offset[i, j, 1]
-            out[i, j] = _initial_state(lead, init, f"followers.{j}.initial")
+            out[i, j] = initial_state(lead, init, f"followers.{j}.initial")
             out[i, j, 2] += var.heading_offset[i, j]
     return out
 
@@ -113,7 +119,7 @@ def _leaders(setup: Setup, var: Variants, times: np.ndarray
     variant index ``(N,)``. The nominal variant uses the scheme's own trajectory."""
     keys = np.stack([var.acceleration_scale, var.steering_scale, var.stiffness_scale], 1)
     uniq, index = np.unique(keys, axis=0, return_inverse=True)
-    traj = setup.extra["leader_trajectory"]
+    traj = setup.leader_trajectory
     states = np.empty((len(uniq), len(traj.t), 3))
     nus = np.empty_like(states)
     nominal = np.all(uniq == 1.0, axis=1)
@@ -135,7 +141,7 @@ def _leaders(setup: Setup, var: Variants, times: np.ndarray
 def run_batched(setup: Setup, cfg: MCConfig, var: Variants,
                 progress: Progress | None = None, record: bool = False) -> dict[str, Any]:
     """All variants of a setup of this scheme stepped together (the hooks' batched runner,
-    called through :func:`sim_world.monte_carlo.run_batched`).
+    called through :func:`sim_world.monte_carlo.runner.run_batched`).
 
     Loop order per step k equals :func:`run_offline`: poses of step k (through the quaternion
     form) -> measurement (noise, delay) -> one :class:`NNAdaptiveBatch` step for all

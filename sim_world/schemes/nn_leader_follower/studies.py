@@ -1,4 +1,5 @@
-"""The spec §15 table row of the ``nn_leader_follower`` scheme (NN_ADAPTIVE_LEADER_FOLLOWER).
+"""Studies of ``nn_leader_follower``: the spec §15 table row of an offline run
+(NN_ADAPTIVE_LEADER_FOLLOWER).
 
 Combines the generic metrics of :mod:`formation_ctrl.evaluation.metrics` for a
 :func:`sim_world.offline.run_offline` result of this scheme (its status arrays: commanded and
@@ -12,19 +13,26 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from formation_ctrl.evaluation.metrics import (first_time_below, position_error_leader_axes,
-                                               rms_over, settle_time_below, spec_errors,
-                                               window_max, window_min, worst_norm)
-from formation_ctrl.geometry import leader_term
+from formation_ctrl.evaluation.metrics import (
+    first_time_below,
+    position_error_leader_axes,
+    rms_over,
+    settle_time_below,
+    spec_errors,
+    window_max,
+    window_min,
+    worst_norm,
+)
+from formation_ctrl.slots import leader_term
 
 
 def _stack2(run: Mapping[str, Any], a: str, b: str) -> np.ndarray:
     return np.stack([np.asarray(run[a], float), np.asarray(run[b], float)], axis=-1)
 
 
-def nn_leader_follower_summary(run: Mapping[str, Any], t_ss: float = 15.0, t_post: float = 21.0,
-                               thresholds: Sequence[float] = (0.1, 0.01), t_rms: float = 5.0,
-                               t_speed: float = 2.0) -> dict[str, float]:
+def spec_row(run: Mapping[str, Any], t_ss: float = 15.0, t_post: float = 21.0,
+             thresholds: Sequence[float] = (0.1, 0.01), t_rms: float = 5.0,
+             t_speed: float = 2.0) -> dict[str, float]:
     """The spec §15 table row of an offline run of the ``nn_leader_follower`` scheme.
 
     Keys: ``first<thr`` / ``settle<thr`` (s, from t >= 0), ``max_ss`` and ``max_post`` (worst

@@ -1,4 +1,4 @@
-"""Monte-Carlo hooks of ``virtual_leader`` (simulator side): :data:`HOOKS`.
+"""Monte-Carlo perturbations of ``virtual_leader``: :data:`HOOKS`.
 
 * ``initial_pose``: the offsets are added to the followers' ``x``, ``y`` and ``heading``
   columns (map frame).
@@ -12,8 +12,10 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-from sim_world.monte_carlo import MCConfig, MonteCarloHooks, Variants
-from sim_world.scheme import Setup
+from sim_world.monte_carlo.config import MCConfig
+from sim_world.monte_carlo.hooks import MonteCarloHooks
+from sim_world.monte_carlo.variants import Variants
+from sim_world.setup import Setup
 
 
 def variant_scenario(scenario: dict[str, Any], setup: Setup, var: Variants,

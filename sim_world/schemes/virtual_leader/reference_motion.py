@@ -50,7 +50,7 @@ def _vec(cfg: Mapping[str, Any], key: str, field: str, n: int) -> np.ndarray:
 
 
 class VirtualLeaderMotion:
-    """Motion of VL1 and VL2 (spec §6), a :class:`sim_world.scheme.ReferenceSource`.
+    """Motion of VL1 and VL2 (spec §6), a :class:`sim_world.setup.ReferenceSource`.
 
     VL1 is a unicycle with constant speed ``u1`` (m/s), constant flight-path angle ``pitch``
     (rad, nose-up; 0 in 2-D) and yaw rate ``r1(t) = bias + amplitude sin(frequency t + phase)``.

@@ -1,7 +1,6 @@
 """Scheme ``tiny``: proportional go-to-slot formation of unicycles, shipped by a package of its
-own and found by formation_ctrl through the ``formation_ctrl.schemes`` entry point.
-
-``controller`` is the vehicle side, ``world`` the simulator side (loaded lazily, by name).
+own and found through the entry points ``formation_ctrl.schemes`` (this, the vehicle side:
+``controller``) and ``sim_world.schemes`` (:mod:`tiny_scheme.sim`, the simulator side).
 """
 
 from __future__ import annotations
@@ -9,4 +8,4 @@ from __future__ import annotations
 from formation_ctrl.schemes.contract import scheme_folder
 
 SCHEME = scheme_folder(__name__, "tiny", spec_kind="body_offset",
-                       summary="proportional go-to-slot formation of unicycles (entry point)")
+                       description="proportional go-to-slot formation of unicycles (entry point)")

@@ -17,19 +17,21 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.geometry import wrap
-from formation_ctrl.params import ParameterError, ParamSpec, validate_params
+from formation_ctrl.params import ParamSpec, check_update, validate_params
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes.contract import ControllerBase
+from formation_ctrl.slots import BODY_OFFSET, body_offset_slot
 
 PARAMETERS = [
     ParamSpec("vehicle", "t1", "name of the controlled vehicle (status only)"),
     ParamSpec("dt", 0.05, "control step (s)", 1e-4, 1.0),
     ParamSpec("spec.offset", [-1.0, 0.0, 0.0], "slot offset [x, y, z] (m, leader body frame; z "
-              "ignored)", -1e3, 1e3, length=3),
-    ParamSpec("gain.speed", 1.0, "k_v (1/s)", 0.0, 100.0),
-    ParamSpec("gain.lateral", 2.0, "k_y (1/(m s))", 0.0, 100.0),
-    ParamSpec("gain.heading", 1.0, "k_psi (1/s)", 0.0, 100.0),
-    ParamSpec("limits.speed", 1.5, "|v| limit (m/s)", 1e-3, 100.0),
-    ParamSpec("limits.yaw_rate", 1.5, "|omega| limit (rad/s)", 1e-3, 100.0),
+              "ignored)", -1e3, 1e3, length=3, runtime=True),
+    ParamSpec("gain.speed", 1.0, "k_v (1/s)", 0.0, 100.0, runtime=True),
+    ParamSpec("gain.lateral", 2.0, "k_y (1/(m s))", 0.0, 100.0, runtime=True),
+    ParamSpec("gain.heading", 1.0, "k_psi (1/s)", 0.0, 100.0, runtime=True),
+    ParamSpec("limits.speed", 1.5, "|v| limit (m/s)", 1e-3, 100.0, runtime=True),
+    ParamSpec("limits.yaw_rate", 1.5, "|omega| limit (rad/s)", 1e-3, 100.0, runtime=True),
 ]
 
 
@@ -38,7 +40,7 @@ def controller_from_params(params: Mapping[str, Any]) -> "GoToSlot":
     return GoToSlot(validate_params(PARAMETERS, params))
 
 
-class GoToSlot:
+class GoToSlot(ControllerBase):
     """One follower; reference_poses[0] is the leader."""
 
     def __init__(self, params: dict[str, Any]) -> None:
@@ -46,9 +48,8 @@ class GoToSlot:
         self._status: dict[str, Any] = {}
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
-        """Any parameter but ``vehicle`` can change at runtime (all-or-nothing)."""
-        if "vehicle" in changed:
-            raise ParameterError("parameter 'vehicle' is fixed")
+        """Any parameter but ``vehicle`` and ``dt`` can change at runtime (all-or-nothing)."""
+        check_update(PARAMETERS, self.params, changed)
         self.params = validate_params(PARAMETERS, {**self.params, **changed})
 
     def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray) -> np.ndarray:
@@ -57,15 +58,14 @@ class GoToSlot:
         lead = planar(np.asarray(reference_poses, float)[0])
         own = planar(np.asarray(own_pose, float))
         d = np.asarray(p["spec.offset"][:2], float)
-        cl, sl = math.cos(lead[2]), math.sin(lead[2])
-        slot = lead[:2] + [cl * d[0] - sl * d[1], sl * d[0] + cl * d[1]]
+        slot = body_offset_slot(lead, d)
         c, s = math.cos(own[2]), math.sin(own[2])
         gx, gy = slot - own[:2]
         ex, ey = c * gx + s * gy, -s * gx + c * gy
         v = float(np.clip(p["gain.speed"] * ex, -p["limits.speed"], p["limits.speed"]))
         w = float(np.clip(p["gain.lateral"] * ey + p["gain.heading"] * wrap(lead[2] - own[2]),
                           -p["limits.yaw_rate"], p["limits.yaw_rate"]))
-        spec = {"kind": 2, "reference": "leader", "offset": [float(d[0]), float(d[1]), 0.0]}
+        spec = {"kind": BODY_OFFSET, "reference": "leader", "offset": [float(d[0]), float(d[1]), 0.0]}
         self._status = {"controller": "tiny", "commanded": spec, "desired": spec,
                         "position_error": float(math.hypot(gx, gy)), "commanded_speed": v,
                         "commanded_yaw_rate": w}

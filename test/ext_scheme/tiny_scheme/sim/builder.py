@@ -13,13 +13,16 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl.params import validate_params
-from sim_world.scheme import Setup
+from sim_world.setup import Setup
 from sim_world.vehicles import PlanarWorld, Unicycle
+
+from tiny_scheme import SCHEME
 from tiny_scheme.controller import PARAMETERS, controller_from_params
 
 
 def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
-    """Setup of a ``tiny`` scenario (no presets; raises ValueError/KeyError on bad input)."""
+    """Setup of a ``tiny`` scenario (no presets; a well-formed scenario is assumed: the example
+    checks nothing, so bad input shows up as an internal error of its builder)."""
     dt, t_start, t_end = float(scenario["dt"]), float(scenario["t_start"]), float(scenario["t_end"])
     lead = scenario.get("leader", {})
     name, speed = str(lead.get("name", "leader")), float(lead.get("speed", 0.5))
@@ -36,7 +39,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                                             "spec.offset": [float(off[0]), float(off[1]), 0.0]})
 
     vehicles = [name] + names
-    return Setup(scenario=scenario, dt=dt, t_start=t_start,
+    return Setup(scenario=scenario, scheme=SCHEME, dt=dt, t_start=t_start,
                  n_steps=int(round((t_end - t_start) / dt)), world_vehicles=vehicles,
                  follower_names=names, reference_names=[name],
                  make_world=lambda: PlanarWorld(vehicles, {name: leader}, names, Unicycle(), init,
