@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_ctrl.schemes.contract import ControllerBase
 from formation_ctrl.pose import from_planar
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup, StepInputs
 from formation_ctrl.runtime.follower import START_WAIT_NS
 from formation_ctrl.schemes import get_scheme
+from formation_ctrl.schemes.contract import ControllerBase
 from sim_world.scenario import build_setup, load_scenario
 
 from support.scripted import BAD_POSES, DT, DT_NS, MiniWorld, bad_pose, straight

@@ -10,6 +10,7 @@ import pytest
 
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
+from formation_ctrl.schemes.multibody import car, estimator, solver
 from formation_ctrl.schemes.multibody import controller as mb
 from formation_ctrl.schemes.multibody import vehicle_model as dyn
 from formation_ctrl.slots import body_offset_slot_rates
@@ -17,7 +18,9 @@ from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
 from sim_world.schemes.multibody.studies import spec_figures as summarize
 
-MODEL = mb.DesignModel()
+from support.analysis import actuated_solve
+
+MODEL = car.DesignModel()
 RNG = np.random.default_rng(7)
 
 
@@ -33,16 +36,16 @@ def _state():
 def test_jacobian_matches_finite_differences(ell):
     eta, eta_dot = _state()
     h = np.array([3.0, 1.0])
-    w = mb.jacobian(eta, ell, heading=True)
+    w = solver.jacobian(eta, ell, heading=True)
     eps = 1e-6
-    fd = np.column_stack([(mb.constraint(eta + eps * e, h, ell, 0.1)
-                           - mb.constraint(eta - eps * e, h, ell, 0.1)) / (2 * eps)
+    fd = np.column_stack([(solver.constraint(eta + eps * e, h, ell, 0.1)
+                           - solver.constraint(eta - eps * e, h, ell, 0.1)) / (2 * eps)
                           for e in np.eye(3)])
     np.testing.assert_allclose(w, fd, atol=1e-8)
     # W' eta' = d/dt(W(eta(t))) eta'
-    dw = (mb.jacobian(eta + eps * eta_dot, ell, True)
-          - mb.jacobian(eta - eps * eta_dot, ell, True)) / (2 * eps)
-    np.testing.assert_allclose(mb.jacobian_dot_eta_dot(eta, eta_dot, ell, True), dw @ eta_dot, atol=1e-6)
+    dw = (solver.jacobian(eta + eps * eta_dot, ell, True)
+          - solver.jacobian(eta - eps * eta_dot, ell, True)) / (2 * eps)
+    np.testing.assert_allclose(solver.jacobian_dot_eta_dot(eta, eta_dot, ell, True), dw @ eta_dot, atol=1e-6)
 
 
 def test_slot_derivatives_match_finite_differences():
@@ -71,12 +74,12 @@ def test_slot_derivatives_match_finite_differences():
 def test_inertial_transformation_cancels_coriolis():
     """§4: with M = diag(m, m, Iz), M_eta = M and n_eta = R (n without Coriolis)."""
     eta, eta_dot = _state()
-    nu = mb.rot3(eta[2]).T @ eta_dot
-    m_eta, n_eta = mb.n_inertial(eta, eta_dot, MODEL.n_body(nu), MODEL.mass_matrix)
+    nu = car.rot3(eta[2]).T @ eta_dot
+    m_eta, n_eta = car.n_inertial(eta, eta_dot, MODEL.n_body(nu), MODEL.mass_matrix)
     np.testing.assert_allclose(m_eta, MODEL.mass_matrix, atol=1e-9)
     u, v, r = nu
     no_coriolis = MODEL.n_body(nu) - np.array([-MODEL.m * v * r, MODEL.m * u * r, 0.0])
-    np.testing.assert_allclose(n_eta, mb.rot3(eta[2]) @ no_coriolis, rtol=1e-12, atol=1e-8)
+    np.testing.assert_allclose(n_eta, car.rot3(eta[2]) @ no_coriolis, rtol=1e-12, atol=1e-8)
 
 
 def test_design_model_equals_linear_plant():
@@ -94,10 +97,10 @@ def test_design_model_equals_linear_plant():
 
 def _terms(ell, heading):
     eta, eta_dot = _state()
-    nu = mb.rot3(eta[2]).T @ eta_dot
-    m_eta, n_eta = mb.n_inertial(eta, eta_dot, MODEL.n_body(nu), MODEL.mass_matrix)
-    w = mb.jacobian(eta, ell, heading)
-    wd = mb.jacobian_dot_eta_dot(eta, eta_dot, ell, heading)
+    nu = car.rot3(eta[2]).T @ eta_dot
+    m_eta, n_eta = car.n_inertial(eta, eta_dot, MODEL.n_body(nu), MODEL.mass_matrix)
+    w = solver.jacobian(eta, ell, heading)
+    wd = solver.jacobian_dot_eta_dot(eta, eta_dot, ell, heading)
     p = w.shape[0]
     hdd = RNG.normal(size=p)
     c, c_dot = RNG.normal(size=p), RNG.normal(size=p)
@@ -109,7 +112,7 @@ def test_multiplier_solve_enforces_baumgarte_dynamics(ell):
     eta, eta_dot, nu, m_eta, n_eta, w, wd, hdd, c, c_dot = _terms(ell, heading=True)
     kp, kd = 1.0, 2.0
     tau0 = RNG.normal(size=3) * 100
-    lam = mb.multiplier_solve(w, m_eta, tau0, n_eta, wd, -hdd, c, c_dot, kp, kd)
+    lam = solver.multiplier_solve(w, m_eta, tau0, n_eta, wd, -hdd, c, c_dot, kp, kd)
     eta_ddot = np.linalg.solve(m_eta, tau0 - n_eta - w.T @ lam)
     c_ddot = w @ eta_ddot + wd - hdd
     np.testing.assert_allclose(c_ddot, -kd * c_dot - kp * c, atol=1e-10)
@@ -118,10 +121,10 @@ def test_multiplier_solve_enforces_baumgarte_dynamics(ell):
 @pytest.mark.parametrize("ell", [0.0, 2.0, 5.0])
 def test_actuated_solve_equals_closed_form_and_enforces_constraint(ell):
     eta, eta_dot, nu, m_eta, n_eta, w, wd, hdd, c, c_dot = _terms(ell, heading=False)
-    rb = mb.rot3(eta[2]) @ MODEL.input_matrix
-    mu = mb.actuated_solve(w, m_eta, rb, n_eta, wd, hdd, c, c_dot, 1.0, 2.0)
-    a_des = mb.rot2(eta[2]).T @ (hdd - 2.0 * c_dot - 1.0 * c)
-    closed = mb.car_command(a_des, nu, MODEL, ell, nu[0])
+    rb = car.rot3(eta[2]) @ MODEL.input_matrix
+    mu = actuated_solve(w, m_eta, rb, n_eta, wd, hdd, c, c_dot, 1.0, 2.0)
+    a_des = car.rot2(eta[2]).T @ (hdd - 2.0 * c_dot - 1.0 * c)
+    closed = car.car_command(a_des, nu, MODEL, ell, nu[0])
     np.testing.assert_allclose(mu, closed, rtol=1e-9, atol=1e-9)
     eta_ddot = np.linalg.solve(m_eta, rb @ mu - n_eta)
     np.testing.assert_allclose(w @ eta_ddot + wd - hdd, -2.0 * c_dot - c, atol=1e-9)
@@ -139,7 +142,7 @@ def test_command_filter_is_exact():
 
 
 def test_leader_kalman_tracks_cubic_motion():
-    kf = mb.LeaderKalman((0.01, 0.01, 0.001), (30.0, 30.0, 3.0))
+    kf = estimator.LeaderKalman((0.01, 0.01, 0.001), (30.0, 30.0, 3.0))
     for k in range(300):
         t = 0.01 * k
         kf.update(t, np.array([25 * t + 0.2 * t ** 3, 0.5 * t ** 2, 0.01 * t ** 3]))
@@ -222,11 +225,11 @@ def test_naive_projection_is_exact_for_cg_constraint():
     """§6.1: for ell = 0, the fully actuated position-only force with the yaw moment dropped and
     the lateral force realised by steering gives the same (F_x, delta) as the exact law."""
     eta, eta_dot, nu, m_eta, n_eta, w, wd, hdd, c, c_dot = _terms(0.0, heading=False)
-    lam = mb.multiplier_solve(w, m_eta, np.zeros(3), n_eta, wd, -hdd, c, c_dot, 1.0, 2.0)
-    tau = mb.rot3(eta[2]).T @ (-w.T @ lam)
+    lam = solver.multiplier_solve(w, m_eta, np.zeros(3), n_eta, wd, -hdd, c, c_dot, 1.0, 2.0)
+    tau = car.rot3(eta[2]).T @ (-w.T @ lam)
     assert abs(tau[2]) < 1e-9
-    a_des = mb.rot2(eta[2]).T @ (hdd - 2.0 * c_dot - c)
-    fx, delta = mb.car_command(a_des, nu, MODEL, 0.0, nu[0])
+    a_des = car.rot2(eta[2]).T @ (hdd - 2.0 * c_dot - c)
+    fx, delta = car.car_command(a_des, nu, MODEL, 0.0, nu[0])
     np.testing.assert_allclose([fx, delta], [tau[0], tau[1] / MODEL.cf], rtol=1e-9)
 
 

@@ -1,7 +1,8 @@
 """Analytic results of the schemes' papers that the tests check the controllers against (the
-controllers compute them inline): the NN scheme's formation rate [5.4] and underactuated
-inversion [5.6] (seed 000 §5.2), the Lyapunov certificate of the virtual-leader error dynamics
-(spec VIRTUAL_LEADER_FORMATION §5.2, §5.4). Tests import them as
+controllers compute them inline or in closed form): the NN scheme's formation rate [5.4] and
+underactuated inversion [5.6] (seed 000 §5.2), the Lyapunov certificate of the virtual-leader
+error dynamics (spec VIRTUAL_LEADER_FORMATION §5.2, §5.4), the multibody scheme's generic
+actuated solve (spec MULTIBODY_CONSTRAINT_FORMATION §6.1). Tests import them as
 ``from support.analysis import ...``.
 """
 
@@ -69,3 +70,15 @@ def lyapunov_certificate(k0: Sequence[float], k1: Sequence[float]) -> dict[str, 
     lam = np.linalg.eigvalsh(p)
     return {"P": p, "lambda_min": float(lam[0]), "lambda_max": float(lam[-1]),
             "rate": 1.0 / (2.0 * float(lam[-1])), "overshoot": math.sqrt(lam[-1] / lam[0])}
+
+
+def actuated_solve(w: np.ndarray, m_eta: np.ndarray, rb: np.ndarray, n_eta: np.ndarray,
+                   wdot_etadot: np.ndarray, h_ddot: np.ndarray, c: np.ndarray, c_dot: np.ndarray,
+                   kp: float, kd: float) -> np.ndarray:
+    """Actuator values mu ``(k,)`` with the constraint force in range(R B) (§6.1).
+
+    ``(W M^-1 R B) mu = W M^-1 n_eta - W' eta' + h'' - K_d C' - K_p C`` (square: k = p).
+    """
+    lhs = w @ np.linalg.solve(m_eta, rb)
+    rhs = w @ np.linalg.solve(m_eta, n_eta) - wdot_etadot + h_ddot - kd * c_dot - kp * c
+    return np.linalg.solve(lhs, rhs)

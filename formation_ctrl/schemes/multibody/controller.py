@@ -17,9 +17,9 @@ stabilisation). This gives a critically damped error at omega_B = 1 rad/s for K_
   ``(W M_eta^-1 W^T) lambda = W M_eta^-1 (tau0 - n_eta) + W' eta' + gamma + K_d C' + K_p C``,
   ``tau_eta = -W^T lambda``, body force ``tau = R^T tau_eta``.
 * ``variant = "underactuated"`` (§6): the car has only ``mu = [F_x, delta]``. The force is sought
-  in ``range(R B)`` (the closed form of §6.2, which equals the generic solve
-  :func:`actuated_solve`). Heading is left free (zero dynamics, stable for ell > -l_r while
-  driving forward). The lateral force is realised by inverting the front-tyre LPV model:
+  in ``range(R B)`` (the closed form of §6.2, which equals the generic solve of §6.1; the tests
+  check it). Heading is left free (zero dynamics, stable for ell > -l_r while driving forward).
+  The lateral force is realised by inverting the front-tyre LPV model:
   ``delta = (v + l_f r)/u + F_yf*/C_f``. Option ``lateral_law = "steady_state"`` uses §6.4's
   map ``delta = a_y (L + K u^2)/u^2`` instead (comparison only).
 
@@ -92,244 +92,24 @@ the own heading (car).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from formation_ctrl.geometry import wrap
-from formation_ctrl.params import ParameterError, ParamSpec, check_update, validate_params
+from formation_ctrl.params import check_update, validate_params
 from formation_ctrl.pose import planar
 from formation_ctrl.schemes.contract import ControllerBase
-from formation_ctrl.schemes.multibody import vehicle_model as vehicle_models
+from formation_ctrl.schemes.multibody.car import car_command, n_inertial, rot2, rot3
+from formation_ctrl.schemes.multibody.estimator import BackwardDifferentiator, LeaderKalman, unwrap
+from formation_ctrl.schemes.multibody.params import PARAMETERS, check_consistency, model_from
+from formation_ctrl.schemes.multibody.solver import (
+    constraint,
+    jacobian,
+    jacobian_dot_eta_dot,
+    multiplier_solve,
+)
+from formation_ctrl.schemes.multibody.truth import LeaderTruth
 from formation_ctrl.slots import BODY_OFFSET, body_offset_slot, body_offset_slot_rates
-
-S3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-VARIANTS = ("underactuated", "fully_actuated")
-LATERAL_LAWS = ("exact", "steady_state")
-FEEDFORWARD = ("estimate", "truth", "truth_no_accel")
-
-
-# =========================================================================== design model
-
-@dataclass(frozen=True)
-class DesignModel:
-    """The controller's car model (spec §3.2/§3.4; linear tyres, LPV in u)."""
-
-    m: float = 1500.0
-    iz: float = 2500.0
-    lf: float = 1.2
-    lr: float = 1.5
-    cf: float = 80_000.0
-    cr: float = 100_000.0
-    ca: float = 0.40
-    fr: float = 0.015
-    g: float = 9.81
-
-    @property
-    def mass_matrix(self) -> np.ndarray:
-        """M = diag(m, m, I_z) ``(3, 3)``."""
-        return np.diag([self.m, self.m, self.iz])
-
-    @property
-    def input_matrix(self) -> np.ndarray:
-        """B ``(3, 2)`` mapping mu = [F_x, delta] to body forces (§3.2)."""
-        return np.array([[1.0, 0.0], [0.0, self.cf], [0.0, self.lf * self.cf]])
-
-    @property
-    def understeer_gradient(self) -> float:
-        """K (s^2/m)."""
-        big_l = self.lf + self.lr
-        return self.m * (self.lr * self.cr - self.lf * self.cf) / (big_l * self.cf * self.cr)
-
-    def resistance(self, u: float) -> float:
-        """F_res(u) = c_a u|u| + f_r m g tanh(u/0.5) (N); same smoothing as the plant."""
-        return self.ca * u * abs(u) + self.fr * self.m * self.g * math.tanh(u / 0.5)
-
-    def n_body(self, nu: np.ndarray, u_sched: float | None = None) -> np.ndarray:
-        """n(nu) ``(3,)`` of §3.2 (Coriolis, resistance, tyres at delta = 0), body frame (N, N, N m).
-
-        ``u_sched`` replaces u in the tyre denominators (speed floor); default u.
-        """
-        u, v, r = nu
-        us = u if u_sched is None else u_sched
-        yf = (v + self.lf * r) / us
-        yr = (v - self.lr * r) / us
-        return np.array([-self.m * v * r + self.resistance(u),
-                         self.m * u * r + self.cf * yf + self.cr * yr,
-                         self.lf * self.cf * yf - self.lr * self.cr * yr])
-
-
-def rot2(psi: float) -> np.ndarray:
-    """R2(psi) ``(2, 2)``, body -> inertial."""
-    c, s = math.cos(psi), math.sin(psi)
-    return np.array([[c, -s], [s, c]])
-
-
-def rot3(psi: float) -> np.ndarray:
-    """R(psi) ``(3, 3)``, body -> inertial (planar)."""
-    out = np.eye(3)
-    out[:2, :2] = rot2(psi)
-    return out
-
-
-def n_inertial(eta: np.ndarray, eta_dot: np.ndarray, n_b: np.ndarray, mass: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """``(M_eta, n_eta)`` of §4: ``M_eta = R M R^T``, ``n_eta = R n - M_eta psi' S3 eta'``."""
-    rr = rot3(eta[2])
-    m_eta = rr @ mass @ rr.T
-    return m_eta, rr @ n_b - m_eta @ (eta_dot[2] * S3 @ eta_dot)
-
-
-# =========================================================================== constraints
-
-def constraint(eta: np.ndarray, h: np.ndarray, ell: float, psi_leader: float | None = None
-               ) -> np.ndarray:
-    """C ``(2,)`` or ``(3,)`` (with the heading row when ``psi_leader`` is given), m and rad."""
-    c, s = math.cos(eta[2]), math.sin(eta[2])
-    pos = np.array([eta[0] + ell * c - h[0], eta[1] + ell * s - h[1]])
-    if psi_leader is None:
-        return pos
-    return np.append(pos, wrap(eta[2] - psi_leader))
-
-
-def jacobian(eta: np.ndarray, ell: float, heading: bool) -> np.ndarray:
-    """W = dC/d eta ``(p, 3)``, p = 3 with the heading row, else 2."""
-    c, s = math.cos(eta[2]), math.sin(eta[2])
-    w = np.array([[1.0, 0.0, -ell * s], [0.0, 1.0, ell * c], [0.0, 0.0, 1.0]])
-    return w if heading else w[:2]
-
-
-def jacobian_dot_eta_dot(eta: np.ndarray, eta_dot: np.ndarray, ell: float, heading: bool
-                         ) -> np.ndarray:
-    """W' eta' ``(p,)`` = ``-ell psi'^2 R2(psi) e1`` (+ 0)."""
-    c, s = math.cos(eta[2]), math.sin(eta[2])
-    out = -ell * eta_dot[2] ** 2 * np.array([c, s])
-    return np.append(out, 0.0) if heading else out
-
-
-def multiplier_solve(w: np.ndarray, m_eta: np.ndarray, tau0: np.ndarray, n_eta: np.ndarray,
-                     wdot_etadot: np.ndarray, gamma: np.ndarray, c: np.ndarray, c_dot: np.ndarray,
-                     kp: np.ndarray | float, kd: np.ndarray | float) -> np.ndarray:
-    """Lagrange multipliers lambda ``(p,)`` of §5.3 (Baumgarte-stabilised).
-
-    Solves ``(W M^-1 W^T) lambda = W M^-1 (tau0 - n_eta) + W' eta' + gamma + K_d C' + K_p C`` so
-    that with ``tau_eta = tau0 - W^T lambda`` the constraint obeys ``C'' + K_d C' + K_p C = 0``.
-    """
-    m_inv_wt = np.linalg.solve(m_eta, w.T)
-    rhs = w @ np.linalg.solve(m_eta, tau0 - n_eta) + wdot_etadot + gamma + kd * c_dot + kp * c
-    return np.linalg.solve(w @ m_inv_wt, rhs)
-
-
-def actuated_solve(w: np.ndarray, m_eta: np.ndarray, rb: np.ndarray, n_eta: np.ndarray,
-                   wdot_etadot: np.ndarray, h_ddot: np.ndarray, c: np.ndarray, c_dot: np.ndarray,
-                   kp: float, kd: float) -> np.ndarray:
-    """Actuator values mu ``(k,)`` with the constraint force in range(R B) (§6.1).
-
-    ``(W M^-1 R B) mu = W M^-1 n_eta - W' eta' + h'' - K_d C' - K_p C`` (square: k = p).
-    """
-    lhs = w @ np.linalg.solve(m_eta, rb)
-    rhs = w @ np.linalg.solve(m_eta, n_eta) - wdot_etadot + h_ddot - kd * c_dot - kp * c
-    return np.linalg.solve(lhs, rhs)
-
-
-def car_command(a_des_body: np.ndarray, nu: np.ndarray, model: DesignModel, ell: float,
-                u_sched: float, lateral_law: str = "exact") -> tuple[float, float]:
-    """``(F_x, delta)`` (N, rad) of §6.2 (``"exact"``) or §6.4 (``"steady_state"``).
-
-    Args:
-        a_des_body: ``(2,)`` desired acceleration of P in the body frame,
-            ``R2(psi)^T (h'' - K_d C' - K_p C)`` (m/s^2).
-        nu: ``(3,)`` [u, v, r] (m/s, m/s, rad/s).
-        u_sched: scheduling speed ``max(u, u_min)`` (m/s).
-    """
-    u, v, r = nu
-    fx = model.m * (a_des_body[0] + ell * r * r) + model.resistance(u)
-    if lateral_law == "steady_state":
-        big_l = model.lf + model.lr
-        return fx, a_des_body[1] * (big_l + model.understeer_gradient * u_sched ** 2) / u_sched ** 2
-    fyr = -model.cr * (v - model.lr * r) / u_sched
-    fyf = ((a_des_body[1] - fyr * (1.0 / model.m - ell * model.lr / model.iz))
-           / (1.0 / model.m + ell * model.lf / model.iz))
-    return fx, (v + model.lf * r) / u_sched + fyf / model.cf
-
-
-
-# =========================================================================== estimators
-
-class LeaderKalman:
-    """Kalman filter for the leader's eta_L, eta_L', eta_L'' from its pose samples.
-
-    One constant-jerk model per coordinate (x, y, unwrapped psi): the state is [q, q', q'', q'''],
-    driven by white snap of spectral density ``snap_density[j]^2``. Position is measured with
-    standard deviation ``meas_std[j]``. Diffuse start (large initial covariance), exact
-    discretisation over the actual sample interval.
-    """
-
-    def __init__(self, meas_std: tuple[float, float, float], snap_density: tuple[float, float, float],
-                 initial_std: tuple[float, float, float, float] = (0.0, 50.0, 20.0, 20.0)) -> None:
-        self._r = np.asarray(meas_std, float) ** 2          # (3,)
-        self._q = np.asarray(snap_density, float) ** 2      # (3,)
-        self._p0 = np.asarray(initial_std, float) ** 2
-        self.z: np.ndarray | None = None                    # (3, 4) state per coordinate
-        self.cov: np.ndarray | None = None                  # (3, 4, 4)
-        self.t: float | None = None
-
-    def update(self, t: float, eta: np.ndarray) -> None:
-        """Feed the pose sample eta ``(3,)`` (psi already unwrapped) taken at time t (s)."""
-        if self.z is None:
-            self.z = np.zeros((3, 4))
-            self.z[:, 0] = eta
-            p0 = np.diag(self._p0)
-            self.cov = np.broadcast_to(p0, (3, 4, 4)).copy()
-            self.cov[:, 0, 0] = self._r
-            self.t = t
-            return
-        h = t - self.t
-        self.t = t
-        f = np.array([[1.0, h, h * h / 2, h ** 3 / 6], [0, 1, h, h * h / 2], [0, 0, 1, h], [0, 0, 0, 1]])
-        i = np.arange(4)
-        e = 7 - i[:, None] - i[None, :]
-        fact = np.array([6.0, 2.0, 1.0, 1.0])
-        qd = h ** e / (fact[:, None] * fact[None, :] * e)        # (4, 4) unit-density noise
-        self.z = self.z @ f.T
-        self.cov = f @ self.cov @ f.T + self._q[:, None, None] * qd
-        s = self.cov[:, 0, 0] + self._r                          # (3,)
-        gain = self.cov[:, :, 0] / s[:, None]                    # (3, 4)
-        innov = eta - self.z[:, 0]
-        self.z = self.z + gain * innov[:, None]
-        self.cov = self.cov - gain[:, :, None] * self.cov[:, 0, None, :]
-
-    def estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(eta, eta', eta'', eta''')`` ``(3,)`` each, inertial."""
-        return tuple(self.z[:, j].copy() for j in range(4))
-
-
-class BackwardDifferentiator:
-    """Velocity at the newest sample from the last three samples (quadratic fit), ``(3,)``."""
-
-    def __init__(self) -> None:
-        self._t: list[float] = []
-        self._x: list[np.ndarray] = []
-
-    def update(self, t: float, x: np.ndarray) -> np.ndarray | None:
-        """Add sample x ``(n,)`` at t (s); return dx/dt at t (None with only one sample)."""
-        self._t = (self._t + [t])[-3:]
-        self._x = (self._x + [np.asarray(x, float)])[-3:]
-        if len(self._t) == 1:
-            return None
-        if len(self._t) == 2:
-            return (self._x[1] - self._x[0]) / (self._t[1] - self._t[0])
-        t0, t1, t2 = self._t
-        x0, x1, x2 = self._x
-        return (x0 * (t2 - t1) / ((t0 - t1) * (t0 - t2)) + x1 * (t2 - t0) / ((t1 - t0) * (t1 - t2))
-                + x2 * (1.0 / (t2 - t0) + 1.0 / (t2 - t1)))
-
-
-def _unwrap(psi: float, previous: float | None) -> float:
-    if previous is None:
-        return psi
-    return previous + wrap(psi - previous)
 
 
 def filter_step(l: np.ndarray, l_dot: np.ndarray, l_cmd: np.ndarray, omega: float, h: float
@@ -343,81 +123,6 @@ def filter_step(l: np.ndarray, l_dot: np.ndarray, l_cmd: np.ndarray, omega: floa
     return l_cmd + e, ed
 
 
-# =========================================================================== parameters
-
-_VEHICLE = DesignModel()
-PARAMETERS: list[ParamSpec] = [
-    ParamSpec("variant", "underactuated", "follower model: underactuated car (F_x, delta) or "
-              "fully actuated body (X, Y, N)", choices=VARIANTS),
-    ParamSpec("dt", 0.01, "control step (s); also the leader-truth integration step", 1e-4, 1.0),
-    ParamSpec("control_start", 0.0, "scenario time (s) of the first control step; before it the "
-              "follower only feeds its estimators and holds speed", -1e6, 1e6),
-    ParamSpec("initial_speed", -1.0, "own surge speed at the first sample (m/s, odometer); < 0: "
-              "unknown (first command holds resistance at u = 0)", -1.0, 100.0),
-    ParamSpec("spec.reference", "leader", "name of the leader vehicle"),
-    ParamSpec("spec.offset", [-10.0, 0.0, 0.0], "commanded offset l_c of P in the leader's body "
-              "frame [x fwd, y left, z] (m); z ignored", -1e3, 1e3, length=3, runtime=True),
-    ParamSpec("gains.kp", 1.0, "Baumgarte K_p (1/s^2)", 1e-6, 1e4, runtime=True),
-    ParamSpec("gains.kd", 2.0, "Baumgarte K_d (1/s)", 1e-6, 1e3, runtime=True),
-    ParamSpec("filter.omega_c", 1.0, "command-filter bandwidth omega_c (rad/s); 0: no filter "
-              "(l = l_c)", 0.0, 100.0, runtime=True),
-    ParamSpec("lookahead", 0.0, "ell: constrained point ahead of the CG (m); must be > -l_r and "
-              "> -I_z/(m l_f)", -10.0, 20.0),
-    ParamSpec("lateral_law", "exact", "car lateral inversion: exact LPV front-tyre inversion "
-              "(§6.2) or steady-state LPV gain (§6.4, comparison)", choices=LATERAL_LAWS, runtime=True),
-    ParamSpec("zoh_compensation", True, "aim the held command at the middle of [t, t + dt] "
-              "(model-based half-step prediction); removes the O(dt) hold bias"),
-    ParamSpec("leader_feedforward", "estimate", "leader velocity/acceleration: own Kalman "
-              "estimate from poses, or (baseline) the truth with/without acceleration",
-              choices=FEEDFORWARD),
-    ParamSpec("vehicle.m", _VEHICLE.m, "design mass (kg)", 1.0, 1e5),
-    ParamSpec("vehicle.iz", _VEHICLE.iz, "design yaw inertia (kg m^2)", 1.0, 1e6),
-    ParamSpec("vehicle.lf", _VEHICLE.lf, "CG to front axle (m)", 0.05, 10.0),
-    ParamSpec("vehicle.lr", _VEHICLE.lr, "CG to rear axle (m)", 0.05, 10.0),
-    ParamSpec("vehicle.cf", _VEHICLE.cf, "front axle cornering stiffness (N/rad)", 1.0, 1e7),
-    ParamSpec("vehicle.cr", _VEHICLE.cr, "rear axle cornering stiffness (N/rad)", 1.0, 1e7),
-    ParamSpec("vehicle.ca", _VEHICLE.ca, "aerodynamic drag coefficient 1/2 rho C_d A (N s^2/m^2)",
-              0.0, 100.0),
-    ParamSpec("vehicle.fr", _VEHICLE.fr, "rolling-resistance coefficient", 0.0, 1.0),
-    ParamSpec("vehicle.g", _VEHICLE.g, "gravity (m/s^2)", 0.1, 100.0),
-    ParamSpec("limits.delta_max", 0.5, "steering angle limit |delta| (rad)", 0.0, 1.5, runtime=True),
-    ParamSpec("limits.delta_rate_max", 1.0, "steering rate limit |delta'| (rad/s)", 0.0, 100.0, runtime=True),
-    ParamSpec("limits.accel_min", -8.0, "lower limit of a_x = F_x/m (m/s^2)", -50.0, 0.0, runtime=True),
-    ParamSpec("limits.accel_max", 5.0, "upper limit of a_x = F_x/m (m/s^2)", 0.0, 50.0, runtime=True),
-    ParamSpec("limits.u_min", 5.0, "speed floor of the LPV scheduling (m/s)", 0.1, 100.0, runtime=True),
-    ParamSpec("estimator.position_noise", 0.01, "leader KF: position measurement std (m)", 1e-9, 10.0),
-    ParamSpec("estimator.yaw_noise", 0.001, "leader KF: yaw measurement std (rad)", 1e-12, 1.0),
-    ParamSpec("estimator.snap_density", 30.0, "leader KF: white-snap density (m/s^4/sqrt(Hz))",
-              1e-6, 1e6),
-    ParamSpec("estimator.yaw_snap_density", 3.0, "leader KF: yaw white-snap density "
-              "(rad/s^4/sqrt(Hz))", 1e-6, 1e6),
-    ParamSpec("leader.speed_mean", 30.0, "truth baseline: leader speed programme mean (m/s)", 0.0, 100.0),
-    ParamSpec("leader.speed_amplitude", 5.0, "truth baseline: u_L = mean - amplitude cos(2 pi t/T) "
-              "(m/s)", -100.0, 100.0),
-    ParamSpec("leader.speed_period", 20.0, "truth baseline: speed programme period T (s)", 1e-3, 1e6),
-    ParamSpec("leader.steer_t0", [2.0, 12.0], "truth baseline: steering pulse starts (s)"),
-    ParamSpec("leader.steer_t1", [12.0, 22.0], "truth baseline: steering pulse ends (s)"),
-    ParamSpec("leader.steer_amplitude", [-0.03, 0.02], "truth baseline: sin^2 pulse amplitudes (rad)"),
-    ParamSpec("leader.substeps", 2, "truth baseline: RK4 sub-steps per dt (as the world)", 1, 1000),
-]
-
-
-def _check_consistency(p: dict[str, Any]) -> None:
-    model = _model_from(p)
-    ell = p["lookahead"]
-    if p["variant"] == "underactuated" and not (ell > -model.lr and ell > -model.iz / (model.m * model.lf)):
-        raise ParameterError(f"parameter 'lookahead': {ell} makes the zero dynamics unstable "
-                             f"(need > {-min(model.lr, model.iz / (model.m * model.lf)):.3f} m)")
-    if p["limits.accel_min"] >= p["limits.accel_max"]:
-        raise ParameterError("parameter 'limits.accel_min' must be < 'limits.accel_max'")
-    if not (len(p["leader.steer_t0"]) == len(p["leader.steer_t1"]) == len(p["leader.steer_amplitude"])):
-        raise ParameterError("parameters 'leader.steer_t0/t1/amplitude' need equal lengths")
-
-
-def _model_from(p: dict[str, Any]) -> DesignModel:
-    return DesignModel(**{k: p[f"vehicle.{k}"] for k in ("m", "iz", "lf", "lr", "cf", "cr", "ca", "fr", "g")})
-
-
 def controller_from_params(params: dict[str, Any]) -> "MultibodyController":
     """A controller from a flat parameter dict (defaults for missing names).
 
@@ -425,53 +130,8 @@ def controller_from_params(params: dict[str, Any]) -> "MultibodyController":
         ParameterError: unknown name, wrong type, out of range, or inconsistent values.
     """
     p = validate_params(PARAMETERS, params)
-    _check_consistency(p)
+    check_consistency(p)
     return MultibodyController(p)
-
-
-# =========================================================================== controller
-
-_TRUTH_CACHE: dict[tuple, dict[str, Any]] = {}
-
-
-class _LeaderTruth:
-    """Lockstep copy of the nominal leader (baseline 'truth' modes only)."""
-
-    def __init__(self, p: dict[str, Any], model: DesignModel) -> None:
-        self.prog = vehicle_models.LeaderProgramme(
-            p["leader.speed_mean"], p["leader.speed_amplitude"], p["leader.speed_period"],
-            tuple(p["leader.steer_t0"]), tuple(p["leader.steer_t1"]),
-            tuple(p["leader.steer_amplitude"]))
-        self.vp = vehicle_models.VehicleParams(m=model.m, iz=model.iz, lf=model.lf, lr=model.lr,
-                                               cf=model.cf, cr=model.cr, ca=model.ca, fr=model.fr,
-                                               g=model.g)
-        self.dt, self.substeps = p["dt"], p["leader.substeps"]
-        self.x: np.ndarray | None = None
-        self.t = 0.0
-
-    def derivatives(self, t: float, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """True (eta', eta'') at t; starts from the first pose with v = r = 0, u = u_L(t).
-
-        The trajectory is a pure function of (programme, model, dt, substeps, start), memoised
-        per process so that followers in one process integrate it once.
-        """
-        if self.x is None:
-            x0 = vehicle_models.initial_state(eta[0], eta[1], eta[2], self.prog.speed(t))
-            key = (self.prog, self.vp, self.dt, self.substeps, t, tuple(x0))
-            self._traj = _TRUTH_CACHE.setdefault(key, {"t0": t, "x": [x0], "d": []})
-            self.x = x0
-        traj = self._traj
-        k = int(round((t - traj["t0"]) / self.dt))
-        fn = self.prog.input_fn(self.vp)
-        while len(traj["x"]) <= k:
-            i = len(traj["x"]) - 1
-            traj["x"].append(vehicle_models.rk4_step(traj["x"][i], traj["t0"] + i * self.dt, self.dt,
-                                                fn, self.vp, self.substeps))
-        while len(traj["d"]) <= k:
-            i = len(traj["d"])
-            traj["d"].append(vehicle_models.leader_derivatives(traj["x"][i], traj["t0"] + i * self.dt,
-                                                          self.prog, self.vp))
-        return traj["d"][k]
 
 
 class MultibodyController(ControllerBase):
@@ -482,7 +142,7 @@ class MultibodyController(ControllerBase):
         self._apply(p)
         self._kf = LeaderKalman((p["estimator.position_noise"],) * 2 + (p["estimator.yaw_noise"],),
                                 (p["estimator.snap_density"],) * 2 + (p["estimator.yaw_snap_density"],))
-        self._truth = _LeaderTruth(p, self.model) if p["leader_feedforward"] != "estimate" else None
+        self._truth = LeaderTruth(p, self.model) if p["leader_feedforward"] != "estimate" else None
         self._diff = BackwardDifferentiator()
         self._psi_l: float | None = None
         self._psi: float | None = None
@@ -498,7 +158,7 @@ class MultibodyController(ControllerBase):
     # ----------------------------------------------------------------- parameters
     def _apply(self, p: dict[str, Any]) -> None:
         self.params = dict(p)
-        self.model = _model_from(p)
+        self.model = model_from(p)
         self.fully = p["variant"] == "fully_actuated"
         self.ell = p["lookahead"]
         self.l_cmd = np.asarray(p["spec.offset"][:2], float)
@@ -511,7 +171,7 @@ class MultibodyController(ControllerBase):
         """
         check_update(PARAMETERS, self.params, changed)
         merged = validate_params(PARAMETERS, {**self.params, **changed})
-        _check_consistency(merged)
+        check_consistency(merged)
         self._apply(merged)
 
     # ----------------------------------------------------------------- step
@@ -530,8 +190,8 @@ class MultibodyController(ControllerBase):
         self._t_last = t
         eta_l = planar(ref[0])
         eta = planar(own)
-        self._psi_l = _unwrap(float(eta_l[2]), self._psi_l)
-        self._psi = _unwrap(float(eta[2]), self._psi)
+        self._psi_l = unwrap(float(eta_l[2]), self._psi_l)
+        self._psi = unwrap(float(eta[2]), self._psi)
         eta_l[2], eta[2] = self._psi_l, self._psi
         self._kf.update(t, eta_l)
         eta_dot = self._own_velocity(t, eta)

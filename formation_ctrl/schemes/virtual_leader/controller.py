@@ -447,8 +447,8 @@ def _limit(x: np.ndarray, lim: float) -> tuple[np.ndarray, np.ndarray]:
 def controller_from_params(params: Mapping[str, Any]
                            ) -> VirtualLeaderController | SafeController:
     """The single-vehicle controller of a ROS follower from its flat parameters; wrapped in the
-    collision-avoidance :class:`~formation_ctrl.safety.SafeController` (``needs_neighbors``)
-    when ``safety.enabled`` is true."""
+    collision-avoidance :class:`~formation_ctrl.safety.SafeController` when ``safety.enabled``
+    is true (the scheme then needs the neighbours)."""
     return wrap_safety(VirtualLeaderController(dict(params)), params)
 
 

@@ -43,7 +43,8 @@ from formation_ctrl.params import ParameterError, validate_params
 from formation_ctrl.pose import from_planar, planar_twist
 from formation_ctrl.schemes.multibody import SCHEME
 from formation_ctrl.schemes.multibody import vehicle_model as dyn
-from formation_ctrl.schemes.multibody.controller import PARAMETERS, controller_from_params
+from formation_ctrl.schemes.multibody.controller import controller_from_params
+from formation_ctrl.schemes.multibody.params import PARAMETERS
 from sim_world.scenario_fields import field_error as _err
 from sim_world.scenario_fields import finite_number as _num
 from sim_world.scenario_fields import mapping
