@@ -1,7 +1,7 @@
 """One stop path for every process of the project: SIGINT and SIGTERM only *request* a stop.
 
 ROS-free. :func:`install` replaces the handlers of SIGINT and SIGTERM (rclpy's own are not
-installed, see :func:`formation_ctrl.nodes.ros_common.run_nodes`). The first signal records the
+installed, see :func:`formation_ctrl.ros.node.run_nodes`). The first signal records the
 request; what happens then depends on where the main thread is:
 
 - by default, and inside :func:`polled` (a loop that checks :func:`requested` itself, a cleanup

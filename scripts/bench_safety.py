@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
 
     setup = build_setup(load_scenario(args.scenario), args.preset)
     n_steps = int(round(args.t_end / setup.dt))
-    x0 = random_start_states(args.runs, setup.extra["n_followers"], seed=args.seed,
+    x0 = random_start_states(args.runs, len(setup.follower_names), seed=args.seed,
                              min_separation=args.min_separation)
     off = simulate_random_starts(setup, x0, n_steps=n_steps, safety=False)
     on = simulate_random_starts(setup, x0, n_steps=n_steps, safety=True)
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"not settled: no filter {int(np.isnan(off['t_settle']).sum())}, filter "
           f"{int(np.isnan(on['t_settle']).sum())}; worst-case t ratio (max/max) "
           f"{np.nanmax(on['t_settle']) / np.nanmax(off['t_settle']):.3f}")
-    vs = args.runs * setup.extra["n_followers"]
+    vs = args.runs * len(setup.follower_names)
     print(f"filter: {tim['filter_s_per_step'] * 1e3:.3f} ms per batch step of {vs} vehicles "
           f"({tim['filter_s_per_step'] / vs * 1e6:.2f} us per vehicle-step); QP (Clarabel) "
           f"solves {tim['qp_solves']} ({tim['qp_s_per_solve'] * 1e6:.0f} us each, failures "

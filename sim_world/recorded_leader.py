@@ -33,6 +33,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from formation_ctrl import bag as bagmod
+from formation_ctrl.stamps import stamp_of
 from sim_world.leader_model import LeaderTrajectory, leader_config, leader_trajectory
 from sim_world.scenario_fields import ScenarioError, field_error, finite_number, mapping
 
@@ -163,7 +164,7 @@ def _tf_rows(msgs: list[Any], frame: str | None, bag: Any, topic: str
             found.add(tr.child_frame_id)
             if frame is None or tr.child_frame_id == frame:
                 frames.add(tr.header.frame_id)
-                rows.append((bagmod.stamp_of(tr), float(tr.transform.translation.x),
+                rows.append((stamp_of(tr), float(tr.transform.translation.x),
                              float(tr.transform.translation.y),
                              _yaw(tr.transform.rotation, bag, topic, i)))
     if frame is None and len(found) > 1 or frame is not None and frame not in found:
@@ -182,7 +183,7 @@ def _pose_rows(msgtype: str, msgs: list[Any], bag: Any, topic: str
         p = m.pose if msgtype == POSE_TYPES[0] else m.pose.pose
         frames.add(m.header.frame_id)
         children.add(getattr(m, "child_frame_id", ""))
-        rows.append((bagmod.stamp_of(m), float(p.position.x), float(p.position.y),
+        rows.append((stamp_of(m), float(p.position.x), float(p.position.y),
                      _yaw(p.orientation, bag, topic, i)))
     return rows, frames, children
 

@@ -144,12 +144,13 @@ class WorldNode(Node):
             cmd_type, self.command.topic(f), lambda m, i=i: self._on_command(i, m),
             rc.control_qos(self.qos_reliability), raw=True)
             for i, f in enumerate(s.follower_names)]
+        self.neighbor_pubs = []
         if self.stepper.sensing:
             from msg_defs.msg import Neighbors
             self.neighbor_pubs = [self.create_publisher(Neighbors, rc.neighbors_topic(f), rc.DATA_QOS)
                                   for f in s.follower_names]
         self.data_pubs = ([self.clock_pub, *self.pose_pubs, *self.odom_pubs]
-                          + getattr(self, "neighbor_pubs", []))
+                          + self.neighbor_pubs)
         self.progress_sub = self.create_subscription(
             UInt64, rc.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, rc.LATCHED_QOS)
         self.ready: set[str] = set()

@@ -9,16 +9,12 @@ import numpy as np
 import pytest
 
 from formation_ctrl.geometry import DegenerateBaselineError, level_frame, to_leader_axes, unicycle_arc, wrap
-from formation_ctrl.schemes.nn_leader_follower.geometry import (
-    formation_rate,
-    invert_los_velocity,
-    los_velocity,
-    v_shape_constants,
-    v_shape_specs,
-)
+from formation_ctrl.schemes.nn_leader_follower.geometry import v_shape_constants, v_shape_specs
 from formation_ctrl.slots import distance_bearing_of as formation_spec
 from formation_ctrl.slots import distance_bearing_slot as desired_position
 from formation_ctrl.slots import leader_term
+
+from support.analysis import formation_rate, invert_los_velocity, los_velocity
 
 RNG = np.random.default_rng(1)
 

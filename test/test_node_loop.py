@@ -1,4 +1,4 @@
-"""ros_common.NodeLoop, the one loop of every node: it wakes on a message, returns on timeout,
+"""formation_ctrl.ros.loop.NodeLoop, the one loop of every node: it wakes on a message, returns on timeout,
 honours a stop request within STOP_POLL, and still serves timers and parameter services."""
 
 from __future__ import annotations

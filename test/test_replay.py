@@ -162,7 +162,7 @@ def test_replay_stops_cleanly_on_ctrl_c(small_bag):
 
 def test_rerun_cli_reports_identical(tmp_path):
     pytest.importorskip("sim_world.offline")
-    from formation_ctrl.cli.replay import main
+    from sim_world.cli.replay import main
     from sim_world.offline import run_offline
     from sim_world.scenario import build_setup
 

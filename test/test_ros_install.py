@@ -71,7 +71,8 @@ def test_venv_is_an_ament_prefix(monkeypatch):
 
 def test_venv_share_has_the_data_files():
     share = Path(sys.prefix) / "share" / PKG
-    for sub, pattern in (("scenarios", "sim_world/scenarios/*.yaml"), ("launch", "launch/*.launch.py"),
+    for sub, pattern in (("scenarios", "sim_world/schemes/*/scenarios/*.yaml"),
+                         ("launch", "launch/*.launch.py"),
                          ("config", f"{PKG}/config/*.yaml")):
         shipped = {p.name for p in REPO.glob(pattern)}
         assert shipped and shipped <= {p.name for p in (share / sub).iterdir()}, sub

@@ -17,6 +17,7 @@ from formation_ctrl.safety import (
     single_constraint,
     solve_filter,
 )
+from formation_ctrl.schemes.virtual_leader import SCHEME
 from formation_ctrl.schemes.virtual_leader import controller as vl
 from sim_world.offline import run_offline
 from sim_world.range_sensor import RangeSensor, sensor_from_config
@@ -171,7 +172,7 @@ def test_filter_inactive_when_far_apart():
     own = from_planar(np.array([20.0, -20.0, 0.3]))
     plain = vl.controller_from_params({"initial_speed": 3.0})
     safe = vl.controller_from_params({"initial_speed": 3.0, "safety.enabled": True})
-    assert isinstance(safe, SafeController) and safe.needs_neighbors
+    assert isinstance(safe, SafeController) and SCHEME.needs({"safety.enabled": True}).neighbors
     for k in range(5):
         far = np.array([[15.0, 3.0, 0.0], [-12.0, -9.0, 0.0]])   # >= 15 m, no closing motion
         c1 = plain.step(0.01 * k, refs, own)

@@ -10,13 +10,13 @@ Readiness and flow control: once every topic has a publisher, it publishes on
 ``/formation/recorder_progress`` (latched) the newest ``/clock`` step it has written; the world
 waits for the first value (and for its writers to match the recorder's readers) before step 0,
 so every sample of the run is recorded, and a lockstep world never runs more than a window
-ahead of it (within the writers' send buffer, ``ros_common.DATA_DEPTH``).
+ahead of it (within the writers' send buffer, ``formation_ctrl.ros.qos.DATA_DEPTH``).
 
 It stops by itself after ``/formation/summary`` arrived and every topic of ``step_topics`` (those
 that carry one message per step: every topic but the latched ones and the markers by default)
 holds ``n_steps`` messages, then ``settle_time`` s without a message (for the topics not counted,
 e.g. real-time commands); or after ``idle_timeout`` s without a message once the summary arrived.
-SIGINT / SIGTERM only request the stop (:func:`formation_ctrl.nodes.ros_common.run_nodes`): the
+SIGINT / SIGTERM only request the stop (:func:`formation_ctrl.ros.node.run_nodes`): the
 loop ends, the bag is finished (metadata.yaml, MCAP footer) and exit 0; further signals are
 ignored, so nothing interrupts closing. The writer flushes at least every ``flush_period`` s, so
 a SIGKILL loses at most that.

@@ -1,10 +1,11 @@
-"""The registry of formation schemes: every folder of this package, plus the schemes other
-installed packages declare in the ``formation_ctrl.schemes`` entry-point group.
+"""The registry of formation schemes (vehicle side): every folder of this package, plus the
+schemes other installed packages declare in the ``formation_ctrl.schemes`` entry-point group.
 
 Adding a scheme means adding one folder ``formation_ctrl/schemes/<name>/`` whose ``__init__``
 defines ``SCHEME`` (a :class:`~formation_ctrl.schemes.contract.Scheme`), or, from another
-package, an entry point ``<name> = your_package.your_scheme:SCHEME`` in that group. Nothing
-else in the project lists schemes.
+package, an entry point ``<name> = your_package.your_scheme:SCHEME`` in that group (and its
+world side, if it can be simulated: :mod:`sim_world.schemes`). Nothing else in the project
+lists schemes.
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ import importlib
 import pkgutil
 from functools import lru_cache
 from importlib.metadata import entry_points
+from typing import Any, Iterable
 
 from formation_ctrl.schemes.contract import InputNeeds, Scheme
 
 ENTRY_POINT_GROUP = "formation_ctrl.schemes"
-__all__ = ["ENTRY_POINT_GROUP", "InputNeeds", "Scheme", "SchemeError", "get_scheme",
+__all__ = ["ENTRY_POINT_GROUP", "InputNeeds", "Scheme", "SchemeError", "declared", "get_scheme",
            "scheme_names", "schemes"]
 
 
@@ -28,24 +30,28 @@ class SchemeError(KeyError):
         return str(self.args[0]) if self.args else ""
 
 
-def _checked(obj: object, origin: str) -> Scheme:
-    if not isinstance(obj, Scheme):
-        raise SchemeError(f"{origin}: SCHEME is not a formation_ctrl.schemes.Scheme")
-    return obj
+def declared(package: str, path: Iterable[str], attribute: str, group: str,
+             kind: type) -> list[Any]:
+    """What the folders of a registry and the installed packages declare: ``attribute`` of
+    every sub-package of ``package`` (at ``path``, by name), then every entry point of
+    ``group`` (by name). The one discovery of both registries (this one, and the simulator's
+    :mod:`sim_world.schemes`).
 
-
-def _builtin() -> list[Scheme]:
+    Raises:
+        SchemeError: a declaration that is not a ``kind``.
+    """
     found = []
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
+    for info in sorted(pkgutil.iter_modules(list(path)), key=lambda i: i.name):
         if info.ispkg:
-            module = importlib.import_module(f"{__name__}.{info.name}")
-            found.append(_checked(getattr(module, "SCHEME", None), module.__name__))
-    return found
-
-
-def _installed() -> list[Scheme]:
-    return [_checked(ep.load(), f"entry point {ep.name} = {ep.value}")
-            for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name)]
+            module = importlib.import_module(f"{package}.{info.name}")
+            found.append((vars(module).get(attribute), module.__name__))
+    found += [(ep.load(), f"entry point {ep.name} = {ep.value}")
+              for ep in sorted(entry_points(group=group), key=lambda e: e.name)]
+    for obj, origin in found:
+        if not isinstance(obj, kind):
+            raise SchemeError(f"{origin}: {attribute} is not a {kind.__module__}."
+                              f"{kind.__qualname__}")
+    return [obj for obj, _ in found]
 
 
 @lru_cache(maxsize=1)
@@ -56,7 +62,7 @@ def schemes() -> dict[str, Scheme]:
         SchemeError: two schemes share a name, or a SCHEME is not a Scheme.
     """
     out: dict[str, Scheme] = {}
-    for scheme in _builtin() + _installed():
+    for scheme in declared(__name__, __path__, "SCHEME", ENTRY_POINT_GROUP, Scheme):
         if scheme.name in out:
             raise SchemeError(f"two schemes are named {scheme.name!r}")
         out[scheme.name] = scheme

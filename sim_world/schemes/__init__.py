@@ -11,36 +11,13 @@ project lists schemes.
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 from functools import lru_cache
-from importlib.metadata import entry_points
 
-from formation_ctrl.schemes import SchemeError, get_scheme, schemes
+from formation_ctrl.schemes import SchemeError, declared, get_scheme, schemes
 from sim_world.world_side import WorldSide
 
 ENTRY_POINT_GROUP = "sim_world.schemes"
 __all__ = ["ENTRY_POINT_GROUP", "SchemeError", "get_world", "simulated_scheme_names", "worlds"]
-
-
-def _checked(obj: object, origin: str) -> WorldSide:
-    if not isinstance(obj, WorldSide):
-        raise SchemeError(f"{origin}: WORLD is not a sim_world.world_side.WorldSide")
-    return obj
-
-
-def _builtin() -> list[WorldSide]:
-    found = []
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
-        if info.ispkg:
-            module = importlib.import_module(f"{__name__}.{info.name}")
-            found.append(_checked(vars(module).get("WORLD"), module.__name__))
-    return found
-
-
-def _installed() -> list[WorldSide]:
-    return [_checked(ep.load(), f"entry point {ep.name} = {ep.value}")
-            for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name)]
 
 
 @lru_cache(maxsize=1)
@@ -52,7 +29,7 @@ def worlds() -> dict[str, WorldSide]:
             has no scheme of its name.
     """
     out: dict[str, WorldSide] = {}
-    for world in _builtin() + _installed():
+    for world in declared(__name__, __path__, "WORLD", ENTRY_POINT_GROUP, WorldSide):
         if world.name in out:
             raise SchemeError(f"two world sides are named {world.name!r}")
         if world.name not in schemes():

@@ -72,7 +72,7 @@ def start_follower(name: str, params: Mapping[str, Any], env: dict[str, str],
     """A ``follower`` process ``/<name>/follower`` with ``params`` (a ``--params-file`` written
     to ``params_dir``, default a new temporary directory); its stderr goes to ``stderr``
     (default a pipe: read it, or pass a file, if the follower logs much)."""
-    from formation_ctrl.nodes.ros_common import params_file_text
+    from sim_world.cli.launch_specs import params_file_text
     folder = Path(params_dir) if params_dir is not None else Path(tempfile.mkdtemp())
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.yaml"
