@@ -36,7 +36,8 @@ class LeaderTrajectory(Protocol):
 
 
 class World(Protocol):
-    """Integrates every simulated vehicle of a scenario (leader and followers)."""
+    """Integrates every simulated vehicle of a scenario (leader and followers); with a range
+    sensor (``Setup.sensing``) it also offers ``neighbors() -> [(m_i, 3)]`` per follower."""
 
     t: float  # current scenario time (s)
 
@@ -73,6 +74,7 @@ class Setup:
     reference_source: ReferenceSource | None = None     # None: references are world vehicles
     leader_trajectory: LeaderTrajectory | None = None   # a leader the world replays (else None)
     command_kind: str = "twist"                          # formation_ctrl.commands.COMMAND_KINDS
+    sensing: bool = False               # the world has a range sensor (World.neighbors())
     extra: dict[str, Any] = field(default_factory=dict)  # scheme-private data (its world side)
 
     @property

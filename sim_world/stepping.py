@@ -36,13 +36,13 @@ class WorldStepper:
     Args:
         setup: the run.
         sensing: read the range sensor each step (the followers need neighbours); None: when
-            the scenario has one (a ``sensing`` section: the world node publishes what it sees).
+            the world has one (``Setup.sensing``: the world node publishes what it sees).
     """
 
     def __init__(self, setup: Setup, sensing: bool | None = False) -> None:
         self.setup = setup
         self.world: Any = setup.make_world()
-        self.sensing = "sensing" in setup.scenario if sensing is None else sensing
+        self.sensing = setup.sensing if sensing is None else sensing
         self.dt_ns = dt_to_ns(setup.dt)
         names = list(setup.world_vehicles)
         self.follower_rows = [names.index(n) for n in setup.follower_names]

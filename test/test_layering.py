@@ -14,6 +14,8 @@ No product module imports the test support (``support``, ``dds_util``, ``test.*`
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -229,6 +231,20 @@ def test_the_vehicle_side_never_imports_the_simulator() -> None:
     offending = [str(imp) for m, imps in IMPORTS.items() if _within(m, "formation_ctrl")
                  for imp in imps if _within(imp.module, "sim_world")]
     assert not offending, _message("formation_ctrl must not import sim_world", offending)
+
+
+def test_the_vehicle_side_imports_without_the_simulator(tmp_path) -> None:
+    """Every module of formation_ctrl imports in a process where sim_world cannot be imported
+    (as on a robot that installs the vehicle side only)."""
+    names = sorted(m for m in MODULES if _within(m, "formation_ctrl"))
+    code = ("import importlib, sys; sys.modules['sim_world'] = None; "
+            f"[importlib.import_module(m) for m in {names!r}]; "
+            "print(sorted(m for m in sys.modules if m.startswith('sim_world')))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120, cwd=tmp_path,
+                            env={"PATH": "/usr/bin:/bin", "ROS_LOG_DIR": str(tmp_path)})
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "['sim_world']", result.stdout
 
 
 def test_no_import_runs_up_a_layer() -> None:

@@ -140,7 +140,7 @@ def record_topics(setup: Setup, markers: bool = False) -> list[str]:
     formation_ctrl.bag)."""
     topics = layout_topics(setup.world_vehicles, setup.follower_names,
                            [r for r in setup.reference_names if r not in setup.world_vehicles],
-                           command_kind=setup.command_kind, sensing="sensing" in setup.scenario,
+                           command_kind=setup.command_kind, sensing=setup.sensing,
                            markers=markers)
     return [f"{topic}|{kind}" for topic, kind in topics.items()]
 

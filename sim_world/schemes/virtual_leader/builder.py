@@ -231,4 +231,5 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                  reference_names=["vl1", "vl2"], make_world=make_world,
                  make_controller=lambda name: controller_from_params(params(name)),
                  controller_params=params, preset=sc.get("preset"), reference_source=motion,
+                 sensing=sc.get("sensing") is not None,
                  extra={"dimension": dim, "motion": motion, "offsets": offsets, "n_followers": n})
