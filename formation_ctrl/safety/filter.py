@@ -192,6 +192,12 @@ class SpeedStateController(Protocol):
     def override_command(self, a: np.ndarray, r: np.ndarray,
                          mask: np.ndarray | None = None) -> None: ...
 
+    def update_params(self, changed: Mapping[str, Any], index: int = 0) -> None: ...
+
+    def learned_state(self, index: int = 0) -> dict[str, np.ndarray]: ...
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int = 0) -> None: ...
+
 
 class SafeController:
     """A speed-state unicycle controller (or a batch) followed by the CBF safety filter.
@@ -286,9 +292,10 @@ class SafeController:
             return [dict(p, **self.sp) for p in inner]
         return dict(inner, **self.sp)
 
-    def update_params(self, changed: Mapping[str, Any], **kw: Any) -> None:
-        """Runtime change of ``safety.*`` and/or inner parameters; all validated first, nothing
-        changes on any error.
+    def update_params(self, changed: Mapping[str, Any], index: int = 0) -> None:
+        """Runtime change of ``safety.*`` and/or inner parameters (of vehicle ``index`` of a
+        batch; the ``safety.*`` ones are the filter's, for every vehicle); all validated first,
+        nothing changes on any error.
 
         Raises:
             ParameterError: unknown, non-runtime or invalid parameter.
@@ -297,7 +304,7 @@ class SafeController:
         rest = {k: v for k, v in changed.items() if k not in SAFETY_NAMES}
         new_sp = validate_params(SAFETY_PARAMETERS, dict(self.sp, **mine))
         if rest:
-            self.inner.update_params(rest, **kw)
+            self.inner.update_params(rest, index)
         self._nominal.update(rest)
         self.sp = new_sp
         self.filter.set_params(new_sp, _box(new_sp, self._nominal))
