@@ -43,8 +43,6 @@ from formation_ctrl.pose import planar
 DISTANCE_BEARING = SPEC_KINDS["DISTANCE_BEARING"]
 VIRTUAL_LEADER = SPEC_KINDS["VIRTUAL_LEADER"]
 BODY_OFFSET = SPEC_KINDS["BODY_OFFSET"]
-# columns of a specification row: [kind, distance (m), bearing (rad), elevation (rad), offset xyz (m)]
-SPEC_ROW = ("kind", "distance", "bearing", "elevation", "offset_x", "offset_y", "offset_z")
 
 
 def kind_name(kind: int) -> str:
@@ -413,7 +411,7 @@ def formation_geometry(kind: np.ndarray, spec: np.ndarray, refs: np.ndarray, own
 
     Args:
         kind: ``(n,)`` FormationSpec kind per step.
-        spec: ``(n, 7)`` commanded spec [kind, d, phi, elevation, ox, oy, oz] (:data:`SPEC_ROW`).
+        spec: ``(n, 7)`` commanded spec [kind, d (m), phi (rad), elevation (rad), ox, oy, oz (m)].
         refs: ``(n, n_ref, 7)`` reference poses (leader, or vl1 and vl2), map.
         own: ``(n, 7)`` follower poses, map.
 
