@@ -7,10 +7,15 @@ cluster: a LocalCluster of ``--workers`` processes on 127.0.0.1 (default one per
 existing scheduler (``--scheduler tcp://host:8786``); ``--workers 0`` runs everything in this
 process (no Dask). Same numbers for the same seed either way. Which randomizations a scheme
 applies is the scheme's (``--help`` lists them); one set in the configuration that the scheme
-does not apply is an error. Prints a table of the
+does not apply is an error. The memory the runs need is estimated before anything starts
+(:mod:`sim_world.monte_carlo.memory`): the chunks are sized to fit the workers'
+memory (``--worker-memory``), so any number of runs whose per-run results fit here runs chunk by
+chunk; one whose results do not fit is refused with the estimate. Prints a table of the
 distributions (median, p95, worst), writes ``report.json`` with every figure and per-run value
-and PNG histograms to ``--out``. Exit code 0 = ran, 2 = bad input or unusable cluster (one-line
-reason on stderr), 130 = interrupted (Ctrl-C; the cluster is closed).
+(up to :data:`PER_RUN_JSON_LIMIT` runs; beyond, the per-run values go to ``per_run.npz``) and
+PNG histograms to ``--out``. Exit code 0 = ran, 2 = bad input, runs that do not fit, a failed
+chunk or an unusable cluster (one-line reason on stderr), 130 = interrupted (Ctrl-C, at any
+moment: the local workers are stopped at once and the process ends within a second).
 """
 
 from __future__ import annotations
@@ -23,9 +28,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from formation_ctrl.plain import plain
+PER_RUN_JSON_LIMIT = 10_000
+"""Runs up to which report.json holds the per-run values (beyond: per_run.npz)."""
+JSON_BYTES_PER_RUN = 4400
+"""Bytes the per-run values of one run take while report.json is written (measured 4.2 kB)."""
 
 EPILOG = """configuration file (YAML; every field optional, defaults shown by --show-config):
   runs, seed, initial_pose: {position_std, heading_std}, maneuver: {acceleration_scale,
@@ -39,6 +45,7 @@ examples:
   formation-mc v_shape -n 200 --config mc.yaml --out results/mc_v
   formation-mc v_shape -n 4 --t-end 3 --no-plots --workers 0   (in this process, no Dask)
   formation-mc v_shape -n 10000 --scheduler tcp://10.0.0.5:8786  (an existing Dask cluster)
+  formation-mc v_shape -n 1000000 --t-end 5 --worker-memory 2GiB  (chunks of at most 1.2 GiB)
   formation-mc hexagon -n 20            (a scheme without a batched runner: looped)
 """
 
@@ -97,7 +104,14 @@ def build_parser() -> argparse.ArgumentParser:
                    "workers need this package installed)")
     p.add_argument("--chunks", type=int, metavar="C", help="chunks the runs are split into on "
                    "the cluster "
-                   "(default: one per worker thread; fewer, larger chunks batch better)")
+                   "(default: one per worker thread, more when a chunk would not fit a "
+                   "worker's memory; fewer, larger chunks batch better)")
+    p.add_argument("--worker-memory", metavar="SIZE", help="memory of each local worker (e.g. "
+                   "2GiB, 500MB; Dask's limit), or the one a chunk is sized for on --scheduler's "
+                   "workers or in this process (--workers 0); a chunk takes at most 60 %% of it "
+                   "less what the worker holds already (default: the machine's memory shared "
+                   "among the workers, the scheduler's workers' own limits, the available "
+                   "memory)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to reach --scheduler and find a worker (default 10)")
     p.add_argument("--show-config", action="store_true",
@@ -129,11 +143,12 @@ def format_table(result: dict[str, Any], elapsed: float) -> str:
     return "\n".join(lines)
 
 
-def write_histograms(per_run: dict[str, np.ndarray], out: Path, title: str) -> list[Path]:
+def write_histograms(per_run: dict[str, Any], out: Path, title: str) -> list[Path]:
     """One PNG histogram per metric (finite values) in ``out``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
     from sim_world.monte_carlo import METRIC_INFO, METRICS
 
@@ -175,7 +190,14 @@ def _client(args: argparse.Namespace) -> Any:
         except mc.ClusterError as err:
             raise _Fail(f"--scheduler: {err}") from None
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
-    return mc.local_cluster(workers) if workers > 0 else None
+    if workers == 0:
+        return None
+    print(f"formation-mc: starting a local Dask cluster of {workers} worker(s) on 127.0.0.1",
+          file=sys.stderr, flush=True)
+    try:
+        return mc.local_cluster(workers, args.worker_memory or "auto")
+    except mc.ClusterError as err:
+        raise _Fail(str(err)) from None
 
 
 def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any, cfg: Any,
@@ -197,12 +219,24 @@ def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any,
                         bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} [{elapsed}<{remaining}, "
                         "{rate_fmt}]"))
 
+    def on_plan(est: Any, plan: Any) -> None:
+        print(f"formation-mc: {plan.runs} runs in {plan.n_chunks} chunk(s) of at most "
+              f"{plan.chunk_runs}: about {size(est.chunk_bytes(plan.chunk_runs))} each (a chunk "
+              f"may take {size(plan.budget)}; {est.describe()}); per-run results here about "
+              f"{size(est.result_bytes)}", file=sys.stderr, flush=True)
+
+    from sim_world.monte_carlo.cluster import chunk_failure
+    from sim_world.monte_carlo.memory import size
+
     try:
         result = mc.monte_carlo(scenario, setup, cfg, loop=args.loop, preset=args.preset,
                                 progress=lambda k: bar[0].update(k), on_start=on_start,
-                                client=client, chunks=args.chunks)
-    except mc.ClusterError as err:
+                                client=client, chunks=args.chunks,
+                                worker_memory=args.worker_memory_bytes, on_plan=on_plan)
+    except (mc.ClusterError, mc.MemoryRefused) as err:
         raise _Fail(str(err)) from None
+    except MemoryError as err:
+        raise _Fail(chunk_failure(0, cfg.runs, err)) from None
     finally:
         for b in bar:
             b.close()
@@ -213,10 +247,10 @@ def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any,
 def _run(args: argparse.Namespace) -> int:
     from formation_ctrl.schemes import SchemeError
     from sim_world import monte_carlo as mc
-    from sim_world.scenario import ScenarioError, build_setup, load_scenario
+    from sim_world.scenario import ScenarioError, build_setup, load_source
 
     try:
-        scenario = load_scenario(args.scenario)
+        source = load_source(args.scenario)
         base = mc.MCConfig(runs=1000)
         cfg = mc.load_config(args.config, base) if args.config else base
         flags = {}
@@ -231,52 +265,134 @@ def _run(args: argparse.Namespace) -> int:
             raise _Fail("--workers and --scheduler exclude each other")
         if args.chunks is not None and args.chunks < 1:
             raise _Fail("--chunks: must be >= 1")
+        args.worker_memory_bytes = _bytes(args.worker_memory)
         if args.show_config:
             import yaml
             print(yaml.safe_dump(cfg.as_dict(), sort_keys=False), end="")
             return 0
-        if args.t_end is not None:
-            scenario = {**scenario, "t_end": float(args.t_end)}
-        setup = build_setup(scenario, args.preset)
-        mc.check_support(scenario["scheme"], cfg)
-    except (ScenarioError, SchemeError, mc.MCConfigError, _Fail) as err:
+        overrides = {} if args.t_end is None else {"t_end": float(args.t_end)}
+        setup = build_setup(source, args.preset, overrides)
+        mc.check_support(setup.scenario["scheme"], cfg)
+        est = mc.estimate_memory(setup, cfg, mc.can_batch(setup) and not args.loop)
+        mc.check_results_fit(est, JSON_BYTES_PER_RUN if cfg.runs <= PER_RUN_JSON_LIMIT else 0)
+    except (ScenarioError, SchemeError, mc.MCConfigError, mc.MemoryRefused, _Fail) as err:
         raise _Fail(str(err)) from None
 
-    t0 = time.perf_counter()
-    client = _client(args)
+    engine: dict[str, Any] = {"client": None}
     try:
-        result = _monte_carlo(args, scenario, setup, cfg, client)
-    finally:
+        return _execute(args, setup, cfg, engine)
+    except KeyboardInterrupt:
+        _interrupted(args, engine["client"])       # Dask in use: ends the process here
+        raise
+
+
+def _execute(args: argparse.Namespace, setup: Any, cfg: Any, engine: dict[str, Any]) -> int:
+    """The runs (``engine["client"]``: the Dask client, once there is one), the table and the
+    report."""
+    from sim_world import monte_carlo as mc
+
+    t0 = time.perf_counter()
+    client = engine["client"] = _client(args)
+    try:
+        result = _monte_carlo(args, setup.scenario, setup, cfg, client)
+    except Exception:
         if client is not None:
             mc.close_client(client)
+        raise
+    if client is not None:
+        mc.close_client(client)
     elapsed = time.perf_counter() - t0
     print(format_table(result, elapsed), flush=True)
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out) if args.out else Path("results") / f"mc_{scenario['name']}_{stamp}"
+    out = Path(args.out) if args.out else Path("results") / f"mc_{setup.scenario['name']}_{stamp}"
     try:
         out.mkdir(parents=True, exist_ok=True)
-        var = result["variants"]
-        report = {
-            "scenario": scenario["name"], "scheme": scenario["scheme"], "preset": args.preset,
-            "t_end": scenario["t_end"], "mode": result["mode"], "runs": cfg.runs,
-            "elapsed_s": elapsed, "runs_per_s": cfg.runs / elapsed,
-            "engine": result["engine"], "workers": result["workers"],
-            "config": cfg.as_dict(), "notes": result["notes"],
-            "distributions": result["distributions"], "failures": result["failures"],
-            "per_run": {k: v for k, v in result["per_run"].items()},
-            "variants": {f.name: getattr(var, f.name) for f in
-                         __import__("dataclasses").fields(var) if f.name != "seed"},
-        }
-        path = out / "report.json"
-        path.write_text(json.dumps(plain(report, finite=True), indent=1))
+        path = write_report(out, _report(args, setup, cfg, result, elapsed), result)
         print(f"report: {path}")
         if not args.no_plots:
-            figs = write_histograms(result["per_run"], out, scenario["name"])
+            figs = write_histograms(result["per_run"], out, setup.scenario["name"])
             print(f"histograms: {out}/hist_*.png ({len(figs)} files)")
     except OSError as err:
         raise _Fail(f"{out}: cannot write: {err.strerror}") from None
     return 0
+
+
+def _report(args: argparse.Namespace, setup: Any, cfg: Any, result: dict[str, Any],
+            elapsed: float) -> dict[str, Any]:
+    """report.json's content but the per-run values (see :func:`write_report`)."""
+    est, plan = result["memory"], result["plan"]
+    return {
+        "scenario": setup.scenario["name"], "scheme": setup.scenario["scheme"],
+        "preset": args.preset, "t_end": setup.scenario["t_end"], "mode": result["mode"],
+        "runs": cfg.runs, "elapsed_s": elapsed, "runs_per_s": cfg.runs / elapsed,
+        "engine": result["engine"], "workers": result["workers"],
+        "chunks": plan.n_chunks, "memory": {
+            "bytes_per_run": est.per_run, "state_bytes_per_run": est.state,
+            "bytes_per_run_step": est.per_step, "chunk_budget_bytes": plan.budget,
+            "results_bytes": est.result_bytes},
+        "config": cfg.as_dict(), "notes": result["notes"],
+        "distributions": result["distributions"], "failures": result["failures"]}
+
+
+def write_report(out: Path, report: dict[str, Any], result: dict[str, Any]) -> Path:
+    """``out/report.json`` with the per-run values and draws (``per_run``, ``variants``), or,
+    beyond :data:`PER_RUN_JSON_LIMIT` runs, those in ``out/per_run.npz`` (keys
+    ``per_run.<metric>``, ``variants.<draw>``) and its name in ``per_run_file``. Each file is
+    written beside and renamed into place: an interrupted write leaves no partial file."""
+    import dataclasses
+
+    import numpy as np
+
+    from formation_ctrl.plain import plain
+
+    var = result["variants"]
+    values = {"per_run": dict(result["per_run"]),
+              "variants": {f.name: getattr(var, f.name) for f in dataclasses.fields(var)
+                           if f.name != "seed"}}
+    if var.n > PER_RUN_JSON_LIMIT:
+        arrays = {f"{part}.{k}": v for part, d in values.items() for k, v in d.items()}
+        with open(out / "per_run.npz.part", "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(out / "per_run.npz.part", out / "per_run.npz")
+        report = {**report, "per_run_file": "per_run.npz"}
+    else:
+        report = {**report, **values}
+    path = out / "report.json"
+    part = out / "report.json.part"
+    part.write_text(json.dumps(plain(report, finite=True), indent=1))
+    os.replace(part, path)
+    return path
+
+
+def _bytes(text: str | None) -> float | None:
+    """``--worker-memory``: ``2GiB``, ``500MB``, ``1e9`` -> bytes (None: not given)."""
+    if text is None:
+        return None
+    from dask.utils import parse_bytes
+    try:
+        value = float(parse_bytes(text))
+    except (ValueError, TypeError):
+        value = 0.0
+    if not value > 0:
+        raise _Fail(f"--worker-memory: {text!r} is not a size (e.g. 2GiB, 500MB)")
+    return value
+
+
+def _interrupted(args: argparse.Namespace, client: Any) -> None:
+    """Ctrl-C with Dask in use: the local workers are stopped at once (SIGKILL to their
+    process group) and the process ends now, exit 130, without waiting for Dask to close (it
+    can take seconds; the scheduler of ``--scheduler`` drops the tasks of a client that
+    leaves). In process (``--workers 0``) it returns (the interrupt propagates)."""
+    from sim_world import monte_carlo as mc
+
+    if client is None and (args.workers == 0 or args.scheduler):
+        return
+    mc.abort_local_workers(client)
+    print("formation-mc: interrupted; the local workers are stopped" if not args.scheduler
+          else "formation-mc: interrupted; left the cluster", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(130)
 
 
 def main(argv: list[str] | None = None) -> int:

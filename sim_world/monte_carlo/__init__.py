@@ -30,17 +30,21 @@ note. Modules: :mod:`~sim_world.monte_carlo.config` (the configuration),
 :mod:`~sim_world.monte_carlo.hooks` (the scheme contract),
 :mod:`~sim_world.monte_carlo.metrics` (per-run metrics, failure criteria, distributions),
 :mod:`~sim_world.monte_carlo.runner` (batched and looped execution),
+:mod:`~sim_world.monte_carlo.memory` (the memory estimate and the chunks that fit),
 :mod:`~sim_world.monte_carlo.cluster` (the same in chunks of runs on a Dask cluster).
 """
 
 from __future__ import annotations
 
-from sim_world.monte_carlo.cluster import (ClusterError, close_client, connect,
-                                           describe_client, local_cluster, run_on_cluster)
+from sim_world.monte_carlo.cluster import (ClusterError, abort_local_workers, close_client,
+                                           connect, describe_client, local_cluster,
+                                           run_on_cluster)
 from sim_world.monte_carlo.config import (RANDOMIZATION_FIELDS, MCConfig, MCConfigError,
                                           config_from_dict, load_config, zero_config)
 from sim_world.monte_carlo.hooks import (GENERIC, NO_HOOKS, MonteCarloHooks, check_support,
                                          hooks_for, supported)
+from sim_world.monte_carlo.memory import (ChunkPlan, MemoryEstimate, MemoryRefused, array_bytes,
+                                          check_results_fit, estimate_memory, plan_chunks)
 from sim_world.monte_carlo.metrics import (METRIC_INFO, METRICS, BatchMetrics, distributions,
                                            failure_summary, finish_metrics, pair_min,
                                            run_metrics, steady_start)
@@ -49,11 +53,13 @@ from sim_world.monte_carlo.runner import (Progress, can_batch, monte_carlo, run_
 from sim_world.monte_carlo.variants import (BatchedMeasurement, MeasuredController, Variants,
                                             noise_generator, noisy_poses, sample_variants)
 
-__all__ = ["BatchMetrics", "BatchedMeasurement", "ClusterError", "GENERIC", "METRICS",
-           "METRIC_INFO", "MCConfig", "MCConfigError", "MeasuredController", "MonteCarloHooks",
-           "NO_HOOKS", "Progress", "RANDOMIZATION_FIELDS", "Variants", "can_batch",
-           "check_support", "close_client", "config_from_dict", "connect", "describe_client",
-           "distributions", "failure_summary", "finish_metrics", "hooks_for", "load_config",
-           "local_cluster", "monte_carlo", "noise_generator", "noisy_poses", "pair_min",
-           "run_batched", "run_looped", "run_metrics", "run_on_cluster", "sample_variants",
-           "steady_start", "supported", "variant_setup", "zero_config"]
+__all__ = ["BatchMetrics", "BatchedMeasurement", "ChunkPlan", "ClusterError", "GENERIC",
+           "METRICS", "METRIC_INFO", "MCConfig", "MCConfigError", "MeasuredController",
+           "MemoryEstimate", "MemoryRefused", "MonteCarloHooks", "NO_HOOKS", "Progress",
+           "RANDOMIZATION_FIELDS", "Variants", "abort_local_workers", "array_bytes", "can_batch",
+           "check_results_fit", "check_support", "close_client", "config_from_dict", "connect",
+           "describe_client", "distributions", "estimate_memory", "failure_summary",
+           "finish_metrics", "hooks_for", "load_config", "local_cluster", "monte_carlo",
+           "noise_generator", "noisy_poses", "pair_min", "plan_chunks", "run_batched",
+           "run_looped", "run_metrics", "run_on_cluster", "sample_variants", "steady_start",
+           "supported", "variant_setup", "zero_config"]

@@ -1,24 +1,31 @@
 """Monte-Carlo runs on a Dask cluster (``dask.distributed``): chunks of runs as futures.
 
 * :func:`local_cluster`: a :class:`distributed.LocalCluster` on this machine (worker
-  processes, one thread each), bound to loopback only (127.0.0.1; no dashboard).
+  processes, one thread each), bound to loopback only (127.0.0.1; no dashboard); its workers
+  are forked from a forkserver in a process group of its own, so a Ctrl-C reaches this process
+  only, and :func:`abort_local_workers` stops them all at once.
 * :func:`connect`: a client of an existing scheduler (``tcp://host:8786``), with one-line
   errors (:class:`ClusterError`) for an unreachable address or a scheduler without workers.
-* :func:`run_on_cluster`: splits the runs into a few large contiguous chunks (default one per
-  worker thread: the batched runner steps a whole chunk as one numpy batch, so larger chunks
-  are cheaper per run), submits one task per chunk and gathers them with
-  :func:`distributed.as_completed`. Each task reports its progress (time steps or runs done)
-  as a worker event on a topic of its own, so a bar moves while the chunks run.
+* :func:`run_on_cluster`: the runs in the contiguous chunks of a
+  :class:`~sim_world.monte_carlo.memory.ChunkPlan` (chunks sized to the workers' memory, see
+  :func:`cluster_budget`), at most two chunks per worker thread submitted at a time, gathered
+  with :func:`distributed.as_completed`. Each task draws its own runs' variants and reports its
+  progress (time steps or runs done) as a worker event on a topic of its own, so a bar moves
+  while the chunks run.
 
 Same numbers whatever the chunking: run i draws from ``(seed, i)`` (its variant) and
 ``(seed, i, 1)`` (its sensor noise), see :mod:`sim_world.monte_carlo.variants`, and the
 per-run arithmetic of the batched runner does not depend on the other runs of the batch.
-The workers need this package installed (same version); the tasks carry the built
-:class:`~sim_world.scheme.Setup` (cloudpickle), so the scenario files need not be there.
+The workers need this package installed (same version); the built
+:class:`~sim_world.scheme.Setup` goes to them once (scattered), so the scenario files need
+not be there.
 """
 
 from __future__ import annotations
 
+import itertools
+import os
+import shutil
 import signal
 import threading
 import time
@@ -28,7 +35,9 @@ from typing import Any, Callable
 import numpy as np
 
 from sim_world.monte_carlo.config import MCConfig
-from sim_world.monte_carlo.variants import Variants
+from sim_world.monte_carlo.memory import ChunkPlan, chunk_budget
+from sim_world.monte_carlo.variants import Variants, sample_variants
+from sim_world.monte_carlo.worker_group import FORKSERVER_ENV
 from sim_world.scheme import Setup
 
 LOOPBACK = "127.0.0.1"
@@ -41,8 +50,15 @@ WORKER_CONFIG = {
     "distributed.admin.tick.interval": "1s",
     "distributed.worker.memory.monitor-interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.multiprocessing-method": "forkserver",
 }
 """Dask settings of the local workers (see :func:`local_cluster`)."""
+FORKSERVER_PRELOAD = ("sim_world.monte_carlo.worker_group", "distributed", "sim_world.monte_carlo")
+"""Modules the local workers' forkserver imports once (every worker is forked with them)."""
+START_TIMEOUT = 120.0
+"""Seconds the local workers may take to start."""
+UNLIMITED_WORKER_MEMORY = 4 * 2**30
+"""Bytes assumed for a worker without a memory limit (a scheduler's own workers)."""
 
 ChunkProgress = Callable[[float], None]
 """Called with the fraction (0..1) of all units done (chunks weighted by their runs)."""
@@ -52,9 +68,10 @@ class ClusterError(RuntimeError):
     """The cluster cannot be used (unreachable scheduler, no workers, a failed task): one line."""
 
 
-def local_cluster(workers: int) -> Any:
+def local_cluster(workers: int, memory_limit: str | float = "auto") -> Any:
     """A client of a new :class:`distributed.LocalCluster` of ``workers`` processes (one
-    thread each), listening on 127.0.0.1 only (scheduler, nanny and worker ports; the
+    thread each, ``memory_limit`` bytes each, Dask's "auto": the machine's memory shared
+    among them), listening on 127.0.0.1 only (scheduler, nanny and worker ports; the
     scheduler's HTTP endpoints on a free loopback port; the dashboard needs bokeh, not
     installed), Dask's own logs at ERROR.
 
@@ -64,34 +81,92 @@ def local_cluster(workers: int) -> Any:
     then page-fault afresh every step: up to 1.3 M faults and 25 % more CPU per chunk,
     measured); the statistical profiler (for the dashboard) is off and the event-loop tick,
     memory and system monitors run every 1, 1 and 5 s instead of 20 ms, 100 ms and 0.5 s
-    (each wake-up takes the GIL from the chunk; about 7 % less CPU per chunk, measured). The
-    workers ignore SIGINT: Ctrl-C interrupts this process only, which closes the cluster; one
-    pressed while the cluster starts (1-3 s) is lost. ``client.close()`` leaves the cluster
-    running: close both (:func:`close_client`).
+    (each wake-up takes the GIL from the chunk; about 7 % less CPU per chunk, measured); the
+    workers are forked from a forkserver (:func:`_start_forkserver`) in a process group of its
+    own: a Ctrl-C, which the terminal sends to its foreground group, interrupts this process
+    only, at any moment (while the workers start too), and :func:`abort_local_workers` stops
+    them at once. ``client.close()`` leaves the cluster running: close both
+    (:func:`close_client`).
+
+    Raises:
+        ClusterError: the workers did not start within :data:`START_TIMEOUT` s.
     """
     import logging
 
     import dask
     from distributed import Client, LocalCluster
 
-    # SIGINT ignored while the cluster starts: the worker processes spawned now inherit that
-    # (Python then installs no handler of its own), so a Ctrl-C, which the terminal sends to
-    # the whole process group, interrupts this process only, which closes the cluster.
-    # (Blocking SIGINT instead would not lose a Ctrl-C of these 1-3 s, but the threads that
-    # spawn the workers do not inherit the mask.)
-    main = threading.current_thread() is threading.main_thread()
-    handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-    try:
-        with dask.config.set(WORKER_CONFIG):
-            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1,
-                                   processes=True, host=LOOPBACK,
-                                   dashboard_address=f"{LOOPBACK}:0",
-                                   silence_logs=logging.ERROR)
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, handler)
-    client = Client(cluster, set_as_default=False)
+    with dask.config.set(WORKER_CONFIG):
+        _start_forkserver()
+        cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True,
+                               host=LOOPBACK, dashboard_address=f"{LOOPBACK}:0",
+                               silence_logs=logging.ERROR, memory_limit=memory_limit)
+        client = Client(cluster, set_as_default=False)
+        try:                      # the workers start while this thread waits (interruptible)
+            cluster.scale(int(workers))
+            client.wait_for_workers(int(workers), timeout=START_TIMEOUT)
+        except (OSError, TimeoutError):
+            abort_local_workers()
+            raise ClusterError(f"the {workers} local Dask workers did not start within "
+                               f"{START_TIMEOUT:g} s") from None
     return client
+
+
+def _start_forkserver() -> None:
+    """The forkserver of the local workers (:mod:`multiprocessing.forkserver`, Dask's
+    ``forkserver`` method), started once per process with :data:`FORKSERVER_PRELOAD`: it moves
+    into a process group of its own (:mod:`sim_world.monte_carlo.worker_group`), which the
+    workers forked from it inherit. SIGINT is blocked in this thread while it is spawned: the
+    forkserver and its workers inherit the mask (so none of them sees a Ctrl-C before it has
+    left the foreground group), and a Ctrl-C of that moment is delivered here afterwards. Its resource tracker writes to /dev/null: its only
+    words are about the workers' semaphores it removes after :func:`abort_local_workers`.
+    """
+    import multiprocessing.forkserver as forkserver
+    from multiprocessing import resource_tracker
+
+    from distributed.utils import get_mp_context
+
+    get_mp_context().set_forkserver_preload(list(FORKSERVER_PRELOAD))
+    devnull, saved = os.open(os.devnull, os.O_WRONLY), os.dup(2)
+    os.dup2(devnull, 2)
+    try:
+        resource_tracker.ensure_running()    # (it unblocks SIGINT in this thread when done)
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    os.environ[FORKSERVER_ENV] = str(os.getpid())
+    try:
+        forkserver.ensure_running()
+    finally:
+        os.environ.pop(FORKSERVER_ENV, None)
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+
+
+def abort_local_workers(client: Any = None) -> None:
+    """Stop every local worker of this process at once (SIGKILL to the forkserver's process
+    group: the forkserver and all it forked) and remove the workers' directories of
+    ``client``'s cluster. For an interrupted run that must end now; the cluster objects are
+    not closed (exit the process)."""
+    import multiprocessing.forkserver as forkserver
+
+    dirs = []
+    cluster = getattr(client, "cluster", None)
+    for nanny in (getattr(cluster, "workers", None) or {}).values():
+        process = getattr(nanny, "process", None)
+        if getattr(process, "worker_dir", None):
+            dirs.append(process.worker_dir)
+    pid = forkserver._forkserver._forkserver_pid
+    if pid:
+        # its group (worker_group); none yet while it imports, before it forks anything
+        for kill in (os.killpg, os.kill):
+            try:
+                kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+    for d in dirs:
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def connect(address: str, timeout: float = 10.0) -> Any:
@@ -148,54 +223,96 @@ def describe_client(client: Any) -> str:
     return f"Dask scheduler {client.scheduler.address}, {threads} worker threads"
 
 
+def cluster_budget(client: Any, worker_memory: float | None = None) -> float:
+    """Bytes one chunk may take on the cluster's tightest worker
+    (:func:`~sim_world.monte_carlo.memory.chunk_budget` of its memory limit, or
+    ``worker_memory``, and of what it holds now; a worker without a limit counts as
+    :data:`UNLIMITED_WORKER_MEMORY`)."""
+    workers = client.scheduler_info(n_workers=-1)["workers"].values()
+    return min(chunk_budget(worker_memory or w.get("memory_limit") or UNLIMITED_WORKER_MEMORY,
+                            (w.get("metrics") or {}).get("memory", 0)) for w in workers)
+
+
 def chunk_runs(n: int, chunks: int) -> list[np.ndarray]:
     """Run indices 0..n-1 in ``chunks`` contiguous, nearly equal parts (none empty)."""
     return [c for c in np.array_split(np.arange(n), max(1, min(int(chunks), n))) if c.size]
 
 
 def run_on_cluster(client: Any, scenario: dict[str, Any], setup: Setup, cfg: MCConfig,
-                   var: Variants, batched: bool, preset: str | None = None,
-                   chunks: int | None = None,
-                   progress: ChunkProgress | None = None) -> dict[str, np.ndarray]:
-    """The runs of ``var`` in chunks on the cluster of ``client``; per-run metric arrays
-    ``(N,)`` in run order, equal to one in-process batch (or loop).
+                   batched: bool, plan: ChunkPlan, preset: str | None = None,
+                   progress: ChunkProgress | None = None
+                   ) -> tuple[dict[str, np.ndarray], Variants]:
+    """The ``cfg.runs`` runs in the chunks of ``plan`` on the cluster of ``client``: per-run
+    metric arrays ``(N,)`` in run order and the runs' variants, equal to one in-process batch
+    (or loop). At most two chunks per worker thread are submitted at a time (each chunk's
+    result is taken, and released on the cluster, as it completes).
 
     Args:
         batched: step each chunk with the scheme's batched runner (else one run at a time).
-        chunks: number of chunks (default: the cluster's worker threads).
         progress: called with the fraction of the work done, from the worker events and
             (exactly) on each completed chunk.
 
     Raises:
-        ClusterError: a task failed (its exception type and message).
+        ClusterError: a task failed (its exception type and message, one line).
     """
     from distributed import as_completed
 
-    n_chunks = chunks or max(1, sum(client.nthreads().values()))
-    parts = chunk_runs(var.n, n_chunks)
+    spans = plan.spans()
     topic = f"formation-mc-{uuid.uuid4().hex}"
-    meter = _Meter([len(p) / var.n for p in parts], progress)
+    meter = _Meter([count / plan.runs for _, count in spans], progress)
     if progress is not None:
         client.subscribe_topic(topic, meter.event)
-    futures = {client.submit(run_chunk, scenario, setup, cfg, var.subset(sel), batched, preset,
-                             (topic, j), pure=False, key=f"formation-mc-chunk-{j}-{topic}"): j
-               for j, sel in enumerate(parts)}
-    results: dict[int, dict[str, np.ndarray]] = {}
+    shared = client.scatter([scenario, setup], broadcast=True)
+    futures: dict[Any, int] = {}
+
+    def submit(j: int) -> Any:
+        first, count = spans[j]
+        fut = client.submit(run_span, *shared, cfg, first, count, batched, preset, (topic, j),
+                            pure=False, key=f"formation-mc-chunk-{j}-{topic}")
+        futures[fut] = j
+        return fut
+
+    pending = iter(range(len(spans)))
+    window = 2 * max(1, sum(client.nthreads().values()))
+    results: dict[int, tuple[dict[str, np.ndarray], Variants]] = {}
     try:
-        for fut in as_completed(futures, loop=client.loop):
-            j = futures[fut]
+        done = as_completed([submit(j) for j in itertools.islice(pending, window)],
+                            loop=client.loop)
+        for fut in done:
+            j = futures.pop(fut)
             if fut.status != "finished":
-                err = fut.exception()
-                raise ClusterError(f"Monte-Carlo chunk {j} failed on the cluster: "
-                                   f"{type(err).__name__}: {_one_line(err)}")
+                raise ClusterError(chunk_failure(j, spans[j][1], fut.exception()))
             results[j] = fut.result()
+            fut.release()
             meter.done(j)
+            nxt = next(pending, None)
+            if nxt is not None:
+                done.add(submit(nxt))
     finally:
         if progress is not None:
             client.unsubscribe_topic(topic)
-        client.cancel(list(futures))
-    return {k: np.concatenate([results[j][k] for j in range(len(parts))])
-            for k in results[0]}
+        client.cancel(list(futures) + list(shared))
+    parts = [results[j] for j in range(len(spans))]
+    per_run = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+    return per_run, Variants.concatenate([p[1] for p in parts])
+
+
+def chunk_failure(chunk: int, runs: int, err: BaseException) -> str:
+    """One line on a failed chunk (out of memory: what to change)."""
+    text = f"Monte-Carlo chunk {chunk} ({runs} runs) failed: {type(err).__name__}: {_one_line(err)}"
+    if isinstance(err, MemoryError) or type(err).__name__ == "KilledWorker":
+        text += ("; the chunk did not fit its worker's memory (other processes need memory "
+                 "too?): give a smaller --worker-memory for smaller chunks")
+    return text
+
+
+def run_span(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, first: int, count: int,
+             batched: bool, preset: str | None, report: tuple[str, int] | None = None
+             ) -> tuple[dict[str, np.ndarray], Variants]:
+    """Runs ``first .. first + count - 1``: their variants drawn here and :func:`run_chunk`'s
+    per-run metrics (the task a worker runs)."""
+    var = sample_variants(cfg, len(setup.follower_names), runs=count, first=first)
+    return run_chunk(scenario, setup, cfg, var, batched, preset, report), var
 
 
 def run_chunk(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, var: Variants,

@@ -23,6 +23,10 @@ VariantScenario = Callable[[dict, Any, Variants, int], dict]
 """``(scenario, nominal setup, variants, run i) -> scenario mapping of run i``."""
 VariantSetup = Callable[[Any, Variants, int], Any]
 """``(setup of run i, variants, run i) -> setup`` (e.g. another follower vehicle model)."""
+BatchMemory = Callable[[Any, MCConfig], tuple[float, float]]
+"""``(setup, cfg) -> (bytes, bytes per time step)`` one run takes in a batch of the batched
+runner: its state (controller rows, noise, delay history, step temporaries) and what is kept
+per time step (e.g. leader samples, error series). See :mod:`sim_world.monte_carlo.memory`."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,8 @@ class MonteCarloHooks:
             ``(setup, cfg, variants, progress, record) -> dict`` like
             :func:`sim_world.monte_carlo.runner.run_batched`; None: looped only.
         can_batch: whether ``batched_runner`` applies to a setup.
+        batch_memory: the memory one run takes in a batch of ``batched_runner`` (bytes, and
+            bytes per time step; None: a generic estimate).
         true_error: position error from the truth poses (distance-bearing formation, see
             :func:`~sim_world.monte_carlo.metrics.run_metrics`) instead of the controllers'
             ``status.position_error``.
@@ -50,6 +56,7 @@ class MonteCarloHooks:
     variant_setup: VariantSetup | None = None
     batched_runner: Callable[..., dict[str, Any]] | None = None
     can_batch: Callable[[Any], bool] = lambda setup: True
+    batch_memory: BatchMemory | None = None
     true_error: bool = False
     notes: Callable[[MCConfig], list[str]] = lambda cfg: []
 

@@ -46,6 +46,20 @@ class Variants:
     def n(self) -> int:
         return len(self.delay)
 
+    @staticmethod
+    def concatenate(parts: "list[Variants]") -> "Variants":
+        """The variants of consecutive chunks as one set (same seed)."""
+        def cat(name: str) -> np.ndarray:
+            return np.concatenate([getattr(v, name) for v in parts])
+        return Variants(parts[0].seed, cat("position_offset"), cat("heading_offset"),
+                        cat("acceleration_scale"), cat("steering_scale"), cat("delay"),
+                        cat("yaw_rate_lag"), cat("stiffness_scale"), cat("ids"))
+
+    @staticmethod
+    def bytes_per_run(n_followers: int) -> int:
+        """Bytes one run's draws take (every array, ids included)."""
+        return 8 * (3 * n_followers + 6)
+
     def run(self, i: int) -> dict[str, Any]:
         """The draws of run i as plain Python values."""
         return {"position_offset": self.position_offset[i].tolist(),
@@ -62,8 +76,10 @@ def _uniform(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
     return lo if lo == hi else lo + (hi - lo) * u
 
 
-def sample_variants(cfg: MCConfig, n_followers: int, runs: int | None = None) -> Variants:
-    """Draw ``runs`` (default ``cfg.runs``) variants; run i from ``default_rng([seed, i])``.
+def sample_variants(cfg: MCConfig, n_followers: int, runs: int | None = None,
+                    first: int = 0) -> Variants:
+    """Draw ``runs`` (default ``cfg.runs``) variants, those of runs ``first``,
+    ``first + 1``, ...; run i from ``default_rng([seed, i])``.
 
     Every quantity is drawn for every run in a fixed order (even when its range is degenerate),
     so changing one distribution does not reshuffle the others.
@@ -74,7 +90,7 @@ def sample_variants(cfg: MCConfig, n_followers: int, runs: int | None = None) ->
     acc, steer, lag, stiff = (np.ones(n), np.ones(n), np.zeros(n), np.ones(n))
     delay = np.zeros(n, dtype=int)
     for i in range(n):
-        rng = np.random.default_rng([cfg.seed, i])
+        rng = np.random.default_rng([cfg.seed, first + i])
         zp = rng.standard_normal((n_followers, 2))
         zh = rng.standard_normal(n_followers)
         if cfg.position_std > 0:
@@ -87,7 +103,8 @@ def sample_variants(cfg: MCConfig, n_followers: int, runs: int | None = None) ->
         delay[i] = int(rng.integers(lo, hi + 1))
         lag[i] = _uniform(rng, cfg.yaw_rate_lag)
         stiff[i] = _uniform(rng, cfg.cornering_stiffness_scale)
-    return Variants(cfg.seed, pos, head, acc, steer, delay, lag, stiff)
+    return Variants(cfg.seed, pos, head, acc, steer, delay, lag, stiff,
+                    np.arange(first, first + n))
 
 
 def noise_generator(seed: int, run: int) -> np.random.Generator:
@@ -172,6 +189,16 @@ class BatchedMeasurement:
         self.dmax = int(var.delay.max())
         self.hist = (np.empty((self.dmax + 1, var.n) + self.shape) if self.dmax > 0 else None)
         self.rows = np.arange(var.n)
+
+    @staticmethod
+    def bytes_per_run(cfg: MCConfig, n_k: int, n_followers: int, n_observed: int,
+                      max_delay: int, chunk: int = 100) -> int:
+        """Bytes of one run's share of the noise block (drawn and scaled: twice), its noise
+        generator (about 1 kB) and the delay history; ``max_delay`` in steps."""
+        block = n_followers * n_observed * 3 * 8
+        noise_on = cfg.noise_position_std > 0 or cfg.noise_yaw_std > 0
+        noise = (2 * min(chunk, n_k) * block + 1024) if noise_on else 0
+        return noise + ((max_delay + 1) * block if max_delay > 0 else 0)
 
     def __call__(self, k: int, seen: np.ndarray) -> np.ndarray:
         """Measured planar poses ``(N, n_f, n_observed, 3)`` [x, y, psi] of step k from the true

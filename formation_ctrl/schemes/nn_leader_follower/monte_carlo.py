@@ -36,7 +36,7 @@ from sim_world.leader_model import (leader_config, sample_trajectories, scaled_l
                                     simulate_leader_batch)
 from formation_ctrl.runtime.health import HealthLimits, HealthMonitor
 from sim_world.monte_carlo import (BatchedMeasurement, BatchMetrics, MCConfig, MonteCarloHooks,
-                                   Progress, Variants)
+                                   Progress, Variants, array_bytes)
 from sim_world.scheme import Setup
 from sim_world.vehicles import LagUnicycle, PlanarWorld, lag_coefficients, lag_unicycle_step
 
@@ -211,11 +211,36 @@ def run_batched(setup: Setup, cfg: MCConfig, var: Variants,
     return out
 
 
+def batch_memory(setup: Setup, cfg: MCConfig) -> tuple[float, float]:
+    """Bytes one run takes in :func:`run_batched`, and bytes per time step.
+
+    Per run: each follower row's controller and health-monitor state three times over (the
+    state and the temporaries of a step), six pose-sized temporaries per vehicle, and the
+    measurement's noise block and delay history (:meth:`BatchedMeasurement.bytes_per_run`).
+    Per time step: the worst-error series (1 float) and, when the maneuver or the tyres are
+    randomized (one leader trajectory per run), the leader's batch integration at its peak
+    (7 samples integrated, copied to 2 x 3 state / velocity: 13 floats).
+    """
+    nf = len(setup.follower_names)
+    n_k = setup.n_steps + 1
+    first = setup.follower_names[0]
+    params = setup.controller_params(first)
+    row = NNAdaptiveBatch(params, specs=np.array([setup.extra["specs"][first]], float))
+    row_state = array_bytes(row) + array_bytes(HealthMonitor(HealthLimits(), setup.dt, rows=1))
+    temporaries = 8 * 6 * 7 * (nf + 1)
+    measurement = BatchedMeasurement.bytes_per_run(cfg, n_k, nf, 2, int(cfg.delay_steps[1]))
+    per_run = 3 * nf * row_state + temporaries + measurement
+    own_leader = bool({"acceleration_scale", "steering_scale", "cornering_stiffness_scale"}
+                      & cfg.active_fields())
+    return float(per_run), float(8 * (1 + (13 if own_leader else 0)))
+
+
 HOOKS = MonteCarloHooks(
     randomizations=frozenset({"initial_pose", "maneuver", "model"}),
     variant_scenario=variant_scenario,
     variant_setup=variant_setup,
     batched_runner=run_batched,
     can_batch=_can_batch,
+    batch_memory=batch_memory,
     true_error=True,
 )
