@@ -3,8 +3,11 @@ loopback only, progress from the futures, one-line errors, clean Ctrl-C."""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -118,29 +121,135 @@ def test_workers_and_scheduler_exclude_each_other(capsys):
     assert "exclude each other" in capsys.readouterr().err
 
 
-def test_ctrl_c_closes_the_cluster_exit_130(tmp_path):
-    err_path = tmp_path / "stderr.txt"
-    with err_path.open("w") as err_file:
-        proc = subprocess.Popen(
-            [str(BIN / "formation-mc"), "v_shape", "-n", "3000", "--t-end", "10", "--no-plots",
-             "--out", str(tmp_path), "--workers", "2"],
-            stdout=subprocess.DEVNULL, stderr=err_file, start_new_session=True,
-            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        deadline = time.monotonic() + 60
-        # the bar is drawn once the cluster is up (a Ctrl-C while it starts is lost)
-        while "run/s]" not in err_path.read_text() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        children = psutil.Process(proc.pid).children(recursive=True)
-        assert len(children) >= 2 and proc.poll() is None
-        os.killpg(proc.pid, signal.SIGINT)        # what Ctrl-C in a terminal does
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    err = err_path.read_text()
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err and "Error" not in err, err
-    gone, alive = psutil.wait_procs(children, timeout=10)
-    assert not alive
+def test_memory_error_on_a_worker_is_one_line(two_workers):
+    """A chunk that cannot allocate its arrays (a delay history of 10^9 steps: 144 GB) fails
+    on its worker; the error is one line naming the chunk and what to change."""
+    from sim_world.monte_carlo.cluster import run_on_cluster
+
+    sc = short_v_shape(0.5)
+    cfg = dataclasses.replace(mc.MCConfig(runs=2), delay_steps=(10**9, 10**9))
+    with pytest.raises(mc.ClusterError) as err:
+        run_on_cluster(two_workers, sc, build_setup(sc), cfg, True, mc.ChunkPlan(2, 2, 1e9))
+    text = str(err.value)
+    assert re.match(r"Monte-Carlo chunk [01] \(1 runs\) failed: MemoryError: Unable to "
+                    r"allocate .*--worker-memory", text), text
+    assert "\n" not in text
+
+
+class _Run:
+    """formation-mc in a session of its own, its output in files, stopped as Ctrl-C does."""
+
+    def __init__(self, tmp_path: Path, *args: str) -> None:
+        self.err, self.out = tmp_path / "stderr.txt", tmp_path / "stdout.txt"
+        self.dir = tmp_path / "mc"
+        with self.err.open("w") as err, self.out.open("w") as out:
+            self.proc = subprocess.Popen(
+                [str(BIN / "formation-mc"), "v_shape", *args, "--out", str(self.dir)],
+                stdout=out, stderr=err, start_new_session=True,
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        self.descendants: list[psutil.Process] = []
+
+    def text(self) -> str:
+        return self.err.read_text() + self.out.read_text()
+
+    def tree(self) -> list[psutil.Process]:
+        try:
+            return psutil.Process(self.proc.pid).children(recursive=True)
+        except psutil.NoSuchProcess:
+            return []
+
+    def wait_for(self, ready, what: str, timeout: float = 90.0) -> None:
+        """Poll the run's output and processes until ``ready()`` (it must still run)."""
+        deadline = time.monotonic() + timeout
+        while not ready():
+            assert self.proc.poll() is None, f"formation-mc ended before {what}: {self.text()}"
+            assert time.monotonic() < deadline, f"no {what} within {timeout} s: {self.text()}"
+            time.sleep(0.02)
+
+    def interrupt(self) -> float:
+        """SIGINT to its process group (what Ctrl-C in a terminal does); seconds to its exit."""
+        self.descendants = self.tree()
+        start = time.monotonic()
+        os.killpg(self.proc.pid, signal.SIGINT)
+        self.proc.wait(timeout=30)
+        return time.monotonic() - start
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            for p in self.tree():
+                p.kill()
+            self.proc.kill()
+        self.proc.wait()
+
+    def assert_clean_stop(self, took: float) -> None:
+        err = self.err.read_text()
+        assert self.proc.returncode == 130, err
+        assert took < 1.0, f"{took:.2f} s from SIGINT to exit"
+        assert "Traceback" not in err and "Error" not in err, err
+        assert "formation-mc: interrupted" in err, err
+        gone, alive = psutil.wait_procs(self.descendants, timeout=10)
+        assert not alive, alive
+        assert not list(self.dir.glob("*.part")), "a partly written report file is left"
+
+
+@pytest.fixture
+def mc_run(tmp_path):
+    runs: list[_Run] = []
+
+    def start(*args: str) -> _Run:
+        runs.append(_Run(tmp_path, *args))
+        return runs[-1]
+    yield start
+    for run in runs:
+        run.close()
+
+
+PLAN = re.compile(r"formation-mc: \d+ runs in \d+ chunk\(s\) of at most \d+: about "
+                  r"([\d.]+) MiB each")
+
+
+@pytest.mark.parametrize("moment", ["cluster starting", "workers starting"])
+def test_ctrl_c_during_start_up_ends_at_once(mc_run, moment):
+    """Ctrl-C while the local cluster starts: right after formation-mc says so, and once a
+    worker process exists but the cluster is not up yet (before the chunks are planned)."""
+    run = mc_run("-n", "200", "--t-end", "1", "--no-plots", "--workers", "2")
+    run.wait_for(lambda: "starting a local Dask cluster of 2 worker(s)" in run.text(),
+                 "start-up line")
+    if moment == "workers starting":      # resource tracker, forkserver, a forked worker
+        run.wait_for(lambda: len(run.tree()) >= 3, "worker process")
+        assert "chunk(s)" not in run.text()
+    run.assert_clean_stop(run.interrupt())
+
+
+def test_ctrl_c_while_a_million_runs_go_chunk_by_chunk(mc_run):
+    """10^6 runs (33 GB in one batch) run in chunks that fit a worker of 400 MiB: the worker's
+    RSS grows by one chunk's estimate and stays within its limit, this process holds no batch;
+    a Ctrl-C in the middle of a chunk ends it at once, workers gone."""
+    run = mc_run("-n", "1000000", "--t-end", "0.01", "--no-plots", "--workers", "1",
+                 "--worker-memory", "400MiB")
+    run.wait_for(lambda: PLAN.search(run.text()), "chunk plan")
+    chunk = float(PLAN.search(run.text()).group(1)) * 2**20
+    main = psutil.Process(run.proc.pid)
+    peak = {"worker": 0, "main": 0}
+
+    def sample() -> bool:
+        for p in run.tree():
+            with contextlib.suppress(psutil.NoSuchProcess):
+                if p.ppid() != run.proc.pid:                   # forked by the forkserver
+                    peak["worker"] = max(peak["worker"], p.memory_info().rss)
+        peak["main"] = max(peak["main"], main.memory_info().rss)
+        return peak["worker"] > 0.6 * chunk      # the chunk's arrays are in the worker
+    run.wait_for(sample, "the first chunk's memory in the worker")
+    for _ in range(10):          # a second of sampling while the chunk runs
+        sample()
+        time.sleep(0.1)
+    assert peak["worker"] < 400 * 2**20, peak
+    assert peak["main"] < 0.5 * chunk + 250 * 2**20, peak
+    run.assert_clean_stop(run.interrupt())
+
+
+def test_ctrl_c_while_the_results_are_gathered_into_the_report(mc_run):
+    run = mc_run("-n", "300", "--t-end", "0.01", "--workers", "1")
+    run.wait_for(lambda: "batched: 300 runs in" in run.out.read_text(), "result table")
+    run.assert_clean_stop(run.interrupt())
+    assert not (run.dir / "report.json.part").exists()
