@@ -118,8 +118,9 @@ def _start_forkserver() -> None:
     into a process group of its own (:mod:`sim_world.monte_carlo.worker_group`), which the
     workers forked from it inherit. SIGINT is blocked in this thread while it is spawned: the
     forkserver and its workers inherit the mask (so none of them sees a Ctrl-C before it has
-    left the foreground group), and a Ctrl-C of that moment is delivered here afterwards. Its resource tracker writes to /dev/null: its only
-    words are about the workers' semaphores it removes after :func:`abort_local_workers`.
+    left the foreground group), and a Ctrl-C of that moment is delivered here afterwards. Its
+    resource tracker writes to /dev/null: its only words are about the workers' semaphores it
+    removes after :func:`abort_local_workers`.
     """
     import multiprocessing.forkserver as forkserver
     from multiprocessing import resource_tracker
