@@ -35,7 +35,8 @@ from formation_ctrl.bag.types import (CLOCK_TYPE, COMMAND_TOPICS, DRIVE_TYPE, MA
                                       STATUS_INTS, STATUS_SPECS, STATUS_STRINGS, STATUS_TYPE,
                                       STRING_TYPE, SUMMARY_TOPIC, TWIST_TYPE, WRENCH_TYPE,
                                       BagError, message_fields, msg_class, msg_dir, typestore)
-from formation_ctrl.bag.writer import BagRecorder, write_offline_bag
+from formation_ctrl.bag.writer import (WRITE_FAILED, BagRecorder, BagWriteError,
+                                      write_offline_bag)
 
 __all__ = [
     # types
@@ -56,5 +57,6 @@ __all__ = [
     # layout
     "dump_yaml", "layout_topics", "run_info_dict", "step_stamp_ns",
     # writer / reader
-    "BagRecorder", "write_offline_bag", "BagData", "BagReadError", "TopicInfo", "read_bag",
+    "BagRecorder", "BagWriteError", "WRITE_FAILED", "write_offline_bag", "BagData",
+    "BagReadError", "TopicInfo", "read_bag",
 ]

@@ -118,7 +118,9 @@ class _Damage(Exception):
 def _stream_reader(f: BinaryIO, size: int, skip_magic: bool = False):
     """A :class:`mcap.stream_reader.StreamReader` over ``f`` that remembers where each record
     starts (``record_start``), and refuses a record with an invalid opcode or a length beyond the
-    end of the file instead of skipping or half-reading it (its length cannot be trusted)."""
+    end of the file instead of skipping or half-reading it (its length cannot be trusted). The
+    end is ``size``, the file's size when reading began: a bag still being written is read as
+    it was then (what it grew by since is not read)."""
     from mcap.stream_reader import StreamReader
 
     class _Reader(StreamReader):
@@ -131,10 +133,13 @@ def _stream_reader(f: BinaryIO, size: int, skip_magic: bool = False):
             if opcode == 0 or 0x10 <= opcode < 0x80:
                 raise _Damage(f"invalid record opcode 0x{opcode:02x} at byte {start} "
                               "(corrupted data); stopped reading there", start)
+            if start + 9 > size:       # read past the size the file had when reading began
+                raise _Damage(f"ends at byte {size} (the file's size when reading began; "
+                              "truncated, or still being written)", min(start, size))
             if self.record_end > size:
                 raise _Damage(f"record at byte {start} (opcode 0x{opcode:02x}) needs {length} "
-                              f"bytes but only {size - start - 9} remain (file truncated or "
-                              "corrupted)", start)
+                              f"bytes but only {size - start - 9} remain (file truncated, "
+                              "corrupted, or still being written)", start)
             if opcode not in _WANTED_OPCODES:
                 return None        # StreamReader then skips the record's bytes unparsed
             return super()._read_record(opcode, length)
@@ -371,9 +376,9 @@ class _McapFile:
         f.seek(size - 8)
         has_footer = size >= 16 + 9 and f.read(8) == MCAP_MAGIC
         if not has_footer:
-            self.out.problems.append(f"{self.path.name}: no MCAP footer (file truncated, or "
-                                     "the writer was killed before closing it); read what "
-                                     "is there")
+            self.out.problems.append(f"{self.path.name}: no MCAP footer (file truncated, "
+                                     "the writer killed before closing it, or still being "
+                                     "written); read what is there")
         f.seek(0)
         stop = self._scan(f, size)
         if stop is not None and has_footer:

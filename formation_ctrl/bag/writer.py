@@ -16,6 +16,11 @@ directory. Chunks are uncompressed (compression would cost CPU in the recorder; 
 and carry the CRC-32 of their records (rosbags writes 0; :func:`_write_chunk_crcs`), so the reader
 skips a damaged chunk instead of evaluating wrong numbers.
 ``os.fsync`` is not called: a SIGKILL does not lose the OS page cache; only a power loss would.
+
+A full disk (or a file-size limit) is a :class:`BagWriteError`: the first write that fails
+stops the recorder's writing for good (:attr:`BagRecorder.failure` says why; later writes raise
+the same error at once, without touching the file), so the chunks flushed before it stay a
+readable bag, truncated there.
 """
 
 from __future__ import annotations
@@ -38,6 +43,14 @@ from formation_ctrl.bag.types import (COMMAND_TOPICS, RUN_INFO_TOPIC, STATUS_SPE
 
 
 _CRC_OFFSET = 1 + 8 + 8 + 8 + 8     # opcode, record length, start, end, uncompressed size
+
+
+class BagWriteError(BagError):
+    """The bag file cannot be written (disk full, file-size limit, I/O error): one line."""
+
+
+WRITE_FAILED = "bag write failed: "
+"""How the recorder's error line on a :class:`BagWriteError` starts (formation-run finds it)."""
 
 
 def _write_chunk_crcs(storage: Any) -> None:
@@ -89,6 +102,7 @@ class BagRecorder:
         self._dirty = False
         self.n_written = 0
         self.n_flushes = 0
+        self.failure: str | None = None     # why writing stopped (see BagWriteError)
         try:
             self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
             self._writer.open()
@@ -136,7 +150,11 @@ class BagRecorder:
                 conn = self._connections[topic]
             except KeyError:
                 raise BagError(f"topic {topic} is not registered (add_topic first)") from None
-            self._writer.write(conn, int(timestamp_ns), cdr)
+            self._check_writable()
+            try:
+                self._writer.write(conn, int(timestamp_ns), cdr)
+            except OSError as err:
+                raise self._failed(err) from None
             self._dirty = True
             self.n_written += 1
 
@@ -155,12 +173,15 @@ class BagRecorder:
 
     def _flush_locked(self) -> None:
         storage = self._writer.storage
-        if storage is None or not self._dirty:
+        if storage is None or not self._dirty or self.failure is not None:
             return
         # rosbags (<0.12) McapWriter internals: the open chunk lives in memory until 1 MiB.
-        if storage.chunk.bio.tell():
-            storage.close_chunk()
-        storage.bio.flush()
+        try:
+            if storage.chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+        except OSError as err:
+            raise self._failed(err) from None
         self._dirty = False
         self.n_flushes += 1
 
@@ -169,12 +190,27 @@ class BagRecorder:
         while not self._stop.wait(self.flush_period_s):
             try:
                 self.flush()
+            except BagWriteError:
+                return                  # recorded in self.failure; the writer reports it
             except Exception:
                 pass
 
     def _check_open(self) -> None:
         if self._closed:
             raise BagError(f"bag {self.path} is closed")
+
+    def _check_writable(self) -> None:
+        if self.failure is not None:
+            raise BagWriteError(self.failure)
+
+    def _failed(self, err: OSError) -> BagWriteError:
+        """Writing stops for good after the first failed write (the file is not touched
+        again: what was flushed before stays readable)."""
+        if self.failure is None:
+            why = err.strerror or str(err)
+            self.failure = (f"bag {self.path}: cannot write {self.mcap_path.name}: {why} "
+                            f"(errno {err.errno}; disk full or file-size limit?)")
+        return BagWriteError(self.failure)
 
     def close(self) -> None:
         """Finish the bag (summary, footer, metadata.yaml). Idempotent."""
@@ -186,7 +222,26 @@ class BagRecorder:
             if self._closed:
                 return
             self._closed = True
-            self._writer.close()
+            if self.failure is not None:
+                self._abandon()
+                return
+            try:
+                self._writer.close()
+            except OSError as err:
+                self._failed(err)
+                self._abandon()
+                raise BagWriteError(self.failure) from None
+
+    def _abandon(self) -> None:
+        """Close the file of a failed bag without writing to it (no summary, no metadata)."""
+        storage = self._writer.storage
+        bio = getattr(storage, "bio", None)
+        if bio is None:
+            return
+        try:
+            bio.close()
+        except OSError:
+            pass
 
     def __enter__(self) -> BagRecorder:
         return self

@@ -199,10 +199,27 @@ def _progress_reader(stream, total: int, quiet: bool, progress: Progress) -> thr
     return thread
 
 
+def recording_failure(recorder, bag_path: Path | None, setup) -> str | None:
+    """The one line on a recorder that could not write its bag (disk full, file-size limit:
+    its ``bag write failed`` log line), with how far the bag holds the run; None otherwise."""
+    from formation_ctrl.bag import WRITE_FAILED
+    if recorder is None or bag_path is None or recorder.proc.poll() in (None, 0):
+        return None
+    lines = [ln for ln in recorder.log_path.read_text(errors="replace").splitlines()
+             if WRITE_FAILED in ln]
+    if not lines:
+        return None
+    from formation_ctrl.cli.summary import recorded_until
+    why = lines[-1].split(WRITE_FAILED, 1)[1].split("; recording stopped")[0]
+    return f"FAILED: {why}; recording stopped, {recorded_until(bag_path, setup)}"
+
+
 def wait_for_world(group, world, stall_timeout: float, followers: list[str],
-                   progress: Progress | None = None) -> int:
-    """Exit code of the world; raises RunError if another node fails first, or if the world
-    made no step for ``stall_timeout`` s (wall; a slow run that progresses is not aborted)."""
+                   progress: Progress | None = None, recorder=None, bag_path: Path | None = None,
+                   setup=None) -> int:
+    """Exit code of the world; raises RunError if another node fails first (the recorder:
+    :func:`recording_failure`), or if the world made no step for ``stall_timeout`` s (wall; a
+    slow run that progresses is not aborted)."""
     import subprocess
     progress = progress if progress is not None else Progress()
     while True:
@@ -210,6 +227,9 @@ def wait_for_world(group, world, stall_timeout: float, followers: list[str],
             return world.proc.wait(timeout=0.2)
         except subprocess.TimeoutExpired:
             pass
+        failure = recording_failure(recorder, bag_path, setup)
+        if failure:
+            raise RunError(failure)
         # a follower that dies is the world's business (it reports it lost); the run goes on
         failed = [c for c in group.failed() if c is not world
                   and c.name not in followers and not c.name.startswith("followers_")]
@@ -227,7 +247,12 @@ def _keep_logs(work: Path, bag_path: Path | None) -> None:
     folder is removed. Without a bag it is removed too, unless the run is ending with an error:
     then it is kept (its path printed), so the failure can still be read."""
     if bag_path is not None and bag_path.exists():
-        shutil.copytree(work, bag_path / "logs", dirs_exist_ok=True)
+        try:
+            shutil.copytree(work, bag_path / "logs", dirs_exist_ok=True)
+        except OSError as err:          # the disk that filled up during the run
+            print(f"formation-run: node logs kept in {work} (not copied into the bag: "
+                  f"{err.strerror})", file=sys.stderr)
+            return
         shutil.rmtree(work, ignore_errors=True)
     elif bag_path is None and not sys.exc_info()[0]:
         shutil.rmtree(work, ignore_errors=True)
@@ -263,7 +288,7 @@ def run(args: argparse.Namespace, group_factory=None) -> int:
         try:
             with shutdown.raising():
                 world, recorder = _start_nodes(args, setup, group, work, bag_path, name)
-                outcome = _wait_for_run(args, setup, group, world, recorder)
+                outcome = _wait_for_run(args, setup, group, world, recorder, bag_path)
         finally:      # one signal to each child (the one this process got), bounded waits
             group.stop(shutdown.requested() or signal.SIGINT)
             _keep_logs(work, bag_path)
@@ -310,13 +335,15 @@ def _start_nodes(args: argparse.Namespace, setup, group, work: Path, bag_path: P
     return started["world"], started.get("recorder")
 
 
-def _wait_for_run(args: argparse.Namespace, setup, group, world, recorder
-                  ) -> tuple[int, list[str], list[str]]:
+def _wait_for_run(args: argparse.Namespace, setup, group, world, recorder,
+                  bag_path: Path | None = None) -> tuple[int, list[str], list[str]]:
     """Wait for the world, then the recorder: the world's exit code, the crashed nodes and the
-    world's error lines (why it failed; lost followers are in the summary)."""
+    world's error lines (why it failed; lost followers are in the summary). A recorder that
+    could not write the bag ends the run (RunError, :func:`recording_failure`)."""
     progress = Progress()
     reader = _progress_reader(world.proc.stdout, setup.n_steps, args.quiet, progress)
-    world_code = wait_for_world(group, world, args.timeout, setup.follower_names, progress)
+    world_code = wait_for_world(group, world, args.timeout, setup.follower_names, progress,
+                                recorder, bag_path, setup)
     reader.join(timeout=2)
     if recorder is not None:
         try:
@@ -324,6 +351,9 @@ def _wait_for_run(args: argparse.Namespace, setup, group, world, recorder
             recorder.proc.wait(timeout=30 if world_code == 0 else 10)
         except Exception:
             pass
+        failure = recording_failure(recorder, bag_path, setup)
+        if failure:
+            raise RunError(failure)
     crashed = [f"{c.name} (exit code {c.proc.returncode})" for c in group.failed()
                if c is not world]
     world_errors = [] if world_code == 0 else [

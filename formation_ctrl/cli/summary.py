@@ -18,6 +18,23 @@ DEFAULT_MAX_MISSED = 0.2    # share of a follower's commands a real-time run may
 #   like the 2024 of 2050 of issue 15, fails; 5 % failed healthy 3-follower runs on loopback)
 
 
+def recorded_until(bag_path: Path, setup) -> str:
+    """How far a (truncated) bag holds the run: ``the bag holds the run up to t = 4.21 s (step
+    472 of 2550)`` (its last readable ``/clock`` step), or ``the bag holds no step of the
+    run``."""
+    from formation_ctrl.bag import BagError, read_bag
+    try:
+        clock = read_bag(bag_path, topics=["/clock"]).topics.get("/clock")
+        stamp = clock.decode(clock.count - 1).clock if clock is not None and clock.count else None
+    except BagError:
+        stamp = None
+    if stamp is None:
+        return "the bag holds no step of the run"
+    k = round((stamp.sec * 10**9 + stamp.nanosec) / round(setup.dt * 1e9))
+    return (f"the bag holds the run up to t = {setup.time(k):.2f} s (step {k + 1} of "
+            f"{setup.n_steps})")
+
+
 def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) -> int:
     """Print final/worst formation error per follower, misses and the bag path; 0 if the bag is
     complete and the run passed (:func:`run_failures`), else 1 (the summary says why)."""

@@ -20,6 +20,10 @@ SIGINT / SIGTERM only request the stop (:func:`formation_ctrl.nodes.ros_common.r
 loop ends, the bag is finished (metadata.yaml, MCAP footer) and exit 0; further signals are
 ignored, so nothing interrupts closing. The writer flushes at least every ``flush_period`` s, so
 a SIGKILL loses at most that.
+
+A bag that cannot be written (disk full, file-size limit) stops the recording: one error line
+(``bag write failed: ...``, naming the bag), the bag closed as far as it was flushed, exit 1
+(formation-run then stops the run and says how far the bag holds it).
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt64
 
-from formation_ctrl.bag import MARKERS_TOPIC, BagRecorder
+from formation_ctrl.bag import MARKERS_TOPIC, WRITE_FAILED, BagRecorder, BagWriteError
 from formation_ctrl.nodes import ros_common as rc
 
 # Data topics: reliable, volatile; the reader's history holds what it has not taken yet.
@@ -44,6 +48,7 @@ RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=rc.DATA_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 ONE_OFF_TOPICS = (rc.RUN_INFO_TOPIC, rc.SUMMARY_TOPIC)   # latched (rc.LATCHED_QOS)
+EXIT_WRITE_FAILED = 1
 
 
 class RecorderNode(Node):
@@ -73,6 +78,7 @@ class RecorderNode(Node):
         self.clock_steps = 0
         self.last_message = time.monotonic()
         self.summary_seen = False
+        self.write_failed = False
         self.ready = False
         self.progress_pub = self.create_publisher(UInt64, rc.RECORDER_PROGRESS_TOPIC,
                                                   rc.LATCHED_QOS)
@@ -84,7 +90,11 @@ class RecorderNode(Node):
 
     def _on_message(self, topic: str, raw: bytes) -> None:
         now = time.time_ns()
-        self.writer.write_raw(topic, now, raw)
+        try:
+            self.writer.write_raw(topic, now, raw)
+        except BagWriteError:
+            self._report_write_failure()
+            return
         self.counts[topic] += 1
         self.last_message = time.monotonic()
         if topic == "/clock":
@@ -100,7 +110,16 @@ class RecorderNode(Node):
             self.progress_pub.publish(UInt64(data=0))
             self.get_logger().info(f"recording {len(self.topics)} topics")
 
+    def _report_write_failure(self) -> None:
+        if not self.write_failed:
+            self.write_failed = True
+            self.get_logger().error(f"{WRITE_FAILED}{self.writer.failure}; recording stopped at "
+                                    f"/clock step {self.clock_steps}")
+
     def finished(self) -> bool:
+        if self.writer.failure is not None:          # found by a write or the flush thread
+            self._report_write_failure()
+            return True
         if not self.summary_seen:
             return False
         quiet = time.monotonic() - self.last_message
@@ -110,13 +129,19 @@ class RecorderNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    def body(nodes: list) -> None:
+    def body(nodes: list) -> int:
         node = nodes[0]
         rc.NodeLoop(nodes, node.subs).spin(until=node.finished, after=node.check_ready)
+        return EXIT_WRITE_FAILED if node.write_failed else 0
 
-    def close_bag(nodes: list) -> None:
+    def close_bag(nodes: list) -> int | None:
         if nodes:
-            nodes[0].writer.close()
+            try:
+                nodes[0].writer.close()
+            except BagWriteError:            # the last chunk, the summary or metadata.yaml
+                nodes[0]._report_write_failure()
+                return EXIT_WRITE_FAILED
+        return None
 
     return rc.run_nodes(argv, "recorder", lambda nodes: nodes.append(RecorderNode()), body,
                         (ValueError, OSError), cleanup=close_bag, doc=__doc__)

@@ -201,7 +201,8 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
             set is still destroyed on error).
         body: ``body(nodes) -> exit code | None``, the process's loop.
         config_errors: exceptions that mean bad configuration: one line on stderr, exit 2.
-        cleanup: ``cleanup(nodes)`` before the nodes are destroyed (e.g. close a bag).
+        cleanup: ``cleanup(nodes)`` before the nodes are destroyed (e.g. close a bag); an exit
+            code it returns replaces the body's (e.g. the bag could not be finished).
         interrupted: exit code after Ctrl-C / SIGTERM.
         doc, usage: what ``--help`` prints (:func:`wants_help`).
     """
@@ -229,7 +230,7 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
         code = interrupted
     finally:
         if cleanup is not None:
-            cleanup(nodes)
+            code = cleanup(nodes) or code
         for node in nodes:
             node.destroy_node()
         if rclpy.ok():
