@@ -122,6 +122,7 @@ class WorldNode(Node):
         self.latencies: list[float] = []
         self.recorder_progress = -1
         self.aborted = ""              # why the run stopped early (another run in the domain)
+        self.steps_made = 0            # steps published so far (all n_steps unless stopped)
         self._next_check = 0.0
 
     def _make_interfaces(self) -> None:
@@ -251,6 +252,7 @@ class WorldNode(Node):
         sample = self.stepper.sample(k)
         ns = sample.stamp_ns                     # k * dt_ns: the header stamp of step k
         self.sent_wall[ns] = time.monotonic()
+        self.steps_made = k + 1
         for pose_pub, pose in zip(self.pose_pubs, sample.poses):
             pose_pub.publish(encode_pose_stamped(pose, ns, rc.MAP_FRAME))
         if sample.neighbors is not None:
@@ -368,9 +370,10 @@ class WorldNode(Node):
         lat = np.array(self.latencies) * 1e3
         stats = ({"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
                   "max_ms": float(lat.max()), "count": int(lat.size)} if lat.size else {})
-        steps = self.setup.n_steps
+        steps = self.steps_made          # of n_steps: fewer when the run stopped early
         return {"run_id": self.run_id, "mode": self.mode, "steps": steps,
-                "wall_time_s": wall, "real_time_factor": steps * self.setup.dt / max(wall, 1e-9),
+                "n_steps": self.setup.n_steps, "wall_time_s": wall,
+                "real_time_factor": steps * self.setup.dt / max(wall, 1e-9),
                 "misses": self.misses, "lost": self.lost, "latency": stats,
                 **({"aborted": self.aborted} if self.aborted else {})}
 

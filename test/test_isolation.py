@@ -178,6 +178,11 @@ def test_world_stops_when_another_world_joins_its_domain(tmp_path):
     assert "FAILED: the world stopped the run" in out
     steps = len(read_bag(tmp_path / name)["/clock"])
     assert steps < 3000, (steps, out)                  # stopped, not run to its end (30 s)
+    # the summary counts the steps made and their real-time factor (not 3000 steps, x10)
+    made = re.search(r"\), (\d+) of 3050 steps of 0.01 s, mode realtime, x([\d.]+) real time",
+                     out)
+    assert made and 0 < int(made.group(1)) < 3000, out
+    assert 0.3 < float(made.group(2)) < 1.2, out       # stepped at the wall clock's pace
 
 
 # --- formation-eval refuses a mixed bag --------------------------------------------------------

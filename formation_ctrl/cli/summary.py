@@ -47,8 +47,10 @@ def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED)
     report = evaluation.report
     recorded = report.get("summary") or {}
     run = report["run"]
+    made = int(recorded.get("steps", setup.n_steps))        # the steps the world made
+    steps = f"{made} of {setup.n_steps}" if made < setup.n_steps else f"{setup.n_steps}"
     print(f"run {run['run_id']}: {setup.scenario['name']} ({run['scheme']}, "
-          f"{run['preset'] or 'default'}), {setup.n_steps} steps of {setup.dt} s, mode "
+          f"{run['preset'] or 'default'}), {steps} steps of {setup.dt} s, mode "
           f"{run['mode']}, x{recorded.get('real_time_factor', float('nan')):.1f} real time")
     steady = report["windows"].get("steady")
     print(f"{'follower':>8} {'final |e| m':>12} {'worst |e| m':>12} "
@@ -80,12 +82,12 @@ def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED)
         return 1
     counts = topic_counts(evaluation.run.bag)   # the bag as read for the evaluation
     per_step = {t: c for t, c in counts.items() if not t.startswith("/formation/")}
-    incomplete = {t: c for t, c in per_step.items() if c != setup.n_steps}
+    incomplete = {t: c for t, c in per_step.items() if c != made}
     if recorded.get("mode") == "realtime":   # a real-time follower may skip a pose: not a defect
         incomplete = {t: c for t, c in incomplete.items()
                       if not t.endswith(("/status",) + COMMAND_SUFFIXES)}
     if incomplete:
-        print("bag incomplete: " + ", ".join(f"{t} {c}/{setup.n_steps}"
+        print("bag incomplete: " + ", ".join(f"{t} {c}/{made}"
                                              for t, c in sorted(incomplete.items())))
     failures = run_failures(report, setup, max_missed)
     for reason in failures:
