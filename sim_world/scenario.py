@@ -10,6 +10,7 @@ Errors name the file, the line and the field (``ScenarioError``); never a traceb
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 import math
 import re
@@ -74,9 +75,13 @@ class ScenarioSource:
     data: dict[str, Any]
     path: Path
     lines: dict[str, int]  # dotted field path ("followers.0.spec.distance") -> 1-based line
+    overridden: frozenset[str] = frozenset()   # top-level fields replaced (build_setup)
 
     def error(self, field: str, problem: str) -> ScenarioError:
-        """A :class:`ScenarioError` pointing at ``field`` (or its closest parent that has a line)."""
+        """A :class:`ScenarioError` pointing at ``field`` (or its closest parent that has a line;
+        an overridden field names the override instead of a line of the file)."""
+        if field.split(".")[0] in self.overridden:
+            return ScenarioError(f"{self.path}: field '{field}' (overridden): {problem}")
         probe = field
         while probe and probe not in self.lines:
             probe = probe.rpartition(".")[0]
@@ -259,6 +264,7 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
     if overrides:
         data.update(overrides)
         check_top_level(source, data, frozenset(overrides))
+        source = dataclasses.replace(source, overridden=frozenset(overrides))
     scheme = get_scheme(data["scheme"])
     _check_keys(source, data, scheme.scenario_sections)
     try:

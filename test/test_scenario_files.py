@@ -78,6 +78,10 @@ def test_an_override_keeps_the_lines_and_the_field(tmp_path):
                               "field 'formation.d1'")
     bad_override = error_of(write(tmp_path, V_SHAPE), overrides={"t_end": -5.0})
     assert "field 't_end' (overridden)" in bad_override
+    # refused by the scheme's builder (t_end = 0 <= max(t_start, 0)): the override, no line
+    by_builder = error_of(write(tmp_path, V_SHAPE), overrides={"t_end": 0.0})
+    assert by_builder == (f"{tmp_path / 's.yaml'}: field 't_end' (overridden): must be > "
+                          "max(t_start, 0)")
 
 
 @pytest.mark.parametrize("name", ["f/2", "f 2", "''", "2f"])

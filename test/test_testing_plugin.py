@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -171,6 +172,18 @@ def test_formation_run_of_a_scenario_mapping(formation_run, tmp_path):
     again = formation_run(scenario, t_end=0.05, markers=False, record=False)
     assert again.returncode == 0, again
     assert again.bag is None
+
+
+def test_a_run_that_did_not_start_says_why(formation_run, tmp_path):
+    from formation_ctrl.testing import RunNotStarted
+    r = formation_run("v_shape", t_end=0)
+    assert r.returncode == 2 and r.bag is None
+    assert not (tmp_path / "bags" / "v_shape").exists()
+    reason = "v_shape.yaml: field 't_end' (overridden): must be > max(t_start, 0)"
+    assert r.not_started.endswith(reason), r.stderr
+    with pytest.raises(RunNotStarted, match=r"^the run did not start: .*" + re.escape(reason)):
+        r.followers
+    assert f"the run did not start: {r.not_started}" in repr(r)
 
 
 def test_unknown_keyword_is_a_type_error(formation_run):

@@ -5,7 +5,8 @@ point, so installing formation_ctrl enables it) provides the fixtures ``formatio
 ``formation_follower``; the functions below work without pytest too.
 
 * :func:`formation_run` / :class:`RunResult` – one ``formation-run`` in a private domain, with
-  its bag and evaluation (:mod:`formation_ctrl.testing.run`);
+  its bag and evaluation (:mod:`formation_ctrl.testing.run`; :class:`RunNotStarted` when the
+  run never started);
 * :class:`FollowerHarness` – one ``follower`` process against scripted poses;
   :class:`RosProbe`, :func:`start_follower` – the pieces it is made of
   (:mod:`formation_ctrl.testing.ros`);
@@ -22,8 +23,9 @@ from __future__ import annotations
 from formation_ctrl.testing.env import BIN, allocate_domain, private_env
 from formation_ctrl.testing.processes import clean_shared_memory, stop_process
 from formation_ctrl.testing.ros import FollowerHarness, RosProbe, start_follower
-from formation_ctrl.testing.run import RunResult, formation_run, option_args, read_bag
+from formation_ctrl.testing.run import (RunNotStarted, RunResult, formation_run, option_args,
+                                        read_bag)
 
-__all__ = ["BIN", "FollowerHarness", "RosProbe", "RunResult", "allocate_domain",
+__all__ = ["BIN", "FollowerHarness", "RosProbe", "RunNotStarted", "RunResult", "allocate_domain",
            "clean_shared_memory", "formation_run", "option_args", "private_env", "read_bag",
            "start_follower", "stop_process"]

@@ -68,12 +68,18 @@ def _unique(bag_dir: Path, name: str) -> str:
     return candidate
 
 
+class RunNotStarted(RuntimeError):
+    """The run never started (formation-run refused its input): there is nothing to evaluate;
+    the message is ``the run did not start: <formation-run's reason>``."""
+
+
 @dataclass
 class RunResult:
     """Outcome of :func:`formation_run`.
 
     ``returncode``, ``stdout`` and ``stderr`` as of :class:`subprocess.CompletedProcess`;
-    ``bag`` is the recorded bag directory (None with ``record=False``). The evaluation
+    ``bag`` is the recorded bag directory (None with ``record=False``, or when the run did not
+    start: then ``not_started`` is formation-run's reason). The evaluation
     (:func:`formation_ctrl.evaluation.evaluate` of the bag) is computed on first use.
     """
 
@@ -83,9 +89,13 @@ class RunResult:
     stderr: str
     bag: Path | None
     domain_id: str
+    not_started: str | None = None
     _evaluation: Any = field(default=None, repr=False)
 
     def __repr__(self) -> str:
+        if self.not_started is not None:
+            return (f"RunResult(returncode={self.returncode}, the run did not start: "
+                    f"{self.not_started})")
         tail = "\n".join((self.stdout + self.stderr).strip().splitlines()[-8:])
         return (f"RunResult(returncode={self.returncode}, bag={self.bag}, "
                 f"domain={self.domain_id}, output tail:\n{tail})")
@@ -93,8 +103,11 @@ class RunResult:
     @property
     def evaluation(self):
         """:class:`formation_ctrl.evaluation.Evaluation` of the bag (raises EvaluationError if
-        the bag cannot be evaluated, ValueError without a bag)."""
+        the bag cannot be evaluated, RunNotStarted if the run did not start, ValueError
+        without a bag)."""
         if self._evaluation is None:
+            if self.not_started is not None:
+                raise RunNotStarted(f"the run did not start: {self.not_started}")
             if self.bag is None:
                 raise ValueError("the run was not recorded (record=False): nothing to evaluate")
             from formation_ctrl.evaluation import evaluate
@@ -202,9 +215,23 @@ def formation_run(scenario: str | os.PathLike | Mapping[str, Any], *args: str,
         stop_process(proc, group=True, env=env)   # no-op unless interrupted or stragglers
     if proc.returncode == 2 and "unrecognized arguments" in stderr:
         raise TypeError(f"formation_run: {stderr.strip().splitlines()[-1]}")
-    record = not _has(argv, "--no-record")
-    return RunResult(cmd, proc.returncode, stdout, stderr,
-                     bag_dir / name if record else None, env.get("ROS_DOMAIN_ID", ""))
+    bag = bag_dir / name if not _has(argv, "--no-record") else None
+    cause = None
+    if proc.returncode == 2 or (bag is not None and not bag.exists()):
+        bag, cause = None, _reason(stderr, proc.returncode)
+    return RunResult(cmd, proc.returncode, stdout, stderr, bag, env.get("ROS_DOMAIN_ID", ""),
+                     cause)
+
+
+def _reason(stderr: str, code: int) -> str:
+    """formation-run's one-line reason for not running (its last ``formation-run:`` line but
+    the domain notice), else the last line of its output."""
+    lines = [ln.strip() for ln in stderr.splitlines() if ln.strip()]
+    own = [ln.split(":", 1)[1].strip() for ln in lines
+           if ln.startswith("formation-run:") and "ROS_DOMAIN_ID=" not in ln]
+    if own:
+        return own[-1]
+    return lines[-1] if lines else f"formation-run exited with code {code}"
 
 
 def read_bag(bag: str | os.PathLike) -> dict[str, list]:
