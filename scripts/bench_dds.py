@@ -17,6 +17,10 @@ command not in by the end of its step), latency and CPU per process.
     .venv/bin/python scripts/bench_dds.py [--t-end 10] [--scaling | --ratio [--pairs 3]]
 
 Targets (issue 3): >= 20x real time in lockstep for 1 + 3 at 100 Hz; latency p99 <= 2 ms.
+
+A configuration whose run fails (formation-run exit code not 0: a follower lost, commands
+missed in lockstep, ...) still prints its figures when its bag has the world's summary, marked
+``FAILING`` with the reason, and the benchmark goes on to the next; the exit code is then 1.
 """
 
 from __future__ import annotations
@@ -69,7 +73,9 @@ def twelve_follower_scenario(path: Path) -> Path:
 
 def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
         extra: tuple[str, ...] = ()) -> dict:
-    """One formation-run with per-process CPU/RSS sampling; returns the world summary + stats."""
+    """One formation-run with per-process CPU/RSS sampling; returns the world summary + stats,
+    with ``failed`` (why) when formation-run did not exit 0 (no ``steps`` then when the bag
+    has no summary: no figures)."""
     cmd = [str(Path(sys.executable).parent / "formation-run"), scenario, "--mode", mode,
            "--t-end", str(t_end), "--bag-dir", str(bags), "--name", name, "--quiet", "--no-eval",
            *extra]
@@ -91,15 +97,11 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
                 pass
         time.sleep(0.2)  # sampling interval of the monitor (not synchronisation)
     out, err = proc.communicate()
+    summary = bag_summary(bags / name) or {}
     if proc.returncode != 0:
-        raise SystemExit(f"{name}: formation-run failed ({proc.returncode}):\n{out}\n{err}")
-    from formation_ctrl.bag import typestore
-    from rosbags.highlevel import AnyReader
-    with AnyReader([bags / name], default_typestore=typestore()) as reader:
-        conns = [c for c in reader.connections if c.topic == "/formation/summary"]
-        summary = {}
-        for conn, _, raw in reader.messages(connections=conns):
-            summary = yaml.safe_load(reader.deserialize(raw, conn.msgtype).data)
+        summary["failed"] = failure_reason(proc.returncode, out, err)
+    if "steps" not in summary:
+        return summary
     wall = summary["wall_time_s"]
     kinds: dict[str, list[tuple[float, float]]] = {}
     for pid, (kind, seconds) in cpu.items():
@@ -107,6 +109,31 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
     summary["processes"] = kinds
     summary["cpu_ms_per_step"] = step_cpu(cpu, samples, summary["steps"], wall)
     return summary
+
+
+def bag_summary(bag: Path) -> dict | None:
+    """The world's ``/formation/summary`` of a bag (a truncated one too), or None."""
+    from formation_ctrl.bag import BagError, read_bag
+    try:
+        topic = read_bag(bag, topics=["/formation/summary"]).topics.get("/formation/summary")
+    except BagError:
+        return None
+    if topic is None or not topic.count:
+        return None
+    return yaml.safe_load(topic.decode(topic.count - 1).data)
+
+
+def failure_reason(code: int, out: str, err: str) -> str:
+    """Why formation-run failed, one line: its exit code and its own lines on the failure."""
+    lines = [ln.strip() for ln in (out + "\n" + err).splitlines()
+             if ln.startswith(("FAILED", "world:", "node(s) failed", "formation-run:"))
+             and "ROS_DOMAIN_ID=" not in ln]
+    return f"formation-run exit {code}" + (": " + "; ".join(lines)[:300] if lines else "")
+
+
+def failing(s: dict) -> str:
+    """The mark of a failing configuration's row ('' when it passed)."""
+    return f"  FAILING: {s['failed']}" if s.get("failed") else ""
 
 
 def step_cpu(cpu: dict[int, tuple[str, float]], samples: dict[int, list[tuple[float, float]]],
@@ -128,10 +155,11 @@ def step_cpu(cpu: dict[int, tuple[str, float]], samples: dict[int, list[tuple[fl
     return {k: 1e3 * sum(v) / len(v) / steps for k, v in kinds.items()}
 
 
-def ratio(pairs: int, t_end: float, work: Path, per_process: str = "auto") -> None:
+def ratio(pairs: int, t_end: float, work: Path, per_process: str = "auto") -> bool:
     """``formation-run v_shape`` (``--followers-per-process per_process``; auto: as a user runs
     it) against the bare ceiling (one process per follower), interleaved A B A B ...; prints
-    each run's steps/s and CPU ms per step, the medians and the ratio project / ceiling."""
+    each run's steps/s and CPU ms per step, the medians and the ratio project / ceiling; False
+    when a run failed."""
     import bench_ceiling
     env = bench_ceiling.bench_env(int(os.environ["ROS_DOMAIN_ID"]))
     project, ceiling = [], []
@@ -139,19 +167,25 @@ def ratio(pairs: int, t_end: float, work: Path, per_process: str = "auto") -> No
     for i in range(pairs):
         s = run("v_shape", "lockstep", t_end, work, f"ratio_{i}",
                 ("--followers-per-process", per_process))
+        if "steps" not in s:
+            print(f"{f'A{i + 1} formation-run':<22} no figures{failing(s)}", flush=True)
+            continue
         project.append(s["steps"] / s["wall_time_s"])
         print(f"{f'A{i + 1} formation-run':<22} {project[-1]:>8.1f}  "
-              f"{bench_ceiling.cpu_text(s['cpu_ms_per_step'])}", flush=True)
+              f"{bench_ceiling.cpu_text(s['cpu_ms_per_step'])}{failing(s)}", flush=True)
         c = bench_ceiling.run_ceiling("waitset", s["steps"], env)
         ceiling.append(c["steps_per_s"])
         print(f"{f'B{i + 1} ceiling (waitset)':<22} {ceiling[-1]:>8.1f}  "
               f"{bench_ceiling.cpu_text(c['cpu_ms_per_step'])}", flush=True)
+    if not project:
+        return False
     a, b = statistics.median(project), statistics.median(ceiling)
     pairs_ratio = [x / y for x, y in zip(project, ceiling)]
     print(f"median: project {a:.1f} steps/s, ceiling {b:.1f} steps/s, "
           f"ratio project/ceiling {a / b:.2f} (target >= 0.50); per pair: "
           + ", ".join(f"{r:.2f}" for r in pairs_ratio)
           + f" (median {statistics.median(pairs_ratio):.2f})")
+    return len(project) == pairs
 
 
 def rate_variant(name: str, dt: float, path: Path) -> Path:
@@ -162,24 +196,35 @@ def rate_variant(name: str, dt: float, path: Path) -> Path:
     return path
 
 
-def scaling(t_end: float, work: Path) -> None:
-    """24 followers in real time at several control rates (one batched follower process)."""
+def scaling(t_end: float, work: Path) -> bool:
+    """24 followers in real time at several control rates (one batched follower process);
+    False when a configuration failed (its row marked FAILING)."""
     print(f"{'hexagon_scaled_24':<18} {'steps':>6} {'missed %':>8} {'worst %':>8} "
           f"{'lat med ms':>10} {'lat p99 ms':>10}  processes: kind CPU% / peak RSS MiB")
+    ok = True
     for hz in (100, 50, 20):
         scenario = rate_variant("hexagon_scaled_24", 1.0 / hz, work / f"h24_{hz}.yaml")
         s = run(str(scenario), "realtime", t_end, work, f"h24_{hz}hz",
                 ("--followers-per-process", "24"))
+        ok &= not s.get("failed")
+        if "steps" not in s:
+            print(f"{f'{hz} Hz':<18} no figures{failing(s)}", flush=True)
+            continue
         misses = [100.0 * m / s["steps"] for m in s["misses"].values()]
         lat = s.get("latency") or {}
-        procs = "; ".join(f"{k} x{len(v)}: {sum(c for c, _ in v) / len(v):.0f}% / "
-                          f"{max(r for _, r in v):.0f}" for k, v in sorted(s["processes"].items()))
         print(f"{f'{hz} Hz':<18} {s['steps']:>6} {sum(misses) / len(misses):>8.1f} "
               f"{max(misses):>8.1f} {lat.get('median_ms', math.nan):>10.2f} "
-              f"{lat.get('p99_ms', math.nan):>10.2f}  {procs}")
+              f"{lat.get('p99_ms', math.nan):>10.2f}  {process_text(s)}{failing(s)}", flush=True)
+    return ok
 
 
-def main() -> None:
+def process_text(s: dict) -> str:
+    """``kind xN: CPU% / peak RSS MiB`` of each process kind of a run."""
+    return "; ".join(f"{k} x{len(v)}: {sum(c for c, _ in v) / len(v):.0f}% / "
+                     f"{max(r for _, r in v):.0f}" for k, v in sorted(s["processes"].items()))
+
+
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--t-end", type=float, default=10.0, help="simulated seconds per run")
     parser.add_argument("--scaling", action="store_true",
@@ -195,15 +240,17 @@ def main() -> None:
     with rosenv.claim_domain(USER_DOMAIN, owner="bench_dds") as lock:
         os.environ.update(rosenv.lease(lock))   # formation-run accepts the held domain
         if args.ratio:
-            ratio(args.pairs, args.t_end, work, args.followers_per_process)
+            ok = ratio(args.pairs, args.t_end, work, args.followers_per_process)
         elif args.scaling:
-            scaling(args.t_end, work)
+            ok = scaling(args.t_end, work)
         else:
-            table(args.t_end, work)
+            ok = table(args.t_end, work)
+    return 0 if ok else 1
 
 
-def table(t_end: float, work: Path) -> None:
-    """The default table: lockstep 1+3, 1+12, 1+12 batched, real time 1+3."""
+def table(t_end: float, work: Path) -> bool:
+    """The default table: lockstep 1+3, 1+12, 1+12 batched, real time 1+3; False when a
+    configuration failed (its row marked FAILING)."""
     twelve = twelve_follower_scenario(work / "v_shape_12.yaml")
     batched = ("--followers-per-process", "12")
     runs = [("lockstep 1+3", "v_shape", "lockstep", ()),
@@ -212,14 +259,19 @@ def table(t_end: float, work: Path) -> None:
             ("realtime 1+3", "v_shape", "realtime", ())]
     print(f"{'run':<15} {'steps':>6} {'wall s':>7} {'x real time':>11} {'lat med ms':>10} "
           f"{'lat p99 ms':>10}  processes: kind CPU% (of one core) / peak RSS MiB")
+    ok = True
     for label, scenario, mode, extra in runs:
         s = run(scenario, mode, t_end, work, label.replace(" ", "_").replace("+", "p"), extra)
+        ok &= not s.get("failed")
+        if "steps" not in s:
+            print(f"{label:<15} no figures{failing(s)}", flush=True)
+            continue
         lat = s.get("latency") or {}
-        procs = "; ".join(f"{k} x{len(v)}: {sum(c for c, _ in v) / len(v):.0f}% / "
-                          f"{max(r for _, r in v):.0f}" for k, v in sorted(s["processes"].items()))
         print(f"{label:<15} {s['steps']:>6} {s['wall_time_s']:>7.2f} {s['real_time_factor']:>11.1f} "
-              f"{lat.get('median_ms', math.nan):>10.2f} {lat.get('p99_ms', math.nan):>10.2f}  {procs}")
+              f"{lat.get('median_ms', math.nan):>10.2f} {lat.get('p99_ms', math.nan):>10.2f}  "
+              f"{process_text(s)}{failing(s)}", flush=True)
+    return ok
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
