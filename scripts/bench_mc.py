@@ -39,26 +39,36 @@ from sim_world.scenario import build_setup, load_scenario
 
 
 def cpu_seconds() -> float:
-    """CPU time (user + system) of this process and its ended children (the workers), s."""
+    """CPU time (user + system) of this process and its ended children, s."""
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def own_cpu() -> float:
+    """CPU time (user + system) of the calling process, s (run on each worker)."""
+    t = resource.getrusage(resource.RUSAGE_SELF)
+    return t.ru_utime + t.ru_stime
 
 
 def timed(scenario: dict, setup, cfg: mc.MCConfig,
           workers: int) -> tuple[float, float, float, dict]:
     """(total s, runs-only s, CPU s, per-run metrics) of one batched evaluation on ``workers``
-    (0: in process)."""
+    (0: in process). CPU: this process and the workers' own (forked from the forkserver, they
+    are not this process's children: each reports its CPU time before the cluster closes)."""
     c0 = cpu_seconds()
     t0 = time.perf_counter()
     client = mc.local_cluster(workers) if workers > 0 else None
+    worker_cpu = 0.0
     try:
         t1 = time.perf_counter()
         res = mc.monte_carlo(scenario, setup, cfg, client=client)
         t2 = time.perf_counter()
+        if client is not None:
+            worker_cpu = sum(client.run(own_cpu).values())
     finally:
         if client is not None:
             mc.close_client(client)
-    return time.perf_counter() - t0, t2 - t1, cpu_seconds() - c0, res["per_run"]
+    return time.perf_counter() - t0, t2 - t1, cpu_seconds() - c0 + worker_cpu, res["per_run"]
 
 
 def _label(workers: int) -> str:
