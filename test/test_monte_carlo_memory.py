@@ -16,12 +16,16 @@ from sim_world.monte_carlo.memory import ChunkPlan, MemoryEstimate, MemoryRefuse
 from sim_world.scenario import build_setup
 from support.mc_cases import all_randomizations, short_v_shape
 
-# one batch of N runs in a fresh interpreter; prints the estimate and the peak RSS growth
+# one batch of N runs in a fresh interpreter; prints the estimate and what the batch adds to
+# the peak RSS (the peak, VmHWM, reset to the current RSS just before: /proc/self/clear_refs)
 _BATCH_RSS = r"""
-import resource, sys
-import psutil
+import sys
 from sim_world import monte_carlo as mc
 from sim_world.scenario import build_setup, load_scenario
+
+def status(key):
+    line = next(ln for ln in open("/proc/self/status") if ln.startswith(key + ":"))
+    return int(line.split()[1]) * 1024
 
 n, t_end = int(sys.argv[1]), float(sys.argv[2])
 scenario = load_scenario("v_shape")
@@ -30,10 +34,11 @@ setup = build_setup(scenario)
 cfg = mc.MCConfig(runs=n)
 var = mc.sample_variants(cfg, len(setup.follower_names))
 estimate = mc.estimate_memory(setup, cfg, True).chunk_bytes(n)
-before = psutil.Process().memory_info().rss
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")
+before = status("VmRSS")
 mc.run_batched(setup, cfg, var)
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(estimate, peak - before)
+print(estimate, status("VmHWM") - before)
 """
 
 
