@@ -109,9 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--worker-memory", metavar="SIZE", help="memory of each local worker (e.g. "
                    "2GiB, 500MB; Dask's limit), or the one a chunk is sized for on --scheduler's "
                    "workers or in this process (--workers 0); a chunk takes at most 60 %% of it "
-                   "less what the worker holds already (default: the machine's memory shared "
-                   "among the workers, the scheduler's workers' own limits, the available "
-                   "memory)")
+                   "less what the worker holds already (default: the memory available now "
+                   "shared among the local workers, the scheduler's workers' own limits, the "
+                   "available memory)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to reach --scheduler and find a worker (default 10)")
     p.add_argument("--show-config", action="store_true",

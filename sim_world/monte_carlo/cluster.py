@@ -35,7 +35,8 @@ from typing import Any, Callable
 import numpy as np
 
 from sim_world.monte_carlo.config import MCConfig
-from sim_world.monte_carlo.memory import ChunkPlan, chunk_budget
+from sim_world.monte_carlo.memory import (CHUNK_SHARE, ChunkPlan, available_memory,
+                                          chunk_budget)
 from sim_world.monte_carlo.variants import Variants, sample_variants
 from sim_world.monte_carlo.worker_group import FORKSERVER_ENV
 from sim_world.scheme import Setup
@@ -224,14 +225,22 @@ def describe_client(client: Any) -> str:
     return f"Dask scheduler {client.scheduler.address}, {threads} worker threads"
 
 
-def cluster_budget(client: Any, worker_memory: float | None = None) -> float:
+def cluster_budget(client: Any, worker_memory: float | None = None,
+                   reserve: float = 0.0) -> float:
     """Bytes one chunk may take on the cluster's tightest worker
     (:func:`~sim_world.monte_carlo.memory.chunk_budget` of its memory limit, or
     ``worker_memory``, and of what it holds now; a worker without a limit counts as
-    :data:`UNLIMITED_WORKER_MEMORY`)."""
-    workers = client.scheduler_info(n_workers=-1)["workers"].values()
-    return min(chunk_budget(worker_memory or w.get("memory_limit") or UNLIMITED_WORKER_MEMORY,
-                            (w.get("metrics") or {}).get("memory", 0)) for w in workers)
+    :data:`UNLIMITED_WORKER_MEMORY`). The workers of a local cluster without
+    ``worker_memory`` also share what this machine has available now, less ``reserve`` bytes
+    (the per-run results this process will hold): Dask's limit is the machine's whole memory
+    divided among them, other processes' included."""
+    workers = list(client.scheduler_info(n_workers=-1)["workers"].values())
+    budget = min(chunk_budget(worker_memory or w.get("memory_limit") or UNLIMITED_WORKER_MEMORY,
+                              (w.get("metrics") or {}).get("memory", 0)) for w in workers)
+    if getattr(client, "cluster", None) is not None and worker_memory is None:
+        share = CHUNK_SHARE * (available_memory() - reserve) / max(1, len(workers))
+        budget = min(budget, share)
+    return budget
 
 
 def chunk_runs(n: int, chunks: int) -> list[np.ndarray]:

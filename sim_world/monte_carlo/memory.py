@@ -5,7 +5,9 @@ A run in a chunk takes ``state + per_step * K`` bytes (K time steps): the scheme
 runner (one run at a time: only its metrics stay). A chunk of n runs takes n times that.
 Chunks are sized so that one fits in :data:`CHUNK_SHARE` of a worker's memory limit minus
 what the worker process holds already (interpreter, modules): Dask pauses a worker at 80 % of
-its limit and restarts it at 95 %, so the estimate may be low by half before it matters.
+its limit and restarts it at 95 %, so the estimate may be low by half before it matters. Local
+workers without an explicit limit also keep to their share of the memory available now
+(Dask's default limit divides the machine's whole memory, other processes' included).
 
 What the caller keeps grows with the number of runs N: each run's metrics and draws
 (:attr:`MemoryEstimate.result`). That part must fit in this process (:func:`check_results_fit`,

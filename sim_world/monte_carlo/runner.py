@@ -175,7 +175,7 @@ def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: boo
     if client is not None:
         from sim_world.monte_carlo.cluster import cluster_budget, run_on_cluster
 
-        plan = plan_chunks(est, cluster_budget(client, worker_memory),
+        plan = plan_chunks(est, cluster_budget(client, worker_memory, est.result_bytes),
                            sum(client.nthreads().values()), chunks)
         if on_plan is not None:
             on_plan(est, plan)
@@ -184,7 +184,7 @@ def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: boo
         per_run, var = run_on_cluster(client, scenario, setup, cfg, batched, plan, preset,
                                       _runs_done(progress, cfg.runs))
     else:
-        plan = plan_chunks(est, process_budget(worker_memory), 1, chunks)
+        plan = plan_chunks(est, process_budget(worker_memory, est.result_bytes), 1, chunks)
         if on_plan is not None:
             on_plan(est, plan)
         if on_start is not None:
@@ -196,13 +196,14 @@ def monte_carlo(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, loop: boo
             "failures": failure_summary(per_run), "memory": est, "plan": plan}
 
 
-def process_budget(memory: float | None = None) -> float:
+def process_budget(memory: float | None = None, reserve: float = 0.0) -> float:
     """Bytes a chunk may take in this process: :func:`~sim_world.monte_carlo.memory.
-    chunk_budget` of ``memory`` (default: what this process holds plus what is available)."""
+    chunk_budget` of ``memory`` (default: what this process holds plus what is available) and
+    of what it holds now plus ``reserve`` bytes (the per-run results it will hold)."""
     import psutil
 
     rss = float(psutil.Process().memory_info().rss)
-    return chunk_budget(memory or rss + available_memory(), rss)
+    return chunk_budget(memory or rss + available_memory(), rss + reserve)
 
 
 def _run_in_process(scenario: dict[str, Any], setup: Setup, cfg: MCConfig, batched: bool,
