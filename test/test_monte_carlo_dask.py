@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import logging
 import os
 import re
 import signal
@@ -134,6 +135,10 @@ def test_memory_error_on_a_worker_is_one_line(two_workers):
     assert re.match(r"Monte-Carlo chunk [01] \(1 runs\) failed: MemoryError: Unable to "
                     r"allocate .*--worker-memory", text), text
     assert "\n" not in text
+    # and the workers do not print it again with a traceback (Dask's "Compute Failed", ERROR)
+    levels = two_workers.run(lambda: [h.level for h in logging.getLogger("distributed").handlers
+                                      if isinstance(h, logging.StreamHandler)])
+    assert all(lv == [logging.CRITICAL] for lv in levels.values()), levels
 
 
 class _Run:

@@ -74,7 +74,8 @@ def local_cluster(workers: int, memory_limit: str | float = "auto") -> Any:
     thread each, ``memory_limit`` bytes each, Dask's "auto": the machine's memory shared
     among them), listening on 127.0.0.1 only (scheduler, nanny and worker ports; the
     scheduler's HTTP endpoints on a free loopback port; the dashboard needs bokeh, not
-    installed), Dask's own logs at ERROR.
+    installed), Dask's own logs at CRITICAL (what fails is reported as one line:
+    :class:`ClusterError`; a worker's "Compute Failed" log would repeat it with a traceback).
 
     Dask defaults changed for these workers (:data:`WORKER_CONFIG`): glibc's
     ``MALLOC_TRIM_THRESHOLD_`` is not set (Dask sets it to hand memory back to the OS early; it
@@ -101,7 +102,7 @@ def local_cluster(workers: int, memory_limit: str | float = "auto") -> Any:
         _start_forkserver()
         cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True,
                                host=LOOPBACK, dashboard_address=f"{LOOPBACK}:0",
-                               silence_logs=logging.ERROR, memory_limit=memory_limit)
+                               silence_logs=logging.CRITICAL, memory_limit=memory_limit)
         client = Client(cluster, set_as_default=False)
         try:                      # the workers start while this thread waits (interruptible)
             cluster.scale(int(workers))
