@@ -99,7 +99,7 @@ def run(scenario: str, mode: str, t_end: float, bags: Path, name: str,
     out, err = proc.communicate()
     summary = bag_summary(bags / name) or {}
     if proc.returncode != 0:
-        summary["failed"] = failure_reason(proc.returncode, out, err)
+        summary["failed"] = failure_reason(proc.returncode, out, err, summary)
     if "steps" not in summary:
         return summary
     wall = summary["wall_time_s"]
@@ -123,11 +123,16 @@ def bag_summary(bag: Path) -> dict | None:
     return yaml.safe_load(topic.decode(topic.count - 1).data)
 
 
-def failure_reason(code: int, out: str, err: str) -> str:
-    """Why formation-run failed, one line: its exit code and its own lines on the failure."""
-    lines = [ln.strip() for ln in (out + "\n" + err).splitlines()
-             if ln.startswith(("FAILED", "world:", "node(s) failed", "formation-run:"))
-             and "ROS_DOMAIN_ID=" not in ln]
+def failure_reason(code: int, out: str, err: str, summary: dict | None = None) -> str:
+    """Why formation-run failed, one line: its exit code, the world's summary (followers
+    lost, the run stopped) and formation-run's own lines on the failure."""
+    summary = summary or {}
+    lines = [f"{f} lost" for f, spans in (summary.get("lost") or {}).items() if spans]
+    if summary.get("aborted"):
+        lines.append(f"stopped: {summary['aborted']}")
+    lines += [ln.strip() for ln in (out + "\n" + err).splitlines()
+              if ln.startswith(("FAILED", "world:", "node(s) failed", "formation-run:"))
+              and "ROS_DOMAIN_ID=" not in ln]
     return f"formation-run exit {code}" + (": " + "; ".join(lines)[:300] if lines else "")
 
 

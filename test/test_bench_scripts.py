@@ -44,3 +44,5 @@ def test_summary_and_reason_of_a_failed_run(tmp_path):
     reason = bench_dds.failure_reason(1, "bag: b\nworld: [ERROR] f2 lost\n",
                                       "formation-run: ROS_DOMAIN_ID=4 (free on this host)\n")
     assert reason == "formation-run exit 1: world: [ERROR] f2 lost"
+    lost = bench_dds.failure_reason(1, "", "", {"lost": {"f1": [], "f7": [[40, -1]]}})
+    assert lost == "formation-run exit 1: f7 lost"
