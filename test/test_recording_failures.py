@@ -35,7 +35,12 @@ try:
     bag.write_raw("/clock", 0, encode_clock(0))
 except BagWriteError as err:
     assert str(err) == first and bag.failure == first
-bag.close()                                   # a failed bag closes without raising
+try:
+    bag.close()                               # closes the file, says so again
+    raise AssertionError("close() of a failed bag did not raise")
+except BagWriteError as err:
+    assert str(err) == first
+bag.close()                                   # once closed, a no-op
 print(written)
 print(first)
 """

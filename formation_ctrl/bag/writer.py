@@ -213,7 +213,12 @@ class BagRecorder:
         return BagWriteError(self.failure)
 
     def close(self) -> None:
-        """Finish the bag (summary, footer, metadata.yaml). Idempotent."""
+        """Finish the bag (summary, footer, metadata.yaml). Idempotent.
+
+        Raises:
+            BagWriteError: the bag could not be written (now or before: then its file is only
+                closed, as far as it was flushed).
+        """
         if self._thread is not None:
             self._stop.set()
             self._thread.join()
@@ -224,7 +229,7 @@ class BagRecorder:
             self._closed = True
             if self.failure is not None:
                 self._abandon()
-                return
+                raise BagWriteError(self.failure)
             try:
                 self._writer.close()
             except OSError as err:
