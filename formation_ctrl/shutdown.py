@@ -54,7 +54,9 @@ def install() -> None:
     back since the process started (:func:`defer_in_child`) is delivered now."""
     for sig in SIGNALS:
         signal.signal(sig, _on_signal)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)
+    for sig in SIGNALS:   # one at a time: when both were held, the first (SIGINT) is handled as
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {sig})   # it is unblocked, and its SIG_IGN
+        # discards the other, held one (both at once: "Signal 15 ignored due to race condition")
 
 
 def requested() -> int:

@@ -271,6 +271,26 @@ def test_a_signal_only_requests_the_stop_and_a_second_is_ignored():
     assert result.returncode == 143, result.stderr
 
 
+HELD_SCRIPT = """
+import os, signal
+from formation_ctrl import shutdown
+shutdown.defer_in_child()                         # as a child of formation-run starts
+os.kill(os.getpid(), signal.SIGINT)               # the Ctrl-C, then the SIGTERM of a stop
+os.kill(os.getpid(), signal.SIGTERM)              # that waited: both held until install()
+shutdown.install()
+raise SystemExit(shutdown.requested())
+"""
+
+
+def test_two_signals_held_until_install_are_one_request():
+    """Both held while a node still imports (formation-run escalated to SIGTERM): the first
+    is the request, the second is ignored (no 'Signal 15 ignored due to race condition')."""
+    result = subprocess.run([sys.executable, "-c", HELD_SCRIPT], capture_output=True, text=True,
+                            timeout=30)
+    assert result.returncode in (signal.SIGINT, signal.SIGTERM), result.stderr
+    assert "Traceback" not in result.stderr, result.stderr
+
+
 RAISE_SCRIPT = """
 import os, signal, time
 from formation_ctrl import shutdown
