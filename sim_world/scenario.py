@@ -13,6 +13,7 @@ bad input).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 import math
 import re
@@ -59,9 +60,13 @@ class ScenarioSource:
     data: dict[str, Any]
     path: Path
     lines: dict[str, int]  # dotted field path ("followers.0.spec.distance") -> 1-based line
+    overridden: frozenset[str] = frozenset()   # top-level fields replaced (build_setup)
 
     def error(self, field: str, problem: str) -> ScenarioError:
-        """A :class:`ScenarioError` pointing at ``field`` (or its closest parent that has a line)."""
+        """A :class:`ScenarioError` pointing at ``field`` (or its closest parent that has a line;
+        an overridden field names the override instead of a line of the file)."""
+        if field.split(".")[0] in self.overridden:
+            return ScenarioError(f"{self.path}: field '{field}' (overridden): {problem}")
         probe = field
         while probe and probe not in self.lines:
             probe = probe.rpartition(".")[0]
@@ -246,6 +251,7 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
     if overrides:
         data.update(overrides)
         check_top_level(source, data, frozenset(overrides))
+        source = dataclasses.replace(source, overridden=frozenset(overrides))
     world = get_world(data["scheme"])
     _check_keys(source, data, world.scenario_sections)
     try:

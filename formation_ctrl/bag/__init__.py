@@ -42,7 +42,8 @@ _EXPORTS = {
     "STATUS_SPECS": "types", "STATUS_STRINGS": "types", "STATUS_TYPE": "types",
     "STRING_TYPE": "types", "TWIST_TYPE": "types", "WRENCH_TYPE": "types", "BagError": "types",
     "message_fields": "types", "msg_class": "types", "msg_dir": "types", "typestore": "types",
-    "BagRecorder": "writer", "write_offline_bag": "writer",
+    "BagRecorder": "writer", "BagWriteError": "writer", "WRITE_FAILED": "writer",
+    "write_offline_bag": "writer",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -21,6 +21,23 @@ DEFAULT_MAX_MISSED = 0.2    # share of a follower's commands a real-time run may
 #   like one that missed 2024 of 2050, fails; 5 % failed healthy 3-follower runs on loopback)
 
 
+def recorded_until(bag_path: Path, setup) -> str:
+    """How far a (truncated) bag holds the run: ``the bag holds the run up to t = 4.21 s (step
+    472 of 2550)`` (its last readable ``/clock`` step), or ``the bag holds no step of the
+    run``."""
+    from formation_ctrl.bag import BagError, read_bag
+    try:
+        clock = read_bag(bag_path, topics=["/clock"]).topics.get("/clock")
+        stamp = clock.decode(clock.count - 1).clock if clock is not None and clock.count else None
+    except BagError:
+        stamp = None
+    if stamp is None:
+        return "the bag holds no step of the run"
+    k = round((stamp.sec * 10**9 + stamp.nanosec) / round(setup.dt * 1e9))
+    return (f"the bag holds the run up to t = {setup.time(k):.2f} s (step {k + 1} of "
+            f"{setup.n_steps})")
+
+
 def report_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) -> int:
     """Print final/worst formation error per follower, misses and the bag path; 0 if the bag is
     complete and the run passed (:func:`run_failures`), else 1 (the report says why)."""
@@ -32,8 +49,10 @@ def report_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) ->
     report = evaluation.report
     recorded = report.get("summary") or {}
     run = report["run"]
+    made = int(recorded.get("steps", setup.n_steps))        # the steps the world made
+    steps = f"{made} of {setup.n_steps}" if made < setup.n_steps else f"{setup.n_steps}"
     print(f"run {run['run_id']}: {setup.scenario['name']} ({run['scheme']}, "
-          f"{run['preset'] or 'default'}), {setup.n_steps} steps of {setup.dt} s, mode "
+          f"{run['preset'] or 'default'}), {steps} steps of {setup.dt} s, mode "
           f"{run['mode']}, x{recorded.get('real_time_factor', float('nan')):.1f} real time")
     steady = report["windows"].get("steady")
     print(f"{'follower':>8} {'final |e| m':>12} {'worst |e| m':>12} "
@@ -65,12 +84,12 @@ def report_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED) ->
         return 1
     counts = topic_counts(evaluation.run.bag)   # the bag as read for the evaluation
     per_step = {t: c for t, c in counts.items() if not t.startswith("/formation/")}
-    incomplete = {t: c for t, c in per_step.items() if c != setup.n_steps}
+    incomplete = {t: c for t, c in per_step.items() if c != made}
     if recorded.get("mode") == "realtime":   # a real-time follower may skip a pose: not a defect
         incomplete = {t: c for t, c in incomplete.items()
                       if not t.endswith(("/status",) + COMMAND_SUFFIXES)}
     if incomplete:
-        print("bag incomplete: " + ", ".join(f"{t} {c}/{setup.n_steps}"
+        print("bag incomplete: " + ", ".join(f"{t} {c}/{made}"
                                              for t, c in sorted(incomplete.items())))
     failures = run_failures(report, setup, max_missed)
     for reason in failures:

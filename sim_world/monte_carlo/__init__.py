@@ -31,6 +31,7 @@ the simulator's registry: :mod:`~sim_world.monte_carlo.config` (the configuratio
 :mod:`~sim_world.monte_carlo.hooks` (what a scheme declares),
 :mod:`~sim_world.monte_carlo.metrics` (per-run metrics, failure criteria, distributions);
 :mod:`~sim_world.monte_carlo.runner` (batched and looped execution, the schemes' hooks),
+:mod:`~sim_world.monte_carlo.memory` (the memory estimate and the chunks that fit),
 :mod:`~sim_world.monte_carlo.cluster` (the same in chunks of runs on a Dask cluster),
 :mod:`~sim_world.monte_carlo.study` (a whole configuration run and summarised).
 """

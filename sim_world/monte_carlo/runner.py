@@ -8,7 +8,8 @@
   perturbations).
 
 :func:`sim_world.monte_carlo.study.monte_carlo` runs a whole configuration, in this process or
-in chunks of runs on a Dask cluster (:mod:`sim_world.monte_carlo.cluster`); same numbers.
+in chunks of runs on a Dask cluster (:mod:`sim_world.monte_carlo.cluster`), the chunks sized
+to the memory (:mod:`sim_world.monte_carlo.memory`); same numbers.
 """
 
 from __future__ import annotations

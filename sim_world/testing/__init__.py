@@ -5,7 +5,8 @@ point, so installing formation_ctrl enables it) provides the fixtures ``formatio
 ``formation_follower``; the functions below work without pytest too.
 
 * :func:`formation_run` / :class:`RunResult` – one ``formation-run`` in a private domain, with
-  its bag and evaluation (:mod:`sim_world.testing.run`);
+  its bag and evaluation (:mod:`sim_world.testing.run`; :class:`RunNotStarted` when the
+  run never started);
 * :class:`FollowerHarness` – one ``follower`` process against scripted poses;
   :class:`RosProbe`, :func:`start_follower` – the pieces it is made of
   (:mod:`sim_world.testing.ros`);
@@ -22,8 +23,8 @@ from __future__ import annotations
 from sim_world.testing.env import BIN, allocate_domain, private_env
 from sim_world.testing.processes import clean_shared_memory, stop_process
 from sim_world.testing.ros import FollowerHarness, RosProbe, start_follower
-from sim_world.testing.run import RunResult, formation_run, option_args, read_bag
+from sim_world.testing.run import RunNotStarted, RunResult, formation_run, option_args, read_bag
 
-__all__ = ["BIN", "FollowerHarness", "RosProbe", "RunResult", "allocate_domain",
+__all__ = ["BIN", "FollowerHarness", "RosProbe", "RunNotStarted", "RunResult", "allocate_domain",
            "clean_shared_memory", "formation_run", "option_args", "private_env", "read_bag",
            "start_follower", "stop_process"]
