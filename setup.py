@@ -55,12 +55,14 @@ setup(
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_world", "sim_world.*"]),
     package_data={"sim_world": ["scenarios/*.yaml"],
-                  PACKAGE: ["config/*.yaml", "config/*.xml", "schemes/*/scenarios/*.yaml"]},
+                  PACKAGE: ["config/*.yaml", "config/*.xml", "config/vehicle_classes/*.yaml",
+                           "schemes/*/scenarios/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/scenarios", glob("sim_world/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml") + glob(f"{PACKAGE}/config/*.xml")),
+        (f"share/{PACKAGE}/config/vehicle_classes", glob(f"{PACKAGE}/config/vehicle_classes/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),   # ros2 launch formation_ctrl ...
     ],
     python_requires=">=3.10",
