@@ -1,7 +1,8 @@
 """A leader driven by a real recording: poses from a rosbag2 bag replayed as the scenario leader.
 
-A scenario's ``leader`` section may carry ``recording: {bag, topic, frame, max_gap}``
-(``formation-run --leader-bag BAG --leader-topic T [--leader-frame F]`` fills it in). The topic
+A scenario's ``leader`` section may carry ``recording: {bag, topic, frame, max_gap, strict,
+extrapolate}`` (``formation-run --leader-bag BAG --leader-topic T [--leader-frame F]`` fills it
+in). The topic
 carries ``geometry_msgs/PoseStamped``, ``geometry_msgs/PoseWithCovarianceStamped``,
 ``nav_msgs/Odometry`` or ``tf2_msgs/TFMessage`` (``/tf``; ``frame`` picks the transform by its
 ``child_frame_id`` when there are several). The bag is a rosbag2 directory (MCAP or SQLite3
@@ -9,13 +10,27 @@ storage, with ``metadata.yaml``) or a bare ``.mcap`` file; a relative path is re
 working directory.
 
 * :func:`load_recording` reads and validates the planar poses [x, y, yaw] (m, m, rad; the
-  recording's frame) with times from the message *header* stamps (not the log times): at least
-  2 poses, finite values, strictly increasing stamps, no gap longer than ``max_gap`` (s).
+  recording's frame) with times from the message *header* stamps (not the log times), over the
+  span a run uses only (``span``: the poses up to the first one after t = span s): at least 2
+  poses, finite values, strictly increasing stamps, one frame. It lists the gaps: times between
+  consecutive poses longer than ``max_gap`` (default the longer of 0.5 s and 2.5 median
+  periods, so a 1 Hz GNSS is not all gaps); ``strict`` refuses them instead.
 * :func:`recorded_trajectory` moves the recording rigidly (rotation, then translation) so that
   its first pose is the scenario leader's initial pose ``leader.initial`` {x, y, psi} at t = 0,
   and samples it every dt (position linear, heading linear along the shortest angle). The
   result, :class:`RecordedTrajectory`, *is* a :class:`sim_world.leader_model.LeaderTrajectory`,
-  so the world, the offline simulator and the evaluation use it unchanged.
+  so the world, the offline simulator and the evaluation use it unchanged. Its body velocity
+  is the local linear fit of :func:`sim_world.recording_motion.body_rates` (finite differences
+  of noisy poses would be noise: 1.4 m/s for 2 cm at 50 Hz).
+* The gap policy: a gap is bridged as a follower bridges a lost pose stream. From the last
+  pose before it the leader is dead-reckoned at its fitted velocity (constant speed and turn
+  rate) for up to ``extrapolate`` s (formation-run: the vehicle class's
+  ``max_extrapolation``), then held still at the last dead-reckoned pose, with zero velocity,
+  until the next recorded pose, where the recording resumes (the leader appears where it was
+  recorded, as after a real outage). A follower behind a held leader comes to rest in its
+  slot: in the lockstep simulation the world publishes the held pose every step, so this is
+  what the followers' stale-reference watchdog does on a real vehicle after its
+  ``stale_timeout``. :func:`gap_warnings` words each gap for the user.
 * :func:`scenario_leader` is what a scheme's world builder calls for its leader: the recorded
   trajectory when the section has a ``recording`` (and ``t_end`` clipped to the recording's
   end), otherwise the single-track model of :mod:`sim_world.leader_model`.
@@ -33,15 +48,19 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from formation_ctrl import bag as bagmod
+from formation_ctrl.geometry import unicycle_arc
 from sim_world.leader_model import LeaderTrajectory, leader_config, leader_trajectory
+from sim_world.recording_motion import body_rates
 from sim_world.scenario import ScenarioError, field_error, finite_number, mapping
 
-MAX_GAP = 0.5   # s, default longest allowed time between two consecutive poses
+MAX_GAP = 0.5   # s, longest time between two poses bridged by interpolation without a warning
+GAP_PERIODS = 2.5   # ... or this many median periods of the recording, if longer
+MAX_EXTRAPOLATION = 0.5   # s, dead-reckoning into a gap when no vehicle class says otherwise
 # message type -> how to reach the pose (TFMessage: per transform)
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
               "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage")
 TF_TYPE = "tf2_msgs/msg/TFMessage"
-RECORDING_KEYS = ("bag", "topic", "frame", "max_gap")
+RECORDING_KEYS = ("bag", "topic", "frame", "max_gap", "strict", "extrapolate")
 
 
 class RecordingError(ScenarioError):
@@ -54,8 +73,18 @@ def _error(bag: Any, topic: str | None, problem: str) -> RecordingError:
 
 
 @dataclass(frozen=True)
+class Gap:
+    """A time without poses inside the span a run uses: after the pose ``index`` stamped
+    ``start`` s (after the first pose), ``length`` s to the next one."""
+
+    index: int
+    start: float
+    length: float
+
+
+@dataclass(frozen=True)
 class Recording:
-    """Validated planar poses of one topic of a bag.
+    """Validated planar poses of one topic of a bag (the span a run uses).
 
     Attributes:
         bag: the bag path (as given); topic: the topic; msgtype: its message type.
@@ -65,6 +94,8 @@ class Recording:
         t_ns: ``(N,)`` header stamps minus ``stamp0_ns`` (ns), strictly increasing.
         pose: ``(N, 3)`` [x, y, yaw] (m, m, rad) in ``frame``; yaw unwrapped (shortest angle
             between consecutive poses).
+        max_gap: the gap threshold used (s); gaps: the :class:`Gap` s longer than it.
+        span: the time read (s after the first pose; None: the whole recording).
     """
 
     bag: str
@@ -75,21 +106,36 @@ class Recording:
     stamp0_ns: int
     t_ns: np.ndarray
     pose: np.ndarray
+    max_gap: float = MAX_GAP
+    gaps: tuple[Gap, ...] = ()
+    span: float | None = None
 
     @property
     def duration(self) -> float:
         """Time from the first to the last pose (s)."""
         return float(self.t_ns[-1]) * 1e-9
 
+    @property
+    def t(self) -> np.ndarray:
+        """``(N,)`` stamps after the first pose (s)."""
+        return self.t_ns * 1e-9
+
+    def pieces(self) -> list[tuple[int, int]]:
+        """Index ranges ``[(start, stop), ...]`` of the poses between the gaps."""
+        cuts = [0] + [g.index + 1 for g in self.gaps] + [len(self.t_ns)]
+        return list(zip(cuts[:-1], cuts[1:]))
+
 
 @dataclass(frozen=True)
 class RecordedTrajectory(LeaderTrajectory):
     """A :class:`LeaderTrajectory` sampled from a :class:`Recording` (shifted to the scenario's
-    start). ``nu`` and ``lateral_acc`` are finite differences of the sampled motion (central,
-    one-sided at the ends); ``delta`` is not recorded: NaN. For t < 0 the leader drives straight
-    at ``initial_speed`` = u(0) (as the model leader does)."""
+    start). ``nu`` is the fitted body velocity of the recording (module docstring), interpolated;
+    ``lateral_acc`` = dv/dt + u r of it; ``delta`` is not recorded: NaN. For t < 0 the leader
+    drives straight at ``initial_speed`` = u(0) (as the model leader does). Gaps are bridged
+    (module docstring) with ``extrapolate`` s of dead-reckoning."""
 
     recording: Recording
+    extrapolate: float = MAX_EXTRAPOLATION
 
 
 class _Topics(NamedTuple):
@@ -203,8 +249,8 @@ def _poses(msgtype: str, msgs: list[Any], frame: str | None, bag: Any, topic: st
     return rows, next(iter(frames), ""), next(iter(children), "")
 
 
-def _check(stamps: np.ndarray, pose: np.ndarray, max_gap: float, bag: Any, topic: str) -> None:
-    """At least 2 poses, finite, strictly increasing stamps, no gap > max_gap (s)."""
+def _check(stamps: np.ndarray, pose: np.ndarray, bag: Any, topic: str) -> None:
+    """At least 2 poses, finite, strictly increasing stamps."""
     if len(stamps) < 2:
         raise _error(bag, topic, f"{len(stamps)} pose(s); a leader recording needs at least 2")
     bad = np.flatnonzero(~np.isfinite(pose).all(axis=1))
@@ -222,17 +268,47 @@ def _check(stamps: np.ndarray, pose: np.ndarray, max_gap: float, bag: Any, topic
                      f"{(stamps[i] - stamps[0]) * 1e-9:.9f} s, message {i - 1} "
                      f"{(stamps[i - 1] - stamps[0]) * 1e-9:.9f} s (after the first stamp); "
                      f"{back.size} such step(s)")
-    gap = int(np.argmax(step))
-    if step[gap] * 1e-9 > max_gap:
-        raise _error(bag, topic, f"gap of {step[gap] * 1e-9:.3f} s without a pose after "
-                     f"t = {(stamps[gap] - stamps[0]) * 1e-9:.3f} s (the limit is {max_gap} s)")
+
+
+def gap_threshold(stamps: np.ndarray, max_gap: float | None) -> float:
+    """``max_gap`` (s), or by default the longer of :data:`MAX_GAP` and :data:`GAP_PERIODS`
+    median periods of the stamps (ns)."""
+    if max_gap is not None:
+        return float(max_gap)
+    return max(MAX_GAP, GAP_PERIODS * float(np.median(np.diff(stamps))) * 1e-9)
+
+
+def find_gaps(stamps: np.ndarray, threshold: float) -> tuple[Gap, ...]:
+    """The :class:`Gap` s of increasing stamps (ns) longer than ``threshold`` (s)."""
+    step = np.diff(stamps) * 1e-9
+    return tuple(Gap(int(i), float((stamps[i] - stamps[0]) * 1e-9), float(step[i]))
+                 for i in np.flatnonzero(step > threshold))
+
+
+def gap_text(gap: Gap, threshold: float) -> str:
+    """``gap of L s without a pose after t = S s (the limit is X s)``."""
+    return (f"gap of {gap.length:.3f} s without a pose after t = {gap.start:.3f} s (the limit "
+            f"is {threshold:g} s)")
+
+
+def gap_warnings(rec: Recording, extrapolate: float = MAX_EXTRAPOLATION) -> list[str]:
+    """One line per gap of ``rec``: where, how long, and how it is bridged."""
+    out = []
+    for g in rec.gaps:
+        ext = min(extrapolate, g.length)
+        held = g.length - ext
+        out.append(f"leader bag {rec.bag}, topic {rec.topic}: {gap_text(g, rec.max_gap)}: "
+                   f"bridged: the leader dead-reckoned {ext:.3f} s, then held still "
+                   f"{held:.3f} s until the next pose (--strict refuses gaps)")
+    return out
 
 
 _CACHE: dict[tuple, Recording] = {}
 
 
 def load_recording(bag: str | Path, topic: str | None = None, frame: str | None = None,
-                   max_gap: float = MAX_GAP) -> Recording:
+                   max_gap: float | None = None, span: float | None = None,
+                   strict: bool = False) -> Recording:
     """Read and validate the leader poses of ``topic`` in ``bag`` (cached per file state).
 
     Args:
@@ -240,26 +316,59 @@ def load_recording(bag: str | Path, topic: str | None = None, frame: str | None 
         topic: the pose topic; None takes the bag's only pose topic.
         frame: TFMessage topics: the ``child_frame_id`` of the leader (needed when the topic
             carries several transforms); must be None for the other types.
-        max_gap: longest allowed time between consecutive poses (s).
+        max_gap: longest time between consecutive poses that is not a gap (s; default
+            :func:`gap_threshold`).
+        span: read and check only the poses up to the first one after t = span (s after the
+            first pose); None: the whole recording.
+        strict: refuse a gap instead of listing it.
 
     Raises:
         RecordingError: naming the bag and the topic (unreadable bag, missing topic with the
-            topics that exist, wrong type, < 2 poses, gaps, stamps not increasing, non-finite).
+            topics that exist, wrong type, < 2 poses, stamps not increasing, non-finite, a gap
+            with ``strict``).
     """
     path = Path(bag)
     if not path.exists():
         raise _error(bag, topic, "no such file or directory")
     try:
-        key = (str(path.resolve()), path.stat().st_mtime_ns, topic, frame, float(max_gap))
+        key = (str(path.resolve()), path.stat().st_mtime_ns, topic, frame,
+               None if max_gap is None else float(max_gap), span, bool(strict))
     except OSError as err:
         raise _error(bag, topic, f"cannot open: {err.strerror}") from None
     if key not in _CACHE:
-        _CACHE[key] = _load(path, bag, topic, frame, float(max_gap))
+        _CACHE[key] = _load(path, bag, topic, frame, max_gap, span, strict)
     return _CACHE[key]
 
 
+def _decode_span(raws: list[bytes], msgtype: str, frame: str | None, span: float | None,
+                 bag: Any, topic: str) -> list[Any]:
+    """The messages in the span: decoded in order up to the first whose pose is stamped more
+    than ``span`` s after the first pose (that one included)."""
+    store = bagmod.typestore()
+    msgs, first = [], None
+    for i, raw in enumerate(raws):
+        try:
+            msg = store.deserialize_cdr(raw, msgtype)
+        except Exception as err:
+            raise _error(bag, topic, f"message {i} cannot be decoded as {msgtype}: {err}"
+                         ) from None
+        msgs.append(msg)
+        if span is None:
+            continue
+        if msgtype == TF_TYPE:
+            stamps = [bagmod.stamp_of(tr) for tr in msg.transforms
+                      if frame is None or tr.child_frame_id == frame]
+        else:
+            stamps = [bagmod.stamp_of(msg)]
+        if stamps and first is None:
+            first = stamps[0]
+        if stamps and first is not None and (max(stamps) - first) * 1e-9 > span:
+            break
+    return msgs
+
+
 def _load(path: Path, bag: Any, topic: str | None, frame: str | None,
-          max_gap: float) -> Recording:
+          max_gap: float | None, span: float | None, strict: bool) -> Recording:
     try:
         found = _read_bag(path, topic)
     except Exception as err:
@@ -268,29 +377,29 @@ def _load(path: Path, bag: Any, topic: str | None, frame: str | None,
     msgtype = found.types[topic]
     if found.encodings[topic] != "cdr":
         raise _error(bag, topic, f"serialization {found.encodings[topic]!r}, not cdr")
-    if found.problems:
+    raws = [raw for _, raw in found.messages[topic]]
+    msgs = _decode_span(raws, msgtype, frame, span, bag, topic)
+    if found.problems and len(msgs) == len(raws):    # the damage is inside the span
         raise _error(bag, topic, "damaged bag: " + "; ".join(found.problems[:3]))
-    store = bagmod.typestore()
-    msgs = []
-    for i, (_, raw) in enumerate(found.messages[topic]):
-        try:
-            msgs.append(store.deserialize_cdr(raw, msgtype))
-        except Exception as err:
-            raise _error(bag, topic, f"message {i} cannot be decoded as {msgtype}: {err}"
-                         ) from None
     rows, parent, child = _poses(msgtype, msgs, frame, bag, topic)
     stamps = np.array([r[0] for r in rows], dtype=np.int64)
     pose = np.array([r[1:] for r in rows], dtype=float).reshape(-1, 3)
-    _check(stamps, pose, max_gap, bag, topic)
+    _check(stamps, pose, bag, topic)
+    threshold = gap_threshold(stamps, max_gap)
+    gaps = find_gaps(stamps, threshold)
+    if strict and gaps:
+        raise _error(bag, topic, f"{gap_text(gaps[0], threshold)}; {len(gaps)} gap(s) in the "
+                     "span used (--strict refuses gaps; without it they are bridged)")
     pose[:, 2] = np.unwrap(pose[:, 2])
     return Recording(str(bag), topic, msgtype, parent, child, int(stamps[0]),
-                     stamps - stamps[0], pose)
+                     stamps - stamps[0], pose, threshold, gaps, span)
 
 
-def recorded_trajectory(rec: Recording, initial: tuple[float, float, float],
-                        dt: float) -> RecordedTrajectory:
+def recorded_trajectory(rec: Recording, initial: tuple[float, float, float], dt: float,
+                        extrapolate: float = MAX_EXTRAPOLATION) -> RecordedTrajectory:
     """The recording moved to start at ``initial`` [x, y, psi] (m, m, rad; scenario frame) and
-    sampled at t = 0, dt, ... up to its last pose (s).
+    sampled at t = 0, dt, ... up to its last pose (s); gaps bridged with up to ``extrapolate``
+    s of dead-reckoning, then the pose held (module docstring).
 
     Raises:
         RecordingError: the recording is shorter than one step dt.
@@ -305,20 +414,38 @@ def recorded_trajectory(rec: Recording, initial: tuple[float, float, float],
     d = rec.pose[:, :2] - rec.pose[0, :2]
     moved = np.column_stack([initial[0] + c * d[:, 0] - s * d[:, 1],
                              initial[1] + s * d[:, 0] + c * d[:, 1], rec.pose[:, 2] + rot])
+    body = body_rates(rec.t, moved, rec.pieces())              # [u, v, r] at each pose
     tk = (np.arange(n, dtype=np.int64) * step_ns).astype(float)
     tr = rec.t_ns.astype(float)
     state = np.column_stack([np.interp(tk, tr, moved[:, j]) for j in range(3)])
-    vx, vy, r = (np.gradient(state[:, j], dt) for j in range(3))
-    cp, sp = np.cos(state[:, 2]), np.sin(state[:, 2])
-    u, v = cp * vx + sp * vy, -sp * vx + cp * vy
-    return RecordedTrajectory(t=np.arange(n) * dt, state=state, nu=np.column_stack([u, v, r]),
-                              delta=np.full(n, np.nan), lateral_acc=np.gradient(v, dt) + u * r,
-                              dt=float(dt), initial_speed=float(u[0]), recording=rec)
+    nu = np.column_stack([np.interp(tk, tr, body[:, j]) for j in range(3)])
+    for gap in rec.gaps:
+        _bridge(gap, tk * 1e-9, moved[gap.index], body[gap.index], extrapolate, state, nu)
+    u = nu[:, 0]
+    return RecordedTrajectory(t=np.arange(n) * dt, state=state, nu=nu,
+                              delta=np.full(n, np.nan),
+                              lateral_acc=np.gradient(nu[:, 1], dt) + u * nu[:, 2],
+                              dt=float(dt), initial_speed=float(u[0]), recording=rec,
+                              extrapolate=float(extrapolate))
+
+
+def _bridge(gap: Gap, t: np.ndarray, pose: np.ndarray, body: np.ndarray, extrapolate: float,
+            state: np.ndarray, nu: np.ndarray) -> None:
+    """Overwrite the samples at times ``t`` (s) inside ``gap`` in ``state`` / ``nu``: from the
+    pose before it ``pose`` [x, y, psi] dead-reckoned with its body velocity ``body`` [u, v, r]
+    for up to ``extrapolate`` s, then held with zero velocity."""
+    inside = (t > gap.start) & (t < gap.start + gap.length)
+    ahead = np.minimum(t[inside] - gap.start, extrapolate)
+    state[inside] = unicycle_arc(np.broadcast_to(pose, (int(inside.sum()), 3)), body[0],
+                                 body[2], ahead, body[1])
+    nu[inside] = np.where((t[inside] - gap.start <= extrapolate)[:, None], body, 0.0)
 
 
 def recording_config(section: Any) -> dict[str, Any]:
     """Validated ``leader.recording`` mapping: ``bag`` (path), ``topic`` (None: the bag's only
-    pose topic), ``frame`` (TF child frame or None), ``max_gap`` (s, default :data:`MAX_GAP`).
+    pose topic), ``frame`` (TF child frame or None), ``max_gap`` (s; None or absent: the
+    default of :func:`gap_threshold`), ``strict`` (refuse gaps; default false) and
+    ``extrapolate`` (s of dead-reckoning into a gap, default :data:`MAX_EXTRAPOLATION`).
 
     Raises:
         ScenarioError: naming the field.
@@ -336,9 +463,19 @@ def recording_config(section: Any) -> dict[str, Any]:
         else:
             raise field_error(f"leader.recording.{key}", f"expected a non-empty string, got "
                               f"{value!r}")
-    out["max_gap"] = finite_number(sec.get("max_gap", MAX_GAP), "leader.recording.max_gap")
-    if not out["max_gap"] > 0:
-        raise field_error("leader.recording.max_gap", "must be > 0 (s)")
+    out["max_gap"] = sec.get("max_gap")
+    if out["max_gap"] is not None:
+        out["max_gap"] = finite_number(out["max_gap"], "leader.recording.max_gap")
+        if not out["max_gap"] > 0:
+            raise field_error("leader.recording.max_gap", "must be > 0 (s)")
+    out["strict"] = sec.get("strict", False)
+    if not isinstance(out["strict"], bool):
+        raise field_error("leader.recording.strict", f"expected true or false, got "
+                          f"{out['strict']!r}")
+    out["extrapolate"] = finite_number(sec.get("extrapolate", MAX_EXTRAPOLATION),
+                                       "leader.recording.extrapolate")
+    if not out["extrapolate"] >= 0:
+        raise field_error("leader.recording.extrapolate", "must be >= 0 (s)")
     return out
 
 
@@ -367,10 +504,10 @@ def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end
                     ) -> tuple[LeaderTrajectory, float]:
     """The leader trajectory of a scenario ``leader`` section and the run's end time (s).
 
-    With ``recording``: :func:`recorded_trajectory` of :func:`load_recording`, started at
-    ``leader.initial`` {x, y, psi}, and ``t_end`` clipped to the recording's last sample.
-    Without: :func:`sim_world.leader_model.leader_trajectory` of the section, ``t_end``
-    unchanged.
+    With ``recording``: :func:`recorded_trajectory` of :func:`load_recording` over the span
+    up to ``t_end``, started at ``leader.initial`` {x, y, psi}, and ``t_end`` clipped to the
+    recording's last sample. Without: :func:`sim_world.leader_model.leader_trajectory` of the
+    section, ``t_end`` unchanged.
 
     Raises:
         ScenarioError: naming the field (``leader.recording`` for a recording's problems).
@@ -379,10 +516,11 @@ def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end
     if "recording" not in section:
         return leader_trajectory(model, dt, t_end), t_end
     rec_cfg = recording_config(section["recording"])
+    extrapolate = rec_cfg.pop("extrapolate")
     start = leader_config(model)["initial"]
     try:
-        traj = recorded_trajectory(load_recording(**rec_cfg), (start["x"], start["y"],
-                                                               start["psi"]), dt)
+        traj = recorded_trajectory(load_recording(**rec_cfg, span=t_end),
+                                   (start["x"], start["y"], start["psi"]), dt, extrapolate)
     except RecordingError as err:
         raise field_error("leader.recording", str(err)) from None
     end = min(t_end, float(traj.t[-1]))
@@ -394,10 +532,12 @@ def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end
 
 def recording_overrides(scenario: Mapping[str, Any], bag: str | Path, topic: str | None,
                         frame: str | None = None, t_end: float | None = None,
-                        max_gap: float = MAX_GAP) -> dict[str, Any]:
+                        max_gap: float | None = None, strict: bool = False,
+                        extrapolate: float = MAX_EXTRAPOLATION) -> dict[str, Any]:
     """Top-level scenario overrides that drive the scenario's leader from a recording
     (``formation-run --leader-bag``): its ``leader`` section with ``recording`` (absolute bag
-    path), and ``t_end``: the recording's duration unless ``t_end`` (s) is given.
+    path, the gap settings ``max_gap`` / ``strict`` / ``extrapolate`` s), and ``t_end``: the
+    recording's duration unless ``t_end`` (s) is given (then only that span is checked).
 
     Raises:
         RecordingError: the scenario has no leader vehicle, or the recording is unusable.
@@ -408,9 +548,10 @@ def recording_overrides(scenario: Mapping[str, Any], bag: str | Path, topic: str
     if "leader" not in (scheme.scenario_sections or ("leader",)) or not isinstance(leader, dict):
         raise _error(bag, topic, f"scenario {scenario.get('name')} (scheme {scheme.name}) has no "
                      "leader vehicle to drive: its references are not a world leader")
-    rec = load_recording(bag, topic, frame, max_gap)
+    rec = load_recording(bag, topic, frame, max_gap, t_end, strict)
     cfg = {"bag": str(Path(bag).resolve()), "topic": rec.topic, "frame": frame,
-           "max_gap": float(max_gap)}
+           "max_gap": None if max_gap is None else float(max_gap), "strict": bool(strict),
+           "extrapolate": float(extrapolate)}
     return {"leader": {**leader, "recording": cfg},
             "t_end": float(rec.duration if t_end is None else t_end)}
 

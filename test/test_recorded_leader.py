@@ -156,18 +156,24 @@ def test_interpolation_exact_at_the_samples_and_linear_between(bags) -> None:
                                    rtol=0, atol=1e-12)
     # sample(t) = the grid; before t = 0: straight at u(0)
     np.testing.assert_array_equal(tr.sample(0.35)[0], tr.state[35])
-    assert tr.initial_speed == pytest.approx(math.hypot(*np.diff(moved[:2, :2], axis=0)[0]) / 0.05,
-                                             rel=1e-3)
     pre = tr.sample(-0.5)[0]
     np.testing.assert_allclose(pre[:2], tr.state[0, :2] - 0.5 * tr.initial_speed * np.array(
         [math.cos(tr.state[0, 2]), math.sin(tr.state[0, 2])]), atol=1e-12)
-    # body velocity [u, v, r] of the sampled motion (central differences): the velocity rotated
-    # into the body axes, mostly forward (the heading is interpolated too), and the yaw rate
-    vel = np.gradient(tr.state, 0.01, axis=0)
-    np.testing.assert_allclose(np.hypot(tr.nu[:, 0], tr.nu[:, 1]), np.hypot(*vel[:, :2].T),
-                               rtol=1e-12)
+    # body velocity [u, v, r]: the local linear fit of the poses; the figure-eight's own
+    # velocity, forward (its heading is the velocity's direction), and its yaw rate
+    w, tt = 2 * math.pi / 60.0, tr.t
+    speed = 200.0 * w * np.hypot(np.cos(w * tt), np.cos(2 * w * tt))
+    # (a +-0.5 s window: shortened by (r h)^2 / 6 in turns; one-sided, so biased by the
+    # acceleration, within 0.5 s of the ends)
+    assert tr.initial_speed == pytest.approx(speed[0], rel=2e-3)
+    inner = (tt > 0.5) & (tt < tt[-1] - 0.5)
+    np.testing.assert_allclose(np.hypot(tr.nu[inner, 0], tr.nu[inner, 1]), speed[inner],
+                               rtol=5e-3)
+    np.testing.assert_allclose(np.hypot(tr.nu[:, 0], tr.nu[:, 1]), speed, rtol=3e-2)
     assert np.all(np.abs(tr.nu[:, 1]) < 0.01 * tr.nu[:, 0])
-    np.testing.assert_array_equal(tr.nu[:, 2], vel[:, 2])
+    yaw_rate = np.gradient(np.unwrap(np.arctan2(np.cos(2 * w * tt), np.cos(w * tt))), 0.01)
+    np.testing.assert_allclose(tr.nu[inner, 2], yaw_rate[inner], rtol=1e-2, atol=2e-3)
+    np.testing.assert_allclose(tr.nu[:, 2], yaw_rate, atol=2e-2)
     assert np.all(np.isnan(tr.delta))
 
 
@@ -311,8 +317,8 @@ ERRORS = ["missing topic", "wrong type", "one pose", "gap", "non-monotonic", "un
 def test_bad_recordings_give_one_clear_error(tmp_path, name) -> None:
     bag, topic, frame, expected = _case(tmp_path, name)
     sc = load_scenario("v_shape")
-    with pytest.raises(RecordingError) as err:
-        recording_overrides(sc, bag, topic, frame)
+    with pytest.raises(RecordingError) as err:      # a gap is refused with strict only
+        recording_overrides(sc, bag, topic, frame, strict=name == "gap")
         recorded_trajectory(load_recording(bag, topic, frame), (0, 0, 0), 0.01)
     text = str(err.value)
     assert text.startswith(f"leader bag {bag}") and expected in text, text

@@ -74,7 +74,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         epilog="Scenarios shipped: " + ", ".join(scenario_names()) +
                ". DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); the run uses "
                "its own ROS_DOMAIN_ID unless you set one.")
-    parser.add_argument("scenario", help="scenario name or path to a scenario YAML file")
+    parser.add_argument("scenario", nargs="?", default=None,
+                        help="scenario name or path to a scenario YAML file (required, except "
+                             "that --leader-bag alone reports the recording's vehicle class)")
     parser.add_argument("--preset", default="",
                         help="controller preset (NN: engineered [default], literal, true_delta, "
                              "no_nn; see the scenario's scheme)")
@@ -120,25 +122,88 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                            "TFMessage (/tf); default: the bag's only pose topic")
     lead.add_argument("--leader-frame", default=None, metavar="FRAME",
                       help="TFMessage topics: the leader's child_frame_id")
-    lead.add_argument("--leader-max-gap", type=float, default=0.5, metavar="S",
-                      help="longest allowed time between two poses (s, default 0.5)")
+    lead.add_argument("--leader-max-gap", type=float, default=None, metavar="S",
+                      help="longest time between two poses that is not a gap (s; default the "
+                           "longer of 0.5 s and 2.5 recording periods). Gaps in the span the "
+                           "run uses are bridged (the leader dead-reckoned for the vehicle "
+                           "class's max_extrapolation, then held) with a warning")
+    lead.add_argument("--strict", action="store_true",
+                      help="refuse a recording with gaps in the span the run uses")
+    lead.add_argument("--vehicle-class", default=None, metavar="NAME|FILE",
+                      help="the leader's vehicle class (shipped: diff_drive, car, boat; or a "
+                           "class YAML file); default: detected from the recording's speeds "
+                           "and yaw rates")
     args = parser.parse_args(argv)
-    if args.leader_bag is None and (args.leader_topic or args.leader_frame):
-        parser.error("--leader-topic / --leader-frame need --leader-bag")
-    if not args.leader_max_gap > 0:
+    if args.leader_bag is None and (args.leader_topic or args.leader_frame or args.strict
+                                    or args.vehicle_class or args.leader_max_gap is not None):
+        parser.error("--leader-topic / --leader-frame / --leader-max-gap / --strict / "
+                     "--vehicle-class need --leader-bag")
+    if args.leader_max_gap is not None and not args.leader_max_gap > 0:
         parser.error("--leader-max-gap must be > 0")
+    if args.scenario is None and args.leader_bag is None:
+        parser.error("the following arguments are required: scenario")
     return args
+
+
+def leader_class(args: argparse.Namespace):
+    """The leader recording's vehicle class: ``--vehicle-class``, or detected from the span of
+    the recording the run uses (:func:`sim_world.recording_motion.detect_class`); one line on
+    stderr says which and why. Returns the :class:`~formation_ctrl.vehicle_class.VehicleClass`.
+
+    Raises:
+        RecordingError, VehicleClassError: the recording or the class file is unusable.
+    """
+    from formation_ctrl.vehicle_class import load_vehicle_class
+    from sim_world.recorded_leader import load_recording
+    from sim_world.recording_motion import detect_class, motion_stats, violations
+    rec = load_recording(args.leader_bag, args.leader_topic, args.leader_frame,
+                         args.leader_max_gap, args.t_end, args.strict)
+    stats = motion_stats(rec.t, rec.pose, rec.pieces())
+    where = f"leader bag {args.leader_bag}, topic {rec.topic}"
+    if args.vehicle_class is not None:
+        cls = load_vehicle_class(args.vehicle_class)
+        print(f"formation-run: {where}: class {cls.name} (--vehicle-class); "
+              f"{stats.describe()}", file=sys.stderr)
+        beyond = violations(stats, cls)
+        if beyond:
+            print(f"formation-run: warning: {where}: the recording exceeds class {cls.name}: "
+                  f"{'; '.join(beyond)}", file=sys.stderr)
+        return cls
+    match = detect_class(stats)
+    print(f"formation-run: {where}: {match.describe()} (detected; --vehicle-class overrides)",
+          file=sys.stderr)
+    return match.cls
 
 
 def leader_recording(args: argparse.Namespace) -> dict:
     """Scenario overrides for ``--leader-bag`` (none without it): the leader section with its
-    ``recording`` and ``t_end`` (the recording's duration unless ``--t-end`` is given)."""
+    ``recording`` (gaps dead-reckoned for the class's ``max_extrapolation``) and ``t_end``
+    (the recording's duration unless ``--t-end`` is given); the class and every gap bridged
+    are reported on stderr."""
     if args.leader_bag is None:
         return {}
-    from sim_world.recorded_leader import recording_overrides
+    from sim_world.recorded_leader import gap_warnings, load_recording, recording_overrides
     from sim_world.scenario import load_scenario
-    return recording_overrides(load_scenario(args.scenario), args.leader_bag, args.leader_topic,
-                               args.leader_frame, args.t_end, args.leader_max_gap)
+    scenario = load_scenario(args.scenario)
+    cls = leader_class(args)
+    overrides = recording_overrides(scenario, args.leader_bag, args.leader_topic,
+                                    args.leader_frame, args.t_end, args.leader_max_gap,
+                                    args.strict, cls.max_extrapolation)
+    rec = load_recording(args.leader_bag, args.leader_topic, args.leader_frame,
+                         args.leader_max_gap, args.t_end, args.strict)
+    for line in gap_warnings(rec, cls.max_extrapolation):
+        print(f"formation-run: warning: {line}", file=sys.stderr)
+    return overrides
+
+
+def class_only(args: argparse.Namespace) -> int:
+    """``formation-run --leader-bag BAG`` without a scenario: report the recording's class and
+    refuse (exit 2): no shipped scenario is chosen by class yet."""
+    cls = leader_class(args)
+    print(f"formation-run: no scenario given: the leader recording is of class {cls.name}, "
+          "but no scenario is chosen from a vehicle class yet; name one, e.g. "
+          f"formation-run v_shape --leader-bag {args.leader_bag}", file=sys.stderr)
+    return 2
 
 
 def write_scenario(setup, path: Path) -> str:
@@ -373,10 +438,11 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
     rosenv.apply_defaults()
     args = parse_args(argv)
+    from formation_ctrl.vehicle_class import VehicleClassError
     from sim_world.scenario import ScenarioError
     try:
-        return run(args)
-    except (ScenarioError, RunError, FileNotFoundError) as err:
+        return class_only(args) if args.scenario is None else run(args)
+    except (ScenarioError, VehicleClassError, RunError, FileNotFoundError) as err:
         print(f"formation-run: {err}", file=sys.stderr)
         return err.code if isinstance(err, RunError) else 2
     except KeyboardInterrupt as stop:      # RunStopped: SIGINT / SIGTERM, nodes stopped
