@@ -22,20 +22,9 @@ working directory.
   so the world, the offline simulator and the evaluation use it unchanged. Its body velocity
   is the local linear fit of :func:`sim_world.recording_motion.body_rates` (finite differences
   of noisy poses would be noise: 1.4 m/s for 2 cm at 50 Hz).
-* The gap policy: a gap is bridged as a follower bridges a lost pose stream. From the last
-  pose before it the leader is dead-reckoned at its fitted velocity (constant speed and turn
-  rate) for up to ``extrapolate`` s (formation-run: the vehicle class's
-  ``max_extrapolation``), then held still at the last dead-reckoned pose, with zero velocity,
-  until the next recorded pose, where the recording resumes (the leader appears where it was
-  recorded, as after a real outage). A follower behind a held leader comes to rest in its
-  slot: in the lockstep simulation the world publishes the held pose every step, so this is
-  what the followers' stale-reference watchdog does on a real vehicle after its
-  ``stale_timeout``. :func:`gap_warnings` words each gap for the user.
-* :func:`scenario_leader` is what a scheme's world builder calls for its leader: the recorded
-  trajectory when the section has a ``recording`` (and ``t_end`` clipped to the recording's
-  end), otherwise the single-track model of :mod:`sim_world.leader_model`.
-
-Every problem is one :class:`RecordingError` naming the bag and the topic.
+* Gaps (:mod:`sim_world.recording_gaps`) are bridged as a follower bridges a lost pose stream:
+  dead-reckoned for up to ``extrapolate`` s (formation-run: the vehicle class's
+  ``max_extrapolation``), held, then moved straight to the pose after the gap.
 """
 
 from __future__ import annotations
@@ -48,14 +37,12 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from formation_ctrl import bag as bagmod
-from formation_ctrl.geometry import unicycle_arc
 from sim_world.leader_model import LeaderTrajectory, leader_config, leader_trajectory
+from sim_world.recording_gaps import (MAX_EXTRAPOLATION, MAX_GAP, Gap, bridge_samples,
+                                      bridges, find_gaps, gap_text, gap_threshold)
 from sim_world.recording_motion import body_rates
 from sim_world.scenario import ScenarioError, field_error, finite_number, mapping
 
-MAX_GAP = 0.5   # s, longest time between two poses bridged by interpolation without a warning
-GAP_PERIODS = 2.5   # ... or this many median periods of the recording, if longer
-MAX_EXTRAPOLATION = 0.5   # s, dead-reckoning into a gap when no vehicle class says otherwise
 # message type -> how to reach the pose (TFMessage: per transform)
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
               "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage")
@@ -70,16 +57,6 @@ class RecordingError(ScenarioError):
 def _error(bag: Any, topic: str | None, problem: str) -> RecordingError:
     where = f"leader bag {bag}" + (f", topic {topic}" if topic else "")
     return RecordingError(f"{where}: {problem}")
-
-
-@dataclass(frozen=True)
-class Gap:
-    """A time without poses inside the span a run uses: after the pose ``index`` stamped
-    ``start`` s (after the first pose), ``length`` s to the next one."""
-
-    index: int
-    start: float
-    length: float
 
 
 @dataclass(frozen=True)
@@ -270,39 +247,6 @@ def _check(stamps: np.ndarray, pose: np.ndarray, bag: Any, topic: str) -> None:
                      f"{back.size} such step(s)")
 
 
-def gap_threshold(stamps: np.ndarray, max_gap: float | None) -> float:
-    """``max_gap`` (s), or by default the longer of :data:`MAX_GAP` and :data:`GAP_PERIODS`
-    median periods of the stamps (ns)."""
-    if max_gap is not None:
-        return float(max_gap)
-    return max(MAX_GAP, GAP_PERIODS * float(np.median(np.diff(stamps))) * 1e-9)
-
-
-def find_gaps(stamps: np.ndarray, threshold: float) -> tuple[Gap, ...]:
-    """The :class:`Gap` s of increasing stamps (ns) longer than ``threshold`` (s)."""
-    step = np.diff(stamps) * 1e-9
-    return tuple(Gap(int(i), float((stamps[i] - stamps[0]) * 1e-9), float(step[i]))
-                 for i in np.flatnonzero(step > threshold))
-
-
-def gap_text(gap: Gap, threshold: float) -> str:
-    """``gap of L s without a pose after t = S s (the limit is X s)``."""
-    return (f"gap of {gap.length:.3f} s without a pose after t = {gap.start:.3f} s (the limit "
-            f"is {threshold:g} s)")
-
-
-def gap_warnings(rec: Recording, extrapolate: float = MAX_EXTRAPOLATION) -> list[str]:
-    """One line per gap of ``rec``: where, how long, and how it is bridged."""
-    out = []
-    for g in rec.gaps:
-        ext = min(extrapolate, g.length)
-        held = g.length - ext
-        out.append(f"leader bag {rec.bag}, topic {rec.topic}: {gap_text(g, rec.max_gap)}: "
-                   f"bridged: the leader dead-reckoned {ext:.3f} s, then held still "
-                   f"{held:.3f} s until the next pose (--strict refuses gaps)")
-    return out
-
-
 _CACHE: dict[tuple, Recording] = {}
 
 
@@ -419,26 +363,14 @@ def recorded_trajectory(rec: Recording, initial: tuple[float, float, float], dt:
     tr = rec.t_ns.astype(float)
     state = np.column_stack([np.interp(tk, tr, moved[:, j]) for j in range(3)])
     nu = np.column_stack([np.interp(tk, tr, body[:, j]) for j in range(3)])
-    for gap in rec.gaps:
-        _bridge(gap, tk * 1e-9, moved[gap.index], body[gap.index], extrapolate, state, nu)
+    for b in bridges(rec, extrapolate, body):
+        bridge_samples(b, tk * 1e-9, moved[b.gap.index:b.gap.index + 2], body[b.gap.index], state, nu)
     u = nu[:, 0]
     return RecordedTrajectory(t=np.arange(n) * dt, state=state, nu=nu,
                               delta=np.full(n, np.nan),
                               lateral_acc=np.gradient(nu[:, 1], dt) + u * nu[:, 2],
                               dt=float(dt), initial_speed=float(u[0]), recording=rec,
                               extrapolate=float(extrapolate))
-
-
-def _bridge(gap: Gap, t: np.ndarray, pose: np.ndarray, body: np.ndarray, extrapolate: float,
-            state: np.ndarray, nu: np.ndarray) -> None:
-    """Overwrite the samples at times ``t`` (s) inside ``gap`` in ``state`` / ``nu``: from the
-    pose before it ``pose`` [x, y, psi] dead-reckoned with its body velocity ``body`` [u, v, r]
-    for up to ``extrapolate`` s, then held with zero velocity."""
-    inside = (t > gap.start) & (t < gap.start + gap.length)
-    ahead = np.minimum(t[inside] - gap.start, extrapolate)
-    state[inside] = unicycle_arc(np.broadcast_to(pose, (int(inside.sum()), 3)), body[0],
-                                 body[2], ahead, body[1])
-    nu[inside] = np.where((t[inside] - gap.start <= extrapolate)[:, None], body, 0.0)
 
 
 def recording_config(section: Any) -> dict[str, Any]:

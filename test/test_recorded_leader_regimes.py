@@ -18,8 +18,9 @@ from formation_ctrl.cli import run as run_cli
 from formation_ctrl.geometry import unicycle_arc
 from formation_ctrl.vehicle_class import CLASS_DIR, VehicleClassError, load_vehicle_class
 from sim_world.leader_recordings import make_recording, write_recording
-from sim_world.recorded_leader import (Gap, RecordingError, gap_warnings, load_recording,
-                                       recorded_trajectory, recording_overrides)
+from sim_world.recorded_leader import (RecordingError, load_recording, recorded_trajectory,
+                                       recording_overrides)
+from sim_world.recording_gaps import Gap, bridges, gap_warnings
 from sim_world.recording_motion import body_rates
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
 
@@ -54,10 +55,11 @@ def test_only_the_span_a_run_uses_is_checked(turtlebot) -> None:
     assert isinstance(gap, Gap) and full.t[gap.index] == pytest.approx(40.824)
     assert (gap.start, gap.length) == pytest.approx((40.824, 1.764))
     text, = gap_warnings(full, DD.max_extrapolation)
+    (b,) = bridges(full, DD.max_extrapolation)
     assert text == (f"leader bag {turtlebot}, topic /odom: gap of 1.764 s without a pose after "
-                    "t = 40.824 s (the limit is 0.5 s): bridged: the leader dead-reckoned "
-                    "0.346 s, then held still 1.418 s until the next pose (--strict refuses "
-                    "gaps)")
+                    f"t = 40.824 s (the limit is 0.5 s): bridged: the leader dead-reckoned "
+                    f"0.346 s, held still {b.held:.3f} s, then rejoined the recording in "
+                    f"{b.rejoin:.3f} s (--strict refuses gaps)")
 
 
 def test_damage_after_the_span_is_not_checked(tmp_path) -> None:
@@ -74,28 +76,37 @@ def test_damage_after_the_span_is_not_checked(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("extrapolate", [0.0, DD.max_extrapolation, 5.0])
-def test_a_gap_is_dead_reckoned_then_held(turtlebot, extrapolate) -> None:
+def test_a_gap_is_dead_reckoned_held_and_rejoined_without_a_jump(turtlebot, extrapolate) -> None:
     rec = load_recording(turtlebot, "/odom")
-    gap = rec.gaps[0]
+    body = body_rates(rec.t, rec.pose, rec.pieces())                       # [u, v, r]
+    (b,) = bridges(rec, extrapolate)
+    gap = b.gap
+    assert b.reckoned == min(extrapolate, gap.length)
+    assert b.reckoned + b.held + b.rejoin == pytest.approx(gap.length)
     tr = recorded_trajectory(rec, tuple(rec.pose[0]), 0.01, extrapolate)   # no rotation
     assert tr.extrapolate == extrapolate
-    a = rec.pose[gap.index]
-    body = body_rates(rec.t, rec.pose, rec.pieces())[gap.index]            # [u, v, r] at a
+    a, u = rec.pose[gap.index], body[gap.index]
     inside = (tr.t > gap.start) & (tr.t < gap.start + gap.length)
     ahead = tr.t[inside] - gap.start
-    reckoned = ahead <= extrapolate
-    expected = unicycle_arc(np.broadcast_to(a, (int(inside.sum()), 3)), body[0], body[2],
-                            np.minimum(ahead, extrapolate), body[1])
-    np.testing.assert_allclose(tr.state[inside], expected, atol=1e-12)
-    np.testing.assert_array_equal(tr.nu[inside][reckoned], np.broadcast_to(body, (int(
-        reckoned.sum()), 3)))
-    held = tr.state[inside][~reckoned]
-    assert abs(len(held) - max(0.0, gap.length - extrapolate) / 0.01) <= 1
-    assert np.all(held == expected[-1]) and not np.any(tr.nu[inside][~reckoned])
-    # after the gap the recording resumes: the poses interpolated as everywhere else
+    # dead-reckoned: the arc of the fitted velocity before the gap
+    reckoned = ahead <= b.reckoned
+    np.testing.assert_allclose(tr.state[inside][reckoned], unicycle_arc(
+        np.broadcast_to(a, (int(reckoned.sum()), 3)), u[0], u[2], ahead[reckoned], u[1]),
+        atol=1e-12)
+    assert np.all(tr.nu[inside][reckoned] == u)
+    # held: still, zero velocity
+    held = (ahead > b.reckoned) & (ahead <= b.reckoned + b.held)
+    if held.any():
+        assert np.all(tr.state[inside][held] == tr.state[inside][held][0])
+        assert not np.any(tr.nu[inside][held])
+    # rejoined: straight to the pose after the gap, no faster than the recording's top speed
+    top = np.percentile(np.hypot(body[:, 0], body[:, 1]), 99)
+    step = np.hypot(*np.diff(tr.state[:, :2], axis=0).T) / 0.01
+    around = (tr.t[1:] > gap.start) & (tr.t[1:] < gap.start + gap.length + 0.02)
+    if extrapolate < gap.length:
+        assert b.rejoin > 0 and step[around].max() <= top * 1.001
     after = tr.t >= gap.start + gap.length
-    tr_s = rec.t_ns * 1e-9
-    np.testing.assert_allclose(tr.state[after, 0], np.interp(tr.t[after], tr_s, rec.pose[:, 0]),
+    np.testing.assert_allclose(tr.state[after, 0], np.interp(tr.t[after], rec.t, rec.pose[:, 0]),
                                atol=1e-9)
 
 

@@ -182,7 +182,8 @@ def leader_recording(args: argparse.Namespace) -> dict:
     are reported on stderr."""
     if args.leader_bag is None:
         return {}
-    from sim_world.recorded_leader import gap_warnings, load_recording, recording_overrides
+    from sim_world.recorded_leader import load_recording, recording_overrides
+    from sim_world.recording_gaps import gap_warnings
     from sim_world.scenario import load_scenario
     scenario = load_scenario(args.scenario)
     cls = leader_class(args)
