@@ -80,10 +80,10 @@ class Bridge:
 def bridges(rec: Any, extrapolate: float = MAX_EXTRAPOLATION,
             body: np.ndarray | None = None) -> list[Bridge]:
     """The :class:`Bridge` of every gap of a :class:`sim_world.recorded_leader.Recording` (module
-    docstring): dead-reckoning for up to
-    ``extrapolate`` s, and a rejoin long enough that the leader moves to the pose after the gap
-    no faster than the recording's top speed and yaw rate (fitted, 99th percentile), the rest
-    held. ``body``: the fitted body velocities at the poses, if already computed."""
+    docstring): a rejoin long enough that the leader moves to the pose after the gap no faster
+    than the recording's top speed and yaw rate (fitted, 99th percentile; at most the whole
+    gap), dead-reckoning for up to ``extrapolate`` s before it, the rest held. ``body``: the
+    fitted body velocities at the poses, if already computed."""
     if not rec.gaps:
         return []
     body = body_rates(rec.t, rec.pose, rec.pieces()) if body is None else body
@@ -91,12 +91,13 @@ def bridges(rec: Any, extrapolate: float = MAX_EXTRAPOLATION,
     top_rate = max(float(np.percentile(np.abs(body[:, 2]), 99)), REJOIN_YAW_RATE)
     out = []
     for g in rec.gaps:
+        a, u, after = rec.pose[g.index], body[g.index], rec.pose[g.index + 1]
         reckoned = min(extrapolate, g.length)
-        a, u = rec.pose[g.index], body[g.index]
-        end = unicycle_arc(a, u[0], u[2], reckoned, u[1])
-        miss = rec.pose[g.index + 1] - end
-        rejoin = min(g.length - reckoned, max(math.hypot(miss[0], miss[1]) / top_speed,
-                                              abs(miss[2]) / top_rate))
+        for _ in range(2):          # the rejoin starts where the dead-reckoning ends
+            miss = after - unicycle_arc(a, u[0], u[2], reckoned, u[1])
+            rejoin = min(g.length, max(math.hypot(miss[0], miss[1]) / top_speed,
+                                       abs(miss[2]) / top_rate))
+            reckoned = min(extrapolate, g.length - rejoin)
         out.append(Bridge(g, reckoned, g.length - reckoned - rejoin, rejoin))
     return out
 

@@ -81,7 +81,7 @@ def test_a_gap_is_dead_reckoned_held_and_rejoined_without_a_jump(turtlebot, extr
     body = body_rates(rec.t, rec.pose, rec.pieces())                       # [u, v, r]
     (b,) = bridges(rec, extrapolate)
     gap = b.gap
-    assert b.reckoned == min(extrapolate, gap.length)
+    assert b.reckoned == min(extrapolate, gap.length - b.rejoin)
     assert b.reckoned + b.held + b.rejoin == pytest.approx(gap.length)
     tr = recorded_trajectory(rec, tuple(rec.pose[0]), 0.01, extrapolate)   # no rotation
     assert tr.extrapolate == extrapolate
@@ -103,8 +103,7 @@ def test_a_gap_is_dead_reckoned_held_and_rejoined_without_a_jump(turtlebot, extr
     top = np.percentile(np.hypot(body[:, 0], body[:, 1]), 99)
     step = np.hypot(*np.diff(tr.state[:, :2], axis=0).T) / 0.01
     around = (tr.t[1:] > gap.start) & (tr.t[1:] < gap.start + gap.length + 0.02)
-    if extrapolate < gap.length:
-        assert b.rejoin > 0 and step[around].max() <= top * 1.001
+    assert b.rejoin > 0 and step[around].max() <= top * 1.01
     after = tr.t >= gap.start + gap.length
     np.testing.assert_allclose(tr.state[after, 0], np.interp(tr.t[after], rec.t, rec.pose[:, 0]),
                                atol=1e-9)
@@ -208,3 +207,34 @@ def test_formation_run_without_a_scenario_names_the_class(turtlebot) -> None:
     assert "class diff_drive" in res.stderr
     assert ("formation-run: no scenario given: the leader recording is of class diff_drive, "
             "but no scenario is chosen from a vehicle class yet") in res.stderr
+
+
+def test_formation_run_over_dds_bridges_a_gap_with_the_detected_class(tmp_path) -> None:
+    """One lockstep DDS run behind a 30 m/s figure-eight missing 0.75 s of poses: the class
+    (the nearest, car) and the gap are reported, the nodes replay the bridged leader (the
+    car's dead-reckoning limit), and the run equals the offline one."""
+    from dds_util import formation_run, read_bag
+    from test_recorded_leader import PERIOD_NS, T0_NS, figure_eight, write_bag
+
+    from formation_ctrl.bag import pose_from_msg
+    from sim_world.offline import run_offline
+    kept = np.r_[0:20, 35:60]                      # no poses for 0.75 s after t = 0.95 s
+    bag = write_bag(tmp_path / "eight", "odom", figure_eight(60)[kept],
+                    T0_NS + PERIOD_NS * kept, topic="/odom")
+    res = formation_run("v_shape", "--leader-bag", str(bag), "--t-end", "2", "--bag-dir",
+                        str(tmp_path), "--name", "r", "--no-markers")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "class car, the nearest; no class holds this motion: speed" in res.stderr
+    assert ("gap of 0.800 s without a pose after t = 0.950 s (the limit is 0.5 s): bridged: "
+            "the leader dead-reckoned") in res.stderr
+    car = load_vehicle_class("car")
+    logged = load_scenario(tmp_path / "r" / "logs" / "scenario.yaml")
+    assert logged["leader"]["recording"]["extrapolate"] == car.max_extrapolation
+    sc = load_scenario("v_shape")
+    setup = build_setup(sc, None, recording_overrides(sc, bag, "/odom", t_end=2.0,
+                                                      extrapolate=car.max_extrapolation))
+    offline = run_offline(setup)
+    topics = read_bag(tmp_path / "r")
+    for i, vehicle in enumerate(setup.world_vehicles):
+        dds = np.array([pose_from_msg(m) for _, m in topics[f"/{vehicle}/pose"]])
+        assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
