@@ -71,11 +71,11 @@ def test_step_matches_spec_matrix_formulas() -> None:
     c.V = rng.normal(0, 0.5, c.V.shape)
     c.W = rng.normal(0, 2.0, c.W.shape)
     leader, own = np.array([[3.0, 1.0, 0.2]]), np.array([[-9.0, -2.0, 0.1]])
-    c.step(-0.5, leader, own)                       # first step: f_prev = f, cbar_prev = 0
+    c.step(-0.01, leader, own)                      # first step: f_prev = f, cbar_prev = 0
     V, W = c.V[0].copy(), c.W[0].copy()
     f_prev, cbar_prev, f_d = c.f_prev[0].copy(), c.cbar_prev[0].copy(), c.f_d[0].copy()
     leader2, own2 = np.array([[3.3, 1.05, 0.21]]), np.array([[-8.7, -2.0, 0.12]])
-    c.step(0.5, leader2, own2)                      # filter on from t >= 0: f_d := f(t)
+    c.step(0.0, leader2, own2)                      # filter on from t >= 0: f_d := f(t)
     d, phi, gamma, _ = formation_spec(leader2[0], own2[0])
     f_d = np.array([d, phi])
     e = f_d - np.array([d, phi])

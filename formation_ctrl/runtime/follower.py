@@ -35,7 +35,7 @@ from formation_ctrl.runtime.input_guard import PoseGuard
 from formation_ctrl.runtime.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
 from formation_ctrl.runtime.stamps import dt_to_ns, time_of_ns
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog
-from formation_ctrl.schemes.contract import Scheme
+from formation_ctrl.schemes.contract import Scheme, resync
 
 START_WAIT_NS = 2 * 10**9        # wall time (ns) a compensating follower waits for a fresh start
 STALE_AT_START_NS = 3 * 10**8    # an own pose older than this (ns) is history, not a start
@@ -182,6 +182,8 @@ class FollowerRuntime:
         self.leader_twist: tuple[int, np.ndarray] | None = None
         self.last_stepped = -1
         self.target_ns = 0
+        self.controller_target = -1        # target stamp (ns) of the last controller step
+        self.last_output: StepOutput | None = None
         self.first_try_ns: int | None = None
         self.pending = False
         self.stepped = False
@@ -340,6 +342,9 @@ class FollowerRuntime:
             return self._brake(ns) if self.stepped else None
         if self.health.tripped[0] and not self._recovers(ns):
             return self._brake(ns, fault=True)
+        if self.target_ns == self.controller_target and self.last_output is not None:
+            return self._repeat(ns)
+        self.controller_target = self.target_ns
         extra: dict[str, Any] = {}
         if self.needs.leader_twist:
             extra["leader_twist"] = self.leader_twist[1]
@@ -370,8 +375,10 @@ class FollowerRuntime:
             return self._brake(ns, fault=True)
         self.learned.record(t, self.controller)
         self.checkpoint.maybe_save(self.controller, ns * 1e-9, self.log)
-        command = self.watchdog.passthrough(self.config.command_kind, command, self.dt)
-        return self._output(ns, command, status)
+        sent = self.watchdog.passthrough(self.config.command_kind, command, self.dt)
+        if not np.array_equal(sent, command):
+            resync(self.controller)       # rate-limited: the vehicle does not do what it said
+        return self._output(ns, sent, status)
 
     def _recovers(self, ns: int) -> bool:
         """While tripped: True once the vehicle is at rest and the inputs were healthy for
@@ -399,11 +406,21 @@ class FollowerRuntime:
         """Reference lost, or the controller faulted: brake to a stop (controller not stepped)
         and say so in the status."""
         command = self.watchdog.braking(self.config.command_kind, self.dt)
+        if self.stepped:
+            resync(self.controller)      # braking, not the controller's command
         if not fault:
             self.log.warning(f"{self.config.name}: reference pose older than "
                              f"{self.watchdog.timeout} s: braking", key="stale", throttle_s=1.0)
         status = dict(self.controller.status()) if self.stepped else {}
         return self._output(ns, command, status, stale=not fault)
+
+    def _repeat(self, ns: int) -> StepOutput:
+        """The answer to a second pose for the world step already commanded (delay
+        compensation: both act on the same step, the follower fell behind): the command of
+        that step again, the controller not stepped (a discrete-time law stepped twice for
+        one world step runs its filters ahead of the vehicle)."""
+        last = self.last_output
+        return self._output(ns, last.command, last.controller_status, stale=last.leader_stale)
 
     def _output(self, ns: int, command: np.ndarray, status: dict[str, Any],
                 stale: bool = False) -> StepOutput:
@@ -412,6 +429,7 @@ class FollowerRuntime:
                          missed_inputs=sum(g.rejected for g in self.guards.values()),
                          fault=self.health.reason[0], fault_trips=int(self.health.trips[0]))
         self.rejected_since_step = False
+        self.last_output = out
         if self.compensate:
             self.own_motion.record(self.target_ns // self.dt_ns, command)
         return out

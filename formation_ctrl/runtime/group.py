@@ -12,6 +12,7 @@ import numpy as np
 
 from formation_ctrl.params import ParameterError
 from formation_ctrl.runtime.follower import FollowerRuntime, StepInputs, StepOutput
+from formation_ctrl.schemes.contract import resync
 
 
 class RuntimeGroup:
@@ -105,3 +106,6 @@ class _BatchMember:
 
     def status(self) -> dict[str, Any]:
         return self.batch.statuses()[self.index]
+
+    def resync(self) -> None:
+        resync(self.batch, self.index)

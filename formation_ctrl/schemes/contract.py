@@ -64,6 +64,20 @@ class Controller(Protocol):
     def update_params(self, changed: Mapping[str, Any]) -> None:
         """Apply a runtime parameter change (raises ParameterError, state unchanged)."""
 
+    # Optional: ``resync() -> None``: the vehicle did not execute the last command as returned
+    # (the runtime braked or rate-limited it); a controller with states that assume its
+    # commands act replans from the measured state at its next step. ``step``'s ``t`` may also
+    # jump by more than one step (real time: missed steps, a pause): a controller integrating
+    # per call must use the elapsed time (see the NN controller). :func:`resync` calls it.
+
+
+def resync(controller: Any, index: int | None = None) -> None:
+    """``controller.resync()`` (``resync(index)`` for row ``index`` of a batch) where the
+    controller has it (the optional method of :class:`Controller`); nothing otherwise."""
+    method = getattr(controller, "resync", None)
+    if method is not None:
+        method() if index is None else method(index)
+
 
 class BatchController(Protocol):
     """Several followers of one scheme stepped together (same numbers as one each)."""

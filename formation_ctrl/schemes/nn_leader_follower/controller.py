@@ -34,6 +34,21 @@ Decisions where the spec is silent (control-engineering choices):
     allowed gains (G = F = 1e6) drive V_hat to 1e94 and the command to NaN in 5 s.
   * G, F are scalar gains (the spec also allows SPD matrices; scalars keep the ROS
     parameters flat).
+  * A step more than one Ts after the previous one (real time: the follower missed steps, was
+    paused, or braked for a stale reference; its vehicle drove on meanwhile) first
+    re-synchronises the states that assume one Ts per step: psi_F := the measured heading (the
+    vehicle turned for the whole gap, psi_F only for one step) and f(t-Ts) is interpolated
+    between the last step and now (a hole of n steps would otherwise look to the NN like n
+    steps of leader motion in one); the command filter advances over the missed steps. After a
+    gap longer than BLIND_GAP (0.1 s: the vehicle drove blind, and stopped turning after its
+    0.1 s command hold) the recovery is planned from where the vehicle is: the command filter
+    restarts at f (f_d := f, as at a start) and closes in on f_c at no more than REJOIN_SPEED
+    (5 m/s, distance and bearing times distance) until it is within that rate, and the weights
+    are held for one T_c and until the command is no longer saturated (the formation errors of
+    the recovery come from the blind drive, not from the leader; adapting on them wound
+    Delta_hat up: offline, five 0.5 s pauses of every follower tripped f2 and f3 on heading
+    flips; with the resync and the hold, none). Contiguous steps (lockstep, offline) are
+    unchanged.
 
 Arrays carry a leading batch axis B (followers and/or Monte-Carlo runs).
 """
@@ -50,6 +65,8 @@ from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, 
 from formation_ctrl.pose import planar
 
 PI = math.pi
+BLIND_GAP = 0.1      # s: a longer gap was a blind drive (the vehicle stopped turning, >= 0.1 s)
+REJOIN_SPEED = 5.0   # m/s: closing speed of the command filter towards the slot after one
 N_IN = 8  # [1, d, phi, d(t-Ts), phi(t-Ts), wrap(psi - psi_L), c1(t-Ts), c2(t-Ts)]
 
 PARAMETERS: list[ParamSpec] = [
@@ -195,6 +212,11 @@ class NNAdaptiveBatch:
                 self.V[i] = rng.uniform(-p["nn.init_range"], p["nn.init_range"], (N_IN, n2))
         self.W = np.zeros((b, n2 + 1, 2))
         self.started = False
+        self.t_last = math.nan          # scenario time of the previous step (s)
+        self.blind = np.zeros(b, dtype=bool)        # rows whose next step replans (a blind drive)
+        self.adapt_from = np.full(b, -np.inf)       # after one: no weight update before (s)
+        self.recovering = np.zeros(b, dtype=bool)   # rows recovering from one (no update)
+        self.rejoining = np.zeros(b, dtype=bool)    # rows closing in on the slot after one
         self.filter_on = False
         self.f_d = np.zeros((b, 2))
         self.f_prev = np.zeros((b, 2))
@@ -286,6 +308,12 @@ class NNAdaptiveBatch:
             self.psi_bar = psi.copy()
             # a controller (re)started mid-run (t >= 0) warms up for preinit.time from now
             self.filter_start = 0.0 if t < 0 else t + self.params["preinit.time"]
+        gap = round((t - self.t_last) / self.dt) if math.isfinite(self.t_last) else 1
+        self.t_last = t
+        if gap > 1:
+            self._resync(gap, f, psi)
+        if self.blind.any():
+            self._replan(t, f, psi)
         if not self.filter_on and t >= self.filter_start - 1e-9:
             self.filter_on = True
             self.f_d = f.copy()
@@ -303,6 +331,8 @@ class NNAdaptiveBatch:
             fdd = self.f_c - self.f_d
             fdd[:, 1] = ang[1]
             fdd *= self.inv_tc
+            if self.rejoining.any():
+                fdd = self._rejoin_rate(fdd, d)
         else:
             fdd = np.zeros((b, 2))
         # NN input x̄ (8) and forward pass
@@ -351,8 +381,11 @@ class NNAdaptiveBatch:
         u = np.minimum(np.maximum(u_raw, self.u_min), self.u_max)
         u_sat = u != u_raw
         r_sat = r != r_raw
-        # tuning laws [5.19] / [5.33]-[5.34], one explicit Euler step
-        if law == "nn":
+        # tuning laws [5.19] / [5.33]-[5.34], one explicit Euler step (held after a gap)
+        if self.recovering.any():
+            self.recovering &= (u_sat | r_sat) | (t < self.adapt_from)
+        adapt = ~(self.recovering | u_sat | r_sat) if self.freeze else ~self.recovering
+        if law == "nn" and adapt.any():
             if self.emod:
                 m = np.hypot(e[:, 0], e[:, 1])[:, None, None]
             else:
@@ -363,10 +396,9 @@ class NNAdaptiveBatch:
             a[:, 0] = 1.0
             a[:, 1:] = s - dsz
             dw = a[:, :, None] * e[:, None, :] + (self.kW * m) * W
-            if self.freeze:
-                keep = ~(u_sat | r_sat)
-                dv = dv * keep[:, None, None]
-                dw = dw * keep[:, None, None]
+            if not adapt.all():
+                dv = dv * adapt[:, None, None]
+                dw = dw * adapt[:, None, None]
             self.V = _project(V - self.dt_g * dv, self.v_bound)
             self.W = _project(W - self.dt_f * dw, self.w_bound)
         # command filter [5.36] (Euler), delayed inputs, yaw filter [5.35]
@@ -393,6 +425,56 @@ class NNAdaptiveBatch:
         self.steps_flip = self.steps_flip + self.flip
         self._poses = (leader, own)
         return u, r
+
+    def _resync(self, steps: int, f: np.ndarray, psi: np.ndarray) -> None:
+        """Re-synchronise after a gap of ``steps`` (> 1) control steps since the previous step
+        (module docstring): psi_F to the measured heading ``psi`` (B,) rad, the delayed input
+        f(t-Ts) to 1/steps of the way back from ``f`` (B, 2) now to the last step's f, the
+        command filter advanced over the missed steps (a longer gap is a blind drive:
+        :meth:`_replan`)."""
+        back = 1.0 / steps
+        prev = np.empty_like(self.f_prev)
+        prev[:, 0] = f[:, 0] - (f[:, 0] - self.f_prev[:, 0]) * back
+        prev[:, 1] = wrap(f[:, 1] - wrap(f[:, 1] - self.f_prev[:, 1]) * back)
+        self.f_prev = prev
+        self.psi_f = psi.copy()
+        if self.filter_on and steps * self.dt <= BLIND_GAP + 1e-9:
+            keep = (1.0 - self.dt * self.inv_tc) ** (steps - 1)   # Euler, steps - 1 times
+            f_d = np.empty_like(self.f_d)
+            f_d[:, 0] = self.f_c[:, 0] - (self.f_c[:, 0] - self.f_d[:, 0]) * keep
+            f_d[:, 1] = wrap(self.f_c[:, 1] - wrap(self.f_c[:, 1] - self.f_d[:, 1]) * keep)
+            self.f_d = f_d
+        else:
+            self.blind[:] = True
+
+    def _replan(self, t: float, f: np.ndarray, psi: np.ndarray) -> None:
+        """The rows of :attr:`blind` (their vehicles did not do what the last steps commanded)
+        plan their recovery from where they are (module docstring): psi_F := ``psi``, the
+        command filter restarted at ``f`` and rate limited, the weights held."""
+        rows = self.blind
+        self.psi_f = np.where(rows, psi, self.psi_f)
+        if self.filter_on:
+            self.f_d = np.where(rows[:, None], f, self.f_d)
+            self.rejoining |= rows
+        self.recovering |= rows
+        self.adapt_from = np.where(rows, t + self.tc, self.adapt_from)
+        self.blind = np.zeros_like(rows)
+
+    def resync(self, rows: Any = slice(None)) -> None:
+        """The vehicles of ``rows`` (default all) did not execute the last command as returned
+        (the follower's runtime braked or rate-limited it): their next step replans from the
+        measured state, as after a blind drive."""
+        self.blind[rows] = True
+
+    def _rejoin_rate(self, fdd: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The command filter's rate ``fdd`` (B, 2) [m/s, rad/s] of the rejoining rows limited
+        to a closing speed of REJOIN_SPEED m/s (distance, and bearing times the distance ``d``);
+        a row whose filter is within that rate stops rejoining."""
+        scale = np.array([1.0, 0.0])[None, :] + np.outer(np.maximum(d, self.d_min), [0.0, 1.0])
+        speed = np.max(np.abs(fdd) * scale, axis=1)
+        self.rejoining &= speed > REJOIN_SPEED
+        limit = np.where(self.rejoining, REJOIN_SPEED / np.maximum(speed, 1e-12), 1.0)
+        return fdd * np.minimum(limit, 1.0)[:, None]
 
     @property
     def position_error(self) -> np.ndarray:
@@ -450,6 +532,10 @@ class NNAdaptiveController:
     def update_params(self, changed: Mapping[str, Any]) -> None:
         """See :meth:`NNAdaptiveBatch.update_params`."""
         self.core.update_params(changed)
+
+    def resync(self) -> None:
+        """See :meth:`NNAdaptiveBatch.resync`."""
+        self.core.resync()
 
     def learned_state(self) -> dict[str, np.ndarray]:
         """What the controller has learned (the NN weights), for a checkpoint."""
@@ -528,6 +614,10 @@ class NNAdaptivePoseBatch:
     def statuses(self) -> list[dict[str, Any]]:
         """FollowerStatus fields of every row after the last step."""
         return [status_row(self.core, i, v) for i, v in enumerate(self.vehicles)]
+
+    def resync(self, index: int) -> None:
+        """Row ``index`` did not execute its last command (:meth:`NNAdaptiveBatch.resync`)."""
+        self.core.resync(index)
 
     def step(self, t: float, reference_poses: np.ndarray, own_poses: np.ndarray,
              leader_twist: np.ndarray | None = None) -> np.ndarray:
