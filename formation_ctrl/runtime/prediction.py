@@ -159,6 +159,11 @@ class LinkClock:
     ``arrival - origin - stamp`` samples, i.e. the link's own delay without the processing
     jitter on top. Needs host clocks synchronised to well under dt (NTP/PTP between hosts; the
     network-namespace hosts of the tests share the kernel clock).
+
+    A world that fell behind its schedule (it stalled, and now publishes the missed steps one
+    after the other to catch up) applies a command at the step it is at, not at the one the
+    clock says: a pose that arrived more than one step later than the link's own delay tells
+    how far behind it is, and the step is counted from that pose's arrival instead.
     """
 
     def __init__(self, dt_ns: int, uplink_ns: int | None = None, window: int = 100) -> None:
@@ -167,6 +172,7 @@ class LinkClock:
         self.window = window
         self.origin_ns: int | None = None
         self.downlink: list[int] = []
+        self.newest: tuple[int, int] = (-1, 0)     # (stamp, arrival wall time) of the newest pose
 
     def set_origin(self, origin_ns: int) -> None:
         """System time (ns) at which the world published step 0."""
@@ -176,6 +182,8 @@ class LinkClock:
         """A pose of world stamp ``stamp_ns`` arrived at system time ``wall_ns``."""
         if self.origin_ns is None:
             return
+        if stamp_ns > self.newest[0]:
+            self.newest = (stamp_ns, wall_ns)
         self.downlink.append(max(0, wall_ns - self.origin_ns - stamp_ns))
         if len(self.downlink) > self.window:
             del self.downlink[:-self.window]
@@ -190,5 +198,15 @@ class LinkClock:
         if self.origin_ns is None:
             return answered_ns
         uplink = self.downlink_ns() if self.uplink_ns is None else self.uplink_ns
-        step = (wall_ns + uplink - self.origin_ns) // self.dt_ns
+        step = (wall_ns - self.world_lag_ns(answered_ns) + uplink - self.origin_ns) // self.dt_ns
         return max(answered_ns, step * self.dt_ns)
+
+    def world_lag_ns(self, answered_ns: int) -> int:
+        """How far (ns) the world is behind its schedule, judged by the pose of stamp
+        ``answered_ns`` if it is the newest: its lateness beyond the link's own delay when that
+        exceeds one step, else 0."""
+        stamp, arrival = self.newest
+        if stamp != answered_ns or self.origin_ns is None:
+            return 0
+        late = arrival - self.origin_ns - stamp - self.downlink_ns()
+        return late if late > self.dt_ns else 0
