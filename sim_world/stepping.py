@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl.runtime.stamps import dt_to_ns
+from formation_ctrl.runtime.watchdog import ReferenceWatchdog
 from sim_world.scheme import Setup
 
 
@@ -63,3 +64,42 @@ class WorldStepper:
     def advance(self, commands: np.ndarray) -> None:
         """Integrate one step holding ``commands`` ``(n_followers, 6)``."""
         self.world.step(commands)
+
+
+# the component of each command kind that turns the vehicle (formation_ctrl.commands packing):
+# twist yaw rate wz, drive road-wheel steering angle, wrench yaw moment N
+TURN_INDEX = {"twist": 5, "drive": 1, "wrench": 5}
+
+
+class CommandTimeout:
+    """What a vehicle does while no new command reaches it (its own failsafe, ROS-free).
+
+    The last command is held for ``hold`` s (a late or lost command of a loaded host costs
+    nothing); then the vehicle stops turning and keeps its speed (a turn held blind at the
+    controller's full rate swings it across the formation: with the turn held for 0.5 s, five
+    0.5 s pauses of every follower brought two vehicles 0.24 m apart offline, straightened 6.8 m,
+    as without pauses); after ``lost_after`` s it is lost and brakes to rest
+    (:meth:`ReferenceWatchdog.braking`, ``decel`` m/s^2), until a command arrives again.
+
+    Args:
+        kind: the command kind (:mod:`formation_ctrl.commands`).
+        dt: the world step (s).
+    """
+
+    def __init__(self, kind: str, dt: float, hold: float = 0.1, lost_after: float = 0.75,
+                 decel: float = 3.0) -> None:
+        self.kind, self.dt = kind, dt
+        self.hold_steps = round(hold / dt)
+        self.lost_steps = max(1, round(lost_after / dt))
+        self.brake = ReferenceWatchdog(brake_decel=decel)
+
+    def applied(self, command: np.ndarray, silent_steps: int) -> np.ndarray:
+        """The command the vehicle executes over this step, given the newest command received
+        ``(6,)`` and the steps since it arrived (0: it is this step's)."""
+        if silent_steps >= self.lost_steps:
+            return self.brake.braking(self.kind, self.dt)
+        out = np.array(command, dtype=float)
+        if silent_steps > self.hold_steps:
+            out[TURN_INDEX[self.kind]] = 0.0
+        self.brake.last = out
+        return out

@@ -57,9 +57,8 @@ from formation_ctrl.bag import (dump_yaml, encode_clock, encode_odometry,
 from formation_ctrl.bag.codec import decode_command
 from formation_ctrl.commands import command_kind
 from formation_ctrl.nodes import ros_common as rc
-from formation_ctrl.runtime.watchdog import ReferenceWatchdog
 from sim_world.scenario import ScenarioError, build_setup
-from sim_world.stepping import WorldStepper
+from sim_world.stepping import CommandTimeout, WorldStepper
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
@@ -106,18 +105,23 @@ class WorldNode(Node):
         lost_steps = int(rc.declare(self, "lost_after_steps", 3, "consecutive missed steps after "
                                        "which a follower is reported lost (lockstep: and no "
                                        "longer waited for, until it answers again)"))
-        lost_time = float(rc.declare(self, "lost_after_time", 0.5, "real time: a follower is "
-                                        "reported lost after this long without commands (s)"))
+        lost_time = float(rc.declare(self, "lost_after_time", 0.75, "real time: a follower is "
+                                        "reported lost after this long without commands (s); "
+                                        "a pause of up to 0.5 s is held"))
         self.lost_after = (lost_steps if self.mode == "lockstep"
                            else max(lost_steps, round(lost_time / self.setup.dt)))
         self.lost: dict[str, list[list[int]]] = {}   # follower -> [[lost at step, back at step]]
         self._consecutive = {f: 0 for f in self.setup.follower_names}
         self._heard: dict[str, int] = {}             # follower -> newest answered stamp seen
-        # A lost follower's vehicle does what a real one does when its controller dies: it
-        # brakes to a stop (the last command is held only across occasional misses).
+        # A vehicle without new commands does what a real one's failsafe does
+        # (sim_world.stepping.CommandTimeout): it holds the last one briefly, then stops
+        # turning, and once its follower is lost it brakes to a stop.
+        hold = float(rc.declare(self, "command_hold", 0.1, "a vehicle holds its last command "
+                                "this long (s), then stops turning until it is lost"))
         decel = float(rc.declare(self, "failsafe_deceleration", 3.0,
                                  "braking of a lost follower's vehicle (m/s^2)"))
-        self.failsafe = {f: ReferenceWatchdog(brake_decel=decel)
+        self.failsafe = {f: CommandTimeout(self.command.name, self.setup.dt, hold,
+                                           self.lost_after * self.setup.dt, decel)
                          for f in self.setup.follower_names}
         self.latencies: list[float] = []
         self.recorder_progress = -1
@@ -289,14 +293,12 @@ class WorldNode(Node):
             self._report_progress(k)
 
     def _applied_commands(self) -> np.ndarray:
-        """The commands the vehicles execute this step: the latest ones, or a failsafe stop."""
+        """The commands the vehicles execute this step: the latest ones, or what a vehicle
+        does without them (:class:`sim_world.stepping.CommandTimeout`)."""
         applied = self.commands.copy()
         for i, f in enumerate(self.setup.follower_names):
-            guard = self.failsafe[f]
-            if self._is_lost(f):
-                applied[i] = guard.braking(self.command.name, self.setup.dt)
-            else:
-                guard.last = applied[i]
+            silent = self.lost_after if self._is_lost(f) else self._consecutive[f]
+            applied[i] = self.failsafe[f].applied(applied[i], silent)
         return applied
 
     def _late(self, target: int) -> list[str]:
@@ -347,7 +349,11 @@ class WorldNode(Node):
                 self.origin_pub.publish(origin_msg)
             self.publish_step(k)
             wake = start + (k + 1) * self.setup.dt
-            loop.spin(timeout=wake - time.monotonic())     # commands until the next step
+            remaining = wake - time.monotonic()
+            if remaining > 0:
+                loop.spin(timeout=remaining)       # commands until the next step
+            else:
+                loop.spin_once(0.0)   # behind (a stall): take what came, catch up step by step
             target = k * self.dt_ns
             self._account(k, self._late(target))
             self.stepper.advance(self._applied_commands())
