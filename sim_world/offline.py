@@ -17,7 +17,8 @@ the first reference vehicle's true body twist; normal controllers never see it.
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
 from formation_ctrl.runtime.stamps import dt_to_ns
 from formation_ctrl.schemes import get_scheme
 from sim_world.scheme import Setup
-from sim_world.stepping import WorldSample, WorldStepper
+from sim_world.stepping import CommandTimeout, WorldSample, WorldStepper
 
 
 _NUM = (bool, int, float, np.floating, np.integer, np.bool_)
@@ -183,6 +184,22 @@ def _series(setup: Setup, t: np.ndarray, poses: np.ndarray, twists: np.ndarray,
     return out
 
 
+def _deliver(follower: FollowerRuntime, queued: list[tuple[str, int]], log: _Log, own_row: int,
+             dt_ns: int, now: int) -> None:
+    """Hand a follower what queued for it, oldest first: ``(reference name, step)`` of a
+    reference pose, ``("", step)`` of its own pose; at most the newest QUEUE_DEPTH of each
+    stream (what a reader keeps)."""
+    kept: list[tuple[str, int]] = []
+    for stream in dict.fromkeys(stream for stream, _ in queued):
+        kept += [q for q in queued if q[0] == stream][-QUEUE_DEPTH:]
+    refs = {name: i for i, name in enumerate(follower.refs)}
+    for stream, step in sorted(kept, key=lambda q: (q[1], q[0] == "")):
+        if stream:
+            follower.on_reference(stream, step * dt_ns, "map", log.refs[step][refs[stream]])
+        else:
+            follower.on_own_pose(step * dt_ns, "map", log.poses[step, own_row], now)
+
+
 def _run_batched(setup: Setup) -> dict[str, Any]:
     """Fast path: one batch controller for all followers (same loop order otherwise), watched by
     the same health monitor as the followers' runtimes; a trip (the reference loop would brake
@@ -217,9 +234,37 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
     return out
 
 
+@dataclass(frozen=True)
+class Outage:
+    """A pause of what reaches followers, for :func:`run_over_link`.
+
+    From scenario time ``t`` (s) for ``duration`` s, ``streams="all"``: nothing crosses between
+    the world and the ``followers`` (default every one): their process, or the world, or the
+    link paused; on resume each takes what queued (reliable: the newest 50 of each stream) and
+    steps once on the newest, as the node does. ``streams="references"``: only their reference
+    poses stop (the leader's link), the own poses and the commands go on.
+    """
+
+    t: float
+    duration: float
+    streams: str = "all"
+    followers: tuple[str, ...] | None = None
+
+    def covers(self, setup: Setup, k: int, follower: str) -> bool:
+        """True if this outage holds follower ``follower``'s messages at world step k."""
+        if self.followers is not None and follower not in self.followers:
+            return False
+        a = round((self.t - setup.t_start) / setup.dt)
+        return a <= k < a + round(self.duration / setup.dt)
+
+
+QUEUE_DEPTH = 50       # samples a reader keeps per stream while its follower does not take them
+
+
 def run_over_link(setup: Setup, down_steps: int, up_steps: int, loss: float = 0.0,
                   seed: int = 0, compensate: bool = True, own_over_link: bool = True,
-                  max_prediction: float = 0.5) -> dict[str, Any]:
+                  max_prediction: float = 0.5, outages: Sequence[Outage] = (),
+                  command_hold: float = 0.1, lost_after: float = 0.75) -> dict[str, Any]:
     """Offline run with every follower behind its own delayed, lossy link (reference loop).
 
     Step-exact, deterministic model of what the network-namespace runs do over DDS
@@ -238,8 +283,12 @@ own pose arrives. ``own_over_link=False``:
     to its own pose's stamp only. Its host clock is simulated: the world published step 0 at
     ``origin`` (the time origin it is given) and the inputs of step k arrive half a step after
     ``origin + k dt``; the uplink delay is ``up_steps dt`` (the node's ``uplink_delay``).
+    ``outages`` pause what reaches some followers (:class:`Outage`); a vehicle without new
+    commands does what the world node's do (:class:`sim_world.stepping.CommandTimeout`,
+    ``command_hold`` and ``lost_after`` s).
 
-    Returns the series of :func:`run_offline` (``status.*`` from each follower's newest step).
+    Returns the series of :func:`run_offline` (``status.*`` from each follower's newest step,
+    with ``status.fault``, ``status.fault_trips`` and ``status.leader_stale``).
     """
     rng = np.random.default_rng(seed)
     up = up_steps if own_over_link else 0
@@ -253,7 +302,11 @@ own pose arrives. ``own_over_link=False``:
     log = _Log(setup, stepper)
     fidx, nf = stepper.follower_rows, len(followers)
     in_flight: dict[int, list[tuple[int, np.ndarray]]] = {}    # arrival step -> (follower, cmd)
-    applied = np.zeros((nf, 6))
+    received = np.zeros((nf, 6))                                # newest command at the world
+    silent = np.zeros(nf, dtype=int)                            # steps since it arrived
+    timeouts = [CommandTimeout(setup.command_kind, setup.dt, command_hold, lost_after)
+                for _ in range(nf)]
+    queued: list[list[tuple[str, int]]] = [[] for _ in range(nf)]   # (stream, step) held back
     status: list[dict[str, Any] | None] = [None] * nf
     rows: list[list[dict[str, Any] | None]] = []
     for k in range(setup.n_steps + 1):
@@ -261,26 +314,35 @@ own pose arrives. ``own_over_link=False``:
         now = origin + k * dt_ns + dt_ns // 2                  # host time the inputs arrive
         s = k - down_steps                                       # step of the poses arriving now
         for j, f in enumerate(followers):
+            held = {o.streams for o in outages if o.covers(setup, k, setup.follower_names[j])}
             if s >= 0:
-                for name, pose in zip(f.refs, log.refs[s]):
+                for ref in f.refs:
                     if rng.random() >= loss:
-                        f.on_reference(name, s * dt_ns, "map", pose)
+                        queued[j].append((ref, s))
             s_own = s if own_over_link else k
             if s_own < 0 or (own_over_link and rng.random() < loss):
                 continue                                         # own pose lost: no step
-            f.on_own_pose(s_own * dt_ns, "map", log.poses[s_own, fidx[j]], now)
+            queued[j].append(("", s_own))
+            if "all" in held:
+                continue                                         # nothing taken, nothing sent
+            if "references" in held:
+                queued[j] = [q for q in queued[j] if q[0] == ""]     # the leader's link is down
+            _deliver(f, queued[j], log, fidx[j], dt_ns, now)
+            queued[j] = []
             out = f.step(now)
             if out is None:
                 continue
-            status[j] = out.controller_status
+            status[j] = {**out.controller_status, "fault": bool(out.fault),
+                         "fault_trips": out.fault_trips, "leader_stale": out.leader_stale}
             if not own_over_link or rng.random() >= loss:
                 in_flight.setdefault(k + up, []).append((j, out.command))
+        silent += 1
         for j, cmd in in_flight.pop(k, []):
-            applied[j] = cmd
-        log.cmds[k] = applied
+            received[j], silent[j] = cmd, 0
+        log.cmds[k] = [t.applied(c, n) for t, c, n in zip(timeouts, received, silent)]
         rows.append(list(status))
         if k < setup.n_steps:
-            stepper.advance(applied)
+            stepper.advance(log.cmds[k])
     out = log.series()
     first = next((i for i, row in enumerate(rows) if all(st is not None for st in row)), None)
     if first is not None:             # before every follower stepped: its first status, repeated
