@@ -102,8 +102,35 @@ def test_recovery_needs_healthy_inputs_for_the_recover_time_without_a_break():
     healthy = [t < 0.5 or t >= 0.8 for t in times]                    # a break at 0.5-0.7 s
     ready = [bool(mon.inputs(float(t), h)[0]) for t, h in zip(times, healthy)]
     assert ready.index(True) == list(times).index(1.8)                # 1 s after 0.8 s
-    mon.recovered(0)
-    assert not mon.tripped[0] and mon.trips[0] == 1
+    mon.recovered(0, 2.5)
+    assert not mon.tripped[0] and mon.trips[0] == 1 and mon.rejoining[0]
+
+
+def test_a_rejoining_follower_closing_in_from_far_is_not_beyond_the_bound_again():
+    """After a trip the follower rejoins from where its braking left it (here 150 m off, the
+    run's bound 100 m): the error may fall, saturation is expected; twice the starting error
+    trips, and so does a rejoin that does not arrive within rejoin_time."""
+    mon = HealthMonitor(HealthLimits(saturation_time=0.5, rejoin_time=10.0), DT)
+    cmd = np.zeros((1, 6))
+    assert mon.check(0.0, cmd, _healthy_status(5.0)) == [""]             # first error 5 m
+    mon.trip(0, "test")
+    mon.recovered(0, 1.0)
+    sat = {"speed_saturated": [True]}
+    for k, err in enumerate(np.linspace(150.0, 2.0, 600)):            # 6 s closing in, saturated
+        assert mon.check(1.0 + k * DT, cmd, {**_healthy_status(err), **sat}) == [""], k
+    assert mon.rejoining[0]
+    assert mon.check(7.0, cmd, _healthy_status(0.5)) == [""] and not mon.rejoining[0]
+    reasons = [mon.check(7.0 + k * DT, cmd, {**_healthy_status(0.5), **sat})[0] for k in range(60)]
+    assert reasons[51].startswith("saturated")                         # normal checks again
+    mon = HealthMonitor(HealthLimits(rejoin_time=10.0), DT)
+    mon.start_rejoin(0, 0.0)
+    assert mon.check(0.0, cmd, _healthy_status(150.0)) == [""]
+    assert mon.check(0.1, cmd, _healthy_status(301.0))[0].startswith("position error 301 m beyond 300")
+    mon = HealthMonitor(HealthLimits(rejoin_time=10.0), DT)
+    mon.start_rejoin(0, 0.0)
+    assert mon.check(0.0, cmd, _healthy_status(20.0)) == [""]
+    assert mon.check(10.01, cmd, _healthy_status(19.0))[0].startswith("rejoin: position error 19")
+    assert mon.trips[0] == 1
 
 
 def test_the_restored_learned_state_is_at_least_one_period_old():

@@ -41,9 +41,12 @@ class Checkpoint:
                                                                         "learned_state"):
             return
         self.last = t
+        state = controller.learned_state()
+        if not state:
+            return
         tmp = f"{self.path}.tmp.npz"
         try:
-            np.savez(tmp, **controller.learned_state())
+            np.savez(tmp, **state)
             os.replace(tmp, self.path)
         except OSError as err:
             logger.warning(f"cannot save checkpoint {self.path}: {err}")

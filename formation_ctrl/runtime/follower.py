@@ -30,7 +30,8 @@ from typing import Any, Mapping, Protocol
 import numpy as np
 
 from formation_ctrl.runtime.checkpoint import Checkpoint
-from formation_ctrl.runtime.health import HealthLimits, HealthMonitor, LearnedStateHistory, status_rows
+from formation_ctrl.runtime.health import (REJOIN_AFTER, HealthLimits, HealthMonitor,
+                                           LearnedStateHistory, status_rows)
 from formation_ctrl.runtime.input_guard import PoseGuard
 from formation_ctrl.runtime.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
 from formation_ctrl.runtime.stamps import dt_to_ns, time_of_ns
@@ -183,6 +184,7 @@ class FollowerRuntime:
         self.last_stepped = -1
         self.target_ns = 0
         self.controller_target = -1        # target stamp (ns) of the last controller step
+        self.healthy_status: dict[str, Any] = {}   # the controller's status of its last healthy step
         self.last_output: StepOutput | None = None
         self.first_try_ns: int | None = None
         self.pending = False
@@ -339,11 +341,14 @@ class FollowerRuntime:
             # a reference is old, or every sample of it was rejected for stale_timeout
             # before the first step: a (re)started follower still receiving the reference's
             # history has commanded nothing yet, so there is nothing to brake from
+            if self.health.tripped[0]:
+                self.health.inputs(time_of_ns(ns, self.config.t_start, self.dt), False)
             return self._brake(ns) if self.stepped else None
         if self.health.tripped[0] and not self._recovers(ns):
             return self._brake(ns, fault=True)
         if self.target_ns == self.controller_target and self.last_output is not None:
             return self._repeat(ns)
+        self._note_outage(self.target_ns)
         self.controller_target = self.target_ns
         extra: dict[str, Any] = {}
         if self.needs.leader_twist:
@@ -373,6 +378,7 @@ class FollowerRuntime:
             self.log.error(f"{self.config.name}: controller fault: {reason}: braking to rest",
                            key="fault", throttle_s=1.0)
             return self._brake(ns, fault=True)
+        self.healthy_status = status
         self.learned.record(t, self.controller)
         self.checkpoint.maybe_save(self.controller, ns * 1e-9, self.log)
         sent = self.watchdog.passthrough(self.config.command_kind, command, self.dt)
@@ -381,38 +387,47 @@ class FollowerRuntime:
         return self._output(ns, sent, status)
 
     def _recovers(self, ns: int) -> bool:
-        """While tripped: True once the vehicle is at rest and the inputs were healthy for
-        ``health.recover_time`` s (never after ``health.max_trips`` trips); the controller is then
-        rebuilt from the last good learned state (or, for a member of a
-        batch, that state restored into its row where the scheme supports it)."""
+        """While tripped: True once the inputs were healthy for ``health.recover_time`` s (never
+        after ``health.max_trips`` trips; the vehicle brakes meanwhile); the controller is then
+        rebuilt from the last good learned state (a member of a batch: that state restored into
+        its row where the scheme supports it), replans from the measured state and rejoins its
+        slot (:meth:`HealthMonitor.start_rejoin`)."""
         t = time_of_ns(ns, self.config.t_start, self.dt)
-        last = self.watchdog.last
-        at_rest = last is None or not np.any(last)          # the braking command reached zero
         if not self.health.may_recover(0) or not self.health.inputs(
-                t, at_rest and not self.rejected_since_step)[0]:
+                t, not self.rejected_since_step)[0]:
             return False
         good = self.learned.good
         if self.owns_controller:
             self.controller = self.scheme.controller_from_params(self.params)
         if good is not None and hasattr(self.controller, "restore_learned_state"):
             self.controller.restore_learned_state(good)
-        self.health.recovered(0)
+        resync(self.controller)
+        self.health.recovered(0, time_of_ns(self.target_ns, self.config.t_start, self.dt))
         self.log.info(f"{self.config.name}: inputs healthy for {self.config.health.recover_time} "
                       f"s: controller rebuilt{' from its last good learned state' if good else ''}"
-                      f", taking over again (trip {int(self.health.trips[0])})")
+                      f", rejoining its slot (trip {int(self.health.trips[0])})")
         return True
 
     def _brake(self, ns: int, fault: bool = False) -> StepOutput:
         """Reference lost, or the controller faulted: brake to a stop (controller not stepped)
-        and say so in the status."""
+        and say so in the status (the controller's fields those of its last healthy step: a
+        faulted controller's may be non-finite)."""
         command = self.watchdog.braking(self.config.command_kind, self.dt)
         if self.stepped:
             resync(self.controller)      # braking, not the controller's command
         if not fault:
             self.log.warning(f"{self.config.name}: reference pose older than "
                              f"{self.watchdog.timeout} s: braking", key="stale", throttle_s=1.0)
-        status = dict(self.controller.status()) if self.stepped else {}
-        return self._output(ns, command, status, stale=not fault)
+        return self._output(ns, command, dict(self.healthy_status), stale=not fault)
+
+    def _note_outage(self, target_ns: int) -> None:
+        """The controller steps for ``target_ns``: after more than REJOIN_AFTER s without a
+        step of it (braking for a stale reference, a pause of this process or of its inputs) the
+        follower rejoins its slot (the health monitor's rejoin mode)."""
+        if self.controller_target < 0 or self.health.rejoining[0]:
+            return
+        if (target_ns - self.controller_target) * 1e-9 > REJOIN_AFTER:
+            self.health.start_rejoin(0, time_of_ns(target_ns, self.config.t_start, self.dt))
 
     def _repeat(self, ns: int) -> StepOutput:
         """The answer to a second pose for the world step already commanded (delay

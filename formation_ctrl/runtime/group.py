@@ -35,6 +35,7 @@ class RuntimeGroup:
         self.batch = scheme.batch_from_params([m.params for m in members])
         for i, member in enumerate(members):
             member.controller = _BatchMember(self.batch, i)
+            member.owns_controller = False     # a recovery resets its row, not a new object
         self.shared = self._share_references()
 
     def _share_references(self) -> list[int]:
@@ -109,3 +110,13 @@ class _BatchMember:
 
     def resync(self) -> None:
         resync(self.batch, self.index)
+
+    def learned_state(self) -> dict[str, Any]:
+        """The row's learned state where the batch keeps one per row, else nothing."""
+        method = getattr(self.batch, "learned_state", None)
+        return method(self.index) if method is not None else {}
+
+    def restore_learned_state(self, state: Mapping[str, Any]) -> None:
+        method = getattr(self.batch, "restore_learned_state", None)
+        if method is not None and state:
+            method(state, self.index)

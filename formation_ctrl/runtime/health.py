@@ -12,13 +12,22 @@ A follower's runtime asks the monitor after every controller step. A check trips
 * the heading command flips (``heading_flip``, the divergence alarm) more than ``max_flips``
   times within ``flip_window`` s.
 
-After a trip the runtime brakes the vehicle to rest (the same safe stop as a lost leader) and
-reports ``fault`` with the reason. The controller may take over again only once the vehicle is at
-rest and the inputs have been healthy for ``recover_time`` s; it is then rebuilt from the last
-learned state that was recorded at least one ``snapshot_period`` before the trip (a state taken
-just before a trip may already be corrupted), and the trip is counted. After ``max_trips`` trips
-the follower stays stopped (a controller that keeps diverging on this host is not retried
-forever); its error bound is never re-based to a later, larger error.
+After a trip the runtime brakes the vehicle (the same safe stop as a lost leader) and reports
+``fault`` with the reason. Once the inputs have been healthy for ``recover_time`` s (the vehicle
+braking meanwhile) the controller is rebuilt from the last learned state that was recorded at
+least one ``snapshot_period`` before the trip (a state taken just before a trip may already be
+corrupted) and takes over in **rejoin** mode (:meth:`HealthMonitor.start_rejoin`), as after any
+outage of its control longer than ``REJOIN_AFTER`` (braking for a stale reference, a pause of the
+follower): the follower drives back to its slot within its vehicle's limits, so the checks that a
+follower far from its slot fails by construction are replaced while it closes in: the position
+error may not exceed twice its value at the start of the rejoin (instead of the run's bound), and
+saturation is expected (not checked); non-finite values, the estimate bound and heading flips are
+checked as always. The rejoin ends, and normal checking resumes, once the position error is below
+``rejoin_tolerance``; a rejoin that has not got there after ``rejoin_time`` s trips. Each trip is
+counted (``trips``); a trip can no longer follow from the first one by construction (the braked
+follower behind its slot is rejoining, not "beyond 100 m"), so ``max_trips`` counts trips that
+recur: after that many the follower stays stopped (a controller that keeps diverging on this host
+is not retried forever). The run's error bound is never re-based to a later, larger error.
 
 Defaults (decision, measured on every shipped scenario offline, see README "Robustness"): no
 shipped run comes near them: position error <= 1.0x its first value, |Delta_hat| <= 36,
@@ -51,14 +60,19 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("health.max_flips", 3, "trip when the heading command flips more often than this "
               "within health.flip_window", 0, 100000),
     ParamSpec("health.flip_window", 2.0, "window of the heading-flip count (s)", 0.01, 1e4),
-    ParamSpec("health.recover_time", 2.0, "at rest with healthy inputs this long (s) before the "
-              "controller takes over again", 0.0, 1e4),
+    ParamSpec("health.recover_time", 2.0, "healthy inputs this long (s) after a trip before the "
+              "rebuilt controller takes over again (rejoining its slot)", 0.0, 1e4),
     ParamSpec("health.max_trips", 3, "after this many trips the follower stays stopped (a "
               "restart clears it)", 1, 1000),
+    ParamSpec("health.rejoin_tolerance", 1.0, "a rejoining follower (after a trip or an outage) "
+              "is back in normal control once its position error is below this (m)", 0.0, 1e6),
+    ParamSpec("health.rejoin_time", 30.0, "a rejoin that has not come within "
+              "health.rejoin_tolerance after this long (s) trips", 0.1, 1e5),
     ParamSpec("health.snapshot_period", 1.0, "the learned state is recorded this often (s); a "
               "recovery restores the one at least this old at the trip", 0.01, 1e4),
 ]
 PARAM_NAMES = frozenset(p.name for p in PARAMETERS)
+REJOIN_AFTER = 0.5      # s: a follower out of command longer than this (a pause held up to it) rejoins
 SATURATION_FIELDS = ("speed_saturated", "yaw_rate_saturated", "steering_saturated")
 
 
@@ -98,6 +112,9 @@ class HealthMonitor:
         self.reason: list[str] = [""] * rows
         self.trips = np.zeros(rows, dtype=int)
         self.healthy_since: list[float | None] = [None] * rows
+        self.rejoining = np.zeros(rows, dtype=bool)
+        self.rejoin_since = np.full(rows, np.nan)      # s, scenario time the rejoin began
+        self.rejoin_error = np.full(rows, np.nan)      # m, the position error at its start
 
     def check(self, t: float, commands: np.ndarray, status: Mapping[str, Any]) -> list[str]:
         """Check one step of every row; trip the rows that fail.
@@ -121,6 +138,7 @@ class HealthMonitor:
         est = _row_array(status.get("leader_term_estimate"), self.rows)
         fresh = np.isnan(self.first_error) & np.isfinite(err)
         self.first_error[fresh] = err[fresh]
+        self._follow_rejoin(t, err)
         seen_before = self.estimate_seen.copy()
         if est.size:
             self.estimate_seen |= np.all(np.isfinite(est), axis=1)
@@ -128,7 +146,7 @@ class HealthMonitor:
         for name in SATURATION_FIELDS:
             if name in status:
                 sat |= np.asarray(status[name], dtype=bool).reshape(self.rows)
-        self.saturated_steps = np.where(sat, self.saturated_steps + 1, 0)
+        self.saturated_steps = np.where(sat & ~self.rejoining, self.saturated_steps + 1, 0)
         flips = (np.asarray(status["heading_flip"], dtype=bool).reshape(self.rows)
                  if "heading_flip" in status else np.zeros(self.rows, dtype=bool))
         rows = np.flatnonzero(flips)
@@ -141,15 +159,44 @@ class HealthMonitor:
                                       est[i] if seen_before[i] else est[i, :0], int(recent[i]))
             if reasons[i]:
                 self.trip(i, reasons[i])
+        for i in np.flatnonzero(self.rejoining & ~self.tripped):
+            if t - self.rejoin_since[i] > lim.rejoin_time:
+                reasons[i] = (f"rejoin: position error {err[i]:.3g} m, not within "
+                              f"{lim.rejoin_tolerance:g} m after {lim.rejoin_time:g} s")
+                self.trip(i, reasons[i])
         return reasons
+
+    def start_rejoin(self, i: int, t: float) -> None:
+        """Row ``i``'s controller takes over again at scenario time ``t`` (s) after a trip or
+        an outage: it is rejoining its slot (module docstring) until its position error is
+        below ``rejoin_tolerance``."""
+        self.rejoining[i], self.rejoin_since[i], self.rejoin_error[i] = True, t, np.nan
+        self.saturated_steps[i] = 0
+
+    def _follow_rejoin(self, t: float, err: np.ndarray) -> None:
+        """Note each rejoining row's error at its start; end the rejoins that arrived."""
+        rows = self.rejoining & np.isfinite(err)
+        start = rows & np.isnan(self.rejoin_error)
+        self.rejoin_error[start] = err[start]
+        done = rows & (err <= self.limits.rejoin_tolerance)
+        self.rejoining[done] = False
+        self.saturated_steps[done] = 0
+
+    def error_bound(self) -> np.ndarray:
+        """The position error (m) each row may not exceed now: ``max_position_error`` and 1.5x
+        the first error seen, or twice the error at the start of a rejoin while rejoining."""
+        lim, first = self.limits, self.first_error
+        bound = np.where(np.isfinite(first), np.maximum(lim.max_position_error, 1.5 * first),
+                         lim.max_position_error)
+        rejoin = self.rejoining & np.isfinite(self.rejoin_error)
+        return np.where(rejoin, np.maximum(bound, 2.0 * self.rejoin_error), bound)
 
     def _suspect(self, cmd: np.ndarray, err: np.ndarray, est: np.ndarray,
                  est_seen: np.ndarray, recent_flips: np.ndarray) -> np.ndarray:
         """Rows that fail a check (vectorized; :meth:`_reason` then names the check)."""
         lim = self.limits
         first = self.first_error
-        bound = np.where(np.isfinite(first), np.maximum(lim.max_position_error, 1.5 * first),
-                         lim.max_position_error)
+        bound = self.error_bound()
         with np.errstate(invalid="ignore"):
             bad = ~np.all(np.isfinite(cmd), axis=1)
             bad |= np.isfinite(first) & ~np.isfinite(err)
@@ -168,8 +215,7 @@ class HealthMonitor:
             return "non-finite position error"
         if est.size and not np.all(np.isfinite(est)):
             return "non-finite leader-term estimate"
-        bound = max(lim.max_position_error, 1.5 * self.first_error[i]) if math.isfinite(
-            self.first_error[i]) else lim.max_position_error
+        bound = float(self.error_bound()[i])
         if math.isfinite(err) and err > bound:
             return f"position error {err:.3g} m beyond {bound:.3g} m"
         if est.size and np.max(np.abs(est)) > lim.max_estimate:
@@ -181,11 +227,12 @@ class HealthMonitor:
         return ""
 
     def trip(self, i: int, reason: str) -> None:
-        """Row ``i`` is faulted (counted once per trip)."""
+        """Row ``i`` is faulted (counted once per trip; a rejoin in progress ends)."""
         if not self.tripped[i]:
             self.trips[i] += 1
         self.tripped[i], self.reason[i] = True, reason
         self.healthy_since[i] = None
+        self.rejoining[i] = False
 
     def inputs(self, t: float, healthy: Sequence[bool] | bool) -> np.ndarray:
         """Note whether each tripped row's inputs are healthy at t; returns the rows that may
@@ -205,14 +252,15 @@ class HealthMonitor:
         """False once row ``i`` tripped ``max_trips`` times: it stays stopped."""
         return self.trips[i] < self.limits.max_trips
 
-    def recovered(self, i: int) -> None:
-        """Row ``i``'s controller was rebuilt and takes over: watch it afresh (its error bound
-        stays the one of the first error seen: a recovery far off is no new start)."""
+    def recovered(self, i: int, t: float) -> None:
+        """Row ``i``'s controller was rebuilt and takes over at scenario time ``t`` (s),
+        rejoining its slot: watch it afresh (the run's error bound stays the one of the first
+        error seen: a recovery far off is no new start)."""
         self.tripped[i], self.reason[i], self.healthy_since[i] = False, "", None
-        self.saturated_steps[i] = 0
         self.flip_times[i] = -np.inf
         self.flip_count[i] = 0
         self.estimate_seen[i] = False
+        self.start_rejoin(i, t)
 
 
 def status_rows(status: Mapping[str, Any]) -> dict[str, Any]:

@@ -19,7 +19,8 @@ Decisions where the spec is silent (control-engineering choices):
     ḟ_d = 0; at the first step with t >= 0 f_d := f(t) and the command filter starts. Weights and
     all other states carry on. A controller whose first step is at t >= 0 (a follower restarted
     mid-run) warms up the same way for ``preinit.time`` from its first step (decision: without
-    it a fresh, untrained NN falls behind a 25 m/s leader, spec §14 variant G).
+    it a fresh, untrained NN falls behind a 25 m/s leader, spec §14 variant G), and then closes
+    in on f_c at no more than REJOIN_SPEED (below).
   * ``heading_flip`` (divergence alarm, §14) is c̄_1 <= 0 on a step whose heading is not held
     (|c̄| >= ``limits.speed_hold``); the zero command of the very first step is not a flip.
   * ``k_N = k1`` for the baselines (true_delta uses law [5.9] with k = k1; no_nn uses Δ̂ = 0).
@@ -317,6 +318,7 @@ class NNAdaptiveBatch:
         if not self.filter_on and t >= self.filter_start - 1e-9:
             self.filter_on = True
             self.f_d = f.copy()
+            self.rejoining[:] = self.filter_start > 0.0   # (re)started mid-run: closes in gently
         fd0, fd1 = self.f_d[:, 0], self.f_d[:, 1]
         # angle differences wrapped together: e_phi, f_c - f_d bearing, psi - psi_L
         ang = np.empty((3, b))
@@ -618,6 +620,17 @@ class NNAdaptivePoseBatch:
     def resync(self, index: int) -> None:
         """Row ``index`` did not execute its last command (:meth:`NNAdaptiveBatch.resync`)."""
         self.core.resync(index)
+
+    def learned_state(self, index: int) -> dict[str, np.ndarray]:
+        """Row ``index``'s NN weights (as :meth:`NNAdaptiveController.learned_state`)."""
+        return {"V": self.core.V[index:index + 1].copy(), "W": self.core.W[index:index + 1].copy()}
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int) -> None:
+        """Row ``index``'s weights from :meth:`learned_state` (ValueError: shapes differ)."""
+        V, W = np.asarray(state["V"], float), np.asarray(state["W"], float)
+        if V.shape != (1,) + self.core.V.shape[1:] or W.shape != (1,) + self.core.W.shape[1:]:
+            raise ValueError(f"weights {V.shape}/{W.shape} do not fit row {index}")
+        self.core.V[index], self.core.W[index] = V[0], W[0]
 
     def step(self, t: float, reference_poses: np.ndarray, own_poses: np.ndarray,
              leader_twist: np.ndarray | None = None) -> np.ndarray:
