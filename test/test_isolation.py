@@ -217,10 +217,12 @@ def _write_bag(path: Path, bag) -> None:
 
 
 # --- honest exit codes ---------------------------------------------------------------------------
-def _report(lost=None, misses=None, faults=0) -> dict:
+def _report(lost=None, misses=None, faults=0, recovered=False) -> dict:
     follower = {"windows": {}, "commands": {"missed": 0, "late": 0}}
     if faults:
         follower["faults"] = faults
+        follower["outage"] = {"fault_s": 0.03, "stale_s": 0.0, "longest_gap_s": 0.01,
+                              "ended_in_command": recovered}
     return {"problems": [], "followers": {"f1": follower},
             "summary": {"steps": 100, "lost": lost or {}, "misses": misses or {"f1": 0}}}
 
@@ -235,8 +237,11 @@ def test_run_failures_name_lost_missed_and_tripped_followers():
     assert "f1 missed 21 of 100 commands" in missed and "--max-missed" in missed
     assert run_failures(_report(misses={"f1": 6}), setup, max_missed=0.05) != []
     assert run_failures(_report(misses={"f1": 6}), setup, max_missed=0.1) == []
-    assert run_failures(_report(lost={"f1": [[40, -1]]}), setup) == ["follower f1 was lost"]
+    assert run_failures(_report(lost={"f1": [[40, -1]]}), setup) == [
+        "follower f1 was lost and did not come back"]
+    assert run_failures(_report(lost={"f1": [[40, 70]]}), setup) == []     # back: rejoined
     assert "f1 tripped its health monitor" in run_failures(_report(faults=3), setup)[0]
+    assert run_failures(_report(faults=3, recovered=True), setup) == []   # recovered, rejoined
 
 
 def test_realtime_run_with_a_follower_stopped_mid_run_exits_1(tmp_path):

@@ -10,6 +10,7 @@ along the lists parsed from their ``.msg`` definition (:mod:`formation_ctrl.bag.
 from __future__ import annotations
 
 import array
+import math
 from typing import Any, Mapping
 
 import numpy as np
@@ -130,14 +131,18 @@ def spec_fields(spec: Mapping[str, Any] | None) -> dict[str, Any]:
 def status_fields(status: Mapping[str, Any]) -> dict[str, Any]:
     """FollowerStatus fields (without header) from a controller's ``status()`` dict.
 
-    Missing keys get defaults (0, False, empty, NaN-free); arrays become float lists; unknown
-    keys are an error (they would be silently dropped on the wire otherwise).
+    Missing keys get defaults (0, False, empty, NaN-free); arrays become float lists; a
+    ``leader_term_true`` unknown to the follower (all NaN) is sent empty; unknown keys are an
+    error (they would be silently dropped on the wire otherwise).
     """
     unknown = sorted(set(status) - set(STATUS_FIELDS))
     if unknown:
         raise BagError(f"unknown FollowerStatus field(s): {', '.join(unknown)}")
-    return {name: _normalize(k, status[name]) if name in status else _default(k)
-            for name, k in STATUS_FIELDS.items()}
+    out = {name: _normalize(k, status[name]) if name in status else _default(k)
+           for name, k in STATUS_FIELDS.items()}
+    if all(math.isnan(v) for v in out["leader_term_true"]):
+        out["leader_term_true"] = []
+    return out
 
 
 def _set_float_seq(msg: Any, name: str, values: list[float]) -> None:

@@ -54,6 +54,10 @@ def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED)
     for f, periods in (recorded.get("lost") or {}).items():
         spans = ", ".join(f"steps {a}-{b if b >= 0 else 'end'}" for a, b in periods)
         print(f"follower {f} was lost: {spans}")
+    for f in setup.follower_names:
+        line = outage_line(f, report["followers"].get(f), recorded, setup)
+        if line:
+            print(line)
     lat = recorded.get("latency") or {}
     if lat:
         print(f"pose->command latency: median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms")
@@ -76,28 +80,53 @@ def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED)
     return 1 if failures or incomplete else 0
 
 
+def lost_seconds(recorded: dict, follower: str, setup) -> tuple[float, bool]:
+    """Time (s) the world reported ``follower`` lost (no command for ``lost_after_time``; its
+    vehicle braking), and whether it was still lost at the end."""
+    spans = (recorded.get("lost") or {}).get(follower) or []
+    steps = int(recorded.get("steps") or setup.n_steps)
+    total = sum((b if b >= 0 else steps) - a for a, b in spans) * setup.dt
+    return total, any(b < 0 for _, b in spans)
+
+
+def outage_line(follower: str, fr: dict | None, recorded: dict, setup) -> str:
+    """One line of how long ``follower`` was out of command (empty if never): braking after a
+    trip or for a stale reference (its statuses), lost (the world), and how it ended."""
+    out = (fr or {}).get("outage") or {}
+    lost, lost_at_end = lost_seconds(recorded, follower, setup)
+    fault, stale = out.get("fault_s", 0.0), out.get("stale_s", 0.0)
+    if not (fault or stale or lost):
+        return ""
+    ended = ("still out at the end" if lost_at_end or not out.get("ended_in_command", True)
+             else "back in command")
+    return (f"follower {follower} out of command {fault + stale + lost:.2f} s (health-monitor "
+            f"trip {fault:.2f} s, stale reference {stale:.2f} s, lost {lost:.2f} s); {ended}")
+
+
 def run_failures(report: dict, setup, max_missed: float = DEFAULT_MAX_MISSED) -> list[str]:
     """Why a complete run failed ([] = passed): the bag's read problems (e.g. two runs mixed),
-    the world stopped early, a follower lost, tripped (its status ``fault`` set: counted by the
-    evaluation as ``faults``, when the follower has a health monitor) or missing more than
-    ``max_missed`` of its commands, or a gate of the scenario's ``thresholds:`` exceeded
-    (:mod:`formation_ctrl.evaluation.gates`)."""
+    the world stopped early, a follower lost and not back by the end, tripped and still stopped
+    at the end (its last status ``fault``; a follower that recovered and rejoined passes, the
+    summary says how long it was out), missing more than ``max_missed`` of its commands, or a
+    gate of the scenario's ``thresholds:`` exceeded (:mod:`formation_ctrl.evaluation.gates`)."""
     from formation_ctrl.evaluation import EvaluationError
     from formation_ctrl.evaluation.gates import apply_thresholds, check_thresholds
     recorded = report.get("summary") or {}
     out = [f"bag problem: {p}" for p in report["problems"]]
     if recorded.get("aborted"):
         out.append(f"the world stopped the run: {recorded['aborted']}")
-    out += [f"follower {f} was lost" for f, spans in (recorded.get("lost") or {}).items() if spans]
+    out += [f"follower {f} was lost and did not come back" for f in setup.follower_names
+            if lost_seconds(recorded, f, setup)[1]]
     n = max(1, int(recorded.get("steps") or setup.n_steps))
     for f, missed in (recorded.get("misses") or {}).items():
         if missed / n > max_missed:
             out.append(f"follower {f} missed {missed} of {n} commands ({100 * missed / n:.1f} %, "
                        f"limit {100 * max_missed:g} %, --max-missed)")
     for f, fr in report["followers"].items():
-        if fr.get("faults"):   # health monitor trips (statuses with `fault` set)
-            out.append(f"follower {f} tripped its health monitor ({fr['faults']} status(es) "
-                       "with a fault)")
+        ended = (fr.get("outage") or {}).get("ended_in_command", True)
+        if fr.get("faults") and not ended:   # a health-monitor trip it did not recover from
+            out.append(f"follower {f} tripped its health monitor and was still stopped at the "
+                       f"end ({fr['faults']} status(es) with a fault)")
     thresholds = setup.scenario.get("thresholds") or {}
     if isinstance(thresholds, dict) and set(thresholds) - {"window"}:
         try:

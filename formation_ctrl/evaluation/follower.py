@@ -109,6 +109,21 @@ def _saturation(st: StatusSeries | None, t: np.ndarray | None = None) -> dict[st
     return out
 
 
+def _outage(st: StatusSeries | None, dt: float) -> dict[str, Any] | None:
+    """How long (s) the follower was not in command, from its statuses: braking after a
+    health-monitor trip (``fault_s``) or for a stale reference (``stale_s``; each status
+    counts until the next one), its longest silence (``longest_gap_s``, between two statuses),
+    and whether its last status was in command (``ended_in_command``)."""
+    if st is None or not len(st.stamp_ns):
+        return None
+    fault = st.fields["fault"].astype(bool)
+    stale = st.fields["leader_stale"].astype(bool) & ~fault
+    span = np.append(np.diff(st.stamp_ns) * 1e-9, dt)
+    return {"fault_s": float(span[fault].sum()), "stale_s": float(span[stale].sum()),
+            "longest_gap_s": float(span[:-1].max()) if len(span) > 1 else 0.0,
+            "ended_in_command": not bool(fault[-1] or stale[-1])}
+
+
 def _leader_truth(run: RunData, f: str, stamps: np.ndarray, g: Mapping[str, np.ndarray]
                   ) -> np.ndarray | None:
     refs = run.references[f]
@@ -230,6 +245,7 @@ def evaluate_follower(run: RunData, f: str, windows: Mapping[str, tuple[float, f
     m["effort"] = _effort(run, f, t0)
     m["saturation"] = _saturation(run.status.get(f))
     m["faults"] = (m["saturation"] or {}).get("fault", 0)      # statuses with a health trip
+    m["outage"] = _outage(run.status.get(f), run.dt)
     m["commands"] = _latency(run, f, stamps)
     est = _estimate(run, f, stamps, t, g, windows, kind)
     series = est.pop("series", None) if est else None

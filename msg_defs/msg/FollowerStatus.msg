@@ -12,7 +12,7 @@ float64[] formation_error           # e = f_d - f (m, rad, ...) in the scheme's 
 float64 position_error              # m: distance between the desired slot (of f_c) and the vehicle
 
 float64[] leader_term_estimate      # controller's estimate of the unknown leader term (NN: Delta_hat, m/s and rad/s)
-float64[] leader_term_true          # the true value where known to the simulation (NaN otherwise)
+float64[] leader_term_true          # the true value where known to the simulation (empty otherwise)
 float64 adaptive_gain               # k_N (NN) or 0
 
 float64 commanded_speed             # m/s (surge)
