@@ -80,11 +80,16 @@ class _Log:
         self.t, self.poses = np.empty(n_k), np.empty((n_k, nv, 7))
         self.twists, self.cmds = np.empty((n_k, nv, 6)), np.zeros((n_k, nf, 6))
         self.refs = np.empty((n_k, n_ref, 7))
+        self.published = self.poses      # the poses as published, where faults make them differ
 
     def add(self, w: WorldSample) -> None:
         k = w.k
         self.t[k], self.poses[k], self.twists[k], self.refs[k] = w.t, w.poses, w.twists, \
             w.references
+        if w.measured is not None and self.published is self.poses:
+            self.published = self.poses.copy()
+        if self.published is not self.poses:
+            self.published[k] = w.published
 
     def series(self) -> dict[str, Any]:
         return _series(self.setup, self.t, self.poses, self.twists, self.cmds, self.refs,
@@ -118,7 +123,7 @@ def run_offline(setup: Setup, fast: bool = False) -> dict[str, Any]:
         w = stepper.sample(k)
         row = []
         for j, f in enumerate(followers):
-            feed(f, w.stamp_ns, w.references, w.poses[fidx[j]], w.stamp_ns,
+            feed(f, w.stamp_ns, w.references, w.published[fidx[j]], w.stamp_ns,
                  neighbors=w.neighbors[j] if f.needs.neighbors else None,
                  leader_twist=w.twists[ridx[0]] if f.needs.leader_twist and ridx else None)
             out = f.step(w.stamp_ns)
@@ -138,14 +143,16 @@ def runtimes(setup: Setup, sync: str, **settings: Any) -> list[FollowerRuntime]:
     """One :class:`~formation_ctrl.runtime.FollowerRuntime` per follower of ``setup`` (its
     controller from ``setup.make_controller``; ``settings``: :class:`~formation_ctrl.runtime.
     RuntimeConfig` fields). The input guard is off: the simulator's own poses are trusted (and
-    a guard passes unit quaternions through unchanged anyway)."""
+    a guard passes unit quaternions through unchanged anyway), unless the scenario corrupts
+    them (``faults``, :mod:`sim_world.pose_faults`): then it checks them as the node does."""
     scheme = get_scheme(setup.scenario["scheme"])
+    guard = bool(setup.scenario.get("faults"))
     out = []
     for name in setup.follower_names:
         config = RuntimeConfig(name=name, references=tuple(setup.reference_names), sync=sync,
                                t_start=setup.t_start, dt=setup.dt,
                                command_kind=setup.command_kind,
-                               **{"input_guard": False, **settings})
+                               **{"input_guard": guard, **settings})
         out.append(FollowerRuntime(scheme, setup.controller_params(name), config,
                                    controller=setup.make_controller(name)))
     return out
@@ -197,7 +204,7 @@ def _deliver(follower: FollowerRuntime, queued: list[tuple[str, int]], log: _Log
         if stream:
             follower.on_reference(stream, step * dt_ns, "map", log.refs[step][refs[stream]])
         else:
-            follower.on_own_pose(step * dt_ns, "map", log.poses[step, own_row], now)
+            follower.on_own_pose(step * dt_ns, "map", log.published[step, own_row], now)
 
 
 def _run_batched(setup: Setup) -> dict[str, Any]:

@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from formation_ctrl.schemes import get_scheme, scheme_names, schemes
+from sim_world.pose_faults import parse_faults
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 # Limits checked before anything is built (a scenario is a page of YAML):
@@ -28,7 +29,8 @@ MAX_YAML_NODES = 100_000          # YAML nodes after alias expansion (an alias b
 MAX_YAML_DEPTH = 64               # nesting depth of mappings and lists
 MAX_STEPS = 2_000_000             # (t_end - t_start) / dt: 5.5 h at 10 ms
 # Top-level keys every scenario may have besides its scheme's sections (Scheme.scenario_sections)
-GENERIC_KEYS = ("name", "scheme", "description", "dt", "t_start", "t_end", "thresholds")
+GENERIC_KEYS = ("name", "scheme", "description", "dt", "t_start", "t_end", "thresholds",
+                "faults")
 # A vehicle name is one ROS name token: it becomes a namespace (/<name>/pose)
 VEHICLE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 # top-level field -> (type, check, meaning)
@@ -274,6 +276,11 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
             text = f"'{text}' missing"
         raise source.error(_field_named(text, source, data["scheme"]), text) from None
     _check_names(source, data, setup)
+    try:
+        parse_faults(data.get("faults"), list(setup.world_vehicles))
+    except ValueError as err:
+        field, _, problem = str(err).partition(": ")
+        raise source.error(field[7:-1], problem) from None
     return setup
 
 

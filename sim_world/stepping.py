@@ -15,6 +15,7 @@ import numpy as np
 
 from formation_ctrl.runtime.stamps import dt_to_ns
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog
+from sim_world.pose_faults import apply_faults, parse_faults
 from sim_world.scheme import Setup
 
 
@@ -27,8 +28,15 @@ class WorldSample:
     t: float                           # scenario time (s)
     poses: np.ndarray                  # (n_vehicles, 7) of setup.world_vehicles
     twists: np.ndarray                 # (n_vehicles, 6) true body twists
-    references: np.ndarray             # (n_ref, 7) reference poses (world vehicles or source)
+    references: np.ndarray             # (n_ref, 7) reference poses as published (world or source)
     neighbors: list[np.ndarray] | None  # per follower (m, 3) body-frame detections, or None
+    measured: np.ndarray | None = None  # (n_vehicles, 7) poses as published (the scenario's
+    #   ``faults`` applied, sim_world.pose_faults); None: the true poses
+
+    @property
+    def published(self) -> np.ndarray:
+        """The poses the world publishes on ``/<v>/pose`` (``measured``, else the truth)."""
+        return self.poses if self.measured is None else self.measured
 
 
 class WorldStepper:
@@ -51,15 +59,18 @@ class WorldStepper:
         self.source = setup.reference_source
         self.reference_rows = ([names.index(n) for n in setup.reference_names]
                                if self.source is None else [])
+        self.faults = parse_faults(setup.scenario.get("faults"), names)
 
     def sample(self, k: int) -> WorldSample:
         """The world at step k (call once per step, before :meth:`advance`)."""
         t = self.setup.time(k)
         poses, twists = self.world.poses(), self.world.twists()
-        refs = (poses[self.reference_rows] if self.source is None
+        measured = apply_faults(self.faults, t, self.setup.world_vehicles, poses)
+        refs = (measured[self.reference_rows] if self.source is None
                 else np.asarray(self.source.poses(t), dtype=float))
         seen = self.world.neighbors() if self.sensing else None
-        return WorldSample(k, k * self.dt_ns, t, poses, twists, refs, seen)
+        return WorldSample(k, k * self.dt_ns, t, poses, twists, refs, seen,
+                           None if measured is poses else measured)
 
     def advance(self, commands: np.ndarray) -> None:
         """Integrate one step holding ``commands`` ``(n_followers, 6)``."""

@@ -255,7 +255,7 @@ class WorldNode(Node):
         sample = self.stepper.sample(k)
         ns = sample.stamp_ns                     # k * dt_ns: the header stamp of step k
         self.sent_wall[ns] = time.monotonic()
-        for pose_pub, pose in zip(self.pose_pubs, sample.poses):
+        for pose_pub, pose in zip(self.pose_pubs, sample.published):
             pose_pub.publish(encode_pose_stamped(pose, ns, rc.MAP_FRAME))
         if sample.neighbors is not None:
             self.publish_neighbors(rc.step_stamp(k, self.dt_ns), sample.neighbors)
