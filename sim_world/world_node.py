@@ -64,6 +64,7 @@ EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
 
 START_LEAD = 0.5   # s, real time: the time origin is announced this long before step 0
+MISS_WINDOW = 10.0  # s per entry of the summary's misses_per_window (from 1 s on: start-up)
 
 
 class WorldNode(Node):
@@ -123,7 +124,10 @@ class WorldNode(Node):
         self.failsafe = {f: CommandTimeout(self.command.name, self.setup.dt, hold,
                                            self.lost_after * self.setup.dt, decel)
                          for f in self.setup.follower_names}
-        self.latencies: list[float] = []
+        self.latency = LatencyHistogram()
+        self.window_steps = max(1, round(MISS_WINDOW / self.setup.dt))
+        self.window_skip = round(1.0 / self.setup.dt)     # the first second: start-up
+        self.window_misses = {f: [] for f in self.setup.follower_names}   # misses per window
         self.recorder_progress = -1
         self.aborted = ""              # why the run stopped early (another run in the domain)
         self._next_check = 0.0
@@ -177,7 +181,7 @@ class WorldNode(Node):
             return  # an older answer arriving late: the newer one is already in force
         sent = self.sent_wall.get(ns)
         if sent is not None and ns != self.answered.get(i):
-            self.latencies.append(time.monotonic() - sent)
+            self.latency.add(time.monotonic() - sent)
         self.answered[i] = ns
         self.commands[i] = cmd
 
@@ -318,6 +322,11 @@ class WorldNode(Node):
             self._heard[f] = newest
             if f in late:
                 self.misses[f] += 1
+                if k >= self.window_skip:
+                    windows = self.window_misses[f]
+                    window = (k - self.window_skip) // self.window_steps
+                    windows.extend([0] * (window + 1 - len(windows)))
+                    windows[window] += 1
             if heard:
                 if self._is_lost(f):
                     self.lost[f][-1][1] = k
@@ -371,14 +380,46 @@ class WorldNode(Node):
             print(f"progress {k + 1} {n}", flush=True)
 
     def summary(self, wall: float) -> dict:
-        lat = np.array(self.latencies) * 1e3
-        stats = ({"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
-                  "max_ms": float(lat.max()), "count": int(lat.size)} if lat.size else {})
         steps = self.setup.n_steps
         return {"run_id": self.run_id, "mode": self.mode, "steps": steps,
                 "wall_time_s": wall, "real_time_factor": steps * self.setup.dt / max(wall, 1e-9),
-                "misses": self.misses, "lost": self.lost, "latency": stats,
+                "misses": self.misses, "lost": self.lost, "latency": self.latency.summary(),
+                "miss_window_steps": self.window_steps,
+                "misses_per_window": {f: w + [0] * (self._windows(steps) - len(w))
+                                      for f, w in self.window_misses.items()},
                 **({"aborted": self.aborted} if self.aborted else {})}
+
+
+    def _windows(self, steps: int) -> int:
+        """Windows of ``miss_window_steps`` (the last may be shorter) after the first second."""
+        return max(0, -(-(steps - self.window_skip) // self.window_steps))
+
+
+class LatencyHistogram:
+    """Pose->command latencies in fixed bins (0.05 ms up to 2 s, then one overflow bin):
+    percentiles to the bin, in memory that does not grow with the run's length."""
+
+    BIN_S, TOP_S = 5e-5, 2.0
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(round(self.TOP_S / self.BIN_S) + 1, dtype=np.int64)
+        self.max_s = 0.0
+
+    def add(self, latency_s: float) -> None:
+        self.counts[min(int(latency_s / self.BIN_S), len(self.counts) - 1)] += 1
+        self.max_s = max(self.max_s, latency_s)
+
+    def percentile_ms(self, q: float) -> float:
+        """The ``q`` % latency (ms), the upper edge of its bin."""
+        cum = np.cumsum(self.counts)
+        return float((np.searchsorted(cum, q / 100.0 * cum[-1]) + 1) * self.BIN_S * 1e3)
+
+    def summary(self) -> dict:
+        count = int(self.counts.sum())
+        if not count:
+            return {}
+        return {"median_ms": self.percentile_ms(50), "p99_ms": self.percentile_ms(99),
+                "max_ms": self.max_s * 1e3, "count": count}
 
 
 def run(node: WorldNode) -> int:

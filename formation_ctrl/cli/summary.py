@@ -61,6 +61,10 @@ def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED)
     lat = recorded.get("latency") or {}
     if lat:
         print(f"pose->command latency: median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms")
+    worst = worst_window(recorded, setup)
+    if worst:
+        print(f"missed commands per {worst[3]:g} s window after the first second: worst "
+              f"{worst[0]} {100 * worst[1]:.1f} % (from t = {worst[2]:g} s)")
     print(f"bag: {bag_path}")
     if not recorded:
         print("bag incomplete: no /formation/summary (the world did not finish)")
@@ -78,6 +82,26 @@ def summarise_bag(bag_path: Path, setup, max_missed: float = DEFAULT_MAX_MISSED)
     for reason in failures:
         print(f"FAILED: {reason}")
     return 1 if failures or incomplete else 0
+
+
+def worst_window(recorded: dict, setup) -> tuple[str, float, float, float] | None:
+    """The worst share of missed commands in one window of the world's ``misses_per_window``
+    (real time; from the first second on): (follower, share, window start s, window s)."""
+    windows = recorded.get("misses_per_window") or {}
+    steps = int(recorded.get("miss_window_steps") or 0)
+    if recorded.get("mode") != "realtime" or not steps or not windows:
+        return None
+    skip = round(1.0 / setup.dt)
+    n = int(recorded.get("steps") or setup.n_steps)
+    best = None
+    for f, counts in windows.items():
+        for i, c in enumerate(counts):
+            size = min(steps, n - skip - i * steps)
+            share = c / size if size > 0 else 0.0
+            if best is None or share > best[1]:
+                best = (f, share, setup.t_start + (skip + i * steps) * setup.dt,
+                        steps * setup.dt)
+    return best
 
 
 def lost_seconds(recorded: dict, follower: str, setup) -> tuple[float, bool]:
