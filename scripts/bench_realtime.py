@@ -36,12 +36,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "test"))
-from formation_ctrl import rosenv  # noqa: E402
+from formation_ctrl import rosenv
 
 rosenv.apply_defaults()
 
-import psutil  # noqa: E402
-import yaml  # noqa: E402
+import psutil
+import yaml
 
 NODES = ("world", "follower", "recorder", "markers", "virtual_leaders")
 
@@ -111,7 +111,7 @@ class Sampler(threading.Thread):
             self.cpu[label] = (t0, c0, cpu)
             self.cpu[label + "@"] = (t0, c0, now)   # when the last CPU reading was taken
 
-    def run(self) -> None:   # noqa: D102 (threading.Thread.run)
+    def run(self) -> None:
         if self.stop.wait(self.first_after):      # start-up (imports, discovery) done first
             return
         while self.proc.poll() is None:
@@ -151,12 +151,14 @@ def report(summary: dict, trips: dict[str, int], sampler: Sampler, pauses: list,
            minutes: float, hog: bool) -> None:
     steps = int(summary.get("miss_window_steps") or 1)
     windows = summary.get("misses_per_window") or {}
-    print(f"\n{minutes:g} min real time, {'beside a CPU hog (one busy process per core)' if hog else 'no hog'}"
-          f", {len(pauses)} pauses of every follower process "
-          f"({', '.join(f'{p.duration * 1e3:.0f}' for p in pauses[:5])}{' ...' if len(pauses) > 5 else ''} ms); "
-          f"load average {os.getloadavg()[0]:.1f}")
+    beside = "beside a CPU hog (one busy process per core)" if hog else "no hog"
+    lengths = ", ".join(f"{p.duration * 1e3:.0f}" for p in pauses[:5])
+    more = " ..." if len(pauses) > 5 else ""
+    print(f"\n{minutes:g} min real time, {beside}, {len(pauses)} pauses of every follower "
+          f"process ({lengths}{more} ms); load average {os.getloadavg()[0]:.1f}")
     print(f"missed commands per {steps * dt:g} s window after the first second:")
-    print(f"{'follower':>9} {'windows':>8} {'worst %':>8} {'> 1 %':>6} {'> 5 %':>6}  worst windows (start s: %)")
+    print(f"{'follower':>9} {'windows':>8} {'worst %':>8} {'> 1 %':>6} {'> 5 %':>6}  "
+          "worst windows (start s: %)")
     for f, counts in sorted(windows.items()):
         shares = [c / steps for c in counts]
         worst = sorted(range(len(shares)), key=lambda i: -shares[i])[:4]
