@@ -219,6 +219,7 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
     code = 0
     try:
         build(nodes)
+        settle_garbage_collector()
         if not shutdown.requested():
             with shutdown.raising():
                 code = body(nodes) or 0
@@ -235,6 +236,16 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
         if rclpy.ok():
             rclpy.shutdown()
     return interrupted if shutdown.requested() and code != 2 else code
+
+
+def settle_garbage_collector() -> None:
+    """Collect once and freeze what start-up made (imports, nodes, the scenario's tables) into
+    the collector's permanent generation: a full collection during the run then walks only what
+    the run itself keeps. Unfrozen, the world's first full collections came in the run's first
+    second (3 of 134-150 ms on a loaded host), each a burst of missed commands."""
+    import gc
+    gc.collect()
+    gc.freeze()
 
 
 STOP_POLL = 0.1      # s: longest single wait of NodeLoop.spin, so a stop is honoured within it
