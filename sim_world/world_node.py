@@ -351,19 +351,24 @@ class WorldNode(Node):
         self.origin_pub.publish(origin_msg)
         loop.spin(timeout=start - time.monotonic())
         every = max(1, round(1.0 / self.setup.dt))
+        n = len(self.setup.follower_names)
         for k in range(self.setup.n_steps):
-            if self._intruded():
-                break
             if k and k % every == 0:   # latched; again every second (a lossy link may drop it)
                 self.origin_pub.publish(origin_msg)
             self.publish_step(k)
+            target = k * self.dt_ns
             wake = start + (k + 1) * self.setup.dt
             remaining = wake - time.monotonic()
-            if remaining > 0:
-                loop.spin(timeout=remaining)       # commands until the next step
+            if remaining > 0:          # the step's commands, then the once-a-second check
+                loop.spin(until=lambda: all(self.answered.get(i, -1) >= target
+                                            for i in range(n)), timeout=remaining)
+                if self._intruded():   # its graph queries take a millisecond or more: here,
+                    break              # after the commands, they delay no pose
+                loop.spin(timeout=wake - time.monotonic())
             else:
                 loop.spin_once(0.0)   # behind (a stall): take what came, catch up step by step
-            target = k * self.dt_ns
+                if self._intruded():
+                    break
             self._account(k, self._late(target))
             self.stepper.advance(self._applied_commands())
             self.sent_wall.pop(target - 50 * self.dt_ns, None)
