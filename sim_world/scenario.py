@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from sim_world.pose_faults import parse_faults
 from sim_world.scenario_fields import ScenarioError, field_error, finite_number, mapping  # noqa: F401
 from sim_world.schemes import get_world, simulated_scheme_names, worlds
 from sim_world.setup import Setup
@@ -33,7 +34,8 @@ MAX_YAML_NODES = 100_000          # YAML nodes after alias expansion (an alias b
 MAX_YAML_DEPTH = 64               # nesting depth of mappings and lists
 MAX_STEPS = 2_000_000             # (t_end - t_start) / dt: 5.5 h at 10 ms
 # Top-level keys every scenario may have besides its scheme's sections (Scheme.scenario_sections)
-GENERIC_KEYS = ("name", "scheme", "description", "dt", "t_start", "t_end", "thresholds")
+GENERIC_KEYS = ("name", "scheme", "description", "dt", "t_start", "t_end", "thresholds",
+                "faults")
 # A vehicle name is one ROS name token: it becomes a namespace (/<name>/pose)
 VEHICLE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 # top-level field -> (type, check, meaning)
@@ -269,6 +271,11 @@ def build_setup(scenario: str | Path | dict[str, Any] | ScenarioSource,
         raise WorldBuilderError(f"internal error in scheme {data['scheme']}'s world builder: "
                                 f"its Setup names scheme {setup.scheme.name!r}")
     _check_names(source, data, setup)
+    try:
+        parse_faults(data.get("faults"), list(setup.world_vehicles))
+    except ValueError as err:
+        field, _, problem = str(err).partition(": ")
+        raise source.error(field[7:-1], problem) from None
     return setup
 
 

@@ -56,14 +56,14 @@ from formation_ctrl import ros as rc
 from formation_ctrl.bag import dump_yaml, encode_clock, encode_odometry, encode_pose_stamped, run_info_dict
 from formation_ctrl.bag.codec import decode_command
 from formation_ctrl.commands import command_kind
-from formation_ctrl.runtime.watchdog import ReferenceWatchdog
 from sim_world.scenario import ScenarioError, WorldBuilderError, build_setup
-from sim_world.stepping import WorldStepper
+from sim_world.stepping import CommandTimeout, WorldStepper
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
 
 START_LEAD = 0.5   # s, real time: the time origin is announced this long before step 0
+MISS_WINDOW = 10.0  # s per entry of the summary's misses_per_window (from 1 s on: start-up)
 
 
 class WorldNode(Node):
@@ -105,20 +105,28 @@ class WorldNode(Node):
         lost_steps = int(rc.declare(self, "lost_after_steps", 3, "consecutive missed steps after "
                                        "which a follower is reported lost (lockstep: and no "
                                        "longer waited for, until it answers again)"))
-        lost_time = float(rc.declare(self, "lost_after_time", 0.5, "real time: a follower is "
-                                        "reported lost after this long without commands (s)"))
+        lost_time = float(rc.declare(self, "lost_after_time", 0.75, "real time: a follower is "
+                                        "reported lost after this long without commands (s); "
+                                        "a pause of up to 0.5 s is held"))
         self.lost_after = (lost_steps if self.mode == "lockstep"
                            else max(lost_steps, round(lost_time / self.setup.dt)))
         self.lost: dict[str, list[list[int]]] = {}   # follower -> [[lost at step, back at step]]
         self._consecutive = {f: 0 for f in self.setup.follower_names}
         self._heard: dict[str, int] = {}             # follower -> newest answered stamp seen
-        # A lost follower's vehicle does what a real one does when its controller dies: it
-        # brakes to a stop (the last command is held only across occasional misses).
+        # A vehicle without new commands does what a real one's failsafe does
+        # (sim_world.stepping.CommandTimeout): it holds the last one briefly, then stops
+        # turning, and once its follower is lost it brakes to a stop.
+        hold = float(rc.declare(self, "command_hold", 0.1, "a vehicle holds its last command "
+                                "this long (s), then stops turning until it is lost"))
         decel = float(rc.declare(self, "failsafe_deceleration", 3.0,
                                  "braking of a lost follower's vehicle (m/s^2)"))
-        self.failsafe = {f: ReferenceWatchdog(brake_decel=decel)
+        self.failsafe = {f: CommandTimeout(self.command.name, self.setup.dt, hold,
+                                           self.lost_after * self.setup.dt, decel)
                          for f in self.setup.follower_names}
-        self.latencies: list[float] = []
+        self.latency = LatencyHistogram()
+        self.window_steps = max(1, round(MISS_WINDOW / self.setup.dt))
+        self.window_skip = round(1.0 / self.setup.dt)     # the first second: start-up
+        self.window_misses = {f: [] for f in self.setup.follower_names}   # misses per window
         self.recorder_progress = -1
         self.aborted = ""              # why the run stopped early (another run in the domain)
         self.steps_made = 0            # steps published so far (all n_steps unless stopped)
@@ -174,7 +182,7 @@ class WorldNode(Node):
             return  # an older answer arriving late: the newer one is already in force
         sent = self.sent_wall.get(ns)
         if sent is not None and ns != self.answered.get(i):
-            self.latencies.append(time.monotonic() - sent)
+            self.latency.add(time.monotonic() - sent)
         self.answered[i] = ns
         self.commands[i] = cmd
 
@@ -253,7 +261,7 @@ class WorldNode(Node):
         ns = sample.stamp_ns                     # k * dt_ns: the header stamp of step k
         self.sent_wall[ns] = time.monotonic()
         self.steps_made = k + 1
-        for pose_pub, pose in zip(self.pose_pubs, sample.poses):
+        for pose_pub, pose in zip(self.pose_pubs, sample.published):
             pose_pub.publish(encode_pose_stamped(pose, ns, rc.MAP_FRAME))
         if sample.neighbors is not None:
             self.publish_neighbors(rc.step_stamp(k, self.dt_ns), sample.neighbors)
@@ -292,14 +300,12 @@ class WorldNode(Node):
             self._report_progress(k)
 
     def _applied_commands(self) -> np.ndarray:
-        """The commands the vehicles execute this step: the latest ones, or a failsafe stop."""
+        """The commands the vehicles execute this step: the latest ones, or what a vehicle
+        does without them (:class:`sim_world.stepping.CommandTimeout`)."""
         applied = self.commands.copy()
         for i, f in enumerate(self.setup.follower_names):
-            guard = self.failsafe[f]
-            if self._is_lost(f):
-                applied[i] = guard.braking(self.command.name, self.setup.dt)
-            else:
-                guard.last = applied[i]
+            silent = self.lost_after if self._is_lost(f) else self._consecutive[f]
+            applied[i] = self.failsafe[f].applied(applied[i], silent)
         return applied
 
     def _late(self, target: int) -> list[str]:
@@ -319,6 +325,11 @@ class WorldNode(Node):
             self._heard[f] = newest
             if f in late:
                 self.misses[f] += 1
+                if k >= self.window_skip:
+                    windows = self.window_misses[f]
+                    window = (k - self.window_skip) // self.window_steps
+                    windows.extend([0] * (window + 1 - len(windows)))
+                    windows[window] += 1
             if heard:
                 if self._is_lost(f):
                     self.lost[f][-1][1] = k
@@ -343,15 +354,24 @@ class WorldNode(Node):
         self.origin_pub.publish(origin_msg)
         loop.spin(timeout=start - time.monotonic())
         every = max(1, round(1.0 / self.setup.dt))
+        n = len(self.setup.follower_names)
         for k in range(self.setup.n_steps):
-            if self._intruded():
-                break
             if k and k % every == 0:   # latched; again every second (a lossy link may drop it)
                 self.origin_pub.publish(origin_msg)
             self.publish_step(k)
-            wake = start + (k + 1) * self.setup.dt
-            loop.spin(timeout=wake - time.monotonic())     # commands until the next step
             target = k * self.dt_ns
+            wake = start + (k + 1) * self.setup.dt
+            remaining = wake - time.monotonic()
+            if remaining > 0:          # the step's commands, then the once-a-second check
+                loop.spin(until=lambda: all(self.answered.get(i, -1) >= target
+                                            for i in range(n)), timeout=remaining)
+                if self._intruded():   # its graph queries take a millisecond or more: here,
+                    break              # after the commands, they delay no pose
+                loop.spin(timeout=wake - time.monotonic())
+            else:
+                loop.spin_once(0.0)   # behind (a stall): take what came, catch up step by step
+                if self._intruded():
+                    break
             self._account(k, self._late(target))
             self.stepper.advance(self._applied_commands())
             self.sent_wall.pop(target - 50 * self.dt_ns, None)
@@ -368,15 +388,47 @@ class WorldNode(Node):
             print(f"progress {k + 1} {n}", flush=True)
 
     def summary(self, wall: float) -> dict:
-        lat = np.array(self.latencies) * 1e3
-        stats = ({"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
-                  "max_ms": float(lat.max()), "count": int(lat.size)} if lat.size else {})
         steps = self.steps_made          # of n_steps: fewer when the run stopped early
         return {"run_id": self.run_id, "mode": self.mode, "steps": steps,
                 "n_steps": self.setup.n_steps, "wall_time_s": wall,
                 "real_time_factor": steps * self.setup.dt / max(wall, 1e-9),
-                "misses": self.misses, "lost": self.lost, "latency": stats,
+                "misses": self.misses, "lost": self.lost, "latency": self.latency.summary(),
+                "miss_window_steps": self.window_steps,
+                "misses_per_window": {f: w + [0] * (self._windows(steps) - len(w))
+                                      for f, w in self.window_misses.items()},
                 **({"aborted": self.aborted} if self.aborted else {})}
+
+
+    def _windows(self, steps: int) -> int:
+        """Windows of ``miss_window_steps`` (the last may be shorter) after the first second."""
+        return max(0, -(-(steps - self.window_skip) // self.window_steps))
+
+
+class LatencyHistogram:
+    """Pose->command latencies in fixed bins (0.05 ms up to 2 s, then one overflow bin):
+    percentiles to the bin, in memory that does not grow with the run's length."""
+
+    BIN_S, TOP_S = 5e-5, 2.0
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(round(self.TOP_S / self.BIN_S) + 1, dtype=np.int64)
+        self.max_s = 0.0
+
+    def add(self, latency_s: float) -> None:
+        self.counts[min(int(latency_s / self.BIN_S), len(self.counts) - 1)] += 1
+        self.max_s = max(self.max_s, latency_s)
+
+    def percentile_ms(self, q: float) -> float:
+        """The ``q`` % latency (ms), the upper edge of its bin."""
+        cum = np.cumsum(self.counts)
+        return float((np.searchsorted(cum, q / 100.0 * cum[-1]) + 1) * self.BIN_S * 1e3)
+
+    def summary(self) -> dict:
+        count = int(self.counts.sum())
+        if not count:
+            return {}
+        return {"median_ms": self.percentile_ms(50), "p99_ms": self.percentile_ms(99),
+                "max_ms": self.max_s * 1e3, "count": count}
 
 
 def run(node: WorldNode) -> int:

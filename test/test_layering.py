@@ -47,7 +47,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
      "Monte-Carlo basics",
      ("sim_world", "sim_world.setup", "sim_world.scenario_fields", "sim_world.world_side",
       "sim_world.vehicles", "sim_world.leader_model", "sim_world.recorded_leader",
-      "sim_world.range_sensor", "sim_world.stepping", "sim_world.offline",
+      "sim_world.range_sensor", "sim_world.stepping", "sim_world.offline", "sim_world.pose_faults",
       "sim_world.recording_motion", "sim_world.recording_gaps", "sim_world.leader_recordings",
       "sim_world.monte_carlo", "sim_world.monte_carlo.config", "sim_world.monte_carlo.variants",
       "sim_world.monte_carlo.hooks", "sim_world.monte_carlo.metrics",

@@ -42,6 +42,9 @@ class Checkpoint:
         if not state:
             return
         self.last = t
+        state = controller.learned_state()
+        if not state:
+            return
         tmp = f"{self.path}.tmp.npz"
         try:
             np.savez(tmp, **state)

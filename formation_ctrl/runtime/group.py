@@ -35,6 +35,7 @@ class RuntimeGroup:
         self.batch = scheme.batch_from_params([m.params for m in members])
         for i, member in enumerate(members):
             member.controller = _BatchMember(self.batch, i)
+            member.owns_controller = False     # a recovery resets its row, not a new object
         self.shared = self._share_references()
 
     def _share_references(self) -> list[int]:
@@ -110,3 +111,6 @@ class _BatchMember:
 
     def status(self) -> dict[str, Any]:
         return self.batch.statuses()[self.index]
+
+    def resync(self) -> None:
+        self.batch.resync(self.index)

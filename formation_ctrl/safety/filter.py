@@ -198,6 +198,8 @@ class SpeedStateController(Protocol):
 
     def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int = 0) -> None: ...
 
+    def resync(self, index: int = 0) -> None: ...
+
 
 class SafeController:
     """A speed-state unicycle controller (or a batch) followed by the CBF safety filter.
@@ -316,6 +318,10 @@ class SafeController:
     def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int = 0) -> None:
         """Restore the inner controller's learned state."""
         self.inner.restore_learned_state(state, index)
+
+    def resync(self, index: int = 0) -> None:
+        """The inner controller's resync (the filter keeps no state that assumes commands act)."""
+        self.inner.resync(index)
 
     # -- diagnostics --------------------------------------------------------------------------
     def activity(self) -> tuple[np.ndarray, np.ndarray]:

@@ -8,9 +8,9 @@ rest of the project learns about it.
 * :class:`Controller`: one follower's controller; :class:`BatchController`: several followers
   of one scheme stepped together (same numbers). Both protocols are the whole interface: the
   optional capabilities (a learned state to checkpoint and restore, a parameter update of one
-  row of a batch) are methods of the protocol, with the "none" behaviour in
-  :class:`ControllerBase` / :class:`BatchControllerBase`; the rest of the project calls them and
-  never asks a controller what it can do.
+  row of a batch, a resync after a command the vehicle did not execute) are methods of the
+  protocol, with the "none" behaviour in :class:`ControllerBase` / :class:`BatchControllerBase`;
+  the rest of the project calls them and never asks a controller what it can do.
 * :class:`InputNeeds`: the inputs a follower takes besides its own and the reference poses (the
   only route for them).
 * which parameters may change at run time: each parameter's ``ParamSpec.runtime``, checked by
@@ -74,15 +74,26 @@ class Controller(Protocol):
         """Warm start from :meth:`learned_state` of an earlier run (raises ValueError if it
         does not fit)."""
 
+    def resync(self) -> None:
+        """The vehicle did not execute the last command as returned (the runtime braked or
+        rate-limited it): a controller with states that assume its commands act replans from
+        the measured state at its next step. ``step``'s ``t`` may also jump by more than one
+        step (real time: missed steps, a pause): a controller integrating per call must use
+        the elapsed time (see the NN controller)."""
+
 
 class ControllerBase:
     """The capabilities of :class:`Controller` a scheme's controller does not have: nothing
-    learned (not checkpointed, not restored)."""
+    learned (not checkpointed, not restored), no state that assumes its commands act (nothing
+    to resync)."""
 
     def learned_state(self) -> dict[str, np.ndarray]:
         return {}
 
     def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
+        pass
+
+    def resync(self) -> None:
         pass
 
 
@@ -108,10 +119,13 @@ class BatchController(Protocol):
     def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int) -> None:
         """Warm start of follower ``index``."""
 
+    def resync(self, index: int) -> None:
+        """Follower ``index`` did not execute its last command (:meth:`Controller.resync`)."""
+
 
 class BatchControllerBase:
     """The capabilities of :class:`BatchController` a scheme's batch does not have: no
-    parameter change of one follower, nothing learned."""
+    parameter change of one follower, nothing learned, nothing to resync."""
 
     def update_params(self, changed: Mapping[str, Any], index: int) -> None:
         raise ParameterError("this scheme's batched followers cannot change parameters one at "
@@ -121,6 +135,9 @@ class BatchControllerBase:
         return {}
 
     def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int) -> None:
+        pass
+
+    def resync(self, index: int) -> None:
         pass
 
 

@@ -175,6 +175,9 @@ class MeasuredController:
     def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
         self.inner.restore_learned_state(state)
 
+    def resync(self) -> None:
+        self.inner.resync()
+
 
 class BatchedMeasurement:
     """Sensor noise and delay for a batched runner: what the controllers of N runs x n_f

@@ -437,6 +437,10 @@ class VirtualLeaderController:
     def restore_learned_state(self, state: Mapping[str, np.ndarray], index: int = 0) -> None:
         """Nothing to restore (see :meth:`learned_state`)."""
 
+    def resync(self, index: int = 0) -> None:
+        """Nothing to replan: the speed state follows the command the vehicle executed through
+        :meth:`override_command` (the safety filter) and the estimator refills from poses."""
+
 
 def _limit(x: np.ndarray, lim: float) -> tuple[np.ndarray, np.ndarray]:
     if lim <= 0.0:
