@@ -33,7 +33,7 @@ def test_setup_contract() -> None:
     setup = build_setup(load_scenario("v_shape"))
     assert setup.world_vehicles == ["leader", "f1", "f2", "f3"]
     assert setup.follower_names == ["f1", "f2", "f3"] and setup.reference_names == ["leader"]
-    assert setup.t_start == -0.5 and setup.n_steps == 2550 and setup.extra["preset"] == "engineered"
+    assert setup.t_start == -0.5 and setup.n_steps == 2550 and setup.extra["preset"] == "precise"
     assert "nn_leader_follower" in scheme_names() and "virtual_leader" in scheme_names()
     params = setup.controller_params("f3")
     assert params["spec.distance"] == pytest.approx(15.7479, abs=1e-4)

@@ -45,5 +45,5 @@ followers:          # initial positions in leader axes at t_start (m), pointing 
   - {name: f3, initial: {x: -22.0, y: -14.0, heading: at_leader}}
 
 controller:
-  preset: engineered   # literal | engineered | true_delta | no_nn
+  preset: precise      # literal | engineered | precise | true_delta | no_nn
   overrides: {}        # formation_ctrl.nn_adaptive.PARAMETERS names applied to every follower

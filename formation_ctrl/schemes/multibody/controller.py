@@ -100,6 +100,7 @@ from formation_ctrl import vehicle_models
 from formation_ctrl.geometry import wrap
 from formation_ctrl.params import ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes.multibody.leader_estimate import LeaderEstimate
 
 S2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 S3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
@@ -407,6 +408,8 @@ PARAMETERS: list[ParamSpec] = [
               1e-6, 1e6),
     ParamSpec("estimator.yaw_snap_density", 3.0, "leader KF: yaw white-snap density "
               "(rad/s^4/sqrt(Hz))", 1e-6, 1e6),
+    ParamSpec("estimator.adaptive_noise", True, "leader KF: estimate the pose noise from the "
+              "stream (the noise parameters are then its start value)"),
     ParamSpec("leader.speed_mean", 30.0, "truth baseline: leader speed programme mean (m/s)", 0.0, 100.0),
     ParamSpec("leader.speed_amplitude", 5.0, "truth baseline: u_L = mean - amplitude cos(2 pi t/T) "
               "(m/s)", -100.0, 100.0),
@@ -501,8 +504,9 @@ class MultibodyController:
 
     def __init__(self, p: dict[str, Any]) -> None:
         self._apply(p)
-        self._kf = LeaderKalman((p["estimator.position_noise"],) * 2 + (p["estimator.yaw_noise"],),
-                                (p["estimator.snap_density"],) * 2 + (p["estimator.yaw_snap_density"],))
+        self._kf = LeaderEstimate((p["estimator.position_noise"],) * 2 + (p["estimator.yaw_noise"],),
+                                  (p["estimator.snap_density"],) * 2 + (p["estimator.yaw_snap_density"],),
+                                  p["estimator.adaptive_noise"])
         self._truth = _LeaderTruth(p, self.model) if p["leader_feedforward"] != "estimate" else None
         self._diff = BackwardDifferentiator()
         self._psi_l: float | None = None

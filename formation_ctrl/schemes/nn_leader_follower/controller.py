@@ -48,6 +48,7 @@ import numpy as np
 from formation_ctrl.geometry import wrap
 from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes.nn_leader_follower.precise import PrecisionLayer, evaluate_law
 
 PI = math.pi
 N_IN = 8  # [1, d, phi, d(t-Ts), phi(t-Ts), wrap(psi - psi_L), c1(t-Ts), c2(t-Ts)]
@@ -56,7 +57,7 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle", "", "name of the controlled vehicle (status only)"),
     ParamSpec("preset", "literal", "parameter preset the other values default to "
               "(literal: seed values; engineered: spec §16 / R1; true_delta, no_nn: baselines)",
-              choices=("literal", "engineered", "true_delta", "no_nn")),
+              choices=("literal", "engineered", "precise", "true_delta", "no_nn")),
     ParamSpec("law", "nn", "leader-term estimate: nn (adaptive NN), true_delta (law [5.9] with "
               "the leader's true velocity, comparison only), no_nn (Delta_hat = 0)",
               choices=("nn", "true_delta", "no_nn")),
@@ -99,6 +100,26 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3),
     ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the heading command is held",
               0.0, 1e3),
+    ParamSpec("feedforward.leader", False, "estimate the leader's motion from its poses "
+              "(Kalman filter, leader_motion) and feed its leader term forward; the NN learns "
+              "the residual and the law sees the filtered leader pose"),
+    ParamSpec("feedforward.mid_step", False, "aim the speed command at the middle of the held "
+              "step (law evaluated on the poses predicted to t + dt/2; needs feedforward.leader)"),
+    ParamSpec("feedforward.heading_rate", False, "yaw-lag inverse: add the rate of the heading "
+              "command (predicted over the step) to the yaw rate (needs feedforward.leader)"),
+    ParamSpec("estimator.position_order", 4, "leader-motion filter: model order of x, y "
+              "(2 constant velocity, 3 constant acceleration, 4 constant jerk)", 2, 4),
+    ParamSpec("estimator.yaw_order", 3, "leader-motion filter: model order of psi", 2, 4),
+    ParamSpec("estimator.position_noise", 0.01, "leader-motion filter: position noise std (m; "
+              "the start value with estimator.adaptive_noise)", 1e-9, 10.0),
+    ParamSpec("estimator.yaw_noise", 0.002, "leader-motion filter: yaw noise std (rad)",
+              1e-12, 1.0),
+    ParamSpec("estimator.position_density", 10.0, "leader-motion filter: density of the white "
+              "top derivative of x, y (m/s^order/sqrt(Hz))", 1e-9, 1e9),
+    ParamSpec("estimator.yaw_density", 0.1, "leader-motion filter: density of the white top "
+              "derivative of psi (rad/s^order/sqrt(Hz))", 1e-9, 1e9),
+    ParamSpec("estimator.adaptive_noise", True, "leader-motion filter: estimate the pose noise "
+              "from the stream (the noise parameters are then its start value)"),
     ParamSpec("preinit.time", 0.5, "NN warm-up before t = 0 (s); the scheme starts the run at "
               "t = -preinit.time, the controller freezes f_d while t < 0", 0.0, 100.0),
 ]
@@ -109,6 +130,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "engineered": {"law": "nn", "nn.input_scale_distance": 20.0, "nn.input_scale_cbar": 30.0,
                    "nn.init": "uniform", "nn.init_range": 0.1, "nn.seed": 0,
                    "nn.kV": 1e-4, "nn.kW": 1e-4, "nn.modification": "sigma"},
+    "precise": {"law": "nn", "nn.input_scale_distance": 20.0, "nn.input_scale_cbar": 30.0,
+                "nn.init": "uniform", "nn.init_range": 0.1, "nn.seed": 0,
+                "nn.F": 0.5, "nn.G": 10.0, "nn.kV": 0.1, "nn.kW": 0.1,
+                "nn.modification": "sigma", "feedforward.leader": True, "feedforward.mid_step": True,
+                "feedforward.heading_rate": True},
     "true_delta": {"law": "true_delta"},
     "no_nn": {"law": "no_nn"},
 }
@@ -116,7 +142,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 # Parameters that define the network structure or its learned state: fixed after start.
 RESTART_ONLY = frozenset({"vehicle", "preset", "law", "dt", "nn.hidden", "nn.init",
                           "nn.init_range", "nn.seed", "nn.input_scale_distance",
-                          "nn.input_scale_cbar", "preinit.time", "spec.reference"})
+                          "nn.input_scale_cbar", "preinit.time", "spec.reference",
+                          "feedforward.leader", "estimator.position_order",
+                          "estimator.yaw_order", "estimator.adaptive_noise"})
 
 
 def resolve_params(params: Mapping[str, Any]) -> dict[str, Any]:
@@ -210,6 +238,7 @@ class NNAdaptiveBatch:
         self.u = np.zeros(b)
         self.r = np.zeros(b)
         self._poses: tuple[np.ndarray, np.ndarray] | None = None
+        self.precision = PrecisionLayer(b, p) if p["feedforward.leader"] else None
         self.u_sat = self.r_sat = self.d_clamped = self.flip = np.zeros(b, dtype=bool)
 
     def _load(self, p: Mapping[str, Any]) -> None:
@@ -229,6 +258,8 @@ class NNAdaptiveBatch:
         self.u_min, self.u_max = p["limits.speed_min"], p["limits.speed_max"]
         self.r_max, self.d_min = p["limits.yaw_rate_max"], p["limits.distance_min"]
         self.u_hold = p["limits.speed_hold"]
+        if getattr(self, "precision", None) is not None:
+            self.precision.load(p)
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
         """Runtime change of a subset of the parameters (spec, gains, filters, limits).
@@ -267,6 +298,9 @@ class NNAdaptiveBatch:
         Returns:
             ``(u, r)``, each ``(B,)``: surge (m/s) and yaw rate (rad/s) to hold over [t, t+dt].
         """
+        measured_leader = leader
+        if self.precision is not None:
+            leader = self.precision.observe(t, leader)
         lx, ly, lpsi = leader[:, 0], leader[:, 1], leader[:, 2]
         psi = own[:, 2]
         dx = lx - own[:, 0]
@@ -338,15 +372,20 @@ class NNAdaptiveBatch:
             dhat = np.zeros((b, 2))
             k_n = np.full(b, self.k1)
         # control law [5.18] and inversion [5.6]
-        g = fdd + k_n[:, None] * e - dhat
-        cbar = -g
-        cbar[:, 1] *= np.maximum(d, self.d_min)
-        c1, c2 = cbar[:, 0], cbar[:, 1]
-        u_raw = np.hypot(c1, c2)
-        psi_bar = wrap(np.arctan2(c2, c1) + gamma)
-        hold = u_raw < self.u_hold
-        psi_bar = np.where(hold, self.psi_bar, psi_bar)
-        r_raw = wrap(psi_bar - self.psi_f) / self.td
+        if self.precision is None:
+            g = fdd + k_n[:, None] * e - dhat
+            cbar = -g
+            cbar[:, 1] *= np.maximum(d, self.d_min)
+            c1, c2 = cbar[:, 0], cbar[:, 1]
+            u_raw = np.hypot(c1, c2)
+            psi_bar = wrap(np.arctan2(c2, c1) + gamma)
+            hold = u_raw < self.u_hold
+            psi_bar = np.where(hold, self.psi_bar, psi_bar)
+            r_raw = wrap(psi_bar - self.psi_f) / self.td
+        else:
+            u_raw, r_raw, cbar, psi_bar, hold, dhat = self._precise_command(
+                leader, own, fdd, k_n, dhat)
+            c1 = cbar[:, 0]
         r = np.minimum(np.maximum(r_raw, -self.r_max), self.r_max)
         u = np.minimum(np.maximum(u_raw, self.u_min), self.u_max)
         u_sat = u != u_raw
@@ -391,8 +430,23 @@ class NNAdaptiveBatch:
         self.d_clamped = d < self.d_min
         self.flip = (c1 <= 0.0) & ~hold
         self.steps_flip = self.steps_flip + self.flip
-        self._poses = (leader, own)
+        self._poses = (measured_leader, own)
         return u, r
+
+    def _precise_command(self, leader: np.ndarray, own: np.ndarray, fdd: np.ndarray,
+                         k_n: np.ndarray, delta_nn: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Law with the leader-motion feed-forward (:mod:`.precise`): ``(u_raw, r_raw, cbar,
+        psi_bar, hold, delta_hat)``, delta_hat = feed-forward + NN."""
+        pl = self.precision
+        m = pl.motion
+        now = evaluate_law(leader[:, 0:2], leader[:, 2], m.velocity, m.yaw_rate, own[:, 0:2],
+                           self.f_d, fdd, k_n, delta_nn, self.d_min)
+        hold = now.speed < self.u_hold
+        psi_bar = np.where(hold, self.psi_bar, now.heading)
+        now.heading = psi_bar
+        u_raw, r_raw = pl.command(now, own, self.psi_f, self.f_d, fdd, k_n, delta_nn, self.d_min,
+                                  self.dt, self.td, self.r_max)
+        return u_raw, r_raw, now.cbar, psi_bar, hold, now.delta_ff + delta_nn
 
     @property
     def position_error(self) -> np.ndarray:
