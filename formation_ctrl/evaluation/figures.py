@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_ctrl.evaluation.follower import MOTION_LABELS
 from formation_ctrl.evaluation.metrics import VIRTUAL_LEADER
 from formation_ctrl.evaluation.report import Evaluation
 from formation_ctrl.pose import planar
@@ -28,7 +29,9 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
 
     ``trajectories.png`` (to scale, formation snapshots at regular times), ``spec.png``
     (formation specification convergence), ``commands.png`` (commanded speed and yaw rate vs
-    the leader's), ``estimate.png`` (leader-term estimate vs truth, when recorded) and
+    the leader's), ``estimate.png`` (leader-term estimate vs truth, when recorded),
+    ``reference_motion.png`` (the reference's velocity, yaw rate and accelerations as the
+    followers estimate them, vs the odometry; when the statuses carry the estimate) and
     ``position_errors.png`` (longitudinal/lateral errors in reference axes).
     """
     import matplotlib
@@ -151,6 +154,12 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
         axs[0, 0].set_title("Approximation of the unknown leader term: estimate vs truth")
         written.append(_save(fig, out / "estimate.png"))
 
+    # the reference's motion as the followers estimate it from its poses, against the truth
+    with_motion = [fe for fe in fes if fe.motion is not None]
+    if with_motion:
+        written.append(_motion_figure(plt, with_motion, colors, title,
+                                      out / "reference_motion.png"))
+
     # x-y position errors
     fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for i, fe in enumerate(fes):
@@ -161,6 +170,31 @@ def make_figures(ev: Evaluation, out_dir: str | Path, snapshots: int = 12) -> li
                                 "Formation x-y position errors (reference axes, desired − actual)",
                                 out / "position_errors.png"))
     return written
+
+
+def _motion_figure(plt: Any, fes: list, colors: list, title: str, path: Path) -> Path:
+    """Six panels (vx, vy, r; ax, ay, r_dot): each follower's estimate of its reference's
+    motion (solid) and the truth from the reference's odometry (black, dashed; once)."""
+    fig, axs = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    panels = axs.T.ravel()                       # column 0: velocities, column 1: accelerations
+    truth_drawn = False
+    for i, fe in enumerate(fes):
+        est, truth = fe.motion["estimate"], fe.motion["truth"]
+        for j, ax in enumerate(panels):
+            ax.plot(fe.t, est[:, j], color=colors[i % len(colors)], lw=0.9,
+                    label=f"estimate {fe.name}")
+            if truth is not None and not truth_drawn:
+                ax.plot(fe.t, truth[:, j], "k--", lw=0.8, label="truth (odometry)")
+        truth_drawn = truth_drawn or truth is not None
+    for j, ax in enumerate(panels):
+        ax.set_ylabel(MOTION_LABELS[j])
+        ax.grid(alpha=0.3)
+    panels[0].legend(fontsize=7, ncol=2)
+    for ax in axs[-1]:
+        ax.set_xlabel("t (s)")
+    axs[0, 0].set_title("Reference motion estimated from its poses (map frame) vs truth")
+    axs[0, 1].set_title(title, fontsize=9)
+    return _save(fig, path)
 
 
 def _finish_pair(fig: Any, axs: Any, ylabels: tuple[str, str], title: str, path: Path,

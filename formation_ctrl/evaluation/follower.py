@@ -14,6 +14,10 @@ first/settle times, command timing, effort, saturation and the leader-term estim
   answers (own and references, same stamp); *late* = latency > min(0.2 dt, 5 ms).
 * Leader term: status ``leader_term_estimate`` against ``leader_term_true`` where finite, else
   (DISTANCE_BEARING) the truth from the leader's recorded odometry, spec [5.4].
+* Reference motion: status ``reference_motion_estimate`` (the follower's estimate of its first
+  reference's [vx, vy, r, ax, ay, r_dot], map frame) against the truth from that reference's
+  recorded odometry (velocity rotated into map, acceleration its central difference over the
+  stamps).
 """
 
 from __future__ import annotations
@@ -153,6 +157,49 @@ def _estimate(run: RunData, f: str, stamps: np.ndarray, t: np.ndarray,
     return out
 
 
+MOTION_LABELS = ("vx (m/s)", "vy (m/s)", "r (rad/s)", "ax (m/s²)", "ay (m/s²)", "ṙ (rad/s²)")
+
+
+def reference_motion_truth(run: RunData, ref: str, stamps: np.ndarray) -> np.ndarray | None:
+    """``(K, 6)`` true [vx, vy, r, ax, ay, r_dot] (map) of ``ref`` at ``stamps`` from its
+    odometry (NaN where it has none), or None without odometry."""
+    od = run.odom.get(ref)
+    if od is None or len(od.stamp_ns) < 3:
+        return None
+    v = od.values
+    yaw = np.unwrap(2.0 * np.arctan2(v[:, 5], v[:, 6]))   # planar: yaw from qz, qw
+    c, s = np.cos(yaw), np.sin(yaw)
+    vel = np.stack([c * v[:, 7] - s * v[:, 8], s * v[:, 7] + c * v[:, 8], v[:, 12]], axis=1)
+    tt = od.stamp_ns * 1e-9
+    acc = np.gradient(vel, tt, axis=0)
+    idx, found = od.at(stamps)
+    out = np.concatenate([vel, acc], axis=1)[idx]
+    out[~found] = np.nan
+    return out
+
+
+def _motion(run: RunData, f: str, stamps: np.ndarray, t: np.ndarray,
+            windows: Mapping[str, tuple[float, float]]) -> dict[str, Any] | None:
+    st = run.status.get(f)
+    field = "reference_motion_estimate"
+    if st is None or field not in st.fields or st.fields[field].shape[1] != 6:
+        return None
+    idx, found = st.at(stamps)
+    est = st.fields[field][idx]
+    est[~found] = np.nan
+    refs = run.references[f]
+    truth = reference_motion_truth(run, refs[0], stamps) if refs else None
+    out: dict[str, Any] = {"reference": refs[0] if refs else None, "windows": {}}
+    if truth is not None:
+        err = est - truth
+        for name, (a, b) in windows.items():
+            sel = in_window(t, a, b)
+            out["windows"][name] = {"rms": [rms(err[sel, j]) for j in range(6)],
+                                    "max_abs": [max_abs(err[sel, j]) for j in range(6)]}
+    out["series"] = {"estimate": est, "truth": truth}
+    return out
+
+
 def min_separation(run: RunData) -> dict[str, Any] | None:
     """Minimum distance (m) between any two world vehicles, with the pair and time."""
     names = [v for v in run.world_vehicles if v in run.poses]
@@ -188,6 +235,7 @@ class FollowerEval:
     refs: np.ndarray
     metrics: dict[str, Any]
     estimate: dict[str, np.ndarray] | None = None
+    motion: dict[str, np.ndarray | None] | None = None
 
 
 def evaluate_follower(run: RunData, f: str, windows: Mapping[str, tuple[float, float]] | None,
@@ -234,5 +282,8 @@ def evaluate_follower(run: RunData, f: str, windows: Mapping[str, tuple[float, f
     est = _estimate(run, f, stamps, t, g, windows, kind)
     series = est.pop("series", None) if est else None
     m["estimate"] = est
-    return FollowerEval(f, t, stamps, kind, g, own_p, refs, m, series)
+    motion = _motion(run, f, stamps, t, windows)
+    motion_series = motion.pop("series", None) if motion else None
+    m["reference_motion"] = motion
+    return FollowerEval(f, t, stamps, kind, g, own_p, refs, m, series, motion_series)
 

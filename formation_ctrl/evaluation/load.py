@@ -123,7 +123,7 @@ def decode_status(msgs: Sequence[Any], recv: Sequence[int]) -> StatusSeries:
         for k in STATUS_FLAGS:
             flags[k][i] = getattr(m, k)
         for k in arrays:
-            arrays[k].append(getattr(m, k))
+            arrays[k].append(getattr(m, k, ()))       # a field newer than the bag: empty
         for k in specs:
             s = getattr(m, k)
             specs[k][i] = (s.kind, s.distance, s.bearing, s.elevation, s.offset.x, s.offset.y,

@@ -14,6 +14,7 @@ float64 position_error              # m: distance between the desired slot (of f
 float64[] leader_term_estimate      # controller's estimate of the unknown leader term (NN: Delta_hat, m/s and rad/s)
 float64[] leader_term_true          # the true value where known to the simulation (NaN otherwise)
 float64 adaptive_gain               # k_N (NN) or 0
+float64[] reference_motion_estimate # the reference's (leader's) motion estimated from its poses: [vx, vy, r, ax, ay, r_dot] (map frame; m/s, rad/s, m/s^2, rad/s^2), empty if none
 
 float64 commanded_speed             # m/s (surge)
 float64 commanded_heading           # rad, map frame

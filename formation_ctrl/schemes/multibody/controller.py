@@ -678,6 +678,7 @@ class MultibodyController:
             measured=self._spec_dict(measured), formation_error=[float(x) for x in now["c"]],
             position_error=float(np.linalg.norm(p_pt - slot_cmd)),
             leader_term_estimate=[float(x) for x in est[2]],
+            reference_motion_estimate=[float(x) for x in (*est[1], *est[2])],
             leader_term_true=([float(x) for x in truth[1]] if truth is not None else [math.nan] * 3),
             commanded_heading=float(eta_l[2]) if self.fully else float(eta[2]),
             speed_saturated=bool(sat_a), steering_saturated=bool(sat_d))

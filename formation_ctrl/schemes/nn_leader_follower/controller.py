@@ -545,6 +545,8 @@ def status_row(c: NNAdaptiveBatch, i: int, vehicle: str) -> dict[str, Any]:
         "leader_term_true": (c.delta_hat[i].tolist() if c.law == "true_delta"
                              else [math.nan, math.nan]),
         "adaptive_gain": float(c.k_n[i]),
+        "reference_motion_estimate": (c.precision.motion_row(i) if c.precision is not None
+                                      else []),
         "commanded_speed": float(c.u[i]),
         "commanded_heading": float(c.psi_bar[i]),
         "commanded_yaw_rate": float(c.r[i]),
@@ -613,6 +615,8 @@ class NNAdaptivePoseBatch:
             "status.formation_error": c.e.copy(), "status.position_error": c.position_error,
             "status.leader_term_estimate": c.delta_hat.copy(), "status.leader_term_true": true,
             "status.adaptive_gain": c.k_n.copy(), "status.commanded_speed": c.u.copy(),
+            "status.reference_motion_estimate": (c.precision.motion_rows() if c.precision
+                                                 is not None else np.zeros((n, 0))),
             "status.commanded_heading": c.psi_bar.copy(), "status.commanded_yaw_rate": c.r.copy(),
             "status.speed_saturated": c.u_sat.copy(), "status.yaw_rate_saturated": c.r_sat.copy(),
             "status.distance_clamped": c.d_clamped.copy(), "status.heading_flip": c.flip.copy(),

@@ -1,6 +1,52 @@
 """Leader-motion feed-forward, yaw-lag inverse and mid-step evaluation of law [5.18] (ROS-free).
 
-DRAFT: math to be written out once the design is measured.
+The preset ``precise`` of :mod:`.controller` (parameters ``feedforward.*``, ``estimator.*``)
+keeps the spec's law, NN and tuning laws and adds what a control engineer adds to it; the
+derivation, the margins and the measurements are in ``docs/precision.md``.
+
+1. **Leader motion, estimated.** :class:`formation_ctrl.leader_motion.LeaderMotionEstimator`
+   (Kalman filters on the leader's stamped poses: x, y constant jerk, psi constant
+   acceleration, pose noise estimated from the stream) gives p_L, psi_L, v_L (map), r_L and
+   their derivatives. The law uses the filtered pose for f, e and x̄ (a 2 mrad heading noise is
+   3 cm at the 15.7 m of the rear followers); the status keeps the measured one.
+2. **Feed-forward, the NN learns the residual.** The leader term [5.4] of the estimated motion,
+
+       Delta_ff = [ v_L . e_g ,  (v_L . e_g_perp) / d - r_L ],   e_g = [cos gamma, sin gamma],
+
+   is added to the network: ``Delta_hat = Delta_ff + W^T sigma`` in [5.18]; the tuning laws are
+   unchanged, so the NN learns Delta - Delta_ff. The sigma-mod floor of spec §14,
+   ``||e|| = k_W ||W^T a|| / ||a||^2``, now scales with that residual (mm/s) instead of
+   |Delta_1| ~ 30 m/s, so a moderate leakage (k_W = 0.1) costs nothing and forgets a start
+   transient in 1/(F k_W) = 20 s.
+3. **Mid-step evaluation.** The world holds [ū, r̄] over [t, t + Ts] (exact arc): the chord is
+   ``Ts ū sinc(r̄ Ts/2) [cos, sin](psi + r̄ Ts/2)``. The law is evaluated a second time at
+   ``t + Ts/2`` on predicted poses -- the leader by the estimator's model, the follower by the
+   arc of the provisional command, ``f_d + (Ts/2) f_d_dot`` -- and ``ū = |c̄(t + Ts/2)|``. This
+   removes the O(Ts) hold error ``Ts Delta_dot / (2k)`` of spec §14 (3.8 mm); O(Ts^2) is left.
+4. **Yaw-lag inverse.** Filter [5.35], ``r̄ = wrap(psi_bar - psi_F)/T_d``, makes the heading
+   follow psi_bar with the lag T_d (0.07 m lateral in the turns, spec §14). The feed-forward of
+   the command's own rate,
+
+       r̄ = psi_bar_dot + wrap(psi_bar - psi_F) / T_d,   psi_bar_dot = 2 wrap(psi_bar(t + Ts/2) - psi_bar(t)) / Ts,
+
+   turns the heading error eps = psi_bar - psi into ``eps_dot = -eps / T_d`` (it decays instead
+   of being driven by psi_bar_dot). psi_bar_dot is the law's own prediction over the step, so
+   it carries the leader's estimated acceleration and yaw acceleration and the follower's
+   predicted motion, and no differentiated noise (both evaluations use the same
+   measurements). With 3. and 4. the heading at the end of the step is
+   ``2 psi_bar(t + Ts/2) - psi_bar(t) = psi_bar(t + Ts) + O(Ts^2)`` and the chord points along
+   psi_bar(t + Ts/2).
+5. **Stability** (:func:`lateral_loop_matrix`: the loop linearised about straight driving at
+   speed U, small angles, lateral error y_e, the NN as an integral action on y_e of gain
+   ``K_I ~ F ||a||^2 <= F (N2 + 1)``). Without 4. the loop is ``T_d s^3 + s^2 + k s + K_I``:
+   ``K_I < k / T_d = 30`` (spec §14; 28.2 sampled at Ts = 0.01). With 4. the k-part of
+   psi_bar_dot is fed forward; the NN part is not (its output is held over the step), so a
+   limit remains: K_I < 36.3 (28.2 with an unknown one-step delay and a 10 ms yaw-rate lag).
+   The preset's F = 0.5 gives K_I <= 5.5: a gain margin of 6.6 (5.1). With K_I = 5.5 the loop
+   stays stable up to 28 steps (0.28 s) of unknown delay (engineered, F = 2: 2 steps).
+6. **No new failure mode.** Limits, the heading hold below ``limits.speed_hold``, the flip
+   alarm (on c̄_1 at t), the weight projections and the health monitor are untouched; the lead
+   is added before the yaw-rate clamp.
 """
 
 from __future__ import annotations
@@ -85,6 +131,18 @@ class PrecisionLayer:
         self.motion = self.estimator.estimate()
         return self.motion.planar()
 
+    def motion_rows(self) -> np.ndarray:
+        """``(B, 6)`` the leader's estimated [vx, vy, r, ax, ay, r_dot] (map; m/s, rad/s,
+        m/s^2, rad/s^2) at the last step (the status field ``reference_motion_estimate``)."""
+        m = self.motion
+        if m is None:
+            return np.full((self.estimator.batch, 6), np.nan)
+        return np.column_stack([m.velocity, m.yaw_rate, m.acceleration, m.yaw_acceleration])
+
+    def motion_row(self, i: int) -> list[float]:
+        """Row ``i`` of :meth:`motion_rows` as a list."""
+        return [float(v) for v in self.motion_rows()[i]]
+
     def command(self, now: LawPoint, own: np.ndarray, heading: np.ndarray, f_d: np.ndarray,
                 fd_dot: np.ndarray, k_n: np.ndarray, delta_nn: np.ndarray, d_min: float,
                 dt: float, td: float, r_max: float) -> tuple[np.ndarray, np.ndarray]:
@@ -104,3 +162,58 @@ class PrecisionLayer:
         self.rate_ff = (2.0 * wrap(half.heading - now.heading) / dt if self.heading_rate
                         else np.zeros_like(r_lag))
         return u_raw, r_lag + self.rate_ff
+
+
+def lateral_loop_matrix(k: float, td: float, ts: float, k_i: float, speed: float,
+                        delay: int = 0, lead: bool = True, lag: float = 0.0) -> np.ndarray:
+    """State matrix of the sampled lateral loop (point 5 of the module docstring).
+
+    Linearised about straight driving at ``speed`` U (m/s), small angles; the slot on the
+    x axis. State ``[y, psi, psi_F, I, r_act, y(k-1) ... y(k-delay)]``: lateral position (m),
+    heading (rad), the yaw filter's heading, the NN's integral action (m/s, ``I += Ts K_I
+    y_e``, y_e = -y), the realised yaw rate behind a first-order ``lag`` (s), and the
+    measurement delay line. Per step: ``psi_bar = (-k y_m + I)/U`` from the measured (delayed)
+    ``y_m``; ``r = psi_bar/T_d - psi_F/T_d`` plus, with ``lead``, the predicted rate
+    ``-k psi_F`` (the k-part of psi_bar_dot); the plant is the world's lag unicycle.
+    The mode psi - psi_F (an offset the filter never sees) has the eigenvalue 1 exactly.
+    """
+    n = 5 + delay
+    e = np.eye(n)
+    y_m = e[4 + delay] if delay else e[0]
+    psi_bar = (-k * y_m + e[3]) / speed
+    r = (psi_bar - e[2]) / td + (-k * e[2] if lead else 0.0)
+    decay = np.exp(-ts / lag) if lag > 0 else 0.0
+    gain = lag * (1.0 - decay) / ts if lag > 0 else 0.0
+    r_mean = r + (e[4] - r) * gain
+    a = np.zeros((n, n))
+    a[0] = e[0] + ts * speed * (e[1] + 0.5 * ts * r_mean)
+    a[1] = e[1] + ts * r_mean
+    a[2] = e[2] + ts * r
+    a[3] = e[3] - ts * k_i * y_m
+    a[4] = r + (e[4] - r) * decay
+    for j in range(delay):
+        a[5 + j] = e[0] if j == 0 else e[4 + j]
+    return a
+
+
+def spectral_radius(a: np.ndarray) -> float:
+    """Largest |eigenvalue| of ``a`` apart from the exact 1 of the psi - psi_F mode."""
+    ev = np.linalg.eigvals(a)
+    ev = ev[np.abs(ev - 1.0) > 1e-9]
+    return float(np.max(np.abs(ev)))
+
+
+def integrator_limit(k: float, td: float, ts: float, speed: float, delay: int = 0,
+                     lead: bool = True, lag: float = 0.0, k_i_max: float = 1e5) -> float:
+    """Largest NN integral gain K_I (1/s^2) for which :func:`lateral_loop_matrix` is stable
+    (bisection; ``inf`` when stable up to ``k_i_max``)."""
+    def stable(k_i: float) -> bool:
+        return spectral_radius(lateral_loop_matrix(k, td, ts, k_i, speed, delay, lead,
+                                                   lag)) < 1.0
+    if stable(k_i_max):
+        return float("inf")
+    lo, hi = 0.0, k_i_max
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
