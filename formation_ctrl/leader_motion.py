@@ -94,14 +94,20 @@ class PolynomialKalman:
 
     def __init__(self, batch: int, coords: int, order: int, std: float, density: float,
                  adaptive: bool, floor: float, noise_time: float,
-                 initial_std: tuple[float, ...], angular: bool = False) -> None:
+                 initial_std: tuple[float, ...], angular: bool = False,
+                 gate: float = 10.0, confirm: int = 2) -> None:
         if order not in (2, 3, 4):
             raise ValueError("order must be 2, 3 or 4")
         if std <= 0 or density <= 0 or floor <= 0:
             raise ValueError("noise parameters must be > 0")
         self.order, self.angular, self.adaptive = order, angular, adaptive
+        self.gate2, self.confirm = float(gate) ** 2, int(confirm)
+        self.count = np.zeros(batch, dtype=int)              # samples since the (re)start
+        self.passed = np.zeros(batch, dtype=int)             # confirming samples in the gate
+        self.restarts = np.zeros(batch, dtype=int)           # failed confirmations so far
         self.density2 = float(density) ** 2
-        self.meas_var = np.full((batch, coords), float(std) ** 2)
+        self.prior_var = float(std) ** 2
+        self.meas_var = np.full((batch, coords), self.prior_var)
         self.floor_var, self.noise_time = float(floor) ** 2, float(noise_time)
         self.initial_var = np.asarray(initial_std, float)[:order - 1] ** 2
         self.z = np.zeros((batch, coords, order))
@@ -129,10 +135,13 @@ class PolynomialKalman:
         n = self.order
         self.z[rows] = 0.0
         self.z[rows, :, 0] = y
+        self.meas_var[rows] = self.prior_var          # the noise is learnt again from here
         cov = np.zeros((int(rows.sum()),) + self.cov.shape[1:])
-        cov[:, :, 0, 0] = self.meas_var[rows]
+        cov[:, :, 0, 0] = self.prior_var
         cov[:, :, range(1, n), range(1, n)] = self.initial_var
         self.cov[rows] = cov
+        self.count[rows] = 1
+        self.passed[rows] = 0
         self._noise_n[rows] = 0
         self._hist_t[rows] = np.nan
         self._push(rows, t, y)
@@ -151,26 +160,35 @@ class PolynomialKalman:
         full = np.isfinite(self._hist_t[idx, 1])
         if not full.any():
             return
+        h, t, y = h[full], t[full], y[full]
         rows = idx[full]
-        tt = np.concatenate([self._hist_t[rows, 1:], t[full, None]], axis=1)       # (r, 4)
-        yy = np.concatenate([self._hist_y[rows, 1:], y[full, None]], axis=1)       # (r, 4, k)
+        tt = np.concatenate([self._hist_t[rows, 1:], t[:, None]], axis=1)          # (r, 4)
+        yy = np.concatenate([self._hist_y[rows, 1:], y[:, None]], axis=1)          # (r, 4, k)
         yy = yy[:, -1:] + self._diff(yy - yy[:, -1:])
         w = divided_difference_weights(tt - tt[:, -1:])
         d3 = np.einsum("rj,rjc->rc", w, yy)
         sample = d3 * d3 / np.sum(w * w, axis=1)[:, None]
         self._noise_n[rows] += 1
         # running mean over the first noise_time, then exponential forgetting
-        gain = np.maximum(np.minimum(1.0, h[full] / self.noise_time), 1.0 / self._noise_n[rows])
+        gain = np.maximum(np.minimum(1.0, h / self.noise_time), 1.0 / self._noise_n[rows])
         var = self._noise_var[rows] + gain[:, None] * (sample - self._noise_var[rows])
         self._noise_var[rows] = var
         self.meas_var[rows] = np.maximum(var, self.floor_var)
 
     def advance(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray, h: np.ndarray) -> None:
         """Predict the rows ``rows`` (bool ``(B,)``) over h ``(r,)`` (s) and correct with the
-        samples y ``(r, k)`` taken at t ``(r,)``."""
+        samples y ``(r, k)`` taken at t ``(r,)``.
+
+        Track confirmation: once ``order`` samples determine the state, the next ``confirm``
+        samples must fall inside ``gate`` sigmas of the prediction (then :attr:`ready`); one
+        outside restarts the row from it (a bad sample among the first ones, e.g. a stale
+        pose the receiver held, would otherwise fix a wrong velocity). A confirmed row takes
+        every sample (a receiver's own outlier guard sits before it).
+        """
         idx = np.flatnonzero(rows)
-        if self.adaptive:
-            self._estimate_noise(idx, h, t, y)
+        if self.adaptive:                  # learnt on confirmed rows only (else the gate's σ)
+            sure = self.passed[idx] >= self.confirm
+            self._estimate_noise(idx[sure], h[sure], t[sure], y[sure])
         z, cov = self.z[idx], self.cov[idx]
         if np.all(h == h[0]):
             f, q = self._model(float(h[0]))
@@ -189,6 +207,21 @@ class PolynomialKalman:
         cov = cov - gain[..., :, None] * cov[..., None, 0, :]
         self.z[idx], self.cov[idx] = z, 0.5 * (cov + np.swapaxes(cov, -1, -2))
         self._push(rows, t, y)
+        determined = self.count[idx] >= self.order
+        confirming = determined & (self.passed[idx] < self.confirm)
+        outside = np.any(innov * innov > self.gate2 * s, axis=1)
+        self.count[idx] += 1
+        self.passed[idx] += confirming & ~outside
+        restart = np.zeros(len(rows), bool)
+        restart[idx] = confirming & outside
+        if restart.any():
+            self.restarts[restart] += 1
+            self.start(restart, t[restart[idx]], y[restart[idx]])
+
+    @property
+    def ready(self) -> np.ndarray:
+        """``(B,)`` True where the state is determined and confirmed (see :meth:`advance`)."""
+        return self.passed >= self.confirm
 
     def state(self, tau: np.ndarray) -> np.ndarray:
         """``(B, k, 4)`` value and derivatives 1..3 at ``tau`` ``(B,)`` s after the newest
@@ -242,8 +275,9 @@ class LeaderMotionEstimator:
 
     @property
     def ready(self) -> np.ndarray:
-        """``(B,)`` True where enough samples are in for every estimated derivative."""
-        return self.samples >= max(self.position.order, self.yaw.order)
+        """``(B,)`` True where both filters are determined and confirmed: their state fits
+        the last samples (see :meth:`PolynomialKalman.advance`)."""
+        return self.position.ready & self.yaw.ready
 
     @property
     def noise_std(self) -> np.ndarray:

@@ -14,7 +14,8 @@ from formation_ctrl.schemes.nn_leader_follower.precise import (integrator_limit,
                                                                leader_term_ff, spectral_radius)
 
 DT = 0.01
-FROZEN = {"preset": "precise", "nn.F": 0.0, "nn.G": 0.0, "preinit.time": 0.0}
+FROZEN = {"preset": "precise", "nn.F": 0.0, "nn.G": 0.0, "preinit.time": 0.0,
+          "filter.heading_correction": 0.0}
 
 
 def test_feedforward_leader_term_is_the_spec_term() -> None:
@@ -107,3 +108,19 @@ def test_precise_nn_gain_has_margin_against_the_integrator_limit() -> None:
     k_i_eng = eng["nn.F"] * (eng["nn.hidden"] + 1)
     assert spectral_radius(lateral_loop_matrix(3.0, 0.1, 0.01, k_i_eng, 30.0, delay=3,
                                                lead=False)) > 1.0
+
+
+def test_own_heading_covers_a_lost_step_and_follows_the_measured_heading() -> None:
+    """psi_F after a lost own pose: the held yaw rate acted over the whole interval (2 dt);
+    with T_o it is pulled to the measured heading by min(1, h / T_o) of the difference."""
+    ctrl = NNAdaptiveBatch(resolve_params({**FROZEN, "filter.heading_correction": 0.0}))
+    pl = ctrl.precision
+    pl.own_heading(1.00, np.array([0.3]), np.array([0.3]), np.array([0.5]), DT)
+    psi = pl.own_heading(1.02, np.array([0.3 + 0.5 * DT]), np.array([9.9]), np.array([0.5]),
+                         DT)
+    assert psi[0] == pytest.approx(0.3 + 0.5 * 2 * DT, abs=1e-12)
+    ctrl = NNAdaptiveBatch(resolve_params({**FROZEN, "filter.heading_correction": 0.1}))
+    pl = ctrl.precision
+    pl.own_heading(1.00, np.array([0.0]), np.array([0.0]), np.array([0.0]), DT)
+    psi = pl.own_heading(1.01, np.array([0.0]), np.array([0.02]), np.array([0.0]), DT)
+    assert psi[0] == pytest.approx(0.1 * 0.02, abs=1e-12)

@@ -107,6 +107,10 @@ PARAMETERS: list[ParamSpec] = [
               "step (law evaluated on the poses predicted to t + dt/2; needs feedforward.leader)"),
     ParamSpec("feedforward.heading_rate", False, "yaw-lag inverse: add the rate of the heading "
               "command (predicted over the step) to the yaw rate (needs feedforward.leader)"),
+    ParamSpec("filter.heading_correction", 0.0, "with feedforward.leader: psi_F of the yaw "
+              "filter [5.35] is advanced over the actual time since the previous step and pulled "
+              "to the measured own heading with this time constant (s; an observer of the own "
+              "heading); 0 = psi_F is the integral of the command over dt per step", 0.0, 1e3),
     ParamSpec("estimator.position_order", 4, "leader-motion filter: model order of x, y "
               "(2 constant velocity, 3 constant acceleration, 4 constant jerk)", 2, 4),
     ParamSpec("estimator.yaw_order", 3, "leader-motion filter: model order of psi", 2, 4),
@@ -133,7 +137,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "precise": {"law": "nn", "nn.input_scale_distance": 20.0, "nn.input_scale_cbar": 30.0,
                 "nn.init": "uniform", "nn.init_range": 0.1, "nn.seed": 0,
                 "nn.F": 0.5, "nn.G": 10.0, "nn.kV": 0.1, "nn.kW": 0.1,
-                "nn.modification": "sigma", "feedforward.leader": True, "feedforward.mid_step": True,
+                "nn.modification": "sigma", "filter.heading_correction": 0.3,
+                "feedforward.leader": True, "feedforward.mid_step": True,
                 "feedforward.heading_rate": True},
     "true_delta": {"law": "true_delta"},
     "no_nn": {"law": "no_nn"},
@@ -301,6 +306,9 @@ class NNAdaptiveBatch:
         measured_leader = leader
         if self.precision is not None:
             leader = self.precision.observe(t, leader)
+            if self.started:
+                self.psi_f = self.precision.own_heading(t, self.psi_f, own[:, 2], self.r,
+                                                        self.dt)
         lx, ly, lpsi = leader[:, 0], leader[:, 1], leader[:, 2]
         psi = own[:, 2]
         dx = lx - own[:, 0]

@@ -118,18 +118,57 @@ class PrecisionLayer:
             yaw_density=p["estimator.yaw_density"], adaptive_noise=p["estimator.adaptive_noise"])
         self.load(p)
         self.rate_ff = np.zeros(batch)
+        self.ready = np.zeros(batch, dtype=bool)
+        self.t_prev: float | None = None
+        self.measured = np.zeros((batch, 3))
         self.motion: MotionEstimate | None = None
 
     def load(self, p: Mapping[str, Any]) -> None:
         self.ff_leader = p["feedforward.leader"]
         self.mid_step = p["feedforward.mid_step"]
         self.heading_rate = p["feedforward.heading_rate"]
+        self.t_o = p["filter.heading_correction"]
 
     def observe(self, t: float, leader: np.ndarray) -> np.ndarray:
-        """Feed the measured leader ``(B, 3)``; returns the filtered leader ``(B, 3)``."""
+        """Feed the measured leader ``(B, 3)``; returns the leader the law uses ``(B, 3)``:
+        the filtered pose where the estimate is ready, else the measured one (and no motion:
+        the NN alone, as without feed-forward)."""
         self.estimator.update(t, leader)
-        self.motion = self.estimator.estimate()
+        self.ready = self.estimator.ready
+        self.measured = leader
+        self.motion = self._gated(self.estimator.estimate())
         return self.motion.planar()
+
+    def _gated(self, m: MotionEstimate) -> MotionEstimate:
+        """``m`` with the rows whose estimate is not ready replaced by the measured pose at
+        rest."""
+        if self.ready.all():
+            return m
+        keep = self.ready
+        z2 = np.zeros_like(m.velocity)
+        z1 = np.zeros_like(m.yaw_rate)
+        return MotionEstimate(
+            m.t, np.where(keep[:, None], m.position, self.measured[:, 0:2]),
+            np.where(keep, m.yaw, self.measured[:, 2]),
+            np.where(keep[:, None], m.velocity, z2), np.where(keep, m.yaw_rate, z1),
+            np.where(keep[:, None], m.acceleration, z2), np.where(keep, m.yaw_acceleration, z1),
+            np.where(keep[:, None], m.jerk, z2), np.where(keep, m.yaw_jerk, z1))
+
+    def own_heading(self, t: float, psi_f: np.ndarray, psi: np.ndarray, r: np.ndarray,
+                    dt: float) -> np.ndarray:
+        """psi_F ``(B,)`` for the step at t: advanced (it was integrated over ``dt`` after the
+        previous step) over the rest of the actual interval with the yaw rate ``r`` held since
+        (a lost own pose means the world held it longer), then pulled to the measured heading
+        ``psi`` with the time constant T_o (``filter.heading_correction``; an unmodelled
+        yaw-rate lag or a lost command otherwise stays as a heading offset)."""
+        if self.t_prev is not None and t > self.t_prev:
+            h = t - self.t_prev
+            psi_f = psi_f + (h - dt) * r
+            if self.t_o > 0.0:
+                psi_f = psi_f + min(1.0, h / self.t_o) * wrap(psi - psi_f)
+            psi_f = wrap(psi_f)
+        self.t_prev = t
+        return psi_f
 
     def motion_rows(self) -> np.ndarray:
         """``(B, 6)`` the leader's estimated [vx, vy, r, ax, ay, r_dot] (map; m/s, rad/s,
@@ -150,7 +189,7 @@ class PrecisionLayer:
         if not (self.mid_step or self.heading_rate):
             return now.speed, wrap(now.heading - heading) / td
         tau = 0.5 * dt
-        lead = self.estimator.estimate(tau)
+        lead = self._gated(self.estimator.estimate(tau))
         r_lag = wrap(now.heading - heading) / td
         r0 = np.clip(r_lag + self.rate_ff, -r_max, r_max)
         own_h = unicycle_arc(np.stack([own[:, 0], own[:, 1], heading], 1), now.speed, r0, tau)
