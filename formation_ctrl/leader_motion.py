@@ -147,6 +147,11 @@ class PolynomialKalman:
         self._push(rows, t, y)
 
     def _push(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray) -> None:
+        if rows.all():
+            self._hist_t[:, :-1] = self._hist_t[:, 1:]
+            self._hist_y[:, :-1] = self._hist_y[:, 1:]
+            self._hist_t[:, -1], self._hist_y[:, -1] = t, y
+            return
         self._hist_t[rows] = np.roll(self._hist_t[rows], -1, axis=1)
         self._hist_y[rows] = np.roll(self._hist_y[rows], -1, axis=1)
         self._hist_t[rows, -1] = t
@@ -165,9 +170,15 @@ class PolynomialKalman:
         tt = np.concatenate([self._hist_t[rows, 1:], t[:, None]], axis=1)          # (r, 4)
         yy = np.concatenate([self._hist_y[rows, 1:], y[:, None]], axis=1)          # (r, 4, k)
         yy = yy[:, -1:] + self._diff(yy - yy[:, -1:])
-        w = divided_difference_weights(tt - tt[:, -1:])
-        d3 = np.einsum("rj,rjc->rc", w, yy)
-        sample = d3 * d3 / np.sum(w * w, axis=1)[:, None]
+        rel = tt - tt[:, -1:]
+        if np.all(rel == rel[0]):                       # one stamp pattern: weights once
+            w1 = divided_difference_weights(rel[:1])
+            d3 = np.einsum("j,rjc->rc", w1[0], yy)
+            sample = d3 * d3 / np.sum(w1 * w1)
+        else:
+            w = divided_difference_weights(rel)
+            d3 = np.einsum("rj,rjc->rc", w, yy)
+            sample = d3 * d3 / np.sum(w * w, axis=1)[:, None]
         self._noise_n[rows] += 1
         # running mean over the first noise_time, then exponential forgetting
         gain = np.maximum(np.minimum(1.0, h / self.noise_time), 1.0 / self._noise_n[rows])

@@ -47,7 +47,7 @@ def step_time(preset: str, n: int = 3000) -> tuple[float, float, float]:
 
 
 def main() -> None:
-    presets = sys.argv[1:] or ["literal", "engineered", "true_delta", "no_nn"]
+    presets = sys.argv[1:] or ["literal", "engineered", "precise", "true_delta", "no_nn"]
     sc = load_scenario("v_shape")
     print(f"{'preset':12s} {'step us':>8s} {'status us':>9s} {'batch3 us/row':>13s} "
           f"{'run s':>6s} {'RTF':>6s} {'fast s':>6s} {'RTF':>6s}")
@@ -64,12 +64,15 @@ def main() -> None:
         print(f"{preset:12s} {ws:8.1f} {st:9.1f} {bs:13.1f} {t1 - t0:6.2f} "
               f"{sim_time / (t1 - t0):6.1f} {t2 - t1:6.2f} {sim_time / (t2 - t1):6.1f}")
     print("RTF = simulated seconds per wall second (25.5 s, 3 followers, dt = 0.01 s)")
-    keys = ["first<0.1", "first<0.01", "settle<0.1", "settle<0.01", "max_ss", "ss_distance",
-            "ss_bearing", "max_post", "speed_min", "speed_max", "rms_delta1", "rms_delta2"]
+    keys = ["first<0.1", "first<0.01", "settle<0.1", "settle<0.01", "max_10", "max_ss",
+            "ss_distance", "ss_bearing", "max_post", "speed_min", "speed_max", "rms_delta1",
+            "rms_delta2"]
     print("\nV-shape metrics (spec §15 columns; times s, errors m / rad, RMS m/s / rad/s)")
     print(f"{'preset':12s} " + " ".join(f"{k:>11s}" for k in keys))
     for preset in presets:
-        m = nn_leader_follower_summary(run_offline(build_setup(sc, preset), fast=True))
+        run = run_offline(build_setup(sc, preset), fast=True)
+        m = nn_leader_follower_summary(run)
+        m["max_10"] = nn_leader_follower_summary(run, t_ss=10.0)["max_ss"]   # t > 10 s
         print(f"{preset:12s} " + " ".join(f"{m[k]:11.4g}" for k in keys))
 
 

@@ -76,8 +76,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                "its own ROS_DOMAIN_ID unless you set one.")
     parser.add_argument("scenario", help="scenario name or path to a scenario YAML file")
     parser.add_argument("--preset", default="",
-                        help="controller preset (NN: engineered [default], literal, true_delta, "
-                             "no_nn; see the scenario's scheme)")
+                        help="controller preset (NN: precise [default], engineered, literal, "
+                             "true_delta, no_nn; see the scenario's scheme)")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep (deterministic, default) or realtime (wall clock)")
     parser.add_argument("--bag-dir", default="bags", help="directory for bags (default: bags)")

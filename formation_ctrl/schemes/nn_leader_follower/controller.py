@@ -35,6 +35,11 @@ Decisions where the spec is silent (control-engineering choices):
   * G, F are scalar gains (the spec also allows SPD matrices; scalars keep the ROS
     parameters flat).
 
+Preset ``precise`` (``feedforward.leader``): the leader's motion estimated from its stamped
+poses is fed forward and the NN learns the residual, the yaw-lag of [5.35] is inverted and the
+speed is aimed at the middle of the held step; :mod:`.precise` has the math and the margins.
+With ``feedforward.leader`` off every other preset runs exactly the code above.
+
 Arrays carry a leading batch axis B (followers and/or Monte-Carlo runs).
 """
 
@@ -56,7 +61,8 @@ N_IN = 8  # [1, d, phi, d(t-Ts), phi(t-Ts), wrap(psi - psi_L), c1(t-Ts), c2(t-Ts
 PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle", "", "name of the controlled vehicle (status only)"),
     ParamSpec("preset", "literal", "parameter preset the other values default to "
-              "(literal: seed values; engineered: spec §16 / R1; true_delta, no_nn: baselines)",
+              "(literal: seed values; engineered: spec §16 / R1; precise: engineered with the "
+              "leader-motion feed-forward and the yaw-lag inverse; true_delta, no_nn: baselines)",
               choices=("literal", "engineered", "precise", "true_delta", "no_nn")),
     ParamSpec("law", "nn", "leader-term estimate: nn (adaptive NN), true_delta (law [5.9] with "
               "the leader's true velocity, comparison only), no_nn (Delta_hat = 0)",

@@ -104,7 +104,8 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
 
     Args:
         scenario: the scenario mapping.
-        preset: controller preset (``literal``, ``engineered``, ``true_delta``, ``no_nn``);
+        preset: controller preset (``literal``, ``engineered``, ``precise``, ``true_delta``,
+            ``no_nn``);
             None takes ``controller.preset`` of the scenario.
 
     Raises:
