@@ -23,7 +23,7 @@ def monitor_run(run: dict, dt: float) -> HealthMonitor:
     return mon
 
 
-@pytest.mark.parametrize("scenario, preset", [("v_shape", "engineered"), ("v_shape", "literal"),
+@pytest.mark.parametrize("scenario, preset", [("v_shape", None), ("v_shape", "literal"),
                                               ("hexagon", None), ("v_shape_multibody", None),
                                               ("consensus_line", None)])
 def test_no_shipped_scenario_trips_the_monitor(scenario, preset):
