@@ -32,7 +32,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
       "formation_ctrl.params", "formation_ctrl.geometry", "formation_ctrl.interfaces",
       "formation_ctrl.slots", "formation_ctrl.tyres", "formation_ctrl.topics",
       "formation_ctrl.markers", "formation_ctrl.rosenv", "formation_ctrl.shutdown",
-      "formation_ctrl.vehicle_class")),
+      "formation_ctrl.vehicle_class", "formation_ctrl.leader_motion")),
     ("formation_ctrl messages: type names, conversions, the command vocabulary, the codec",
      ("formation_ctrl.bag.types", "formation_ctrl.bag.messages", "formation_ctrl.commands",
       "formation_ctrl.bag.codec", "formation_ctrl.bag.layout")),

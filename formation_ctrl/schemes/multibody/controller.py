@@ -100,7 +100,8 @@ from formation_ctrl.params import check_update, validate_params
 from formation_ctrl.pose import planar
 from formation_ctrl.schemes.contract import ControllerBase
 from formation_ctrl.schemes.multibody.car import car_command, n_inertial, rot2, rot3
-from formation_ctrl.schemes.multibody.estimator import BackwardDifferentiator, LeaderKalman, unwrap
+from formation_ctrl.schemes.multibody.estimator import BackwardDifferentiator, unwrap
+from formation_ctrl.schemes.multibody.leader_estimate import LeaderEstimate
 from formation_ctrl.schemes.multibody.params import PARAMETERS, check_consistency, model_from
 from formation_ctrl.schemes.multibody.solver import (
     constraint,
@@ -140,8 +141,9 @@ class MultibodyController(ControllerBase):
 
     def __init__(self, p: dict[str, Any]) -> None:
         self._apply(p)
-        self._kf = LeaderKalman((p["estimator.position_noise"],) * 2 + (p["estimator.yaw_noise"],),
-                                (p["estimator.snap_density"],) * 2 + (p["estimator.yaw_snap_density"],))
+        self._kf = LeaderEstimate((p["estimator.position_noise"],) * 2 + (p["estimator.yaw_noise"],),
+                                  (p["estimator.snap_density"],) * 2 + (p["estimator.yaw_snap_density"],),
+                                  p["estimator.adaptive_noise"])
         self._truth = LeaderTruth(p, self.model) if p["leader_feedforward"] != "estimate" else None
         self._diff = BackwardDifferentiator()
         self._psi_l: float | None = None
@@ -307,6 +309,7 @@ class MultibodyController(ControllerBase):
             measured=self._spec_dict(measured), formation_error=[float(x) for x in now["c"]],
             position_error=float(np.linalg.norm(p_pt - slot_cmd)),
             leader_term_estimate=[float(x) for x in est[2]],
+            reference_motion_estimate=[float(x) for x in (*est[1], *est[2])],
             leader_term_true=([float(x) for x in truth[1]] if truth is not None else [math.nan] * 3),
             commanded_heading=float(eta_l[2]) if self.fully else float(eta[2]),
             speed_saturated=bool(sat_a), steering_saturated=bool(sat_d))

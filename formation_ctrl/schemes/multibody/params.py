@@ -59,6 +59,8 @@ PARAMETERS: list[ParamSpec] = [
               1e-6, 1e6),
     ParamSpec("estimator.yaw_snap_density", 3.0, "leader KF: yaw white-snap density "
               "(rad/s^4/sqrt(Hz))", 1e-6, 1e6),
+    ParamSpec("estimator.adaptive_noise", True, "leader KF: estimate the pose noise from the "
+              "stream (the noise parameters are then its start value)"),
     ParamSpec("leader.speed_mean", 30.0, "truth baseline: leader speed programme mean (m/s)", 0.0, 100.0),
     ParamSpec("leader.speed_amplitude", 5.0, "truth baseline: u_L = mean - amplitude cos(2 pi t/T) "
               "(m/s)", -100.0, 100.0),

@@ -1,0 +1,258 @@
+"""Leader-motion feed-forward, yaw-lag inverse and mid-step evaluation of law [5.18] (ROS-free).
+
+The preset ``precise`` of :mod:`.controller` (parameters ``feedforward.*``, ``estimator.*``)
+keeps the spec's law, NN and tuning laws and adds what a control engineer adds to it; the
+derivation, the margins and the measurements are in ``docs/precision.md``.
+
+1. **Leader motion, estimated.** :class:`formation_ctrl.leader_motion.LeaderMotionEstimator`
+   (Kalman filters on the leader's stamped poses: x, y constant jerk, psi constant
+   acceleration, pose noise estimated from the stream) gives p_L, psi_L, v_L (map), r_L and
+   their derivatives. The law uses the filtered pose for f, e and x̄ (a 2 mrad heading noise is
+   3 cm at the 15.7 m of the rear followers); the status keeps the measured one.
+2. **Feed-forward, the NN learns the residual.** The leader term [5.4] of the estimated motion,
+
+       Delta_ff = [ v_L . e_g ,  (v_L . e_g_perp) / d - r_L ],   e_g = [cos gamma, sin gamma],
+
+   is added to the network: ``Delta_hat = Delta_ff + W^T sigma`` in [5.18]; the tuning laws are
+   unchanged, so the NN learns Delta - Delta_ff. The sigma-mod floor of spec §14,
+   ``||e|| = k_W ||W^T a|| / ||a||^2``, now scales with that residual (mm/s) instead of
+   |Delta_1| ~ 30 m/s, so a moderate leakage (k_W = 0.1) costs nothing and forgets a start
+   transient in 1/(F k_W) = 20 s.
+3. **Mid-step evaluation.** The world holds [ū, r̄] over [t, t + Ts] (exact arc): the chord is
+   ``Ts ū sinc(r̄ Ts/2) [cos, sin](psi + r̄ Ts/2)``. The law is evaluated a second time at
+   ``t + Ts/2`` on predicted poses -- the leader by the estimator's model, the follower by the
+   arc of the provisional command, ``f_d + (Ts/2) f_d_dot`` -- and ``ū = |c̄(t + Ts/2)|``. This
+   removes the O(Ts) hold error ``Ts Delta_dot / (2k)`` of spec §14 (3.8 mm); O(Ts^2) is left.
+4. **Yaw-lag inverse.** Filter [5.35], ``r̄ = wrap(psi_bar - psi_F)/T_d``, makes the heading
+   follow psi_bar with the lag T_d (0.07 m lateral in the turns, spec §14). The feed-forward of
+   the command's own rate,
+
+       r̄ = psi_bar_dot + wrap(psi_bar - psi_F) / T_d,   psi_bar_dot = 2 wrap(psi_bar(t + Ts/2) - psi_bar(t)) / Ts,
+
+   turns the heading error eps = psi_bar - psi into ``eps_dot = -eps / T_d`` (it decays instead
+   of being driven by psi_bar_dot). psi_bar_dot is the law's own prediction over the step, so
+   it carries the leader's estimated acceleration and yaw acceleration and the follower's
+   predicted motion, and no differentiated noise (both evaluations use the same
+   measurements). With 3. and 4. the heading at the end of the step is
+   ``2 psi_bar(t + Ts/2) - psi_bar(t) = psi_bar(t + Ts) + O(Ts^2)`` and the chord points along
+   psi_bar(t + Ts/2).
+5. **Stability** (:func:`lateral_loop_matrix`: the loop linearised about straight driving at
+   speed U, small angles, lateral error y_e, the NN as an integral action on y_e of gain
+   ``K_I ~ F ||a||^2 <= F (N2 + 1)``). Without 4. the loop is ``T_d s^3 + s^2 + k s + K_I``:
+   ``K_I < k / T_d = 30`` (spec §14; 28.2 sampled at Ts = 0.01). With 4. the k-part of
+   psi_bar_dot is fed forward; the NN part is not (its output is held over the step), so a
+   limit remains: K_I < 36.3 (28.2 with an unknown one-step delay and a 10 ms yaw-rate lag).
+   The preset's F = 0.5 gives K_I <= 5.5: a gain margin of 6.6 (5.1). With K_I = 5.5 the loop
+   stays stable up to 28 steps (0.28 s) of unknown delay (engineered, F = 2: 2 steps).
+6. **No new failure mode.** Limits, the heading hold below ``limits.speed_hold``, the flip
+   alarm (on c̄_1 at t), the weight projections and the health monitor are untouched; the lead
+   is added before the yaw-rate clamp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from formation_ctrl.geometry import unicycle_arc, wrap
+from formation_ctrl.leader_motion import LeaderMotionEstimator, MotionEstimate
+
+
+@dataclass
+class LawPoint:
+    """Law [5.18] and inversion [5.6] evaluated at one instant (arrays with leading B)."""
+
+    f: np.ndarray          # (B, 2) [d, phi_L]
+    gamma: np.ndarray      # (B,) LOS angle follower -> leader (rad)
+    e: np.ndarray          # (B, 2) f_d - f
+    delta_ff: np.ndarray   # (B, 2) leader term of the estimated leader velocity
+    cbar: np.ndarray       # (B, 2) LOS-frame velocity command (unsaturated)
+    speed: np.ndarray      # (B,) |cbar| (m/s)
+    heading: np.ndarray    # (B,) psi_bar (rad)
+
+
+def leader_term_ff(d: np.ndarray, gamma: np.ndarray, velocity: np.ndarray,
+                   yaw_rate: np.ndarray) -> np.ndarray:
+    """Delta ``(B, 2)`` of [5.4] from the leader's inertial velocity ``(B, 2)`` (m/s) and yaw rate
+    ``(B,)``: ``[v_L . e_gamma, (v_L . e_gamma_perp) / d - r_L]`` (equals
+    :func:`formation_ctrl.geometry.leader_term` with the body velocity)."""
+    c, s = np.cos(gamma), np.sin(gamma)
+    vx, vy = velocity[:, 0], velocity[:, 1]
+    out = np.empty((len(d), 2))
+    out[:, 0] = vx * c + vy * s
+    out[:, 1] = (-vx * s + vy * c) / d - yaw_rate
+    return out
+
+
+def evaluate_law(leader_xy: np.ndarray, leader_psi: np.ndarray, leader_vel: np.ndarray,
+                 leader_rate: np.ndarray, own_xy: np.ndarray, f_d: np.ndarray,
+                 fd_dot: np.ndarray, k_n: np.ndarray, delta_nn: np.ndarray,
+                 d_min: float) -> LawPoint:
+    """Law [5.18] with ``Delta_hat = Delta(v_L_hat, r_L_hat) + Delta_NN`` and inversion [5.6]
+    at the given (predicted) leader and own positions."""
+    dx = leader_xy[:, 0] - own_xy[:, 0]
+    dy = leader_xy[:, 1] - own_xy[:, 1]
+    d = np.hypot(dx, dy)
+    gamma = np.arctan2(dy, dx)
+    phi = wrap(gamma - leader_psi)
+    f = np.stack([d, phi], axis=1)
+    e = np.stack([f_d[:, 0] - d, wrap(f_d[:, 1] - phi)], axis=1)
+    dff = leader_term_ff(np.maximum(d, d_min), gamma, leader_vel, leader_rate)
+    cbar = -(fd_dot + k_n[:, None] * e - dff - delta_nn)
+    cbar[:, 1] *= np.maximum(d, d_min)
+    speed = np.hypot(cbar[:, 0], cbar[:, 1])
+    heading = wrap(np.arctan2(cbar[:, 1], cbar[:, 0]) + gamma)
+    return LawPoint(f, gamma, e, dff, cbar, speed, heading)
+
+
+class PrecisionLayer:
+    """Leader-motion estimate and the predictive evaluation of the law for a batch."""
+
+    def __init__(self, batch: int, p: Mapping[str, Any]) -> None:
+        self.estimator = LeaderMotionEstimator(
+            batch, position_order=p["estimator.position_order"],
+            yaw_order=p["estimator.yaw_order"], position_std=p["estimator.position_noise"],
+            yaw_std=p["estimator.yaw_noise"], position_density=p["estimator.position_density"],
+            yaw_density=p["estimator.yaw_density"], adaptive_noise=p["estimator.adaptive_noise"])
+        self.load(p)
+        self.rate_ff = np.zeros(batch)
+        self.ready = np.zeros(batch, dtype=bool)
+        self.t_prev: float | None = None
+        self.measured = np.zeros((batch, 3))
+        self.motion: MotionEstimate | None = None
+
+    def load(self, p: Mapping[str, Any]) -> None:
+        self.ff_leader = p["feedforward.leader"]
+        self.mid_step = p["feedforward.mid_step"]
+        self.heading_rate = p["feedforward.heading_rate"]
+        self.t_o = p["filter.heading_correction"]
+
+    def observe(self, t: float, leader: np.ndarray) -> np.ndarray:
+        """Feed the measured leader ``(B, 3)``; returns the leader the law uses ``(B, 3)``:
+        the filtered pose where the estimate is ready, else the measured one (and no motion:
+        the NN alone, as without feed-forward)."""
+        self.estimator.update(t, leader)
+        self.ready = self.estimator.ready
+        self.measured = leader
+        self.motion = self._gated(self.estimator.estimate())
+        return self.motion.planar()
+
+    def _gated(self, m: MotionEstimate) -> MotionEstimate:
+        """``m`` with the rows whose estimate is not ready replaced by the measured pose at
+        rest."""
+        if self.ready.all():
+            return m
+        keep = self.ready
+        z2 = np.zeros_like(m.velocity)
+        z1 = np.zeros_like(m.yaw_rate)
+        return MotionEstimate(
+            m.t, np.where(keep[:, None], m.position, self.measured[:, 0:2]),
+            np.where(keep, m.yaw, self.measured[:, 2]),
+            np.where(keep[:, None], m.velocity, z2), np.where(keep, m.yaw_rate, z1),
+            np.where(keep[:, None], m.acceleration, z2), np.where(keep, m.yaw_acceleration, z1),
+            np.where(keep[:, None], m.jerk, z2), np.where(keep, m.yaw_jerk, z1))
+
+    def own_heading(self, t: float, psi_f: np.ndarray, psi: np.ndarray, r: np.ndarray,
+                    dt: float) -> np.ndarray:
+        """psi_F ``(B,)`` for the step at t: advanced (it was integrated over ``dt`` after the
+        previous step) over the rest of the actual interval with the yaw rate ``r`` held since
+        (a lost own pose means the world held it longer), then pulled to the measured heading
+        ``psi`` with the time constant T_o (``filter.heading_correction``; an unmodelled
+        yaw-rate lag or a lost command otherwise stays as a heading offset)."""
+        if self.t_prev is not None and t > self.t_prev:
+            h = t - self.t_prev
+            psi_f = psi_f + (h - dt) * r
+            if self.t_o > 0.0:
+                psi_f = psi_f + min(1.0, h / self.t_o) * wrap(psi - psi_f)
+            psi_f = wrap(psi_f)
+        self.t_prev = t
+        return psi_f
+
+    def motion_rows(self) -> np.ndarray:
+        """``(B, 6)`` the leader's estimated [vx, vy, r, ax, ay, r_dot] (map; m/s, rad/s,
+        m/s^2, rad/s^2) at the last step (the status field ``reference_motion_estimate``)."""
+        m = self.motion
+        if m is None:
+            return np.full((self.estimator.batch, 6), np.nan)
+        return np.column_stack([m.velocity, m.yaw_rate, m.acceleration, m.yaw_acceleration])
+
+    def motion_row(self, i: int) -> list[float]:
+        """Row ``i`` of :meth:`motion_rows` as a list."""
+        return [float(v) for v in self.motion_rows()[i]]
+
+    def command(self, now: LawPoint, own: np.ndarray, heading: np.ndarray, f_d: np.ndarray,
+                fd_dot: np.ndarray, k_n: np.ndarray, delta_nn: np.ndarray, d_min: float,
+                dt: float, td: float, r_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(u_raw, r_raw)``: speed aimed at mid-step, yaw rate with the lag inverse."""
+        if not (self.mid_step or self.heading_rate):
+            return now.speed, wrap(now.heading - heading) / td
+        tau = 0.5 * dt
+        lead = self._gated(self.estimator.estimate(tau))
+        r_lag = wrap(now.heading - heading) / td
+        r0 = np.clip(r_lag + self.rate_ff, -r_max, r_max)
+        own_h = unicycle_arc(np.stack([own[:, 0], own[:, 1], heading], 1), now.speed, r0, tau)
+        fd_h = f_d + tau * fd_dot
+        fd_h[:, 1] = wrap(fd_h[:, 1])
+        half = evaluate_law(lead.position, lead.yaw, lead.velocity, lead.yaw_rate,
+                            own_h[:, :2], fd_h, fd_dot, k_n, delta_nn, d_min)
+        u_raw = half.speed if self.mid_step else now.speed
+        self.rate_ff = (2.0 * wrap(half.heading - now.heading) / dt if self.heading_rate
+                        else np.zeros_like(r_lag))
+        return u_raw, r_lag + self.rate_ff
+
+
+def lateral_loop_matrix(k: float, td: float, ts: float, k_i: float, speed: float,
+                        delay: int = 0, lead: bool = True, lag: float = 0.0) -> np.ndarray:
+    """State matrix of the sampled lateral loop (point 5 of the module docstring).
+
+    Linearised about straight driving at ``speed`` U (m/s), small angles; the slot on the
+    x axis. State ``[y, psi, psi_F, I, r_act, y(k-1) ... y(k-delay)]``: lateral position (m),
+    heading (rad), the yaw filter's heading, the NN's integral action (m/s, ``I += Ts K_I
+    y_e``, y_e = -y), the realised yaw rate behind a first-order ``lag`` (s), and the
+    measurement delay line. Per step: ``psi_bar = (-k y_m + I)/U`` from the measured (delayed)
+    ``y_m``; ``r = psi_bar/T_d - psi_F/T_d`` plus, with ``lead``, the predicted rate
+    ``-k psi_F`` (the k-part of psi_bar_dot); the plant is the world's lag unicycle.
+    The mode psi - psi_F (an offset the filter never sees) has the eigenvalue 1 exactly.
+    """
+    n = 5 + delay
+    e = np.eye(n)
+    y_m = e[4 + delay] if delay else e[0]
+    psi_bar = (-k * y_m + e[3]) / speed
+    r = (psi_bar - e[2]) / td + (-k * e[2] if lead else 0.0)
+    decay = np.exp(-ts / lag) if lag > 0 else 0.0
+    gain = lag * (1.0 - decay) / ts if lag > 0 else 0.0
+    r_mean = r + (e[4] - r) * gain
+    a = np.zeros((n, n))
+    a[0] = e[0] + ts * speed * (e[1] + 0.5 * ts * r_mean)
+    a[1] = e[1] + ts * r_mean
+    a[2] = e[2] + ts * r
+    a[3] = e[3] - ts * k_i * y_m
+    a[4] = r + (e[4] - r) * decay
+    for j in range(delay):
+        a[5 + j] = e[0] if j == 0 else e[4 + j]
+    return a
+
+
+def spectral_radius(a: np.ndarray) -> float:
+    """Largest |eigenvalue| of ``a`` apart from the exact 1 of the psi - psi_F mode."""
+    ev = np.linalg.eigvals(a)
+    ev = ev[np.abs(ev - 1.0) > 1e-9]
+    return float(np.max(np.abs(ev)))
+
+
+def integrator_limit(k: float, td: float, ts: float, speed: float, delay: int = 0,
+                     lead: bool = True, lag: float = 0.0, k_i_max: float = 1e5) -> float:
+    """Largest NN integral gain K_I (1/s^2) for which :func:`lateral_loop_matrix` is stable
+    (bisection; ``inf`` when stable up to ``k_i_max``)."""
+    def stable(k_i: float) -> bool:
+        return spectral_radius(lateral_loop_matrix(k, td, ts, k_i, speed, delay, lead,
+                                                   lag)) < 1.0
+    if stable(k_i_max):
+        return float("inf")
+    lo, hi = 0.0, k_i_max
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
