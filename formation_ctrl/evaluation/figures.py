@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from formation_ctrl.evaluation.follower import MOTION_LABELS
-from formation_ctrl.evaluation.metrics import VIRTUAL_LEADER
 from formation_ctrl.evaluation.report import Evaluation
 from formation_ctrl.pose import planar
 from formation_ctrl.slots import VIRTUAL_LEADER

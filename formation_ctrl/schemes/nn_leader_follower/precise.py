@@ -27,7 +27,8 @@ derivation, the margins and the measurements are in ``docs/precision.md``.
    follow psi_bar with the lag T_d (0.07 m lateral in the turns, spec §14). The feed-forward of
    the command's own rate,
 
-       r̄ = psi_bar_dot + wrap(psi_bar - psi_F) / T_d,   psi_bar_dot = 2 wrap(psi_bar(t + Ts/2) - psi_bar(t)) / Ts,
+       r̄ = psi_bar_dot + wrap(psi_bar - psi_F) / T_d,
+       psi_bar_dot = 2 wrap(psi_bar(t + Ts/2) - psi_bar(t)) / Ts,
 
    turns the heading error eps = psi_bar - psi into ``eps_dot = -eps / T_d`` (it decays instead
    of being driven by psi_bar_dot). psi_bar_dot is the law's own prediction over the step, so

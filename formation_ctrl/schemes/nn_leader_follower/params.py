@@ -1,0 +1,120 @@
+"""Parameters of the NN adaptive leader-follower controller (:mod:`.controller`): their
+descriptors (names, defaults, ranges, which may change at run time), the presets and the
+resolution defaults < preset < given values."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
+
+PI = math.pi
+
+
+PARAMETERS: list[ParamSpec] = [
+    ParamSpec("vehicle", "", "name of the controlled vehicle (status only)"),
+    ParamSpec("preset", "literal", "parameter preset the other values default to "
+              "(literal: seed values; engineered: spec §16 / R1; precise: engineered with the "
+              "leader-motion feed-forward and the yaw-lag inverse; true_delta, no_nn: baselines)",
+              choices=("literal", "engineered", "precise", "true_delta", "no_nn")),
+    ParamSpec("law", "nn", "leader-term estimate: nn (adaptive NN), true_delta (law [5.9] with "
+              "the leader's true velocity, comparison only), no_nn (Delta_hat = 0)",
+              choices=("nn", "true_delta", "no_nn")),
+    ParamSpec("dt", 0.01, "control step Ts (s), equals the scenario time step", 1e-4, 1.0),
+    ParamSpec("spec.reference", "leader", "name of the reference (leader) vehicle"),
+    ParamSpec("spec.distance", 10.0, "commanded follower->leader distance d_c (m)", 0.5, 1e4, runtime=True),
+    ParamSpec("spec.bearing", 0.0, "commanded bearing phi_c of the LOS from the leader heading "
+              "(rad; 0 behind, >0 behind-right, <0 behind-left)", -PI, PI, runtime=True),
+    ParamSpec("gain.k1", 3.0, "constant part k1 of the gain k_N (1/s)", 1e-6, 1e3, runtime=True),
+    ParamSpec("gain.k2", 1e-3, "k2 of k_N (weights ||x||^2 ||W^T s'||_F^2)", 0.0, 1e6, runtime=True),
+    ParamSpec("gain.k3", 1e-3, "k3 of k_N (weights ||s' V^T x||^2)", 0.0, 1e6, runtime=True),
+    ParamSpec("nn.hidden", 10, "number N2 of hidden units", 1, 1000),
+    ParamSpec("nn.G", 100.0, "adaptation gain G of the input weights V_hat", 0.0, 1e6, runtime=True),
+    ParamSpec("nn.F", 2.0, "adaptation gain F of the output weights W_hat", 0.0, 1e6, runtime=True),
+    ParamSpec("nn.kV", 0.3, "leakage k_V of the V_hat law", 0.0, 1e3, runtime=True),
+    ParamSpec("nn.kW", 0.3, "leakage k_W of the W_hat law", 0.0, 1e3, runtime=True),
+    ParamSpec("nn.modification", "sigma", "leakage type: sigma (k V) or e (k ||e|| V)",
+              choices=("sigma", "e"), runtime=True),
+    ParamSpec("nn.init", "zero", "initial V_hat: zero, or uniform in +-nn.init_range "
+              "(W_hat starts at 0 in both)", choices=("zero", "uniform")),
+    ParamSpec("nn.init_range", 0.1, "half width of the uniform V_hat initialisation", 0.0, 10.0),
+    ParamSpec("nn.seed", 0, "seed of the V_hat initialisation (numpy default_rng)", 0, 2**31 - 1),
+    ParamSpec("nn.input_scale_distance", 1.0, "NN inputs d(t), d(t-Ts) are divided by this (m)",
+              1e-6, 1e6),
+    ParamSpec("nn.input_scale_cbar", 1.0, "NN inputs c_bar(t-Ts) are divided by this (m/s)",
+              1e-6, 1e6),
+    ParamSpec("nn.weight_bound_V", 100.0, "projection: V_hat is kept inside the Frobenius ball of "
+              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6, runtime=True),
+    ParamSpec("nn.weight_bound_W", 100.0, "projection: W_hat is kept inside the Frobenius ball of "
+              "this radius (robust adaptation; 0 = no bound)", 0.0, 1e6, runtime=True),
+    ParamSpec("nn.freeze_on_saturation", False, "hold V_hat, W_hat while u or r is clamped "
+              "(anti-windup)", runtime=True),
+    ParamSpec("filter.command_time_constant", 0.5, "command filter time constant T_c (s)",
+              1e-4, 1e4, runtime=True),
+    ParamSpec("filter.yaw_time_constant", 0.1, "yaw-rate filtered differentiation T_d (s)",
+              1e-4, 1e2, runtime=True),
+    ParamSpec("limits.speed_min", 0.0, "lower surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED, runtime=True),
+    ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED, runtime=True),
+    ParamSpec("limits.yaw_rate_max", 1.0, "yaw-rate clamp |r| (rad/s)", 1e-6, 1e3, runtime=True),
+    ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3, runtime=True),
+    ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the heading command is held",
+              0.0, 1e3, runtime=True),
+    ParamSpec("feedforward.leader", False, "estimate the leader's motion from its poses "
+              "(Kalman filter, leader_motion) and feed its leader term forward; the NN learns "
+              "the residual and the law sees the filtered leader pose"),
+    ParamSpec("feedforward.mid_step", False, "aim the speed command at the middle of the held "
+              "step (law evaluated on the poses predicted to t + dt/2; needs feedforward.leader)",
+              runtime=True),
+    ParamSpec("feedforward.heading_rate", False, "yaw-lag inverse: add the rate of the heading "
+              "command (predicted over the step) to the yaw rate (needs feedforward.leader)", runtime=True),
+    ParamSpec("filter.heading_correction", 0.0, "with feedforward.leader: psi_F of the yaw "
+              "filter [5.35] is advanced over the actual time since the previous step and pulled "
+              "to the measured own heading with this time constant (s; an observer of the own "
+              "heading); 0 = psi_F is the integral of the command over dt per step", 0.0, 1e3, runtime=True),
+    ParamSpec("estimator.position_order", 4, "leader-motion filter: model order of x, y "
+              "(2 constant velocity, 3 constant acceleration, 4 constant jerk)", 2, 4),
+    ParamSpec("estimator.yaw_order", 3, "leader-motion filter: model order of psi", 2, 4),
+    ParamSpec("estimator.position_noise", 0.01, "leader-motion filter: position noise std (m; "
+              "the start value with estimator.adaptive_noise)", 1e-9, 10.0, runtime=True),
+    ParamSpec("estimator.yaw_noise", 0.002, "leader-motion filter: yaw noise std (rad)",
+              1e-12, 1.0, runtime=True),
+    ParamSpec("estimator.position_density", 10.0, "leader-motion filter: density of the white "
+              "top derivative of x, y (m/s^order/sqrt(Hz))", 1e-9, 1e9, runtime=True),
+    ParamSpec("estimator.yaw_density", 0.1, "leader-motion filter: density of the white top "
+              "derivative of psi (rad/s^order/sqrt(Hz))", 1e-9, 1e9, runtime=True),
+    ParamSpec("estimator.adaptive_noise", True, "leader-motion filter: estimate the pose noise "
+              "from the stream (the noise parameters are then its start value)"),
+    ParamSpec("preinit.time", 0.5, "NN warm-up before t = 0 (s); the scheme starts the run at "
+              "t = -preinit.time, the controller freezes f_d while t < 0", 0.0, 100.0),
+]
+PARAM_NAMES = frozenset(p.name for p in PARAMETERS)
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "literal": {"law": "nn"},
+    "engineered": {"law": "nn", "nn.input_scale_distance": 20.0, "nn.input_scale_cbar": 30.0,
+                   "nn.init": "uniform", "nn.init_range": 0.1, "nn.seed": 0,
+                   "nn.kV": 1e-4, "nn.kW": 1e-4, "nn.modification": "sigma"},
+    "precise": {"law": "nn", "nn.input_scale_distance": 20.0, "nn.input_scale_cbar": 30.0,
+                "nn.init": "uniform", "nn.init_range": 0.1, "nn.seed": 0,
+                "nn.F": 0.5, "nn.G": 10.0, "nn.kV": 0.1, "nn.kW": 0.1,
+                "nn.modification": "sigma", "filter.heading_correction": 0.3,
+                "feedforward.leader": True, "feedforward.mid_step": True,
+                "feedforward.heading_rate": True},
+    "true_delta": {"law": "true_delta"},
+    "no_nn": {"law": "no_nn"},
+}
+
+def resolve_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    """Full validated parameter dict: defaults < ``PRESETS[params['preset']]`` < ``params``.
+
+    Raises:
+        ParameterError: unknown name, wrong type or value out of range.
+    """
+    preset = params.get("preset", "literal")
+    if preset not in PRESETS:
+        raise ParameterError(f"parameter 'preset': {preset!r} is not one of {', '.join(PRESETS)}")
+    values = validate_params(PARAMETERS, {**PRESETS[preset], **dict(params)})
+    if values["limits.speed_min"] > values["limits.speed_max"]:
+        raise ParameterError("parameter 'limits.speed_min' must be <= 'limits.speed_max'")
+    return values
