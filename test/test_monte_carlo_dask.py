@@ -21,7 +21,7 @@ import pytest
 
 from sim_world import monte_carlo as mc
 from sim_world.cli.mc import main as mc_main
-from sim_world.monte_carlo import cluster, study
+from sim_world.monte_carlo import cluster, memory, study
 from sim_world.scenario import build_setup
 
 from support.mc_cases import all_randomizations, short_v_shape
@@ -131,8 +131,8 @@ def test_memory_error_on_a_worker_is_one_line(two_workers):
 
     sc = short_v_shape(0.5)
     cfg = dataclasses.replace(mc.MCConfig(runs=2), delay_steps=(10**9, 10**9))
-    with pytest.raises(mc.ClusterError) as err:
-        run_on_cluster(two_workers, sc, build_setup(sc), cfg, True, mc.ChunkPlan(2, 2, 1e9))
+    with pytest.raises(cluster.ClusterError) as err:
+        run_on_cluster(two_workers, sc, build_setup(sc), cfg, True, memory.ChunkPlan(2, 2, 1e9))
     text = str(err.value)
     assert re.match(r"Monte-Carlo chunk [01] \(1 runs\) failed: MemoryError: Unable to "
                     r"allocate .*--worker-memory", text), text

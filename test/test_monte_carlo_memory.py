@@ -10,8 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from formation_ctrl.cli.monte_carlo import main as mc_main
 from sim_world import monte_carlo as mc
+from sim_world.cli.mc import main as mc_main
+from sim_world.monte_carlo import memory, runner, study
 from sim_world.monte_carlo.memory import ChunkPlan, MemoryEstimate, MemoryRefused, plan_chunks
 from sim_world.scenario import build_setup
 
@@ -22,6 +23,7 @@ from support.mc_cases import all_randomizations, short_v_shape
 _BATCH_RSS = r"""
 import sys
 from sim_world import monte_carlo as mc
+from sim_world.monte_carlo import memory, runner, study
 from sim_world.scenario import build_setup, load_scenario
 
 def status(key):
@@ -34,11 +36,11 @@ scenario["t_end"] = t_end
 setup = build_setup(scenario)
 cfg = mc.MCConfig(runs=n)
 var = mc.sample_variants(cfg, len(setup.follower_names))
-estimate = mc.estimate_memory(setup, cfg, True).chunk_bytes(n)
+estimate = runner.estimate_memory(setup, cfg, True).chunk_bytes(n)
 with open("/proc/self/clear_refs", "w") as f:
     f.write("5")
 before = status("VmRSS")
-mc.run_batched(setup, cfg, var)
+runner.run_batched(setup, cfg, var)
 print(estimate, status("VmHWM") - before)
 """
 
@@ -57,20 +59,20 @@ def test_estimate_is_the_rss_of_a_batch():
 def test_estimate_terms():
     setup = build_setup(short_v_shape(2.0))
     cfg = all_randomizations(100)
-    est = mc.estimate_memory(setup, cfg, True)
+    est = runner.estimate_memory(setup, cfg, True)
     assert est.n_steps == setup.n_steps + 1
     assert est.per_step == 8 * 14        # own leader per run (maneuver randomized) + error
-    longer = mc.estimate_memory(build_setup(short_v_shape(4.0)), cfg, True)
+    longer = runner.estimate_memory(build_setup(short_v_shape(4.0)), cfg, True)
     assert longer.per_run - est.per_run == pytest.approx(est.per_step * 200)
     fixed_leader = dataclasses.replace(cfg, acceleration_scale=(1.0, 1.0),
                                        steering_scale=(1.0, 1.0),
                                        cornering_stiffness_scale=(1.0, 1.0))
-    assert mc.estimate_memory(setup, fixed_leader, True).per_step == 8
+    assert runner.estimate_memory(setup, fixed_leader, True).per_step == 8
     quiet = dataclasses.replace(cfg, noise_position_std=0.0, noise_yaw_std=0.0)
-    noise = est.state - mc.estimate_memory(setup, quiet, True).state
+    noise = est.state - runner.estimate_memory(setup, quiet, True).state
     assert noise == 2 * 100 * 3 * 2 * 3 * 8 + 1024     # two noise blocks of 100 steps
     assert est.result == 2 * (59 + 8 * (3 * 3 + 6))     # metrics and draws, while joined
-    looped = mc.estimate_memory(setup, cfg, False)
+    looped = runner.estimate_memory(setup, cfg, False)
     assert looped.per_step == 0 and looped.fixed > 0   # one run at a time
 
 
@@ -105,11 +107,11 @@ def test_chunks_that_cannot_fit_are_refused():
 
 def test_results_that_do_not_fit_here_are_refused():
     est = _estimate(10_000_000, 100e3)
-    mc.check_results_fit(est, available=5e9)            # 2 GB of results, 5 GB free
+    memory.check_results_fit(est, available=5e9)            # 2 GB of results, 5 GB free
     with pytest.raises(MemoryRefused, match=r"10000000 runs need about 1.9 GiB in this "
                                             r"process .*\(200 B per run\); 3.0 GiB available "
                                             r"here: at most 8053063 runs"):
-        mc.check_results_fit(est, available=2**30 * 3)
+        memory.check_results_fit(est, available=2**30 * 3)
 
 
 def test_huge_run_count_refused_up_front(capsys):
@@ -124,8 +126,8 @@ def test_chunks_in_process_equal_one_batch():
     sc = short_v_shape(1.0)
     setup = build_setup(sc)
     cfg = all_randomizations(5)
-    one = mc.monte_carlo(sc, setup, cfg)
-    three = mc.monte_carlo(sc, setup, cfg, chunks=3)
+    one = study.monte_carlo(sc, setup, cfg)
+    three = study.monte_carlo(sc, setup, cfg, chunks=3)
     assert one["plan"].n_chunks == 1 and three["plan"].n_chunks == 3
     for key in mc.METRICS:
         np.testing.assert_array_equal(one["per_run"][key], three["per_run"][key])
@@ -141,7 +143,7 @@ def test_memory_error_in_a_chunk_is_one_line(monkeypatch, capsys):
     def no_memory(*args, **kwargs):
         raise MemoryError("Unable to allocate 52.4 GiB for an array with shape (201, 7, "
                           "5000000) and data type float64")
-    monkeypatch.setattr("sim_world.monte_carlo.runner.run_batched", no_memory)
+    monkeypatch.setattr("sim_world.monte_carlo.study.run_batched", no_memory)
     assert mc_main(["v_shape", "-n", "4", "--t-end", "0.5", "--workers", "0",
                     "--no-plots"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -11,6 +11,7 @@ import pytest
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
 from formation_ctrl.runtime.prediction import LinkClock
 from formation_ctrl.schemes import get_scheme
+from formation_ctrl.schemes.contract import ControllerBase
 from sim_world.offline import Outage, run_over_link
 from sim_world.pose_faults import apply_faults, parse_faults
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
@@ -150,7 +151,7 @@ def test_a_second_pose_for_the_same_world_step_resends_its_command():
     scheme = get_scheme("nn_leader_follower")
     calls = []
 
-    class Counting:
+    class Counting(ControllerBase):
         def __init__(self, inner):
             self.inner = inner
 

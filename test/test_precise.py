@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from formation_ctrl.geometry import leader_term, wrap
+from formation_ctrl.geometry import wrap
 from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch, resolve_params
 from formation_ctrl.schemes.nn_leader_follower.precise import (
     integrator_limit,
@@ -15,6 +15,7 @@ from formation_ctrl.schemes.nn_leader_follower.precise import (
     leader_term_ff,
     spectral_radius,
 )
+from formation_ctrl.slots import leader_term
 
 DT = 0.01
 FROZEN = {"preset": "precise", "nn.F": 0.0, "nn.G": 0.0, "preinit.time": 0.0,

@@ -274,7 +274,7 @@ def _run(args: argparse.Namespace) -> int:
         overrides = {} if args.t_end is None else {"t_end": float(args.t_end)}
         setup = build_setup(source, args.preset, overrides)
         runner.check_support(setup.scenario["scheme"], cfg)
-        est = memory.estimate_memory(setup, cfg, runner.can_batch(setup) and not args.loop)
+        est = runner.estimate_memory(setup, cfg, runner.can_batch(setup) and not args.loop)
         memory.check_results_fit(est, JSON_BYTES_PER_RUN if cfg.runs <= PER_RUN_JSON_LIMIT else 0)
     except (ScenarioError, SchemeError, mc.MCConfigError, memory.MemoryRefused, _Fail) as err:
         raise _Fail(str(err)) from None

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from sim_world.monte_carlo.config import MCConfig
+from sim_world.monte_carlo.hooks import MonteCarloHooks
 from sim_world.monte_carlo.variants import Variants
 
 CHUNK_SHARE = 0.6
@@ -117,15 +118,14 @@ class ChunkPlan:
         return out
 
 
-def estimate_memory(setup: Any, cfg: MCConfig, batched: bool) -> MemoryEstimate:
-    """The memory ``cfg.runs`` runs of ``setup`` need, batched (the scheme's
-    ``batch_memory``) or looped; see the module docstring."""
-    from sim_world.monte_carlo.hooks import hooks_for
-
+def estimate_with(hooks: MonteCarloHooks, setup: Any, cfg: MCConfig,
+                  batched: bool) -> MemoryEstimate:
+    """The memory ``cfg.runs`` runs of ``setup`` need, batched (the scheme's ``hooks.
+    batch_memory``) or looped; see the module docstring.
+    (:func:`sim_world.monte_carlo.runner.estimate_memory` finds the scheme's hooks.)"""
     nf = len(setup.follower_names)
     n_k = setup.n_steps + 1
     result = 2 * (METRIC_BYTES + Variants.bytes_per_run(nf))
-    hooks = hooks_for(setup.scenario["scheme"])
     if batched and hooks.batch_memory is not None:
         state, per_step = hooks.batch_memory(setup, cfg)
         return MemoryEstimate(cfg.runs, n_k, float(state), float(per_step), 0.0, result)

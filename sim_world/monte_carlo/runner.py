@@ -21,6 +21,7 @@ import numpy as np
 
 from sim_world.monte_carlo.config import RANDOMIZATION_FIELDS, MCConfig, MCConfigError, yaml_path
 from sim_world.monte_carlo.hooks import NO_HOOKS, MonteCarloHooks, Progress
+from sim_world.monte_carlo.memory import MemoryEstimate, estimate_with
 from sim_world.monte_carlo.metrics import run_metrics
 from sim_world.monte_carlo.variants import MeasuredController, Variants, noise_generator, sample_variants
 from sim_world.offline import run_offline
@@ -42,6 +43,12 @@ def hooks_for(scheme: str) -> MonteCarloHooks:
         raise SchemeError(f"scheme {scheme!r}: perturbations {hooks!r} is not a "
                           "sim_world.monte_carlo.MonteCarloHooks")
     return hooks
+
+
+def estimate_memory(setup: Setup, cfg: MCConfig, batched: bool) -> MemoryEstimate:
+    """The memory ``cfg.runs`` runs of ``setup`` need (:func:`sim_world.monte_carlo.memory.
+    estimate_with` the scheme's hooks)."""
+    return estimate_with(hooks_for(setup.scenario["scheme"]), setup, cfg, batched)
 
 
 def supported(scheme: str) -> frozenset[str]:

@@ -16,11 +16,10 @@ from sim_world.monte_carlo.memory import (
     available_memory,
     check_results_fit,
     chunk_budget,
-    estimate_memory,
     plan_chunks,
 )
 from sim_world.monte_carlo.metrics import distributions, failure_counts
-from sim_world.monte_carlo.runner import can_batch, check_support, run_batched, run_looped
+from sim_world.monte_carlo.runner import can_batch, check_support, estimate_memory, run_batched, run_looped
 from sim_world.monte_carlo.variants import Variants, sample_variants
 from sim_world.setup import Setup
 
