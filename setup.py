@@ -49,13 +49,14 @@ ENTRY_POINTS = [
     "formation-eval = formation_ctrl.cli.evaluate:main",
     "formation-replay = sim_world.cli.replay:main",
     "formation-mc = sim_world.cli.mc:main",
+    "formation-bench = sim_world.cli.bench:main",
 ]
 
 setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_world", "sim_world.*"]),
-    package_data={"sim_world": ["schemes/*/scenarios/*.yaml"],
+    package_data={"sim_world": ["schemes/*/scenarios/*.yaml", "bench/suites/*.yaml"],
                   PACKAGE: ["config/*.yaml", "config/*.xml", "config/vehicle_classes/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),

@@ -4,7 +4,8 @@ A scheme is one folder on each side with the same name: ``formation_ctrl/schemes
 vehicle side, :class:`formation_ctrl.schemes.contract.Scheme`) and ``sim_world/schemes/<name>/``
 whose ``__init__`` exposes ``WORLD``, a :class:`WorldSide` (usually :func:`world_folder`): the
 world builder (scenario mapping -> :class:`~sim_world.setup.Setup`), the Monte-Carlo
-perturbations it supports, the scenarios it ships and the scenario sections it reads. The
+perturbations it supports, the scenarios it ships, the scenario sections it reads and the
+``formation-bench`` tasks it runs. The
 simulator's registry (:mod:`sim_world.schemes`) pairs the two by name; another installed package
 provides its world side in the ``sim_world.schemes`` entry-point group.
 """
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from sim_world.bench.declaration import BenchDeclaration
 from sim_world.monte_carlo.hooks import MonteCarloHooks
 from sim_world.setup import Setup
 
@@ -37,6 +39,8 @@ class WorldSide:
     scenario_sections: tuple[str, ...] | None = None     # top-level scenario keys it reads
     #   (besides name, scheme, description, dt, t_start, t_end, thresholds); None: not declared,
     #   unknown keys are then not refused
+    bench: BenchDeclaration | None = None                # formation-bench tasks; None: each
+    #   shipped scenario is a task of its own name (sim_world.bench.declaration)
 
 
 def world_folder(package: str, name: str | None = None, **declared: Any) -> WorldSide:

@@ -218,8 +218,8 @@ def _motion(run: RunData, f: str, stamps: np.ndarray, t: np.ndarray,
     return out
 
 
-def min_separation(run: RunData) -> dict[str, Any] | None:
-    """Minimum distance (m) between any two world vehicles, with the pair and time."""
+def _pair_distances(run: RunData) -> tuple[np.ndarray, list[str], np.ndarray] | None:
+    """Common stamps (ns), the world vehicles and their ``(T, n, 2)`` positions (m)."""
     names = [v for v in run.world_vehicles if v in run.poses]
     if len(names) < 2:
         return None
@@ -229,6 +229,27 @@ def min_separation(run: RunData) -> dict[str, Any] | None:
     if not len(common):
         return None
     xy = np.stack([run.poses[v].values[run.poses[v].at(common)[0], :2] for v in names], axis=1)
+    return common, names, xy
+
+
+def separation_series(run: RunData) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Scenario times (s) and the smallest distance (m) between any two world vehicles at each
+    (None, None: fewer than two vehicles or no common stamp)."""
+    pd = _pair_distances(run)
+    if pd is None:
+        return None, None
+    common, names, xy = pd
+    d = np.linalg.norm(xy[:, :, None, :] - xy[:, None, :, :], axis=-1)
+    d[:, np.arange(len(names)), np.arange(len(names))] = np.inf
+    return run.time(common), d.min(axis=(1, 2))
+
+
+def min_separation(run: RunData) -> dict[str, Any] | None:
+    """Minimum distance (m) between any two world vehicles, with the pair and time."""
+    pd = _pair_distances(run)
+    if pd is None:
+        return None
+    common, names, xy = pd
     best = (math.inf, "", "", 0)
     for i in range(len(names)):
         for j in range(i + 1, len(names)):

@@ -147,10 +147,10 @@ def decode_status(msgs: Sequence[Any], recv: Sequence[int]) -> StatusSeries:
 
 @dataclass
 class RunData:
-    """Decoded content of a formation bag."""
+    """Decoded content of a formation bag (``bag`` None: a simulated run built without one)."""
 
     path: Path
-    bag: bagmod.BagData
+    bag: bagmod.BagData | None
     info: dict[str, Any]
     summary: dict[str, Any] | None
     poses: dict[str, Series]             # vehicle -> (n, 7)

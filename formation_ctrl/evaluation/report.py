@@ -66,7 +66,14 @@ def evaluate(path: str | Path, thresholds: Mapping[str, Any] | None = None,
     Raises:
         EvaluationError: the bag cannot be evaluated (message says why).
     """
-    run = load_run(path)
+    return evaluate_run(load_run(path), thresholds, windows)
+
+
+def evaluate_run(run: RunData, thresholds: Mapping[str, Any] | None = None,
+                 windows: Mapping[str, tuple[float | None, float | None]] | None = None
+                 ) -> Evaluation:
+    """:func:`evaluate` of a run already decoded (from a bag, or a simulation's series built
+    into a :class:`~formation_ctrl.evaluation.load.RunData` without one)."""
     t_all = np.concatenate([run.time(run.poses[f].stamp_ns) for f in run.followers])
     t_first, t_end = float(t_all.min()), float(t_all.max())
     t0 = max(0.0, t_first) if t_end > 0 else t_first
@@ -84,7 +91,8 @@ def evaluate(path: str | Path, thresholds: Mapping[str, Any] | None = None,
         "run": {"run_id": run.info.get("run_id"), "scheme": run.scheme,
                 "preset": run.info.get("preset"), "mode": run.info.get("mode"),
                 "dt": run.dt, "t_start": run.t_start, "t_first": t_first, "t_end": t_end,
-                "n_steps": run.info.get("n_steps"), "n_messages": run.bag.n_messages,
+                "n_steps": run.info.get("n_steps"),
+                "n_messages": run.bag.n_messages if run.bag is not None else None,
                 "world_vehicles": run.world_vehicles, "followers": run.followers,
                 "references": sorted({r for f in run.followers for r in run.references[f]}),
                 "scenario": (run.info.get("scenario") or {}).get("name")

@@ -6,6 +6,9 @@ generic ones.
 
 from __future__ import annotations
 
+from sim_world.bench.declaration import BenchDeclaration, BenchTask
 from sim_world.world_side import world_folder
 
-WORLD = world_folder(__name__, scenario_sections=("leader", "graph", "followers", "controller"))
+WORLD = world_folder(__name__, scenario_sections=("leader", "graph", "followers", "controller"),
+                     bench=BenchDeclaration({"line": BenchTask("consensus_line")},
+                                            recorded_leader=True))

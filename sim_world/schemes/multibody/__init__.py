@@ -6,8 +6,11 @@ scheme's car model :mod:`formation_ctrl.schemes.multibody.vehicle_model`), ``stu
 
 from __future__ import annotations
 
+from sim_world.bench.declaration import BenchDeclaration, BenchTask
 from sim_world.world_side import world_folder
 
 WORLD = world_folder(__name__, scenario_sections=(
     "world", "vehicle", "plant", "leader", "followers", "controller", "default_preset",
-    "presets"))
+    "presets"),
+    bench=BenchDeclaration({"v_shape_cars": BenchTask("v_shape_multibody", (
+        "underactuated", "fully_actuated", "underactuated_truth"))}))

@@ -6,7 +6,11 @@ table row of an offline run), ``scenarios/`` (``v_shape``).
 
 from __future__ import annotations
 
+from sim_world.bench.declaration import BenchDeclaration, BenchTask
 from sim_world.world_side import world_folder
 
 WORLD = world_folder(__name__, scenario_sections=("leader", "formation", "followers",
-                                                  "controller"))
+                                                  "controller"),
+                     bench=BenchDeclaration(
+                         {"v_shape": BenchTask("v_shape", ("precise", "engineered", "true_delta"))},
+                         recorded_leader=True))

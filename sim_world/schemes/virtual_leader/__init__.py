@@ -7,8 +7,12 @@ studies) and ``scenarios/`` (``hexagon``, ``hexagon_3d``, ``hexagon_safe``, the 
 
 from __future__ import annotations
 
+from sim_world.bench.declaration import BenchDeclaration, BenchTask
 from sim_world.world_side import world_folder
 
 WORLD = world_folder(__name__, scenario_sections=(
     "dimension", "virtual_leaders", "controller", "followers", "default_preset", "presets",
-    "preset", "safety", "sensing"))
+    "preset", "safety", "sensing"),
+    bench=BenchDeclaration({"hexagon": BenchTask("hexagon", ("literal_C", "literal_P")),
+                            "hexagon_3d": BenchTask("hexagon_3d"),
+                            "hexagon_safe": BenchTask("hexagon_safe")}))
