@@ -105,3 +105,19 @@ def test_installed_scheme_runs_over_dds_evaluates_and_reruns(site, tmp_path):
     rerun = subprocess.run([str(BIN / "formation-replay"), str(bag), "--rerun"], env=env,
                            capture_output=True, text=True, timeout=60)
     assert rerun.returncode == 0 and "IDENTICAL" in rerun.stdout, rerun.stdout + rerun.stderr
+
+
+def test_installed_scheme_appears_in_the_benchmark_without_any_edit(site, tmp_path):
+    """The tiny scheme declares no benchmark tasks: its shipped scenario is a task of its own,
+    run in the quick suite's ``own`` section, in the same report as a shipped scheme."""
+    out = tmp_path / "bench"
+    result = subprocess.run([sys.executable, "-m", "sim_world.cli.bench", "--suite", "quick",
+                             "--case", "own", "--case", "line", "--scheme", "tiny", "--scheme",
+                             "consensus", "--workers", "0", "--quiet", "--out", str(out)],
+                            env=_env(site), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads((out / "report.json").read_text())
+    cells = {(c["case"], c["entrant"]): c for c in report["cells"]}
+    assert ("tiny_line", "tiny") in cells and cells[("tiny_line", "tiny")]["error"] is None
+    assert {c["scheme"] for c in report["cells"]} == {"tiny", "consensus"}
+    assert "| tiny_line |" in (out / "report.md").read_text()

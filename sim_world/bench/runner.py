@@ -133,7 +133,7 @@ def execute(cells: list[Cell], seeds: int, randomize: dict[str, Any], client: An
     futures = {client.submit(run_one, cells[i], s, randomize, pure=False,
                              key=f"bench-{i}-{s}-{time.monotonic_ns()}"): (i, s)
                for i, s in jobs}
-    for fut in as_completed(futures):
+    for fut in as_completed(futures, loop=client.loop):
         try:
             result = fut.result()
         except Exception as err:
