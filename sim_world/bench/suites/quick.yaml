@@ -27,4 +27,4 @@ sections:
          disturbance: {kind: link, down_steps: 2, up_steps: 2, loss: 0.1}}
   - name: own
     description: each task a scheme declares that no case above names (its own scenarios)
-    auto: {t_end: 3.0, window: [2.0, null]}
+    auto: {t_end: 3.0, window: [2.0, null], gates: {min_separation: 0.1}}
