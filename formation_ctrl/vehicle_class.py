@@ -476,3 +476,26 @@ def class_summary(cls: VehicleClass) -> dict[str, Any]:
             "heading_time_constant": scale.heading_time_constant,
             "max_extrapolation": cls.max_extrapolation}
 
+
+
+# --- follower health bounds -------------------------------------------------------------------
+
+RUNAWAY_SPACINGS = 3.0      # a follower more than this many slot distances off has run away
+GROWTH_MARGIN = 0.1         # of the follower's top speed: noise and a follower still turning
+
+
+def follower_health(cls: VehicleClass, slots: np.ndarray) -> dict[str, float]:
+    """The health monitor's class bounds (``health.*`` parameters) for followers at body-frame
+    slots ``slots`` ``(n, 2)`` [x, y] (m) of a leader of class ``cls``:
+
+    * ``health.max_error_growth``: the fastest any of the slots moves in the leader's envelope
+      (:func:`rigid_slot_demand`) plus ``GROWTH_MARGIN`` of the follower's top speed (m/s): a
+      follower driving towards its slot loses ground at most as fast as the slot moves;
+    * ``health.max_position_error``: ``RUNAWAY_SPACINGS`` times the farthest slot's distance
+      (m; a follower that starts farther off is bounded by 1.5 times its first error).
+    """
+    slots = np.asarray(slots, dtype=float).reshape(-1, 2)
+    speed = max(rigid_slot_demand(cls, x, y).speed for x, y in slots)
+    reach = float(np.max(np.hypot(slots[:, 0], slots[:, 1])))
+    return {"health.max_error_growth": float(speed + GROWTH_MARGIN * cls.follower_max_speed()),
+            "health.max_position_error": float(RUNAWAY_SPACINGS * reach)}

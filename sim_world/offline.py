@@ -24,7 +24,8 @@ import numpy as np
 
 from formation_ctrl.pose import planar
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig
-from formation_ctrl.runtime.health import HealthLimits, HealthMonitor
+from formation_ctrl.runtime.health import HealthMonitor
+from formation_ctrl.runtime.limits import CommandLimiter
 from formation_ctrl.stamps import dt_to_ns
 from sim_world.setup import Setup
 from sim_world.stepping import CommandTimeout, WorldSample, WorldStepper
@@ -149,7 +150,7 @@ def runtimes(setup: Setup, sync: str, **settings: Any) -> list[FollowerRuntime]:
         config = RuntimeConfig(name=name, references=tuple(setup.reference_names), sync=sync,
                                t_start=setup.t_start, dt=setup.dt,
                                command_kind=setup.command_kind,
-                               **{"input_guard": guard, **settings})
+                               **{"input_guard": guard, **setup.runtime_settings(), **settings})
         out.append(FollowerRuntime(setup.scheme, setup.controller_params(name), config,
                                    controller=setup.make_controller(name)))
     return out
@@ -210,7 +211,10 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
     that follower) hands the whole run to the reference loop, so both paths agree always."""
     params = [setup.controller_params(n) for n in setup.follower_names]
     ctrl = setup.scheme.batch_from_params(params)
-    health = HealthMonitor(HealthLimits(), setup.dt, rows=len(setup.follower_names))
+    settings = setup.runtime_settings()
+    health = HealthMonitor(settings["health"], setup.dt, rows=len(setup.follower_names))
+    limiter = (CommandLimiter(settings["limits"], setup.dt, rows=len(setup.follower_names))
+               if settings["limits"] is not None else None)
     needs = [setup.scheme.needs(p) for p in params]
     stepper = WorldStepper(setup, sensing=any(n.neighbors for n in needs))
     log = _Log(setup, stepper)
@@ -222,10 +226,11 @@ def _run_batched(setup: Setup) -> dict[str, Any]:
         kw: dict[str, Any] = {"neighbors": w.neighbors} if stepper.sensing else {}
         if truth:
             kw["leader_twist"] = w.twists[ridx[0]]
-        log.cmds[k] = ctrl.step(w.t, w.references, w.poses[fidx], **kw)
+        raw = ctrl.step(w.t, w.references, w.poses[fidx], **kw)
         arrays = ctrl.status_arrays()
-        if any(health.check(w.t, log.cmds[k], {key[7:]: v for key, v in arrays.items()})):
+        if any(health.check(w.t, raw, {key[7:]: v for key, v in arrays.items()})):
             return run_offline(setup)
+        log.cmds[k] = raw if limiter is None else limiter.limit(setup.command_kind, raw)
         arrays.update({"status.fault": health.tripped.copy(),
                        "status.fault_trips": health.trips.copy()})
         for key, val in arrays.items():

@@ -27,6 +27,8 @@ from formation_ctrl.evaluation import (
     window_metrics,
 )
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup
+from formation_ctrl.runtime.health import HealthLimits
+from formation_ctrl.runtime.limits import CommandLimits
 from formation_ctrl.schemes import Scheme, SchemeError, get_scheme
 from formation_ctrl.slots import formation_geometry
 from formation_ctrl.stamps import stamp_ns
@@ -129,10 +131,12 @@ def rerun(path: str | Path, preset: str | None = None,
     if input_guard is None:
         input_guard = run.info.get("mode") in ("lockstep", "realtime")
     refs_names = {f: run.references[f] for f in names}
+    recorded = dict(run.info.get("runtime") or {})    # vehicle class, health bounds
     try:
         runtimes = {f: FollowerRuntime(scheme, params[f], RuntimeConfig(
             name=f, references=tuple(refs_names[f]), sync="exact", t_start=run.t_start,
-            dt=run.dt, input_guard=bool(input_guard))) for f in names}
+            dt=run.dt, input_guard=bool(input_guard), limits=CommandLimits.from_params(recorded),
+            health=HealthLimits.from_params(recorded))) for f in names}
         steppers, shared_refs = _steppers(runtimes, run.info.get("follower_groups") or [])
     except Exception as err:
         raise EvaluationError(f"cannot build the controllers: {err}") from err

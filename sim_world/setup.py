@@ -17,6 +17,8 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from formation_ctrl.runtime.health import HealthLimits
+from formation_ctrl.runtime.limits import CommandLimits
 from formation_ctrl.schemes.contract import Controller, Scheme
 
 
@@ -76,11 +78,22 @@ class Setup:
     command_kind: str = "twist"                          # formation_ctrl.commands.COMMAND_KINDS
     sensing: bool = False               # the world has a range sensor (World.neighbors())
     extra: dict[str, Any] = field(default_factory=dict)  # scheme-private data (its world side)
+    # ROS parameters of every follower's runtime besides its controller's: ``vehicle_class``
+    # (its command limits and safe stop) and ``health.*`` bounds (the class's, see
+    # formation_ctrl.vehicle_class.follower_health); {} = the runtime's defaults
+    runtime_params: dict[str, Any] = field(default_factory=dict)
 
     @property
     def spec_kind(self) -> str:
         """The FormationSpec kind of the followers' specifications (the scheme's)."""
         return self.scheme.spec_kind
+
+    def runtime_settings(self) -> dict[str, Any]:
+        """The :class:`~formation_ctrl.runtime.RuntimeConfig` fields of
+        :attr:`runtime_params` (``limits``, ``health``), as a follower node derives them from
+        the same parameters."""
+        return {"limits": CommandLimits.from_params(self.runtime_params),
+                "health": HealthLimits.from_params(self.runtime_params)}
 
     def time(self, k: int) -> float:
         """Scenario time of step k (s)."""

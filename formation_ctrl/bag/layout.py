@@ -67,7 +67,8 @@ def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = No
                   follower_groups: list[list[str]] | None = None) -> dict[str, Any]:
     """The ``/formation/run_info`` mapping of a run: ``setup`` is its description (the
     simulator's ``Setup``: ``scenario``, ``dt``, ``t_start``, ``n_steps``, the name lists,
-    ``controller_params(name)``); ``follower_groups``: followers that stepped one batched
+    ``controller_params(name)``, ``runtime_params``: the followers' runtime parameters, vehicle
+class and health bounds); ``follower_groups``: followers that stepped one batched
     controller (one list per process of several; default none)."""
     return plain({
         "run_id": run_id,
@@ -83,6 +84,7 @@ def run_info_dict(setup: Any, *, mode: str, run_id: str, preset: str | None = No
         "follower_names": list(setup.follower_names),
         "reference_names": list(setup.reference_names),
         "followers": {f: dict(setup.controller_params(f)) for f in setup.follower_names},
+        "runtime": dict(setup.runtime_params),
         "follower_groups": [list(g) for g in follower_groups or () if len(g) > 1],
     })
 

@@ -67,6 +67,9 @@ from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup,
 from formation_ctrl.runtime.follower import SYNC_MODES
 from formation_ctrl.runtime.health import PARAMETERS as HEALTH_PARAMETERS
 from formation_ctrl.runtime.health import HealthLimits
+from formation_ctrl.runtime.limits import PARAMETERS as LIMIT_PARAMETERS
+from formation_ctrl.runtime.limits import CommandLimits
+from formation_ctrl.vehicle_class import VehicleClassError
 from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names
 from msg_defs.msg import FollowerStatus
 
@@ -160,9 +163,11 @@ class FollowerNode(Node):
             stale_timeout=rc.declare(self, "stale_timeout", 0.3, "reference pose older than "
                                      "this (s) relative to the own pose: brake to a stop"),
             brake_deceleration=rc.declare(self, "brake_deceleration", 3.0,
-                                          "braking when stale (m/s^2)"),
+                                          "braking when stale or tripped (m/s^2; with a "
+                                          "vehicle_class: its max_deceleration)"),
             resume_acceleration=rc.declare(self, "resume_acceleration", 3.0, "speed-up limit "
-                                           "after a stale period (m/s^2)"),
+                                           "after a stale period (m/s^2; with a vehicle_class: "
+                                           "its max_acceleration)"),
             predict_references=rc.declare(self, "predict_references", True, "real time: "
                                           "extrapolate a reference pose older than the own "
                                           "pose to its stamp"),
@@ -182,7 +187,7 @@ class FollowerNode(Node):
             uplink_delay=rc.declare(self, "uplink_delay", -1.0, "follower->world delay (s) for "
                                     "the compensation; < 0: equal to the measured "
                                     "world->follower delay"),
-            health=self._declare_health())
+            health=self._declare_health(), limits=self._declare_limits())
 
     def _declare_adapters(self, refs: tuple[str, ...]) -> None:
         """Message types of the pose inputs and of the command (:mod:`.adapters`)."""
@@ -216,6 +221,15 @@ class FollowerNode(Node):
             self.ref_classes = {r: i.msg_class() for r, i in self.ref_inputs.items()}
         except adapters.AdapterError as err:
             raise ParameterError(str(err)) from None
+
+    def _declare_limits(self) -> CommandLimits | None:
+        """The vehicle's command limits (``vehicle_class``, fixed at start-up)."""
+        rc.declare_specs(self, LIMIT_PARAMETERS)
+        try:
+            return CommandLimits.from_params({p.name: self.get_parameter(p.name).value
+                                              for p in LIMIT_PARAMETERS})
+        except VehicleClassError as err:
+            raise ParameterError(f"parameter 'vehicle_class': {err}") from None
 
     def _declare_health(self) -> HealthLimits:
         """The health monitor's ``health.*`` parameters (fixed at start-up)."""

@@ -19,7 +19,9 @@ Stamps are ROS times in ns (world step k: ``k * dt_ns``); host (wall) time is al
 ``(7,)`` [x, y, z, qx, qy, qz, qw] in ``map``, twists ``(6,)`` in the body frame (m, m/s, rad/s).
 
 Between the controller's output and the command sent sits :meth:`FollowerRuntime.finish_step`:
-the health check, then the watchdog's resume limit.
+the health check, the vehicle's command limits (:mod:`formation_ctrl.runtime.limits`: speed,
+reverse, acceleration, braking and yaw rate of its vehicle class), then the watchdog's resume
+limit.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from formation_ctrl.runtime.health import (
     status_rows,
 )
 from formation_ctrl.runtime.input_guard import PoseGuard
+from formation_ctrl.runtime.limits import CommandLimiter, CommandLimits
 from formation_ctrl.runtime.prediction import LinkClock, OwnMotionPredictor, ReferencePredictor
 from formation_ctrl.runtime.watchdog import ReferenceWatchdog
 from formation_ctrl.schemes.contract import Scheme
@@ -99,6 +102,9 @@ class RuntimeConfig:
     uplink_delay: float = -1.0                  # s; < 0: equal to the measured downlink delay
     input_guard: bool = True                    # check every pose (off: trusted offline poses)
     health: HealthLimits = HealthLimits()       # the health monitor's bounds
+    limits: CommandLimits | None = None         # the vehicle's command limits (None: none);
+    #   with limits, the safe stop brakes at their max_deceleration and resumes at their
+    #   max_acceleration instead of brake_deceleration / resume_acceleration
 
     def __post_init__(self) -> None:
         if self.sync not in SYNC_MODES:
@@ -170,8 +176,12 @@ class FollowerRuntime:
         self.refs = list(config.references)
         self.dt, self.dt_ns = config.dt, dt_to_ns(config.dt)
         self.compensate = config.compensates
-        self.watchdog = ReferenceWatchdog(config.stale_timeout, config.brake_deceleration,
-                                          config.resume_acceleration)
+        limits = config.limits
+        self.limiter = CommandLimiter(limits, self.dt) if limits is not None else None
+        self.watchdog = ReferenceWatchdog(
+            config.stale_timeout,
+            config.brake_deceleration if limits is None else limits.max_deceleration,
+            config.resume_acceleration if limits is None else limits.max_acceleration)
         self.predictors = {r: ReferencePredictor(config.max_prediction) for r in self.refs}
         uplink = None if config.uplink_delay < 0 else round(config.uplink_delay * 1e9)
         self.link = LinkClock(self.dt_ns, uplink)
@@ -391,9 +401,13 @@ class FollowerRuntime:
         self.healthy_status = status
         self.learned.record(t, self.controller)
         self.checkpoint.maybe_save(self.controller, ns * 1e-9, self.log)
-        sent = self.watchdog.passthrough(self.config.command_kind, command, self.dt)
-        if not np.array_equal(sent, command):
+        kind = self.config.command_kind
+        limited = command if self.limiter is None else self.limiter.limit(kind, command)
+        sent = self.watchdog.passthrough(kind, limited, self.dt)
+        if not np.array_equal(sent, limited):
             self.controller.resync()       # rate-limited: the vehicle does not do what it said
+        if self.limiter is not None:
+            self.limiter.sent(sent)
         return self._output(ns, sent, status)
 
     def _recovers(self, ns: int) -> bool:
@@ -423,6 +437,8 @@ class FollowerRuntime:
         and say so in the status (the controller's fields those of its last healthy step: a
         faulted controller's may be non-finite)."""
         command = self.watchdog.braking(self.config.command_kind, self.dt)
+        if self.limiter is not None:
+            self.limiter.sent(command)
         if self.stepped:
             self.controller.resync()      # braking, not the controller's command
         if not fault:

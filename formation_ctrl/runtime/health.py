@@ -10,7 +10,12 @@ A follower's runtime asks the monitor after every controller step. A check trips
 * the leader-term estimate (NN: Delta_hat) exceeds ``max_estimate`` in any component;
 * speed or yaw rate (or steering) stays saturated for more than ``saturation_time`` s;
 * the heading command flips (``heading_flip``, the divergence alarm) more than ``max_flips``
-  times within ``flip_window`` s.
+  times within ``flip_window`` s;
+* the position error grew by more than ``max_error_growth * growth_window`` over the last
+  ``growth_window`` s (when ``max_error_growth`` > 0): a follower whose slot moves at most at
+  v_s (its vehicle class's envelope, :func:`formation_ctrl.vehicle_class.follower_health`) and
+  that drives towards it cannot lose ground faster than v_s; faster, it drives away (a runaway),
+  and it trips before it got far: within its class's braking distance of there it stands still.
 
 After a trip the runtime brakes the vehicle (the same safe stop as a lost leader) and reports
 ``fault`` with the reason. Once the inputs have been healthy for ``recover_time`` s (the vehicle
@@ -68,6 +73,10 @@ PARAMETERS: list[ParamSpec] = [
               "is back in normal control once its position error is below this (m)", 0.0, 1e6),
     ParamSpec("health.rejoin_time", 30.0, "a rejoin that has not come within "
               "health.rejoin_tolerance after this long (s) trips", 0.1, 1e5),
+    ParamSpec("health.max_error_growth", 0.0, "trip when the position error grew faster than "
+              "this over health.growth_window (m/s; the follower drives away from its slot: "
+              "faster than its slot can move; 0 = off)", 0.0, 1e6),
+    ParamSpec("health.growth_window", 1.0, "window of the error-growth check (s)", 0.01, 1e3),
     ParamSpec("health.snapshot_period", 1.0, "the learned state is recorded this often (s); a "
               "recovery restores the one at least this old at the trip", 0.01, 1e4),
 ]
@@ -115,6 +124,12 @@ class HealthMonitor:
         self.rejoining = np.zeros(rows, dtype=bool)
         self.rejoin_since = np.full(rows, np.nan)      # s, scenario time the rejoin began
         self.rejoin_error = np.full(rows, np.nan)      # m, the position error at its start
+        # position errors of the last growth_window s (ring, oldest at growth_next; NaN: none)
+        self.growth_steps = max(1, int(round(limits.growth_window / dt)))
+        self.error_ring = np.full((rows, self.growth_steps), np.nan)
+        self.time_ring = np.full(self.growth_steps, np.nan)   # s, the check of each column
+        self.growth_next = 0
+        self.growth = np.zeros(rows)                   # m/s, the error growth of the last check
 
     def check(self, t: float, commands: np.ndarray, status: Mapping[str, Any]) -> list[str]:
         """Check one step of every row; trip the rows that fail.
@@ -153,6 +168,7 @@ class HealthMonitor:
         self.flip_times[rows, self.flip_count[rows] % self.flip_times.shape[1]] = t
         self.flip_count[rows] += 1
         recent = np.sum(self.flip_times > t - lim.flip_window, axis=1)
+        self._note_growth(t, err)
         checked = est if est.size else np.zeros((self.rows, 0))
         for i in np.flatnonzero(self._suspect(cmd, err, checked, seen_before, recent)):
             reasons[i] = self._reason(i, cmd[i], err[i],
@@ -165,6 +181,21 @@ class HealthMonitor:
                               f"{lim.rejoin_tolerance:g} m after {lim.rejoin_time:g} s")
                 self.trip(i, reasons[i])
         return reasons
+
+    def _note_growth(self, t: float, err: np.ndarray) -> None:
+        """The error growth rate (m/s) since the check growth_window s ago (the time elapsed
+        since, not the number of checks: checks skipped while braking or paused do not
+        compress it), then store ``err`` at ``t``."""
+        if self.limits.max_error_growth <= 0:
+            return
+        old, t_old = self.error_ring[:, self.growth_next], self.time_ring[self.growth_next]
+        elapsed = t - t_old if np.isfinite(t_old) else np.nan
+        with np.errstate(invalid="ignore"):
+            self.growth = np.where(np.isfinite(old) & np.isfinite(err) & (elapsed > 0),
+                                   (err - old) / elapsed, 0.0)
+        self.error_ring[:, self.growth_next] = err
+        self.time_ring[self.growth_next] = t
+        self.growth_next = (self.growth_next + 1) % self.growth_steps
 
     def start_rejoin(self, i: int, t: float) -> None:
         """Row ``i``'s controller takes over again at scenario time ``t`` (s) after a trip or
@@ -205,6 +236,8 @@ class HealthMonitor:
                 bad |= est_seen & ~(np.abs(est).max(axis=1) <= lim.max_estimate)
         bad |= self.saturated_steps * self.dt > lim.saturation_time
         bad |= recent_flips > lim.max_flips
+        if lim.max_error_growth > 0:
+            bad |= self.growth > lim.max_error_growth
         return bad
 
     def _reason(self, i: int, cmd: np.ndarray, err: float, est: np.ndarray, flips: int) -> str:
@@ -224,6 +257,10 @@ class HealthMonitor:
             return f"saturated for more than {lim.saturation_time:g} s"
         if flips > lim.max_flips:
             return f"{flips} heading flips within {lim.flip_window:g} s"
+        if lim.max_error_growth > 0 and self.growth[i] > lim.max_error_growth:
+            return (f"position error growing at {self.growth[i]:.3g} m/s over "
+                    f"{lim.growth_window:g} s, faster than its slot can move "
+                    f"({lim.max_error_growth:.3g} m/s): driving away")
         return ""
 
     def trip(self, i: int, reason: str) -> None:
@@ -259,6 +296,7 @@ class HealthMonitor:
         self.tripped[i], self.reason[i], self.healthy_since[i] = False, "", None
         self.flip_times[i] = -np.inf
         self.flip_count[i] = 0
+        self.error_ring[i] = np.nan
         self.estimate_seen[i] = False
         self.start_rejoin(i, t)
 

@@ -2,7 +2,7 @@
 
 A follower whose reference pose (leader, or a virtual leader) is older than ``timeout`` seconds
 relative to its own pose stops using the controller and brakes: the commanded surge speed ramps
-down at ``brake_decel`` m/s² to 0 and the turn rate is zeroed (car: drive deceleration, straight
+down at ``brake_decel`` m/s² to 0 (from either side: a reversing vehicle brakes too) and the turn rate is zeroed (car: drive deceleration, straight
 wheels; fully actuated body: no force). Braking starts on the first own pose after the timeout, so
 within ``timeout + dt`` of the last good reference (default 0.3 s + one step, inside the 0.5 s
 bound). When the reference returns, the controller takes over again and its speed command is
@@ -39,7 +39,8 @@ class ReferenceWatchdog:
         last = np.zeros(6) if self.last is None else self.last
         cmd = np.zeros(6)
         if kind == "twist":
-            cmd[0] = max(0.0, last[0] - self.brake_decel * dt)
+            step = self.brake_decel * dt            # towards 0 from either side (reverse)
+            cmd[0] = max(0.0, last[0] - step) if last[0] >= 0 else min(0.0, last[0] + step)
         elif kind == "drive":
             cmd[0] = -self.brake_decel if self._moving else 0.0
         self.stale = True

@@ -162,7 +162,7 @@ def recorder_completion(setup: Setup, mode: str) -> dict[str, Any]:
 def follower_params(setup: Setup, name: str, mode: str, qos: str = "reliable",
                     checkpoint_dir: Path | None = None) -> dict[str, Any]:
     """ROS parameters of follower ``name``: its controller's, plus the run's wiring and timing."""
-    params = dict(setup.controller_params(name))
+    params = {**setup.controller_params(name), **setup.runtime_params}
     params.update(scheme=setup.scenario["scheme"], references=list(setup.reference_names),
                   command_kind=setup.command_kind,
                   t_start=float(setup.t_start), sync="exact" if mode == "lockstep" else "latest",
