@@ -432,7 +432,7 @@ def world_leader(scenario: Mapping[str, Any], dt: float, t_start: float, t_end: 
     if not isinstance(section, Mapping):
         raise field_error("leader", "missing or not a mapping")
     try:
-        traj, t_end = scenario_leader(section, dt, t_start, t_end)
+        traj, t_end = scenario_leader(section, dt, t_start, t_end, scenario)
     except ScenarioError:
         raise
     except ValueError as exc:
@@ -441,34 +441,52 @@ def world_leader(scenario: Mapping[str, Any], dt: float, t_start: float, t_end: 
     return str(section.get("name", "leader")), traj, t_end
 
 
-def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end: float
+def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end: float,
+                    scenario: Mapping[str, Any] | None = None
                     ) -> tuple[LeaderTrajectory, float]:
     """The leader trajectory of a scenario ``leader`` section and the run's end time (s).
 
     With ``recording``: :func:`recorded_trajectory` of :func:`load_recording` over the span
     up to ``t_end``, started at ``leader.initial`` {x, y, psi}, and ``t_end`` clipped to the
-    recording's last sample. Without: :func:`sim_world.leader_model.leader_trajectory` of the
-    section, ``t_end`` unchanged.
+    recording's last sample. With ``regime`` (and the ``scenario``'s ``vehicle_class``): the
+    class's model leader (:func:`sim_world.class_scenarios.model_leader`), replayed the same
+    way. Without either: :func:`sim_world.leader_model.leader_trajectory` of the section,
+    ``t_end`` unchanged.
 
     Raises:
         ScenarioError: naming the field (``leader.recording`` for a recording's problems).
     """
-    model = {k: v for k, v in section.items() if k not in ("name", "recording")}
-    if "recording" not in section:
+    model = {k: v for k, v in section.items() if k not in ("name", "recording", "regime")}
+    if "recording" not in section and "regime" not in section:
         return leader_trajectory(model, dt, t_end), t_end
+    start = leader_config(model)["initial"]
+    initial = (start["x"], start["y"], start["psi"])
+    if "recording" not in section:
+        from sim_world.class_scenarios import model_leader, scenario_class
+        cls = scenario_class(scenario or {})
+        if cls is None:
+            raise field_error("leader.regime", "a model leader of a class needs the scenario's "
+                              "vehicle_class")
+        traj = recorded_trajectory(model_leader(cls, section["regime"]), initial, dt,
+                                   cls.max_extrapolation)
+        return traj, _recorded_end(traj, t_start, t_end)
     rec_cfg = recording_config(section["recording"])
     extrapolate = rec_cfg.pop("extrapolate")
-    start = leader_config(model)["initial"]
     try:
-        traj = recorded_trajectory(load_recording(**rec_cfg, span=t_end),
-                                   (start["x"], start["y"], start["psi"]), dt, extrapolate)
+        traj = recorded_trajectory(load_recording(**rec_cfg, span=t_end), initial, dt,
+                                   extrapolate)
     except RecordingError as err:
         raise field_error("leader.recording", str(err)) from None
+    return traj, _recorded_end(traj, t_start, t_end)
+
+
+def _recorded_end(traj: RecordedTrajectory, t_start: float, t_end: float) -> float:
+    """The run's end (s): ``t_end`` clipped to the replayed leader's last sample."""
     end = min(t_end, float(traj.t[-1]))
     if end <= max(t_start, 0.0):
         raise field_error("leader.recording", f"the recording ({traj.t[-1]:.3f} s) ends before "
                           f"the run starts (t_start = {t_start} s)")
-    return traj, end
+    return end
 
 
 def recording_overrides(scenario: Mapping[str, Any], bag: str | Path, topic: str | None,

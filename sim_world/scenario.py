@@ -35,7 +35,7 @@ MAX_YAML_DEPTH = 64               # nesting depth of mappings and lists
 MAX_STEPS = 2_000_000             # (t_end - t_start) / dt: 5.5 h at 10 ms
 # Top-level keys every scenario may have besides its scheme's sections (Scheme.scenario_sections)
 GENERIC_KEYS = ("name", "scheme", "description", "dt", "t_start", "t_end", "thresholds",
-                "faults")
+                "faults", "vehicle_class")
 # A vehicle name is one ROS name token: it becomes a namespace (/<name>/pose)
 VEHICLE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 # top-level field -> (type, check, meaning)

@@ -18,6 +18,9 @@ Scenario sections (see ``scenarios/consensus_line.yaml``):
 * ``graph``: ``chain`` (default: each follower listens to the previous and next one of the
   list), ``complete``, ``none`` (leader tracking only) or ``explicit`` (each follower's
   ``neighbors`` list).
+* ``vehicle_class`` (optional, :mod:`sim_world.class_scenarios`): gains scaled to the class
+  (:func:`class_parameters`; ``overrides`` still win), its limits and health bounds in every
+  follower's runtime, and ``leader: {regime: ...}`` its model leader.
 * ``controller``: ``overrides`` (names of
   :data:`formation_ctrl.schemes.consensus.controller.PARAMETERS`, applied to every follower).
   The scheme has no presets.
@@ -33,6 +36,8 @@ import numpy as np
 from formation_ctrl.params import ParameterError
 from formation_ctrl.schemes.consensus import SCHEME
 from formation_ctrl.schemes.consensus.controller import PARAMETERS, controller_from_params, resolve_params
+from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
+from sim_world.class_scenarios import runtime_params, scenario_class
 from sim_world.recorded_leader import world_leader
 from sim_world.scenario_fields import field_error as _err
 from sim_world.scenario_fields import finite_number as _num
@@ -92,6 +97,28 @@ def _initial_state(leader: np.ndarray, init: Mapping[str, Any], field: str) -> n
                      leader[2] + _num(init.get("heading", 0.0), field + ".heading")])
 
 
+_DEFAULTS = {s.name: s.default for s in PARAMETERS}
+REFERENCE_SPACING = 2.0     # m: consensus_line's followers 2 m behind a 1 m/s car (the design)
+REFERENCE_SPEED = 1.0       # m/s
+
+
+def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
+    """Parameters of followers of class ``cls`` with slots ``spacing`` (m) behind the leader,
+    scaled from the ``consensus_line`` design (2 m behind a 1 m/s car, tau 2 s) by the rule of
+    :func:`formation_ctrl.vehicle_class.gain_scaling`: the gains (1/s) by tau_ref / tau, the
+    feed-forward filter (s) by tau / tau_ref, the projection distance (m) by the spacing ratio;
+    the class's follower speed and yaw-rate limits."""
+    tau = gain_scaling(cls, spacing).time_constant
+    ratio = (REFERENCE_SPACING / REFERENCE_SPEED) / tau
+    return {"gain.consensus": _DEFAULTS["gain.consensus"] * ratio,
+            "gain.leader": _DEFAULTS["gain.leader"] * ratio,
+            "feedforward.time_constant": _DEFAULTS["feedforward.time_constant"] / ratio,
+            "projection_distance": _DEFAULTS["projection_distance"] * spacing
+            / REFERENCE_SPACING,
+            "limits.speed": cls.follower_max_speed(),
+            "limits.yaw_rate": cls.follower_max_yaw_rate()}
+
+
 def _overrides(scenario: Mapping[str, Any], preset: str | None) -> dict[str, Any]:
     ctrl = scenario.get("controller", {}) or {}
     if preset or ctrl.get("preset"):
@@ -119,6 +146,10 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     names, offsets = _followers(scenario, leader_name)
     neighbors = neighbor_lists(scenario, names)
     overrides = _overrides(scenario, preset)
+    cls = scenario_class(scenario)
+    if cls is not None:
+        spacing = float(np.min(np.abs(offsets[:, 0])))
+        overrides = {**class_parameters(cls, spacing), **overrides}
     leader0 = traj.sample(t_start)[0]
     init = np.array([_initial_state(leader0, f.get("initial", {}), f"followers.{i}.initial")
                      for i, f in enumerate(scenario["followers"])])
@@ -146,4 +177,5 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                  make_controller=lambda n: controller_from_params(controller_params(n)),
                  controller_params=controller_params, leader_trajectory=traj,
                  extra={"initial_states": init, "offsets": dict(zip(names, offsets)),
-                        "neighbors": neighbors})
+                        "neighbors": neighbors},
+                 runtime_params=runtime_params(cls, offsets) if cls else {})

@@ -19,6 +19,9 @@ Scenario sections (see ``scenarios/v_shape.yaml``):
   the leader's heading (rad).
 * ``controller``: ``preset`` (default preset of the run) and ``overrides`` (parameter names of
   :data:`formation_ctrl.schemes.nn_leader_follower.controller.PARAMETERS`, applied to every follower).
+* ``vehicle_class`` (optional, :mod:`sim_world.class_scenarios`): the gains scaled to the
+  class (:func:`class_parameters`; ``overrides`` still win), its limits and health bounds in
+  every follower's runtime, and ``leader: {regime: ...}`` its model leader.
 
 ``preinit.time`` is set to ``-t_start`` (0 when t_start >= 0).
 """
@@ -40,6 +43,8 @@ from formation_ctrl.schemes.nn_leader_follower.controller import (
     resolve_params,
 )
 from formation_ctrl.schemes.nn_leader_follower.geometry import v_shape_specs
+from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
+from sim_world.class_scenarios import runtime_params, scenario_class
 from sim_world.recorded_leader import world_leader
 from sim_world.scenario_fields import field_error as _err
 from sim_world.scenario_fields import finite_number as _num
@@ -78,6 +83,40 @@ def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[
 
 
 SPECS = {p.name: p for p in PARAMETERS}
+
+
+HOLD_FRACTION = 0.01    # of the class's top speed: below, the heading command is held (at rest)
+
+
+def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
+    """The controller parameters of followers of class ``cls`` with f1 ``spacing`` (m) behind
+    the leader, scaled from the seeds' car by :func:`formation_ctrl.vehicle_class.
+    gain_scaling`: rate gains by tau_ref / tau (k1), time constants by tau / tau_ref (the
+    command filter; the yaw differentiation by the heading time constant), lengths by the
+    spacing ratio (NN distance scale, distance clamp), speeds by the top-speed ratio (NN speed
+    scale, estimator density); the class's follower speed and yaw-rate limits and its pose
+    noise (the estimator's start value); the heading is held below HOLD_FRACTION of the top
+    speed (a follower at its slot behind a standing leader does not turn on the noise)."""
+    g = gain_scaling(cls, spacing)
+    length = spacing / 10.0
+    return {"gain.k1": g.gain(SPECS["gain.k1"].default),
+            "filter.command_time_constant": g.time(SPECS["filter.command_time_constant"].default),
+            "filter.yaw_time_constant": SPECS["filter.yaw_time_constant"].default
+            * g.heading_time_constant / g.reference_time_constant,
+            "nn.input_scale_distance": 20.0 * length, "nn.input_scale_cbar": g.speed(30.0),
+            "limits.distance_min": SPECS["limits.distance_min"].default * length,
+            "limits.speed_max": cls.follower_max_speed(),
+            "limits.yaw_rate_max": cls.follower_max_yaw_rate(),
+            "limits.speed_hold": HOLD_FRACTION * cls.max_speed,
+            "estimator.position_noise": max(cls.pose_noise_position, 1e-4),
+            "estimator.yaw_noise": max(cls.pose_noise_yaw, 1e-5),
+            "estimator.position_density": g.speed(SPECS["estimator.position_density"].default)}
+
+
+def slot_offsets(specs: list[tuple[float, float]]) -> np.ndarray:
+    """Body-frame offsets ``(n, 2)`` (m) of distance-bearing slots (d, phi)."""
+    d, phi = np.asarray(specs, float).T
+    return np.column_stack([-d * np.cos(phi), -d * np.sin(phi)])
 
 
 def _spec_value(param: str, value: Any, field: str) -> float:
@@ -139,7 +178,10 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     preset = preset or ctrl.get("preset", "literal")
     if not isinstance(preset, str) or preset not in PRESETS:
         raise _err("controller.preset", f"{preset!r} is not one of {', '.join(PRESETS)}")
+    cls = scenario_class(scenario)
     overrides = dict(_mapping(ctrl.get("overrides"), "controller.overrides", {}))
+    if cls is not None:
+        overrides = {**class_parameters(cls, min(d for d, _ in specs)), **overrides}
     bad = sorted(set(overrides) - PARAM_NAMES)
     if bad:
         raise _err("controller.overrides", f"unknown parameter(s) {', '.join(bad)}")
@@ -171,4 +213,5 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                  follower_names=names, reference_names=[leader_name], make_world=make_world,
                  make_controller=make_controller, controller_params=controller_params,
                  preset=preset, leader_trajectory=traj,
-                 extra={"specs": by_name, "initial_states": init})
+                 extra={"specs": by_name, "initial_states": init},
+                 runtime_params=runtime_params(cls, slot_offsets(specs)) if cls else {})

@@ -1,0 +1,92 @@
+"""Scenarios of a vehicle class: the top-level ``vehicle_class`` field, the class's model
+leader and what every follower of the class gets (ROS-free).
+
+A scenario with ``vehicle_class: NAME|FILE`` (:func:`formation_ctrl.vehicle_class.
+load_vehicle_class`) is a formation of vehicles of that class:
+
+* its leader may be the class's **model leader**: ``leader: {regime: REGIME}`` drives one of
+  the synthetic regimes of :mod:`sim_world.leader_recordings` (``drive``: every regime the class
+  has, in one run), noise-free at the class's highest pose rate, replayed like a recording (no
+  bag needed). ``formation-run --leader-bag`` replaces it with a recording of the class;
+* every follower's runtime gets the class (:func:`runtime_params`): its command limits and safe
+  stop (:mod:`formation_ctrl.runtime.limits`) and the class's health bounds
+  (:func:`formation_ctrl.vehicle_class.follower_health`) for its slots;
+* the scheme's world builder derives its gains from the class by the rule of
+  :func:`formation_ctrl.vehicle_class.gain_scaling` (see each builder).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from formation_ctrl.runtime.health import HealthLimits
+from formation_ctrl.vehicle_class import (
+    VehicleClass,
+    VehicleClassError,
+    follower_health,
+    gain_scaling,
+    load_vehicle_class,
+)
+from sim_world.leader_recordings import REGIMES, RecordingSpecError, make_recording
+from sim_world.scenario_fields import field_error
+
+SATURATION_TIME = HealthLimits().saturation_time    # s, the seeds' car's
+
+
+def scenario_class(scenario: Mapping[str, Any]) -> VehicleClass | None:
+    """The scenario's ``vehicle_class`` (None when it has none).
+
+    Raises:
+        ScenarioError: naming the field (unknown class, invalid class file).
+    """
+    name = scenario.get("vehicle_class")
+    if name is None:
+        return None
+    if not isinstance(name, str) or not name:
+        raise field_error("vehicle_class", f"expected a class name or file, got {name!r}")
+    try:
+        return load_vehicle_class(name)
+    except VehicleClassError as err:
+        raise field_error("vehicle_class", str(err)) from None
+
+
+def class_reference(cls: VehicleClass) -> str:
+    """How the followers' ``vehicle_class`` parameter names the class: the shipped name, or
+    the file it was read from."""
+    try:
+        shipped = load_vehicle_class(cls.name)
+    except VehicleClassError:
+        shipped = None
+    return cls.name if shipped == cls else cls.source
+
+
+def runtime_params(cls: VehicleClass, slots: np.ndarray) -> dict[str, Any]:
+    """The follower runtime's parameters for followers of class ``cls`` at body-frame slots
+    ``slots`` ``(n, 2)`` (m) of the leader: the class and its health bounds, the saturation
+    time scaled by the class's time constant like the gains (a slot that moves faster than the
+    follower, behind a robot turning in place, keeps it saturated that long)."""
+    scale = gain_scaling(cls, float(np.min(np.hypot(*np.asarray(slots, float).T))))
+    return {"vehicle_class": class_reference(cls), **follower_health(cls, slots),
+            "health.saturation_time": scale.time(SATURATION_TIME)}
+
+
+def model_leader(cls: VehicleClass, regime: Any):
+    """The class's model leader: regime ``regime`` noise-free at the class's highest pose rate,
+    as a :class:`sim_world.recorded_leader.Recording` (replayed like one).
+
+    Raises:
+        ScenarioError: naming ``leader.regime`` (unknown, or impossible for the class).
+    """
+    from sim_world.recorded_leader import Recording
+
+    if not isinstance(regime, str) or regime not in REGIMES:
+        raise field_error("leader.regime", f"{regime!r} is not one of {', '.join(REGIMES)}")
+    try:
+        rec = make_recording(cls, regime, rate=cls.pose_rate[1], noise=(0.0, 0.0), jitter=0.0)
+    except RecordingSpecError as err:
+        raise field_error("leader.regime", str(err)) from None
+    return Recording(bag=f"<model leader of class {cls.name}>", topic=regime,
+                     msgtype="model", frame="map", child_frame="", stamp0_ns=0,
+                     t_ns=np.round(rec.t * 1e9).astype(np.int64), pose=rec.pose.copy())
