@@ -69,8 +69,8 @@ from formation_ctrl.runtime.health import PARAMETERS as HEALTH_PARAMETERS
 from formation_ctrl.runtime.health import HealthLimits
 from formation_ctrl.runtime.limits import PARAMETERS as LIMIT_PARAMETERS
 from formation_ctrl.runtime.limits import CommandLimits
-from formation_ctrl.vehicle_class import VehicleClassError
 from formation_ctrl.schemes import SchemeError, get_scheme, scheme_names
+from formation_ctrl.vehicle_class import VehicleClassError
 from msg_defs.msg import FollowerStatus
 
 USAGE = ("usage: follower [--vehicles f1,f2,... [--batched]] --ros-args [-r __ns:=/f1] "

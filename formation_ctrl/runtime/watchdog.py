@@ -2,7 +2,8 @@
 
 A follower whose reference pose (leader, or a virtual leader) is older than ``timeout`` seconds
 relative to its own pose stops using the controller and brakes: the commanded surge speed ramps
-down at ``brake_decel`` m/s² to 0 (from either side: a reversing vehicle brakes too) and the turn rate is zeroed (car: drive deceleration, straight
+down at ``brake_decel`` m/s² to 0 (from either side: a reversing vehicle brakes too) and the
+turn rate is zeroed (car: drive deceleration, straight
 wheels; fully actuated body: no force). Braking starts on the first own pose after the timeout, so
 within ``timeout + dt`` of the last good reference (default 0.3 s + one step, inside the 0.5 s
 bound). When the reference returns, the controller takes over again and its speed command is

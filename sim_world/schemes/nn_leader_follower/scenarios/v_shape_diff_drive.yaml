@@ -4,17 +4,17 @@ scheme: nn_leader_follower
 vehicle_class: diff_drive   # limits, safe stop, health bounds and gains of every follower
 description: >-
   Three differential-drive followers keep a V (f1 1.0 m behind the leader, f2/f3 0.7 m behind
-  f1 on the 45 deg rear diagonals) behind the diff_drive model leader: from rest, a curve, a 90
-  deg corner at 0.5 m/s, a stop, 8 s standing, a turn in place, creeping, backing up,
-  stop-and-go, a final run (the class's 'drive' regime, 50 Hz poses). NN adaptive
+  f1 on the 45 deg rear diagonals) behind the diff_drive model leader: it stands 3 s, then accelerates
+  to 0.5 m/s on a gentle curve (the class's 'start_from_rest' regime, 50 Hz poses; the other
+  regimes: formation-run --leader-bag, docs/vehicle_classes.md). NN adaptive
   leader-follower control, gains scaled to the class; 0.5 s warm-up behind the standing leader.
 dt: 0.02          # s, control step and world step (50 Hz: the class's fastest odometry)
 t_start: -0.5     # s, NN pre-initialisation at the leader's speed at t = 0 (at rest)
-t_end: 60.0       # s
+t_end: 30.0       # s
 
 leader:
   name: leader
-  regime: drive                                   # the class's model leader
+  regime: start_from_rest                         # the class's model leader
   initial: {x: 0.0, y: 0.0, psi: 0.0}             # at t = 0 (m, m, rad)
 
 formation:
@@ -29,4 +29,4 @@ followers:          # at their slots, at rest, facing the leader's heading
 
 controller:
   preset: precise
-  overrides: {}
+  overrides: {nn.F: 0.0, nn.G: 0.0}   # adaptation off: the leader's estimated motion fed forward (the NN winds up behind the class's leaders)
