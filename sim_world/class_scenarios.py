@@ -72,21 +72,18 @@ def runtime_params(cls: VehicleClass, slots: np.ndarray) -> dict[str, Any]:
             "health.saturation_time": scale.time(SATURATION_TIME)}
 
 
-def model_leader(cls: VehicleClass, regime: Any):
+def model_leader(cls: VehicleClass, regime: Any) -> tuple[np.ndarray, np.ndarray]:
     """The class's model leader: regime ``regime`` noise-free at the class's highest pose rate,
-    as a :class:`sim_world.recorded_leader.Recording` (replayed like one).
+    as the stamps ``(N,)`` (ns from its start) and planar poses ``(N, 3)`` [x, y, psi] of a
+    pose stream (:mod:`sim_world.recorded_leader` replays it like a recording).
 
     Raises:
         ScenarioError: naming ``leader.regime`` (unknown, or impossible for the class).
     """
-    from sim_world.recorded_leader import Recording
-
     if not isinstance(regime, str) or regime not in REGIMES:
         raise field_error("leader.regime", f"{regime!r} is not one of {', '.join(REGIMES)}")
     try:
         rec = make_recording(cls, regime, rate=cls.pose_rate[1], noise=(0.0, 0.0), jitter=0.0)
     except RecordingSpecError as err:
         raise field_error("leader.regime", str(err)) from None
-    return Recording(bag=f"<model leader of class {cls.name}>", topic=regime,
-                     msgtype="model", frame="map", child_frame="", stamp0_ns=0,
-                     t_ns=np.round(rec.t * 1e9).astype(np.int64), pose=rec.pose.copy())
+    return np.round(rec.t * 1e9).astype(np.int64), rec.pose.copy()

@@ -38,6 +38,7 @@ import numpy as np
 
 from formation_ctrl import bag as bagmod
 from formation_ctrl.stamps import stamp_of
+from sim_world.class_scenarios import model_leader, scenario_class
 from sim_world.leader_model import LeaderTrajectory, leader_config, leader_trajectory
 from sim_world.recording_gaps import (
     MAX_EXTRAPOLATION,
@@ -462,13 +463,15 @@ def scenario_leader(section: Mapping[str, Any], dt: float, t_start: float, t_end
     start = leader_config(model)["initial"]
     initial = (start["x"], start["y"], start["psi"])
     if "recording" not in section:
-        from sim_world.class_scenarios import model_leader, scenario_class
         cls = scenario_class(scenario or {})
         if cls is None:
             raise field_error("leader.regime", "a model leader of a class needs the scenario's "
                               "vehicle_class")
-        traj = recorded_trajectory(model_leader(cls, section["regime"]), initial, dt,
-                                   cls.max_extrapolation)
+        t_ns, pose = model_leader(cls, section["regime"])
+        rec = Recording(bag=f"<model leader of class {cls.name}>", topic=section["regime"],
+                        msgtype="model", frame="map", child_frame="", stamp0_ns=0, t_ns=t_ns,
+                        pose=pose)
+        traj = recorded_trajectory(rec, initial, dt, cls.max_extrapolation)
         return traj, _recorded_end(traj, t_start, t_end)
     rec_cfg = recording_config(section["recording"])
     extrapolate = rec_cfg.pop("extrapolate")

@@ -49,6 +49,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
       "sim_world.vehicles", "sim_world.leader_model", "sim_world.recorded_leader",
       "sim_world.range_sensor", "sim_world.stepping", "sim_world.offline", "sim_world.pose_faults",
       "sim_world.recording_motion", "sim_world.recording_gaps", "sim_world.leader_recordings",
+      "sim_world.class_scenarios",
       "sim_world.monte_carlo", "sim_world.monte_carlo.config", "sim_world.monte_carlo.variants",
       "sim_world.monte_carlo.hooks", "sim_world.monte_carlo.metrics",
       "sim_world.monte_carlo.memory", "sim_world.monte_carlo.worker_group")),
