@@ -373,7 +373,7 @@ class NNAdaptiveBatch:
         psi_bar = np.where(hold, self.psi_bar, now.heading)
         now.heading = psi_bar
         u_raw, r_raw = pl.command(now, own, self.psi_f, self.f_d, fdd, k_n, delta_nn, self.d_min,
-                                  self.dt, self.td, self.r_max)
+                                  self.dt, self.td, self.r_max, hold)
         return u_raw, r_raw, now.cbar, psi_bar, hold, now.delta_ff + delta_nn
 
     @property

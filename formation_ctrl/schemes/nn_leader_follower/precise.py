@@ -185,8 +185,12 @@ class PrecisionLayer:
 
     def command(self, now: LawPoint, own: np.ndarray, heading: np.ndarray, f_d: np.ndarray,
                 fd_dot: np.ndarray, k_n: np.ndarray, delta_nn: np.ndarray, d_min: float,
-                dt: float, td: float, r_max: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(u_raw, r_raw)``: speed aimed at mid-step, yaw rate with the lag inverse."""
+                dt: float, td: float, r_max: float, hold: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """``(u_raw, r_raw)``: speed aimed at mid-step, yaw rate with the lag inverse. The rows
+        of ``hold`` ``(B,)`` (their heading command held: the law's velocity is too small to
+        have a direction) get no heading-rate feed-forward: the half-step heading of a
+        near-zero velocity is noise, and fed forward it spins a follower at rest."""
         if not (self.mid_step or self.heading_rate):
             return now.speed, wrap(now.heading - heading) / td
         tau = 0.5 * dt
@@ -201,6 +205,8 @@ class PrecisionLayer:
         u_raw = half.speed if self.mid_step else now.speed
         self.rate_ff = (2.0 * wrap(half.heading - now.heading) / dt if self.heading_rate
                         else np.zeros_like(r_lag))
+        if hold is not None and hold.any():
+            self.rate_ff = np.where(hold, 0.0, self.rate_ff)
         return u_raw, r_lag + self.rate_ff
 
 
