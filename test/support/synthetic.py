@@ -22,6 +22,7 @@ class _SyntheticSetup:
     spec_kind = "distance_bearing"
     command_kind = "twist"
     preset = "synthetic"
+    runtime_params: dict[str, Any] = {}     # no vehicle class: the runtime's defaults
 
     def __init__(self, dt: float, t_start: float, n_steps: int, followers: list[str],
                  specs: list[tuple[float, float]]) -> None:

@@ -257,7 +257,7 @@ class NNAdaptiveBatch:
             u_raw = np.hypot(c1, c2)
             psi_bar = wrap(np.arctan2(c2, c1) + gamma)
             hold = u_raw < self.u_hold
-            psi_bar = np.where(hold, self.psi_bar, psi_bar)
+            u_raw, psi_bar = self._slot_hold(hold, cbar, gamma, psi, lpsi, u_raw, psi_bar)
             r_raw = wrap(psi_bar - self.psi_f) / self.td
         else:
             u_raw, r_raw, cbar, psi_bar, hold, dhat = self._precise_command(
@@ -361,6 +361,24 @@ class NNAdaptiveBatch:
         self.rejoining &= speed > REJOIN_SPEED
         limit = np.where(self.rejoining, REJOIN_SPEED / np.maximum(speed, 1e-12), 1.0)
         return fdd * np.minimum(limit, 1.0)[:, None]
+    def _slot_hold(self, hold: np.ndarray, cbar: np.ndarray, gamma: np.ndarray,
+                   psi: np.ndarray, leader_psi: np.ndarray, u_raw: np.ndarray,
+                   psi_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Surge (m/s) and heading command (rad) ``(B,)`` with the rows of ``hold`` (the law's
+        velocity ``cbar`` (B, 2), LOS frame at LOS angle ``gamma``, below
+        ``limits.speed_hold``: too slow to have a meaningful direction) holding their slot:
+        the heading command is the leader's heading ``leader_psi`` (a rigid slot's, and the
+        one to start from), the surge the law's velocity along the own heading ``psi`` when
+        that exceeds half the hold speed, else zero (no turning on pose noise behind a standing
+        or creeping leader, no creep on rectified noise). Other rows: ``u_raw``,
+        ``psi_bar``."""
+        if not hold.any():
+            return u_raw, psi_bar
+        ang = gamma - psi
+        along = cbar[:, 0] * np.cos(ang) - cbar[:, 1] * np.sin(ang)
+        u = np.where(along > 0.5 * self.u_hold, along, 0.0)
+        return np.where(hold, u, u_raw), np.where(hold, leader_psi, psi_bar)
+
     def _precise_command(self, leader: np.ndarray, own: np.ndarray, fdd: np.ndarray,
                          k_n: np.ndarray, delta_nn: np.ndarray) -> tuple[np.ndarray, ...]:
         """Law with the leader-motion feed-forward (:mod:`.precise`): ``(u_raw, r_raw, cbar,
@@ -369,11 +387,20 @@ class NNAdaptiveBatch:
         m = pl.motion
         now = evaluate_law(leader[:, 0:2], leader[:, 2], m.velocity, m.yaw_rate, own[:, 0:2],
                            self.f_d, fdd, k_n, delta_nn, self.d_min)
-        hold = now.speed < self.u_hold
-        psi_bar = np.where(hold, self.psi_bar, now.heading)
+        # the slot is also held behind a leader estimated slower than the hold speed (standing,
+        # stopping, creeping, turning in place: c_bar's direction comes from errors of a few cm
+        # and would turn a follower ahead of its slot around)
+        # (where the estimate is ready: an unready one reads as a leader at rest)
+        hold = (now.speed < self.u_hold) | (pl.ready & (np.hypot(m.velocity[:, 0],
+                                                                 m.velocity[:, 1])
+                                                        < self.u_hold))
+        u_hold, psi_bar = self._slot_hold(hold, now.cbar, now.gamma, own[:, 2], leader[:, 2],
+                                          now.speed, now.heading)
         now.heading = psi_bar
         u_raw, r_raw = pl.command(now, own, self.psi_f, self.f_d, fdd, k_n, delta_nn, self.d_min,
                                   self.dt, self.td, self.r_max, hold)
+        if hold.any():
+            u_raw = np.where(hold, u_hold, u_raw)
         return u_raw, r_raw, now.cbar, psi_bar, hold, now.delta_ff + delta_nn
 
     @property

@@ -85,7 +85,7 @@ def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[
 SPECS = {p.name: p for p in PARAMETERS}
 
 
-HOLD_FRACTION = 0.01    # of the class's top speed: below, the heading command is held (at rest)
+HOLD_FRACTION = 0.2     # of the class's top speed: below ("not moving"), the slot is held
 
 
 def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
@@ -95,8 +95,9 @@ def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
     command filter; the yaw differentiation by the heading time constant), lengths by the
     spacing ratio (NN distance scale, distance clamp), speeds by the top-speed ratio (NN speed
     scale, estimator density); the class's follower speed and yaw-rate limits and its pose
-    noise (the estimator's start value); the heading is held below HOLD_FRACTION of the top
-    speed (a follower at its slot behind a standing leader does not turn on the noise)."""
+    noise (the estimator's start value); the slot is held (heading = the leader's, surge along
+    the own heading) below HOLD_FRACTION of the top speed: a follower behind a standing,
+    creeping or slowly starting leader does not turn on the pose noise."""
     g = gain_scaling(cls, spacing)
     length = spacing / 10.0
     return {"gain.k1": g.gain(SPECS["gain.k1"].default),
