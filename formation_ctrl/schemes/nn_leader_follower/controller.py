@@ -21,12 +21,13 @@ Decisions where the spec is silent (control-engineering choices):
     mid-run) warms up the same way for ``preinit.time`` from its first step (decision: without
     it a fresh, untrained NN falls behind a 25 m/s leader, spec §14 variant G), and then closes
     in on f_c at no more than REJOIN_SPEED (below).
-  * Slot hold: below ``limits.speed_hold`` (|c̄|, or with ``feedforward.leader`` the leader's
-    estimated speed) c̄ has no meaningful direction (errors of a few cm, pose noise): the
-    heading command is the leader's heading and the surge c̄'s component along the own
-    heading (zero below half the hold speed). A unicycle behind a standing, creeping or
-    in-place turning leader neither turns on the noise nor turns around when a little ahead
-    of its slot. The default hold speed (1e-6 m/s) never acts behind the seeds' cars.
+  * Below ``limits.speed_hold`` (|c̄|) the heading command is held at its last value. With
+    ``feedforward.leader`` (preset ``precise``) this is a slot hold: below the hold speed (|c̄|
+    or the leader's estimated speed) c̄ has no meaningful direction (errors of a few cm, pose
+    noise), so the heading command is the leader's heading and the surge c̄'s component along
+    the own heading (zero below half the hold speed): a unicycle behind a standing, creeping
+    or in-place turning leader neither turns on the noise nor turns around when a little
+    ahead of its slot. The default hold speed (1e-6 m/s) never acts behind the seeds' cars.
   * ``heading_flip`` (divergence alarm, §14) is c̄_1 <= 0 on a step whose slot is not held;
     the zero command of the very first step is not a flip.
   * ``k_N = k1`` for the baselines (true_delta uses law [5.9] with k = k1; no_nn uses Δ̂ = 0).

@@ -257,7 +257,7 @@ class NNAdaptiveBatch:
             u_raw = np.hypot(c1, c2)
             psi_bar = wrap(np.arctan2(c2, c1) + gamma)
             hold = u_raw < self.u_hold
-            u_raw, psi_bar = self._slot_hold(hold, cbar, gamma, psi, lpsi, u_raw, psi_bar)
+            psi_bar = np.where(hold, self.psi_bar, psi_bar)
             r_raw = wrap(psi_bar - self.psi_f) / self.td
         else:
             u_raw, r_raw, cbar, psi_bar, hold, dhat = self._precise_command(

@@ -58,9 +58,10 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED, runtime=True),
     ParamSpec("limits.yaw_rate_max", 1.0, "yaw-rate clamp |r| (rad/s)", 1e-6, 1e3, runtime=True),
     ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3, runtime=True),
-    ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the follower holds its slot: "
-              "heading command = the leader's heading, surge = c_bar along the own heading "
-              "(zero below half of this)",
+    ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the heading command is held; "
+              "with feedforward.leader (also below this estimated leader speed) the slot is "
+              "held: heading command = the leader's heading, surge = c_bar along the own "
+              "heading (zero below half of this)",
               0.0, 1e3, runtime=True),
     ParamSpec("feedforward.leader", False, "estimate the leader's motion from its poses "
               "(Kalman filter, leader_motion) and feed its leader term forward; the NN learns "
