@@ -14,6 +14,9 @@ reports). The slot (desired position) of each kind:
   the baseline (:func:`formation_ctrl.geometry.level_frame`); 3-D.
 * BODY_OFFSET (seed 000 §5.3): ``p_des = p_L + R(psi_L) l``, l the offset in the leader's body
   frame; planar.
+* PATH_OFFSET: the slot on the leader's travelled path, ``l = [-s, y]``: s (m) behind the
+  leader along its path, y (m) left of the path (:mod:`formation_ctrl.leader_path`; a convoy's
+  slot); planar; on a straight path the BODY_OFFSET slot of the same offset.
 
 Two forms: the single-instant functions a controller calls (with the exact time derivatives its
 feed-forward needs), and :func:`formation_geometry`, the slot and errors of one follower over a
@@ -38,11 +41,13 @@ import numpy as np
 
 from formation_ctrl.geometry import MIN_BASELINE, DegenerateBaselineError, cross2, level_frame, rot90, wrap
 from formation_ctrl.interfaces import SPEC_KINDS
+from formation_ctrl.leader_path import path_slot_series
 from formation_ctrl.pose import planar
 
 DISTANCE_BEARING = SPEC_KINDS["DISTANCE_BEARING"]
 VIRTUAL_LEADER = SPEC_KINDS["VIRTUAL_LEADER"]
 BODY_OFFSET = SPEC_KINDS["BODY_OFFSET"]
+PATH_OFFSET = SPEC_KINDS["PATH_OFFSET"]
 
 
 def kind_name(kind: int) -> str:
@@ -290,8 +295,9 @@ class KindGeometry:
     """Slot and measured specification of the rows of one kind (m rows).
 
     ``p_des`` ``(m, 3)`` slot (m, map); ``axes`` ``(m, 3, 3)``: the error axes as rows
-    (longitudinal, lateral, vertical; map); ``vertical``: the error has a vertical component
-    (else it is planar: z of slot and vehicle ignored); ``d``, ``phi`` the measured and ``d_c``,
+    (longitudinal, lateral, vertical; map; the leader's axes, for PATH_OFFSET the path's at the
+    slot); ``vertical``: the error has a vertical component (else it is planar: z of slot and
+    vehicle ignored); ``d``, ``phi`` the measured and ``d_c``,
     ``phi_c`` the commanded distance (m) and bearing (rad) of the kind.
     """
 
@@ -365,6 +371,19 @@ def _body_offset_geometry(spec: np.ndarray, refs: np.ndarray, own: np.ndarray) -
                         np.hypot(o[:, 0], o[:, 1]), np.arctan2(-o[:, 1], -o[:, 0]))
 
 
+def _path_offset_geometry(spec: np.ndarray, refs: np.ndarray, own: np.ndarray) -> KindGeometry:
+    lead, p = planar(refs[:, 0]), planar(own)
+    d, phi, _, _ = distance_bearing_of(lead, p)
+    o = spec[:, 4:6]
+    p_des, tangent = path_slot_series(lead, o)
+    c, s = tangent[:, 0], tangent[:, 1]
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    axes = np.stack([np.stack([c, s, zero], -1), np.stack([-s, c, zero], -1),
+                     np.stack([zero, zero, one], -1)], axis=-2)
+    return KindGeometry(_planar(p_des), axes, False, d, phi, np.hypot(o[:, 0], o[:, 1]),
+                        np.arctan2(-o[:, 1], -o[:, 0]))
+
+
 def _level_axes(p: np.ndarray) -> np.ndarray:
     """``(m, 3, 3)`` level frames of VL baselines ``p`` ``(m, 3)`` as rows x_B, y_B, z_B (the
     controller's :func:`formation_ctrl.geometry.level_frame`); NaN where a recorded baseline is
@@ -397,6 +416,7 @@ def _virtual_leader_geometry(spec: np.ndarray, refs: np.ndarray, own: np.ndarray
 register("DISTANCE_BEARING", _distance_bearing_geometry)
 register("VIRTUAL_LEADER", _virtual_leader_geometry)
 register("BODY_OFFSET", _body_offset_geometry)
+register("PATH_OFFSET", _path_offset_geometry)
 
 
 def formation_geometry(kind: np.ndarray, spec: np.ndarray, refs: np.ndarray, own: np.ndarray

@@ -18,6 +18,7 @@ from formation_ctrl.schemes.consensus.controller import (
     projected_points,
     si_to_unicycle,
 )
+from formation_ctrl.slots import BODY_OFFSET, PATH_OFFSET
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
 from sim_world.schemes import get_world
@@ -234,3 +235,54 @@ def test_lockstep_dds_run_equals_offline_and_reruns_identically(consensus_bag):
         assert np.allclose(ev.followers[f].geometry["e_norm"],
                            offline["status.position_error"][:setup.n_steps, j], atol=1e-9)
     assert rerun(consensus_bag)["identical"]
+
+
+def _follow(slot_kind: str, leader: np.ndarray, offset=(-1.0, 0.0)) -> tuple[np.ndarray, list]:
+    """One consensus follower (diff-drive limits 0.925 m/s, 1.85 rad/s) behind scripted leader
+    poses ``(m, 3)`` at 50 Hz, its unicycle integrated exactly; (own states, statuses)."""
+    dt = 0.02
+    ctrl = controller_from_params({
+        "vehicle": "f1", "dt": dt, "graph.references": "leader,f1", "graph.offsets": list(offset),
+        "spec.offset": [*offset, 0.0], "slot.kind": slot_kind, "limits.speed": 0.925,
+        "limits.yaw_rate": 1.85, "gain.leader": 1.0})
+    x, y, psi = leader[0, 0] + offset[0], leader[0, 1] + offset[1], leader[0, 2]
+    own, statuses = [], []
+    for k, lead in enumerate(leader):
+        refs = np.stack([from_planar(lead), from_planar([x, y, psi])])
+        cmd = ctrl.step(k * dt, refs, from_planar([x, y, psi]))
+        statuses.append(ctrl.status())
+        own.append((x, y, psi))
+        v, w = cmd[0], cmd[5]
+        x, y, psi = x + v * dt * math.cos(psi), y + v * dt * math.sin(psi), psi + w * dt
+    return np.array(own), statuses
+
+
+def test_path_slots_hold_behind_a_robot_turning_in_place():
+    """A diff drive drives 2 m east at 0.5 m/s, turns 90 deg left in place at 1 rad/s (a
+    corridor corner) and drives 3 m north: the rigid slot 1 m behind sweeps a quarter circle at
+    1 m/s (beyond the follower's 0.925 m/s: it falls 0.4 m off its slot and cuts the corner);
+    the path slot stands while the leader turns (the follower with it), then the follower takes
+    the corner on the path. Status kind PATH_OFFSET."""
+    dt, n_turn = 0.02, round(math.pi / 2 / 0.02)
+    seg = [np.array([0.5 * dt * k, 0.0, 0.0]) for k in range(200)]
+    seg += [np.array([2.0, 0.0, math.pi / 2 * (k + 1) / n_turn]) for k in range(n_turn)]
+    seg += [np.array([2.0, 0.5 * dt * (k + 1), math.pi / 2]) for k in range(300)]
+    leader = np.array(seg)
+    turning = slice(200 + 5, 200 + n_turn)
+    path_own, path_status = _follow("path", leader)
+    rigid_own, rigid_status = _follow("rigid", leader)
+    assert {s["commanded"]["kind"] for s in path_status} == {PATH_OFFSET}
+    assert {s["commanded"]["kind"] for s in rigid_status} == {BODY_OFFSET}
+    path_err = np.array([s["position_error"] for s in path_status])
+    rigid_err = np.array([s["position_error"] for s in rigid_status])
+    assert path_err[turning].max() < 0.06       # the lag of the abrupt stop, decaying
+    assert path_err[200 + n_turn - 1] < 0.03      # measured 0.014 m at the end of the turn
+    assert np.abs(np.diff(path_own[turning, :2], axis=0)).max() < 0.005    # stands (m/step)
+    assert rigid_err[turning].max() > 0.3
+    assert path_err[-50:].max() < 0.05
+    # on the path: east along y = 0, then north along x = 2 (within the corner's rounding over
+    # 2 x 0.5 m: measured 0.012 / 0.071 m); the rigid slot's follower swings 0.7 m off the line
+    east, north = path_own[:, 0] < 1.7, path_own[:, 1] > 0.3
+    assert np.abs(path_own[east, 1]).max() < 0.02 and np.abs(path_own[north, 0] - 2.0).max() < 0.1
+    assert np.abs(rigid_own[rigid_own[:, 0] < 1.7, 1]).max() > 0.5
+    assert max(abs(s["commanded_speed"]) for s in path_status) <= 0.925 + 1e-12

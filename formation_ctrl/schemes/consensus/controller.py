@@ -43,11 +43,21 @@ Decisions (the comparison baseline's choices, all parameters):
   * Limits: ``limits.speed`` |v| (m/s) and ``limits.yaw_rate`` |omega| (rad/s). When either is
     exceeded (v, omega) are scaled down *together* (like Robotarium's wheel-speed threshold),
     so the unicycle keeps the path curvature; reversing is allowed (v < 0).
+  * Slot kind (``slot.kind``): ``rigid`` (default) is the body-offset slot above; ``path``
+    puts each offset ``[x, y]`` on the leader's travelled path instead
+    (:mod:`formation_ctrl.leader_path`, FormationSpec PATH_OFFSET): ``-x`` metres behind the
+    leader along its path, ``y`` to the left of it, as a convoy takes a corner. Every follower
+    builds the same path from the leader's poses, so the neighbours' slots agree. The projected
+    slot is shifted by l along the path's direction there, and the feed-forward is the velocity
+    of the own projected slot, a filtered backward difference over the step (tau as above). A
+    path slot moves at the leader's speed along the path (plus |y| times the path's turn
+    rate), never at ``|x| r`` as a rigid slot behind a robot turning in place does.
   * Neighbours use the same ``projection_distance`` (their projected points are computed from
     their poses with the own l).
 
 Status (``msg_defs/FollowerStatus`` fields): ``commanded``/``desired``/``measured`` BODY_OFFSET
-specs (d_i, d_i, the measured offset R^T (p_i - p_L)), ``formation_error`` = d_i - measured
+specs (PATH_OFFSET for path slots; d_i, d_i, the measured offset R^T (p_i - p_L), for a path slot
+d_i plus the own position's coordinates in the path's axes at the slot), ``formation_error`` = d_i - measured
 offset (m, leader axes), ``position_error`` = |p_i - s_i| (m), ``leader_term_estimate`` = the
 leader velocity estimate [x_dot, y_dot, psi_dot] (m/s, m/s, rad/s, map), ``commanded_speed``,
 ``commanded_heading`` (direction of u, rad, map), ``commanded_yaw_rate``, the saturation flags
@@ -62,13 +72,15 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.geometry import wrap
+from formation_ctrl.leader_path import MIN_STEP, SMOOTHING, LeaderPath
 from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, check_update, validate_params
 from formation_ctrl.pose import planar
 from formation_ctrl.schemes.contract import ControllerBase
-from formation_ctrl.slots import BODY_OFFSET, body_offset_slot
+from formation_ctrl.slots import BODY_OFFSET, PATH_OFFSET, body_offset_slot
 
 CONTROLLER_NAME = "consensus"
 
+SLOT_KINDS = ("rigid", "path")
 PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle", "f1", "name of the controlled vehicle (its row in graph.references)"),
     ParamSpec("dt", 0.02, "control step (s), equals the scenario time step", 1e-4, 1.0),
@@ -89,6 +101,13 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("feedforward", True, "add the estimated velocity of the own projected slot", runtime=True),
     ParamSpec("feedforward.time_constant", 0.1, "first-order filter of the leader velocity "
               "estimate (s; 0 = raw backward difference)", 0.0, 100.0, runtime=True),
+    ParamSpec("slot.kind", "rigid", "slot of the offsets: rigid (leader body frame) or path "
+              "(-x behind the leader along its travelled path, y left of it)",
+              choices=SLOT_KINDS),
+    ParamSpec("slot.path_step", MIN_STEP, "path slots: spacing of the leader's path points (m; "
+              "above the pose noise, about 7 sigma)", 1e-3, 100.0),
+    ParamSpec("slot.path_smoothing", SMOOTHING, "path slots: half length of the chord giving "
+              "the path's direction (m; rounds a corner over twice this)", 0.0, 1000.0),
     ParamSpec("limits.speed", 2.0, "speed limit |v| (m/s)", 1e-3, MAX_VEHICLE_SPEED, runtime=True),
     ParamSpec("limits.yaw_rate", 2.0, "yaw-rate limit |omega| (rad/s)", 1e-3, 1e3, runtime=True),
 ]
@@ -210,6 +229,11 @@ class ConsensusController(ControllerBase):
     def __init__(self, params: Mapping[str, Any]) -> None:
         p = resolve_params(params)
         self.estimate = LeaderVelocityEstimate(p["feedforward.time_constant"])
+        self.path: LeaderPath | None = None
+        if p["slot.kind"] == "path":
+            self.path = LeaderPath(p["slot.path_step"])
+            self.slot_velocity = LeaderVelocityEstimate(p["feedforward.time_constant"])
+        self.slot_rate = np.zeros(3)        # path: velocity of the own projected slot (m/s)
         self._apply(p)
         self.command = np.zeros(6)
         self._status: dict[str, Any] = self._base_status()
@@ -222,6 +246,9 @@ class ConsensusController(ControllerBase):
         offsets[self.own_row] = p["spec.offset"][:2]
         self.offsets = offsets                                  # (n_ref, 2), row 0 unused
         self.estimate.tau = p["feedforward.time_constant"]
+        if self.path is not None:
+            self.path.keep = float(np.max(-offsets[:, 0])) + 2.0 * p["slot.path_smoothing"] + 1.0
+            self.slot_velocity.tau = p["feedforward.time_constant"]
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
         """Change ``runtime`` parameters; all-or-nothing.
@@ -235,12 +262,19 @@ class ConsensusController(ControllerBase):
     def projected_errors(self, states: np.ndarray) -> np.ndarray:
         """``(n_ref, 2)`` projected-point errors e_k (m, map) of planar states ``(n_ref, 3)``
         (row 0 = leader, whose entry is 0)."""
-        p = self.params
-        lead = states[0]
-        slots = body_offset_slot(lead, self.offsets + [p["projection_distance"], 0.0])
-        err = projected_points(states, p["projection_distance"]) - slots
+        err = projected_points(states, self.params["projection_distance"]) \
+            - self.projected_slots(states[0])
         err[0] = 0.0
         return err
+
+    def projected_slots(self, leader: np.ndarray) -> np.ndarray:
+        """``(n_ref, 2)`` slots of every row shifted by l along the leader's heading (rigid) or
+        the path's direction at the slot (path) (m, map; row 0 is the leader's own)."""
+        l = self.params["projection_distance"]
+        if self.path is None:
+            return body_offset_slot(leader, self.offsets + [l, 0.0])
+        slots, tangent = self.path.slots(self.offsets, self.params["slot.path_smoothing"])
+        return slots + l * tangent
 
     def velocity(self, states: np.ndarray, leader_velocity: np.ndarray) -> np.ndarray:
         """Single-integrator command ``u_i (2,)`` (m/s, map) of the own projected point from
@@ -252,7 +286,9 @@ class ConsensusController(ControllerBase):
         u = -p["gain.leader"] * e[i]
         for j in self.neighbor_rows:
             u = u + p["gain.consensus"] * (e[j] - e[i])
-        if p["feedforward"]:
+        if p["feedforward"] and self.path is not None:
+            u = u + self.slot_rate[:2]
+        elif p["feedforward"]:
             arm = rot(states[0, 2]) @ (self.offsets[i] + [p["projection_distance"], 0.0])
             u = u + leader_velocity[:2] + leader_velocity[2] * np.array([-arm[1], arm[0]])
         return u
@@ -272,6 +308,10 @@ class ConsensusController(ControllerBase):
         states = planar(refs)
         states[self.own_row] = planar(own)
         lead_vel = self.estimate.update(t, states[0])
+        if self.path is not None:
+            self.path.update(states[0])
+            own_slot = self.projected_slots(states[0])[self.own_row]
+            self.slot_rate = self.slot_velocity.update(t, np.array([*own_slot, 0.0]))
         u = self.velocity(states, lead_vel)
         p = self.params
         theta = states[self.own_row, 2]
@@ -284,7 +324,7 @@ class ConsensusController(ControllerBase):
     # ----------------------------------------------------------------- status
     def _spec(self, offset: np.ndarray) -> dict[str, Any]:
         d = np.asarray(offset, float)[:2]
-        return {"kind": BODY_OFFSET, "reference": ",".join(self.refs),
+        return {"kind": BODY_OFFSET if self.path is None else PATH_OFFSET, "reference": ",".join(self.refs),
                 "distance": float(np.hypot(d[0], d[1])),
                 "bearing": float(math.atan2(-d[1], -d[0])),
                 "offset": [float(d[0]), float(d[1]), 0.0]}
@@ -305,7 +345,13 @@ class ConsensusController(ControllerBase):
                      sat_v: bool, sat_w: bool) -> dict[str, Any]:
         lead, own = states[0], states[self.own_row]
         d = self.offsets[self.own_row]
-        measured = rot(lead[2]).T @ (own[:2] - lead[:2])
+        if self.path is None:
+            measured = rot(lead[2]).T @ (own[:2] - lead[:2])
+        else:       # the offset of the own position in the path's axes at the slot
+            slot, tangent = (a[0] for a in self.path.slots(d[None, :],
+                                                           self.params["slot.path_smoothing"]))
+            rel = own[:2] - slot
+            measured = d + [float(rel @ tangent), float(tangent[0] * rel[1] - tangent[1] * rel[0])]
         st = self._base_status()
         st.update(measured=self._spec(measured), formation_error=(d - measured).tolist(),
                   position_error=float(np.hypot(*(d - measured))),
