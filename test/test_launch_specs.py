@@ -124,6 +124,7 @@ def stub_launch(monkeypatch: pytest.MonkeyPatch) -> None:
                                       self.__dict__.update(name=name, default=default_value)})
     mods["launch.actions"].OpaqueFunction = action("OpaqueFunction")
     mods["launch.actions"].Shutdown = action("Shutdown")
+    mods["launch.actions"].LogInfo = action("LogInfo")
     mods["launch_ros.actions"].Node = action("Node")
     for name, module in mods.items():
         monkeypatch.setitem(sys.modules, name, module)

@@ -4,7 +4,8 @@ delay compensation, start wait, checkpoint).
 
 Subscribes only to the poses of its references (its scheme's: ``/leader/pose``, or ``/vl1/pose``
 and ``/vl2/pose``; the consensus baseline also its neighbours') and its own pose (``pose`` in its
-namespace); publishes its command (``cmd_vel`` TwistStamped in the body frame, or for cars
+namespace; a reference named like the vehicle itself is its own pose); publishes its command
+(``cmd_vel`` TwistStamped in the body frame, or for cars
 ``cmd_drive`` msg_defs/DriveCommand, see :mod:`formation_ctrl.commands`; stamp = the own-pose
 stamp it answers) and ``status`` (msg_defs/FollowerStatus). It reads the leader's velocity only
 in the ``true_delta`` comparison baseline.
@@ -15,7 +16,8 @@ Parameters are the controller's (``PARAMETERS`` of its module, declared with des
 ``scheme``, ``references``, ``t_start`` and ``sync``. Message types (:mod:`.adapters`):
 ``pose_type`` / ``reference_pose_type`` PoseStamped (default), PoseWithCovarianceStamped,
 Odometry (topic ``odom``) or tf (``/tf``, the direct transform ``pose_frame_pair`` /
-``reference_child_frames``); ``cmd_type`` TwistStamped (default) or Twist. Input
+``reference_child_frames``); ``cmd_type`` TwistStamped (default) or Twist; ``frame_id`` the frame
+every pose must be in (``map``). Input
 subscriptions are volatile, best effort unless ``qos_reliability: reliable`` (README, QoS). The
 formation specification (and any other controller parameter) can be changed at runtime with a
 parameter update; an invalid update is rejected with a message naming the parameter and its
@@ -182,6 +184,9 @@ class FollowerNode(Node):
             uplink_delay=rc.declare(self, "uplink_delay", -1.0, "follower->world delay (s) for "
                                     "the compensation; < 0: equal to the measured "
                                     "world->follower delay"),
+            frame_id=rc.declare(self, "frame_id", rc.MAP_FRAME, "frame every pose input must "
+                                "be in (the world's map; on robots the frame leader and follower "
+                                "share, e.g. odom or a GNSS frame)"),
             health=self._declare_health())
 
     def _declare_adapters(self, refs: tuple[str, ...]) -> None:
@@ -234,7 +239,7 @@ class FollowerNode(Node):
         self.reference_subs = [self.create_subscription(
             self.ref_classes[ref], self.ref_inputs[ref].topic,
             lambda m, r=ref: self._on_reference(r, m), self.control_qos,
-            raw=self.ref_inputs[ref].raw) for ref in runtime.refs]
+            raw=self.ref_inputs[ref].raw) for ref in runtime.refs if ref != self.vehicle]
         self.own_sub = self.create_subscription(self.own_class, self.own_input.topic,
                                                 self._on_own_pose, self.control_qos,
                                                 raw=self.own_input.raw)
@@ -304,8 +309,14 @@ class FollowerNode(Node):
             self.runtime.on_reference(ref, stamp_ns, frame_id, pose, self._clock_ns())
 
     def _on_own_pose(self, msg) -> None:
+        """The own pose; also the reference row of the own vehicle where the scheme has one
+        (consensus: no second subscription to the own pose)."""
+        own_ref = self.vehicle in self.runtime.refs
         for stamp_ns, frame_id, pose in self._samples(self.own_input, self.own_class, msg):
-            self.runtime.on_own_pose(stamp_ns, frame_id, pose, time.time_ns(), self._clock_ns())
+            clock = self._clock_ns()
+            if own_ref:
+                self.runtime.on_reference(self.vehicle, stamp_ns, frame_id, pose, clock)
+            self.runtime.on_own_pose(stamp_ns, frame_id, pose, time.time_ns(), clock)
 
     @staticmethod
     def _samples(pose_input: adapters.PoseInput, msg_class: type, msg) -> list[adapters.Sample]:

@@ -98,6 +98,7 @@ class RuntimeConfig:
     delay_compensation: bool = True             # latest + twist: Smith predictor to the target
     uplink_delay: float = -1.0                  # s; < 0: equal to the measured downlink delay
     input_guard: bool = True                    # check every pose (off: trusted offline poses)
+    frame_id: str = "map"                       # the frame every pose input must be in
     health: HealthLimits = HealthLimits()       # the health monitor's bounds
 
     def __post_init__(self) -> None:
@@ -179,7 +180,7 @@ class FollowerRuntime:
         self.own_history = ReferencePredictor(0.0, keep=2)   # own measured motion (start)
         self.checkpoint = Checkpoint(config.checkpoint_file, config.checkpoint_period)
         self.checkpoint.restore(self.controller, self.log)
-        self.guards = {name: PoseGuard(name) for name in self.refs + ["own"]}
+        self.guards = {name: PoseGuard(name, config.frame_id) for name in self.refs + ["own"]}
         self.health = HealthMonitor(config.health, self.dt)
         self.learned = LearnedStateHistory(config.health.snapshot_period)
         self.ref_poses: dict[str, tuple[int, np.ndarray]] = {}

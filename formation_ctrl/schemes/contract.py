@@ -13,6 +13,9 @@ rest of the project learns about it.
   the rest of the project calls them and never asks a controller what it can do.
 * :class:`InputNeeds`: the inputs a follower takes besides its own and the reference poses (the
   only route for them).
+* :attr:`Scheme.robot_params`: the parameters of one follower on a robot behind a leader of a
+  vehicle class (``launch/follower.launch.py``): where its slot goes and the class's follower
+  limits; a scheme that does not declare it refuses with a message saying so.
 * which parameters may change at run time: each parameter's ``ParamSpec.runtime``, checked by
   :func:`formation_ctrl.params.check_update`.
 
@@ -152,6 +155,10 @@ class Scheme:
     controller_from_params: Callable[[Mapping[str, Any]], Controller]
     batch_from_params: Callable[[Sequence[Mapping[str, Any]]], BatchController] | None = None
     needs: Callable[[Mapping[str, Any]], InputNeeds] = lambda params: InputNeeds()
+    # robot_params(vehicle, vehicle_class, offset [x, y] (m, leader frame), slot_kind) -> the
+    # scheme's parameters of that follower (formation_ctrl.vehicle_class.VehicleClass)
+    robot_params: Callable[[str, Any, Sequence[float], str], dict[str, Any]] = \
+        lambda vehicle, vehicle_class, offset, slot_kind: _no_robot_params()
 
     def __post_init__(self) -> None:
         try:
@@ -163,6 +170,18 @@ class Scheme:
     def spec_kind_index(self) -> int:
         """``FormationSpec.kind`` value of this scheme's specification."""
         return kind_value(self.spec_kind)
+
+
+def _no_robot_params() -> dict[str, Any]:
+    raise ParameterError("this scheme places no slot from launch arguments; give its "
+                         "specification parameters in a parameter file (params_file)")
+
+
+def check_slot_kind(slot_kind: str, kinds: Sequence[str], scheme: str) -> None:
+    """Raise ParameterError unless ``slot_kind`` is one of ``kinds`` (a scheme's robot_params)."""
+    if slot_kind not in kinds:
+        raise ParameterError(f"slot kind {slot_kind!r}: scheme {scheme} has "
+                             f"{', '.join(kinds)} slots")
 
 
 def scheme_folder(package: str, name: str, description: str, spec_kind: str,

@@ -67,7 +67,7 @@ and ``input_rejected`` (a non-finite input pose: the last command is held).
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -75,7 +75,7 @@ from formation_ctrl.geometry import wrap
 from formation_ctrl.leader_path import MIN_STEP, SMOOTHING, LeaderPath
 from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, check_update, validate_params
 from formation_ctrl.pose import planar
-from formation_ctrl.schemes.contract import ControllerBase
+from formation_ctrl.schemes.contract import ControllerBase, check_slot_kind
 from formation_ctrl.slots import BODY_OFFSET, PATH_OFFSET, body_offset_slot
 
 CONTROLLER_NAME = "consensus"
@@ -164,6 +164,22 @@ def controller_from_params(params: Mapping[str, Any]) -> "ConsensusController":
         ParameterError: see :func:`resolve_params`.
     """
     return ConsensusController(resolve_params(params))
+
+
+def robot_params(vehicle: str, vehicle_class: Any, offset: Sequence[float],
+                 slot_kind: str) -> dict[str, Any]:
+    """Parameters of follower ``vehicle`` alone behind the leader on a robot: its slot
+    ``offset`` [x, y] (m, leader frame; or on the leader's path, ``slot_kind`` path), the
+    class's follower speed and yaw-rate limits, path points 7 pose-noise sigmas apart, the
+    control step of its fastest pose rate; gains at their defaults."""
+    check_slot_kind(slot_kind, SLOT_KINDS, CONTROLLER_NAME)
+    x, y = (float(v) for v in offset)
+    return {"vehicle": vehicle, "graph.references": f"leader,{vehicle}", "graph.neighbors": "",
+            "graph.offsets": [x, y], "spec.offset": [x, y, 0.0], "slot.kind": slot_kind,
+            "slot.path_step": max(MIN_STEP, 7.0 * vehicle_class.pose_noise_position),
+            "limits.speed": vehicle_class.follower_max_speed(),
+            "limits.yaw_rate": vehicle_class.follower_max_yaw_rate(),
+            "dt": 1.0 / vehicle_class.pose_rate[1]}
 
 
 def rot(psi: float) -> np.ndarray:

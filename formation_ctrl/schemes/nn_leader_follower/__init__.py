@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from formation_ctrl.schemes.contract import InputNeeds, scheme_folder
-from formation_ctrl.schemes.nn_leader_follower.controller import resolve_params
+from formation_ctrl.schemes.nn_leader_follower.controller import resolve_params, robot_params
 
 
 def _needs(params: Mapping[str, Any]) -> InputNeeds:
@@ -20,4 +20,5 @@ def _needs(params: Mapping[str, Any]) -> InputNeeds:
 
 SCHEME = scheme_folder(
     __name__, "nn_leader_follower", spec_kind="distance_bearing", needs=_needs,
+    robot_params=robot_params,
     description="NN adaptive leader-follower, underactuated ground vehicles (seed 000 §5.2)")

@@ -68,7 +68,7 @@ import numpy as np
 
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import planar
-from formation_ctrl.schemes.contract import BatchControllerBase, ControllerBase
+from formation_ctrl.schemes.contract import BatchControllerBase, ControllerBase, check_slot_kind
 from formation_ctrl.schemes.nn_leader_follower.core import (  # noqa: F401 (re-exported)
     BLIND_GAP,
     N_IN,
@@ -179,6 +179,21 @@ def status_row(c: NNAdaptiveBatch, i: int, vehicle: str) -> dict[str, Any]:
         "distance_clamped": bool(c.d_clamped[i]),
         "heading_flip": bool(c.flip[i]),
     }
+
+
+def robot_params(vehicle: str, vehicle_class: Any, offset: Sequence[float],
+                 slot_kind: str) -> dict[str, Any]:
+    """Parameters of follower ``vehicle`` behind the leader on a robot: the distance-bearing
+    specification of the slot ``offset`` [x, y] (m, leader frame, a rigid slot), the class's
+    follower speed and yaw-rate limits, the control step of its fastest pose rate; the other
+    parameters at the default preset's values."""
+    check_slot_kind(slot_kind, ("rigid",), "nn_leader_follower")
+    x, y = (float(v) for v in offset)
+    return {"vehicle": vehicle, "spec.reference": "leader", "spec.distance": math.hypot(x, y),
+            "spec.bearing": math.atan2(-y, -x), "limits.speed_min": 0.0,
+            "limits.speed_max": vehicle_class.follower_max_speed(),
+            "limits.yaw_rate_max": vehicle_class.follower_max_yaw_rate(),
+            "dt": 1.0 / vehicle_class.pose_rate[1]}
 
 
 def controller_from_params(params: Mapping[str, Any]) -> NNAdaptiveController:

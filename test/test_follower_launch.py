@@ -1,0 +1,240 @@
+"""launch/follower.launch.py: one follower on a real robot.
+
+The arguments -> node mapping (:mod:`formation_ctrl.cli.robot_launch`) without ROS; then the
+launch file with the real Jazzy ``ros2 launch``, checked with ``ros2 param`` and ``ros2 topic``,
+behind a scripted leader (nav2-like odometry in ``odom``, a drive with a turn in place) while
+this test integrates the robot's own odometry from the commands it publishes: every command is
+finite and within the class's follower limits. Skipped, with the reason, where no ``ros2``
+exists (support.ros2_tools).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from test_launch_specs import stub_launch
+
+from formation_ctrl.cli.robot_launch import LAUNCH_ARGUMENTS, follower_launch
+from formation_ctrl.params import ParameterError
+from formation_ctrl.schemes import get_scheme
+from formation_ctrl.vehicle_class import VehicleClassError, load_vehicle_class
+
+from support.ros2_tools import ros2_command, ros2_env
+
+REPO = Path(__file__).resolve().parents[1]
+LAUNCH_FILE = REPO / "launch" / "follower.launch.py"
+ROBOT_ARGS = {"vehicle": "tb2", "vehicle_class": "diff_drive", "slot_kind": "path",
+              "leader_topic": "/tb1/odom", "leader_type": "Odometry", "pose_topic": "/tb2/odom",
+              "pose_type": "Odometry", "frame": "odom", "cmd_topic": "/tb2/cmd_vel",
+              "cmd_type": "Twist"}
+
+
+def test_defaults_follow_the_class():
+    """diff_drive: 1 m straight behind, the class's follower limits and braking, real time."""
+    spec = follower_launch({})
+    p = spec.parameters
+    cls = load_vehicle_class("diff_drive")
+    assert spec.fqn == "/f1/follower" and spec.remappings == []
+    assert (p["scheme"], p["references"], p["spec.offset"]) == ("consensus", ["leader", "f1"],
+                                                                [-1.0, 0.0, 0.0])
+    assert (p["limits.speed"], p["limits.yaw_rate"]) == pytest.approx((0.925, 1.85))
+    assert (p["brake_deceleration"], p["resume_acceleration"]) == (2.5, 2.5)
+    assert p["max_prediction"] == pytest.approx(cls.max_extrapolation)
+    assert (p["sync"], p["delay_compensation"], p["use_sim_time"]) == ("latest", False, False)
+    assert p["frame_id"] == "map" and p["qos_reliability"] == "best_effort"
+    get_scheme("consensus").controller_from_params(
+        {k: v for k, v in p.items() if k in {s.name for s in get_scheme("consensus").parameters}})
+
+
+def test_robot_wiring_and_the_other_classes():
+    spec = follower_launch({**ROBOT_ARGS, "slot": "[-1.2, 0.4]"})
+    assert spec.namespace == "/tb2"
+    assert spec.remappings == [("/leader/odom", "/tb1/odom"), ("odom", "/tb2/odom"),
+                               ("cmd_vel", "/tb2/cmd_vel")]
+    p = spec.parameters
+    assert (p["pose_type"], p["reference_pose_type"], p["cmd_type"], p["frame_id"]) == (
+        "Odometry", "Odometry", "Twist", "odom")
+    assert (p["slot.kind"], p["spec.offset"]) == ("path", [-1.2, 0.4, 0.0])
+    car = follower_launch({"vehicle_class": "car", "scheme": "nn_leader_follower"}).parameters
+    assert (car["spec.distance"], car["spec.bearing"], car["references"]) == (10.0, 0.0,
+                                                                             ["leader"])
+    assert car["limits.speed_max"] == pytest.approx(load_vehicle_class("car").follower_max_speed())
+    assert car["brake_deceleration"] == 4.0
+    boat = follower_launch({"vehicle_class": "boat"}).parameters
+    assert boat["stale_timeout"] == pytest.approx(2.5)          # 1 Hz GNSS: 2.5 periods
+
+
+@pytest.mark.parametrize("arguments, message", [
+    ({"vehicle": "f 1"}, "vehicle"), ({"vehicle": "leader"}, "vehicle"),
+    ({"slot": "behind"}, "slot"), ({"slot": "[0, 0]"}, "slot"), ({"slot": "[1, 2, 3]"}, "slot"),
+    ({"slot_kind": "loose"}, "slot_kind"), ({"leader_type": "Pose"}, "leader_type"),
+    ({"cmd_type": "Wrench"}, "cmd_type"), ({"leader_type": "tf"}, "tf for both"),
+    ({"scheme": "nn_leader_follower", "slot_kind": "path"}, "rigid"),
+    ({"scheme": "multibody"}, "params_file"), ({"scheme": "nope"}, "scheme"),
+    ({"use_sim_time": "maybe"}, "use_sim_time"), ({"params_file": "/nonexistent.yaml"},
+                                                 "params_file")])
+def test_bad_arguments_are_named(arguments, message):
+    with pytest.raises(ParameterError, match=message):
+        follower_launch(arguments)
+
+
+def test_an_unusable_class_file_is_named(tmp_path):
+    bad = tmp_path / "my_robot.yaml"
+    bad.write_text((REPO / "formation_ctrl/config/vehicle_classes/diff_drive.yaml").read_text()
+                   .replace("max_speed: 0.5 ", "max_speed: 500.0 "))
+    with pytest.raises(VehicleClassError, match="my_robot.yaml:.*max_speed"):
+        follower_launch({"vehicle_class": str(bad)})
+
+
+def test_launch_file_builds_the_node_and_ends_on_a_bad_argument(monkeypatch):
+    spec = importlib.util.spec_from_file_location("follower_launch_file", LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    stub_launch(monkeypatch)
+    description = module.generate_launch_description()
+    declared = [e for e in description.entities if hasattr(e, "default")]
+    assert [d.name for d in declared] == list(LAUNCH_ARGUMENTS)
+    (opaque,) = [e for e in description.entities if hasattr(e, "function")]
+    run = lambda **kw: opaque.function(SimpleNamespace(   # noqa: E731
+        launch_configurations={d.name: d.default for d in declared} | kw))
+    (node,) = run(**ROBOT_ARGS)
+    expected = follower_launch(ROBOT_ARGS)
+    assert (node.package, node.executable, node.name, node.namespace) == (
+        "formation_ctrl", "follower", "follower", "/tb2")
+    assert node.parameters == [expected.parameters] and node.remappings == expected.remappings
+    assert node.on_exit                                       # the follower's exit ends it
+    log, stop = run(slot="behind")
+    assert "slot" in log.msg and type(stop).__name__ == "Shutdown"
+
+
+# --------------------------------------------------------------------------------------------
+# the real ros2 launch
+
+@pytest.fixture(scope="module")
+def ros2():
+    command, how = ros2_command()
+    if command is None:
+        pytest.skip(how)
+    return command
+
+
+def _ros2(ros2: list[str], *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([*ros2, *args], env=ros2_env(), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _until(ros2: list[str], args: tuple[str, ...], expect: str, deadline: float) -> str:
+    """Run ``ros2 args`` until its output contains ``expect`` (discovery takes a moment)."""
+    out = ""
+    while time.monotonic() < deadline:
+        done = _ros2(ros2, *args)
+        out = done.stdout + done.stderr
+        if expect in out:
+            return out
+    raise AssertionError(f"ros2 {' '.join(args)}: no {expect!r} in time; last output:\n{out}")
+
+
+class ScriptedRobots:
+    """The leader's odometry (a nav2 drive: 0.3 m/s, a 90 deg turn in place at 1 rad/s, on) and
+    the follower robot's own odometry, integrated from the Twist commands it publishes, both
+    at 20 Hz in ``odom`` (stamps from the system clock)."""
+
+    def __init__(self) -> None:
+        import rclpy
+        import rclpy.executors
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import qos_profile_sensor_data
+        self.rclpy, self.Odometry = rclpy, Odometry
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("scripted_robots", context=self.context)
+        self.leader_pub = self.node.create_publisher(Odometry, "/tb1/odom", qos_profile_sensor_data)
+        self.own_pub = self.node.create_publisher(Odometry, "/tb2/odom", 10)
+        self.node.create_subscription(Twist, "/tb2/cmd_vel", self._command, 10)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.leader = np.array([0.0, 0.0, 0.0])
+        self.own = np.array([-1.0, 0.0, 0.0])
+        self.command = (0.0, 0.0)
+        self.commands: list[tuple[float, float]] = []
+
+    def _command(self, msg) -> None:
+        self.command = (msg.linear.x, msg.angular.z)
+        self.commands.append(self.command)
+
+    def _publish(self, pub, state: np.ndarray, stamp) -> None:
+        msg = self.Odometry()
+        msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, "odom", "base_footprint"
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(state[0]), float(state[1])
+        msg.pose.pose.orientation.z = math.sin(state[2] / 2)
+        msg.pose.pose.orientation.w = math.cos(state[2] / 2)
+        pub.publish(msg)
+
+    def run(self, duration: float, dt: float = 0.05) -> None:
+        """Drive both for ``duration`` s of wall time (the follower runs on the wall clock)."""
+        start = time.monotonic()
+        next_step = start
+        while (now := time.monotonic()) - start < duration:
+            t = now - start
+            u, r = (0.0, 1.0) if 3.0 <= t < 3.0 + math.pi / 2 else (0.3, 0.0)
+            self.leader += dt * np.array([u * math.cos(self.leader[2]),
+                                          u * math.sin(self.leader[2]), r])
+            v, w = self.command
+            self.own += dt * np.array([v * math.cos(self.own[2]), v * math.sin(self.own[2]), w])
+            stamp = self.node.get_clock().now().to_msg()
+            self._publish(self.leader_pub, self.leader, stamp)
+            self._publish(self.own_pub, self.own, stamp)
+            next_step += dt
+            while (left := next_step - time.monotonic()) > 0:       # commands meanwhile
+                self.executor.spin_once(timeout_sec=left)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+def test_ros2_launch_starts_a_follower_that_commands_within_its_class(ros2, tmp_path):
+    cls = load_vehicle_class("diff_drive")
+    args = [f"{k}:={v}" for k, v in ROBOT_ARGS.items()]
+    launch = subprocess.Popen([*ros2, "launch", "formation_ctrl", "follower.launch.py", *args],
+                              env=ros2_env({"ROS_LOG_DIR": str(tmp_path)}),
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              start_new_session=True)
+    robots = None
+    try:
+        deadline = time.monotonic() + 60.0
+        # the class's limit and the robot's frame, as a user checks them (the mapping of every
+        # argument is tested above without ROS)
+        for name, value in (("limits.speed", f"Double value is: {cls.follower_max_speed()}"),
+                            ("frame_id", "String value is: odom")):
+            _until(ros2, ("param", "get", "--no-daemon", "/tb2/follower", name), value, deadline)
+        robots = ScriptedRobots()
+        robots.run(8.0)
+        info = _until(ros2, ("topic", "info", "--no-daemon", "/tb2/cmd_vel"), "Publisher count: 1",
+                      deadline + 30.0)
+        assert "geometry_msgs/msg/Twist" in info
+    finally:
+        if robots is not None:
+            robots.close()
+        os.killpg(launch.pid, signal.SIGINT)
+        log = launch.communicate(timeout=30)[0]
+    assert launch.returncode == 0, log
+    commands = np.array(robots.commands)
+    assert len(commands) > 60, log                   # 20 Hz for 8 s, once discovered
+    assert np.all(np.isfinite(commands))
+    assert np.abs(commands[:, 0]).max() <= cls.follower_max_speed() + 1e-9
+    assert np.abs(commands[:, 1]).max() <= cls.follower_max_yaw_rate() + 1e-9
+    assert commands[:, 0].max() > 0.2                # it drove after the leader
+    assert np.hypot(*(robots.own[:2] - robots.leader[:2])) < 2.0, (robots.own, robots.leader)
+    assert "Traceback" not in log
