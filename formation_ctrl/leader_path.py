@@ -110,8 +110,10 @@ class LeaderPath:
                 np.vstack([self.points[behind].reshape(-1, 2), self.tip[None, :]]))
 
     def _back_direction(self, pts: np.ndarray) -> np.ndarray:
-        """Direction of the path's oldest segment (the start direction with a single point)."""
-        if len(pts) >= 2:
+        """Direction of the path's oldest segment between two anchored points (at least
+        ``min_step`` long); the leader's first heading before there are two (a segment to the
+        tip alone would turn with the pose noise)."""
+        if len(pts) >= 3 or (len(pts) == 2 and len(self.s) >= 2 and self.s[1] < self.s_tip):
             d = pts[1] - pts[0]
             n = math.hypot(d[0], d[1])
             if n > _TINY:
