@@ -376,10 +376,7 @@ def _path_offset_geometry(spec: np.ndarray, refs: np.ndarray, own: np.ndarray) -
     d, phi, _, _ = distance_bearing_of(lead, p)
     o = spec[:, 4:6]
     p_des, tangent = path_slot_series(lead, o)
-    c, s = tangent[:, 0], tangent[:, 1]
-    zero, one = np.zeros_like(c), np.ones_like(c)
-    axes = np.stack([np.stack([c, s, zero], -1), np.stack([-s, c, zero], -1),
-                     np.stack([zero, zero, one], -1)], axis=-2)
+    axes = _leader_axes(np.arctan2(tangent[:, 1], tangent[:, 0]))    # the path's axes
     return KindGeometry(_planar(p_des), axes, False, d, phi, np.hypot(o[:, 0], o[:, 1]),
                         np.arctan2(-o[:, 1], -o[:, 0]))
 
