@@ -49,7 +49,8 @@ def test_defaults_follow_the_class():
     assert (p["limits.speed"], p["limits.yaw_rate"]) == pytest.approx((0.925, 1.85))
     assert (p["brake_deceleration"], p["resume_acceleration"]) == (2.5, 2.5)
     assert p["max_prediction"] == pytest.approx(cls.max_extrapolation)
-    assert (p["sync"], p["delay_compensation"], p["use_sim_time"]) == ("latest", False, False)
+    assert (p["sync"], p["delay_compensation"], p["use_sim_time"], p["announce_ready"]) == (
+        "latest", False, False, False)
     assert p["frame_id"] == "map" and p["qos_reliability"] == "best_effort"
     get_scheme("consensus").controller_from_params(
         {k: v for k, v in p.items() if k in {s.name for s in get_scheme("consensus").parameters}})
@@ -180,11 +181,12 @@ class ScriptedRobots:
         msg.pose.pose.orientation.w = math.cos(state[2] / 2)
         pub.publish(msg)
 
-    def run(self, duration: float, dt: float = 0.05) -> None:
-        """Drive both for ``duration`` s of wall time (the follower runs on the wall clock)."""
+    def run(self, n_commands: int, timeout: float, dt: float = 0.05) -> None:
+        """Drive both (wall clock: the follower runs on it) until ``n_commands`` commands came
+        back, or ``timeout`` s passed."""
         start = time.monotonic()
         next_step = start
-        while (now := time.monotonic()) - start < duration:
+        while len(self.commands) < n_commands and (now := time.monotonic()) - start < timeout:
             t = now - start
             u, r = (0.0, 1.0) if 3.0 <= t < 3.0 + math.pi / 2 else (0.3, 0.0)
             self.leader += dt * np.array([u * math.cos(self.leader[2]),
@@ -220,9 +222,9 @@ def test_ros2_launch_starts_a_follower_that_commands_within_its_class(ros2, tmp_
                             ("frame_id", "String value is: odom")):
             _until(ros2, ("param", "get", "--no-daemon", "/tb2/follower", name), value, deadline)
         robots = ScriptedRobots()
-        robots.run(8.0)
+        robots.run(120, timeout=60.0)      # 6 s of commands at 20 Hz: the turn and after
         info = _until(ros2, ("topic", "info", "--no-daemon", "/tb2/cmd_vel"), "Publisher count: 1",
-                      deadline + 30.0)
+                      time.monotonic() + 60.0)
         assert "geometry_msgs/msg/Twist" in info
     finally:
         if robots is not None:
@@ -231,7 +233,7 @@ def test_ros2_launch_starts_a_follower_that_commands_within_its_class(ros2, tmp_
         log = launch.communicate(timeout=30)[0]
     assert launch.returncode == 0, log
     commands = np.array(robots.commands)
-    assert len(commands) > 60, log                   # 20 Hz for 8 s, once discovered
+    assert len(commands) >= 120, log
     assert np.all(np.isfinite(commands))
     assert np.abs(commands[:, 0]).max() <= cls.follower_max_speed() + 1e-9
     assert np.abs(commands[:, 1]).max() <= cls.follower_max_yaw_rate() + 1e-9

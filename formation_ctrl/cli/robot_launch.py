@@ -16,7 +16,7 @@ remappings. What comes from where:
 * the wiring: the leader's pose topic and type (remapped onto the reference ``leader``), the
   own pose topic and type, the command topic and type, the frame both poses are in; real time
   (``sync: latest``, the node's clock), no world to synchronise with (``delay_compensation``
-  off), best-effort inputs (they hear sensor-data and default QoS alike);
+  off, no ready announcement), best-effort inputs (they hear sensor-data and default QoS alike);
 * ``params_file``: a follower parameter file applied last (gains, any parameter).
 """
 
@@ -156,7 +156,7 @@ def follower_launch(values: dict[str, str]) -> FollowerLaunch:
         pose_type=v["pose_type"], reference_pose_type=v["leader_type"], cmd_type=v["cmd_type"],
         pose_frame_pair=[v["frame"], v["base_frame"]], frame_id=v["frame"],
         reference_child_frames=[v["leader_frame"]] + [v["base_frame"]] * (len(references) - 1),
-        sync="latest", t_start=0.0, delay_compensation=False,
+        sync="latest", t_start=0.0, delay_compensation=False, announce_ready=False,
         qos_reliability=v["qos"], use_sim_time=_flag(v["use_sim_time"], "use_sim_time"),
         brake_deceleration=cls.max_deceleration, resume_acceleration=cls.max_acceleration,
         stale_timeout=max(0.3, 2.5 / cls.pose_rate[0]), max_prediction=cls.max_extrapolation)

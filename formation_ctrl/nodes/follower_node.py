@@ -128,6 +128,9 @@ class FollowerNode(Node):
         except ValueError as err:
             raise ParameterError(str(err)) from None
         self._declare_adapters(config.references)
+        self.announce_ready = rc.declare(self, "announce_ready", True, "announce on "
+                                         "/formation/ready once the link to the world works "
+                                         "both ways (false on a robot: no world)")
         period = rc.declare(self, "status_period", 0.0, "publish the status at most this often "
                             "(s, ROS time; 0 = every step); a fault status, and the step a "
                             "fault ends, go out at once")
@@ -259,6 +262,8 @@ class FollowerNode(Node):
         if runtime.compensate:
             self.input_subs.append(self.create_subscription(
                 Time, rc.TIME_ORIGIN_TOPIC, self._on_time_origin, rc.LATCHED_QOS))
+        if not self.announce_ready:
+            return
         self.ready_pub = self.create_publisher(String, rc.READY_TOPIC, rc.LATCHED_QOS)
         self.ready_timer = self.create_timer(      # steady clock: /clock starts with the run
             0.05, self._announce_when_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
