@@ -44,6 +44,7 @@ def quick(tmp_path_factory) -> dict:
     return report
 
 
+@pytest.mark.bench
 def test_quick_suite_report_has_every_scheme_section_metric_and_gate(quick):
     out = quick["_out"]
     cells = quick["cells"]
@@ -86,6 +87,7 @@ def _tiny(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.bench
 def test_same_command_same_table_and_compare_flags_a_degraded_controller(
         tmp_path, monkeypatch, capsys):
     suite = _tiny(tmp_path)
