@@ -1,18 +1,47 @@
-"""Motion of a planar vehicle (the leader) estimated from its stamped poses (ROS-free).
+"""Motion of planar vehicles (a leader) estimated from their stamped poses (ROS-free).
 
-DRAFT (math to be written out once measured).
+Each coordinate q of a pose [x, y, psi] (map frame) is a chain of n integrators driven by white
+noise w of density s (x, y: n = 4, constant jerk; psi: n = 3, constant yaw acceleration, by
+default), sampled with white noise of variance sigma^2:
+
+    z = [q, q', ..., q^(n-1)],   z' = A z + e_n w,   E[w w] = s^2 delta,   y_j = q(t_j) + v_j
+
+discretised exactly over each stamp interval h (an irregular rate or a lost sample is a longer
+h): ``F(h)_ab = h^(b-a)/(b-a)!``, ``Q(h)_ab = s^2 h^(2n-1-a-b) / ((n-1-a)! (n-1-b)! (2n-1-a-b))``.
+The yaw innovation is wrapped (psi tracked unwrapped). The filter is exact for polynomial
+motion of degree < n; in steady state a low-pass of bandwidth about ``(s^2/(sigma^2 h))^(1/2n)``.
+
+The pose noise is estimated from the stream (``adaptive_noise``): for motion whose third
+derivative is small (``|q'''| h^3 << sigma``) the third divided difference of the four newest
+samples, normalised by its weights, ``(sum_j w_j y_j)^2 / sum_j w_j^2``, has expectation sigma^2
+(irregular stamps included); its running mean over the first ``noise_time``, then an
+exponential average, floored, is the filter's sigma^2.
+
+Track confirmation: once n samples determine a row, the next ``confirm`` must fall inside
+``gate`` sigmas of the prediction, or the row restarts from the one that did not (a stale first
+pose a receiver held would otherwise fix a wrong velocity); :attr:`LeaderMotionEstimator.ready`.
+
+Cost: all coordinates of all rows are one set of array operations (states padded to 4, the
+padding's rows and columns zero); the models and the divided-difference weights are cached per
+stamp interval, and once the covariance of every row has reached its fixed point (the same h
+and noise variance, steady state to 1e-13) the Riccati step is skipped and the gains reused.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
 from formation_ctrl.geometry import wrap
 
 CHANNELS = 3        # x, y, psi
+STATE = 4           # value and derivatives 1..3 (a lower order pads with zeros)
+HISTORY = 4         # samples of the noise estimate (third divided difference)
+STEADY_TOL = 1e-13  # relative change of the covariance below which its fixed point is reached
+_CACHE = 256        # stamp intervals / patterns cached at most
 
 
 @dataclass(frozen=True)
@@ -41,9 +70,18 @@ class MotionEstimate:
     jerk: np.ndarray
     yaw_jerk: np.ndarray
 
+    @classmethod
+    def from_state(cls, t: np.ndarray, s: np.ndarray) -> MotionEstimate:
+        """From the ``(B, 3, 4)`` states [x, y, psi] x [value, d/dt, d2/dt2, d3/dt3]."""
+        return cls(t, s[:, 0:2, 0], s[:, 2, 0], s[:, 0:2, 1], s[:, 2, 1], s[:, 0:2, 2],
+                   s[:, 2, 2], s[:, 0:2, 3], s[:, 2, 3])
+
     def planar(self) -> np.ndarray:
         """``(B, 3)`` [x, y, psi] (psi wrapped)."""
-        return np.concatenate([self.position, wrap(self.yaw)[:, None]], axis=1)
+        out = np.empty((len(self.yaw), 3))
+        out[:, 0:2] = self.position
+        out[:, 2] = wrap(self.yaw)
+        return out
 
     def body_velocity(self) -> np.ndarray:
         """``(B, 3)`` [u, v, r]: the velocity in the vehicle's body axes (m/s) and yaw rate."""
@@ -84,172 +122,248 @@ def divided_difference_weights(t: np.ndarray) -> np.ndarray:
     return w * math.factorial(m - 1)
 
 
-class PolynomialKalman:
-    """Kalman filters of B x k scalar signals (k coordinates of B streams), each modelled as a
-    chain of ``order`` integrators driven by white noise of density ``density`` (see module).
+def _padded(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    """``(C, STATE, STATE)`` from square blocks of size <= STATE (zeros around them)."""
+    out = np.zeros((len(blocks), STATE, STATE))
+    for c, blk in enumerate(blocks):
+        n = len(blk)
+        out[c, :n, :n] = blk
+    return out
 
-    The coordinates of one row share the stamps; the covariance is kept per row and coordinate
-    (the adaptive noise makes the gains differ). ``angular`` wraps the innovation (rad).
+
+class PolynomialKalman:
+    """Kalman filters of B rows x C scalar channels (the coordinates of B pose streams; the
+    channels of a row share its stamps), channel c a chain of ``orders[c]`` integrators (see
+    the module docstring). States ``z`` ``(B, C, 4)``, covariances ``cov`` ``(B, C, 4, 4)``
+    (padded), measurement variances ``meas_var`` ``(B, C)``.
+
+    Args:
+        orders: model order per channel (2, 3 or 4).
+        std: per channel, the measurement sigma assumed (the start of the adaptive estimate).
+        density: per channel, the density s of the white top derivative.
+        floor: per channel, the smallest sigma the adaptive estimate may reach.
+        angular: per channel, True where the values are angles (innovations wrapped, rad).
+        initial_std: sigma of the derivatives 1..3 at a (re)start (units/s^j).
     """
 
-    def __init__(self, batch: int, coords: int, order: int, std: float, density: float,
-                 adaptive: bool, floor: float, noise_time: float,
-                 initial_std: tuple[float, ...], angular: bool = False,
+    def __init__(self, batch: int, orders: Sequence[int], std: Sequence[float],
+                 density: Sequence[float], floor: Sequence[float], angular: Sequence[bool],
+                 adaptive: bool = True, noise_time: float = 1.0,
+                 initial_std: Sequence[float] = (50.0, 20.0, 20.0),
                  gate: float = 10.0, confirm: int = 2) -> None:
-        if order not in (2, 3, 4):
+        self.orders = tuple(int(n) for n in orders)
+        if any(n not in (2, 3, 4) for n in self.orders):
             raise ValueError("order must be 2, 3 or 4")
-        if std <= 0 or density <= 0 or floor <= 0:
+        std, density, floor = (np.asarray(v, float) for v in (std, density, floor))
+        if np.any(std <= 0) or np.any(density <= 0) or np.any(floor <= 0):
             raise ValueError("noise parameters must be > 0")
-        self.order, self.angular, self.adaptive = order, angular, adaptive
+        b, c = int(batch), len(self.orders)
+        self.batch, self.adaptive = b, bool(adaptive)
+        self.angular = [i for i, a in enumerate(angular) if a]
         self.gate2, self.confirm = float(gate) ** 2, int(confirm)
-        self.count = np.zeros(batch, dtype=int)              # samples since the (re)start
-        self.passed = np.zeros(batch, dtype=int)             # confirming samples in the gate
-        self.restarts = np.zeros(batch, dtype=int)           # failed confirmations so far
-        self.density2 = float(density) ** 2
-        self.prior_var = float(std) ** 2
-        self.meas_var = np.full((batch, coords), self.prior_var)
-        self.floor_var, self.noise_time = float(floor) ** 2, float(noise_time)
-        self.initial_var = np.asarray(initial_std, float)[:order - 1] ** 2
-        self.z = np.zeros((batch, coords, order))
-        self.cov = np.zeros((batch, coords, order, order))
-        self._noise_var = np.zeros((batch, coords))          # unfloored noise estimate
-        self._noise_n = np.zeros(batch)                      # noise samples so far
-        self._hist_t = np.full((batch, 4), np.nan)          # last 4 accepted samples
-        self._hist_y = np.zeros((batch, 4, coords))
-        self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self.count = np.zeros(b, dtype=int)               # samples since the (re)start
+        self.passed = np.zeros(b, dtype=int)              # confirming samples in the gate
+        self.restarts = np.zeros(b, dtype=int)            # failed confirmations so far
+        self.density2 = density ** 2
+        self.prior_var = std ** 2
+        self.floor_var, self.noise_time = floor ** 2, float(noise_time)
+        init = np.asarray(initial_std, float) ** 2
+        self._start_cov = _padded([np.diag(np.concatenate([[v], init[:n - 1]]))
+                                   for n, v in zip(self.orders, self.prior_var)])
+        self.meas_var = np.tile(self.prior_var, (b, 1))
+        self.z = np.zeros((b, c, STATE))
+        self.cov = np.zeros((b, c, STATE, STATE))
+        self._noise_var = np.zeros((b, c))                # unfloored noise estimate
+        self._noise_n = np.zeros(b)                       # noise samples so far
+        self._hist_t = np.full((b, HISTORY), np.nan)      # the newest accepted samples
+        self._hist_y = np.zeros((b, HISTORY, c))
+        self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._weights: dict[tuple[int, ...], tuple[np.ndarray, float]] = {}
+        self._all_ready = False
+        self._steady: tuple | None = None   # (h, meas_var, gain, cov) at the fixed point
 
     def _model(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(F(h), Q(h))`` ``(C, 4, 4)`` each (padded)."""
         key = round(h, 12)
-        got = self._fq.get(key)
+        got = self._models.get(key)
         if got is None:
-            got = (transition(h, self.order), self.density2 * process_noise(h, self.order))
-            if len(self._fq) < 256:
-                self._fq[key] = got
+            got = (_padded([transition(h, n) for n in self.orders]),
+                   _padded([d * process_noise(h, n) for n, d in zip(self.orders,
+                                                                     self.density2)]))
+            if len(self._models) < _CACHE:
+                self._models[key] = got
         return got
 
-    def _diff(self, a: np.ndarray) -> np.ndarray:
-        return wrap(a) if self.angular else a
-
     def start(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray) -> None:
-        """First sample ``y`` ``(r, k)`` of the rows ``rows`` (bool ``(B,)``) at times t."""
-        n = self.order
+        """First sample ``y`` ``(r, C)`` of the rows ``rows`` (bool ``(B,)``) at times t."""
         self.z[rows] = 0.0
         self.z[rows, :, 0] = y
         self.meas_var[rows] = self.prior_var          # the noise is learnt again from here
-        cov = np.zeros((int(rows.sum()),) + self.cov.shape[1:])
-        cov[:, :, 0, 0] = self.prior_var
-        cov[:, :, range(1, n), range(1, n)] = self.initial_var
-        self.cov[rows] = cov
+        self.cov[rows] = self._start_cov
         self.count[rows] = 1
         self.passed[rows] = 0
         self._noise_n[rows] = 0
         self._hist_t[rows] = np.nan
-        self._push(rows, t, y)
+        self._push(rows, t, y, rows.all())
+        self._all_ready = False
+        self._steady = None
 
-    def _push(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray) -> None:
-        if rows.all():
-            self._hist_t[:, :-1] = self._hist_t[:, 1:]
-            self._hist_y[:, :-1] = self._hist_y[:, 1:]
-            self._hist_t[:, -1], self._hist_y[:, -1] = t, y
+    def _push(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray, full: bool) -> None:
+        ht, hy = self._hist_t, self._hist_y
+        if full:
+            ht[:, :-1] = ht[:, 1:]
+            hy[:, :-1] = hy[:, 1:]
+            ht[:, -1], hy[:, -1] = t, y
             return
-        self._hist_t[rows] = np.roll(self._hist_t[rows], -1, axis=1)
-        self._hist_y[rows] = np.roll(self._hist_y[rows], -1, axis=1)
-        self._hist_t[rows, -1] = t
-        self._hist_y[rows, -1] = y
+        ht[rows] = np.roll(ht[rows], -1, axis=1)
+        hy[rows] = np.roll(hy[rows], -1, axis=1)
+        ht[rows, -1] = t
+        hy[rows, -1] = y
 
-    def _estimate_noise(self, idx: np.ndarray, h: np.ndarray, t: np.ndarray,
-                        y: np.ndarray) -> None:
-        """Measurement variance from the normalised third divided difference of the newest
-        four samples, ``E[(sum_j w_j y_j)^2] / sum_j w_j^2 = sigma^2`` when the motion's third
-        derivative is negligible (jerk dt^3 << sigma), averaged over ``noise_time``."""
-        full = np.isfinite(self._hist_t[idx, 1])
-        if not full.any():
-            return
-        h, t, y = h[full], t[full], y[full]
-        rows = idx[full]
-        tt = np.concatenate([self._hist_t[rows, 1:], t[:, None]], axis=1)          # (r, 4)
-        yy = np.concatenate([self._hist_y[rows, 1:], y[:, None]], axis=1)          # (r, 4, k)
-        yy = yy[:, -1:] + self._diff(yy - yy[:, -1:])
-        rel = tt - tt[:, -1:]
-        if np.all(rel == rel[0]):                       # one stamp pattern: weights once
-            w1 = divided_difference_weights(rel[:1])
-            d3 = np.einsum("j,rjc->rc", w1[0], yy)
-            sample = d3 * d3 / np.sum(w1 * w1)
-        else:
-            w = divided_difference_weights(rel)
-            d3 = np.einsum("rj,rjc->rc", w, yy)
-            sample = d3 * d3 / np.sum(w * w, axis=1)[:, None]
-        self._noise_n[rows] += 1
-        # running mean over the first noise_time, then exponential forgetting
-        gain = np.maximum(np.minimum(1.0, h / self.noise_time), 1.0 / self._noise_n[rows])
-        var = self._noise_var[rows] + gain[:, None] * (sample - self._noise_var[rows])
+    def _dd_weights(self, rel: np.ndarray) -> tuple[np.ndarray, np.ndarray | float]:
+        """Weights ``(4,)`` or ``(r, 4)`` of the stamps relative to the newest ``rel`` ``(r, 4)``
+        (s) and the reciprocal of their sum of squares; one pattern for all rows is cached
+        (keyed to the nanosecond)."""
+        if len(rel) == 1 or np.all(rel == rel[0]):
+            key = tuple(int(round(v * 1e9)) for v in rel[0].tolist())
+            got = self._weights.get(key)
+            if got is None:
+                w = divided_difference_weights(rel[0])
+                got = (w, 1.0 / float(np.dot(w, w)))
+                if len(self._weights) < _CACHE:
+                    self._weights[key] = got
+            return got
+        w = divided_difference_weights(rel)
+        return w, 1.0 / np.einsum("rj,rj->r", w, w)[:, None]
+
+    def _estimate_noise(self, rows: np.ndarray | slice, h: np.ndarray) -> None:
+        """Measurement variance of the rows ``rows`` from the normalised third divided
+        difference of their newest four samples (module docstring), averaged over
+        ``noise_time``: a running mean first, then exponential forgetting; floored."""
+        ht = self._hist_t[rows]
+        full = np.isfinite(ht[:, 0])
+        if not full.all():
+            if not full.any():
+                return
+            rows = np.arange(self.batch)[rows][full]
+            ht, h = ht[full], h[full]
+        hy = self._hist_y[rows]
+        dy = hy - hy[:, -1:]                      # the weights sum to 0: differences suffice
+        if self.angular:
+            dy[:, :, self.angular] = wrap(dy[:, :, self.angular])
+        w, inv_sw2 = self._dd_weights(ht - ht[:, -1:])
+        d3 = np.matmul(w, dy) if w.ndim == 1 else np.matmul(w[:, None], dy)[:, 0]
+        sample = d3 * d3 * inv_sw2
+        n = self._noise_n[rows] + 1.0
+        self._noise_n[rows] = n
+        gain = np.maximum(np.minimum(1.0, h / self.noise_time), 1.0 / n)
+        var = self._noise_var[rows]
+        var = var + gain[:, None] * (sample - var)
         self._noise_var[rows] = var
         self.meas_var[rows] = np.maximum(var, self.floor_var)
 
     def advance(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray, h: np.ndarray) -> None:
         """Predict the rows ``rows`` (bool ``(B,)``) over h ``(r,)`` (s) and correct with the
-        samples y ``(r, k)`` taken at t ``(r,)``.
-
-        Track confirmation: once ``order`` samples determine the state, the next ``confirm``
-        samples must fall inside ``gate`` sigmas of the prediction (then :attr:`ready`); one
-        outside restarts the row from it (a bad sample among the first ones, e.g. a stale
-        pose the receiver held, would otherwise fix a wrong velocity). A confirmed row takes
-        every sample (a receiver's own outlier guard sits before it).
-        """
-        idx = np.flatnonzero(rows)
+        samples y ``(r, C)`` taken at t ``(r,)``; track confirmation (module docstring; a
+        confirmed row takes every sample: a receiver's outlier guard sits before it)."""
+        full = bool(rows.all())
+        sel: np.ndarray | slice = slice(None) if full else np.flatnonzero(rows)
+        self._push(rows, t, y, full)
         if self.adaptive:                  # learnt on confirmed rows only (else the gate's σ)
-            sure = self.passed[idx] >= self.confirm
-            self._estimate_noise(idx[sure], h[sure], t[sure], y[sure])
-        z, cov = self.z[idx], self.cov[idx]
-        if np.all(h == h[0]):
+            if self._all_ready:
+                self._estimate_noise(sel, h)
+            else:
+                idx = np.arange(self.batch)[sel]
+                sure = self.passed[idx] >= self.confirm
+                if sure.any():
+                    self._estimate_noise(idx[sure], h[sure])
+        z, cov, meas_var = self.z[sel], self.cov[sel], self.meas_var[sel]
+        uniform = len(h) == 1 or bool(np.all(h == h[0]))
+        if uniform:
             f, q = self._model(float(h[0]))
-            z = z @ f.T
-            cov = f @ cov @ f.T + q
         else:
             fq = [self._model(float(v)) for v in h]
-            fs = np.stack([x[0] for x in fq])
-            qs = np.stack([x[1] for x in fq])
-            z = np.einsum("rab,rcb->rca", fs, z)
-            cov = np.einsum("rab,rcbd,red->rcae", fs, cov, fs) + qs[:, None]
-        innov = self._diff(y - z[..., 0])                                      # (r, k)
-        s = cov[..., 0, 0] + self.meas_var[idx]
-        gain = cov[..., :, 0] / s[..., None]
-        z = z + gain * innov[..., None]
-        cov = cov - gain[..., :, None] * cov[..., None, 0, :]
-        self.z[idx], self.cov[idx] = z, 0.5 * (cov + np.swapaxes(cov, -1, -2))
-        self._push(rows, t, y)
-        determined = self.count[idx] >= self.order
-        confirming = determined & (self.passed[idx] < self.confirm)
+            f = np.stack([x[0] for x in fq])
+            q = np.stack([x[1] for x in fq])
+        z = np.matmul(f, z[..., None])[..., 0]
+        innov = y - z[..., 0]                                                   # (r, C)
+        if self.angular:
+            innov[:, self.angular] = wrap(innov[:, self.angular])
+        steady = self._steady
+        key = round(float(h[0]), 12)
+        if (full and uniform and steady is not None and steady[0] == key
+                and np.array_equal(steady[1], meas_var)):
+            gain, cov, s = steady[2], steady[3], steady[4]
+        else:
+            cov = np.matmul(np.matmul(f, cov), np.swapaxes(f, -1, -2)) + q
+            s = cov[..., 0, 0] + meas_var
+            gain = cov[..., :, 0] / s[..., None]
+            cov = cov - gain[..., :, None] * cov[..., None, 0, :]
+            cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+            self._steady = None
+            if full and uniform and self._all_ready:
+                self._note_steady(key, meas_var, gain, cov, s)
+        self.z[sel] = z + gain * innov[..., None]
+        self.cov[sel] = cov
+        self.count[sel] += 1
+        if not self._all_ready:
+            self._confirm(sel, rows, t, y, innov, s)
+
+    def _note_steady(self, h: float, meas_var: np.ndarray, gain: np.ndarray, cov: np.ndarray,
+                     s: np.ndarray) -> None:
+        """Remember the step's gains when the covariance did not change (its fixed point)."""
+        old = self.cov
+        if np.all(np.abs(cov - old) <= STEADY_TOL * np.abs(old)):
+            self._steady = (h, meas_var.copy(), gain, cov, s)
+
+    def _confirm(self, sel: np.ndarray | slice, rows: np.ndarray, t: np.ndarray,
+                 y: np.ndarray, innov: np.ndarray, s: np.ndarray) -> None:
+        """Track confirmation of the rows still confirming; a failed one restarts its row."""
+        determined = self.count[sel] > max(self.orders)     # every channel determined
+        confirming = determined & (self.passed[sel] < self.confirm)
         outside = np.any(innov * innov > self.gate2 * s, axis=1)
-        self.count[idx] += 1
-        self.passed[idx] += confirming & ~outside
-        restart = np.zeros(len(rows), bool)
-        restart[idx] = confirming & outside
+        self.passed[sel] += confirming & ~outside
+        restart = np.zeros(self.batch, bool)
+        restart[sel] = confirming & outside
         if restart.any():
             self.restarts[restart] += 1
-            self.start(restart, t[restart[idx]], y[restart[idx]])
+            take = restart[sel]
+            self.start(restart, t[take], y[take])
+        self._all_ready = bool(self.ready.all())
 
     @property
     def ready(self) -> np.ndarray:
         """``(B,)`` True where the state is determined and confirmed (see :meth:`advance`)."""
         return self.passed >= self.confirm
 
-    def state(self, tau: np.ndarray) -> np.ndarray:
-        """``(B, k, 4)`` value and derivatives 1..3 at ``tau`` ``(B,)`` s after the newest
-        sample (the model's extrapolation; derivatives beyond the order are 0)."""
-        n = self.order
-        out = np.zeros(self.z.shape[:2] + (4,))
-        out[..., :n] = self.z
-        if np.any(tau != 0):
-            for a in range(n - 1):
-                for m in range(1, n - a):
-                    out[..., a] += self.z[..., a + m] * (tau ** m / math.factorial(m))[:, None]
-        return out
+    def state(self, tau: np.ndarray | float) -> np.ndarray:
+        """``(B, C, 4)`` value and derivatives 1..3 at ``tau`` (s; scalar or ``(B,)``) after
+        the newest sample (the model's extrapolation; derivatives beyond the order are 0)."""
+        if np.ndim(tau) == 0:
+            if tau == 0:
+                return self.z.copy()
+            f = self._extrapolation(float(tau))
+            return np.matmul(self.z, f.T)
+        tau = np.asarray(tau, float)
+        f = np.zeros((len(tau), STATE, STATE))
+        for a in range(STATE):
+            for b in range(a, STATE):
+                f[:, a, b] = tau ** (b - a) / math.factorial(b - a)
+        return np.matmul(f[:, None], self.z[..., None])[..., 0]
+
+    def _extrapolation(self, tau: float) -> np.ndarray:
+        key = ("ahead", round(tau, 12))
+        got = self._models.get(key)
+        if got is None:
+            got = transition(tau, STATE)
+            if len(self._models) < _CACHE:
+                self._models[key] = got
+        return got
 
 
 class LeaderMotionEstimator:
-    """Motion of B vehicles from their stamped planar poses (see the module docstring): one
-    :class:`PolynomialKalman` for x, y and one for psi.
+    """Motion of B vehicles from their stamped planar poses (module docstring): one
+    :class:`PolynomialKalman` of the channels x, y, psi.
 
     Args:
         batch: number B of independent pose streams.
@@ -275,25 +389,27 @@ class LeaderMotionEstimator:
                  noise_time: float = 1.0,
                  initial_std: tuple[float, ...] = (50.0, 20.0, 20.0)) -> None:
         self.batch = int(batch)
-        self.position = PolynomialKalman(self.batch, 2, position_order, position_std,
-                                         position_density, adaptive_noise, noise_floor[0],
-                                         noise_time, initial_std)
-        self.yaw = PolynomialKalman(self.batch, 1, yaw_order, yaw_std, yaw_density,
-                                    adaptive_noise, noise_floor[1], noise_time, initial_std,
-                                    angular=True)
+        self.filter = PolynomialKalman(
+            self.batch, (position_order, position_order, yaw_order),
+            std=(position_std, position_std, yaw_std),
+            density=(position_density, position_density, yaw_density),
+            floor=(noise_floor[0], noise_floor[0], noise_floor[1]),
+            angular=(False, False, True), adaptive=adaptive_noise, noise_time=noise_time,
+            initial_std=initial_std)
         self.t = np.full(self.batch, np.nan)
         self.samples = np.zeros(self.batch, dtype=int)
+        self._all_seen = False
 
     @property
     def ready(self) -> np.ndarray:
-        """``(B,)`` True where both filters are determined and confirmed: their state fits
-        the last samples (see :meth:`PolynomialKalman.advance`)."""
-        return self.position.ready & self.yaw.ready
+        """``(B,)`` True where the filter is determined and confirmed: its state fits the last
+        samples (module docstring)."""
+        return self.filter.ready
 
     @property
     def noise_std(self) -> np.ndarray:
         """``(B, 3)`` measurement noise sigma in use (x, y: m; psi: rad)."""
-        return np.sqrt(np.concatenate([self.position.meas_var, self.yaw.meas_var], axis=1))
+        return np.sqrt(self.filter.meas_var)
 
     def update(self, t: np.ndarray | float, poses: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:
@@ -304,33 +420,35 @@ class LeaderMotionEstimator:
             ``(B,)`` bool: the rows that took the sample (stamp newer than the last, finite).
         """
         b = self.batch
-        t = np.broadcast_to(np.asarray(t, float), (b,))
         poses = np.asarray(poses, float).reshape(b, CHANNELS)
-        ok = np.all(np.isfinite(poses), axis=1) & np.isfinite(t)
+        if np.ndim(t) == 0:
+            t = np.full(b, float(t))
+        else:
+            t = np.broadcast_to(np.asarray(t, float), (b,))
+        ok = np.isfinite(poses).all(axis=1) & np.isfinite(t)
         if valid is not None:
             ok &= np.asarray(valid, bool)
         ok &= ~(self.t >= t)                         # the stamp must increase (NaN: no sample)
-        first = ok & (self.samples == 0)
-        later = ok & ~first
-        if first.any():
-            self.position.start(first, t[first], poses[first, 0:2])
-            self.yaw.start(first, t[first], poses[first, 2:3])
-        if later.any():
-            h = (t - self.t)[later]
-            self.position.advance(later, t[later], poses[later, 0:2], h)
-            self.yaw.advance(later, t[later], poses[later, 2:3], h)
+        if self._all_seen:
+            later = ok
+        else:
+            first = ok & (self.samples == 0)
+            later = ok & ~first
+            if first.any():
+                self.filter.start(first, t[first], poses[first])
+        if later.all():
+            self.filter.advance(later, t, poses, t - self.t)
+        elif later.any():
+            self.filter.advance(later, t[later], poses[later], (t - self.t)[later])
         self.t = np.where(ok, t, self.t)
-        self.samples = self.samples + ok
+        self.samples += ok
+        self._all_seen = self._all_seen or bool(self.samples.all())
         return ok
 
     def estimate(self, ahead: np.ndarray | float = 0.0) -> MotionEstimate:
         """The motion at ``t + ahead`` (s; scalar or ``(B,)``) extrapolated with the model
         (``ahead = 0``: at the newest sample). NaN rows before their first sample."""
-        tau = np.broadcast_to(np.asarray(ahead, float), (self.batch,))
-        seen = (self.samples > 0)[:, None, None]
-        p = np.where(seen, self.position.state(tau), np.nan)
-        y = np.where(seen, self.yaw.state(tau), np.nan)[:, 0]
-        return MotionEstimate(
-            t=self.t + tau, position=p[:, :, 0], yaw=y[:, 0], velocity=p[:, :, 1],
-            yaw_rate=y[:, 1], acceleration=p[:, :, 2], yaw_acceleration=y[:, 2],
-            jerk=p[:, :, 3], yaw_jerk=y[:, 3])
+        s = self.filter.state(ahead)
+        if not self._all_seen:
+            s[self.samples == 0] = np.nan
+        return MotionEstimate.from_state(self.t + ahead, s)

@@ -135,7 +135,7 @@ def test_noise_statistics_and_the_estimated_noise() -> None:
             pos_err.append(m.position[:, 0] - truth[k, 0])
             vel_err.append(m.velocity[:, 0] - 25.0 * math.cos(0.3))
             yaw_err.append(m.yaw - 0.3)
-            nees.append(vel_err[-1] ** 2 / est.position.cov[:, 0, 1, 1])
+            nees.append(vel_err[-1] ** 2 / est.filter.cov[:, 0, 1, 1])
     np.testing.assert_allclose(est.noise_std.mean(axis=0), [0.01, 0.01, 0.002], rtol=0.05)
     np.testing.assert_allclose(est.noise_std, np.tile([0.01, 0.01, 0.002], (b, 1)), rtol=0.3)
     assert np.std(pos_err) < 0.5 * 0.01 and np.std(yaw_err) < 0.5 * 0.002

@@ -15,7 +15,7 @@ import numpy as np
 from formation_ctrl.geometry import wrap
 from formation_ctrl.params import check_update
 from formation_ctrl.schemes.nn_leader_follower.params import PARAMETERS, resolve_params
-from formation_ctrl.schemes.nn_leader_follower.precise import PrecisionLayer, evaluate_law
+from formation_ctrl.schemes.nn_leader_follower.precise import PrecisionLayer
 from formation_ctrl.slots import distance_bearing_slot
 
 PI = math.pi
@@ -261,7 +261,7 @@ class NNAdaptiveBatch:
             r_raw = wrap(psi_bar - self.psi_f) / self.td
         else:
             u_raw, r_raw, cbar, psi_bar, hold, dhat = self._precise_command(
-                leader, own, fdd, k_n, dhat)
+                own, d, gamma, e, fdd, k_n, dhat)
             c1 = cbar[:, 0]
         r = np.minimum(np.maximum(r_raw, -self.r_max), self.r_max)
         u = np.minimum(np.maximum(u_raw, self.u_min), self.u_max)
@@ -361,20 +361,14 @@ class NNAdaptiveBatch:
         self.rejoining &= speed > REJOIN_SPEED
         limit = np.where(self.rejoining, REJOIN_SPEED / np.maximum(speed, 1e-12), 1.0)
         return fdd * np.minimum(limit, 1.0)[:, None]
-    def _precise_command(self, leader: np.ndarray, own: np.ndarray, fdd: np.ndarray,
-                         k_n: np.ndarray, delta_nn: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Law with the leader-motion feed-forward (:mod:`.precise`): ``(u_raw, r_raw, cbar,
-        psi_bar, hold, delta_hat)``, delta_hat = feed-forward + NN."""
-        pl = self.precision
-        m = pl.motion
-        now = evaluate_law(leader[:, 0:2], leader[:, 2], m.velocity, m.yaw_rate, own[:, 0:2],
-                           self.f_d, fdd, k_n, delta_nn, self.d_min)
-        hold = now.speed < self.u_hold
-        psi_bar = np.where(hold, self.psi_bar, now.heading)
-        now.heading = psi_bar
-        u_raw, r_raw = pl.command(now, own, self.psi_f, self.f_d, fdd, k_n, delta_nn, self.d_min,
-                                  self.dt, self.td, self.r_max)
-        return u_raw, r_raw, now.cbar, psi_bar, hold, now.delta_ff + delta_nn
+    def _precise_command(self, own: np.ndarray, d: np.ndarray, gamma: np.ndarray,
+                         e: np.ndarray, fdd: np.ndarray, k_n: np.ndarray,
+                         delta_nn: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Law with the leader-motion feed-forward (:mod:`.precise`) on the step's geometry
+        (d, gamma, e from the filtered leader): ``(u_raw, r_raw, cbar, psi_bar, hold,
+        delta_hat)``, delta_hat = feed-forward + NN."""
+        return self.precision.command(own, self.psi_f, (d, gamma, e), self.f_d, fdd, k_n,
+                                      delta_nn, self.psi_bar)
 
     @property
     def position_error(self) -> np.ndarray:

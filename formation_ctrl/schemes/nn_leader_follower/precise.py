@@ -52,26 +52,55 @@ derivation, the margins and the measurements are in ``docs/precision.md``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.geometry import unicycle_arc, wrap
+from formation_ctrl.geometry import wrap
 from formation_ctrl.leader_motion import LeaderMotionEstimator, MotionEstimate
 
 
-@dataclass
-class LawPoint:
-    """Law [5.18] and inversion [5.6] evaluated at one instant (arrays with leading B)."""
+class _ScalarMath:
+    """The functions of the law on Python floats (one row: no array overhead)."""
 
-    f: np.ndarray          # (B, 2) [d, phi_L]
-    gamma: np.ndarray      # (B,) LOS angle follower -> leader (rad)
-    e: np.ndarray          # (B, 2) f_d - f
-    delta_ff: np.ndarray   # (B, 2) leader term of the estimated leader velocity
-    cbar: np.ndarray       # (B, 2) LOS-frame velocity command (unsaturated)
-    speed: np.ndarray      # (B,) |cbar| (m/s)
-    heading: np.ndarray    # (B,) psi_bar (rad)
+    cos, sin, hypot, arctan2 = math.cos, math.sin, math.hypot, math.atan2
+
+    @staticmethod
+    def maximum(a: float, b: float) -> float:
+        return a if a >= b else b
+
+    @staticmethod
+    def clip(a: float, lo: float, hi: float) -> float:
+        return lo if a < lo else hi if a > hi else a
+
+    @staticmethod
+    def where(cond: bool, a: float, b: float) -> float:
+        return a if cond else b
+
+    @staticmethod
+    def sinc(x: float) -> float:
+        if x == 0.0:
+            return 1.0
+        y = math.pi * x
+        return math.sin(y) / y
+
+    @staticmethod
+    def wrap(a: float) -> float:
+        return math.atan2(math.sin(a), math.cos(a))
+
+
+class _ArrayMath:
+    """The same functions on ``(B,)`` arrays."""
+
+    cos, sin, hypot, arctan2 = np.cos, np.sin, np.hypot, np.arctan2
+    maximum, clip, where, sinc = np.maximum, np.clip, np.where, np.sinc
+    wrap = staticmethod(wrap)
+
+
+def _leader_term(m: Any, d: Any, gamma: Any, vx: Any, vy: Any, rate: Any) -> tuple[Any, Any]:
+    c, s = m.cos(gamma), m.sin(gamma)
+    return vx * c + vy * s, (-vx * s + vy * c) / d - rate
 
 
 def leader_term_ff(d: np.ndarray, gamma: np.ndarray, velocity: np.ndarray,
@@ -79,33 +108,71 @@ def leader_term_ff(d: np.ndarray, gamma: np.ndarray, velocity: np.ndarray,
     """Delta ``(B, 2)`` of [5.4] from the leader's inertial velocity ``(B, 2)`` (m/s) and yaw rate
     ``(B,)``: ``[v_L . e_gamma, (v_L . e_gamma_perp) / d - r_L]`` (equals
     :func:`formation_ctrl.geometry.leader_term` with the body velocity)."""
-    c, s = np.cos(gamma), np.sin(gamma)
-    vx, vy = velocity[:, 0], velocity[:, 1]
-    out = np.empty((len(d), 2))
-    out[:, 0] = vx * c + vy * s
-    out[:, 1] = (-vx * s + vy * c) / d - yaw_rate
-    return out
+    return np.stack(_leader_term(_ArrayMath, d, gamma, velocity[:, 0], velocity[:, 1],
+                                 yaw_rate), axis=1)
 
 
-def evaluate_law(leader_xy: np.ndarray, leader_psi: np.ndarray, leader_vel: np.ndarray,
-                 leader_rate: np.ndarray, own_xy: np.ndarray, f_d: np.ndarray,
-                 fd_dot: np.ndarray, k_n: np.ndarray, delta_nn: np.ndarray,
-                 d_min: float) -> LawPoint:
+def _law(m: Any, d: Any, gamma: Any, e: tuple, lead: tuple, fd_dot: tuple, k: Any,
+         nn: tuple, d_min: float) -> tuple:
     """Law [5.18] with ``Delta_hat = Delta(v_L_hat, r_L_hat) + Delta_NN`` and inversion [5.6]
-    at the given (predicted) leader and own positions."""
-    dx = leader_xy[:, 0] - own_xy[:, 0]
-    dy = leader_xy[:, 1] - own_xy[:, 1]
-    d = np.hypot(dx, dy)
-    gamma = np.arctan2(dy, dx)
-    phi = wrap(gamma - leader_psi)
-    f = np.stack([d, phi], axis=1)
-    e = np.stack([f_d[:, 0] - d, wrap(f_d[:, 1] - phi)], axis=1)
-    dff = leader_term_ff(np.maximum(d, d_min), gamma, leader_vel, leader_rate)
-    cbar = -(fd_dot + k_n[:, None] * e - dff - delta_nn)
-    cbar[:, 1] *= np.maximum(d, d_min)
-    speed = np.hypot(cbar[:, 0], cbar[:, 1])
-    heading = wrap(np.arctan2(cbar[:, 1], cbar[:, 0]) + gamma)
-    return LawPoint(f, gamma, e, dff, cbar, speed, heading)
+    on columns (floats or ``(B,)`` arrays): e, fd_dot, nn = (distance, bearing) parts, lead =
+    (vx, vy, r) of the leader (map). Returns ``(c1, c2, ff1, ff2, speed, heading)``."""
+    dd = m.maximum(d, d_min)
+    ff1, ff2 = _leader_term(m, dd, gamma, lead[0], lead[1], lead[2])
+    c1 = -(fd_dot[0] + k * e[0] - ff1 - nn[0])
+    c2 = -(fd_dot[1] + k * e[1] - ff2 - nn[1]) * dd
+    return c1, c2, ff1, ff2, m.hypot(c1, c2), m.wrap(m.arctan2(c2, c1) + gamma)
+
+
+def _geometry(m: Any, leader: tuple, own: tuple, f_d: tuple) -> tuple:
+    """``(d, gamma, e)`` of the leader at (x, y, psi), the follower at (x, y), the command
+    f_d = (d, phi): distance (m), LOS angle (rad), e = f_d - f (phi wrapped)."""
+    dx, dy = leader[0] - own[0], leader[1] - own[1]
+    d, gamma = m.hypot(dx, dy), m.arctan2(dy, dx)
+    return d, gamma, (f_d[0] - d, m.wrap(f_d[1] - m.wrap(gamma - leader[2])))
+
+
+def predictive_command(m: Any, c: Mapping[str, Any], own: tuple, psi_f: Any, geometry: tuple,
+                       lead_now: tuple, lead_half: tuple, f_d: tuple, fd_dot: tuple, k: Any,
+                       nn: tuple, psi_held: Any, rate_ff: Any) -> tuple:
+    """The precise command on columns (floats for one row, ``(B,)`` arrays for a batch): law
+    [5.18] with the feed-forward at t, the heading held below ``speed_hold``, then (module
+    docstring, 3. and 4.) the law at t + dt/2 on the predicted leader ``lead_half`` (x, y, psi,
+    vx, vy, r) and own position (the arc of the provisional command).
+
+    Args:
+        c: the constants d_min, speed_hold, dt, td, r_max, mid_step, heading_rate.
+        geometry: (d, gamma, e) at t (filtered leader); lead_now = (vx, vy, r) at t.
+
+    Returns:
+        ``(u_raw, r_raw, (c1, c2), psi_bar, hold, (delta1, delta2), rate_ff)``.
+    """
+    d, gamma, e = geometry
+    c1, c2, ff1, ff2, speed, heading = _law(m, d, gamma, e, lead_now, fd_dot, k, nn,
+                                            c["d_min"])
+    hold = speed < c["speed_hold"]
+    psi_bar = m.where(hold, psi_held, heading)
+    r_lag = m.wrap(psi_bar - psi_f) / c["td"]
+    u_raw, r_raw = speed, r_lag
+    if c["mid_step"] or c["heading_rate"]:
+        dt = c["dt"]
+        tau = 0.5 * dt
+        th = m.clip(r_lag + rate_ff, -c["r_max"], c["r_max"]) * tau
+        arc = (tau * speed) * m.sinc(th / (2.0 * math.pi))
+        mid = psi_f + 0.5 * th
+        own_half = (own[0] + arc * m.cos(mid), own[1] + arc * m.sin(mid))
+        fd_half = (f_d[0] + tau * fd_dot[0], m.wrap(f_d[1] + tau * fd_dot[1]))
+        d_h, gamma_h, e_h = _geometry(m, lead_half, own_half, fd_half)
+        half = _law(m, d_h, gamma_h, e_h, lead_half[3:], fd_dot, k, nn, c["d_min"])
+        if c["mid_step"]:
+            u_raw = half[4]
+        if c["heading_rate"]:          # no lead where a heading is held (undefined at rest)
+            held = hold | (half[4] < c["speed_hold"])
+            rate_ff = m.where(held, 0.0, 2.0 * m.wrap(half[5] - psi_bar) / dt)
+        else:
+            rate_ff = 0.0 * r_lag
+        r_raw = r_lag + rate_ff
+    return u_raw, r_raw, (c1, c2), psi_bar, hold, (ff1 + nn[0], ff2 + nn[1]), rate_ff
 
 
 class PrecisionLayer:
@@ -129,6 +196,10 @@ class PrecisionLayer:
         self.mid_step = p["feedforward.mid_step"]
         self.heading_rate = p["feedforward.heading_rate"]
         self.t_o = p["filter.heading_correction"]
+        self._consts = {"d_min": p["limits.distance_min"], "speed_hold": p["limits.speed_hold"],
+                        "dt": p["dt"], "td": p["filter.yaw_time_constant"],
+                        "r_max": p["limits.yaw_rate_max"], "mid_step": self.mid_step,
+                        "heading_rate": self.heading_rate}
 
     def observe(self, t: float, leader: np.ndarray) -> np.ndarray:
         """Feed the measured leader ``(B, 3)``; returns the leader the law uses ``(B, 3)``:
@@ -183,25 +254,35 @@ class PrecisionLayer:
         """Row ``i`` of :meth:`motion_rows` as a list."""
         return [float(v) for v in self.motion_rows()[i]]
 
-    def command(self, now: LawPoint, own: np.ndarray, heading: np.ndarray, f_d: np.ndarray,
-                fd_dot: np.ndarray, k_n: np.ndarray, delta_nn: np.ndarray, d_min: float,
-                dt: float, td: float, r_max: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(u_raw, r_raw)``: speed aimed at mid-step, yaw rate with the lag inverse."""
-        if not (self.mid_step or self.heading_rate):
-            return now.speed, wrap(now.heading - heading) / td
-        tau = 0.5 * dt
-        lead = self._gated(self.estimator.estimate(tau))
-        r_lag = wrap(now.heading - heading) / td
-        r0 = np.clip(r_lag + self.rate_ff, -r_max, r_max)
-        own_h = unicycle_arc(np.stack([own[:, 0], own[:, 1], heading], 1), now.speed, r0, tau)
-        fd_h = f_d + tau * fd_dot
-        fd_h[:, 1] = wrap(fd_h[:, 1])
-        half = evaluate_law(lead.position, lead.yaw, lead.velocity, lead.yaw_rate,
-                            own_h[:, :2], fd_h, fd_dot, k_n, delta_nn, d_min)
-        u_raw = half.speed if self.mid_step else now.speed
-        self.rate_ff = (2.0 * wrap(half.heading - now.heading) / dt if self.heading_rate
-                        else np.zeros_like(r_lag))
-        return u_raw, r_lag + self.rate_ff
+    def command(self, own: np.ndarray, psi_f: np.ndarray, geometry: tuple, f_d: np.ndarray,
+                fd_dot: np.ndarray, k_n: np.ndarray, delta_nn: np.ndarray,
+                psi_held: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The law with the feed-forward (:func:`predictive_command`) for the batch: own
+        ``(B, 3)``, the yaw filter's psi_F, geometry (d, gamma, e ``(B, 2)``) at t, f_d,
+        fd_dot, delta_nn ``(B, 2)``, k_n and the held heading ``(B,)``. Returns ``(u_raw, r_raw,
+        cbar, psi_bar, hold, delta_hat)`` arrays; one row is computed on floats."""
+        now = self.motion
+        half = (self._gated(self.estimator.estimate(0.5 * self._consts["dt"]))
+                if self.mid_step or self.heading_rate else now)
+        d, gamma, e = geometry
+        cols = [own[:, 0], own[:, 1], psi_f, d, gamma, e[:, 0], e[:, 1], now.velocity[:, 0],
+                now.velocity[:, 1], now.yaw_rate, half.position[:, 0], half.position[:, 1],
+                half.yaw, half.velocity[:, 0], half.velocity[:, 1], half.yaw_rate, f_d[:, 0],
+                f_d[:, 1], fd_dot[:, 0], fd_dot[:, 1], k_n, delta_nn[:, 0], delta_nn[:, 1],
+                psi_held, self.rate_ff]
+        scalar = len(psi_f) == 1
+        if scalar:
+            cols = [float(v[0]) for v in cols]
+        m = _ScalarMath if scalar else _ArrayMath
+        u, r, cbar, psi_bar, hold, dhat, rate_ff = predictive_command(
+            m, self._consts, cols[0:2], cols[2], (cols[3], cols[4], cols[5:7]), cols[7:10],
+            cols[10:16], cols[16:18], cols[18:20], cols[20], cols[21:23], cols[23], cols[24])
+        if scalar:
+            self.rate_ff = np.array([rate_ff])
+            return (np.array([u]), np.array([r]), np.array([cbar]), np.array([psi_bar]),
+                    np.array([hold]), np.array([dhat]))
+        self.rate_ff = rate_ff
+        return u, r, np.stack(cbar, axis=1), psi_bar, hold, np.stack(dhat, axis=1)
 
 
 def lateral_loop_matrix(k: float, td: float, ts: float, k_i: float, speed: float,
