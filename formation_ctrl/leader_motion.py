@@ -159,9 +159,13 @@ class PolynomialKalman:
             raise ValueError("noise parameters must be > 0")
         b, c = int(batch), len(self.orders)
         self.batch, self.adaptive = b, bool(adaptive)
-        self.angular = [i for i, a in enumerate(angular) if a]
+        ang = [i for i, a in enumerate(angular) if a]
+        contiguous = ang == list(range(ang[0], ang[-1] + 1)) if ang else False
+        self.angular: list[int] | slice | None = (
+            slice(ang[0], ang[-1] + 1) if contiguous else ang or None)
+        self._meas_changed = True                         # meas_var since the last step
         self.gate2, self.confirm = float(gate) ** 2, int(confirm)
-        self.count = np.zeros(b, dtype=int)               # samples since the (re)start
+        self.count = np.zeros(b, dtype=int)     # samples since the (re)start, until ready
         self.passed = np.zeros(b, dtype=int)              # confirming samples in the gate
         self.restarts = np.zeros(b, dtype=int)            # failed confirmations so far
         self.density2 = density ** 2
@@ -180,14 +184,15 @@ class PolynomialKalman:
         self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._weights: dict[tuple[int, ...], tuple[np.ndarray, float]] = {}
         self._all_ready = False
-        self._steady: tuple | None = None   # (h, meas_var, gain, cov) at the fixed point
+        self._steady: tuple | None = None   # (h key, gain, s) at the covariance's fixed point
 
     def _model(self, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(F(h), Q(h))`` ``(C, 4, 4)`` each (padded)."""
+        """``(F(h)^T (4, 4), Q(h) (C, 4, 4))``: one transition serves every channel (a lower
+        order's padding is zero in z, cov and Q, so F of order 4 leaves it zero)."""
         key = round(h, 12)
         got = self._models.get(key)
         if got is None:
-            got = (_padded([transition(h, n) for n in self.orders]),
+            got = (transition(h, STATE).T.copy(),
                    _padded([d * process_noise(h, n) for n, d in zip(self.orders,
                                                                      self.density2)]))
             if len(self._models) < _CACHE:
@@ -207,6 +212,7 @@ class PolynomialKalman:
         self._push(rows, t, y, rows.all())
         self._all_ready = False
         self._steady = None
+        self._meas_changed = True
 
     def _push(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray, full: bool) -> None:
         ht, hy = self._hist_t, self._hist_y
@@ -247,10 +253,8 @@ class PolynomialKalman:
                 return
             rows = np.arange(self.batch)[rows][full]
             ht, h = ht[full], h[full]
-        hy = self._hist_y[rows]
+        hy = self._hist_y[rows]                   # angles unwrapped (see advance)
         dy = hy - hy[:, -1:]                      # the weights sum to 0: differences suffice
-        if self.angular:
-            dy[:, :, self.angular] = wrap(dy[:, :, self.angular])
         w, inv_sw2 = self._dd_weights(ht - ht[:, -1:])
         d3 = np.matmul(w, dy) if w.ndim == 1 else np.matmul(w[:, None], dy)[:, 0]
         sample = d3 * d3 * inv_sw2
@@ -260,7 +264,10 @@ class PolynomialKalman:
         var = self._noise_var[rows]
         var = var + gain[:, None] * (sample - var)
         self._noise_var[rows] = var
-        self.meas_var[rows] = np.maximum(var, self.floor_var)
+        new = np.maximum(var, self.floor_var)
+        if not self._meas_changed and not (new == self.meas_var[rows]).all():
+            self._meas_changed = True
+        self.meas_var[rows] = new
 
     def advance(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray, h: np.ndarray) -> None:
         """Predict the rows ``rows`` (bool ``(B,)``) over h ``(r,)`` (s) and correct with the
@@ -268,6 +275,11 @@ class PolynomialKalman:
         confirmed row takes every sample: a receiver's outlier guard sits before it)."""
         full = bool(rows.all())
         sel: np.ndarray | slice = slice(None) if full else np.flatnonzero(rows)
+        if self.angular is not None:      # unwrapped to within pi of the estimate (|r h| << pi)
+            ang = self.angular
+            z0 = self.z[sel][:, ang, 0]
+            y = y.copy()
+            y[:, ang] = z0 + wrap(y[:, ang] - z0)
         self._push(rows, t, y, full)
         if self.adaptive:                  # learnt on confirmed rows only (else the gate's σ)
             if self._all_ready:
@@ -280,41 +292,40 @@ class PolynomialKalman:
         z, cov, meas_var = self.z[sel], self.cov[sel], self.meas_var[sel]
         uniform = len(h) == 1 or bool(np.all(h == h[0]))
         if uniform:
-            f, q = self._model(float(h[0]))
+            ft, q = self._model(float(h[0]))
+            z = z @ ft
         else:
             fq = [self._model(float(v)) for v in h]
-            f = np.stack([x[0] for x in fq])
+            ft = np.stack([x[0] for x in fq])[:, None]                        # (r, 1, 4, 4)
             q = np.stack([x[1] for x in fq])
-        z = np.matmul(f, z[..., None])[..., 0]
+            z = np.matmul(z[:, :, None, :], ft)[:, :, 0]
         innov = y - z[..., 0]                                                   # (r, C)
-        if self.angular:
-            innov[:, self.angular] = wrap(innov[:, self.angular])
         steady = self._steady
         key = round(float(h[0]), 12)
         if (full and uniform and steady is not None and steady[0] == key
-                and np.array_equal(steady[1], meas_var)):
-            gain, cov, s = steady[2], steady[3], steady[4]
+                and not self._meas_changed):
+            gain, s = steady[1], steady[2]
         else:
-            cov = np.matmul(np.matmul(f, cov), np.swapaxes(f, -1, -2)) + q
+            cov = np.swapaxes(ft, -1, -2) @ cov @ ft + q
             s = cov[..., 0, 0] + meas_var
             gain = cov[..., :, 0] / s[..., None]
             cov = cov - gain[..., :, None] * cov[..., None, 0, :]
             cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
             self._steady = None
             if full and uniform and self._all_ready:
-                self._note_steady(key, meas_var, gain, cov, s)
+                self._note_steady(key, gain, cov, s)
+            self.cov[sel] = cov
         self.z[sel] = z + gain * innov[..., None]
-        self.cov[sel] = cov
-        self.count[sel] += 1
+        self._meas_changed = False
         if not self._all_ready:
+            self.count[sel] += 1
             self._confirm(sel, rows, t, y, innov, s)
 
-    def _note_steady(self, h: float, meas_var: np.ndarray, gain: np.ndarray, cov: np.ndarray,
-                     s: np.ndarray) -> None:
+    def _note_steady(self, h: float, gain: np.ndarray, cov: np.ndarray, s: np.ndarray) -> None:
         """Remember the step's gains when the covariance did not change (its fixed point)."""
         old = self.cov
         if np.all(np.abs(cov - old) <= STEADY_TOL * np.abs(old)):
-            self._steady = (h, meas_var.copy(), gain, cov, s)
+            self._steady = (h, gain, s)
 
     def _confirm(self, sel: np.ndarray | slice, rows: np.ndarray, t: np.ndarray,
                  y: np.ndarray, innov: np.ndarray, s: np.ndarray) -> None:
@@ -421,7 +432,7 @@ class LeaderMotionEstimator:
         """
         b = self.batch
         poses = np.asarray(poses, float).reshape(b, CHANNELS)
-        if np.ndim(t) == 0:
+        if isinstance(t, (float, int)):
             t = np.full(b, float(t))
         else:
             t = np.broadcast_to(np.asarray(t, float), (b,))
@@ -429,20 +440,22 @@ class LeaderMotionEstimator:
         if valid is not None:
             ok &= np.asarray(valid, bool)
         ok &= ~(self.t >= t)                         # the stamp must increase (NaN: no sample)
-        if self._all_seen:
-            later = ok
-        else:
-            first = ok & (self.samples == 0)
-            later = ok & ~first
-            if first.any():
-                self.filter.start(first, t[first], poses[first])
+        if ok.all() and self._all_seen:
+            self.filter.advance(ok, t, poses, t - self.t)
+            self.t = t
+            self.samples += 1
+            return ok
+        first = ok & (self.samples == 0)
+        later = ok & ~first
+        if first.any():
+            self.filter.start(first, t[first], poses[first])
         if later.all():
             self.filter.advance(later, t, poses, t - self.t)
         elif later.any():
             self.filter.advance(later, t[later], poses[later], (t - self.t)[later])
         self.t = np.where(ok, t, self.t)
         self.samples += ok
-        self._all_seen = self._all_seen or bool(self.samples.all())
+        self._all_seen = bool(self.samples.all())
         return ok
 
     def estimate(self, ahead: np.ndarray | float = 0.0) -> MotionEstimate:

@@ -235,10 +235,14 @@ class PrecisionLayer:
         yaw-rate lag or a lost command otherwise stays as a heading offset)."""
         if self.t_prev is not None and t > self.t_prev:
             h = t - self.t_prev
-            psi_f = psi_f + (h - dt) * r
+            scalar = len(psi_f) == 1
+            m = _ScalarMath if scalar else _ArrayMath
+            pf, ps, rr = (psi_f.item(0), psi.item(0), r.item(0)) if scalar else (psi_f, psi, r)
+            pf = pf + (h - dt) * rr
             if self.t_o > 0.0:
-                psi_f = psi_f + min(1.0, h / self.t_o) * wrap(psi - psi_f)
-            psi_f = wrap(psi_f)
+                pf = pf + min(1.0, h / self.t_o) * m.wrap(ps - pf)
+            pf = m.wrap(pf)
+            psi_f = np.array([pf]) if scalar else pf
         self.t_prev = t
         return psi_f
 
@@ -265,14 +269,24 @@ class PrecisionLayer:
         half = (self._gated(self.estimator.estimate(0.5 * self._consts["dt"]))
                 if self.mid_step or self.heading_rate else now)
         d, gamma, e = geometry
-        cols = [own[:, 0], own[:, 1], psi_f, d, gamma, e[:, 0], e[:, 1], now.velocity[:, 0],
-                now.velocity[:, 1], now.yaw_rate, half.position[:, 0], half.position[:, 1],
-                half.yaw, half.velocity[:, 0], half.velocity[:, 1], half.yaw_rate, f_d[:, 0],
-                f_d[:, 1], fd_dot[:, 0], fd_dot[:, 1], k_n, delta_nn[:, 0], delta_nn[:, 1],
-                psi_held, self.rate_ff]
         scalar = len(psi_f) == 1
-        if scalar:
-            cols = [float(v[0]) for v in cols]
+        if scalar:          # floats: own, psi_F, geometry, leader now / half, f_d, NN, held
+            ox, oy, _ = own[0].tolist()
+            (e1, e2), (fd1, fd2), (fdd1, fdd2), (n1, n2) = (
+                e[0].tolist(), f_d[0].tolist(), fd_dot[0].tolist(), delta_nn[0].tolist())
+            (vx, vy), (hx, hy), (hvx, hvy) = (now.velocity[0].tolist(),
+                                              half.position[0].tolist(),
+                                              half.velocity[0].tolist())
+            cols = [ox, oy, psi_f.item(0), d.item(0), gamma.item(0), e1, e2, vx, vy,
+                    now.yaw_rate.item(0), hx, hy, half.yaw.item(0), hvx, hvy,
+                    half.yaw_rate.item(0), fd1, fd2, fdd1, fdd2, k_n.item(0), n1, n2,
+                    psi_held.item(0), self.rate_ff.item(0)]
+        else:
+            cols = [own[:, 0], own[:, 1], psi_f, d, gamma, e[:, 0], e[:, 1],
+                    now.velocity[:, 0], now.velocity[:, 1], now.yaw_rate, half.position[:, 0],
+                    half.position[:, 1], half.yaw, half.velocity[:, 0], half.velocity[:, 1],
+                    half.yaw_rate, f_d[:, 0], f_d[:, 1], fd_dot[:, 0], fd_dot[:, 1], k_n,
+                    delta_nn[:, 0], delta_nn[:, 1], psi_held, self.rate_ff]
         m = _ScalarMath if scalar else _ArrayMath
         u, r, cbar, psi_bar, hold, dhat, rate_ff = predictive_command(
             m, self._consts, cols[0:2], cols[2], (cols[3], cols[4], cols[5:7]), cols[7:10],
