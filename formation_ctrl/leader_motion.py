@@ -164,6 +164,9 @@ class PolynomialKalman:
         self.angular: list[int] | slice | None = (
             slice(ang[0], ang[-1] + 1) if contiguous else ang or None)
         self._meas_changed = True                         # meas_var since the last step
+        self._hist_full = False               # every row has 4 samples since its (re)start
+        self._noise_settled = False           # every row past the running mean: gain h / T
+        self._at_floor = False                # every row's meas_var at its floor
         self.gate2, self.confirm = float(gate) ** 2, int(confirm)
         self.count = np.zeros(b, dtype=int)     # samples since the (re)start, until ready
         self.passed = np.zeros(b, dtype=int)              # confirming samples in the gate
@@ -213,6 +216,7 @@ class PolynomialKalman:
         self._all_ready = False
         self._steady = None
         self._meas_changed = True
+        self._hist_full = self._noise_settled = self._at_floor = False
 
     def _push(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray, full: bool) -> None:
         ht, hy = self._hist_t, self._hist_y
@@ -242,32 +246,40 @@ class PolynomialKalman:
         w = divided_difference_weights(rel)
         return w, 1.0 / np.einsum("rj,rj->r", w, w)[:, None]
 
-    def _estimate_noise(self, rows: np.ndarray | slice, h: np.ndarray) -> None:
+    def _estimate_noise(self, rows: np.ndarray | slice, h: np.ndarray,
+                        uniform: bool = False) -> None:
         """Measurement variance of the rows ``rows`` from the normalised third divided
         difference of their newest four samples (module docstring), averaged over
         ``noise_time``: a running mean first, then exponential forgetting; floored."""
         ht = self._hist_t[rows]
-        full = np.isfinite(ht[:, 0])
-        if not full.all():
-            if not full.any():
-                return
-            rows = np.arange(self.batch)[rows][full]
-            ht, h = ht[full], h[full]
-        hy = self._hist_y[rows]                   # angles unwrapped (see advance)
-        dy = hy - hy[:, -1:]                      # the weights sum to 0: differences suffice
+        if not self._hist_full:
+            full = np.isfinite(ht[:, 0])
+            if not full.all():
+                if not full.any():
+                    return
+                rows = np.arange(self.batch)[rows][full]
+                ht, h = ht[full], h[full]
+            elif isinstance(rows, slice):
+                self._hist_full = True
         w, inv_sw2 = self._dd_weights(ht - ht[:, -1:])
-        d3 = np.matmul(w, dy) if w.ndim == 1 else np.matmul(w[:, None], dy)[:, 0]
+        hy = self._hist_y[rows]               # angles unwrapped (see advance); sum_j w_j = 0
+        d3 = np.matmul(w, hy) if w.ndim == 1 else np.matmul(w[:, None], hy)[:, 0]
         sample = d3 * d3 * inv_sw2
-        n = self._noise_n[rows] + 1.0
-        self._noise_n[rows] = n
-        gain = np.maximum(np.minimum(1.0, h / self.noise_time), 1.0 / n)
         var = self._noise_var[rows]
-        var = var + gain[:, None] * (sample - var)
+        if self._noise_settled and uniform and isinstance(rows, slice):
+            var = var + (float(h[0]) / self.noise_time) * (sample - var)
+        else:
+            n = self._noise_n[rows] + 1.0
+            self._noise_n[rows] = n
+            gain = np.maximum(np.minimum(1.0, h / self.noise_time), 1.0 / n)
+            var = var + gain[:, None] * (sample - var)
+            self._noise_settled = bool(np.all(self._noise_n * h.min() >= self.noise_time))
         self._noise_var[rows] = var
-        new = np.maximum(var, self.floor_var)
-        if not self._meas_changed and not (new == self.meas_var[rows]).all():
+        at_floor = bool((var <= self.floor_var).all())
+        if not (at_floor and self._at_floor):
+            self.meas_var[rows] = np.maximum(var, self.floor_var)
             self._meas_changed = True
-        self.meas_var[rows] = new
+        self._at_floor = at_floor and isinstance(rows, slice)
 
     def advance(self, rows: np.ndarray, t: np.ndarray, y: np.ndarray, h: np.ndarray) -> None:
         """Predict the rows ``rows`` (bool ``(B,)``) over h ``(r,)`` (s) and correct with the
@@ -281,16 +293,16 @@ class PolynomialKalman:
             y = y.copy()
             y[:, ang] = z0 + wrap(y[:, ang] - z0)
         self._push(rows, t, y, full)
+        uniform = len(h) == 1 or bool(np.all(h == h[0]))
         if self.adaptive:                  # learnt on confirmed rows only (else the gate's σ)
             if self._all_ready:
-                self._estimate_noise(sel, h)
+                self._estimate_noise(sel, h, uniform)
             else:
                 idx = np.arange(self.batch)[sel]
                 sure = self.passed[idx] >= self.confirm
                 if sure.any():
                     self._estimate_noise(idx[sure], h[sure])
         z, cov, meas_var = self.z[sel], self.cov[sel], self.meas_var[sel]
-        uniform = len(h) == 1 or bool(np.all(h == h[0]))
         if uniform:
             ft, q = self._model(float(h[0]))
             z = z @ ft
