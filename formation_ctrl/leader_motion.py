@@ -430,6 +430,11 @@ class LeaderMotionEstimator:
         return self.filter.ready
 
     @property
+    def all_ready(self) -> bool:
+        """Every row :attr:`ready`."""
+        return self.filter._all_ready
+
+    @property
     def noise_std(self) -> np.ndarray:
         """``(B, 3)`` measurement noise sigma in use (x, y: m; psi: rad)."""
         return np.sqrt(self.filter.meas_var)

@@ -187,6 +187,8 @@ class PrecisionLayer:
         self.load(p)
         self.rate_ff = np.zeros(batch)
         self.ready = np.zeros(batch, dtype=bool)
+        self.all_ready = False
+        self._ones = np.ones(batch, dtype=bool)
         self.t_prev: float | None = None
         self.measured = np.zeros((batch, 3))
         self.motion: MotionEstimate | None = None
@@ -206,7 +208,8 @@ class PrecisionLayer:
         the filtered pose where the estimate is ready, else the measured one (and no motion:
         the NN alone, as without feed-forward)."""
         self.estimator.update(t, leader)
-        self.ready = self.estimator.ready
+        self.all_ready = self.estimator.all_ready
+        self.ready = self._ones if self.all_ready else self.estimator.ready
         self.measured = leader
         self.motion = self._gated(self.estimator.estimate())
         return self.motion.planar()
@@ -214,7 +217,7 @@ class PrecisionLayer:
     def _gated(self, m: MotionEstimate) -> MotionEstimate:
         """``m`` with the rows whose estimate is not ready replaced by the measured pose at
         rest."""
-        if self.ready.all():
+        if self.all_ready:
             return m
         keep = self.ready
         z2 = np.zeros_like(m.velocity)
