@@ -150,3 +150,30 @@ def test_noise_free_stream_sits_at_the_floor() -> None:
     fixed = LeaderMotionEstimator(1, adaptive_noise=False)
     feed(fixed, t, circle(t))
     np.testing.assert_allclose(fixed.noise_std, [[0.01, 0.01, 0.002]])
+
+
+def test_one_padded_filter_is_the_textbook_kalman_filter() -> None:
+    """x (order 4) and psi (order 3) of the padded filter, through its fixed-point gains and a
+    lost sample after them, equal the Kalman equations written out per channel."""
+    from formation_ctrl.leader_motion import process_noise, transition
+    rng = np.random.default_rng(4)
+    t = np.arange(400) * DT
+    t = np.delete(t, 300)                                     # a lost sample: h = 2 dt once
+    truth = circle(t, r=0.05, psi0=0.2)
+    meas = truth + rng.standard_normal(truth.shape) * [0.01, 0.01, 0.002]
+    est = LeaderMotionEstimator(1, adaptive_noise=False)
+    for k in range(len(t)):
+        est.update(t[k], meas[k:k + 1])
+    for col, order, std, density in ((0, 4, 0.01, 10.0), (2, 3, 0.002, 0.1)):
+        z = np.zeros(order)
+        z[0] = meas[0, col]
+        cov = np.diag([std ** 2] + [v ** 2 for v in (50.0, 20.0, 20.0)[:order - 1]])
+        for k in range(1, len(t)):
+            h = t[k] - t[k - 1]
+            f = transition(h, order)
+            z, cov = f @ z, f @ cov @ f.T + density ** 2 * process_noise(h, order)
+            gain = cov[:, 0] / (cov[0, 0] + std ** 2)
+            z = z + gain * (meas[k, col] - z[0])
+            cov = cov - np.outer(gain, cov[0])
+        np.testing.assert_allclose(est.filter.z[0, col, :order], z, rtol=1e-7, atol=1e-9)
+    assert est.filter._steady is None or est.all_ready

@@ -213,9 +213,11 @@ def test_spec_9_1_with_leader_acceleration_given(preset):
         assert m["delta_rate_max_engaged"] <= 0.31 * 1.1
 
 
-def test_spec_with_own_leader_estimate_stays_within_15cm():
+def test_spec_with_own_leader_estimate_within_3mm_after_10s():
+    """The default, the follower's own leader estimate (leader_motion filter): max |e| for
+    t >= 10 s within 3 mm (measured 2.06 mm; 1.89 mm with the leader's acceleration given)."""
     m = _run("underactuated", 22.0)   # the whole manoeuvre
-    assert m["steady_max"] <= 0.15
+    assert m["steady_max"] <= 3e-3
     assert m["t_01"] < 6.0
     assert max(abs(m["delta_min"]), abs(m["delta_max"])) <= 0.5
     assert -8.0 <= m["ax_min"] and m["ax_max"] <= 5.0

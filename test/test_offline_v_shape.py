@@ -116,12 +116,13 @@ def test_v_shape_engineered_bounds_and_literal_never_converges() -> None:
 def test_v_shape_precise_beats_the_seed_claim_with_the_leader_motion_unknown() -> None:
     """The default preset (leader motion estimated from its poses, yaw-lag inverse, mid-step
     speed) within the seed's +-1 mm after the maneuver and 1 cm through it (measured: 3.5 mm
-    for t > 10 s, 0.18 mm for t > 21 s, first below 0.1 m at 2.96 s)."""
+    for t > 10 s, 0.18 mm for t > 21 s, first below 0.1 m at 2.82 s; the lockstep DDS run is
+    the same run)."""
     out = run("precise")
     m = summary("precise")
     m10 = nn_leader_follower_summary(out, t_ss=10.0)
     assert m10["max_ss"] <= 0.006 and m["max_post"] <= 0.0005
-    assert m["first<0.1"] <= 3.5 and m["flip_steps"] == 0
+    assert m["first<0.1"] <= 3.2 and m["flip_steps"] == 0
     assert m["rms_delta1"] < 0.02 and m["rms_delta2"] < 0.002
     est = out["status.reference_motion_estimate"]            # [vx, vy, r, ax, ay, r_dot]
     assert est.shape == (len(out["t"]), 3, 6)

@@ -128,3 +128,35 @@ def test_own_heading_covers_a_lost_step_and_follows_the_measured_heading() -> No
     pl.own_heading(1.00, np.array([0.0]), np.array([0.0]), np.array([0.0]), DT)
     psi = pl.own_heading(1.01, np.array([0.0]), np.array([0.02]), np.array([0.0]), DT)
     assert psi[0] == pytest.approx(0.1 * 0.02, abs=1e-12)
+
+
+def test_one_follower_on_floats_equals_the_batch() -> None:
+    """The law of one follower (computed on floats) equals its row of a batch (arrays)."""
+    u, w = 25.0, 0.1
+    specs = np.array([[15.0, 0.3], [10.0, 0.0], [12.0, -0.4]])
+    batch = NNAdaptiveBatch(resolve_params({"preset": "precise"}), specs=specs)
+    singles = [NNAdaptiveBatch(resolve_params({"preset": "precise", "spec.distance": d,
+                                               "spec.bearing": b})) for d, b in specs]
+    for k in range(200):
+        t = k * DT - 0.5
+        psi = w * max(t, 0.0)
+        lead = np.array([u / w * math.sin(psi), u / w * (1 - math.cos(psi)), psi])
+        own = np.array([slot(lead, d + 0.5, b) for d, b in specs])
+        own = np.column_stack([own, np.full(3, psi + 0.05)])
+        ub, rb = batch.step(t, np.tile(lead, (3, 1)), own)
+        for i, c in enumerate(singles):
+            us, rs = c.step(t, lead[None], own[i:i + 1])
+            assert us[0] == pytest.approx(ub[i], abs=1e-9)
+            assert rs[0] == pytest.approx(rb[i], abs=1e-9)
+
+
+@pytest.mark.parametrize("batch", [1, 2])
+def test_no_heading_lead_at_rest(batch: int) -> None:
+    """A follower at rest in the slot of a leader at rest: |c_bar| = 0 holds the heading, and
+    the lead adds nothing (the mid-step heading of a zero command is undefined)."""
+    ctrl = NNAdaptiveBatch(resolve_params({**FROZEN, "spec.distance": 10.0}), batch=batch)
+    lead = np.tile([5.0, 2.0, 0.7], (batch, 1))
+    own = np.tile([*slot(lead[0], 10.0, 0.0), 0.7], (batch, 1))
+    for k in range(60):
+        u, r = ctrl.step(k * DT, lead, own)
+        assert np.all(u == 0.0) and np.all(r == 0.0)
