@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
-"""Benchmark of the NN adaptive controller (not a test): step time per follower and the
-real-time factor of offline V-shape runs, then the spec §15 metrics of each preset.
+"""Benchmark of the NN adaptive controller (not a test): CPU time per step of follower f1 on
+its run's poses and the real-time factor of offline V-shape runs, then the spec §15 metrics
+of each preset.
 Usage: python scripts/bench_controller.py [preset ...]"""
 
 from __future__ import annotations
@@ -13,38 +14,40 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from formation_ctrl.pose import from_planar
 from formation_ctrl.schemes.nn_leader_follower import SCHEME
-from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch, controller_from_params
+from formation_ctrl.schemes.nn_leader_follower.controller import NNAdaptiveBatch
 from sim_world.offline import run_offline
 from sim_world.scenario import load_scenario
 from sim_world.schemes.nn_leader_follower.builder import build_setup
 from sim_world.schemes.nn_leader_follower.studies import spec_row
 
 
-def step_time(preset: str, n: int = 3000) -> tuple[float, float, float]:
-    """µs per step: wrapper (poses in, twist out), its status(), and the batch core per row."""
-    ctrl = controller_from_params({"preset": preset})
-    lead, own = from_planar(np.array([[0.0, 0.0, 0.0]])), from_planar(np.array([-14, 0.5, 0.0]))
+def step_time(preset: str, sc: dict, n: int = 3000) -> tuple[float, float, float]:
+    """µs of CPU per step: wrapper (poses in, twist out) of f1 fed the poses of the preset's
+    own offline run (the leader moving, the estimator at work), its status(), and the batch
+    core per row on a still pose."""
+    setup = build_setup(sc, preset)
+    run = run_offline(setup, fast=True)
+    poses, t = run["poses"], run["t"]
+    ctrl = setup.make_controller("f1")
     tw = np.array([25.0, 0, 0, 0, 0, 0])
     kw = {"leader_twist": tw} if SCHEME.needs({"preset": preset}).leader_twist else {}
-    for k in range(100):
-        ctrl.step(0.01 * k, lead, own, **kw)
-    t0 = time.perf_counter()
-    for k in range(n):
-        ctrl.step(0.01 * k, lead, own, **kw)
-    t1 = time.perf_counter()
-    for _ in range(n):
+    m = min(n, len(t))
+    t0 = time.process_time()
+    for k in range(m):
+        ctrl.step(float(t[k]), poses[k, 0:1], poses[k, 1], **kw)
+    t1 = time.process_time()
+    for _ in range(m):
         ctrl.status()
-    t2 = time.perf_counter()
+    t2 = time.process_time()
     b = NNAdaptiveBatch({"preset": preset}, batch=3)
     L, O = np.zeros((3, 3)), np.tile([-14.0, 0.5, 0.0], (3, 1))
     nu = np.tile([25.0, 0, 0], (3, 1))
-    t3 = time.perf_counter()
+    t3 = time.process_time()
     for k in range(n):
         b.step(0.01 * k, L, O, nu)
-    t4 = time.perf_counter()
-    return (t1 - t0) / n * 1e6, (t2 - t1) / n * 1e6, (t4 - t3) / n / 3 * 1e6
+    t4 = time.process_time()
+    return (t1 - t0) / m * 1e6, (t2 - t1) / m * 1e6, (t4 - t3) / n / 3 * 1e6
 
 
 def main() -> None:
@@ -53,7 +56,7 @@ def main() -> None:
     print(f"{'preset':12s} {'step us':>8s} {'status us':>9s} {'batch3 us/row':>13s} "
           f"{'run s':>6s} {'RTF':>6s} {'fast s':>6s} {'RTF':>6s}")
     for preset in presets:
-        ws, st, bs = step_time(preset)
+        ws, st, bs = step_time(preset, sc)
         setup = build_setup(sc, preset)
         sim_time = setup.n_steps * setup.dt
         run_offline(setup, fast=True)  # warm the leader cache
