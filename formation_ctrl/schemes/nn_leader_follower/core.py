@@ -15,7 +15,7 @@ import numpy as np
 from formation_ctrl.geometry import wrap
 from formation_ctrl.params import check_update
 from formation_ctrl.schemes.nn_leader_follower.params import PARAMETERS, resolve_params
-from formation_ctrl.schemes.nn_leader_follower.precise import PrecisionLayer, evaluate_law
+from formation_ctrl.schemes.nn_leader_follower.precise import PrecisionLayer
 from formation_ctrl.slots import distance_bearing_slot
 
 PI = math.pi
@@ -261,7 +261,7 @@ class NNAdaptiveBatch:
             r_raw = wrap(psi_bar - self.psi_f) / self.td
         else:
             u_raw, r_raw, cbar, psi_bar, hold, dhat = self._precise_command(
-                leader, own, fdd, k_n, dhat)
+                leader, own, d, gamma, e, fdd, k_n, dhat)
             c1 = cbar[:, 0]
         r = np.minimum(np.maximum(r_raw, -self.r_max), self.r_max)
         u = np.minimum(np.maximum(u_raw, self.u_min), self.u_max)
@@ -379,29 +379,30 @@ class NNAdaptiveBatch:
         u = np.where(along > 0.5 * self.u_hold, along, 0.0)
         return np.where(hold, u, u_raw), np.where(hold, leader_psi, psi_bar)
 
-    def _precise_command(self, leader: np.ndarray, own: np.ndarray, fdd: np.ndarray,
-                         k_n: np.ndarray, delta_nn: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Law with the leader-motion feed-forward (:mod:`.precise`): ``(u_raw, r_raw, cbar,
-        psi_bar, hold, delta_hat)``, delta_hat = feed-forward + NN."""
+    def _precise_command(self, leader: np.ndarray, own: np.ndarray, d: np.ndarray,
+                         gamma: np.ndarray, e: np.ndarray, fdd: np.ndarray, k_n: np.ndarray,
+                         delta_nn: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Law with the leader-motion feed-forward (:mod:`.precise`) on the step's geometry
+        (d, gamma, e from the filtered ``leader`` (B, 3)): ``(u_raw, r_raw, cbar, psi_bar, hold,
+        delta_hat)``, delta_hat = feed-forward + NN.
+
+        The slot is also held (:meth:`_slot_hold`) behind a leader estimated slower than the
+        hold speed (standing, stopping, creeping, turning in place: c_bar's direction comes
+        from errors of a few cm and would turn a follower ahead of its slot around), where the
+        estimate is ready (an unready one reads as a leader at rest); held rows get no
+        heading-rate feed-forward (the half-step heading of a near-zero velocity is noise, and
+        fed forward it spins a follower at rest)."""
         pl = self.precision
-        m = pl.motion
-        now = evaluate_law(leader[:, 0:2], leader[:, 2], m.velocity, m.yaw_rate, own[:, 0:2],
-                           self.f_d, fdd, k_n, delta_nn, self.d_min)
-        # the slot is also held behind a leader estimated slower than the hold speed (standing,
-        # stopping, creeping, turning in place: c_bar's direction comes from errors of a few cm
-        # and would turn a follower ahead of its slot around)
-        # (where the estimate is ready: an unready one reads as a leader at rest)
-        hold = (now.speed < self.u_hold) | (pl.ready & (np.hypot(m.velocity[:, 0],
-                                                                 m.velocity[:, 1])
-                                                        < self.u_hold))
-        u_hold, psi_bar = self._slot_hold(hold, now.cbar, now.gamma, own[:, 2], leader[:, 2],
-                                          now.speed, now.heading)
-        now.heading = psi_bar
-        u_raw, r_raw = pl.command(now, own, self.psi_f, self.f_d, fdd, k_n, delta_nn, self.d_min,
-                                  self.dt, self.td, self.r_max, hold)
-        if hold.any():
-            u_raw = np.where(hold, u_hold, u_raw)
-        return u_raw, r_raw, now.cbar, psi_bar, hold, now.delta_ff + delta_nn
+        u_raw, r_raw, cbar, psi_bar, hold, dhat = pl.command(
+            own, self.psi_f, (d, gamma, e), self.f_d, fdd, k_n, delta_nn, self.psi_bar)
+        vel = pl.motion.velocity
+        held = hold | (pl.ready & (np.hypot(vel[:, 0], vel[:, 1]) < self.u_hold))
+        if held.any():
+            u_raw, psi_bar = self._slot_hold(held, cbar, gamma, own[:, 2], leader[:, 2],
+                                             u_raw, psi_bar)
+            pl.rate_ff = np.where(held, 0.0, pl.rate_ff)
+            r_raw = np.where(held, wrap(psi_bar - self.psi_f) / self.td, r_raw)
+        return u_raw, r_raw, cbar, psi_bar, held, dhat
 
     @property
     def position_error(self) -> np.ndarray:
