@@ -95,6 +95,8 @@ def unicycle_arc(state: np.ndarray, u: np.ndarray | float, r: np.ndarray | float
         ``(..., 3)`` state after dt; psi is not wrapped.
     """
     state = np.asarray(state, dtype=float)
+    if state.ndim == 1 and np.ndim(u) == 0 and np.ndim(r) == 0 and np.ndim(v) == 0:
+        return _unicycle_arc_one(state, float(u), float(r), dt, float(v))
     th = np.asarray(r, dtype=float) * dt
     k = dt * np.sinc(th / (2.0 * np.pi))
     mid = state[..., 2] + 0.5 * th
@@ -106,5 +108,17 @@ def unicycle_arc(state: np.ndarray, u: np.ndarray | float, r: np.ndarray | float
     out[..., 1] = state[..., 1] + k * (s * u + c * v)
     out[..., 2] = state[..., 2] + th
     return out
+
+
+def _unicycle_arc_one(state: np.ndarray, u: float, r: float, dt: float, v: float) -> np.ndarray:
+    """:func:`unicycle_arc` of one state ``(3,)`` with scalar velocities (the same formula in
+    ``math``: a follower's per-step predictions, where numpy's per-call cost dominates)."""
+    th = r * dt
+    half = 0.5 * th
+    k = dt * (math.sin(half) / half if half != 0.0 else 1.0)
+    mid = state[2] + half
+    c, s = math.cos(mid), math.sin(mid)
+    return np.array([state[0] + k * (c * u - s * v), state[1] + k * (s * u + c * v),
+                     state[2] + th])
 
 

@@ -11,6 +11,8 @@ quaternion exactly as it does on the wire, so an offline run and a DDS run see t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 POSE_SIZE = 7
@@ -27,6 +29,12 @@ def yaw_to_quat(psi: np.ndarray | float) -> np.ndarray:
 def euler_to_quat(roll: np.ndarray | float, pitch: np.ndarray | float,
                   yaw: np.ndarray | float) -> np.ndarray:
     """Quaternion ``(..., 4)`` of the ZYX (yaw, pitch, roll) Euler angles (rad)."""
+    if np.ndim(roll) == 0 and np.ndim(pitch) == 0 and np.ndim(yaw) == 0:
+        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+        cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+        return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                         cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
     cr, sr = np.cos(0.5 * np.asarray(roll, float)), np.sin(0.5 * np.asarray(roll, float))
     cp, sp = np.cos(0.5 * np.asarray(pitch, float)), np.sin(0.5 * np.asarray(pitch, float))
     cy, sy = np.cos(0.5 * np.asarray(yaw, float)), np.sin(0.5 * np.asarray(yaw, float))
@@ -42,6 +50,12 @@ def quat_to_euler(q: np.ndarray) -> np.ndarray:
     The quaternion is normalised first; pitch is clipped to [-pi/2, pi/2].
     """
     q = np.asarray(q, dtype=float)
+    if q.ndim == 1:          # one quaternion: the same formulas in math (no per-call overhead)
+        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        x, y, z, w = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+        return np.array([math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+                         math.asin(min(1.0, max(-1.0, 2.0 * (w * y - z * x)))),
+                         math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))])
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))

@@ -11,6 +11,8 @@ jump that no vehicle can make in the elapsed time. A slightly unnormalised quate
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from formation_ctrl.params import MAX_VEHICLE_SPEED
@@ -48,7 +50,7 @@ class PoseGuard:
         if problem:
             self.rejected += 1
             return None, problem
-        norm = float(np.linalg.norm(pose[3:7]))
+        norm = _norm(pose[3:7])
         if abs(norm - 1.0) > 1e-12:   # leave a unit quaternion bit-exact (offline == DDS)
             pose = np.concatenate([pose[:3], pose[3:7] / norm])
         self.last_ns, self.last_pose = stamp_ns, pose
@@ -57,11 +59,12 @@ class PoseGuard:
     def _problem(self, stamp_ns: int, frame_id: str, pose: np.ndarray) -> str | None:
         if frame_id != self.frame_id:
             return f"frame_id '{frame_id}' is not '{self.frame_id}'"
-        if not np.all(np.isfinite(pose)):
+        values = pose.tolist()          # scalar checks: numpy's per-call cost dominates here
+        if not all(map(math.isfinite, values)):
             return "non-finite value"
-        if np.any(np.abs(pose[:3]) > MAX_ABS_POSITION):
+        if max(abs(c) for c in values[:3]) > MAX_ABS_POSITION:
             return f"position beyond {MAX_ABS_POSITION:g} m"
-        norm = float(np.linalg.norm(pose[3:7]))
+        norm = _norm(values[3:7])
         if norm < 1e-9:
             return "zero quaternion"
         if abs(norm - 1.0) > self.quat_tolerance:
@@ -72,10 +75,17 @@ class PoseGuard:
             if stamp_ns < self.last_ns:
                 return "stamp went backwards"
             elapsed = 1e-9 * (stamp_ns - self.last_ns)
-            jump = float(np.linalg.norm(pose[:3] - self.last_pose[:3]))
+            last = self.last_pose
+            jump = math.sqrt((values[0] - last[0]) ** 2 + (values[1] - last[1]) ** 2
+                             + (values[2] - last[2]) ** 2)
             if jump > MAX_SPEED * elapsed + JUMP_ALLOWANCE:
                 self.jumps += 1
                 if self.jumps <= REANCHOR_AFTER:
                     return f"jump of {jump:.1f} m in {elapsed:.3f} s"
         self.jumps = 0
         return None
+
+
+def _norm(values) -> float:
+    """Euclidean norm of a short vector (m or unitless)."""
+    return math.sqrt(sum(float(c) * float(c) for c in values))
