@@ -131,6 +131,7 @@ class WorldNode(Node):
         self.aborted = ""              # why the run stopped early (another run in the domain)
         self.steps_made = 0            # steps published so far (all n_steps unless stopped)
         self._next_check = 0.0
+        self._warned: dict[str, float] = {}          # warning key -> steady time it is due again
 
     def _make_interfaces(self) -> None:
         s = self.setup
@@ -175,8 +176,9 @@ class WorldNode(Node):
     def _on_command(self, i: int, raw: bytes) -> None:
         ns, cmd = self._read_command(raw)
         if not np.all(np.isfinite(cmd)):
-            self.get_logger().warn(f"non-finite command from {self.setup.follower_names[i]} "
-                                   "ignored", throttle_duration_sec=1.0)
+            if self._warning_due("non-finite"):
+                self.get_logger().warn(f"non-finite command from {self.setup.follower_names[i]} "
+                                       "ignored")
             return
         if ns < self.answered.get(i, -1):
             return  # an older answer arriving late: the newer one is already in force
@@ -185,6 +187,16 @@ class WorldNode(Node):
             self.latency.add(time.monotonic() - sent)
         self.answered[i] = ns
         self.commands[i] = cmd
+
+    def _warning_due(self, key: str) -> bool:
+        """At most one warning per ``key`` a second (steady clock). Throttled here: rclpy's
+        own throttle looks up the caller's frame and file on every call, a tenth of the world's
+        step while commands are late."""
+        now = time.monotonic()
+        if now < self._warned.get(key, -math.inf):
+            return False
+        self._warned[key] = now + 1.0
+        return True
 
     def _on_recorder_progress(self, msg: UInt64) -> None:
         self.recorder_progress = int(msg.data)
@@ -341,9 +353,9 @@ class WorldNode(Node):
                 self.lost.setdefault(f, []).append([k, -1])
                 self.get_logger().error(f"step {k}: follower {f} lost ({self.lost_after} steps "
                                         "without a command); its vehicle brakes to a stop")
-        if late and not all(self._is_lost(f) for f in late):
+        if late and not all(self._is_lost(f) for f in late) and self._warning_due("late"):
             self.get_logger().warn(f"step {k}: no command from {', '.join(late)}; holding the "
-                                   "last one", throttle_duration_sec=1.0)
+                                   "last one")
 
     def run_realtime(self, loop: rc.NodeLoop) -> None:
         # scheduled start: the time origin goes out START_LEAD before step 0, so followers
