@@ -62,7 +62,7 @@ if __name__ == "__main__":
 
 from support import netns
 from support.netns import LinkSpec, NetnsUnavailable, TestNetwork
-from support.realtime import held_or_caught, real_time_priority
+from support.realtime import HOST_DT, at_host_step, held_or_caught, real_time_priority, write_scenario
 
 
 def _backend_or_skip(impair: str = "auto") -> str:
@@ -177,7 +177,7 @@ def test_bad_link_spec_rejected():
 
 
 def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch, t_end: float = 5.0,
-               t_from: float = 4.0) -> dict:
+               t_from: float = 4.0, scenario: str = "v_shape") -> dict:
     _backend_or_skip()
     sys.path.insert(0, str(ROOT / "scripts"))
     import link_study
@@ -186,11 +186,12 @@ def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch, t_end: float = 5.0,
     qos = "best_effort" if link_study.nodes_support_qos() else None
     # real time on a shared 2-core machine: let the run's processes keep time (root may renice)
     with real_time_priority():
-        return link_study.run_case("v_shape", link, qos, t_end, tmp_path, "netns_run", t_from=t_from,
+        return link_study.run_case(scenario, link, qos, t_end, tmp_path, "netns_run", t_from=t_from,
                                    timeout=90.0)
 
 
-def _held_or_caught(r: dict, bound: float, t_from: float, tmp_path: Path, case: str) -> None:
+def _held_or_caught(r: dict, bound: float, t_from: float, tmp_path: Path, case: str,
+                    dt: float | None = None) -> None:
     """The run's worst late error is below ``bound`` (m), or the health monitor stopped the
     followers beyond it safely (skip: host too slow), else fail (support.realtime)."""
     from sim_world.scenario import build_setup
@@ -202,14 +203,17 @@ def _held_or_caught(r: dict, bound: float, t_from: float, tmp_path: Path, case: 
                 for f, v in r["per_follower"].items() if not v["max"] < bound}
     setup = build_setup("v_shape")
     topics = read_bag(tmp_path / r["name"]) if failures else {}
-    held_or_caught(topics, setup.follower_names, failures, setup.dt, case)
+    held_or_caught(topics, setup.follower_names, failures, dt or setup.dt, case)
 
 
 @pytest.mark.realtime
 def test_realtime_v_shape_across_namespaces_10ms(tmp_path, monkeypatch):
-    """10 ms each way (20 ms round trip): completes and converges (initial error ~13 m)."""
-    r = _short_run(LinkSpec(delay_ms=10.0), tmp_path, monkeypatch)
-    _held_or_caught(r, 2.0, 4.0, tmp_path, "v_shape real time, 10 ms link")
+    """10 ms each way (20 ms round trip): completes and converges (initial error ~13 m), at
+    ``HOST_DT`` (a step the host keeps beside a CPU hog across the link emulator; offline
+    link model: 0.11 m for t >= 4 s)."""
+    scenario = write_scenario(at_host_step("v_shape"), tmp_path / "v_shape.yaml")
+    r = _short_run(LinkSpec(delay_ms=10.0), tmp_path, monkeypatch, scenario=scenario)
+    _held_or_caught(r, 2.0, 4.0, tmp_path, "v_shape real time, 10 ms link", HOST_DT)
 
 
 @pytest.mark.realtime

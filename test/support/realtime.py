@@ -32,6 +32,33 @@ from formation_ctrl.runtime.follower import RuntimeConfig
 BRAKE_DECELERATION = RuntimeConfig.brake_deceleration   # m/s^2, the follower's default
 REAL_TIME_NICE = -10                                     # niceness of a real-time run's processes
 
+# The control step (s) of the real-time DDS tests of the V-shape (a scenario override of ``dt``):
+# 20 Hz, a rate real ground vehicles run at and one a 2-core host keeps beside a CPU hog with
+# the default controller (the shipped 100 Hz needs ~2 ms per follower step of the precise preset
+# in Python, more than such a host has per step once world, recorder and markers took theirs).
+# A test about pauses, rejoins or restarts asserts those (no trip, closest pair, exit 0, time to
+# rejoin), not throughput: the misses per 10 s window are the benchmark's
+# (scripts/bench_realtime.py, at the shipped rate), so these runs pass ``MISSES_NOT_JUDGED``.
+HOST_DT = 0.05
+MISSES_NOT_JUDGED = ("--max-missed", "1")
+
+
+def at_host_step(scenario: str, **fields) -> dict:
+    """The scenario mapping ``scenario`` (name or path) at ``HOST_DT``, with ``fields`` replaced
+    (e.g. ``faults=[...]``), for ``formation_run`` or a YAML file."""
+    from sim_world.scenario import load_scenario
+    data = load_scenario(scenario)
+    data.update(dt=HOST_DT, **fields)
+    return data
+
+
+def write_scenario(data: dict, path) -> str:
+    """Write a scenario mapping to ``path`` (YAML); returns the path as a string."""
+    import yaml
+    with open(path, "w") as f:
+        yaml.safe_dump(data, f, sort_keys=False)
+    return str(path)
+
 
 @contextlib.contextmanager
 def real_time_priority() -> Iterator[int]:
