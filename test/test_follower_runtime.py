@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import from_planar
 from formation_ctrl.runtime import FollowerRuntime, RuntimeConfig, RuntimeGroup, StepInputs
 from formation_ctrl.runtime.follower import START_WAIT_NS
@@ -419,3 +420,47 @@ def test_a_tripped_member_brakes_alone_and_the_others_stay_in_command():
         braking.append(got[0][1].command[0])
         world.step(np.stack([w.command for w in want]))
     assert np.all(np.diff(braking[20:]) <= 0)      # the tripped member only slows down
+
+
+def test_a_member_changes_its_own_parameters_and_only_it_is_rebuilt():
+    """``spec.distance`` of one member (the NN batch has no per-row update): that member is
+    rebuilt alone with the new slot, warm-started from its row's weights, and steps beside the
+    batch; the other members command the same numbers as one runtime each; an invalid update
+    is refused and changes nothing."""
+    names = ["f1", "f2", "f3"]
+    singles = [v_shape_runtime(n) for n in names]
+    group = RuntimeGroup([v_shape_runtime(n) for n in names])
+    setup = build_setup("v_shape")
+    world = setup.make_world()
+    fidx = [setup.world_vehicles.index(n) for n in names]
+    with pytest.raises(ParameterError):
+        group.members[1].update_params({"spec.distance": -1.0})
+    distance = group.members[1].params["spec.distance"]          # m, f2's slot
+    assert not group.detached
+    commanded = []
+    for k in range(80):
+        if k == 30:
+            weights = group.batch.learned_state(1)
+            group.members[1].update_params({"spec.distance": distance + 2.0})
+            assert group.detached == {1}
+            restored = group.members[1].controller.learned_state()
+            assert all(np.array_equal(restored[n], weights[n]) for n in weights)
+        p = world.poses()
+        lead = p[setup.world_vehicles.index("leader")]
+        want = []
+        for rt, j in zip(singles, fidx):
+            rt.on_reference("leader", k * DT_NS, "map", lead)
+            rt.on_own_pose(k * DT_NS, "map", p[j], 0)
+            want.append(rt.step(0).command)
+        group.members[0].on_reference("leader", k * DT_NS, "map", lead)
+        for rt, j in zip(group.members, fidx):
+            rt.on_own_pose(k * DT_NS, "map", p[j], 0)
+        got = group.step(0)
+        assert [i for i, _ in got] == [0, 1, 2], k
+        for (i, out), w in zip(got, want):
+            if i != 1 or k < 30:
+                assert np.array_equal(out.command, w), (k, i)
+        commanded.append(got[1][1].status["commanded"]["distance"])
+        world.step(np.stack([out.command for _, out in got]))
+    assert commanded[29] == distance and commanded[-1] == distance + 2.0
+    assert group.members[1].params["spec.distance"] == distance + 2.0

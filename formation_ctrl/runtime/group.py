@@ -12,7 +12,7 @@ import numpy as np
 
 from formation_ctrl.params import ParameterError
 from formation_ctrl.runtime.follower import FollowerRuntime, StepInputs, StepOutput
-from formation_ctrl.schemes.contract import BatchController
+from formation_ctrl.schemes.contract import RowUpdateUnsupported
 
 
 class RuntimeGroup:
@@ -21,7 +21,12 @@ class RuntimeGroup:
     Every member steps on the same stamp, with the same reference poses (taken once for the
     group: members with the first member's references share its validated samples, guards and
     predictors, so only the first needs to be fed them; :attr:`shared` lists them). A runtime
-    parameter update goes to the member's row of the batch where the scheme supports it.
+    parameter update goes to the member's row of the batch where the scheme supports it; where
+    it does not (:class:`~formation_ctrl.schemes.contract.RowUpdateUnsupported`) the group
+    rebuilds that member as a controller of its own with the new parameters, warm-started from
+    its row's learned state and re-synchronised to the measured motion (as after a trip), and
+    steps it beside the batch from then on (:attr:`detached`; its row goes on stepping on its
+    measured pose, unused). The other members are not touched.
 
     Raises:
         ParameterError: the scheme has no batched controller, or the members cannot be batched.
@@ -34,9 +39,25 @@ class RuntimeGroup:
             raise ParameterError(f"scheme {scheme.name!r} has no batched controller")
         self.batch = scheme.batch_from_params([m.params for m in members])
         for i, member in enumerate(members):
-            member.controller = _BatchMember(self.batch, i)
+            member.controller = _BatchMember(self, i)
             member.owns_controller = False     # a recovery resets its row, not a new object
+        self.detached: set[int] = set()        # members stepping a controller of their own
         self.shared = self._share_references()
+
+    def update_member(self, index: int, changed: Mapping[str, Any]) -> None:
+        """Runtime parameter change of member ``index``: its batch row, or (the batch cannot)
+        the member rebuilt alone (raises ParameterError, nothing changed)."""
+        try:
+            self.batch.update_params(changed, index)
+        except RowUpdateUnsupported:
+            member = self.members[index]
+            controller = member.scheme.controller_from_params({**member.params, **changed})
+            state = self.batch.learned_state(index)
+            if state:
+                controller.restore_learned_state(state)
+            controller.resync()
+            member.controller, member.owns_controller = controller, True
+            self.detached.add(index)
 
     def _share_references(self) -> list[int]:
         """Indices of the members (besides the first) that use the first member's references."""
@@ -72,9 +93,11 @@ class RuntimeGroup:
         if first is None:
             # stale references: every member braked (or is still waiting to start)
             return [(i, out) for i, out in enumerate(inputs) if isinstance(out, StepOutput)]
-        # a member braking on its own (its health monitor tripped) keeps its row stepping on
-        # its measured pose, its command unused: the others stay in command
-        live = [isinstance(x, StepInputs) for x in inputs]
+        # a member braking on its own (its health monitor tripped), or stepping a controller
+        # of its own, keeps its row stepping on its measured pose, its command unused: the
+        # others stay in command
+        steps = [isinstance(x, StepInputs) for x in inputs]
+        live = [ok and i not in self.detached for i, ok in enumerate(steps)]
         extra = dict(first.extra)
         if "neighbors" in extra:
             extra["neighbors"] = [x.extra["neighbors"] if ok else np.zeros((0, 3))
@@ -87,6 +110,10 @@ class RuntimeGroup:
         for i, (m, x, ok) in enumerate(zip(self.members, inputs, live)):
             if ok:
                 out.append((i, m.finish_step(ns, commands[i], statuses[i])))
+            elif steps[i]:                      # detached: its own controller
+                refs = first.references if x.references is None else x.references
+                command = m.controller.step(x.t, refs, x.own, **x.extra)
+                out.append((i, m.finish_step(ns, command, m.controller.status())))
             elif isinstance(x, StepOutput):
                 out.append((i, x))
         return out
@@ -97,11 +124,11 @@ class _BatchMember:
     state and status (the :class:`~formation_ctrl.schemes.contract.Controller` protocol; the
     batch steps the rows)."""
 
-    def __init__(self, batch: BatchController, index: int) -> None:
-        self.batch, self.index = batch, index
+    def __init__(self, group: RuntimeGroup, index: int) -> None:
+        self.group, self.batch, self.index = group, group.batch, index
 
     def update_params(self, changed: Mapping[str, Any]) -> None:
-        self.batch.update_params(changed, self.index)
+        self.group.update_member(self.index, changed)
 
     def learned_state(self) -> dict[str, np.ndarray]:
         return self.batch.learned_state(self.index)

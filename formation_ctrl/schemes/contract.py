@@ -123,13 +123,18 @@ class BatchController(Protocol):
         """Follower ``index`` did not execute its last command (:meth:`Controller.resync`)."""
 
 
+class RowUpdateUnsupported(ParameterError):
+    """A batch cannot change one follower's parameters in place (its
+    :meth:`BatchController.update_params`); the runtime group then rebuilds that follower as a
+    controller of its own (:class:`formation_ctrl.runtime.RuntimeGroup`)."""
+
+
 class BatchControllerBase:
     """The capabilities of :class:`BatchController` a scheme's batch does not have: no
     parameter change of one follower, nothing learned, nothing to resync."""
 
     def update_params(self, changed: Mapping[str, Any], index: int) -> None:
-        raise ParameterError("this scheme's batched followers cannot change parameters one at "
-                             "a time; run one follower per process for that")
+        raise RowUpdateUnsupported("this scheme's batch cannot change one row's parameters")
 
     def learned_state(self, index: int) -> dict[str, np.ndarray]:
         return {}
