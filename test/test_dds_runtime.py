@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import signal
 import subprocess
 import time
@@ -15,7 +14,7 @@ from formation_ctrl.bag import pose_from_msg
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
 
-from dds_util import BIN, formation_run, private_env, read_bag
+from dds_util import BIN, formation_run, private_env, read_bag, wait_for_progress
 from support.realtime import (
     HOST_DT,
     MISSES_NOT_JUDGED,
@@ -223,24 +222,12 @@ def test_ctrl_c_finishes_the_bag_cleanly(tmp_path):
                              "--name", "interrupted"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     bag = tmp_path / "interrupted"
-    _wait_for_progress(proc, 2550, 200)
+    wait_for_progress(proc, 2550, 200)
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=30)
     assert (bag / "metadata.yaml").exists()
     topics = read_bag(bag)
     assert len(topics["/leader/pose"]) > 10
-
-
-def _wait_for_progress(proc, total: int, at_least: int) -> None:
-    """Read formation-run's progress bar (stderr) until it shows ``at_least`` of ``total`` steps."""
-    import os
-    seen = ""
-    while True:
-        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
-        assert chunk, "formation-run ended before the expected progress"
-        seen = seen[-2000:] + chunk
-        if any(int(n) >= at_least for n in re.findall(rf"\b(\d+)/{total}\b", seen)):
-            return
 
 
 def _kill_follower(proc, name: str) -> None:
@@ -257,7 +244,7 @@ def test_lockstep_world_reports_a_killed_follower_instead_of_hanging(tmp_path):
                              "--bag-dir", str(tmp_path), "--name", "killed",
                              "--command-timeout", "0.5"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    _wait_for_progress(proc, 650, 50)
+    wait_for_progress(proc, 650, 50)
     _kill_follower(proc, "f2")
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 1
@@ -276,7 +263,7 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_pa
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--bag-dir", str(tmp_path),
                              "--name", "crash"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    _wait_for_progress(proc, 2550, 300)
+    wait_for_progress(proc, 2550, 300)
     (recorder,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
                    if any(a.endswith("/recorder") for a in c.cmdline())]
     recorder.kill()
@@ -316,7 +303,7 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
                                  "--followers-per-process", "1", *MISSES_NOT_JUDGED,
                                  "--t-end", "13.0", "--bag-dir", str(tmp_path), "--name", "rejoin"],
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        _wait_for_progress(proc, steps, round(2.5 / HOST_DT))
+        wait_for_progress(proc, steps, round(2.5 / HOST_DT))
         (victim,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
                      if "__ns:=/f2" in c.cmdline()]
         argv = victim.cmdline()

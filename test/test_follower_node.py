@@ -81,3 +81,46 @@ def test_invalid_start_parameters_exit_with_a_message():
         assert proc.returncode == 2, (overrides, proc.stderr)
         assert expected in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
+
+
+def test_ros2_param_set_changes_one_member_of_a_batched_process(tmp_path):
+    """The README's runtime update with the real ``ros2 param`` (../shared/ros2-tools) under
+    formation-run, f1 and f2 in one batched process (``auto`` on 2 cores; given here so the
+    test does not depend on the core count): ``ros2 param set /f1/follower spec.distance 12.0``
+    succeeds while the run goes on, ``ros2 param get`` reads 12.0 back, f1's status commands the
+    new slot and closes in on it, f2 keeps its own, and the run ends with exit 0."""
+    import re
+
+    import psutil
+
+    from dds_util import read_bag, wait_for_progress
+    from support.ros2_tools import ros2_command
+    ros2 = str(ros2_command())
+    env = private_env()
+    run = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "8",
+                            "--followers-per-process", "2", "--bag-dir", str(tmp_path),
+                            "--name", "param", "--no-markers"], env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_progress(run, build_setup("v_shape", None, {"t_end": 8.0}).n_steps, 200)
+        cli = lambda *a: subprocess.run([ros2, "param", *a, "--no-daemon"], env=env,  # noqa: E731
+                                        capture_output=True, text=True, timeout=60)
+        set_ = cli("set", "/f1/follower", "spec.distance", "12.0", "--timeout", "30")
+        assert "Set parameter successful" in set_.stdout, set_.stdout + set_.stderr
+        got = cli("get", "/f1/follower", "spec.distance")
+        assert re.search(r"\b12\.0\b", got.stdout), got.stdout + got.stderr
+        batched = [p.cmdline() for p in psutil.Process(run.pid).children(recursive=True)
+                   if "--vehicles" in p.cmdline()]
+        assert any("f1,f2" in argv for argv in batched), batched
+        out, err = run.communicate(timeout=180)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, out + err
+    topics = read_bag(tmp_path / "param")
+    f1 = [m for _, m in topics["/f1/status"]]
+    f2 = [m for _, m in topics["/f2/status"]]
+    assert f1[0].commanded.distance == 10.0 and f1[-1].commanded.distance == 12.0
+    assert abs(f1[-1].measured.distance - 12.0) < 0.5, f1[-1].measured
+    assert {m.commanded.distance for m in f2} == {f2[0].commanded.distance}
