@@ -26,8 +26,11 @@ def ros2_command() -> Path:
     venv = Path(sys.prefix)
     key = hashlib.sha256(str(venv).encode()).hexdigest()[:12]
     target = Path(tempfile.gettempdir()) / "formation_ctrl_ros2_tools" / key
-    done = subprocess.run(["bash", str(installer), str(venv), str(target)], text=True,
-                          capture_output=True, timeout=600)
+    try:
+        done = subprocess.run(["bash", str(installer), str(venv), str(target)], text=True,
+                              capture_output=True, timeout=1200)
+    except subprocess.TimeoutExpired:
+        pytest.skip(f"ros2-tools install.sh did not finish within 20 min (into {target})")
     if done.returncode != 0:
         pytest.skip(f"ros2-tools install.sh failed: {(done.stderr or done.stdout)[-500:]}")
     return target / "bin" / "ros2"
