@@ -107,7 +107,7 @@ def test_ros2_param_set_changes_one_member_of_a_batched_process(tmp_path):
                                         capture_output=True, text=True, timeout=60)
         set_ = cli("set", "/f1/follower", "spec.distance", "12.0", "--timeout", "30")
         assert "Set parameter successful" in set_.stdout, set_.stdout + set_.stderr
-        got = cli("get", "/f1/follower", "spec.distance")
+        got = cli("get", "/f1/follower", "spec.distance", "--timeout", "30")
         assert re.search(r"\b12\.0\b", got.stdout), got.stdout + got.stderr
         batched = [p.cmdline() for p in psutil.Process(run.pid).children(recursive=True)
                    if "--vehicles" in p.cmdline()]
