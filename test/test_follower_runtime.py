@@ -422,6 +422,22 @@ def test_a_tripped_member_brakes_alone_and_the_others_stay_in_command():
     assert np.all(np.diff(braking[20:]) <= 0)      # the tripped member only slows down
 
 
+def _step_singles_and_group(k: int, poses: np.ndarray, setup, singles: list, group: RuntimeGroup):
+    """Step ``k`` of the world ``poses`` through one runtime per follower and through the
+    group (leader pose fed to its first member only): (the singles' outputs, the group's)."""
+    lead = poses[setup.world_vehicles.index("leader")]
+    fidx = [setup.world_vehicles.index(rt.config.name) for rt in singles]
+    want = []
+    for rt, j in zip(singles, fidx):
+        rt.on_reference("leader", k * DT_NS, "map", lead)
+        rt.on_own_pose(k * DT_NS, "map", poses[j], 0)
+        want.append(rt.step(0))
+    group.members[0].on_reference("leader", k * DT_NS, "map", lead)
+    for rt, j in zip(group.members, fidx):
+        rt.on_own_pose(k * DT_NS, "map", poses[j], 0)
+    return want, group.step(0)
+
+
 def test_a_member_changes_its_own_parameters_and_only_it_is_rebuilt():
     """``spec.distance`` of one member (the NN batch has no per-row update): that member is
     rebuilt alone with the new slot, warm-started from its row's weights, and steps beside the
@@ -432,7 +448,6 @@ def test_a_member_changes_its_own_parameters_and_only_it_is_rebuilt():
     group = RuntimeGroup([v_shape_runtime(n) for n in names])
     setup = build_setup("v_shape")
     world = setup.make_world()
-    fidx = [setup.world_vehicles.index(n) for n in names]
     with pytest.raises(ParameterError):
         group.members[1].update_params({"spec.distance": -1.0})
     distance = group.members[1].params["spec.distance"]          # m, f2's slot
@@ -445,19 +460,9 @@ def test_a_member_changes_its_own_parameters_and_only_it_is_rebuilt():
             assert group.detached == {1}
             restored = group.members[1].controller.learned_state()
             assert all(np.array_equal(restored[n], weights[n]) for n in weights)
-        p = world.poses()
-        lead = p[setup.world_vehicles.index("leader")]
-        want = []
-        for rt, j in zip(singles, fidx):
-            rt.on_reference("leader", k * DT_NS, "map", lead)
-            rt.on_own_pose(k * DT_NS, "map", p[j], 0)
-            want.append(rt.step(0).command)
-        group.members[0].on_reference("leader", k * DT_NS, "map", lead)
-        for rt, j in zip(group.members, fidx):
-            rt.on_own_pose(k * DT_NS, "map", p[j], 0)
-        got = group.step(0)
+        want, got = _step_singles_and_group(k, world.poses(), setup, singles, group)
         assert [i for i, _ in got] == [0, 1, 2], k
-        for (i, out), w in zip(got, want):
+        for (i, out), w in zip(got, [w.command for w in want]):
             if i != 1 or k < 30:
                 assert np.array_equal(out.command, w), (k, i)
         commanded.append(got[1][1].status["commanded"]["distance"])
