@@ -127,4 +127,13 @@ for old in lib.glob("*") if lib.is_dir() else []:
 for name in sorted(scripts):
     link(lib / name, Path(os.path.relpath(venv / "bin" / name, lib)))
 PY
+# The Jazzy command line (ros2 launch / param / topic) the tests drive the nodes with, built once
+# from ../shared/ros2-tools into the venv (about a minute; skipped when already there or when
+# the sources are absent: the tests then look for a ros2 on PATH, or skip saying why).
+TOOLS_SRC="$ROOT/../shared/ros2-tools/install.sh"
+if [ -f "$TOOLS_SRC" ]; then
+  log "ROS 2 command-line tools for the tests (about a minute the first time)"
+  bash "$TOOLS_SRC" "$VENV" "$VENV/ros2-tools" > "$VENV/ros2-tools.log" 2>&1 \
+    || log "ros2-tools install failed (see $VENV/ros2-tools.log); the tests that need it skip"
+fi
 log "environment ready: $VENV"

@@ -23,9 +23,13 @@ VENV = Path(sys.prefix)
 
 
 def _cache_dir() -> Path:
+    """Where the tools are: FORMATION_ROS2_TOOLS, else the venv's (scripts/setup_env.sh
+    builds them there), else a per-venv cache directory (built on first use)."""
     given = os.environ.get("FORMATION_ROS2_TOOLS")
     if given:
         return Path(given)
+    if (VENV / "ros2-tools" / "bin" / "ros2").exists():
+        return VENV / "ros2-tools"
     key = hashlib.sha256(str(VENV.resolve()).encode()).hexdigest()[:12]
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return base / "formation_ctrl" / f"ros2-tools-{key}"
