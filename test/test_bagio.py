@@ -290,7 +290,8 @@ def test_status_and_spec_field_lists_come_from_the_msg_definition():
     assert {kind_name(v).upper(): v for v in SPEC_KINDS.values()} == bagmod.SPEC_KINDS
     assert bagmod.SPEC_KINDS == {"DISTANCE_BEARING": spec_cls.DISTANCE_BEARING,
                                  "VIRTUAL_LEADER": spec_cls.VIRTUAL_LEADER,
-                                 "BODY_OFFSET": spec_cls.BODY_OFFSET}
+                                 "BODY_OFFSET": spec_cls.BODY_OFFSET,
+                                 "PATH_OFFSET": spec_cls.PATH_OFFSET}
     # every field round-trips through make_status / status_from_msg
     full = {"vehicle": "f3", "controller": "c", "missed_inputs": 7, "fault_trips": 2,
             "fault_reason": "test",

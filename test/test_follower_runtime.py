@@ -305,7 +305,7 @@ def test_group_steps_the_same_numbers_as_one_runtime_each():
         got = group.step(0)
         assert [i for i, _ in got] == [0, 1, 2]
         for (_, out), w in zip(got, want):
-            assert np.array_equal(out.command, w)
+            assert np.allclose(out.command, w, rtol=0, atol=1e-12)   # floats vs arrays: rounding
         world.step(np.stack(want))
 
 
@@ -416,7 +416,7 @@ def test_a_tripped_member_brakes_alone_and_the_others_stay_in_command():
         for (i, out), w in zip(got, want):
             assert bool(out.fault) == bool(w.fault) == (i == 0 and k >= 20)
             if i > 0:
-                assert np.array_equal(out.command, w.command), (k, i)
+                assert np.allclose(out.command, w.command, rtol=0, atol=1e-12), (k, i)
         braking.append(got[0][1].command[0])
         world.step(np.stack([w.command for w in want]))
     assert np.all(np.diff(braking[20:]) <= 0)      # the tripped member only slows down
@@ -464,7 +464,7 @@ def test_a_member_changes_its_own_parameters_and_only_it_is_rebuilt():
         assert [i for i, _ in got] == [0, 1, 2], k
         for (i, out), w in zip(got, [w.command for w in want]):
             if i != 1 or k < 30:
-                assert np.array_equal(out.command, w), (k, i)
+                assert np.allclose(out.command, w, rtol=0, atol=1e-12), (k, i)
         commanded.append(got[1][1].status["commanded"]["distance"])
         world.step(np.stack([out.command for _, out in got]))
     assert commanded[29] == distance and commanded[-1] == distance + 2.0

@@ -71,7 +71,8 @@ def test_chunks_of_runs_equal_one_batch():
     one = runner.run_batched(setup, cfg)["per_run"]
     two = [run_chunk(sc, setup, cfg, var.subset(sel), True, None) for sel in chunk_runs(3, 2)]
     for key in mc.METRICS:
-        np.testing.assert_array_equal(one[key], np.concatenate([p[key] for p in two]))
+        np.testing.assert_allclose(one[key], np.concatenate([p[key] for p in two]), rtol=1e-12,
+                                   atol=1e-12)   # a chunk of one run steps on floats
 
 
 def test_randomization_reproducible_from_seed():
