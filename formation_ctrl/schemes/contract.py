@@ -100,6 +100,34 @@ class ControllerBase:
         pass
 
 
+class ControllerWrapper:
+    """A :class:`Controller` that wraps another (``self.inner``) and changes only what it
+    overrides (its poses, its parameters at a time, ...): every other method of the protocol
+    is the inner controller's."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+
+    def step(self, t: float, reference_poses: np.ndarray, own_pose: np.ndarray,
+             **inputs: Any) -> np.ndarray:
+        return self.inner.step(t, reference_poses, own_pose, **inputs)
+
+    def status(self) -> dict[str, Any]:
+        return self.inner.status()
+
+    def update_params(self, changed: Mapping[str, Any]) -> None:
+        self.inner.update_params(changed)
+
+    def learned_state(self) -> dict[str, np.ndarray]:
+        return self.inner.learned_state()
+
+    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
+        self.inner.restore_learned_state(state)
+
+    def resync(self) -> None:
+        self.inner.resync()
+
+
 class BatchController(Protocol):
     """Several followers of one scheme stepped together (same numbers as one each)."""
 

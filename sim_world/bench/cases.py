@@ -34,6 +34,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.params import check_update
+from formation_ctrl.schemes.contract import ControllerWrapper
 from formation_ctrl.vehicle_class import load_vehicle_class
 from sim_world.bench.suite import Case
 from sim_world.leader_recordings import make_recording, write_recording
@@ -59,7 +60,7 @@ class Run:
     notes: list[str]
 
 
-class SlotChange:
+class SlotChange(ControllerWrapper):
     """Wraps a follower's controller: at scenario time ``t`` (s) its slot is scaled by
     ``scale`` through :meth:`update_params` (only runtime parameters, as the node allows)."""
 
@@ -78,21 +79,6 @@ class SlotChange:
             self.inner.update_params(dict(self.changed))
             self.done = True
         return self.inner.step(t, reference_poses, own_pose, **kw)
-
-    def status(self) -> dict[str, Any]:
-        return self.inner.status()
-
-    def update_params(self, changed: Mapping[str, Any]) -> None:
-        self.inner.update_params(changed)
-
-    def learned_state(self) -> dict[str, np.ndarray]:
-        return self.inner.learned_state()
-
-    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
-        self.inner.restore_learned_state(state)
-
-    def resync(self) -> None:
-        self.inner.resync()
 
 
 class Restarted(SlotChange):

@@ -10,11 +10,12 @@ other draws are applied by the scheme's hooks (:mod:`sim_world.monte_carlo.hooks
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from formation_ctrl.pose import planar
+from formation_ctrl.schemes.contract import ControllerWrapper
 from sim_world.monte_carlo.config import MCConfig
 
 
@@ -128,7 +129,7 @@ def noisy_poses(poses: np.ndarray, noise: np.ndarray) -> np.ndarray:
     return out
 
 
-class MeasuredController:
+class MeasuredController(ControllerWrapper):
     """Wraps a :class:`~formation_ctrl.schemes.contract.Controller`: noise and delay on the
     poses it sees (the protocol's other methods are the inner controller's).
 
@@ -162,21 +163,6 @@ class MeasuredController:
         if len(self._hist) > self.delay + 1:
             self._hist.pop(0)
         return self.inner.step(t, refs, own, **kw)
-
-    def status(self) -> dict[str, Any]:
-        return self.inner.status()
-
-    def update_params(self, changed: Mapping[str, Any]) -> None:
-        self.inner.update_params(changed)
-
-    def learned_state(self) -> dict[str, np.ndarray]:
-        return self.inner.learned_state()
-
-    def restore_learned_state(self, state: Mapping[str, np.ndarray]) -> None:
-        self.inner.restore_learned_state(state)
-
-    def resync(self) -> None:
-        self.inner.resync()
 
 
 class BatchedMeasurement:
