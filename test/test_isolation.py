@@ -177,8 +177,8 @@ def test_world_stops_when_another_world_joins_its_domain(tmp_path):
     assert run.returncode == 1, out + err
     assert "another run is in this ROS domain: /clock has 2 publishers" in out
     assert "FAILED: the world stopped the run" in out
-    steps = len(read_bag(tmp_path / name)["/clock"])
-    assert steps < 3000, (steps, out)                  # stopped, not run to its end (30 s)
+    # stopped, not run to its end (30 s): the world's own count of the steps it made (the bag's
+    # /clock also holds the intruding world's messages, which a loaded host lets run longer)
     # the summary counts the steps made and their real-time factor (not 3000 steps, x10)
     made = re.search(r"\), (\d+) of 3050 steps of 0.01 s, mode realtime, x([\d.]+) real time",
                      out)
