@@ -12,11 +12,11 @@ because they are timings, not results: everything else is the same for the same 
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
 
+from formation_ctrl.evaluation.report import format_value
 from formation_ctrl.plain import plain
 
 KEY_METRIC = "max"
@@ -25,14 +25,6 @@ DETAIL = (("iae", "IAE (m s)", ".3g"), ("rms", "RMS (m)", ".3g"), ("p95", "p95 (
           ("min_separation", "min sep (m)", ".3g"), ("separation_violations", "sep viol", ".0f"),
           ("effort", "effort (m/s²)", ".3g"), ("limit_violations", "limit viol", ".0f"),
           ("trips", "trips", ".0f"), ("missed", "missed", ".0f"))
-
-
-def _fmt(v: Any, spec: str = ".3g") -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, float) and not math.isfinite(v):
-        return "nan"
-    return format(v, spec)
 
 
 def write_atomic(path: Path, text: str) -> Path:
@@ -63,7 +55,7 @@ def _cell_text(cell: Mapping[str, Any] | None, best: bool) -> str:
         return ""
     if cell.get("error"):
         return "error"
-    text = f"{_fmt(_value(cell, KEY_METRIC))} {'PASS' if cell['passed'] else 'FAIL'}"
+    text = f"{format_value(_value(cell, KEY_METRIC))} {'PASS' if cell['passed'] else 'FAIL'}"
     return f"**{text}**" if best else text
 
 
@@ -94,7 +86,7 @@ def details(report: Mapping[str, Any], section: str) -> list[str]:
         if c["section"] != section or c.get("error"):
             continue
         lines.append(f"| {c['case']} | `{c['entrant']}` | " + " | ".join(
-            _fmt(_value(c, m), spec) for m, _, spec in DETAIL) + " |")
+            format_value(_value(c, m), spec) for m, _, spec in DETAIL) + " |")
     return lines
 
 
@@ -124,7 +116,7 @@ def markdown(report: Mapping[str, Any]) -> str:
         out += details(report, sec["name"]) + [""]
     out += ["## Cost", "", "CPU per vehicle-step (µs, mean over seeds; a timing: it varies "
             "with the machine and its load).", "", "| case | entrant | CPU (µs) |", "|---|---|---|"]
-    out += [f"| {c['case']} | `{c['entrant']}` | {_fmt(_value(c, 'cpu_us'), '.0f')} |"
+    out += [f"| {c['case']} | `{c['entrant']}` | {format_value(_value(c, 'cpu_us'), '.0f')} |"
             for c in report["cells"] if not c.get("error")]
     t = report["timing"]
     out += ["", f"{t['runs']} runs in {t['wall_s']:.1f} s ({t['runs_per_s']:.2f} runs/s) on "
@@ -132,7 +124,7 @@ def markdown(report: Mapping[str, Any]) -> str:
     if report.get("dds"):
         out += ["## Lockstep DDS confirmation", "", "| case | entrant | offline max (m) | "
                 "DDS max (m) | result |", "|---|---|---|---|---|"]
-        out += [f"| {d['case']} | `{d['entrant']}` | {_fmt(d.get('offline'), '.6g')} | "
-                f"{_fmt(d.get('dds'), '.6g')} | {d['result']} |" for d in report["dds"]]
+        out += [f"| {d['case']} | `{d['entrant']}` | {format_value(d.get('offline'), '.6g')} | "
+                f"{format_value(d.get('dds'), '.6g')} | {d['result']} |" for d in report["dds"]]
         out.append("")
     return "\n".join(out)
