@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -167,8 +168,15 @@ def test_24_followers_in_one_batched_process_run_in_real_time(tmp_path):
     assert "was lost" not in result.stdout
     topics = read_bag(tmp_path / "s24")
     steps = round(4.0 / dt)
-    answered = {f"f{i}": len(topics.get(f"/f{i}/cmd_vel", [])) for i in range(1, 25)}
-    assert min(answered.values()) >= 0.9 * steps, answered
+    answered = {f"f{i}": sorted(1e-9 * s for s, _ in topics.get(f"/f{i}/cmd_vel", []))
+                for i in range(1, 25)}
+    assert all(answered.values()), {f: len(a) for f, a in answered.items()}
+    first = min(a[0] for a in answered.values())
+    assert first < 1.5, f"the batch answered first at t = {first:.2f} s"   # start-up, not a stall
+    due = steps - round(first / dt)      # steps from the batch's first command to the end
+    counts = {f: len(a) for f, a in answered.items()}
+    assert min(counts.values()) >= 0.9 * due, (counts, due)
+    assert max(counts.values()) - min(counts.values()) <= 2, counts   # no member dropped
 
 
 def test_follower_subscribes_only_to_leader_and_own_pose():
@@ -320,12 +328,15 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     assert "f2 (exit code -9)" in out                  # the crash is reported ...
     assert "follower f2 was lost" in out
     topics = read_bag(tmp_path / "rejoin")
-    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in topics["/f2/status"]]
-    gaps = np.diff(stamps)
-    outage = float(gaps.max())
+    # The outage as the world counted it (no command applied). The gap in the bag's statuses of
+    # f2 can be longer: 5.0 s for a 2.25 s outage on CI, the new process's first statuses
+    # reaching the bag later than its first commands reach the world.
+    said = re.search(r"follower f2 out of command ([\d.]+) s.*; back in command", out)
     restarted_said = (tmp_path / "restarted_f2.log").read_text()[-3000:]
-    assert 0.5 < outage < 5.0, (f"outage {outage} s, {len(stamps)} statuses of f2; formation-run "
-                                f"said:\n{out[-1500:]}\nthe restarted f2 said:\n{restarted_said}")
+    context = f"formation-run said:\n{out[-1500:]}\nthe restarted f2 said:\n{restarted_said}"
+    assert said, context
+    outage = float(said.group(1))
+    assert 0.5 < outage < 5.0, f"outage {outage} s; {context}"
     final = {f: topics[f"/{f}/status"][-1][1].position_error for f in ("f1", "f2", "f3")}
     bounds = {"f1": 0.2, "f2": 0.5, "f3": 0.2}   # f2 rejoined the formation, the others kept going
     failures = {f: f"{f}: final error {final[f]:.3g} m >= {b} m (outage {outage:.2f} s)"

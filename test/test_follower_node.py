@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import re
+import signal
 import subprocess
 import tempfile
 from pathlib import Path
@@ -88,42 +90,47 @@ def test_ros2_param_set_changes_one_member_of_a_batched_process(tmp_path):
     formation-run, f1 and f2 in one batched process (``auto`` on 2 cores; given here so the
     test does not depend on the core count): ``ros2 param set /f1/follower spec.distance 12.0``
     succeeds while the run goes on, ``ros2 param get`` reads 12.0 back, f1's status commands the
-    new slot and closes in on it, f2 keeps its own, and the run ends with exit 0."""
-    import re
-
+    new slot and closes in on it within 6 s, f2 keeps its own. The lockstep run is long (120 s
+    of world time) so it is still going however slowly the command line starts; it is stopped
+    with Ctrl-C (exit 130, the bag finished) once 6 s have passed after the change."""
     import psutil
 
-    from dds_util import read_bag, wait_for_progress
+    from dds_util import ProgressReader, read_bag
     from support.ros2_tools import ros2_command
     ros2_cmd, why = ros2_command()
     if ros2_cmd is None:
         pytest.skip(why)
     ros2 = ros2_cmd[0]
     env = private_env()
-    run = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "8",
+    t_end = 120.0
+    run = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", str(t_end),
                             "--followers-per-process", "2", "--bag-dir", str(tmp_path),
                             "--name", "param", "--no-markers"], env=env, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
+    setup = build_setup("v_shape", None, {"t_end": t_end})
     try:
-        wait_for_progress(run, build_setup("v_shape", None, {"t_end": 8.0}).n_steps, 200)
+        progress = ProgressReader(run, setup.n_steps)
+        progress.wait_for(200)
+        batched = [p.cmdline() for p in psutil.Process(run.pid).children(recursive=True)
+                   if "--vehicles" in p.cmdline()]
+        assert any("f1,f2" in argv for argv in batched), batched
         cli = lambda *a: subprocess.run([ros2, "param", *a, "--no-daemon"], env=env,  # noqa: E731
                                         capture_output=True, text=True, timeout=60)
         set_ = cli("set", "/f1/follower", "spec.distance", "12.0", "--timeout", "30")
         assert "Set parameter successful" in set_.stdout, set_.stdout + set_.stderr
         got = cli("get", "/f1/follower", "spec.distance", "--timeout", "30")
         assert re.search(r"\b12\.0\b", got.stdout), got.stdout + got.stderr
-        batched = [p.cmdline() for p in psutil.Process(run.pid).children(recursive=True)
-                   if "--vehicles" in p.cmdline()]
-        assert any("f1,f2" in argv for argv in batched), batched
-        out, err = run.communicate(timeout=180)
+        progress.wait_for(progress.step + round(6.0 / setup.dt))
+        run.send_signal(signal.SIGINT)
+        assert run.wait(timeout=60) == 130, progress.join()
+        out = run.stdout.read()
     finally:
         if run.poll() is None:
             run.kill()
             run.wait()
-    assert run.returncode == 0, out + err
     topics = read_bag(tmp_path / "param")
     f1 = [m for _, m in topics["/f1/status"]]
     f2 = [m for _, m in topics["/f2/status"]]
-    assert f1[0].commanded.distance == 10.0 and f1[-1].commanded.distance == 12.0
+    assert f1[0].commanded.distance == 10.0 and f1[-1].commanded.distance == 12.0, out
     assert abs(f1[-1].measured.distance - 12.0) < 0.5, f1[-1].measured
     assert {m.commanded.distance for m in f2} == {f2[0].commanded.distance}
