@@ -7,6 +7,7 @@ scenario gate exceeded used to exit 0. Domains here come from the pool 60-79
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import signal
@@ -22,11 +23,11 @@ import yaml
 from formation_ctrl import rosenv
 from formation_ctrl.bag import pose_from_msg
 
-from dds_util import BIN, read_bag
+from dds_util import BIN, ProgressReader, read_bag
 
 POOL = "60-79"
 POOL_IDS = range(60, 80)
-T_END = "3"
+T_END = "1"
 HOLD = ("import sys, time\nfrom formation_ctrl import rosenv\n"
         "lock = rosenv.claim_domain(sys.argv[1], owner='holder')\nprint('held', flush=True)\n"
         "time.sleep(60)\n")
@@ -100,49 +101,87 @@ def test_free_ids_come_from_the_pool_and_differ(monkeypatch):
 
 
 # --- two runs started together ----------------------------------------------------------------
-def _clock_and_ids(bag: Path) -> tuple[list[int], set[str]]:
-    topics = read_bag(bag)
-    ids = {yaml.safe_load(m.data)["run_id"] for _, m in topics["/formation/run_info"]}
-    return [s for s, _ in topics["/clock"]], ids
+@functools.lru_cache(maxsize=1)
+def _offline_v_shape():
+    """The setup and deterministic offline run of v_shape to ``T_END`` (computed once)."""
+    from sim_world.offline import run_offline
+    from sim_world.scenario import build_setup
+    setup = build_setup("v_shape", None, {"t_end": float(T_END)})
+    return setup, run_offline(setup)
 
 
 def _assert_own_run(bag: Path, name: str) -> None:
     """The bag is exactly its own run: one run id, /clock strictly increasing, the poses the
     deterministic offline run gives (the test of lockstep == offline, at 1e-9)."""
-    from sim_world.offline import run_offline
-    from sim_world.scenario import build_setup
-    clock, ids = _clock_and_ids(bag)
-    setup = build_setup("v_shape", None, {"t_end": float(T_END)})
+    setup, offline = _offline_v_shape()
+    poses = [f"/{vehicle}/pose" for vehicle in setup.world_vehicles]
+    topics = read_bag(bag, ["/formation/run_info", "/clock", *poses])
+    ids = {yaml.safe_load(m.data)["run_id"] for _, m in topics["/formation/run_info"]}
+    clock = [s for s, _ in topics["/clock"]]
     assert ids == {name}
     assert clock == sorted(set(clock)) and len(clock) == setup.n_steps
-    offline = run_offline(setup)
-    topics = read_bag(bag)
-    for i, vehicle in enumerate(setup.world_vehicles):
-        dds = np.array([pose_from_msg(m) for _, m in topics[f"/{vehicle}/pose"]])
+    for i, (vehicle, topic) in enumerate(zip(setup.world_vehicles, poses)):
+        dds = np.array([pose_from_msg(m) for _, m in topics[topic]])
         assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
 
 
-def test_two_runs_with_one_fixed_domain_the_second_is_refused(tmp_path):
-    domain = _free_domain()
-    first = _start_run(tmp_path, "a", "v_shape", "--t-end", T_END, domain=domain)
-    time.sleep(0.5)   # "together": the first has claimed the domain, its nodes are starting
-    second = _start_run(tmp_path, "b", "v_shape", "--t-end", T_END, domain=domain)
-    out2, err2 = second.communicate(timeout=60)
-    out1, err1 = first.communicate(timeout=120)
-    assert second.returncode == 2 and "is in use by a running formation run" in err2, out2 + err2
-    assert first.returncode == 0, out1 + err1
-    _assert_own_run(tmp_path / "a", "a")
+def _claimed_domain(proc: subprocess.Popen) -> tuple[int, str]:
+    """The domain formation-run claimed from the pool (its first stderr line, printed once the
+    lock is held, before any node starts) and the stderr read so far."""
+    line = proc.stderr.readline()
+    found = re.search(r"ROS_DOMAIN_ID=(\d+) \(free on this host\)", line)
+    assert found, line + proc.stderr.read()
+    return int(found.group(1)), line
 
 
-def test_two_runs_without_domain_get_their_own_and_each_bag_is_its_own_run(tmp_path):
-    runs = {n: _start_run(tmp_path, n, "v_shape", "--t-end", T_END) for n in ("a", "b")}
-    domains = set()
-    for name, proc in runs.items():
-        out, err = proc.communicate(timeout=180)
-        assert proc.returncode == 0, out + err          # a clean run exits 0
-        domains.add(int(re.search(r"ROS_DOMAIN_ID=(\d+)", err).group(1)))
-        _assert_own_run(tmp_path / name, name)
+@pytest.fixture(scope="module")
+def runs_together(tmp_path_factory) -> tuple[Path, dict[str, tuple[int, str, str]]]:
+    """Three runs started together, none given a domain but ``c``: ``a`` (v_shape) and ``b``
+    (v_shape with a scenario gate it exceeds) claim theirs from the pool; ``c`` is given the
+    domain ``a`` holds while ``a``'s nodes start. The bag folder and name -> (exit code,
+    stdout, stderr)."""
+    from sim_world.scenario import resolve_path
+    bags = tmp_path_factory.mktemp("together")
+    scenario = yaml.safe_load(resolve_path("v_shape").read_text())
+    scenario["thresholds"] = {"window": "all", "max_error": 0.01, "min_separation": 1.0}
+    gated = bags / "gated.yaml"
+    gated.write_text(yaml.safe_dump(scenario))
+    procs = {"a": _start_run(bags, "a", "v_shape", "--t-end", T_END),
+             "b": _start_run(bags, "b", str(gated), "--t-end", T_END)}
+    domain_a, head = _claimed_domain(procs["a"])
+    procs["c"] = _start_run(bags, "c", "v_shape", "--t-end", T_END, domain=domain_a)
+    results = {}
+    for name in ("c", "a", "b"):
+        out, err = procs[name].communicate(timeout=180)
+        results[name] = (procs[name].returncode, out, (head if name == "a" else "") + err)
+    return bags, results
+
+
+def test_two_runs_without_domain_get_their_own_and_each_bag_is_its_own_run(runs_together):
+    bags, results = runs_together
+    code, out, err = results["a"]
+    assert code == 0, out + err                          # a clean run exits 0
+    domains = {int(re.search(r"ROS_DOMAIN_ID=(\d+)", results[n][2]).group(1)) for n in "ab"}
     assert len(domains) == 2 and domains <= set(range(60, 80))
+    for name in "ab":
+        _assert_own_run(bags / name, name)
+
+
+def test_a_run_given_the_domain_a_run_holds_is_refused(runs_together):
+    bags, results = runs_together
+    code, out, err = results["c"]
+    domain_a = int(re.search(r"ROS_DOMAIN_ID=(\d+)", results["a"][2]).group(1))
+    assert code == 2 and f"ROS_DOMAIN_ID={domain_a} is in use by a running formation run" in err, \
+        out + err
+    assert not (bags / "c").exists()
+    assert results["a"][0] == 0                          # the holder ran on undisturbed
+
+
+def test_scenario_gate_exceeded_exits_1_naming_the_gate(runs_together):
+    code, out, err = runs_together[1]["b"]
+    assert code == 1, out + err
+    assert "FAILED: scenario gate max_error" in out
+    assert "min_separation" not in out.split("FAILED")[1]   # that gate passed
 
 
 def _wait_until_stepping(name: str, timeout: float = 90.0) -> None:
@@ -251,33 +290,29 @@ def test_run_failures_name_lost_missed_and_tripped_followers():
 
 
 def test_realtime_run_with_a_follower_stopped_mid_run_exits_1(tmp_path):
+    """f2 is stopped 1 s into a 4 s real-time run: reported lost 0.75 s later (the world's
+    ``lost_after_time``), still lost at the end."""
     import psutil
-    name = f"rt_lost_{os.getpid()}"
-    run = _start_run(tmp_path, name, "v_shape", "--mode", "realtime", "--t-end", "8",
-                     "--followers-per-process", "1")
+
+    from sim_world.scenario import build_setup
+    t_end = 4.0
+    total = build_setup("v_shape", None, {"t_end": t_end}).n_steps
+    run = subprocess.Popen([str(BIN / "formation-run"), "--bag-dir", str(tmp_path), "--name",
+                            "rt_lost", "v_shape", "--mode", "realtime", "--t-end", str(t_end),
+                            "--followers-per-process", "1"], env=_env(),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_until_stepping(name)
-        time.sleep(2.0)                                   # well inside the run
+        progress = ProgressReader(run, total)
+        progress.wait_for(150)                            # t = 1 s, 3 s before the end
         (victim,) = [p for p in psutil.Process(run.pid).children() if "__ns:=/f2" in p.cmdline()]
         victim.send_signal(signal.SIGTERM)                # stops cleanly: exit code 0
-        out, err = run.communicate(timeout=120)
+        out = run.stdout.read()
+        run.wait(timeout=120)
+        err = progress.join()
     finally:
         if run.poll() is None:
             run.kill()
+            run.wait()
     assert run.returncode == 1, out + err
     assert "FAILED: follower f2 was lost" in out
     assert "node(s) failed" not in out        # f2 exited 0: the failure is that it was lost
-
-
-def test_scenario_gate_exceeded_exits_1_naming_the_gate(tmp_path):
-    from sim_world.scenario import resolve_path
-    scenario = yaml.safe_load(resolve_path("v_shape").read_text())
-    scenario["thresholds"] = {"window": "all", "max_error": 0.01, "min_separation": 1.0}
-    path = tmp_path / "gated.yaml"
-    path.write_text(yaml.safe_dump(scenario))
-    result = subprocess.run([str(BIN / "formation-run"), "--quiet", str(path), "--t-end", T_END,
-                             "--bag-dir", str(tmp_path), "--name", "g"], env=_env(),
-                            capture_output=True, text=True, timeout=120)
-    assert result.returncode == 1, result.stdout + result.stderr
-    assert "FAILED: scenario gate max_error" in result.stdout
-    assert "min_separation" not in result.stdout.split("FAILED")[1]   # that gate passed

@@ -12,7 +12,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 from sim_world.testing.env import BIN, private_env
 from sim_world.testing.processes import stop_process
@@ -234,16 +234,27 @@ def _reason(stderr: str, code: int) -> str:
     return lines[-1] if lines else f"formation-run exited with code {code}"
 
 
-def read_bag(bag: str | os.PathLike) -> dict[str, list]:
-    """Topic -> list of (stamp_ns or None, deserialized message) of a bag, in file order."""
-    from rosbags.highlevel import AnyReader
+def read_bag(bag: str | os.PathLike, topics: Iterable[str] | None = None) -> dict[str, list]:
+    """Topic -> list of (stamp_ns or None, deserialized message) of a bag, each topic by log
+    time; ``topics``: only these (the others are not deserialized; a topic not in the bag is
+    left out). Read by :func:`formation_ctrl.bag.read_bag`, deserialized by the rosbags
+    typestore.
 
-    from formation_ctrl.bag import typestore
+    Raises:
+        formation_ctrl.bag.BagError: the bag is damaged (any problem the reader met) or a
+            message is not a valid one of its topic's type.
+    """
+    from formation_ctrl import bag as bags
     from formation_ctrl.stamps import stamp_of
+    data = bags.read_bag(bag, topics)
+    if data.problems:
+        raise bags.BagReadError(f"{bag}: damaged: {'; '.join(data.problems)}")
     out: dict[str, list] = {}
-    with AnyReader([Path(bag)], default_typestore=typestore()) as reader:
-        for conn, _, raw in reader.messages():
-            msg = reader.deserialize(raw, conn.msgtype)
-            stamp = stamp_of(msg) if hasattr(msg, "header") or hasattr(msg, "clock") else None
-            out.setdefault(conn.topic, []).append((stamp, msg))
+    for _, name, _ in sorted((min(t.log_ns), name, t) for name, t in data.topics.items()
+                             if t.log_ns):
+        topic = data.topics[name]
+        order = sorted(range(topic.count), key=topic.log_ns.__getitem__)
+        messages = [topic.decode(i) for i in order]
+        out[name] = [(stamp_of(m) if hasattr(m, "header") or hasattr(m, "clock") else None, m)
+                     for m in messages]
     return out
