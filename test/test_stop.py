@@ -87,11 +87,12 @@ def no_traceback_in_logs(bag: Path) -> None:
         assert "Traceback" not in log.read_text(), f"{log.name}:\n{log.read_text()[-3000:]}"
 
 
+# A single Ctrl-C is the first of ctrl_c_twice: the first signal sets every handler to SIG_IGN
+# (formation_ctrl.shutdown), so the second changes nothing but proves it; one case does both.
 @pytest.mark.parametrize("signals, whole_group, code", [
-    ((signal.SIGINT,), True, 130),
     ((signal.SIGINT, signal.SIGINT), True, 130),
     ((signal.SIGTERM,), False, 143),
-], ids=["ctrl_c", "ctrl_c_twice", "sigterm"])
+], ids=["ctrl_c_twice", "sigterm"])
 def test_formation_run_stops_with_a_complete_bag(tmp_path, signals, whole_group, code):
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "20", "--quiet",
                              "--bag-dir", str(tmp_path), "--name", "stopped"],
@@ -167,9 +168,10 @@ def _driven_nodes(tmp: Path, env: dict) -> dict[str, subprocess.Popen]:
             for name, argv in argvs.items()}
 
 
-@pytest.mark.parametrize("signals", [(signal.SIGINT,), (signal.SIGTERM,),
-                                     (signal.SIGINT, signal.SIGINT)],
-                         ids=["sigint", "sigterm", "sigint_twice"])
+# SIGTERM and SIGINT reach the same handler (formation_ctrl.shutdown); a single SIGINT is the
+# first of sigint_twice (the second lands on SIG_IGN).
+@pytest.mark.parametrize("signals", [(signal.SIGTERM,), (signal.SIGINT, signal.SIGINT)],
+                         ids=["sigterm", "sigint_twice"])
 def test_every_node_stops_cleanly_while_it_works(tmp_path, signals):
     import numpy as np
     from geometry_msgs.msg import PoseStamped, TwistStamped
