@@ -85,11 +85,5 @@ def test_help_explains_the_command():
     assert result.returncode == 0 and "lockstep" in result.stdout and "v_shape" in result.stdout
 
 
-@pytest.mark.parametrize("executable", ["world", "follower", "recorder", "virtual_leaders",
-                                        "markers", "formation-eval", "formation-replay",
-                                        "formation-mc"])
-def test_every_executable_explains_itself(executable):
-    result = subprocess.run([str(BIN / executable), "--help"], capture_output=True, text=True,
-                            env=private_env(), timeout=30)
-    assert result.returncode == 0 and "usage" in result.stdout.lower()
-    assert "Traceback" not in result.stderr
+# Every executable's --help (usage, exit 0, no traceback): test_ros_install.check_help, on
+# the same scripts under the ament prefix.

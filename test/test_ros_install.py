@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from dds_util import private_env
+
 PKG = "formation_ctrl"
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -47,17 +49,21 @@ def executable_paths(prefix: Path) -> dict[str, Path]:
 
 
 def check_help(paths: dict[str, Path], env: dict[str, str] | None = None) -> None:
-    """Every executable answers ``--help`` with exit code 0 (all started at once)."""
+    """Every executable explains itself: ``--help`` prints a usage on stdout, exit code 0, no
+    traceback (all started at once)."""
     procs = {name: subprocess.Popen([str(path), "--help"], env=env, stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, text=True)
+                                    stderr=subprocess.PIPE, text=True)
              for name, path in paths.items()}
     for name, proc in procs.items():
-        out, _ = proc.communicate(timeout=60)
-        assert proc.returncode == 0, f"{name} --help: exit {proc.returncode}\n{out}"
-        assert out.strip(), f"{name} --help printed nothing"
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, f"{name} --help: exit {proc.returncode}\n{out}{err}"
+        assert "usage" in out.lower(), f"{name} --help printed no usage:\n{out}{err}"
+        assert "Traceback" not in err, f"{name} --help:\n{err}"
 
 
 def test_venv_is_an_ament_prefix(monkeypatch):
+    """The venv is the package's ament prefix; every executable ros2cli finds there explains
+    itself (the scripts of ``lib/<pkg>`` are those of ``bin``, line for line)."""
     prefix = Path(sys.prefix)
     other = str(prefix / "no_such_prefix")
     assert package_prefix(os.pathsep.join([other, str(prefix)]), monkeypatch) == prefix
@@ -66,7 +72,9 @@ def test_venv_is_an_ament_prefix(monkeypatch):
     paths = executable_paths(prefix)
     assert set(paths) == console_scripts()
     assert {"follower", "world", "recorder", "markers", "virtual_leaders"} <= set(paths)
-    check_help(paths)
+    for name, path in paths.items():
+        assert path.read_text() == (BIN / name).read_text(), name
+    check_help(paths, env=private_env())
 
 
 def test_venv_share_has_the_data_files():
