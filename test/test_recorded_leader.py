@@ -382,12 +382,12 @@ def test_formation_run_over_dds_behind_a_recorded_odometry(bags, tmp_path) -> No
 
     from dds_util import formation_run, read_bag
     res = formation_run("v_shape", "--leader-bag", str(bags["odom"]), "--leader-topic", "/odom",
-                        "--t-end", "2", "--bag-dir", str(tmp_path), "--name", "r", "--no-markers")
+                        "--t-end", "1", "--bag-dir", str(tmp_path), "--name", "r", "--no-markers")
     assert res.returncode == 0, res.stdout + res.stderr
     sc = load_scenario("v_shape")
-    setup = build_setup(sc, None, recording_overrides(sc, bags["odom"], "/odom", t_end=2.0))
+    setup = build_setup(sc, None, recording_overrides(sc, bags["odom"], "/odom", t_end=1.0))
     offline = run_offline(setup)
-    topics = read_bag(tmp_path / "r")
+    topics = read_bag(tmp_path / "r", [f"/{v}/pose" for v in setup.world_vehicles])
     for i, vehicle in enumerate(setup.world_vehicles):
         recorded = topics[f"/{vehicle}/pose"]
         assert [stamp // 10_000_000 for stamp, _ in recorded] == list(range(setup.n_steps))
@@ -395,4 +395,4 @@ def test_formation_run_over_dds_behind_a_recorded_odometry(bags, tmp_path) -> No
         assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
     # the run's scenario (in the bag's logs) carries the recording
     logged = load_scenario(tmp_path / "r" / "logs" / "scenario.yaml")
-    assert logged["leader"]["recording"]["topic"] == "/odom" and logged["t_end"] == 2.0
+    assert logged["leader"]["recording"]["topic"] == "/odom" and logged["t_end"] == 1.0

@@ -234,7 +234,7 @@ def test_formation_run_over_dds_bridges_a_gap_with_the_detected_class(tmp_path) 
     setup = build_setup(sc, None, recording_overrides(sc, bag, "/odom", t_end=2.0,
                                                       extrapolate=car.max_extrapolation))
     offline = run_offline(setup)
-    topics = read_bag(tmp_path / "r")
+    topics = read_bag(tmp_path / "r", [f"/{v}/pose" for v in setup.world_vehicles])
     for i, vehicle in enumerate(setup.world_vehicles):
         dds = np.array([pose_from_msg(m) for _, m in topics[f"/{vehicle}/pose"]])
         assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
