@@ -87,6 +87,21 @@ def formation_run_starts(scenario: str, bag_dir: Path, *extra: str) -> list[tupl
     return FakeGroup.last.started
 
 
+@pytest.fixture(scope="module")
+def one_per_vehicle(tmp_path_factory):
+    """scenario -> (bag directory, :func:`formation_run_starts` with ``--followers-per-process
+    1``), started once per scenario for the tests of this module."""
+    done: dict[str, tuple[Path, list[tuple]]] = {}
+
+    def started(scenario: str) -> tuple[Path, list[tuple]]:
+        if scenario not in done:
+            bag_dir = tmp_path_factory.mktemp(f"run_{scenario}")
+            done[scenario] = (bag_dir, formation_run_starts(scenario, bag_dir,
+                                                            "--followers-per-process", "1"))
+        return done[scenario]
+    return started
+
+
 def sections(started: list[tuple]) -> dict[str, tuple[str, dict]]:
     """node FQN -> (executable name, parameters) over every started process."""
     out = {}
@@ -143,12 +158,12 @@ def launched_nodes(module, monkeypatch: pytest.MonkeyPatch, **arguments: str) ->
 
 
 @pytest.mark.parametrize("scenario", scenario_names())
-def test_formation_run_starts_the_node_specs(scenario, tmp_path):
+def test_formation_run_starts_the_node_specs(scenario, one_per_vehicle):
     """One process per vehicle (``--followers-per-process 1``), as the launch file starts them."""
-    started = formation_run_starts(scenario, tmp_path, "--followers-per-process", "1")
+    bag_dir, started = one_per_vehicle(scenario)
     setup = build_setup(scenario)
     work = Path(started[0][1][started[0][1].index("--params-file") + 1]).parent
-    options = RunOptions(scenario=scenario, run_id="r", bag_path=tmp_path / "r", checkpoint_dir=work,
+    options = RunOptions(scenario=scenario, run_id="r", bag_path=bag_dir / "r", checkpoint_dir=work,
                          progress=True)
     expected = [(p.label, p.argv(executable(p.executable), str(work / f"{p.params_name}.yaml")),
                  yaml.safe_load(p.params_text()), p.executable == "world")
@@ -194,7 +209,7 @@ def test_batched_followers_come_from_the_same_specs(tmp_path):
 
 @pytest.mark.parametrize("scenario", scenario_names())
 def test_launch_file_starts_what_formation_run_starts(scenario, tmp_path, monkeypatch,
-                                                      launch_module):
+                                                      launch_module, one_per_vehicle):
     nodes = launched_nodes(launch_module, monkeypatch, scenario=scenario,
                            bag_dir=str(tmp_path / "launch"), name="l")
     setup, options = launch_options({"scenario": scenario, "bag_dir": str(tmp_path / "launch"),
@@ -207,7 +222,7 @@ def test_launch_file_starts_what_formation_run_starts(scenario, tmp_path, monkey
         assert (node.namespace or "") == spec.namespace
         assert [dumped(p) for p in node.parameters] == [dumped(spec.parameters)]
     launched = {f"{n.namespace or ''}/{n.name}": (n.executable, n.parameters[0]) for n in nodes}
-    ran = sections(formation_run_starts(scenario, tmp_path / "run", "--followers-per-process", "1"))
+    ran = sections(one_per_vehicle(scenario)[1])
     assert list(launched) == list(ran)
     for fqn, (exe, params) in launched.items():
         assert exe == ran[fqn][0], fqn
