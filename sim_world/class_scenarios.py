@@ -8,9 +8,9 @@ load_vehicle_class`) is a formation of vehicles of that class:
   the synthetic regimes of :mod:`sim_world.leader_recordings` (``drive``: every regime the class
   has, in one run), noise-free at the class's highest pose rate, replayed like a recording (no
   bag needed). ``formation-run --leader-bag`` replaces it with a recording of the class;
-* every follower's runtime gets the class (:func:`runtime_params`): its command limits and safe
-  stop (:mod:`formation_ctrl.runtime.limits`) and the class's health bounds
-  (:func:`formation_ctrl.vehicle_class.follower_health`) for its slots;
+* every follower's runtime gets the class's parameters
+  (:func:`formation_ctrl.runtime.limits.class_runtime_params`, as on a robot): its command
+  limits and safe stop, the class's health bounds for its slots, its stale timeout;
 * the scheme's world builder derives its gains from the class by the rule of
   :func:`formation_ctrl.vehicle_class.gain_scaling` (see each builder).
 """
@@ -21,18 +21,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_ctrl.runtime.health import HealthLimits
 from formation_ctrl.vehicle_class import (
     VehicleClass,
     VehicleClassError,
-    follower_health,
-    gain_scaling,
     load_vehicle_class,
 )
 from sim_world.leader_recordings import REGIMES, RecordingSpecError, make_recording
 from sim_world.scenario_fields import field_error
-
-SATURATION_TIME = HealthLimits().saturation_time    # s, the seeds' car's
 
 
 def scenario_class(scenario: Mapping[str, Any]) -> VehicleClass | None:
@@ -50,26 +45,6 @@ def scenario_class(scenario: Mapping[str, Any]) -> VehicleClass | None:
         return load_vehicle_class(name)
     except VehicleClassError as err:
         raise field_error("vehicle_class", str(err)) from None
-
-
-def class_reference(cls: VehicleClass) -> str:
-    """How the followers' ``vehicle_class`` parameter names the class: the shipped name, or
-    the file it was read from."""
-    try:
-        shipped = load_vehicle_class(cls.name)
-    except VehicleClassError:
-        shipped = None
-    return cls.name if shipped == cls else cls.source
-
-
-def runtime_params(cls: VehicleClass, slots: np.ndarray) -> dict[str, Any]:
-    """The follower runtime's parameters for followers of class ``cls`` at body-frame slots
-    ``slots`` ``(n, 2)`` (m) of the leader: the class and its health bounds, the saturation
-    time scaled by the class's time constant like the gains (a slot that moves faster than the
-    follower, behind a robot turning in place, keeps it saturated that long)."""
-    scale = gain_scaling(cls, float(np.min(np.hypot(*np.asarray(slots, float).T))))
-    return {"vehicle_class": class_reference(cls), **follower_health(cls, slots),
-            "health.saturation_time": scale.time(SATURATION_TIME)}
 
 
 def model_leader(cls: VehicleClass, regime: Any) -> tuple[np.ndarray, np.ndarray]:

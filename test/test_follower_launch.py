@@ -25,8 +25,10 @@ from test_launch_specs import stub_launch
 
 from formation_ctrl.cli.robot_launch import LAUNCH_ARGUMENTS, follower_launch
 from formation_ctrl.params import ParameterError
+from formation_ctrl.runtime.limits import CommandLimits, class_runtime_params
 from formation_ctrl.schemes import get_scheme
 from formation_ctrl.vehicle_class import VehicleClassError, load_vehicle_class
+from sim_world.scenario import build_setup
 
 from support.ros2_tools import ros2_command, ros2_env
 
@@ -47,8 +49,12 @@ def test_defaults_follow_the_class():
     assert (p["scheme"], p["references"], p["spec.offset"]) == ("consensus", ["leader", "f1"],
                                                                 [-1.0, 0.0, 0.0])
     assert (p["limits.speed"], p["limits.yaw_rate"]) == pytest.approx((0.925, 1.85))
-    assert (p["brake_deceleration"], p["resume_acceleration"]) == (2.5, 2.5)
+    limits = CommandLimits.from_params(p)          # the runtime's limiter and safe stop
+    assert (p["vehicle_class"], limits) == ("diff_drive", CommandLimits.from_class(cls))
+    assert (limits.max_deceleration, limits.max_acceleration) == (2.5, 2.5)
     assert p["max_prediction"] == pytest.approx(cls.max_extrapolation)
+    assert p["health.max_position_error"] == pytest.approx(3.0)      # 3 slot distances
+    assert "brake_deceleration" not in p          # one route: the class, not a copy of it
     assert (p["sync"], p["delay_compensation"], p["use_sim_time"], p["announce_ready"]) == (
         "latest", False, False, False)
     assert p["frame_id"] == "map" and p["qos_reliability"] == "best_effort"
@@ -69,9 +75,22 @@ def test_robot_wiring_and_the_other_classes():
     assert (car["spec.distance"], car["spec.bearing"], car["references"]) == (10.0, 0.0,
                                                                              ["leader"])
     assert car["limits.speed_max"] == pytest.approx(load_vehicle_class("car").follower_max_speed())
-    assert car["brake_deceleration"] == 4.0
+    assert CommandLimits.from_params(car).max_deceleration == 4.0
     boat = follower_launch({"vehicle_class": "boat"}).parameters
     assert boat["stale_timeout"] == pytest.approx(2.5)          # 1 Hz GNSS: 2.5 periods
+
+
+def test_a_robot_follower_gets_the_runtime_parameters_of_a_simulated_one():
+    """One route from a class to the runtime: the launch's class parameters and those the
+    simulated formation of the class gives its followers come from one function of the class
+    and the slots."""
+    cls = load_vehicle_class("diff_drive")
+    setup = build_setup("consensus_line_diff_drive")
+    slots = [setup.controller_params(f)["spec.offset"][:2] for f in setup.follower_names]
+    assert setup.runtime_params == class_runtime_params(cls, slots)
+    robot = follower_launch({"slot": str(slots[0])}).parameters
+    assert {k: robot[k] for k in class_runtime_params(cls, slots[:1])} == \
+        class_runtime_params(cls, slots[:1])
 
 
 @pytest.mark.parametrize("arguments, message", [

@@ -8,10 +8,10 @@ remappings. What comes from where:
 * the vehicle class (``vehicle_class``: a shipped name or a class YAML file, see
   docs/vehicle_classes.md): the scheme's follower limits and the slot's details
   (:attr:`formation_ctrl.schemes.contract.Scheme.robot_params`), the default slot
-  (``spacing`` straight behind the leader), the safe stop (``brake_deceleration`` = the class's
-  braking deceleration, ``resume_acceleration`` its acceleration), ``stale_timeout`` (2.5
-  periods of its slowest pose rate, at least 0.3 s) and ``max_prediction`` (its
-  dead-reckoning limit);
+  (``spacing`` straight behind the leader), and the runtime's parameters of the class
+  (:func:`formation_ctrl.runtime.limits.class_runtime_params`, as in a simulated formation of
+  the class: the command limits and safe stop, the health bounds of the slot, the stale timeout
+  and the dead-reckoning limit);
 * ``slot`` ``[x, y]`` (m, x forward, y left of the leader; ``slot_kind`` rigid or path);
 * the wiring: the leader's pose topic and type (remapped onto the reference ``leader``), the
   own pose topic and type, the command topic and type, the frame both poses are in; real time
@@ -35,6 +35,7 @@ rosenv.apply_defaults()      # before rclpy loads (formation_ctrl.ros): loopback
 
 from formation_ctrl.params import ParameterError
 from formation_ctrl.ros.adapters import CMD_TYPES, POSE_TYPES, TF_TOPIC
+from formation_ctrl.runtime.limits import class_runtime_params
 from formation_ctrl.schemes import SchemeError, get_scheme
 from formation_ctrl.vehicle_class import load_vehicle_class
 
@@ -158,8 +159,7 @@ def follower_launch(values: dict[str, str]) -> FollowerLaunch:
         reference_child_frames=[v["leader_frame"]] + [v["base_frame"]] * (len(references) - 1),
         sync="latest", t_start=0.0, delay_compensation=False, announce_ready=False,
         qos_reliability=v["qos"], use_sim_time=_flag(v["use_sim_time"], "use_sim_time"),
-        brake_deceleration=cls.max_deceleration, resume_acceleration=cls.max_acceleration,
-        stale_timeout=max(0.3, 2.5 / cls.pose_rate[0]), max_prediction=cls.max_extrapolation)
+        **class_runtime_params(cls, [offset]))
     remaps = []
     if v["leader_type"] != "tf":
         remaps.append((_default_topic(v["leader_type"], LEADER), v["leader_topic"]))

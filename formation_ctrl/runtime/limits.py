@@ -18,6 +18,10 @@ class's ``follower_headroom`` times its forward and reverse speed and its yaw ra
 acceleration and braking. The first command is limited from rest (a follower that starts
 moving sees its speed ramp up; its measured speed is unknown before its first step).
 
+:func:`class_runtime_params` is the one route from a class to a follower's runtime
+parameters, for the simulated formations of a class (``sim_world.class_scenarios``) and for a
+follower on a robot (``formation_ctrl.cli.robot_launch``) alike.
+
 Decision: the limiter does not resync the controller. A limited command is a saturation like
 the controllers' own clamps; their internal states (the NN's heading filter integrates the
 yaw-rate command it returned) are kept consistent by giving the controllers the class's speed
@@ -33,7 +37,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from formation_ctrl.params import ParamSpec
-from formation_ctrl.vehicle_class import VehicleClass, load_vehicle_class
+from formation_ctrl.runtime.health import HealthLimits
+from formation_ctrl.vehicle_class import (
+    VehicleClass,
+    VehicleClassError,
+    follower_health,
+    gain_scaling,
+    load_vehicle_class,
+)
+
+SATURATION_TIME = HealthLimits().saturation_time    # s, the seeds' car's
+MIN_STALE_TIMEOUT = 0.3     # s: the runtime's default, kept for fast pose streams
+STALE_PERIODS = 2.5         # periods of the slowest pose rate before a reference is stale
 
 PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle_class", "", "vehicle class of this follower: a shipped name (diff_drive, "
@@ -114,3 +129,34 @@ class CommandLimiter:
     def sent(self, commands: np.ndarray) -> None:
         """The commands actually sent (the safe stop's), the base of the next step's limit."""
         self.last = np.array(commands, dtype=float).reshape(self.last.shape)
+
+
+def class_reference(cls: VehicleClass) -> str:
+    """How the ``vehicle_class`` parameter names ``cls``: the shipped name, or the file it was
+    read from."""
+    try:
+        shipped = load_vehicle_class(cls.name)
+    except VehicleClassError:
+        shipped = None
+    return cls.name if shipped == cls else cls.source
+
+
+def class_runtime_params(cls: VehicleClass, slots: np.ndarray) -> dict:
+    """The follower runtime's parameters of a follower of class ``cls`` at body-frame slots
+    ``slots`` ``(n, 2)`` [x, y] (m) of its leader:
+
+    * ``vehicle_class``: the command limits and the safe stop (braking at the class's
+      deceleration, resuming at its acceleration; :class:`CommandLimits`);
+    * the class's health bounds (:func:`formation_ctrl.vehicle_class.follower_health`) and the
+      saturation time scaled by the class's time constant like the gains (a slot that moves
+      faster than the follower, behind a robot turning in place, keeps it saturated that long);
+    * ``stale_timeout``: ``STALE_PERIODS`` periods of the class's slowest pose rate, at least
+      ``MIN_STALE_TIMEOUT`` (a 1 Hz GNSS: 2.5 s); ``max_prediction``: the class's
+      dead-reckoning limit (:attr:`VehicleClass.max_extrapolation`, s).
+    """
+    slots = np.asarray(slots, dtype=float).reshape(-1, 2)
+    scale = gain_scaling(cls, float(np.min(np.hypot(slots[:, 0], slots[:, 1]))))
+    return {"vehicle_class": class_reference(cls), **follower_health(cls, slots),
+            "health.saturation_time": scale.time(SATURATION_TIME),
+            "stale_timeout": max(MIN_STALE_TIMEOUT, STALE_PERIODS / cls.pose_rate[0]),
+            "max_prediction": cls.max_extrapolation}

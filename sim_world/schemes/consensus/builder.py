@@ -34,10 +34,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.params import ParameterError
+from formation_ctrl.runtime.limits import class_runtime_params
 from formation_ctrl.schemes.consensus import SCHEME
 from formation_ctrl.schemes.consensus.controller import PARAMETERS, controller_from_params, resolve_params
 from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
-from sim_world.class_scenarios import runtime_params, scenario_class
+from sim_world.class_scenarios import scenario_class
 from sim_world.recorded_leader import world_leader
 from sim_world.scenario_fields import field_error as _err
 from sim_world.scenario_fields import finite_number as _num
@@ -178,4 +179,4 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                  controller_params=controller_params, leader_trajectory=traj,
                  extra={"initial_states": init, "offsets": dict(zip(names, offsets)),
                         "neighbors": neighbors},
-                 runtime_params=runtime_params(cls, offsets) if cls else {})
+                 runtime_params=class_runtime_params(cls, offsets) if cls else {})

@@ -34,6 +34,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_ctrl.params import ParameterError
+from formation_ctrl.runtime.limits import class_runtime_params
 from formation_ctrl.schemes.nn_leader_follower import SCHEME
 from formation_ctrl.schemes.nn_leader_follower.controller import (
     PARAM_NAMES,
@@ -44,7 +45,7 @@ from formation_ctrl.schemes.nn_leader_follower.controller import (
 )
 from formation_ctrl.schemes.nn_leader_follower.geometry import v_shape_specs
 from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
-from sim_world.class_scenarios import runtime_params, scenario_class
+from sim_world.class_scenarios import scenario_class
 from sim_world.recorded_leader import world_leader
 from sim_world.scenario_fields import field_error as _err
 from sim_world.scenario_fields import finite_number as _num
@@ -215,4 +216,4 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
                  make_controller=make_controller, controller_params=controller_params,
                  preset=preset, leader_trajectory=traj,
                  extra={"specs": by_name, "initial_states": init},
-                 runtime_params=runtime_params(cls, slot_offsets(specs)) if cls else {})
+                 runtime_params=class_runtime_params(cls, slot_offsets(specs)) if cls else {})
