@@ -62,8 +62,9 @@ def test_bag_recorder_on_a_full_disk_keeps_what_was_flushed(tmp_path):
 
 def test_formation_run_on_a_full_disk_is_one_failed_line(tmp_path):
     """In real time (steps at the wall clock's pace: the bag flushed every 0.5 s, so some
-    steps are kept before the limit)."""
-    run = subprocess.run([str(BIN / "formation-run"), "v_shape", "--t-end", "2", "--quiet",
+    steps are kept before the limit; a run's bag is ~6 kB a step, LIMIT is reached at about
+    step 50 of 150)."""
+    run = subprocess.run([str(BIN / "formation-run"), "v_shape", "--t-end", "1", "--quiet",
                           "--mode", "realtime",
                           "--bag-dir", str(tmp_path / "bags"), "--name", "full"],
                          env=private_env(ROS_LOG_DIR=str(tmp_path / "ros_log")),
@@ -75,7 +76,7 @@ def test_formation_run_on_a_full_disk_is_one_failed_line(tmp_path):
     assert len(failed) == 1, out
     assert (f"FAILED: bag {tmp_path / 'bags' / 'full'}: cannot write full.mcap: File too large"
             in failed[0]), out
-    assert "the bag holds the run up to t = " in failed[0] and " of 250)" in failed[0], out
+    assert "the bag holds the run up to t = " in failed[0] and " of 150)" in failed[0], out
     assert "Traceback" not in out and "OSError" not in out, out
     assert (tmp_path / "bags" / "full" / "logs").is_dir()     # the node logs kept beside
 
