@@ -392,14 +392,23 @@ def _rewrite(plain, dst: Path, how: str) -> Path:
     return dst
 
 
+@pytest.fixture(scope="module")
+def plain_bag(tmp_path_factory):
+    """A 2 s synthetic run's uncompressed bag: (its data, the final figures of its evaluation
+    per follower)."""
+    from formation_ctrl.evaluation import evaluate
+    setup, result = synthetic_run(duration=2.0, dt=0.01, n_followers=2)
+    path = bagmod.write_offline_bag(setup, result, tmp_path_factory.mktemp("plain") / "plain")
+    finals = {f: r["final"] for f, r in evaluate(path).report["followers"].items()}
+    return bagmod.read_bag(path), finals
+
+
 @pytest.mark.parametrize("how", ["zstd chunks", "lz4 chunks", "zstd file", "zstd messages"])
-def test_compressed_bags_read_like_the_plain_one(tmp_path, how):
+def test_compressed_bags_read_like_the_plain_one(tmp_path, how, plain_bag):
     """Issue 15 item 7: zstd / lz4 chunks and rosbag2's zstd file and message compression (as
     ``ros2 bag record --compression-mode file|message`` writes them) read and evaluate."""
     from formation_ctrl.evaluation import evaluate
-    setup, result = synthetic_run(duration=2.0, dt=0.01, n_followers=2)
-    plain_path = bagmod.write_offline_bag(setup, result, tmp_path / "plain")
-    plain = bagmod.read_bag(plain_path)
+    plain, want = plain_bag
     path = _rewrite(plain, tmp_path / "packed", how)
     if how == "zstd file":
         assert [f.name for f in path.iterdir() if "mcap" in f.name] == ["packed.mcap.zstd"]
@@ -407,9 +416,8 @@ def test_compressed_bags_read_like_the_plain_one(tmp_path, how):
     assert data.problems == []
     assert {n: (t.log_ns, t.data) for n, t in data.topics.items()} == {
         n: (t.log_ns, t.data) for n, t in plain.topics.items()}
-    want = evaluate(plain_path).report["followers"]
     got = evaluate(path).report["followers"]
-    assert {f: r["final"] for f, r in got.items()} == {f: r["final"] for f, r in want.items()}
+    assert {f: r["final"] for f, r in got.items()} == want
 
 
 def test_truncated_zstd_file_bag_reads_what_precedes_the_cut(tmp_path):
