@@ -203,13 +203,22 @@ def test_private_domains_are_not_shared_between_processes():
 
 # --- the follower fixture -------------------------------------------------------------------
 
-@pytest.mark.exclusive     # host-wide: the shared-memory segments of every process
+def _mapped_segments(pid: int) -> set[str]:
+    """The Fast DDS shared-memory segments process ``pid`` maps (its participant's own and
+    those of the participants it sends to)."""
+    import psutil
+    return {Path(m.path).name for m in psutil.Process(pid).memory_maps(grouped=True)
+            if m.path.startswith("/dev/shm/fastrtps_")}
+
+
 def test_follower_fixture_answers_scripted_poses_and_stops_cleanly(formation_follower,
                                                                    v_shape_params):
+    """... and leaves none of the shared-memory segments it mapped orphaned (those of this
+    follower only: other tests' processes may come and go meanwhile)."""
     import psutil
 
     from formation_ctrl.geometry import unicycle_arc
-    shm_before, session_domain = _shm_segments(), os.environ.get("ROS_DOMAIN_ID")
+    session_domain = os.environ.get("ROS_DOMAIN_ID")
     f = formation_follower(v_shape_params)
     own, speeds = np.array([-14.0, 0.0, 0.0]), []
     for k in range(150):  # the leader drives +x at 25 m/s; f1 moves with its commands
@@ -221,11 +230,12 @@ def test_follower_fixture_answers_scripted_poses_and_stops_cleanly(formation_fol
     assert sorted(f.commands) == [k * 10_000_000 for k in range(150)] == sorted(f.statuses)
     assert speeds[-1] > 5.0 and status.commanded_speed == speeds[-1]
     pid = f.proc.pid
+    segments = _mapped_segments(pid)
     assert f.close() == 0, f.log
     assert f.env["ROS_DOMAIN_ID"] != session_domain == os.environ.get("ROS_DOMAIN_ID")
     assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
     assert "Traceback" not in f.log
-    assert not _orphans(_shm_segments() - shm_before)
+    assert not _orphans(segments)
 
 
 def test_follower_that_does_not_stop_is_killed_and_its_shared_memory_removed(
