@@ -63,7 +63,7 @@ def check_help(paths: dict[str, Path], env: dict[str, str] | None = None) -> Non
 
 def test_venv_is_an_ament_prefix(monkeypatch):
     """The venv is the package's ament prefix; every executable ros2cli finds there explains
-    itself (the scripts of ``lib/<pkg>`` are those of ``bin``, line for line)."""
+    itself (``lib/<pkg>/<name>`` reads as ``bin/<name>``: scripts/setup_env.sh links them)."""
     prefix = Path(sys.prefix)
     other = str(prefix / "no_such_prefix")
     assert package_prefix(os.pathsep.join([other, str(prefix)]), monkeypatch) == prefix
