@@ -51,6 +51,21 @@ class FakeProc:
         return 0
 
 
+# libyaml's parser and emitter when PyYAML has them (the same data as safe_load / safe_dump,
+# ~10x faster: the 96-follower scenario's parameter files are many)
+try:
+    from yaml import CSafeDumper as SAFE_DUMPER
+    from yaml import CSafeLoader as SAFE_LOADER
+except ImportError:                     # PyYAML built without libyaml
+    from yaml import SafeDumper as SAFE_DUMPER
+    from yaml import SafeLoader as SAFE_LOADER
+
+
+def load_yaml(text: str):
+    """``yaml.safe_load`` of ``text``."""
+    return yaml.load(text, Loader=SAFE_LOADER)
+
+
 class FakeGroup:
     """Records every process formation-run starts, with its parameter file as parsed YAML."""
 
@@ -62,9 +77,9 @@ class FakeGroup:
 
     def start(self, name: str, argv: list[str], stdout_pipe: bool = False):
         params = Path(argv[argv.index("--params-file") + 1])
-        self.started.append((name, list(argv), yaml.safe_load(params.read_text()), stdout_pipe))
+        self.started.append((name, list(argv), load_yaml(params.read_text()), stdout_pipe))
         if name == "recorder":              # the real recorder creates its bag directory
-            Path(yaml.safe_load(params.read_text())["/recorder"]["ros__parameters"]
+            Path(self.started[-1][2]["/recorder"]["ros__parameters"]
                  ["bag_path"]).mkdir(parents=True)
         log = self.log_dir / f"{name}.log"
         log.write_text("")
@@ -113,7 +128,7 @@ def sections(started: list[tuple]) -> dict[str, tuple[str, dict]]:
 
 def dumped(params: dict) -> str:
     """Parameters as their parameter-file YAML (NaN-safe comparison)."""
-    return yaml.safe_dump(params, sort_keys=True)
+    return yaml.dump(params, Dumper=SAFE_DUMPER, sort_keys=True)
 
 
 @pytest.fixture(scope="module")
@@ -166,7 +181,7 @@ def test_formation_run_starts_the_node_specs(scenario, one_per_vehicle):
     options = RunOptions(scenario=scenario, run_id="r", bag_path=bag_dir / "r", checkpoint_dir=work,
                          progress=True)
     expected = [(p.label, p.argv(executable(p.executable), str(work / f"{p.params_name}.yaml")),
-                 yaml.safe_load(p.params_text()), p.executable == "world")
+                 load_yaml(p.params_text()), p.executable == "world")
                 for p in processes(node_specs(setup, options))]
     assert [s[0] for s in started] == [e[0] for e in expected]
     assert [s[1] for s in started] == [e[1] for e in expected]
