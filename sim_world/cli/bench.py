@@ -21,11 +21,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sim_world.cli.exits import CommandError, run_command
+
 PROG = "formation-bench"
 
-
-class _Fail(Exception):
-    """Bad input or an unusable cluster: one line, exit 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -85,7 +84,7 @@ def _client(args: argparse.Namespace) -> Any:
             return None
         return cluster.local_cluster(workers)
     except cluster.ClusterError as err:
-        raise _Fail(f"{'--scheduler: ' if args.scheduler else ''}{err}") from None
+        raise CommandError(f"{'--scheduler: ' if args.scheduler else ''}{err}") from None
 
 
 def _where(args: argparse.Namespace, client: Any) -> str:
@@ -150,11 +149,11 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
                                 if k in {c.name for c in suite.cases()}})
         old = json.loads(Path(args.compare).read_text()) if args.compare else None
     except (SuiteError, SchemeError) as err:
-        raise _Fail(str(err)) from None
+        raise CommandError(str(err)) from None
     except (OSError, ValueError) as err:
-        raise _Fail(f"--compare {args.compare}: cannot read it: {err}") from None
+        raise CommandError(f"--compare {args.compare}: cannot read it: {err}") from None
     if args.seeds is not None and not 1 <= args.seeds <= 1000:
-        raise _Fail(f"--seeds {args.seeds}: expected 1..1000")
+        raise CommandError(f"--seeds {args.seeds}: expected 1..1000")
     seeds = args.seeds or suite.seeds
     if args.list:
         for c in plan.cells:
@@ -167,7 +166,7 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise _Fail(f"--out {out}: {err.strerror}") from None
+        raise CommandError(f"--out {out}: {err.strerror}") from None
     for name, why in plan.unrun.items():
         print(f"{PROG}: case {name}: not run: {'; '.join(why)}", file=sys.stderr)
     t0 = time.perf_counter()
@@ -231,13 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point (module docstring for the exit codes)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
-    try:
-        return _run(args, argv)
-    except _Fail as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    return run_command(PROG, lambda: _run(args, argv))
 
 
 if __name__ == "__main__":

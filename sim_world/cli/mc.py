@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sim_world.cli.exits import CommandError, run_command
+
 PER_RUN_JSON_LIMIT = 10_000
 """Runs up to which report.json holds the per-run values (beyond: per_run.npz)."""
 JSON_BYTES_PER_RUN = 4400
@@ -49,9 +51,6 @@ examples:
   formation-mc hexagon -n 20            (a scheme without a batched runner: looped)
 """
 
-
-class _Fail(Exception):
-    """Bad input: message printed as one line, exit code 2."""
 
 
 def _support_table() -> str:
@@ -188,7 +187,7 @@ def _client(args: argparse.Namespace) -> Any:
         try:
             return cluster.connect(args.scheduler, args.connect_timeout)
         except cluster.ClusterError as err:
-            raise _Fail(f"--scheduler: {err}") from None
+            raise CommandError(f"--scheduler: {err}") from None
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
     if workers == 0:
         return None
@@ -197,7 +196,7 @@ def _client(args: argparse.Namespace) -> Any:
     try:
         return cluster.local_cluster(workers, args.worker_memory or "auto")
     except cluster.ClusterError as err:
-        raise _Fail(str(err)) from None
+        raise CommandError(str(err)) from None
 
 
 def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any, cfg: Any,
@@ -234,9 +233,9 @@ def _monte_carlo(args: argparse.Namespace, scenario: dict[str, Any], setup: Any,
                                 client=client, chunks=args.chunks,
                                 worker_memory=args.worker_memory_bytes, on_plan=on_plan)
     except (cluster.ClusterError, memory.MemoryRefused) as err:
-        raise _Fail(str(err)) from None
+        raise CommandError(str(err)) from None
     except MemoryError as err:
-        raise _Fail(chunk_failure(0, cfg.runs, err)) from None
+        raise CommandError(chunk_failure(0, cfg.runs, err)) from None
     finally:
         for b in bar:
             b.close()
@@ -261,11 +260,11 @@ def _run(args: argparse.Namespace) -> int:
             flags["seed"] = args.seed
         cfg = mc.config_from_dict(flags, "command line", cfg)
         if args.workers is not None and args.workers < 0:
-            raise _Fail("--workers: must be >= 0")
+            raise CommandError("--workers: must be >= 0")
         if args.workers is not None and args.scheduler:
-            raise _Fail("--workers and --scheduler exclude each other")
+            raise CommandError("--workers and --scheduler exclude each other")
         if args.chunks is not None and args.chunks < 1:
-            raise _Fail("--chunks: must be >= 1")
+            raise CommandError("--chunks: must be >= 1")
         args.worker_memory_bytes = _bytes(args.worker_memory)
         if args.show_config:
             import yaml
@@ -276,8 +275,8 @@ def _run(args: argparse.Namespace) -> int:
         runner.check_support(setup.scenario["scheme"], cfg)
         est = runner.estimate_memory(setup, cfg, runner.can_batch(setup) and not args.loop)
         memory.check_results_fit(est, JSON_BYTES_PER_RUN if cfg.runs <= PER_RUN_JSON_LIMIT else 0)
-    except (ScenarioError, SchemeError, mc.MCConfigError, memory.MemoryRefused, _Fail) as err:
-        raise _Fail(str(err)) from None
+    except (ScenarioError, SchemeError, mc.MCConfigError, memory.MemoryRefused, CommandError) as err:
+        raise CommandError(str(err)) from None
 
     engine: dict[str, Any] = {"client": None}
     try:
@@ -315,7 +314,7 @@ def _execute(args: argparse.Namespace, setup: Any, cfg: Any, engine: dict[str, A
             figs = write_histograms(result["per_run"], out, setup.scenario["name"])
             print(f"histograms: {out}/hist_*.png ({len(figs)} files)")
     except OSError as err:
-        raise _Fail(f"{out}: cannot write: {err.strerror}") from None
+        raise CommandError(f"{out}: cannot write: {err.strerror}") from None
     return 0
 
 
@@ -376,7 +375,7 @@ def _bytes(text: str | None) -> float | None:
     except (ValueError, TypeError):
         value = 0.0
     if not value > 0:
-        raise _Fail(f"--worker-memory: {text!r} is not a size (e.g. 2GiB, 500MB)")
+        raise CommandError(f"--worker-memory: {text!r} is not a size (e.g. 2GiB, 500MB)")
     return value
 
 
@@ -399,19 +398,8 @@ def _interrupted(args: argparse.Namespace, client: Any) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0 ran, 1 a scheme's world builder failed (its bug),
     2 bad input or cluster, 130 Ctrl-C)."""
-    from sim_world.scenario import WorldBuilderError
-
     args = build_parser().parse_args(argv)
-    try:
-        return _run(args)
-    except _Fail as err:
-        print(f"formation-mc: error: {err}", file=sys.stderr)
-        return 2
-    except WorldBuilderError as err:
-        print(f"formation-mc: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    return run_command("formation-mc", lambda: _run(args))
 
 
 if __name__ == "__main__":
