@@ -146,7 +146,8 @@ def run_case(case: Case, scenario_name: str, preset: str | None, seed: int,
     """Run one case offline for one seed (module docstring)."""
     scenario, setup = case_setup(case, scenario_name, preset)
     d = case.disturbance
-    mc: dict[str, Any] = {**randomize, "runs": seed + 1, "seed": 0}
+    own = case.randomize if case.randomize is not None else randomize
+    mc: dict[str, Any] = {**own, "runs": seed + 1, "seed": 0}
     if case.kind == "pose_noise":
         mc["sensor_noise"] = {"position_std": d["position_std"], "yaw_std": d["yaw_std"]}
     if case.kind == "delay":

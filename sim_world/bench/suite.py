@@ -18,6 +18,7 @@ A suite (all times in s, scenario time; distances in m; angles in rad)::
             limits: {speed: 40.0, acceleration: 6.0, yaw_rate: 1.0}   # command limit counts
             disturbance: {kind: pose_noise, position_std: 0.02, yaw_std: 0.002}
             leader_recording: {vehicle_class: diff_drive, regime: drive, rate: 10.0}
+            randomize: {initial_pose: {position_std: 0.03}}   # this case's, not the suite's
       - name: own
         auto: {t_end: 10.0}          # one undisturbed case per declared task no case names
                                      # (true, or the fields of those cases)
@@ -60,7 +61,7 @@ DISTURBANCE_FIELDS: dict[str, dict[str, Any]] = {      # kind -> field -> defaul
 RECORDING_FIELDS = {"vehicle_class": None, "regime": None, "rate": None, "seed": 0,
                     "duration": None, "gaps": []}
 CASE_FIELDS = ("name", "task", "t_end", "window", "gates", "limits", "disturbance",
-               "leader_recording", "separation", "description")
+               "leader_recording", "separation", "randomize", "description")
 TOP_FIELDS = ("name", "version", "description", "seeds", "randomize", "separation", "sections")
 
 
@@ -82,6 +83,7 @@ class Case:
     disturbance: dict[str, Any] = field(default_factory=lambda: {"kind": "none"})
     leader_recording: dict[str, Any] | None = None
     separation: float = 0.0
+    randomize: dict[str, Any] | None = None     # None: the suite's
     description: str = ""
 
     @property
@@ -95,7 +97,7 @@ class Case:
                 "t_end": self.t_end, "window": list(self.window) if self.window else None,
                 "gates": self.gates, "limits": self.limits, "disturbance": self.disturbance,
                 "leader_recording": self.leader_recording, "separation": self.separation,
-                "description": self.description}
+                "randomize": self.randomize, "description": self.description}
 
 
 @dataclass
@@ -231,12 +233,15 @@ def _case(path: Path, where: str, value: Any, section: str, separation: float) -
     limits = {k: _number(path, f"{where}.limits.{k}", v, positive=True) for k, v in _mapping(
         path, f"{where}.limits", data.get("limits"), LIMIT_NAMES).items()}
     t_end = data.get("t_end")
+    randomize = data.get("randomize")
     return Case(name=name, task=task, section=section,
                 t_end=None if t_end is None else _number(path, f"{where}.t_end", t_end, True),
                 window=window, gates=gates, limits=limits, disturbance=dist,
                 leader_recording=rec,
                 separation=_number(path, f"{where}.separation",
                                    data.get("separation", separation)),
+                randomize=None if randomize is None else dict(
+                    _mapping(path, f"{where}.randomize", randomize)),
                 description=str(data.get("description", "")))
 
 

@@ -2,7 +2,7 @@
 # at run-time formation changes and behind synthetic recordings of real-vehicle regimes.
 # Copy it and extend it (format: sim_world/bench/suite.py); cite it by name and version.
 name: standard
-version: 1
+version: 2
 description: >-
   The seeds' tasks at their full length; the V of unicycles (v_shape, 15 s) and the line of
   unicycles (line, 20 s) under pose noise, a 1-step measurement delay, a delayed lossy link,
@@ -79,6 +79,21 @@ sections:
          leader_recording: {vehicle_class: diff_drive, regime: corner, rate: 10.0}}
       - {task: v_shape, t_end: 12.0, window: [6.0, null], gates: {max_error: 1.0},
          leader_recording: {vehicle_class: car, regime: corner, rate: 20.0}}
+  - name: vehicle_classes
+    description: >-
+      the class scenarios (formation_ctrl/config/vehicle_classes) behind their model leaders,
+      at their full length, gated by the class gates of docs/vehicle_classes.md: no pair closer
+      than 0.35 m (diff_drive), 3 m (car), 5 m (boat); the worst slot error in the window at most
+      0.3 m, 3 m, 5 m
+      (initial poses drawn at a tenth of the suite's spread for the 1 m spacings of diff_drive)
+    cases:
+      - {task: v_diff_drive, window: [10.0, null], gates: {max_error: 0.3, min_separation: 0.35},
+         randomize: {initial_pose: {position_std: 0.03, heading_std: 0.02}}}
+      - {task: line_diff_drive, window: [10.0, null],
+         gates: {max_error: 0.3, min_separation: 0.35},
+         randomize: {initial_pose: {position_std: 0.03, heading_std: 0.02}}}
+      - {task: v_car, window: [10.0, null], gates: {max_error: 3.0, min_separation: 3.0}}
+      - {task: line_boat, window: [20.0, null], gates: {max_error: 5.0, min_separation: 5.0}}
   - name: own
     description: each task a scheme declares that no case above names (its own scenarios)
     auto: {t_end: 20.0}

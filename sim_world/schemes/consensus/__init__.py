@@ -10,5 +10,8 @@ from sim_world.bench.declaration import BenchDeclaration, BenchTask
 from sim_world.world_side import world_folder
 
 WORLD = world_folder(__name__, scenario_sections=("leader", "graph", "followers", "controller"),
-                     bench=BenchDeclaration({"line": BenchTask("consensus_line")},
+                     bench=BenchDeclaration({"line": BenchTask("consensus_line"),
+                                             "line_diff_drive": BenchTask(
+                                                 "consensus_line_diff_drive"),
+                                             "line_boat": BenchTask("line_boat")},
                                             recorded_leader=True))

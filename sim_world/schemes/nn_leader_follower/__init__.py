@@ -12,5 +12,7 @@ from sim_world.world_side import world_folder
 WORLD = world_folder(__name__, scenario_sections=("leader", "formation", "followers",
                                                   "controller"),
                      bench=BenchDeclaration(
-                         {"v_shape": BenchTask("v_shape", ("precise", "engineered", "true_delta"))},
+                         {"v_shape": BenchTask("v_shape", ("precise", "engineered", "true_delta")),
+                          "v_diff_drive": BenchTask("v_shape_diff_drive"),
+                          "v_car": BenchTask("v_shape_car")},
                          recorded_leader=True))
