@@ -155,3 +155,24 @@ def test_bad_suite_file_names_the_field(text, field, capsys):
     assert main(["--suite", str(path), "--workers", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and field in err[0] and str(path) in err[0], err
+
+
+def test_a_case_randomize_replaces_the_suites(tmp_path):
+    """A case's own ``randomize`` (robots 1 m apart need a tenth of the suite's spread) is the
+    one its seeds draw from; a case without one draws the suite's."""
+    import dataclasses
+
+    from sim_world.bench.cases import run_case
+    from sim_world.bench.suite import load_suite
+    path = tmp_path / "own.yaml"
+    path.write_text(TINY_SUITE.replace(
+        "{task: line, t_end: 3.0, window: [2.0, null], gates: {max_error: 2.0}}",
+        "{task: v_shape, t_end: 0.05, randomize: {initial_pose: {position_std: 0.0}}}"))
+    own, delayed, _ = load_suite(path).cases()
+    assert own.randomize == {"initial_pose": {"position_std": 0.0}} and delayed.randomize is None
+    spread = {"initial_pose": {"position_std": 1.0, "heading_std": 0.0}}
+    start = run_case(own, "v_shape", None, 1, {})          # no draws at all
+    first = lambda run: run.series["planar"][0]            # noqa: E731
+    assert np.array_equal(first(run_case(own, "v_shape", None, 1, spread)), first(start))
+    suites = run_case(dataclasses.replace(own, randomize=None), "v_shape", None, 1, spread)
+    assert np.abs(first(suites) - first(start)).max() > 0.1        # the suite's draw
