@@ -93,6 +93,32 @@ def test_a_robot_follower_gets_the_runtime_parameters_of_a_simulated_one():
         class_runtime_params(cls, slots[:1])
 
 
+@pytest.mark.parametrize("scheme, scenario", [("consensus", "consensus_line_diff_drive"),
+                                              ("nn_leader_follower", "v_shape_diff_drive")])
+def test_a_robot_follower_gets_the_gains_of_a_simulated_one(scheme, scenario):
+    """The scheme's gains and limits scaled to the class (its ``class_parameters``) reach a
+    robot's follower as they reach a simulated formation of the class: the same function, of
+    the robot's slot distance (the formation's: of its tightest spacing); the NN on a robot
+    runs the class scenarios' preset, adaptation off."""
+    import importlib
+    controller = importlib.import_module(f"formation_ctrl.schemes.{scheme}.controller")
+    cls = load_vehicle_class("diff_drive")
+    robot = follower_launch({"scheme": scheme, "slot": "[-1.0, 0.0]"}).parameters
+    own = controller.class_parameters(cls, 1.0)
+    assert {k: robot[k] for k in own} == own
+    assert own != controller.class_parameters(load_vehicle_class("car"), 1.0)   # class-made
+    setup = build_setup(scenario)
+    params = [setup.controller_params(f) for f in setup.follower_names]
+    tightest = min(abs(p["spec.offset"][0]) if scheme == "consensus" else p["spec.distance"]
+                   for p in params)
+    formation = controller.class_parameters(cls, tightest)
+    assert {k: params[0][k] for k in formation} == pytest.approx(formation)
+    simulated = params[0]
+    if scheme == "nn_leader_follower":
+        assert (robot["preset"], robot["nn.F"], robot["nn.G"]) == ("precise", 0.0, 0.0)
+        assert (simulated["nn.F"], simulated["nn.G"]) == (0.0, 0.0)
+
+
 @pytest.mark.parametrize("arguments, message", [
     ({"vehicle": "f 1"}, "vehicle"), ({"vehicle": "leader"}, "vehicle"),
     ({"slot": "behind"}, "slot"), ({"slot": "[0, 0]"}, "slot"), ({"slot": "[1, 2, 3]"}, "slot"),

@@ -77,6 +77,7 @@ from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, 
 from formation_ctrl.pose import planar
 from formation_ctrl.schemes.contract import ControllerBase, check_slot_kind
 from formation_ctrl.slots import BODY_OFFSET, PATH_OFFSET, body_offset_slot
+from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
 
 CONTROLLER_NAME = "consensus"
 
@@ -166,19 +167,42 @@ def controller_from_params(params: Mapping[str, Any]) -> "ConsensusController":
     return ConsensusController(resolve_params(params))
 
 
+_CLASS_DEFAULTS = {s.name: s.default for s in PARAMETERS}
+REFERENCE_SPACING = 2.0     # m: consensus_line's followers 2 m behind a 1 m/s car (the design)
+REFERENCE_SPEED = 1.0       # m/s
+
+
+def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
+    """Parameters of followers of class ``cls`` with slots ``spacing`` (m) behind the leader,
+    scaled from the ``consensus_line`` design (2 m behind a 1 m/s car, tau 2 s) by the rule of
+    :func:`formation_ctrl.vehicle_class.gain_scaling`: the gains (1/s) by tau_ref / tau, the
+    feed-forward filter (s) by tau / tau_ref, the projection distance (m) by the spacing ratio;
+    the class's follower speed and yaw-rate limits."""
+    tau = gain_scaling(cls, spacing).time_constant
+    ratio = (REFERENCE_SPACING / REFERENCE_SPEED) / tau
+    return {"gain.consensus": _CLASS_DEFAULTS["gain.consensus"] * ratio,
+            "gain.leader": _CLASS_DEFAULTS["gain.leader"] * ratio,
+            "feedforward.time_constant": _CLASS_DEFAULTS["feedforward.time_constant"] / ratio,
+            "projection_distance": _CLASS_DEFAULTS["projection_distance"] * spacing
+            / REFERENCE_SPACING,
+            "limits.speed": cls.follower_max_speed(),
+            "limits.yaw_rate": cls.follower_max_yaw_rate()}
+
+
 def robot_params(vehicle: str, vehicle_class: Any, offset: Sequence[float],
                  slot_kind: str) -> dict[str, Any]:
     """Parameters of follower ``vehicle`` alone behind the leader on a robot: its slot
-    ``offset`` [x, y] (m, leader frame; or on the leader's path, ``slot_kind`` path), the
-    class's follower speed and yaw-rate limits, path points 7 pose-noise sigmas apart, the
-    control step of its fastest pose rate; gains at their defaults."""
+    ``offset`` [x, y] (m, leader frame; or on the leader's path, ``slot_kind`` path), gains and
+    limits scaled to the class and the slot's distance behind the leader, |x| (|offset| for a
+    slot abreast; :func:`class_parameters`, as a simulated formation of the class gets them),
+    path points 7 pose-noise sigmas apart, the control step of its fastest pose rate."""
     check_slot_kind(slot_kind, SLOT_KINDS, CONTROLLER_NAME)
     x, y = (float(v) for v in offset)
-    return {"vehicle": vehicle, "graph.references": f"leader,{vehicle}", "graph.neighbors": "",
+    spacing = abs(x) if abs(x) > 1e-3 else math.hypot(x, y)
+    return {**class_parameters(vehicle_class, spacing), "vehicle": vehicle,
+            "graph.references": f"leader,{vehicle}", "graph.neighbors": "",
             "graph.offsets": [x, y], "spec.offset": [x, y, 0.0], "slot.kind": slot_kind,
             "slot.path_step": max(MIN_STEP, 7.0 * vehicle_class.pose_noise_position),
-            "limits.speed": vehicle_class.follower_max_speed(),
-            "limits.yaw_rate": vehicle_class.follower_max_yaw_rate(),
             "dt": 1.0 / vehicle_class.pose_rate[1]}
 
 

@@ -83,7 +83,13 @@ from formation_ctrl.schemes.nn_leader_follower.core import (  # noqa: F401 (re-e
     NNAdaptiveBatch,
     _project,
 )
-from formation_ctrl.schemes.nn_leader_follower.params import PARAM_NAMES, PARAMETERS, PRESETS, resolve_params  # noqa: F401 (re-exported)
+from formation_ctrl.schemes.nn_leader_follower.params import (  # noqa: F401 (re-exported)
+    PARAM_NAMES,
+    PARAMETERS,
+    PRESETS,
+    class_parameters,
+    resolve_params,
+)
 from formation_ctrl.slots import DISTANCE_BEARING
 
 
@@ -188,18 +194,25 @@ def status_row(c: NNAdaptiveBatch, i: int, vehicle: str) -> dict[str, Any]:
     }
 
 
+# The class scenarios' choice (v_shape_diff_drive, v_shape_car): the precise preset with the
+# NN's adaptation off (the leader's estimated motion fed forward; the NN winds up behind the
+# classes' leaders, which start, stop and turn in place).
+ROBOT_PRESET = {"preset": "precise", "nn.F": 0.0, "nn.G": 0.0}
+
+
 def robot_params(vehicle: str, vehicle_class: Any, offset: Sequence[float],
                  slot_kind: str) -> dict[str, Any]:
     """Parameters of follower ``vehicle`` behind the leader on a robot: the distance-bearing
-    specification of the slot ``offset`` [x, y] (m, leader frame, a rigid slot), the class's
-    follower speed and yaw-rate limits, the control step of its fastest pose rate; the other
-    parameters at the default preset's values."""
+    specification of the slot ``offset`` [x, y] (m, leader frame, a rigid slot), the class
+    scenarios' preset (:data:`ROBOT_PRESET`) and gains scaled to the class and the slot's
+    distance (:func:`class_parameters`, as a simulated formation of the class gets them), the
+    control step of its fastest pose rate."""
     check_slot_kind(slot_kind, ("rigid",), "nn_leader_follower")
     x, y = (float(v) for v in offset)
-    return {"vehicle": vehicle, "spec.reference": "leader", "spec.distance": math.hypot(x, y),
+    distance = math.hypot(x, y)
+    return {**ROBOT_PRESET, **class_parameters(vehicle_class, distance), "vehicle": vehicle,
+            "spec.reference": "leader", "spec.distance": distance,
             "spec.bearing": math.atan2(-y, -x), "limits.speed_min": 0.0,
-            "limits.speed_max": vehicle_class.follower_max_speed(),
-            "limits.yaw_rate_max": vehicle_class.follower_max_yaw_rate(),
             "dt": 1.0 / vehicle_class.pose_rate[1]}
 
 

@@ -8,6 +8,7 @@ import math
 from typing import Any, Mapping
 
 from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
+from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
 
 PI = math.pi
 
@@ -121,3 +122,35 @@ def resolve_params(params: Mapping[str, Any]) -> dict[str, Any]:
     if values["limits.speed_min"] > values["limits.speed_max"]:
         raise ParameterError("parameter 'limits.speed_min' must be <= 'limits.speed_max'")
     return values
+
+
+# --- followers of a vehicle class ------------------------------------------------------------
+
+SPECS = {p.name: p for p in PARAMETERS}
+HOLD_FRACTION = 0.2     # of the class's top speed: below ("not moving"), the slot is held
+
+
+def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
+    """The controller parameters of followers of class ``cls`` with f1 ``spacing`` (m) behind
+    the leader, scaled from the seeds' car by :func:`formation_ctrl.vehicle_class.
+    gain_scaling`: rate gains by tau_ref / tau (k1), time constants by tau / tau_ref (the
+    command filter; the yaw differentiation by the heading time constant), lengths by the
+    spacing ratio (NN distance scale, distance clamp), speeds by the top-speed ratio (NN speed
+    scale, estimator density); the class's follower speed and yaw-rate limits and its pose
+    noise (the estimator's start value); the slot is held (heading = the leader's, surge along
+    the own heading) below HOLD_FRACTION of the top speed: a follower behind a standing,
+    creeping or slowly starting leader does not turn on the pose noise."""
+    g = gain_scaling(cls, spacing)
+    length = spacing / 10.0
+    return {"gain.k1": g.gain(SPECS["gain.k1"].default),
+            "filter.command_time_constant": g.time(SPECS["filter.command_time_constant"].default),
+            "filter.yaw_time_constant": SPECS["filter.yaw_time_constant"].default
+            * g.heading_time_constant / g.reference_time_constant,
+            "nn.input_scale_distance": 20.0 * length, "nn.input_scale_cbar": g.speed(30.0),
+            "limits.distance_min": SPECS["limits.distance_min"].default * length,
+            "limits.speed_max": cls.follower_max_speed(),
+            "limits.yaw_rate_max": cls.follower_max_yaw_rate(),
+            "limits.speed_hold": HOLD_FRACTION * cls.max_speed,
+            "estimator.position_noise": max(cls.pose_noise_position, 1e-4),
+            "estimator.yaw_noise": max(cls.pose_noise_yaw, 1e-5),
+            "estimator.position_density": g.speed(SPECS["estimator.position_density"].default)}

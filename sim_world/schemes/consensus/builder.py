@@ -36,8 +36,12 @@ import numpy as np
 from formation_ctrl.params import ParameterError
 from formation_ctrl.runtime.limits import class_runtime_params
 from formation_ctrl.schemes.consensus import SCHEME
-from formation_ctrl.schemes.consensus.controller import PARAMETERS, controller_from_params, resolve_params
-from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
+from formation_ctrl.schemes.consensus.controller import (
+    PARAMETERS,
+    class_parameters,
+    controller_from_params,
+    resolve_params,
+)
 from sim_world.class_scenarios import scenario_class
 from sim_world.recorded_leader import world_leader
 from sim_world.scenario_fields import field_error as _err
@@ -96,28 +100,6 @@ def _initial_state(leader: np.ndarray, init: Mapping[str, Any], field: str) -> n
     c, s = math.cos(leader[2]), math.sin(leader[2])
     return np.array([leader[0] + c * xr - s * yr, leader[1] + s * xr + c * yr,
                      leader[2] + _num(init.get("heading", 0.0), field + ".heading")])
-
-
-_DEFAULTS = {s.name: s.default for s in PARAMETERS}
-REFERENCE_SPACING = 2.0     # m: consensus_line's followers 2 m behind a 1 m/s car (the design)
-REFERENCE_SPEED = 1.0       # m/s
-
-
-def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
-    """Parameters of followers of class ``cls`` with slots ``spacing`` (m) behind the leader,
-    scaled from the ``consensus_line`` design (2 m behind a 1 m/s car, tau 2 s) by the rule of
-    :func:`formation_ctrl.vehicle_class.gain_scaling`: the gains (1/s) by tau_ref / tau, the
-    feed-forward filter (s) by tau / tau_ref, the projection distance (m) by the spacing ratio;
-    the class's follower speed and yaw-rate limits."""
-    tau = gain_scaling(cls, spacing).time_constant
-    ratio = (REFERENCE_SPACING / REFERENCE_SPEED) / tau
-    return {"gain.consensus": _DEFAULTS["gain.consensus"] * ratio,
-            "gain.leader": _DEFAULTS["gain.leader"] * ratio,
-            "feedforward.time_constant": _DEFAULTS["feedforward.time_constant"] / ratio,
-            "projection_distance": _DEFAULTS["projection_distance"] * spacing
-            / REFERENCE_SPACING,
-            "limits.speed": cls.follower_max_speed(),
-            "limits.yaw_rate": cls.follower_max_yaw_rate()}
 
 
 def _overrides(scenario: Mapping[str, Any], preset: str | None) -> dict[str, Any]:
