@@ -92,3 +92,18 @@ class and health bounds); ``follower_groups``: followers that stepped one batche
 def dump_yaml(data: Mapping[str, Any]) -> str:
     """YAML text of a run_info/summary mapping (numpy values converted)."""
     return yaml.safe_dump(plain(dict(data)), sort_keys=False)
+
+
+# libyaml's parser with the safe constructor: the same values as ``yaml.safe_load``, about ten
+# times faster (a run_info of 6 followers is ~20 kB, read at every evaluation)
+_SAFE_LOADER = yaml.CSafeLoader if yaml.__with_libyaml__ else yaml.SafeLoader
+
+
+def load_yaml(text: str | bytes) -> Any:
+    """The value of machine-written YAML text (run_info, summary, a bag's metadata.yaml), as
+    ``yaml.safe_load`` gives it.
+
+    Raises:
+        yaml.YAMLError: not valid YAML.
+    """
+    return yaml.load(text, Loader=_SAFE_LOADER)

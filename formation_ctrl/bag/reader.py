@@ -26,6 +26,7 @@ from typing import Any, BinaryIO, Iterable
 
 import yaml
 
+from formation_ctrl.bag.layout import load_yaml
 from formation_ctrl.bag.types import BagError, typestore
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -463,7 +464,7 @@ def _bag_files(path: Path, out: BagData) -> tuple[list[Path], str]:
     storage = "mcap"
     if meta_path.is_file():
         try:
-            meta = yaml.safe_load(meta_path.read_text())
+            meta = load_yaml(meta_path.read_text())
             info = meta["rosbag2_bagfile_information"]
             out.metadata = info
             storage = str(info.get("storage_identifier", "mcap"))

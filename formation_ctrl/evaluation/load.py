@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 
 from formation_ctrl import bag as bagmod
+from formation_ctrl.bag.layout import load_yaml
 from formation_ctrl.commands import COMMAND_KINDS, drive_command
 from formation_ctrl.slots import DISTANCE_BEARING, kind_value
 from formation_ctrl.stamps import stamp_ns, times_of_ns
@@ -226,7 +227,7 @@ def mixed_runs(bag: bagmod.BagData) -> list[str]:
     ids = set()
     for i in range(info.count if info is not None else 0):
         try:
-            data = yaml.safe_load(info.decode(i).data)
+            data = load_yaml(info.decode(i).data)
         except (bagmod.BagError, yaml.YAMLError, ValueError):
             continue
         if isinstance(data, dict):
@@ -277,7 +278,7 @@ def load_run(path: str | Path) -> RunData:
                 problems.append("no /formation/summary (run ended without it: crashed or cut?)")
             continue
         try:
-            data = yaml.safe_load(t.decode(0).data)
+            data = load_yaml(t.decode(0).data)
             if not isinstance(data, dict):
                 raise ValueError("not a mapping")
         except (bagmod.BagError, yaml.YAMLError, ValueError) as err:
