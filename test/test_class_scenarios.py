@@ -74,7 +74,7 @@ def test_lockstep_dds_class_run_equals_offline(tmp_path):
 
     from dds_util import formation_run, read_bag
     result = formation_run("consensus_line_diff_drive", "--t-end", str(T_DDS), "--bag-dir",
-                           str(tmp_path), "--name", "cls")
+                           str(tmp_path), "--name", "cls", "--no-markers")
     assert result.returncode == 0, result.stdout + result.stderr
     setup = build_setup("consensus_line_diff_drive", None, {"t_end": T_DDS})
     offline = run_offline(setup)

@@ -13,6 +13,7 @@ scripts/bench_realtime.py at the shipped rate."""
 
 from __future__ import annotations
 
+import functools
 import subprocess
 
 import numpy as np
@@ -30,8 +31,10 @@ T_END = 9.5
 PAUSES = (1.0, 2.0, 3.5, 5.0, 6.5)      # s, scenario time
 
 
+@functools.lru_cache(maxsize=1)
 def _nominal_closest() -> float:
-    """The closest pair (m) of the same run without pauses (offline, the real-time runtime)."""
+    """The closest pair (m) of the same run without pauses (offline, the real-time runtime;
+    one run for the module's four cases)."""
     run = run_over_link(build_setup("v_shape", None, {"t_end": T_END, "dt": HOST_DT}), 0, 0)
     p = run["planar"][:, :, :2]
     return min(float(np.min(np.linalg.norm(p[:, i] - p[:, j], axis=1)))

@@ -82,7 +82,8 @@ def test_lockstep_dds_run_equals_offline(lockstep_bag):
 def test_lockstep_dds_run_equals_offline_every_scheme(scenario, per_process, tmp_path):
     t_end = 2.0
     result = formation_run(scenario, "--t-end", str(t_end), "--bag-dir", str(tmp_path),
-                           "--name", scenario, "--followers-per-process", str(per_process))
+                           "--name", scenario, "--followers-per-process", str(per_process),
+                           "--no-markers")      # one process less; markers: test_markers.py
     assert result.returncode == 0, result.stdout + result.stderr
     setup = build_setup(scenario, None, {"t_end": t_end})
     offline = run_offline(setup)
@@ -246,21 +247,25 @@ def _kill_follower(proc, name: str) -> None:
 
 
 def test_lockstep_world_reports_a_killed_follower_instead_of_hanging(tmp_path):
+    """f2 killed once the run is past step 50 of 350: the world waits 3 x 0.5 s for it, reports
+    it lost and runs the remaining steps to the end without it."""
     env = private_env()
-    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", "6.0",
-                             "--followers-per-process", "1",
+    t_end = 3.0
+    steps = build_setup("v_shape", None, {"t_end": t_end}).n_steps
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", str(t_end),
+                             "--followers-per-process", "1", "--no-markers",
                              "--bag-dir", str(tmp_path), "--name", "killed",
                              "--command-timeout", "0.5"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    wait_for_progress(proc, 650, 50)
+    wait_for_progress(proc, steps, 50)
     _kill_follower(proc, "f2")
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 1
     assert "f2 was lost" in out and "f2 (exit code -9)" in out
     topics = read_bag(tmp_path / "killed")
-    assert len(topics["/leader/pose"]) == 650        # the world ran to the end
-    assert len(topics["/f1/status"]) == len(topics["/f3/status"]) == 650
-    assert len(topics["/f2/status"]) < 640
+    assert len(topics["/leader/pose"]) == steps       # the world ran to the end
+    assert len(topics["/f1/status"]) == len(topics["/f3/status"]) == steps
+    assert len(topics["/f2/status"]) < steps - 10
 
 
 def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_path):

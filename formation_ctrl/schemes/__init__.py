@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import sys
 from functools import lru_cache
 from importlib.metadata import entry_points
 from typing import Any, Iterable
@@ -30,6 +31,14 @@ class SchemeError(KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+@lru_cache(maxsize=4)
+def _entry_points(search_path: tuple[str, ...]):
+    """Every entry point installed on ``search_path`` (``sys.path``, where importlib.metadata
+    finds distributions: a changed path reads them again), read once: each read scans every
+    installed distribution's metadata, and both registries select their group from it."""
+    return entry_points()
+
+
 def declared(package: str, path: Iterable[str], attribute: str, group: str,
              kind: type) -> list[Any]:
     """What the folders of a registry and the installed packages declare: ``attribute`` of
@@ -46,7 +55,7 @@ def declared(package: str, path: Iterable[str], attribute: str, group: str,
             module = importlib.import_module(f"{package}.{info.name}")
             found.append((vars(module).get(attribute), module.__name__))
     found += [(ep.load(), f"entry point {ep.name} = {ep.value}")
-              for ep in sorted(entry_points(group=group), key=lambda e: e.name)]
+              for ep in sorted(_entry_points(tuple(sys.path)).select(group=group), key=lambda e: e.name)]
     for obj, origin in found:
         if not isinstance(obj, kind):
             raise SchemeError(f"{origin}: {attribute} is not a {kind.__module__}."
