@@ -272,17 +272,26 @@ def virtual_leader_slot_rates(r1: np.ndarray, v1: np.ndarray, a1: np.ndarray, p:
     gam = math.atan2(p[2], h)
     cg, sg = math.cos(gam), math.sin(gam)
     b = np.asarray(offsets, float)
-    c = np.stack([cg * b[:, 0] - sg * b[:, 2], b[:, 1], sg * b[:, 0] + cg * b[:, 2]], axis=-1)
-    cgv = np.stack([-c[:, 2], np.zeros(len(c)), c[:, 0]], axis=-1)          # dc/dgamma
-    cgg = -np.stack([c[:, 0], np.zeros(len(c)), c[:, 2]], axis=-1)          # d2c/dgamma2
-    s3c = np.stack([-c[:, 1], c[:, 0], np.zeros(len(c))], axis=-1)          # S3 c
-    s3cg = np.stack([-cgv[:, 1], cgv[:, 0], np.zeros(len(c))], axis=-1)     # S3 c_g
-    s3s3c = np.stack([-c[:, 0], -c[:, 1], np.zeros(len(c))], axis=-1)       # S3^2 c
+    n = len(b)
+    c = np.empty((n, 3))
+    c[:, 0] = cg * b[:, 0] - sg * b[:, 2]
+    c[:, 1] = b[:, 1]
+    c[:, 2] = sg * b[:, 0] + cg * b[:, 2]
+    cx, cy, cz = c[:, 0], c[:, 1], c[:, 2]
+    # the columns of dc/dgamma, d2c/dgamma2, S3 c, S3 c_g and S3^2 c, signed zeros included
+    f1 = np.empty((n, 3))                              # S3 c phi' + c_g gamma'
+    f1[:, 0] = -cy * phid + -cz * gamd
+    f1[:, 1] = cx * phid + 0.0 * gamd
+    f1[:, 2] = 0.0 * phid + cx * gamd
+    f2 = np.empty((n, 3))
+    f2[:, 0] = (-cx * phid ** 2 + 2.0 * -0.0 * phid * gamd + -cx * gamd ** 2
+                + -cy * phidd + -cz * gamdd)
+    f2[:, 1] = (-cy * phid ** 2 + 2.0 * -cz * phid * gamd + -0.0 * gamd ** 2
+                + cx * phidd + 0.0 * gamdd)
+    f2[:, 2] = (0.0 * phid ** 2 + 2.0 * 0.0 * phid * gamd + -cz * gamd ** 2
+                + 0.0 * phidd + cx * gamdd)
     rz = np.array([[math.cos(phi), -math.sin(phi), 0.0], [math.sin(phi), math.cos(phi), 0.0],
                    [0.0, 0.0, 1.0]])
-    f1 = s3c * phid + cgv * gamd
-    f2 = (s3s3c * phid ** 2 + 2.0 * s3cg * phid * gamd + cgg * gamd ** 2 + s3c * phidd
-          + cgv * gamdd)
     return r1 + c @ rz.T, v1 + f1 @ rz.T, a1 + f2 @ rz.T
 
 

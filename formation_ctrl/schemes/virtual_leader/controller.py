@@ -232,15 +232,18 @@ class VirtualLeaderController:
             out = [np.array([v[0], v[1], 0.0]) for v in out]
         return tuple(out)
 
-    def _own_state(self, own: np.ndarray, h: float) -> tuple[np.ndarray, ...]:
-        """Position ``(N, 3)``, pitch, yaw, speed ``(N,)`` now, predicted h s ahead with the
-        previous held command (second-order Taylor; h = 0: the measured state)."""
+    def _own_state(self, own: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Measured position ``(N, 3)``, pitch, yaw (rad) and dead-reckoned speed ``(N,)``."""
         euler = quat_to_euler(own[:, 3:7])
-        pos, psi = own[:, 0:3].copy(), euler[:, 2]
         theta = -euler[:, 1] if self.dim == 3 else np.zeros(self.n)
-        u = self.u
+        return own[:, 0:3].copy(), theta, euler[:, 2], self.u
+
+    def _predicted(self, now: tuple[np.ndarray, ...], h: float) -> tuple[np.ndarray, ...]:
+        """The state ``now`` (:meth:`_own_state`) predicted h s ahead with the previous held
+        command (second-order Taylor; h = 0: ``now``)."""
+        pos, theta, psi, u = now
         if h == 0.0:
-            return pos, theta, psi, u
+            return pos.copy(), theta, psi, u
         a, q, r = self._prev.T
         c, et, ep = uuv_axes(theta, psi)
         acc = a[:, None] * c + (u * q)[:, None] * et + (u * np.cos(theta) * r)[:, None] * ep
@@ -270,7 +273,8 @@ class VirtualLeaderController:
         h = 0.5 * self.dt if c["midpoint"] else 0.0
         r1, v1, a1, p, pd, pdd = self._reference(float(t), ref, h)
         rd, vd, ad = virtual_leader_slot_rates(r1, v1, a1, p, pd, pdd, self.offsets)
-        pos, theta, psi, u = self._own_state(own, h)
+        now = self._own_state(own)
+        pos, theta, psi, u = self._predicted(now, h)
         eps = c["inverse_eps"]
         degraded = np.zeros(self.n, bool)
         guard = np.zeros(self.n, bool)
@@ -291,7 +295,7 @@ class VirtualLeaderController:
         q, _ = _limit(q, c["limits.pitch_rate"])
         self._prev = np.stack([a, q, r], axis=-1)
         # twist: body rates of the Euler rates at the *current* pitch (what the world inverts)
-        _, theta_now, psi_now, u_now = self._own_state(own, 0.0)
+        _, theta_now, psi_now, u_now = now
         u_cmd = u_now + a * self.dt
         cmd = np.zeros((self.n, 6))
         cmd[:, 0] = u_cmd

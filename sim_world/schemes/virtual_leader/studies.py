@@ -27,8 +27,16 @@ from sim_world.stepping import WorldStepper
 def slot_positions(setup: Setup, t: float) -> np.ndarray:
     """``(N, 3)`` true slot positions at t from the exact VL state (m)."""
     s = setup.reference_source.state(t)
-    rd, _, _ = virtual_leader_slot_rates(s.r1, s.v1, s.a1, s.r2 - s.r1, s.v2 - s.v1,
-                                         s.a2 - s.a1, setup.extra["offsets"])
+    return slots_of(s.r1, s.r2, setup.extra["offsets"])
+
+
+_ZERO3 = np.zeros(3)
+
+
+def slots_of(r1: np.ndarray, r2: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` slots (m, map) of VL1 at ``r1`` and VL2 at ``r2`` ``(3,)``: the positions
+    of :func:`~formation_ctrl.slots.virtual_leader_slot_rates` (they need no derivative)."""
+    rd, _, _ = virtual_leader_slot_rates(r1, _ZERO3, _ZERO3, r2 - r1, _ZERO3, _ZERO3, offsets)
     return rd
 
 
@@ -59,7 +67,8 @@ def simulate(setup: Setup, *, exact_reference: bool = False, batched: bool = Tru
     res = run_offline(run, fast=batched)
     wall = time.perf_counter() - wall
     t, pos = res["t"], res["poses"][..., 0:3]
-    slot = np.stack([slot_positions(setup, tk) for tk in t])
+    refs, offsets = res["reference_poses"][..., 0:3], setup.extra["offsets"]
+    slot = np.stack([slots_of(r[0], r[1], offsets) for r in refs])   # the exact VL positions
     error = np.linalg.norm(pos - slot, axis=-1)
     return {"t": t, "pos": pos, "slot": slot, "error": error, "speed": res["twists"][..., 0],
             "cmd": res["commands"][:-1], "wall": np.array(wall)}
@@ -245,7 +254,7 @@ def simulate_random_starts(setup: Setup, states: np.ndarray, *, n_steps: int | N
     for k in range(k_end + 1):
         w = stepper.sample(k)
         pos = w.poses[:, 0:2].reshape(n_runs, n, 2)
-        slot = slot_positions(setup, w.t)[:, 0:2]
+        slot = slots_of(w.references[0, 0:3], w.references[1, 0:3], setup.extra["offsets"])[:, 0:2]
         t[k] = w.t
         emax[k] = np.linalg.norm(pos - slot, axis=-1).max(-1)
         dmin[k] = np.linalg.norm(pos[:, iu] - pos[:, ju], axis=-1).min(-1)

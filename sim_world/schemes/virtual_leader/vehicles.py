@@ -28,16 +28,8 @@ from formation_ctrl.pose import TWIST_SIZE, euler_to_quat, from_planar
 from sim_world.range_sensor import RangeSensor
 
 
-def held_integral(u0: np.ndarray, a: np.ndarray, alpha0: np.ndarray, beta: np.ndarray,
-                  h: float) -> np.ndarray:
-    """Complex ``int_0^h (u0 + a s) exp(i (alpha0 + beta s)) ds``, elementwise (series near 0)."""
-    z = 1j * np.asarray(beta, float) * h
-    small = np.abs(z) < 0.1
-    zs = np.where(small, 0.0, z)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f1 = np.where(small, 0.0, (np.exp(zs) - 1.0) / np.where(small, 1.0, zs))
-        f2 = np.where(small, 0.0, (np.exp(zs) * (zs - 1.0) + 1.0) / np.where(small, 1.0, zs) ** 2)
-    # series: f1 = sum z^k/(k+1)!, f2 = sum z^k/(k! (k+2))
+def _series_f1_f2(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``f1 = sum z^k/(k+1)!``, ``f2 = sum z^k/(k! (k+2))`` (10 terms: |z| < 0.1)."""
     s1 = np.zeros_like(z)
     s2 = np.zeros_like(z)
     term = np.ones_like(z)
@@ -46,8 +38,29 @@ def held_integral(u0: np.ndarray, a: np.ndarray, alpha0: np.ndarray, beta: np.nd
             term = term * z / k                       # z^k / k!
         s1 = s1 + term / (k + 1)
         s2 = s2 + term / (k + 2)
-    f1 = np.where(small, s1, f1)
-    f2 = np.where(small, s2, f2)
+    return s1, s2
+
+
+def held_integral(u0: np.ndarray, a: np.ndarray, alpha0: np.ndarray, beta: np.ndarray,
+                  h: float) -> np.ndarray:
+    """Complex ``int_0^h (u0 + a s) exp(i (alpha0 + beta s)) ds``, elementwise (series near 0).
+
+    Each of the two forms is evaluated only when some element needs it (the usual rates all
+    take the series)."""
+    z = 1j * np.asarray(beta, float) * h
+    small = np.abs(z) < 0.1
+    if np.all(small):
+        f1, f2 = _series_f1_f2(z)
+    else:
+        zs = np.where(small, 0.0, z)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f1 = np.where(small, 0.0, (np.exp(zs) - 1.0) / np.where(small, 1.0, zs))
+            f2 = np.where(small, 0.0,
+                          (np.exp(zs) * (zs - 1.0) + 1.0) / np.where(small, 1.0, zs) ** 2)
+        if np.any(small):
+            s1, s2 = _series_f1_f2(z)
+            f1 = np.where(small, s1, f1)
+            f2 = np.where(small, s2, f2)
     return np.exp(1j * np.asarray(alpha0, float)) * (u0 * h * f1 + a * h * h * f2)
 
 
