@@ -205,6 +205,8 @@ def angle_rates(p: np.ndarray, pd: np.ndarray, pdd: np.ndarray
     Raises:
         DegenerateBaselineError: if ``|p| < MIN_BASELINE``.
     """
+    if np.ndim(p) == 1:      # one vector: the same formulas in math (no per-call overhead)
+        return _angle_rates_one(*map(float, (p[0], p[1], pd[0], pd[1], pdd[0], pdd[1])))
     n2 = np.sum(p * p, axis=-1)
     if np.any(n2 < MIN_BASELINE ** 2):
         raise DegenerateBaselineError(
@@ -213,6 +215,19 @@ def angle_rates(p: np.ndarray, pd: np.ndarray, pdd: np.ndarray
     omega = c1 / n2
     omega_dot = cross2(p, pdd) / n2 - 2.0 * np.sum(p * pd, axis=-1) * c1 / n2 ** 2
     return np.arctan2(p[..., 1], p[..., 0]), omega, omega_dot
+
+
+def _angle_rates_one(px: float, py: float, pdx: float, pdy: float, pddx: float, pddy: float
+                     ) -> tuple[float, float, float]:
+    """:func:`angle_rates` of one planar vector (its components as floats)."""
+    n2 = px * px + py * py
+    if n2 < MIN_BASELINE ** 2:
+        raise DegenerateBaselineError(
+            "VL1 and VL2 coincide (|p| < 1e-6 m): the baseline frame B is undefined")
+    c1 = px * pdy - py * pdx
+    # numpy's power and arctan2 (not math's: they round differently), so both paths agree
+    omega_dot = (px * pddy - py * pddx) / n2 - 2.0 * (px * pdx + py * pdy) * c1 / np.float64(n2) ** 2
+    return float(np.arctan2(py, px)), c1 / n2, float(omega_dot)
 
 
 def virtual_leader_slot_rates_planar(r1: np.ndarray, v1: np.ndarray, a1: np.ndarray,
