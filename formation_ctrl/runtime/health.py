@@ -112,6 +112,7 @@ class HealthMonitor:
     def __init__(self, limits: HealthLimits, dt: float, rows: int = 1) -> None:
         self.limits, self.dt, self.rows = limits, dt, rows
         self.first_error = np.full(rows, np.nan)
+        self.first_seen = False                            # every row's first error is noted
         self.estimate_seen = np.zeros(rows, dtype=bool)    # NaN before a controller starts is fine
         self.saturated_steps = np.zeros(rows, dtype=int)
         # the last max_flips + 1 heading-flip times of each row (s; -inf: none yet)
@@ -151,9 +152,12 @@ class HealthMonitor:
         cmd = np.asarray(commands, dtype=float).reshape(self.rows, -1)
         err = _row_array(status.get("position_error"), self.rows)[:, 0]
         est = _row_array(status.get("leader_term_estimate"), self.rows)
-        fresh = np.isnan(self.first_error) & np.isfinite(err)
-        self.first_error[fresh] = err[fresh]
-        self._follow_rejoin(t, err)
+        if not self.first_seen:
+            fresh = np.isnan(self.first_error) & np.isfinite(err)
+            self.first_error[fresh] = err[fresh]
+            self.first_seen = not np.isnan(self.first_error).any()
+        if self.rejoining.any():
+            self._follow_rejoin(t, err)
         seen_before = self.estimate_seen.copy()
         if est.size:
             self.estimate_seen |= np.all(np.isfinite(est), axis=1)
@@ -164,9 +168,10 @@ class HealthMonitor:
         self.saturated_steps = np.where(sat & ~self.rejoining, self.saturated_steps + 1, 0)
         flips = (np.asarray(status["heading_flip"], dtype=bool).reshape(self.rows)
                  if "heading_flip" in status else np.zeros(self.rows, dtype=bool))
-        rows = np.flatnonzero(flips)
-        self.flip_times[rows, self.flip_count[rows] % self.flip_times.shape[1]] = t
-        self.flip_count[rows] += 1
+        if flips.any():
+            rows = np.flatnonzero(flips)
+            self.flip_times[rows, self.flip_count[rows] % self.flip_times.shape[1]] = t
+            self.flip_count[rows] += 1
         recent = np.sum(self.flip_times > t - lim.flip_window, axis=1)
         self._note_growth(t, err)
         checked = est if est.size else np.zeros((self.rows, 0))
