@@ -24,6 +24,8 @@ from sim_world.scenario import build_setup, load_scenario
 from sim_world.schemes import get_world
 from sim_world.vehicles import Unicycle
 
+from support.monitor import assert_never_trips
+
 NAMES = ["f1", "f2", "f3", "f4"]
 OFFSETS = np.array([[-2.0, 2.25], [-2.0, 0.75], [-2.0, -0.75], [-2.0, -2.25]])
 CHAIN = {"f1": ["f2"], "f2": ["f1", "f3"], "f3": ["f2", "f4"], "f4": ["f3"]}
@@ -148,6 +150,7 @@ def test_consensus_line_converges_offline():
     (during the curve), 0.0069 m for t >= 15 s, 0.0005 m at 20 s; closest pair 1.500 m."""
     setup = build_setup("consensus_line")
     run = run_offline(setup)
+    assert_never_trips(run, setup.dt)               # a shipped scenario: no health-monitor trip
     t, err = run["t"], run["status.position_error"]
     assert err[0].min() > 0.9                       # starts well off the formation
     assert err[t >= 8.0].max() < 0.055

@@ -13,23 +13,10 @@ from sim_world.scenario import build_setup, load_scenario
 DT = 0.01
 
 
-def monitor_run(run: dict, dt: float) -> HealthMonitor:
-    """The monitor stepped over the status series of an offline run (all followers)."""
-    n_f = run["commands"].shape[1]
-    mon = HealthMonitor(HealthLimits(), dt, rows=n_f)
-    status = {k[7:]: v for k, v in run.items() if k.startswith("status.")}
-    for k, t in enumerate(run["t"]):
-        mon.check(float(t), run["commands"][k], {name: v[k] for name, v in status.items()})
-    return mon
-
-
-@pytest.mark.parametrize("scenario, preset", [("v_shape", None), ("v_shape", "literal"),
-                                              ("hexagon", None), ("v_shape_multibody", None),
-                                              ("consensus_line", None)])
-def test_no_shipped_scenario_trips_the_monitor(scenario, preset):
-    setup = build_setup(scenario, preset)
-    mon = monitor_run(run_offline(setup, fast=True), setup.dt)
-    assert mon.trips.sum() == 0, mon.reason
+# Every shipped scenario runs with the monitor without a trip: each scheme's module checks it on
+# the run it shares (support.monitor.assert_never_trips): test_offline_v_shape (v_shape default
+# and literal), test_virtual_leader (hexagon), test_multibody (v_shape_multibody),
+# test_consensus (consensus_line).
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",

@@ -19,6 +19,7 @@ from sim_world.scenario import ScenarioError, build_setup, load_scenario
 from sim_world.schemes.multibody.studies import spec_figures as summarize
 
 from support.analysis import actuated_solve
+from support.monitor import assert_never_trips
 
 MODEL = car.DesignModel()
 RNG = np.random.default_rng(7)
@@ -195,9 +196,15 @@ def test_invalid_input_is_rejected_and_command_held():
 
 # ----------------------------------------------------------------------------- closed loop
 
-def _run(preset, t_end):
-    setup = build_setup("v_shape_multibody", preset, overrides={"t_end": t_end})
-    return summarize(setup, run_offline(setup))
+def _run(preset, t_end=None, never_trips=False):
+    """The spec figures of an offline run (t_end s; None: the scenario's); ``never_trips``:
+    also assert that no follower trips the health monitor."""
+    setup = build_setup("v_shape_multibody", preset,
+                        overrides={} if t_end is None else {"t_end": t_end})
+    run = run_offline(setup)
+    if never_trips:
+        assert_never_trips(run, setup.dt)
+    return summarize(setup, run)
 
 
 @pytest.mark.parametrize("preset", ["underactuated_truth", "fully_actuated_truth"])
@@ -215,8 +222,10 @@ def test_spec_9_1_with_leader_acceleration_given(preset):
 
 def test_spec_with_own_leader_estimate_within_3mm_after_10s():
     """The default, the follower's own leader estimate (leader_motion filter): max |e| for
-    t >= 10 s within 3 mm (measured 2.06 mm; 1.89 mm with the leader's acceleration given)."""
-    m = _run("underactuated", 22.0)   # the whole manoeuvre
+    t >= 10 s within 3 mm (measured 2.07 mm; 1.89 mm with the leader's acceleration given);
+    the shipped scenario (the whole manoeuvre, 25 s) never trips the health monitor."""
+    assert load_scenario("v_shape_multibody")["default_preset"] == "underactuated"
+    m = _run("underactuated", never_trips=True)
     assert m["steady_max"] <= 3e-3
     assert m["t_01"] < 6.0
     assert max(abs(m["delta_min"]), abs(m["delta_max"])) <= 0.5

@@ -16,6 +16,8 @@ from sim_world.scenario import ScenarioError, load_scenario
 from sim_world.schemes.nn_leader_follower.builder import build_setup
 from sim_world.schemes.nn_leader_follower.studies import spec_row as nn_leader_follower_summary
 
+from support.monitor import assert_never_trips
+
 _RUNS: dict[str, dict] = {}
 
 
@@ -103,6 +105,13 @@ def test_metric_functions() -> None:
 ])
 def test_v_shape_table(preset: str, key: str, expected: float) -> None:
     assert summary(preset)[key] == pytest.approx(expected, rel=0.15)
+
+
+@pytest.mark.parametrize("preset", ["precise", "literal"])
+def test_shipped_scenario_never_trips_the_health_monitor(preset: str) -> None:
+    """v_shape's default preset (precise) and the seed's literal law, which never converges,
+    run without a health-monitor trip (every shipped scenario does; the runs shared here)."""
+    assert_never_trips(run(preset), load_scenario("v_shape")["dt"])
 
 
 def test_v_shape_engineered_bounds_and_literal_never_converges() -> None:

@@ -24,13 +24,15 @@ from formation_ctrl.slots import angle_rates
 from formation_ctrl.slots import virtual_leader_offsets as slot_offsets
 from formation_ctrl.slots import virtual_leader_slot_rates as desired_spatial
 from formation_ctrl.slots import virtual_leader_slot_rates_planar as desired_planar
+from sim_world.offline import run_offline
 from sim_world.scenario import ScenarioError, build_setup, load_scenario
 from sim_world.schemes.virtual_leader.reference_motion import VirtualLeaderMotion
-from sim_world.schemes.virtual_leader.studies import scaled_hexagon_scenario, simulate
+from sim_world.schemes.virtual_leader.studies import scaled_hexagon_scenario, simulate, spec_series
 from sim_world.schemes.virtual_leader.studies import spec_figures as summarize
 from sim_world.schemes.virtual_leader.vehicles import SpeedUnicycleWorld, UUVWorld
 
 from support.analysis import lyapunov_certificate
+from support.monitor import assert_never_trips
 
 ROOT = Path(__file__).resolve().parent.parent
 RNG = np.random.default_rng(7)
@@ -390,11 +392,25 @@ def test_runtime_reshape_in_closed_loop():
 # the spec's figures (§8)
 # ------------------------------------------------------------------------------------------
 
+@pytest.fixture(scope="module")
+def hexagon_run():
+    """``get(preset) -> (setup, run)``: the batched offline run of the hexagon (whole scenario)
+    with that preset, run once per module."""
+    runs: dict[str, tuple] = {}
+
+    def get(preset: str) -> tuple:
+        if preset not in runs:
+            setup = build_setup("hexagon", preset)
+            runs[preset] = (setup, run_offline(setup, fast=True))
+        return runs[preset]
+    return get
+
+
 @pytest.mark.parametrize("preset,t01,t001,pair", [("literal_C", 17.7, 22.7, 3.46),
                                                   ("literal_P", 17.2, 22.3, 0.39),
                                                   ("rigid_C", 17.7, 22.8, 0.71)])
-def test_hexagon_convergence_figures(preset, t01, t001, pair):
-    s = summarize(simulate(build_setup("hexagon", preset)))
+def test_hexagon_convergence_figures(hexagon_run, preset, t01, t001, pair):
+    s = summarize(spec_series(*hexagon_run(preset)))
     print(f"\n{preset}: t(<0.1 m) = {s['t_0.1m']:.2f} s, t(<0.01 m) = {s['t_0.01m']:.2f} s, "
           f"rate = {s['rate']:.3f} 1/s, min pair = {s['min_pair']:.3f} m "
           f"(V{s['min_pair_i']}-V{s['min_pair_j']} at {s['min_pair_t']:.2f} s)")
@@ -405,6 +421,14 @@ def test_hexagon_convergence_figures(preset, t01, t001, pair):
     assert s["max_error_after_30s"] < 1e-3
     # the scheme has no collision avoidance: the transient minimum is what it is (spec §9)
     assert s["min_pair"] == pytest.approx(pair, rel=0.1)
+
+
+def test_hexagon_never_trips_the_health_monitor(hexagon_run):
+    """The shipped hexagon with its default preset runs without a health-monitor trip (every
+    shipped scenario does)."""
+    assert load_scenario("hexagon")["default_preset"] == "literal_C"
+    setup, run = hexagon_run("literal_C")
+    assert_never_trips(run, setup.dt)
 
 
 def test_zero_initial_speed_converges_with_clamped_inverse():

@@ -65,7 +65,13 @@ def simulate(setup: Setup, *, exact_reference: bool = False, batched: bool = Tru
         batched = False
     wall = time.perf_counter()
     res = run_offline(run, fast=batched)
-    wall = time.perf_counter() - wall
+    return spec_series(setup, res, time.perf_counter() - wall)
+
+
+def spec_series(setup: Setup, res: Mapping[str, Any], wall: float = math.nan
+                ) -> dict[str, np.ndarray]:
+    """The spec's series (those of :func:`simulate`) of an offline run ``res``
+    (:func:`sim_world.offline.run_offline`) of ``setup``; ``wall`` (s) the run took."""
     t, pos = res["t"], res["poses"][..., 0:3]
     refs, offsets = res["reference_poses"][..., 0:3], setup.extra["offsets"]
     slot = np.stack([slots_of(r[0], r[1], offsets) for r in refs])   # the exact VL positions
