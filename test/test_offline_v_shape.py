@@ -19,11 +19,17 @@ from sim_world.schemes.nn_leader_follower.studies import spec_row as nn_leader_f
 from support.monitor import assert_never_trips
 
 _RUNS: dict[str, dict] = {}
+# presets whose batched path (run_offline fast=True) equals the reference loop bit for bit over
+# the whole scenario (every array; test_fast_path_equals_reference_loop asserts it for
+# true_delta, whose reference loop it needs); precise's batched path rounds differently: its
+# reference loop, what the nodes run, is the run checked
+_FAST = {"literal", "no_nn", "engineered"}
 
 
 def run(preset: str) -> dict:
     if preset not in _RUNS:
-        _RUNS[preset] = run_offline(build_setup(load_scenario("v_shape"), preset))
+        _RUNS[preset] = run_offline(build_setup(load_scenario("v_shape"), preset),
+                                    fast=preset in _FAST)
     return _RUNS[preset]
 
 
