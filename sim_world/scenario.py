@@ -141,15 +141,53 @@ def _check_expansion(node: yaml.Node, path: Path) -> None:
                             "(aliases followed); a scenario is far smaller")
 
 
+# libyaml's loader (~8x faster than PyYAML's own) where PyYAML was built with it; its nodes,
+# marks and data are PyYAML's (the same resolver and constructor)
+_LIBYAML = yaml.CSafeLoader if yaml.__with_libyaml__ else None
+
+
+def _nesting_within_limit(text: str, loader: type) -> bool:
+    """True if no mapping or list of ``text`` is nested deeper than MAX_YAML_DEPTH (from the
+    parser's events: no recursion)."""
+    depth = 0
+    for event in yaml.parse(text, Loader=loader):
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            if depth > MAX_YAML_DEPTH:
+                return False
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+    return True
+
+
+def _compose_and_load(text: str, path: Path, loader: type) -> tuple[yaml.Node | None, Any]:
+    """The node tree (size-checked, :func:`_check_expansion`) and the data of ``text``."""
+    node = yaml.compose(text, Loader=loader)
+    if node is not None:
+        _check_expansion(node, path)
+    return node, yaml.load(text, Loader=loader)
+
+
+def _parse_yaml(text: str, path: Path) -> tuple[yaml.Node | None, Any]:
+    """:func:`_compose_and_load` with libyaml's loader; a text it cannot take, or nested too
+    deep for its recursive composer, goes to PyYAML's own (whose messages the errors quote)."""
+    if _LIBYAML is not None:
+        try:
+            if _nesting_within_limit(text, _LIBYAML):
+                return _compose_and_load(text, path, _LIBYAML)
+        except ScenarioError:
+            raise
+        except Exception:        # any failure: PyYAML's loader below gives the error
+            pass
+    return _compose_and_load(text, path, yaml.SafeLoader)
+
+
 def parse_scenario(text: str, path: Path) -> ScenarioSource:
     """Parse scenario YAML text and check the size limits and the top-level fields."""
     if len(text) > MAX_SCENARIO_BYTES:
         raise ScenarioError(f"{path}: larger than {MAX_SCENARIO_BYTES} bytes; not a scenario")
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        if node is not None:
-            _check_expansion(node, path)
-        data = yaml.safe_load(text)
+        node, data = _parse_yaml(text, path)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
