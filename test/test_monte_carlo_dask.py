@@ -103,20 +103,30 @@ def test_cli_on_an_existing_scheduler_with_progress_bar(two_workers, tmp_path, c
     assert local["per_run"] == rep["per_run"] and local["workers"] == 0
 
 
+def _one_line_error(err: str, needle: str) -> None:
+    err = err.strip()
+    assert err.startswith("formation-mc: error: --scheduler: ") and needle in err, err
+    assert len(err.splitlines()) == 1, err
+
+
+def test_unreachable_scheduler_is_one_line_exit_2(tmp_path):
+    result = subprocess.run([str(BIN / "formation-mc"), "v_shape", "-n", "2", "--t-end", "0.5",
+                             "--no-plots", "--out", str(tmp_path), "--scheduler",
+                             "tcp://127.0.0.1:1", "--connect-timeout", "1"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    _one_line_error(result.stderr, "cannot connect to scheduler 'tcp://127.0.0.1:1'")
+
+
 @pytest.mark.parametrize("address, needle", [
-    ("tcp://127.0.0.1:1", "cannot connect to scheduler 'tcp://127.0.0.1:1'"),
     ("foo://bar", "bad scheduler address 'foo://bar': unknown address scheme 'foo'"),
     ("nonsense", "bad scheduler address 'nonsense': missing port number"),
 ])
-def test_bad_scheduler_address_is_one_line_exit_2(address, needle, tmp_path):
-    result = subprocess.run([str(BIN / "formation-mc"), "v_shape", "-n", "2", "--t-end", "0.5",
-                             "--no-plots", "--out", str(tmp_path), "--scheduler", address,
-                             "--connect-timeout", "1"], capture_output=True, text=True,
-                            timeout=60)
-    assert result.returncode == 2
-    err = result.stderr.strip()
-    assert err.startswith("formation-mc: error: --scheduler: ") and needle in err, err
-    assert len(err.splitlines()) == 1, err
+def test_malformed_scheduler_address_is_one_line_exit_2(address, needle, tmp_path, capsys):
+    """Refused before anything connects or starts (so checked in this process)."""
+    assert mc_main(["v_shape", "-n", "2", "--t-end", "0.5", "--no-plots", "--out",
+                    str(tmp_path), "--scheduler", address, "--connect-timeout", "1"]) == 2
+    _one_line_error(capsys.readouterr().err, needle)
 
 
 def test_workers_and_scheduler_exclude_each_other(capsys):
