@@ -51,6 +51,21 @@ class FakeProc:
         return 0
 
 
+# libyaml's parser and emitter when PyYAML has them (the same data as safe_load / safe_dump,
+# ~10x faster: the 96-follower scenario's parameter files are many)
+try:
+    from yaml import CSafeDumper as SAFE_DUMPER
+    from yaml import CSafeLoader as SAFE_LOADER
+except ImportError:                     # PyYAML built without libyaml
+    from yaml import SafeDumper as SAFE_DUMPER
+    from yaml import SafeLoader as SAFE_LOADER
+
+
+def load_yaml(text: str):
+    """``yaml.safe_load`` of ``text``."""
+    return yaml.load(text, Loader=SAFE_LOADER)
+
+
 class FakeGroup:
     """Records every process formation-run starts, with its parameter file as parsed YAML."""
 
@@ -62,9 +77,9 @@ class FakeGroup:
 
     def start(self, name: str, argv: list[str], stdout_pipe: bool = False):
         params = Path(argv[argv.index("--params-file") + 1])
-        self.started.append((name, list(argv), yaml.safe_load(params.read_text()), stdout_pipe))
+        self.started.append((name, list(argv), load_yaml(params.read_text()), stdout_pipe))
         if name == "recorder":              # the real recorder creates its bag directory
-            Path(yaml.safe_load(params.read_text())["/recorder"]["ros__parameters"]
+            Path(self.started[-1][2]["/recorder"]["ros__parameters"]
                  ["bag_path"]).mkdir(parents=True)
         log = self.log_dir / f"{name}.log"
         log.write_text("")
@@ -87,6 +102,21 @@ def formation_run_starts(scenario: str, bag_dir: Path, *extra: str) -> list[tupl
     return FakeGroup.last.started
 
 
+@pytest.fixture(scope="module")
+def one_per_vehicle(tmp_path_factory):
+    """scenario -> (bag directory, :func:`formation_run_starts` with ``--followers-per-process
+    1``), started once per scenario for the tests of this module."""
+    done: dict[str, tuple[Path, list[tuple]]] = {}
+
+    def started(scenario: str) -> tuple[Path, list[tuple]]:
+        if scenario not in done:
+            bag_dir = tmp_path_factory.mktemp(f"run_{scenario}")
+            done[scenario] = (bag_dir, formation_run_starts(scenario, bag_dir,
+                                                            "--followers-per-process", "1"))
+        return done[scenario]
+    return started
+
+
 def sections(started: list[tuple]) -> dict[str, tuple[str, dict]]:
     """node FQN -> (executable name, parameters) over every started process."""
     out = {}
@@ -98,7 +128,7 @@ def sections(started: list[tuple]) -> dict[str, tuple[str, dict]]:
 
 def dumped(params: dict) -> str:
     """Parameters as their parameter-file YAML (NaN-safe comparison)."""
-    return yaml.safe_dump(params, sort_keys=True)
+    return yaml.dump(params, Dumper=SAFE_DUMPER, sort_keys=True)
 
 
 @pytest.fixture(scope="module")
@@ -143,15 +173,15 @@ def launched_nodes(module, monkeypatch: pytest.MonkeyPatch, **arguments: str) ->
 
 
 @pytest.mark.parametrize("scenario", scenario_names())
-def test_formation_run_starts_the_node_specs(scenario, tmp_path):
+def test_formation_run_starts_the_node_specs(scenario, one_per_vehicle):
     """One process per vehicle (``--followers-per-process 1``), as the launch file starts them."""
-    started = formation_run_starts(scenario, tmp_path, "--followers-per-process", "1")
+    bag_dir, started = one_per_vehicle(scenario)
     setup = build_setup(scenario)
     work = Path(started[0][1][started[0][1].index("--params-file") + 1]).parent
-    options = RunOptions(scenario=scenario, run_id="r", bag_path=tmp_path / "r", checkpoint_dir=work,
+    options = RunOptions(scenario=scenario, run_id="r", bag_path=bag_dir / "r", checkpoint_dir=work,
                          progress=True)
     expected = [(p.label, p.argv(executable(p.executable), str(work / f"{p.params_name}.yaml")),
-                 yaml.safe_load(p.params_text()), p.executable == "world")
+                 load_yaml(p.params_text()), p.executable == "world")
                 for p in processes(node_specs(setup, options))]
     assert [s[0] for s in started] == [e[0] for e in expected]
     assert [s[1] for s in started] == [e[1] for e in expected]
@@ -194,7 +224,7 @@ def test_batched_followers_come_from_the_same_specs(tmp_path):
 
 @pytest.mark.parametrize("scenario", scenario_names())
 def test_launch_file_starts_what_formation_run_starts(scenario, tmp_path, monkeypatch,
-                                                      launch_module):
+                                                      launch_module, one_per_vehicle):
     nodes = launched_nodes(launch_module, monkeypatch, scenario=scenario,
                            bag_dir=str(tmp_path / "launch"), name="l")
     setup, options = launch_options({"scenario": scenario, "bag_dir": str(tmp_path / "launch"),
@@ -207,7 +237,7 @@ def test_launch_file_starts_what_formation_run_starts(scenario, tmp_path, monkey
         assert (node.namespace or "") == spec.namespace
         assert [dumped(p) for p in node.parameters] == [dumped(spec.parameters)]
     launched = {f"{n.namespace or ''}/{n.name}": (n.executable, n.parameters[0]) for n in nodes}
-    ran = sections(formation_run_starts(scenario, tmp_path / "run", "--followers-per-process", "1"))
+    ran = sections(one_per_vehicle(scenario)[1])
     assert list(launched) == list(ran)
     for fqn, (exe, params) in launched.items():
         assert exe == ran[fqn][0], fqn
