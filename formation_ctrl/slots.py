@@ -205,6 +205,8 @@ def angle_rates(p: np.ndarray, pd: np.ndarray, pdd: np.ndarray
     Raises:
         DegenerateBaselineError: if ``|p| < MIN_BASELINE``.
     """
+    if np.ndim(p) == 1:      # one vector: the same formulas in math (no per-call overhead)
+        return _angle_rates_one(*map(float, (p[0], p[1], pd[0], pd[1], pdd[0], pdd[1])))
     n2 = np.sum(p * p, axis=-1)
     if np.any(n2 < MIN_BASELINE ** 2):
         raise DegenerateBaselineError(
@@ -213,6 +215,19 @@ def angle_rates(p: np.ndarray, pd: np.ndarray, pdd: np.ndarray
     omega = c1 / n2
     omega_dot = cross2(p, pdd) / n2 - 2.0 * np.sum(p * pd, axis=-1) * c1 / n2 ** 2
     return np.arctan2(p[..., 1], p[..., 0]), omega, omega_dot
+
+
+def _angle_rates_one(px: float, py: float, pdx: float, pdy: float, pddx: float, pddy: float
+                     ) -> tuple[float, float, float]:
+    """:func:`angle_rates` of one planar vector (its components as floats)."""
+    n2 = px * px + py * py
+    if n2 < MIN_BASELINE ** 2:
+        raise DegenerateBaselineError(
+            "VL1 and VL2 coincide (|p| < 1e-6 m): the baseline frame B is undefined")
+    c1 = px * pdy - py * pdx
+    # numpy's power and arctan2 (not math's: they round differently), so both paths agree
+    omega_dot = (px * pddy - py * pddx) / n2 - 2.0 * (px * pdx + py * pdy) * c1 / np.float64(n2) ** 2
+    return float(np.arctan2(py, px)), c1 / n2, float(omega_dot)
 
 
 def virtual_leader_slot_rates_planar(r1: np.ndarray, v1: np.ndarray, a1: np.ndarray,
@@ -272,17 +287,26 @@ def virtual_leader_slot_rates(r1: np.ndarray, v1: np.ndarray, a1: np.ndarray, p:
     gam = math.atan2(p[2], h)
     cg, sg = math.cos(gam), math.sin(gam)
     b = np.asarray(offsets, float)
-    c = np.stack([cg * b[:, 0] - sg * b[:, 2], b[:, 1], sg * b[:, 0] + cg * b[:, 2]], axis=-1)
-    cgv = np.stack([-c[:, 2], np.zeros(len(c)), c[:, 0]], axis=-1)          # dc/dgamma
-    cgg = -np.stack([c[:, 0], np.zeros(len(c)), c[:, 2]], axis=-1)          # d2c/dgamma2
-    s3c = np.stack([-c[:, 1], c[:, 0], np.zeros(len(c))], axis=-1)          # S3 c
-    s3cg = np.stack([-cgv[:, 1], cgv[:, 0], np.zeros(len(c))], axis=-1)     # S3 c_g
-    s3s3c = np.stack([-c[:, 0], -c[:, 1], np.zeros(len(c))], axis=-1)       # S3^2 c
+    n = len(b)
+    c = np.empty((n, 3))
+    c[:, 0] = cg * b[:, 0] - sg * b[:, 2]
+    c[:, 1] = b[:, 1]
+    c[:, 2] = sg * b[:, 0] + cg * b[:, 2]
+    cx, cy, cz = c[:, 0], c[:, 1], c[:, 2]
+    # the columns of dc/dgamma, d2c/dgamma2, S3 c, S3 c_g and S3^2 c, signed zeros included
+    f1 = np.empty((n, 3))                              # S3 c phi' + c_g gamma'
+    f1[:, 0] = -cy * phid + -cz * gamd
+    f1[:, 1] = cx * phid + 0.0 * gamd
+    f1[:, 2] = 0.0 * phid + cx * gamd
+    f2 = np.empty((n, 3))
+    f2[:, 0] = (-cx * phid ** 2 + 2.0 * -0.0 * phid * gamd + -cx * gamd ** 2
+                + -cy * phidd + -cz * gamdd)
+    f2[:, 1] = (-cy * phid ** 2 + 2.0 * -cz * phid * gamd + -0.0 * gamd ** 2
+                + cx * phidd + 0.0 * gamdd)
+    f2[:, 2] = (0.0 * phid ** 2 + 2.0 * 0.0 * phid * gamd + -cz * gamd ** 2
+                + 0.0 * phidd + cx * gamdd)
     rz = np.array([[math.cos(phi), -math.sin(phi), 0.0], [math.sin(phi), math.cos(phi), 0.0],
                    [0.0, 0.0, 1.0]])
-    f1 = s3c * phid + cgv * gamd
-    f2 = (s3s3c * phid ** 2 + 2.0 * s3cg * phid * gamd + cgg * gamd ** 2 + s3c * phidd
-          + cgv * gamdd)
     return r1 + c @ rz.T, v1 + f1 @ rz.T, a1 + f2 @ rz.T
 
 

@@ -16,12 +16,20 @@ from sim_world.scenario import ScenarioError, load_scenario
 from sim_world.schemes.nn_leader_follower.builder import build_setup
 from sim_world.schemes.nn_leader_follower.studies import spec_row as nn_leader_follower_summary
 
+from support.monitor import assert_never_trips
+
 _RUNS: dict[str, dict] = {}
+# presets whose batched path (run_offline fast=True) equals the reference loop bit for bit over
+# the whole scenario (every array; test_fast_path_equals_reference_loop asserts it for
+# true_delta, whose reference loop it needs); precise's batched path rounds differently: its
+# reference loop, what the nodes run, is the run checked
+_FAST = {"literal", "no_nn", "engineered"}
 
 
 def run(preset: str) -> dict:
     if preset not in _RUNS:
-        _RUNS[preset] = run_offline(build_setup(load_scenario("v_shape"), preset))
+        _RUNS[preset] = run_offline(build_setup(load_scenario("v_shape"), preset),
+                                    fast=preset in _FAST)
     return _RUNS[preset]
 
 
@@ -103,6 +111,13 @@ def test_metric_functions() -> None:
 ])
 def test_v_shape_table(preset: str, key: str, expected: float) -> None:
     assert summary(preset)[key] == pytest.approx(expected, rel=0.15)
+
+
+@pytest.mark.parametrize("preset", ["precise", "literal"])
+def test_shipped_scenario_never_trips_the_health_monitor(preset: str) -> None:
+    """v_shape's default preset (precise) and the seed's literal law, which never converges,
+    run without a health-monitor trip (every shipped scenario does; the runs shared here)."""
+    assert_never_trips(run(preset), load_scenario("v_shape")["dt"])
 
 
 def test_v_shape_engineered_bounds_and_literal_never_converges() -> None:
