@@ -1,4 +1,5 @@
-"""Numpy values as plain Python data, for YAML (run info, parameter files) and JSON (reports)."""
+"""Numpy values as plain Python data, for YAML (run info, parameter files) and JSON (reports);
+the YAML loader and dumper of the package."""
 
 from __future__ import annotations
 
@@ -6,6 +7,13 @@ import math
 from typing import Any
 
 import numpy as np
+import yaml
+
+# libyaml's parser and emitter where PyYAML was built with them: the same data as
+# yaml.safe_load / safe_dump (the same resolver, constructor and representer), about ten times
+# faster (run_info, metadata.yaml, scenarios, the 96-follower run's parameter files)
+SAFE_LOADER = yaml.CSafeLoader if yaml.__with_libyaml__ else yaml.SafeLoader
+SAFE_DUMPER = yaml.CSafeDumper if yaml.__with_libyaml__ else yaml.SafeDumper
 
 
 def plain(obj: Any, finite: bool = False) -> Any:

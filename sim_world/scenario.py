@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from formation_ctrl.plain import SAFE_LOADER
 from sim_world.pose_faults import parse_faults
 from sim_world.scenario_fields import ScenarioError, field_error, finite_number, mapping  # noqa: F401
 from sim_world.schemes import get_world, simulated_scheme_names, worlds
@@ -143,7 +144,7 @@ def _check_expansion(node: yaml.Node, path: Path) -> None:
 
 # libyaml's loader (~8x faster than PyYAML's own) where PyYAML was built with it; its nodes,
 # marks and data are PyYAML's (the same resolver and constructor)
-_LIBYAML = yaml.CSafeLoader if yaml.__with_libyaml__ else None
+_LIBYAML = SAFE_LOADER if SAFE_LOADER is not yaml.SafeLoader else None
 
 
 def _nesting_within_limit(text: str, loader: type) -> bool:

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 import pytest
 import yaml
 
+from formation_ctrl.plain import SAFE_DUMPER, SAFE_LOADER
 from sim_world.cli import run as run_cli
 from sim_world.cli.launch_specs import (
     LAUNCH_ARGUMENTS,
@@ -51,14 +52,6 @@ class FakeProc:
         return 0
 
 
-# libyaml's parser and emitter when PyYAML has them (the same data as safe_load / safe_dump,
-# ~10x faster: the 96-follower scenario's parameter files are many)
-try:
-    from yaml import CSafeDumper as SAFE_DUMPER
-    from yaml import CSafeLoader as SAFE_LOADER
-except ImportError:                     # PyYAML built without libyaml
-    from yaml import SafeDumper as SAFE_DUMPER
-    from yaml import SafeLoader as SAFE_LOADER
 
 
 def load_yaml(text: str):

@@ -24,7 +24,7 @@ from formation_ctrl.bag.types import (
     STRING_TYPE,
 )
 from formation_ctrl.commands import COMMAND_TOPICS
-from formation_ctrl.plain import plain
+from formation_ctrl.plain import SAFE_LOADER, plain
 from formation_ctrl.topics import (
     CLOCK_TOPIC,
     MARKERS_TOPIC,
@@ -94,11 +94,6 @@ def dump_yaml(data: Mapping[str, Any]) -> str:
     return yaml.safe_dump(plain(dict(data)), sort_keys=False)
 
 
-# libyaml's parser with the safe constructor: the same values as ``yaml.safe_load``, about ten
-# times faster (a run_info of 6 followers is ~20 kB, read at every evaluation)
-_SAFE_LOADER = yaml.CSafeLoader if yaml.__with_libyaml__ else yaml.SafeLoader
-
-
 def load_yaml(text: str | bytes) -> Any:
     """The value of machine-written YAML text (run_info, summary, a bag's metadata.yaml), as
     ``yaml.safe_load`` gives it.
@@ -106,4 +101,4 @@ def load_yaml(text: str | bytes) -> Any:
     Raises:
         yaml.YAMLError: not valid YAML.
     """
-    return yaml.load(text, Loader=_SAFE_LOADER)
+    return yaml.load(text, Loader=SAFE_LOADER)

@@ -23,6 +23,7 @@ import yaml
 
 from formation_ctrl.bag import layout_topics
 from formation_ctrl.commands import COMMAND_TOPICS
+from formation_ctrl.plain import SAFE_DUMPER
 from formation_ctrl.topics import MARKERS_TOPIC, RUN_INFO_TOPIC, SUMMARY_TOPIC, status_topic
 from sim_world.scenario import build_setup
 from sim_world.setup import Setup
@@ -33,7 +34,8 @@ MIN_FREE_BYTES = 50 * 1024 * 1024
 
 def params_file_text(node_fqn: str, params: dict[str, Any]) -> str:
     """A ROS 2 ``--params-file`` YAML document for one node."""
-    return yaml.safe_dump({node_fqn: {"ros__parameters": dict(params)}}, sort_keys=True)
+    return yaml.dump({node_fqn: {"ros__parameters": dict(params)}}, Dumper=SAFE_DUMPER,
+                     sort_keys=True)
 
 
 class RunError(RuntimeError):
