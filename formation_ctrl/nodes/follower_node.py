@@ -134,6 +134,10 @@ class FollowerNode(Node):
         self.announce_ready = rc.declare(self, "announce_ready", True, "announce on "
                                          "/formation/ready once the link to the world works "
                                          "both ways (false on a robot: no world)")
+        self.recorded = rc.declare(self, "recorded", False, "a recorder records this run: the "
+                                   "ready announcement waits until its readers of the command "
+                                   "and status topics are matched too (volatile samples "
+                                   "published before would be missing from the bag)")
         period = rc.declare(self, "status_period", 0.0, "publish the status at most this often "
                             "(s, ROS time; 0 = every step); a fault status, and the step a "
                             "fault ends, go out at once")
@@ -290,14 +294,21 @@ class FollowerNode(Node):
         and a follower commanding into the void would learn from motion that never happens."""
         if not all(sub.get_publisher_count() >= 1 for sub in self.reference_subs + [self.own_sub]):
             return
-        if not any(e.node_name == rc.WORLD_NODE for e in
-                   self.get_subscriptions_info_by_topic(self.cmd_pub.topic_name)):
+        readers = {rc.WORLD_NODE, rc.RECORDER_NODE} if self.recorded else {rc.WORLD_NODE}
+        if not readers <= self._reader_nodes(self.cmd_pub):
             return
-        if not (rc.writers_matched(self, [self.cmd_pub], expected=1)
-                and rc.writers_matched(self, [self.status_pub])):
+        recorder = {rc.RECORDER_NODE} if self.recorded else set()
+        if not recorder <= self._reader_nodes(self.status_pub):
+            return
+        if not (rc.writers_matched(self, [self.cmd_pub], expected=len(readers))
+                and rc.writers_matched(self, [self.status_pub], expected=len(recorder))):
             return      # volatile: a reader (world, recorder) not matched yet would miss samples
         self.ready_pub.publish(String(data=self.vehicle))
         self.ready_timer.cancel()
+
+    def _reader_nodes(self, pub) -> set[str]:
+        """Names of the nodes the graph knows to read ``pub``'s topic."""
+        return {e.node_name for e in self.get_subscriptions_info_by_topic(pub.topic_name)}
 
     # --- parameters ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:

@@ -49,7 +49,7 @@ EXIT_WRITE_FAILED = 1
 
 class RecorderNode(Node):
     def __init__(self) -> None:
-        super().__init__("recorder")
+        super().__init__(rc.RECORDER_NODE)
         p = lambda *a: rc.declare(self, *a)  # noqa: E731
         bag = p("bag_path", "", "bag directory to create (must not exist)")
         entries = p("topics", [""], "topics to record, each 'topic|package/msg/Type'")

@@ -14,6 +14,7 @@ from formation_ctrl.bag.messages import fill_pose, fill_twist, pose_from_msg, tw
 from formation_ctrl.ros.loop import SERVICE_POLL, STOP_POLL, NodeLoop
 from formation_ctrl.ros.node import (
                                      MAP_FRAME,
+                                     RECORDER_NODE,
                                      WORLD_NODE,
                                      declare,
                                      declare_specs,
@@ -52,7 +53,7 @@ from formation_ctrl.topics import (
 
 __all__ = ["CLOCK_TOPIC", "CONTROL_QOS", "DATA_DEPTH", "DATA_QOS", "DEFAULT_RELIABILITY",
            "LATCHED_QOS", "MAP_FRAME", "MARKERS_TOPIC", "QOS_RELIABILITY", "READY_QOS",
-           "READY_TOPIC", "RECORDER_PROGRESS_TOPIC", "RUN_INFO_TOPIC", "SERVICE_POLL",
+           "READY_TOPIC", "RECORDER_NODE", "RECORDER_PROGRESS_TOPIC", "RUN_INFO_TOPIC", "SERVICE_POLL",
            "STOP_POLL", "SUMMARY_TOPIC", "TIME_ORIGIN_TOPIC", "WORLD_NODE", "NodeLoop",
            "control_qos", "declare", "declare_specs", "fill_pose", "fill_twist", "from_raw",
            "message_class", "neighbors_topic", "odom_topic", "pose_from_msg",

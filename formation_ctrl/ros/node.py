@@ -19,6 +19,7 @@ from formation_ctrl.stamps import split_ns, stamp_ns, time_of_ns
 
 MAP_FRAME = "map"
 WORLD_NODE = "world"          # node name of sim_world.world_node (followers check it hears them)
+RECORDER_NODE = "recorder"    # node name of formation_ctrl.nodes.recorder_node (the same, recorded)
 
 
 def writers_matched(node: Any, publishers: Iterable[Any], expected: int = 0) -> bool:

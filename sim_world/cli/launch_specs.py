@@ -176,8 +176,10 @@ def follower_params(setup: Setup, name: str, mode: str, qos: str = "reliable",
 
 def node_specs(setup: Setup, options: RunOptions) -> list[NodeSpec]:
     """Every node of a run of ``setup`` (built from ``options.scenario``), world last."""
+    recorded = {"recorded": True} if options.bag_path is not None else {}
     specs = [NodeSpec("follower", "follower", f"/{f}",
-                      follower_params(setup, f, options.mode, options.qos, options.checkpoint_dir))
+                      {**follower_params(setup, f, options.mode, options.qos,
+                                         options.checkpoint_dir), **recorded})
              for f in setup.follower_names]
     if setup.reference_source is not None:
         specs.append(NodeSpec("virtual_leaders", "virtual_leaders", "", {
