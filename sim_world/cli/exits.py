@@ -1,6 +1,6 @@
-"""The exit codes of the simulator's batch commands (``formation-mc``, ``formation-bench``), in
-one place: 0 ran, 1 a scheme's world builder failed (its bug, named), 2 bad input or an
-unusable cluster (one line ``PROG: error: ...``), 130 Ctrl-C."""
+"""The exit codes of the simulator's commands (``formation-mc``, ``formation-bench``,
+``formation-replay --rerun``) in one place: 0 ran, 1 a scheme's world builder failed (its bug,
+named), 2 bad input or an unusable cluster (one line ``PROG: error: ...``), 130 Ctrl-C."""
 
 from __future__ import annotations
 

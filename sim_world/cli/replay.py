@@ -18,8 +18,8 @@ import yaml
 
 from formation_ctrl.cli import replay as plain_replay
 from formation_ctrl.evaluation import EvaluationError, jsonable
+from sim_world.cli.exits import CommandError, run_command
 from sim_world.rerun import format_rerun, rerun
-from sim_world.scenario import WorldBuilderError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,18 +52,13 @@ def _rerun_main(args: argparse.Namespace) -> int:
     for item in args.set:
         name, sep, value = item.partition("=")
         if not sep:
-            print(f"formation-replay: error: --set {item!r}: expected NAME=VALUE", file=sys.stderr)
-            return 2
+            raise CommandError(f"--set {item!r}: expected NAME=VALUE")
         overrides[name.strip()] = yaml.safe_load(value)
     try:
         result = rerun(args.bag, preset=args.preset, overrides=overrides,
                        closed_loop=not args.open_loop)
-    except WorldBuilderError as err:
-        print(f"formation-replay: {err}", file=sys.stderr)
-        return 1
     except EvaluationError as err:
-        print(f"formation-replay: error: {err}", file=sys.stderr)
-        return 2
+        raise CommandError(str(err)) from None
     print(format_rerun(result))
     if args.json:
         data = {k: v for k, v in result.items() if k != "commands"}
@@ -75,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0 ok, 1 rerun differs, 2 error)."""
     args = build_parser().parse_args(argv)
     if args.rerun:
-        return _rerun_main(args)
+        return run_command("formation-replay", lambda: _rerun_main(args))
     return plain_replay.replay(args)
 
 
