@@ -189,17 +189,23 @@ def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
             "limits.yaw_rate": cls.follower_max_yaw_rate()}
 
 
+def class_spacing(offsets: Sequence[Sequence[float]]) -> float:
+    """The spacing (m) :func:`class_parameters` scales to, of body-frame slots ``offsets``
+    [[x, y], ...] (m): the smallest distance behind the leader, |x| (|[x, y]| for a slot
+    abreast, x = 0)."""
+    return min(abs(x) if abs(x) > 1e-3 else math.hypot(x, y) for x, y, *_ in offsets)
+
+
 def robot_params(vehicle: str, vehicle_class: Any, offset: Sequence[float],
                  slot_kind: str) -> dict[str, Any]:
     """Parameters of follower ``vehicle`` alone behind the leader on a robot: its slot
     ``offset`` [x, y] (m, leader frame; or on the leader's path, ``slot_kind`` path), gains and
-    limits scaled to the class and the slot's distance behind the leader, |x| (|offset| for a
-    slot abreast; :func:`class_parameters`, as a simulated formation of the class gets them),
-    path points 7 pose-noise sigmas apart, the control step of its fastest pose rate."""
+    limits scaled to the class and the slot's distance behind the leader (:func:`class_spacing`,
+    :func:`class_parameters`, as a simulated formation of the class gets them), path points 7
+    pose-noise sigmas apart, the control step of its fastest pose rate."""
     check_slot_kind(slot_kind, SLOT_KINDS, CONTROLLER_NAME)
     x, y = (float(v) for v in offset)
-    spacing = abs(x) if abs(x) > 1e-3 else math.hypot(x, y)
-    return {**class_parameters(vehicle_class, spacing), "vehicle": vehicle,
+    return {**class_parameters(vehicle_class, class_spacing([(x, y)])), "vehicle": vehicle,
             "graph.references": f"leader,{vehicle}", "graph.neighbors": "",
             "graph.offsets": [x, y], "spec.offset": [x, y, 0.0], "slot.kind": slot_kind,
             "slot.path_step": max(MIN_STEP, 7.0 * vehicle_class.pose_noise_position),

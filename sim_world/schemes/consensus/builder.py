@@ -39,6 +39,7 @@ from formation_ctrl.schemes.consensus import SCHEME
 from formation_ctrl.schemes.consensus.controller import (
     PARAMETERS,
     class_parameters,
+    class_spacing,
     controller_from_params,
     resolve_params,
 )
@@ -131,8 +132,7 @@ def build_setup(scenario: dict[str, Any], preset: str | None = None) -> Setup:
     overrides = _overrides(scenario, preset)
     cls = scenario_class(scenario)
     if cls is not None:
-        spacing = float(np.min(np.abs(offsets[:, 0])))
-        overrides = {**class_parameters(cls, spacing), **overrides}
+        overrides = {**class_parameters(cls, class_spacing(offsets.tolist())), **overrides}
     leader0 = traj.sample(t_start)[0]
     init = np.array([_initial_state(leader0, f.get("initial", {}), f"followers.{i}.initial")
                      for i, f in enumerate(scenario["followers"])])

@@ -38,13 +38,13 @@ from formation_ctrl.runtime.limits import class_runtime_params
 from formation_ctrl.schemes.nn_leader_follower import SCHEME
 from formation_ctrl.schemes.nn_leader_follower.controller import (
     PARAM_NAMES,
-    PARAMETERS,
     PRESETS,
     class_parameters,
     controller_from_params,
     resolve_params,
 )
 from formation_ctrl.schemes.nn_leader_follower.geometry import v_shape_specs
+from formation_ctrl.schemes.nn_leader_follower.params import SPECS
 from sim_world.class_scenarios import scenario_class
 from sim_world.recorded_leader import world_leader
 from sim_world.scenario_fields import field_error as _err
@@ -81,9 +81,6 @@ def _follower_specs(scenario: Mapping[str, Any], followers: list) -> list[tuple[
         elif i >= len(out):
             raise _err(f"followers.{i}.spec", "missing (formation type explicit)")
     return out
-
-
-SPECS = {p.name: p for p in PARAMETERS}
 
 
 def slot_offsets(specs: list[tuple[float, float]]) -> np.ndarray:
