@@ -150,14 +150,32 @@ def test_replay_stops_cleanly_on_ctrl_c(small_bag):
     try:
         assert listener.done.wait(timeout=30)
         proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGINT)        # an impatient second Ctrl-C is ignored
         code = proc.wait(timeout=10)
+        err = proc.stderr.read()
+        assert code == 0, err
+        assert "Traceback" not in err
+        assert "interrupted after" in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+
+
+def test_replay_stops_on_sigterm_while_waiting_for_subscribers(small_bag):
+    """Nobody listens: the replay waits for subscribers; SIGTERM ends the wait at once, cleanly."""
+    proc = _replay(_domain(), str(small_bag), "--topics", "/leader/pose",
+                   "--wait-for-subscribers", "60")
+    try:
+        assert proc.stdout.readline().startswith("waiting up to 60 s")
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=20)
         err = proc.stderr.read()
         assert code == 0, err
         assert "Traceback" not in err
     finally:
         if proc.poll() is None:
             proc.kill()
-        listener.close()
 
 
 def test_rerun_cli_reports_identical(tmp_path):

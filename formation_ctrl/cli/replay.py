@@ -193,40 +193,45 @@ def replay(args: argparse.Namespace) -> int:
     from formation_ctrl import rosenv
     rosenv.apply_defaults()
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=None)
-    node = None
-    replayer = None
-    try:
-        node = rclpy.create_node("formation_replay")
-        replayer = Replayer(node, plan, types, rate=args.rate, loop=args.loop,
+    from formation_ctrl import shutdown
+    from formation_ctrl.ros import node as rc
+
+    def build(nodes: list) -> None:
+        nodes.append(rclpy.create_node("formation_replay"))
+
+    def body(nodes: list) -> int:
+        replayer = Replayer(nodes[0], plan, types, rate=args.rate, loop=args.loop,
                             log=lambda s: print(s, file=sys.stderr), clock=not args.no_clock)
-        if args.wait_for_subscribers > 0:
-            replayer.wait_for_subscribers(args.wait_for_subscribers,
-                                          lambda dt: rclpy.spin_once(node, timeout_sec=dt))
-        span = (plan[-1][0] - plan[0][0]) * 1e-9
-        print(f"replaying {len(plan)} messages on {len(replayer.pubs)} topics, {span:.2f} s "
-              f"of log time at rate {args.rate:g}{' (looping)' if args.loop else ''}", flush=True)
-        replayer.run()
-        replayer.wait_for_delivery(5.0)
-        print(f"published {replayer.published} messages")
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if replayer is not None:
-            replayer.stop()
-        print("interrupted", file=sys.stderr)
-    except Exception:
-        # Ctrl-C shuts the context down (rclpy's handler) a moment before KeyboardInterrupt is
-        # raised; a publish in between fails with "context invalid". That is the interrupt too.
-        if rclpy.ok():
+
+        def idle(dt: float) -> None:
+            if shutdown.requested():
+                replayer.stop()
+            else:
+                time.sleep(dt)   # discovery runs in DDS's threads: nothing to spin
+
+        try:
+            if args.wait_for_subscribers > 0:
+                print(f"waiting up to {args.wait_for_subscribers:g} s for a subscriber on every "
+                      "topic", flush=True)
+                with shutdown.polled():     # not inside rclpy: a stop ends the wait
+                    replayer.wait_for_subscribers(args.wait_for_subscribers, idle)
+            span = (plan[-1][0] - plan[0][0]) * 1e-9
+            print(f"replaying {len(plan)} messages on {len(replayer.pubs)} topics, {span:.2f} s "
+                  f"of log time at rate {args.rate:g}{' (looping)' if args.loop else ''}",
+                  flush=True)
+            replayer.run()
+            replayer.wait_for_delivery(5.0)
+        except KeyboardInterrupt:
+            print(f"interrupted after {replayer.published} messages", file=sys.stderr)
             raise
-        print("interrupted", file=sys.stderr)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+        print(f"published {replayer.published} messages")
+        return 0
+
+    # Ctrl-C / SIGTERM through the project's one stop path (run_nodes: rclpy's own handlers,
+    # which invalidate the context under a publish in flight, are not installed): the replay
+    # stops between two messages, the node is destroyed, exit 0 as `ros2 bag play` does.
+    return rc.run_nodes([sys.argv[0]], "formation-replay", build, body, interrupted=0)
 
 
 if __name__ == "__main__":
