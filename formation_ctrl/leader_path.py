@@ -5,8 +5,15 @@ path), shared by the controllers that follow on the path and by the evaluation.
 :class:`LeaderPath` is fed the leader's planar poses in time order and keeps its path as a
 polyline with arc length ``S`` (m). The arc length is fixed at an anchor, the leader's position
 when it last moved ``min_step`` from the previous anchor or turned by 45 deg; the newest pose is
-the path's tip, at ``S_tip = S_anchor + |p - anchor|`` in forward gear (the step along the
-leader's heading) and ``S_anchor - |p - anchor|`` in reverse. A forward anchor is a path point;
+the path's tip, at ``S_tip = S_anchor + (p - anchor) . h``: the step along h, the leader's
+heading at the anchor (as long as it is within NEAR_ANCHOR x ``min_step`` of the anchor, 1.9
+sigma of the noise the default step is made for, h follows its heading: it turns there; a
+turn in place that close moves the tip by at most twice that), negative in reverse. A leader
+standing at its anchor so jitters its tip by the noise along h (the distance, never negative,
+with its sign following the noisy heading, swings it over 14 cm for 2 cm noise); one turning
+in place away from the anchor keeps it; on a curve the projection misses ``1 - cos`` of the
+turn over one step (0.03 % for 0.15 m on a 2 m radius).
+A forward anchor is a path point;
 in reverse the path is taken back (points beyond the tip are dropped). So pose noise on a
 standing leader moves nothing (a step of ``min_step``, 7 sigma of the noise, does not occur), a
 robot turning in place stays at its arc length, and one that turned around drives a new path
@@ -34,10 +41,32 @@ import math
 
 import numpy as np
 
+from formation_ctrl.params import ParamSpec
+
 MIN_STEP = 0.15          # m, default spacing of path points (7 sigma of 2 cm pose noise)
 SMOOTHING = 0.5          # m, default half length of the chord that gives the path direction
+NEAR_ANCHOR = 0.25       # of min_step: within, the heading of the anchor turns with the leader
+BACK_CHORD = 1.0         # m, arc length whose chord gives the direction behind the path
 TURN_ANCHOR = math.pi / 4   # rad: a turn of the leader by this fixes the arc length where it is
 _TINY = 1e-9
+SLOT_KINDS = ("rigid", "path")
+
+# The slot-kind parameters of every scheme that offers path slots (one definition).
+SLOT_PARAMETERS = (
+    ParamSpec("slot.kind", "rigid", "slot of the offsets: rigid (leader body frame) or path "
+              "(-x behind the leader along its travelled path, y left of it)",
+              choices=SLOT_KINDS),
+    ParamSpec("slot.path_step", MIN_STEP, "path slots: spacing of the leader's path points (m; "
+              "above the pose noise, about 7 sigma)", 1e-3, 100.0),
+    ParamSpec("slot.path_smoothing", SMOOTHING, "path slots: half length of the chord giving "
+              "the path's direction (m; rounds a corner over twice this)", 0.0, 1000.0),
+)
+
+
+def path_step(pose_noise: float) -> float:
+    """Spacing (m) of the path points for a leader with ``pose_noise`` (m, sigma per axis):
+    7 sigma, at least :data:`MIN_STEP`, so the noise of a standing leader adds no point."""
+    return max(MIN_STEP, 7.0 * float(pose_noise))
 
 
 class LeaderPath:
@@ -86,8 +115,12 @@ class LeaderPath:
             return
         d = p - self.anchor
         dist = float(math.hypot(d[0], d[1]))
-        gear = 1.0 if float(d[0] * math.cos(psi) + d[1] * math.sin(psi)) >= 0.0 else -1.0
-        self.s_tip = self.anchor_s + gear * dist
+        if dist < NEAR_ANCHOR * self.min_step:     # still at the anchor: it turns with it
+            self.anchor_heading = psi
+        h = self.anchor_heading
+        along = float(d[0] * math.cos(h) + d[1] * math.sin(h))
+        gear = 1.0 if along >= 0.0 else -1.0
+        self.s_tip = self.anchor_s + along
         turned = abs(math.remainder(psi - self.anchor_heading, 2 * math.pi)) > TURN_ANCHOR
         if dist < self.min_step and not turned:
             return
@@ -109,16 +142,25 @@ class LeaderPath:
         return (np.append(self.s[behind], self.s_tip),
                 np.vstack([self.points[behind].reshape(-1, 2), self.tip[None, :]]))
 
-    def _back_direction(self, pts: np.ndarray) -> np.ndarray:
-        """Direction of the path's oldest segment between two anchored points (at least
-        ``min_step`` long); the leader's first heading before there are two (a segment to the
-        tip alone would turn with the pose noise)."""
-        if len(pts) >= 3 or (len(pts) == 2 and len(self.s) >= 2 and self.s[1] < self.s_tip):
-            d = pts[1] - pts[0]
-            n = math.hypot(d[0], d[1])
-            if n > _TINY:
-                return d / n
-        return self.start_direction
+    def _back_direction(self) -> np.ndarray:
+        """Direction of the path behind its oldest point: the chord of its anchored points
+        over the first BACK_CHORD of arc length, blended with the leader's first heading by
+        the chord's length over BACK_CHORD (a short chord, or a segment of ``min_step``,
+        turns with the pose noise: 0.19 rad for 2 cm over 0.15 m); the first heading alone
+        before there are two anchored points (a segment to the tip alone would turn with
+        the noise)."""
+        s, pts = self.s, self.points      # anchored points only (the tip jitters about them)
+        if len(s) < 2:
+            return self.start_direction
+        end = min(float(s[-1]), float(s[0]) + BACK_CHORD)
+        far = np.array([np.interp(end, s, pts[:, 0]), np.interp(end, s, pts[:, 1])])
+        d = far - pts[0]
+        n = math.hypot(d[0], d[1])
+        if n <= _TINY:
+            return self.start_direction
+        w = min(1.0, n / BACK_CHORD)
+        b = w * d / n + (1.0 - w) * self.start_direction
+        return b / max(math.hypot(b[0], b[1]), _TINY)
 
     def at(self, sigma: np.ndarray) -> np.ndarray:
         """Points ``(k, 2)`` of the path at arc lengths ``sigma`` ``(k,)`` (m): interpolated on
@@ -132,7 +174,7 @@ class LeaderPath:
         out[:, 1] = np.interp(sigma, s, pts[:, 1])
         before = sigma < s[0]
         if before.any():
-            out[before] = pts[0] + (sigma[before] - s[0])[:, None] * self._back_direction(pts)
+            out[before] = pts[0] + (sigma[before] - s[0])[:, None] * self._back_direction()
         ahead = sigma > s[-1]
         if ahead.any():
             h = np.array([math.cos(self.heading), math.sin(self.heading)])

@@ -16,6 +16,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from formation_ctrl.vehicle_class import load_vehicle_class
 from sim_world.leader_recordings import REGIMES, RecordingSpecError, make_recording, write_recording
@@ -26,9 +27,15 @@ from sim_world.scenario import build_setup, load_scenario
 SCENARIOS = ("v_shape_diff_drive", "consensus_line_diff_drive", "v_shape_car", "line_boat")
 
 
-def measure(scenario: str, regime: str, folder: Path) -> dict | None:
-    """The figures of one scenario behind one regime of its class (None: the class cannot)."""
+def measure(scenario: str, regime: str, folder: Path, overrides: dict | None = None
+            ) -> dict | None:
+    """The figures of one scenario behind one regime of its class (None: the class cannot);
+    ``overrides``: controller parameters over the scenario's."""
     sc = load_scenario(scenario)
+    if overrides:
+        ctrl = dict(sc.get("controller") or {})
+        ctrl["overrides"] = {**(ctrl.get("overrides") or {}), **overrides}
+        sc = {**sc, "controller": ctrl}
     cls = load_vehicle_class(sc["vehicle_class"])
     try:
         rec = make_recording(cls, regime, seed=1)
@@ -57,14 +64,23 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--regimes", default=",".join(r for r in REGIMES if r != "drive"))
     parser.add_argument("--scenarios", default=",".join(SCENARIOS))
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=YAML",
+                        help="a controller parameter over the scenarios' (repeatable), e.g. "
+                             "--set slot.kind=path")
     args = parser.parse_args(argv)
+    overrides = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set {item!r}: expected NAME=VALUE")
+        overrides[name] = yaml.safe_load(value)
     print("| scenario | regime | p95 moving (m) | min pair (m) | farthest from leader (m) | "
           "trips | exit |")
     print("|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for scenario in args.scenarios.split(","):
             for regime in args.regimes.split(","):
-                m = measure(scenario, regime, Path(tmp))
+                m = measure(scenario, regime, Path(tmp), overrides)
                 if m is None:
                     continue
                 print(f"| {scenario} | {regime} | {m['p95']:.3f} | {m['min_pair']:.3f} | "

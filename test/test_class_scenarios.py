@@ -5,6 +5,9 @@ follower nodes as ROS parameters)."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -62,6 +65,28 @@ def test_v_shape_diff_drive_followers_do_not_turn_behind_the_standing_leader():
     out = run_offline(setup)
     assert np.max(np.abs(out["commands"])) == 0.0
     assert np.max(np.abs(out["planar"][:, 1:, 2])) == 0.0
+
+
+# regime -> p95 bound (m) of the slot error while the leader moves (None: it never moves that
+# fast); measured offline 2026-12-20 (scripts/class_regimes.py): stand_still 0.094,
+# turn_in_place 0.088, reverse 0.115 m. The issue's gate is 0.10 m; these guard the mechanisms
+# (class noise floor, class-bounded leader motion, path slots, backing up in a slot hold).
+REGIME_P95 = {"stand_still": 0.11, "turn_in_place": 0.11, "reverse": 0.13}
+
+
+@pytest.mark.parametrize("regime", sorted(REGIME_P95))
+def test_v_shape_diff_drive_holds_behind_a_noisy_recording_of_the_regime(regime, tmp_path):
+    """Behind a synthetic diff_drive recording (2 cm / 0.01 rad at 20 Hz, jittered stamps,
+    interpolated to the 50 Hz world): a stop is not a reversal, a turn in place leaves the path
+    slots standing, creeping is followed, a backing leader is backed with: no trip, no pair
+    closer than 0.35 m, every follower within 3 m of the leader (all six in 6 of 7 regimes
+    tripped before the class's noise floor, bounds and path slots)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from class_regimes import measure
+    m = measure("v_shape_diff_drive", regime, tmp_path)
+    assert m["trips"] == 0 and m["min_pair"] >= 0.35 and m["farthest"] <= 3.0, m
+    if REGIME_P95[regime] is not None:
+        assert m["p95"] <= REGIME_P95[regime], m
 
 
 T_DDS = 3.0

@@ -172,3 +172,38 @@ def test_the_evaluation_places_path_slots_from_the_rows_alone():
     poses[:, :2] = slots + 0.1 * np.stack([-np.sin(leader[:, 2]), np.cos(leader[:, 2])], -1)
     g = formation_geometry(np.full(n, PATH_OFFSET), spec, refs, poses)
     assert np.abs(g["e_lat"][:150] + 0.1).max() < 1e-9      # straight part: -0.1 m across
+
+
+def test_a_leader_standing_on_its_anchor_jitters_its_tip_by_the_noise_only():
+    """1.95 m east (13 path steps of 0.15 m: it stops on its anchor), then 20 s standing with
+    2 cm / 0.01 rad noise: the tip's arc
+    length moves with the noise along the heading (sigma 2 cm), not with the distance from the
+    anchor, whose sign would follow the noisy heading (2.8 cm, a spread of 14 cm)."""
+    rng = np.random.default_rng(5)
+    leader = drive([(3.9, 0.5, 0.0), (20.0, 0.0, 0.0)])
+    noisy = leader + rng.normal(0.0, [0.02, 0.02, 0.01], leader.shape)
+    path = LeaderPath()
+    tips = []
+    for pose in noisy:
+        path.update(pose)
+        tips.append(path.s_tip)
+    standing = np.array(tips[round(4.0 / DT):])
+    assert standing.std() < 0.023                  # the distance's sign: sigma sqrt(2)
+    assert abs(standing[:250].mean() - standing[-250:].mean()) < 0.01      # no drift
+
+
+def test_a_creeping_leader_keeps_its_slot_direction_before_the_path_is_long():
+    """Creeping 0.4 m at 0.02 m/s with 2 cm noise: the slot 1.5 m behind lies before the path's
+    start, along the blend of the first heading and the anchored chord (not the direction of
+    one 0.15 m segment, which turns by 0.19 rad with the noise): within 0.06 rad of east."""
+    rng = np.random.default_rng(2)
+    leader = drive([(20.0, 0.02, 0.0)])
+    noisy = leader + rng.normal(0.0, [0.02, 0.02, 0.01], leader.shape)
+    noisy[0] = leader[0]
+    path = LeaderPath()
+    worst = 0.0
+    for pose in noisy:
+        path.update(pose)
+        _, tangent = path.slots(np.array([[-1.5, 0.5]]))
+        worst = max(worst, abs(math.atan2(tangent[0, 1], tangent[0, 0])))
+    assert worst < 0.06

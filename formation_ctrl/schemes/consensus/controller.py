@@ -72,7 +72,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from formation_ctrl.geometry import wrap
-from formation_ctrl.leader_path import MIN_STEP, SMOOTHING, LeaderPath
+from formation_ctrl.leader_path import SLOT_KINDS, SLOT_PARAMETERS, LeaderPath, path_step
 from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, check_update, validate_params
 from formation_ctrl.pose import planar
 from formation_ctrl.schemes.contract import ControllerBase, check_slot_kind
@@ -81,7 +81,6 @@ from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
 
 CONTROLLER_NAME = "consensus"
 
-SLOT_KINDS = ("rigid", "path")
 PARAMETERS: list[ParamSpec] = [
     ParamSpec("vehicle", "f1", "name of the controlled vehicle (its row in graph.references)"),
     ParamSpec("dt", 0.02, "control step (s), equals the scenario time step", 1e-4, 1.0),
@@ -102,13 +101,7 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("feedforward", True, "add the estimated velocity of the own projected slot", runtime=True),
     ParamSpec("feedforward.time_constant", 0.1, "first-order filter of the leader velocity "
               "estimate (s; 0 = raw backward difference)", 0.0, 100.0, runtime=True),
-    ParamSpec("slot.kind", "rigid", "slot of the offsets: rigid (leader body frame) or path "
-              "(-x behind the leader along its travelled path, y left of it)",
-              choices=SLOT_KINDS),
-    ParamSpec("slot.path_step", MIN_STEP, "path slots: spacing of the leader's path points (m; "
-              "above the pose noise, about 7 sigma)", 1e-3, 100.0),
-    ParamSpec("slot.path_smoothing", SMOOTHING, "path slots: half length of the chord giving "
-              "the path's direction (m; rounds a corner over twice this)", 0.0, 1000.0),
+    *SLOT_PARAMETERS,
     ParamSpec("limits.speed", 2.0, "speed limit |v| (m/s)", 1e-3, MAX_VEHICLE_SPEED, runtime=True),
     ParamSpec("limits.yaw_rate", 2.0, "yaw-rate limit |omega| (rad/s)", 1e-3, 1e3, runtime=True),
 ]
@@ -208,7 +201,7 @@ def robot_params(vehicle: str, vehicle_class: Any, offset: Sequence[float],
     return {**class_parameters(vehicle_class, class_spacing([(x, y)])), "vehicle": vehicle,
             "graph.references": f"leader,{vehicle}", "graph.neighbors": "",
             "graph.offsets": [x, y], "spec.offset": [x, y, 0.0], "slot.kind": slot_kind,
-            "slot.path_step": max(MIN_STEP, 7.0 * vehicle_class.pose_noise_position),
+            "slot.path_step": path_step(vehicle_class.pose_noise_position),
             "dt": 1.0 / vehicle_class.pose_rate[1]}
 
 

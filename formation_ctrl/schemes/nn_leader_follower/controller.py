@@ -73,6 +73,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from formation_ctrl.leader_path import SLOT_KINDS, path_step
 from formation_ctrl.params import ParameterError
 from formation_ctrl.pose import planar
 from formation_ctrl.schemes.contract import BatchControllerBase, ControllerBase, check_slot_kind
@@ -90,12 +91,31 @@ from formation_ctrl.schemes.nn_leader_follower.params import (  # noqa: F401 (re
     class_parameters,
     resolve_params,
 )
-from formation_ctrl.slots import DISTANCE_BEARING
+from formation_ctrl.slots import DISTANCE_BEARING, PATH_OFFSET
 
 
-def _spec_dict(reference: str, distance: float, bearing: float) -> dict[str, Any]:
-    return {"kind": DISTANCE_BEARING, "reference": reference, "distance": float(distance),
-            "bearing": float(bearing), "elevation": 0.0, "offset": [0.0, 0.0, 0.0]}
+def _specs(c: NNAdaptiveBatch) -> dict[str, tuple[int, np.ndarray, np.ndarray]]:
+    """The commanded, desired and measured specifications of every row after the last step:
+    name -> (kind, ``(B, 2)`` [d (m), phi (rad)], ``(B, 3)`` offset (m)). Rigid slots:
+    DISTANCE_BEARING f_c, f_d, f; path slots: PATH_OFFSET, the offsets in the path's axes at
+    the slot (:meth:`NNAdaptiveBatch.path_spec_offsets`; d, phi those of the offset)."""
+    if c.paths is None:
+        zero = np.zeros((c.batch, 3))
+        return {"commanded": (DISTANCE_BEARING, c.f_c, zero),
+                "desired": (DISTANCE_BEARING, c.f_d, zero),
+                "measured": (DISTANCE_BEARING, c.f, zero)}
+    out = {}
+    for name, o in zip(("commanded", "desired", "measured"), c.path_spec_offsets()):
+        polar = np.column_stack([np.hypot(o[:, 0], o[:, 1]), np.arctan2(-o[:, 1], -o[:, 0])])
+        out[name] = (PATH_OFFSET, polar, np.column_stack([o, np.zeros(c.batch)]))
+    return out
+
+
+def _spec_dict(reference: str, kind: int, polar: np.ndarray, offset: np.ndarray
+               ) -> dict[str, Any]:
+    return {"kind": kind, "reference": reference, "distance": float(polar[0]),
+            "bearing": float(polar[1]), "elevation": 0.0,
+            "offset": [float(v) for v in offset]}
 
 
 class NNAdaptiveController(ControllerBase):
@@ -169,13 +189,12 @@ def status_row(c: NNAdaptiveBatch, i: int, vehicle: str) -> dict[str, Any]:
     """FollowerStatus fields of row ``i`` of a batch after its last step."""
     p = c.params
     ref = p["spec.reference"]
-    f, fd, fc = c.f[i], c.f_d[i], c.f_c[i]
+    specs = {name: _spec_dict(ref, kind, polar[i], offset[i])
+             for name, (kind, polar, offset) in _specs(c).items()}
     return {
         "vehicle": vehicle,
         "controller": "nn_adaptive/" + p["preset"],
-        "commanded": _spec_dict(ref, fc[0], fc[1]),
-        "desired": _spec_dict(ref, fd[0], fd[1]),
-        "measured": _spec_dict(ref, f[0], f[1]),
+        **specs,
         "formation_error": c.e[i].tolist(),
         "position_error": float(c.position_error[i]),
         "leader_term_estimate": c.delta_hat[i].tolist(),
@@ -203,14 +222,16 @@ ROBOT_PRESET = {"preset": "precise", "nn.F": 0.0, "nn.G": 0.0}
 def robot_params(vehicle: str, vehicle_class: Any, offset: Sequence[float],
                  slot_kind: str) -> dict[str, Any]:
     """Parameters of follower ``vehicle`` behind the leader on a robot: the distance-bearing
-    specification of the slot ``offset`` [x, y] (m, leader frame, a rigid slot), the class
+    specification of the slot ``offset`` [x, y] (m, leader frame; on the leader's travelled
+    path for ``slot_kind`` path, points 7 sigma of the class's pose noise apart), the class
     scenarios' preset (:data:`ROBOT_PRESET`) and gains scaled to the class and the slot's
     distance (:func:`class_parameters`, as a simulated formation of the class gets them), the
     control step of its fastest pose rate."""
-    check_slot_kind(slot_kind, ("rigid",), "nn_leader_follower")
+    check_slot_kind(slot_kind, SLOT_KINDS, "nn_leader_follower")
     x, y = (float(v) for v in offset)
     distance = math.hypot(x, y)
     return {**ROBOT_PRESET, **class_parameters(vehicle_class, distance), "vehicle": vehicle,
+            "slot.kind": slot_kind, "slot.path_step": path_step(vehicle_class.pose_noise_position),
             "spec.reference": "leader", "spec.distance": distance,
             "spec.bearing": math.atan2(-y, -x), "limits.speed_min": 0.0,
             "dt": 1.0 / vehicle_class.pose_rate[1]}
@@ -278,12 +299,12 @@ class NNAdaptivePoseBatch(BatchControllerBase):
         c = self.core
         n = c.batch
         out: dict[str, np.ndarray] = {}
-        for name, f in (("commanded", c.f_c), ("desired", c.f_d), ("measured", c.f)):
-            out[f"status.{name}.kind"] = np.full(n, DISTANCE_BEARING)
+        for name, (kind, f, offset) in _specs(c).items():
+            out[f"status.{name}.kind"] = np.full(n, kind)
             out[f"status.{name}.distance"] = f[:, 0].copy()
             out[f"status.{name}.bearing"] = f[:, 1].copy()
             out[f"status.{name}.elevation"] = np.zeros(n)
-            out[f"status.{name}.offset"] = np.zeros((n, 3))
+            out[f"status.{name}.offset"] = offset.copy()
         true = c.delta_hat.copy() if c.law == "true_delta" else np.full((n, 2), np.nan)
         out.update({
             "status.formation_error": c.e.copy(), "status.position_error": c.position_error,

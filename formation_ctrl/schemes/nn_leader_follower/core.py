@@ -13,6 +13,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from formation_ctrl.geometry import wrap
+from formation_ctrl.leader_path import LeaderPath
 from formation_ctrl.params import check_update
 from formation_ctrl.schemes.nn_leader_follower.params import PARAMETERS, resolve_params
 from formation_ctrl.schemes.nn_leader_follower.precise import PrecisionLayer
@@ -71,10 +72,15 @@ class NNAdaptiveBatch:
         self.params = p
         if specs is None:
             specs = np.tile([p["spec.distance"], p["spec.bearing"]], (batch, 1))
-        self.f_c = np.array(specs, dtype=float).reshape(-1, 2)
-        b = len(self.f_c)
+        specs = np.array(specs, dtype=float).reshape(-1, 2)
+        b = len(specs)
         self.batch = b
         self.precision: PrecisionLayer | None = None     # set below (feedforward.leader)
+        self.paths = ([LeaderPath(p["slot.path_step"]) for _ in range(b)]
+                      if p["slot.kind"] == "path" else None)
+        self.slot_xy = np.full((b, 2), np.nan)      # path slots: slot (m, map), last step
+        self.slot_tangent = np.full((b, 2), np.nan)  # and the path's direction there
+        self._set_specs(specs)
         self._load(p)
         n2 = p["nn.hidden"]
         self.V = np.zeros((b, N_IN, n2))
@@ -106,6 +112,8 @@ class NNAdaptiveBatch:
         self.r = np.zeros(b)
         self._poses: tuple[np.ndarray, np.ndarray] | None = None
         self.precision = PrecisionLayer(b, p) if p["feedforward.leader"] else None
+        if self.precision is not None and self.paths is not None:
+            self.precision.lever = self.f_c[:, 0].copy()
         self.u_sat = self.r_sat = self.d_clamped = self.flip = np.zeros(b, dtype=bool)
 
     def _load(self, p: Mapping[str, Any]) -> None:
@@ -125,6 +133,7 @@ class NNAdaptiveBatch:
         self.u_min, self.u_max = p["limits.speed_min"], p["limits.speed_max"]
         self.r_max, self.d_min = p["limits.yaw_rate_max"], p["limits.distance_min"]
         self.u_hold = p["limits.speed_hold"]
+        self.u_back = p["limits.reverse_speed"]
         if self.precision is not None:
             self.precision.load(p)
 
@@ -141,12 +150,12 @@ class NNAdaptiveBatch:
         check_update(PARAMETERS, self.params, changed)
         new = resolve_params({**self.params, **dict(changed)})
         if "spec.distance" in changed or "spec.bearing" in changed:
-            f_c = self.f_c.copy()
+            f_c = self.spec.copy()
             if "spec.distance" in changed:
                 f_c[:, 0] = new["spec.distance"]
             if "spec.bearing" in changed:
                 f_c[:, 1] = new["spec.bearing"]
-            self.f_c = f_c
+            self._set_specs(f_c)
         self.params = new
         self._load(new)
 
@@ -163,6 +172,8 @@ class NNAdaptiveBatch:
         Returns:
             ``(u, r)``, each ``(B,)``: surge (m/s) and yaw rate (rad/s) to hold over [t, t+dt].
         """
+        if self.paths is not None:
+            leader = self._path_leaders(leader)
         measured_leader = leader
         if self.precision is not None:
             leader = self.precision.observe(t, leader)
@@ -264,7 +275,8 @@ class NNAdaptiveBatch:
                 leader, own, d, gamma, e, fdd, k_n, dhat)
             c1 = cbar[:, 0]
         r = np.minimum(np.maximum(r_raw, -self.r_max), self.r_max)
-        u = np.minimum(np.maximum(u_raw, self.u_min), self.u_max)
+        u_min = self.u_min if self.u_back == 0.0 else np.where(hold, -self.u_back, self.u_min)
+        u = np.minimum(np.maximum(u_raw, u_min), self.u_max)
         u_sat = u != u_raw
         r_sat = r != r_raw
         # tuning laws [5.19] / [5.33]-[5.34], one explicit Euler step (held after a gap)
@@ -311,6 +323,67 @@ class NNAdaptiveBatch:
         self.steps_flip = self.steps_flip + self.flip
         self._poses = (measured_leader, own)
         return u, r
+
+    def _set_specs(self, specs: np.ndarray) -> None:
+        """The commanded specifications ``(B, 2)`` [d (m), phi (rad)] (:attr:`spec`). Rigid
+        slots: f_c = spec. Path slots (``slot.kind`` path): the body offset of the spec,
+        ``[x, y] = -d [cos phi, sin phi]``, is placed on the leader's travelled path
+        (:mod:`formation_ctrl.leader_path`), and the law tracks ``f_c = [l, 0]`` behind a
+        virtual leader l (``slot.path_lead``, default d) ahead of that slot along the path's
+        direction there (:meth:`_path_leaders`): its slot is the path slot. The virtual
+        leader swings across the path at l times the path's turn rate where the slot passes a
+        corner: a short lead (half the spacing) swings it less (a robot that turned in place
+        leaves a corner rounded over only 2 ``slot.path_smoothing``)."""
+        self.spec = specs
+        if self.paths is None:
+            self.f_c = specs
+            return
+        d, phi = specs[:, 0], specs[:, 1]
+        self.path_offsets = np.column_stack([-d * np.cos(phi), -d * np.sin(phi)])
+        lead = np.full_like(d, self.params["slot.path_lead"]) if self.params["slot.path_lead"] \
+            else d
+        self.f_c = np.column_stack([lead, np.zeros_like(d)])
+        if self.precision is not None:
+            self.precision.lever = lead.copy()
+        keep = float(np.max(-self.path_offsets[:, 0])) + 2.0 * self.params["slot.path_smoothing"]
+        for path in self.paths:
+            path.keep = keep + 1.0
+
+    def _path_leaders(self, leader: np.ndarray) -> np.ndarray:
+        """Virtual leaders ``(B, 3)`` [x, y, psi] (map) of path slots from the measured leader
+        ``(B, 3)``: each row's path is extended by the pose, its slot s = P(S_tip + x) + y n
+        and the path's direction t there give ``V = s + l t``, heading atan2(t). A leader
+        turning in place leaves V standing; a non-finite pose gives a non-finite V (as a
+        rigid slot's leader)."""
+        out = np.full_like(leader, np.nan)
+        w = self.params["slot.path_smoothing"]
+        for i, path in enumerate(self.paths):
+            path.update(leader[i])
+            if path.empty or not np.all(np.isfinite(leader[i])):
+                continue
+            slot, tangent = path.slots(self.path_offsets[i:i + 1], w)
+            self.slot_xy[i], self.slot_tangent[i] = slot[0], tangent[0]
+            out[i, 0:2] = slot[0] + self.f_c[i, 0] * tangent[0]
+            out[i, 2] = math.atan2(tangent[0, 1], tangent[0, 0])
+        return out
+
+    def path_spec_offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Path slots: the commanded, desired (the command filter's f_d) and measured offsets
+        ``(B, 2)`` [along, left] (m) in the path's axes at the slot after the last step (the
+        measured one is the own position's: the status fields of PATH_OFFSET)."""
+        o = self.path_offsets
+        if self._poses is None:
+            nan = np.full_like(o, np.nan)
+            return o, nan.copy(), nan
+        leader, own = self._poses
+        t = self.slot_tangent
+
+        def in_path_axes(p: np.ndarray) -> np.ndarray:
+            rel = p - self.slot_xy
+            return o + np.column_stack([np.sum(rel * t, axis=1),
+                                        t[:, 0] * rel[:, 1] - t[:, 1] * rel[:, 0]])
+        return (o, in_path_axes(distance_bearing_slot(leader, self.f_d[:, 0], self.f_d[:, 1])),
+                in_path_axes(own[:, :2]))
 
     def _resync(self, steps: int, f: np.ndarray, psi: np.ndarray) -> None:
         """Re-synchronise after a gap of ``steps`` (> 1) control steps since the previous step
@@ -369,14 +442,17 @@ class NNAdaptiveBatch:
         ``limits.speed_hold``: too slow to have a meaningful direction) holding their slot:
         the heading command is the leader's heading ``leader_psi`` (a rigid slot's, and the
         one to start from), the surge the law's velocity along the own heading ``psi`` when
-        that exceeds half the hold speed, else zero (no turning on pose noise behind a standing
-        or creeping leader, no creep on rectified noise). Other rows: ``u_raw``,
+        that exceeds half the hold speed (backwards too, down to ``limits.reverse_speed``: a
+        follower ahead of its slot backs up with a reversing leader), else zero (no turning on
+        pose noise behind a standing or creeping leader, no creep on rectified noise). Other rows: ``u_raw``,
         ``psi_bar``."""
         if not hold.any():
             return u_raw, psi_bar
         ang = gamma - psi
         along = cbar[:, 0] * np.cos(ang) - cbar[:, 1] * np.sin(ang)
-        u = np.where(along > 0.5 * self.u_hold, along, 0.0)
+        u = np.where(np.abs(along) > 0.5 * self.u_hold, along, 0.0)
+        if self.u_back == 0.0:
+            u = np.maximum(u, 0.0)
         return np.where(hold, u, u_raw), np.where(hold, leader_psi, psi_bar)
 
     def _precise_command(self, leader: np.ndarray, own: np.ndarray, d: np.ndarray,

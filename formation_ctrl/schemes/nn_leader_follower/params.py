@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
+from formation_ctrl.leader_path import SLOT_PARAMETERS
 from formation_ctrl.params import MAX_VEHICLE_SPEED, ParameterError, ParamSpec, validate_params
 from formation_ctrl.vehicle_class import VehicleClass, gain_scaling
 
@@ -59,6 +60,9 @@ PARAMETERS: list[ParamSpec] = [
     ParamSpec("limits.speed_max", 60.0, "upper surge limit (m/s)", 0.0, MAX_VEHICLE_SPEED, runtime=True),
     ParamSpec("limits.yaw_rate_max", 1.0, "yaw-rate clamp |r| (rad/s)", 1e-6, 1e3, runtime=True),
     ParamSpec("limits.distance_min", 0.5, "d is clamped to >= this inside B^-1 (m)", 1e-6, 1e3, runtime=True),
+    ParamSpec("limits.reverse_speed", 0.0, "with feedforward.leader: a follower holding its "
+              "slot (below limits.speed_hold) that is ahead of it backs up at up to this (m/s; "
+              "0: it waits for the slot to come back)", 0.0, MAX_VEHICLE_SPEED, runtime=True),
     ParamSpec("limits.speed_hold", 1e-6, "below this |c_bar| (m/s) the heading command is held; "
               "with feedforward.leader (also below this estimated leader speed) the slot is "
               "held: heading command = the leader's heading, surge = c_bar along the own "
@@ -89,6 +93,25 @@ PARAMETERS: list[ParamSpec] = [
               "derivative of psi (rad/s^order/sqrt(Hz))", 1e-9, 1e9, runtime=True),
     ParamSpec("estimator.adaptive_noise", True, "leader-motion filter: estimate the pose noise "
               "from the stream (the noise parameters are then its start value)"),
+    ParamSpec("estimator.noise_floor_position", 1e-4, "leader-motion filter: the adaptive "
+              "position noise estimate never goes below this (m): the localisation noise the "
+              "leader's vehicle class declares", 1e-9, 10.0),
+    ParamSpec("estimator.noise_floor_yaw", 1e-5, "leader-motion filter: the same for the yaw "
+              "noise (rad)", 1e-12, 1.0),
+    ParamSpec("estimator.along_heading", False, "the leader moves along its heading (a ground "
+              "vehicle or a boat without drift): its estimated velocity is projected on the "
+              "estimated heading, the surge clipped to [-estimator.reverse_max, "
+              "estimator.speed_max], the yaw rate to +-estimator.yaw_rate_max", runtime=True),
+    ParamSpec("estimator.speed_max", 1e3, "with estimator.along_heading: the leader's top speed "
+              "(m/s)", 0.0, 1e4, runtime=True),
+    ParamSpec("estimator.reverse_max", 1e3, "with estimator.along_heading: the leader's top "
+              "reverse speed (m/s; 0: never backs up)", 0.0, 1e4, runtime=True),
+    ParamSpec("estimator.yaw_rate_max", 1e3, "with estimator.along_heading: the leader's top "
+              "yaw rate (rad/s)", 0.0, 1e4, runtime=True),
+    *SLOT_PARAMETERS,
+    ParamSpec("slot.path_lead", 0.0, "path slots: the law follows a virtual leader this far "
+              "ahead of the slot along the path (m; 0: the slot's distance spec.distance)",
+              0.0, 1e4),
     ParamSpec("preinit.time", 0.5, "NN warm-up before t = 0 (s); the scheme starts the run at "
               "t = -preinit.time, the controller freezes f_d while t < 0", 0.0, 100.0),
 ]
@@ -137,7 +160,10 @@ def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
     command filter; the yaw differentiation by the heading time constant), lengths by the
     spacing ratio (NN distance scale, distance clamp), speeds by the top-speed ratio (NN speed
     scale, estimator density); the class's follower speed and yaw-rate limits and its pose
-    noise (the estimator's start value); the slot is held (heading = the leader's, surge along
+    noise (the estimator's start value and floor: an interpolated or smoothed stream looks
+    quieter than the localisation is, and a filter that believes it follows the noise); the
+    leader's estimated motion bounded by the class (along its heading, within its speeds and
+    yaw rate: a stop is not estimated as a reversal); the slot is held (heading = the leader's, surge along
     the own heading) below HOLD_FRACTION of the top speed: a follower behind a standing,
     creeping or slowly starting leader does not turn on the pose noise."""
     g = gain_scaling(cls, spacing)
@@ -151,6 +177,12 @@ def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
             "limits.speed_max": cls.follower_max_speed(),
             "limits.yaw_rate_max": cls.follower_max_yaw_rate(),
             "limits.speed_hold": HOLD_FRACTION * cls.max_speed,
+            "limits.reverse_speed": cls.max_reverse_speed, "slot.path_lead": 0.5 * spacing,
             "estimator.position_noise": max(cls.pose_noise_position, 1e-4),
             "estimator.yaw_noise": max(cls.pose_noise_yaw, 1e-5),
+            "estimator.noise_floor_position": max(cls.pose_noise_position, 1e-4),
+            "estimator.noise_floor_yaw": max(cls.pose_noise_yaw, 1e-5),
+            "estimator.along_heading": True, "estimator.speed_max": cls.max_speed,
+            "estimator.reverse_max": cls.max_reverse_speed,
+            "estimator.yaw_rate_max": cls.max_yaw_rate,
             "estimator.position_density": g.speed(SPECS["estimator.position_density"].default)}

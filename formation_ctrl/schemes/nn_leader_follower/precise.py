@@ -183,9 +183,11 @@ class PrecisionLayer:
             batch, position_order=p["estimator.position_order"],
             yaw_order=p["estimator.yaw_order"], position_std=p["estimator.position_noise"],
             yaw_std=p["estimator.yaw_noise"], position_density=p["estimator.position_density"],
-            yaw_density=p["estimator.yaw_density"], adaptive_noise=p["estimator.adaptive_noise"])
+            yaw_density=p["estimator.yaw_density"], adaptive_noise=p["estimator.adaptive_noise"],
+            noise_floor=(p["estimator.noise_floor_position"], p["estimator.noise_floor_yaw"]))
         self.load(p)
         self.rate_ff = np.zeros(batch)
+        self.lever = np.zeros(batch)    # m: a point this far ahead of the pivot (path slots)
         self.ready = np.zeros(batch, dtype=bool)
         self.all_ready = False
         self._ones = np.ones(batch, dtype=bool)
@@ -198,6 +200,14 @@ class PrecisionLayer:
         self.mid_step = p["feedforward.mid_step"]
         self.heading_rate = p["feedforward.heading_rate"]
         self.t_o = p["filter.heading_correction"]
+        # a path slot's virtual leader (d ahead of the slot, along the path's direction there)
+        # swings across its heading at d r and, on an outer offset, drives faster than the
+        # leader: its surge is bounded by the follower's own top speed
+        path = p["slot.kind"] == "path"
+        self.bounds = ((p["estimator.reverse_max"],
+                        max(p["estimator.speed_max"], p["limits.speed_max"]) if path
+                        else p["estimator.speed_max"], p["estimator.yaw_rate_max"])
+                       if p["estimator.along_heading"] else None)
         self._consts = {"d_min": p["limits.distance_min"], "speed_hold": p["limits.speed_hold"],
                         "dt": p["dt"], "td": p["filter.yaw_time_constant"],
                         "r_max": p["limits.yaw_rate_max"], "mid_step": self.mid_step,
@@ -211,8 +221,31 @@ class PrecisionLayer:
         self.all_ready = self.estimator.all_ready
         self.ready = self._ones if self.all_ready else self.estimator.ready
         self.measured = leader
-        self.motion = self._gated(self.estimator.estimate())
+        self.motion = self._bounded(self._gated(self.estimator.estimate()))
         return self.motion.planar()
+
+    def _bounded(self, m: MotionEstimate) -> MotionEstimate:
+        """``m`` within the leader's class (``estimator.along_heading``): surge u along the
+        estimated heading in [-reverse_max, speed_max], the yaw rate r within +-yaw_rate_max,
+        sideways only ``lever`` r (a path slot's virtual leader, :attr:`lever` ahead of the
+        slot that moves along the path; 0 for the leader itself), the acceleration's normal
+        part u r + lever r_dot (map frame). A filter lags a stop and overshoots it (a
+        constant-jerk model predicts the deceleration going on), and a noisy stream reads as
+        sideways motion: bounded, a stopping car is estimated standing, not reversing at
+        0.2 m/s."""
+        if self.bounds is None:
+            return m
+        reverse, top, r_max = self.bounds
+        c, s = np.cos(m.yaw), np.sin(m.yaw)
+        u = np.clip(m.velocity[:, 0] * c + m.velocity[:, 1] * s, -reverse, top)
+        r = np.clip(m.yaw_rate, -r_max, r_max)
+        w = self.lever * r
+        a_t = m.acceleration[:, 0] * c + m.acceleration[:, 1] * s
+        a_n = u * r + self.lever * m.yaw_acceleration
+        return MotionEstimate(
+            m.t, m.position, m.yaw, np.column_stack([u * c - w * s, u * s + w * c]), r,
+            np.column_stack([a_t * c - a_n * s, a_t * s + a_n * c]), m.yaw_acceleration,
+            m.jerk, m.yaw_jerk)
 
     def _gated(self, m: MotionEstimate) -> MotionEstimate:
         """``m`` with the rows whose estimate is not ready replaced by the measured pose at
@@ -269,7 +302,7 @@ class PrecisionLayer:
         fd_dot, delta_nn ``(B, 2)``, k_n and the held heading ``(B,)``. Returns ``(u_raw, r_raw,
         cbar, psi_bar, hold, delta_hat)`` arrays; one row is computed on floats."""
         now = self.motion
-        half = (self._gated(self.estimator.estimate(0.5 * self._consts["dt"]))
+        half = (self._bounded(self._gated(self.estimator.estimate(0.5 * self._consts["dt"])))
                 if self.mid_step or self.heading_rate else now)
         d, gamma, e = geometry
         scalar = len(psi_f) == 1

@@ -29,4 +29,7 @@ followers:          # at their slots, at rest, facing the leader's heading
 
 controller:
   preset: precise
-  overrides: {nn.F: 0.0, nn.G: 0.0}   # adaptation off: the leader's estimated motion fed forward (the NN winds up behind the class's leaders)
+  overrides:
+    nn.F: 0.0         # adaptation off: the leader's estimated motion fed forward (the NN winds up behind the class's leaders)
+    nn.G: 0.0
+    slot.kind: path   # slots on the leader's travelled path: a robot turning in place leaves them standing (a rigid slot 1.5 m behind sweeps at 1.5 m/s)
