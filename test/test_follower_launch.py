@@ -16,8 +16,10 @@ import os
 import signal
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -189,6 +191,21 @@ def _until(ros2: list[str], args: tuple[str, ...], expect: str, deadline: float)
     raise AssertionError(f"ros2 {' '.join(args)}: no {expect!r} in time; last output:\n{out}")
 
 
+def _in_background(checks: dict[str, Callable[[], str]]) -> Callable[[], dict[str, str]]:
+    """Start each check in a thread of its own (a ``ros2`` command line takes seconds to start:
+    they run while the robots drive); the returned function waits for them and gives each
+    check's output, or raises the first check's error."""
+    pool = ThreadPoolExecutor(max_workers=len(checks))
+    futures = {name: pool.submit(check) for name, check in checks.items()}
+
+    def results() -> dict[str, str]:
+        try:
+            return {name: future.result() for name, future in futures.items()}
+        finally:
+            pool.shutdown(wait=True)
+    return results
+
+
 class ScriptedRobots:
     """The leader's odometry (a nav2 drive: 0.3 m/s, a 90 deg turn in place at 1 rad/s, on) and
     the follower robot's own odometry, integrated from the Twist commands it publishes, both
@@ -245,6 +262,14 @@ class ScriptedRobots:
             while (left := next_step - time.monotonic()) > 0:       # commands meanwhile
                 self.executor.spin_once(timeout_sec=left)
 
+    def wait_for_follower(self, deadline: float) -> None:
+        """Spin until the follower's command publisher and odometry subscription are in the
+        graph (the node has declared its parameters: it builds them first)."""
+        while (self.node.count_publishers("/tb2/cmd_vel") < 1
+               or self.node.count_subscribers("/tb2/odom") < 1):
+            assert time.monotonic() < deadline, "the launched follower did not come up"
+            self.executor.spin_once(timeout_sec=0.1)
+
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
@@ -261,16 +286,22 @@ def test_ros2_launch_starts_a_follower_that_commands_within_its_class(ros2, tmp_
     robots = None
     try:
         deadline = time.monotonic() + 60.0
-        # the class's limit and the robot's frame, as a user checks them (the mapping of every
-        # argument is tested above without ROS)
-        for name, value in (("limits.speed", f"Double value is: {cls.follower_max_speed()}"),
-                            ("frame_id", "String value is: odom")):
-            _until(ros2, ("param", "get", "--no-daemon", "/tb2/follower", name), value, deadline)
         robots = ScriptedRobots()
+        robots.wait_for_follower(deadline)
+        deadline = time.monotonic() + 60.0
+        # the class's limit, the robot's frame and the command topic, as a user checks them
+        # (the mapping of every argument is tested above without ROS), while the robots drive
+        checks = {name: (lambda args=args, expect=expect: _until(ros2, args, expect, deadline))
+                  for name, args, expect in (
+                      ("speed", ("param", "get", "--no-daemon", "/tb2/follower", "limits.speed"),
+                       f"Double value is: {cls.follower_max_speed()}"),
+                      ("frame", ("param", "get", "--no-daemon", "/tb2/follower", "frame_id"),
+                       "String value is: odom"),
+                      ("info", ("topic", "info", "--no-daemon", "/tb2/cmd_vel"),
+                       "Publisher count: 1"))}
+        outputs = _in_background(checks)
         robots.run(120, timeout=60.0)      # 6 s of commands at 20 Hz: the turn and after
-        info = _until(ros2, ("topic", "info", "--no-daemon", "/tb2/cmd_vel"), "Publisher count: 1",
-                      time.monotonic() + 60.0)
-        assert "geometry_msgs/msg/Twist" in info
+        assert "geometry_msgs/msg/Twist" in outputs()["info"]
     finally:
         if robots is not None:
             robots.close()
