@@ -140,6 +140,7 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
     from rclpy.signals import SignalHandlerOptions
     if wants_help(argv, name, doc, usage):
         return 0
+    skip_message_generator()
     shutdown.install()
     rclpy.init(args=argv if argv is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -167,6 +168,22 @@ def run_nodes(argv: list[str] | None, name: str, build: Any, body: Any,
         if rclpy.ok():
             rclpy.shutdown()
     return interrupted if shutdown.requested() and code != 2 else code
+
+
+GENERATOR_MODULE = "rosidl_generator_py.generate_py_impl"
+
+
+def skip_message_generator() -> None:
+    """Keep a node process from loading ROS's Python message generator. Loading any message's
+    type support imports ``rosidl_generator_py``, whose ``__init__`` also imports the code
+    generator (empy, lark, the IDL parser: ~0.25 s CPU per process, most of it compiling the
+    venv's ``bin/em.py``, which shadows empy's module in a script's path) and skips it, as the
+    package itself provides, when that import fails. A node only loads type support, so the
+    generator's import is made to fail (``None`` in ``sys.modules``); a process that already
+    imported it is left as it is."""
+    import sys
+    if "rosidl_generator_py" not in sys.modules:
+        sys.modules.setdefault(GENERATOR_MODULE, None)
 
 
 def settle_garbage_collector() -> None:
