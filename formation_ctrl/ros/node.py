@@ -176,9 +176,10 @@ GENERATOR_MODULE = "rosidl_generator_py.generate_py_impl"
 def skip_message_generator() -> None:
     """Keep a node process from loading ROS's Python message generator. Loading any message's
     type support imports ``rosidl_generator_py``, whose ``__init__`` also imports the code
-    generator (empy, lark, the IDL parser: ~0.25 s CPU per process, most of it compiling the
-    venv's ``bin/em.py``, which shadows empy's module in a script's path) and skips it, as the
-    package itself provides, when that import fails. A node only loads type support, so the
+    generator (empy, lark, the IDL parser: ~0.1 s CPU per process; ~0.25 s where bytecode is
+    not written, PYTHONDONTWRITEBYTECODE: the venv's ``bin/em.py``, which shadows empy's module
+    in a script's path, is then compiled each time) and skips it, as the package itself
+    provides, when that import fails. A node only loads type support, so the
     generator's import is made to fail (``None`` in ``sys.modules``); a process that already
     imported it is left as it is."""
     import sys
