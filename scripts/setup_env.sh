@@ -6,7 +6,8 @@
 #      working around the two defects of the generator wheels (../shared/STACK.md §4);
 #      and, where tf2_msgs does not import (no wheel on the registry), the vendored
 #      msg_defs/tf2_msgs (TFMessage only) the same way;
-#   3. the venv made an ament prefix too (index marker, share/formation_ctrl, lib/formation_ctrl).
+#   3. the venv made an ament prefix too (index marker, share/formation_ctrl, lib/formation_ctrl);
+#   4. the bytecode of the project's packages.
 #
 # Steps 1 and 2 are skipped when their inputs have not changed since the last successful run.
 set -euo pipefail
@@ -136,4 +137,9 @@ if [ -f "$TOOLS_SRC" ]; then
   bash "$TOOLS_SRC" "$VENV" "$VENV/ros2-tools" > "$VENV/ros2-tools.log" 2>&1 \
     || log "ros2-tools install failed (see $VENV/ros2-tools.log); the tests that need it skip"
 fi
+# 4. Bytecode of the project's packages: every node process imports them, and where bytecode
+# is not written (PYTHONDONTWRITEBYTECODE) each would compile them from source again (~0.3 s CPU
+# per process; a formation-run starts five or more). Up-to-date files are skipped.
+"$VENV/bin/python" -m compileall -q "$ROOT/formation_ctrl" "$ROOT/sim_world" > /dev/null \
+  || log "compiling the project's bytecode failed (the processes compile it on import)"
 log "environment ready: $VENV"
