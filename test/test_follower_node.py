@@ -7,6 +7,7 @@ import re
 import signal
 import subprocess
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -74,14 +75,16 @@ def test_runtime_spec_update_accepted_and_invalid_update_rejected(follower_and_c
 
 
 def test_invalid_start_parameters_exit_with_a_message():
-    for overrides, expected in (({"gain.k1": -1.0}, "gain.k1"),
-                                ({"preset": "best"}, "preset"),
-                                ({"spec.distance": "far"}, "spec.distance")):
-        proc = subprocess.run([str(BIN / "follower"), "--ros-args", "-r", "__ns:=/f1",
-                               "--params-file", str(_params_file(overrides))], env=private_env(),
-                              capture_output=True, text=True, timeout=30)
-        assert proc.returncode == 2, (overrides, proc.stderr)
-        assert expected in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    cases = (({"gain.k1": -1.0}, "gain.k1"), ({"preset": "best"}, "preset"),
+             ({"spec.distance": "far"}, "spec.distance"))
+    started = [(overrides, expected, subprocess.Popen(        # the three at once, each alone
+        [str(BIN / "follower"), "--ros-args", "-r", "__ns:=/f1", "--params-file",
+         str(_params_file(overrides))], env=private_env(), stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)) for overrides, expected in cases]
+    for overrides, expected, proc in started:
+        stderr = proc.communicate(timeout=30)[1]
+        assert proc.returncode == 2, (overrides, stderr)
+        assert expected in stderr and "Traceback" not in stderr, stderr
 
 
 
@@ -92,7 +95,8 @@ def test_ros2_param_set_changes_one_member_of_a_batched_process(tmp_path):
     succeeds while the run goes on, ``ros2 param get`` reads 12.0 back, f1's status commands the
     new slot and closes in on it within 6 s, f2 keeps its own. The lockstep run is long (120 s
     of world time) so it is still going however slowly the command line starts; it is stopped
-    with Ctrl-C (exit 130, the bag finished) once 6 s have passed after the change."""
+    with Ctrl-C (exit 130, the bag finished) once 6 s of world time have passed after the set
+    returned (the get runs meanwhile)."""
     import psutil
 
     from dds_util import ProgressReader, read_bag
@@ -110,7 +114,7 @@ def test_ros2_param_set_changes_one_member_of_a_batched_process(tmp_path):
     setup = build_setup("v_shape", None, {"t_end": t_end})
     try:
         progress = ProgressReader(run, setup.n_steps)
-        progress.wait_for(200)
+        progress.wait_for(1)            # running: every follower answers (f1's status says 10 m)
         batched = [p.cmdline() for p in psutil.Process(run.pid).children(recursive=True)
                    if "--vehicles" in p.cmdline()]
         assert any("f1,f2" in argv for argv in batched), batched
@@ -118,9 +122,12 @@ def test_ros2_param_set_changes_one_member_of_a_batched_process(tmp_path):
                                         capture_output=True, text=True, timeout=60)
         set_ = cli("set", "/f1/follower", "spec.distance", "12.0", "--timeout", "30")
         assert "Set parameter successful" in set_.stdout, set_.stdout + set_.stderr
-        got = cli("get", "/f1/follower", "spec.distance", "--timeout", "30")
+        changed_at = progress.step
+        with ThreadPoolExecutor(max_workers=1) as pool:      # read back while the run goes on
+            get = pool.submit(cli, "get", "/f1/follower", "spec.distance", "--timeout", "30")
+            progress.wait_for(changed_at + round(6.0 / setup.dt))
+            got = get.result()
         assert re.search(r"\b12\.0\b", got.stdout), got.stdout + got.stderr
-        progress.wait_for(progress.step + round(6.0 / setup.dt))
         run.send_signal(signal.SIGINT)
         assert run.wait(timeout=60) == 130, progress.join()
         out = run.stdout.read()
@@ -128,7 +135,7 @@ def test_ros2_param_set_changes_one_member_of_a_batched_process(tmp_path):
         if run.poll() is None:
             run.kill()
             run.wait()
-    topics = read_bag(tmp_path / "param")
+    topics = read_bag(tmp_path / "param", ["/f1/status", "/f2/status"])
     f1 = [m for _, m in topics["/f1/status"]]
     f2 = [m for _, m in topics["/f2/status"]]
     assert f1[0].commanded.distance == 10.0 and f1[-1].commanded.distance == 12.0, out
