@@ -3,8 +3,47 @@
 
 from sim_world.testing import BIN, RosProbe, formation_run, private_env, read_bag, start_follower
 
-__all__ = ["BIN", "ProgressReader", "RosProbe", "formation_run", "private_env", "read_bag",
-           "start_follower", "wait_for_progress"]
+__all__ = ["BIN", "ProgressReader", "RosProbe", "formation_run", "mapped_segments",
+           "orphaned_segments", "private_env", "read_bag", "shm_segments", "start_follower",
+           "wait_for_progress"]
+
+SHM = "/dev/shm"
+
+
+def shm_segments() -> set[str]:
+    """Names of the host's Fast DDS shared-memory segments."""
+    from pathlib import Path
+    return {p.name for p in Path(SHM).glob("fastrtps_*")}
+
+
+def mapped_segments(pid: int) -> set[str]:
+    """The Fast DDS shared-memory segments process ``pid`` maps (its participant's own and
+    those of the participants it sends to)."""
+    from pathlib import Path
+
+    import psutil
+    return {Path(m.path).name for m in psutil.Process(pid).memory_maps(grouped=True)
+            if m.path.startswith(f"{SHM}/fastrtps_")}
+
+
+def orphaned_segments(segments: set[str]) -> set[str]:
+    """Those of ``segments`` (still present) that no living process maps: leaked participant
+    segments. Port segments (``fastrtps_port<N>``) are left out: Fast DDS keeps them for the
+    next participant on that port, and ``fastdds shm clean`` keeps them too."""
+    from pathlib import Path
+
+    import psutil
+    present = {s for s in segments if not s.endswith("_el") and not s.startswith("fastrtps_port")
+               and (Path(SHM) / s).exists()}
+    if not present:
+        return set()
+    mapped: set[str] = set()
+    for proc in psutil.process_iter():
+        try:
+            mapped |= mapped_segments(proc.pid)
+        except (psutil.Error, OSError):
+            continue
+    return present - mapped
 
 
 def wait_for_progress(proc, total: int, at_least: int) -> None:

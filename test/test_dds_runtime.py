@@ -15,7 +15,15 @@ from formation_ctrl.bag import pose_from_msg
 from sim_world.offline import run_offline
 from sim_world.scenario import build_setup, load_scenario
 
-from dds_util import BIN, formation_run, private_env, read_bag, wait_for_progress
+from dds_util import (
+    BIN,
+    formation_run,
+    mapped_segments,
+    orphaned_segments,
+    private_env,
+    read_bag,
+    wait_for_progress,
+)
 from support.realtime import (
     HOST_DT,
     MISSES_NOT_JUDGED,
@@ -26,10 +34,6 @@ from support.realtime import (
 )
 
 T_END = 4.0  # s: long enough for the transient, the pre-init and the first turn
-
-
-def _shm_segments() -> set[str]:
-    return {p.name for p in Path("/dev/shm").glob("fastrtps_*")}
 
 
 def _our_processes(marker: str) -> list:
@@ -43,12 +47,31 @@ def _our_processes(marker: str) -> list:
 
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
+    """The module's lockstep v_shape run (markers: test_markers.py): its bag, its completed
+    process, and the shared-memory segments its processes mapped while it stepped."""
+    import psutil
     bags = tmp_path_factory.mktemp("bags")
-    shm_before = _shm_segments()
-    result = formation_run("v_shape", "--t-end", str(T_END), "--bag-dir", str(bags),
-                           "--name", "lockstep")
+    steps = build_setup("v_shape", None, {"t_end": T_END}).n_steps
+    proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--t-end", str(T_END),
+                             "--bag-dir", str(bags), "--name", "lockstep", "--no-markers"],
+                            env=private_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        wait_for_progress(proc, steps, 10)         # every node is up: the world steps
+        segments: set[str] = set()
+        for child in psutil.Process(proc.pid).children(recursive=True):
+            try:
+                segments |= mapped_segments(child.pid)
+            except psutil.Error:
+                pass
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    result = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     assert result.returncode == 0, result.stdout + result.stderr
-    return bags / "lockstep", result, _shm_segments() - shm_before
+    return bags / "lockstep", result, segments
 
 
 @pytest.fixture(scope="module")
@@ -56,18 +79,26 @@ def lockstep_bag(lockstep_run) -> Path:
     return lockstep_run[0]
 
 
-@pytest.mark.exclusive     # host-wide: every process and /dev/shm (the module's run starts here)
+@pytest.fixture(scope="module")
+def lockstep_topics(lockstep_bag) -> dict[str, list]:
+    """The module run's bag, read once for the tests that compare its messages."""
+    return read_bag(lockstep_bag)
+
+
 def test_run_leaves_no_processes_and_no_shared_memory(lockstep_run):
-    bag, result, new_segments = lockstep_run
+    """No process of the run is left, nor any shared-memory segment its processes mapped (the
+    run's own: other tests' processes may come and go meanwhile)."""
+    bag, result, segments = lockstep_run
     assert not _our_processes("formation_run_lockstep_")
-    assert not new_segments
+    assert any(not s.startswith("fastrtps_port") for s in segments), segments   # it used some
+    assert not orphaned_segments(segments)
     assert "f1" in result.stdout and str(bag) in result.stdout  # the summary names them
 
 
-def test_lockstep_dds_run_equals_offline(lockstep_bag):
+def test_lockstep_dds_run_equals_offline(lockstep_topics):
     setup = build_setup("v_shape", None, {"t_end": T_END})
     offline = run_offline(setup)
-    topics = read_bag(lockstep_bag)
+    topics = lockstep_topics
     for i, vehicle in enumerate(setup.world_vehicles):
         recorded = topics[f"/{vehicle}/pose"]
         steps = [stamp // round(setup.dt * 1e9) for stamp, _ in recorded]
@@ -76,9 +107,9 @@ def test_lockstep_dds_run_equals_offline(lockstep_bag):
         assert np.max(np.abs(dds - offline["poses"][:setup.n_steps, i])) <= 1e-9, vehicle
 
 
-def test_bag_is_complete_and_opens_with_mcap(lockstep_bag):
+def test_bag_is_complete_and_opens_with_mcap(lockstep_bag, lockstep_topics):
     setup = build_setup("v_shape", None, {"t_end": T_END})
-    topics = read_bag(lockstep_bag)
+    topics = lockstep_topics
     expected = {"/clock"} | {f"/{v}/{kind}" for v in setup.world_vehicles for kind in ("pose", "odom")}
     expected |= {f"/{f}/{kind}" for f in setup.follower_names for kind in ("cmd_vel", "status")}
     assert expected <= set(topics)
@@ -94,8 +125,8 @@ def test_bag_is_complete_and_opens_with_mcap(lockstep_bag):
     assert n_status == setup.n_steps
 
 
-def test_commands_answer_the_pose_stamp(lockstep_bag):
-    topics = read_bag(lockstep_bag)
+def test_commands_answer_the_pose_stamp(lockstep_topics):
+    topics = lockstep_topics
     pose_stamps = [s for s, _ in topics["/f2/pose"]]
     assert [s for s, _ in topics["/f2/cmd_vel"]] == pose_stamps
     assert [s for s, _ in topics["/f2/status"]] == pose_stamps
@@ -111,7 +142,7 @@ def test_realtime_run_converges_like_offline(tmp_path):
     with real_time_priority():
         result = formation_run(at_host_step("v_shape"), "--mode", "realtime", "--t-end",
                                str(t_end), "--bag-dir", str(tmp_path), "--name", "rt",
-                               *MISSES_NOT_JUDGED, workdir=tmp_path)
+                               "--no-markers", *MISSES_NOT_JUDGED, workdir=tmp_path)
     topics = read_bag(tmp_path / "rt")
     setup = build_setup("v_shape", None, {"t_end": t_end, "dt": HOST_DT})
     offline = run_offline(setup)
@@ -208,7 +239,7 @@ def test_follower_subscribes_only_to_leader_and_own_pose():
 def test_ctrl_c_finishes_the_bag_cleanly(tmp_path):
     env = private_env()
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--bag-dir", str(tmp_path),
-                             "--name", "interrupted"], env=env, stdout=subprocess.PIPE,
+                             "--name", "interrupted", "--no-markers"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     bag = tmp_path / "interrupted"
     wait_for_progress(proc, 2550, 200)
@@ -254,7 +285,7 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_reported_truncated(tmp_pa
     from formation_ctrl.bag import read_bag as read_raw
     env = private_env()
     proc = subprocess.Popen([str(BIN / "formation-run"), "v_shape", "--bag-dir", str(tmp_path),
-                             "--name", "crash"], env=env, stdout=subprocess.PIPE,
+                             "--name", "crash", "--no-markers"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     wait_for_progress(proc, 2550, 300)
     (recorder,) = [c for c in psutil.Process(proc.pid).children(recursive=True)
@@ -294,7 +325,8 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     with real_time_priority():
         proc = subprocess.Popen([str(BIN / "formation-run"), scenario, "--mode", "realtime",
                                  "--followers-per-process", "1", *MISSES_NOT_JUDGED,
-                                 "--t-end", "13.0", "--bag-dir", str(tmp_path), "--name", "rejoin"],
+                                 "--t-end", "13.0", "--bag-dir", str(tmp_path), "--name", "rejoin",
+                                 "--no-markers"],
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_for_progress(proc, steps, round(2.5 / HOST_DT))
         (victim,) = [c for c in psutil.Process(proc.pid).children(recursive=True)

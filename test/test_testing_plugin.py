@@ -23,6 +23,8 @@ import pytest
 from sim_world.testing import allocate_domain, option_args, private_env
 from sim_world.testing import env as testing_env
 
+from dds_util import mapped_segments, orphaned_segments, shm_segments
+
 USER_TEST = '''\
 def test_my_formation(formation_run):
     r = formation_run("v_shape", t_end=3.0)
@@ -58,29 +60,6 @@ def test_follower_left_running(formation_follower, tmp_path):
     cmd, status = f.step(0, [-10.0, 0.0, 0.0], [0.0, 0.0, 0.0])
     open(PID_FILE, "w").write(str(f.proc.pid))      # not closed: the fixture must stop it
 '''
-
-
-def _shm_segments() -> set[str]:
-    return {p.name for p in Path("/dev/shm").glob("fastrtps_*")}
-
-
-def _orphans(segments: set[str]) -> set[str]:
-    """Those of ``segments`` (still present) that no living process maps: leaked participant
-    segments. Port segments (``fastrtps_port<N>``) are left out: Fast DDS keeps them for the
-    next participant on that port, and ``fastdds shm clean`` keeps them too."""
-    import psutil
-    present = {s for s in segments if not s.endswith("_el") and not s.startswith("fastrtps_port")
-               and (Path("/dev/shm") / s).exists()}
-    if not present:
-        return set()
-    mapped: set[str] = set()
-    for proc in psutil.process_iter():
-        try:
-            mapped |= {Path(m.path).name for m in proc.memory_maps(grouped=True)
-                       if m.path.startswith("/dev/shm/fastrtps_")}
-        except (psutil.Error, OSError):
-            continue
-    return present - mapped
 
 
 def _pytest(tmp_path: Path, *extra: str, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -203,14 +182,6 @@ def test_private_domains_are_not_shared_between_processes():
 
 # --- the follower fixture -------------------------------------------------------------------
 
-def _mapped_segments(pid: int) -> set[str]:
-    """The Fast DDS shared-memory segments process ``pid`` maps (its participant's own and
-    those of the participants it sends to)."""
-    import psutil
-    return {Path(m.path).name for m in psutil.Process(pid).memory_maps(grouped=True)
-            if m.path.startswith("/dev/shm/fastrtps_")}
-
-
 def test_follower_fixture_answers_scripted_poses_and_stops_cleanly(formation_follower,
                                                                    v_shape_params):
     """... and leaves none of the shared-memory segments it mapped orphaned (those of this
@@ -230,19 +201,19 @@ def test_follower_fixture_answers_scripted_poses_and_stops_cleanly(formation_fol
     assert sorted(f.commands) == [k * 10_000_000 for k in range(150)] == sorted(f.statuses)
     assert speeds[-1] > 5.0 and status.commanded_speed == speeds[-1]
     pid = f.proc.pid
-    segments = _mapped_segments(pid)
+    segments = mapped_segments(pid)
     assert f.close() == 0, f.log
     assert f.env["ROS_DOMAIN_ID"] != session_domain == os.environ.get("ROS_DOMAIN_ID")
     assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
     assert "Traceback" not in f.log
-    assert not _orphans(segments)
+    assert not orphaned_segments(segments)
 
 
 def test_follower_that_does_not_stop_is_killed_and_its_shared_memory_removed(
         formation_follower, v_shape_params):
-    shm_before = _shm_segments()
+    shm_before = shm_segments()
     f = formation_follower(v_shape_params)
     f.step(0, [-10.0, 0.0, 0.0], [0.0, 0.0, 0.0])
     os.kill(f.proc.pid, signal.SIGSTOP)      # it cannot react to SIGINT
     assert f.close(timeout=0.5) == -signal.SIGKILL
-    assert not _orphans(_shm_segments() - shm_before)
+    assert not orphaned_segments(shm_segments() - shm_before)
