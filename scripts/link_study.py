@@ -109,8 +109,9 @@ def nodes_support_qos(pythonpath: str | None = None) -> bool:
 def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float,
              bag_dir: Path, name: str, impair: str = "auto", t_from: float = 10.0,
              domain_id: int | None = None, check_isolation: bool = False,
-             timeout: float = 180.0) -> dict:
-    """One realtime run; ``link=None`` = nominal (loopback, default namespace).
+             timeout: float = 180.0, markers: bool = True) -> dict:
+    """One realtime run; ``link=None`` = nominal (loopback, default namespace); ``markers``:
+    with the markers node.
 
     Returns:
         ``{"max": m, "rms": m, "per_follower": {...}, "misses": {...}, "latency": {...},
@@ -128,7 +129,8 @@ def run_case(scenario: str, link: LinkSpec | None, qos: str | None, t_end: float
                               "--no-eval", "--timeout", str(timeout),
                               # each follower on its own host (a batched process would wait for
                               # all its members' poses of one stamp: 0.8^2 of the steps at 20 %)
-                              "--followers-per-process", "1"])
+                              "--followers-per-process", "1",
+                              *([] if markers else ["--no-markers"])])
     net = None
     sniffers: list[subprocess.Popen] = []
     out = io.StringIO()

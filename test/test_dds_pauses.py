@@ -44,12 +44,12 @@ def _nominal_closest() -> float:
 def _run(tmp_path, scenario: str, pauses: list[tuple[float, float]], target: str,
          t_end: float = T_END, *extra: str):
     """formation-run in real time with ``pauses`` of ``target``: (exit code, output, bag,
-    pauses made)."""
+    pauses made). Without the markers node: nothing here is about markers (test_markers.py)."""
     env = private_env()
     with real_time_priority():
         proc = subprocess.Popen([str(BIN / "formation-run"), scenario, "--mode", "realtime",
                                  "--t-end", str(t_end), "--bag-dir", str(tmp_path), "--name",
-                                 "run", "--quiet", *MISSES_NOT_JUDGED, *extra],
+                                 "run", "--quiet", "--no-markers", *MISSES_NOT_JUDGED, *extra],
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 text=True, start_new_session=True)
         try:

@@ -50,9 +50,10 @@ def _free_domain() -> int:
 
 def _start_run(tmp_path: Path, name: str, *args: str, domain: int | None = None
                ) -> subprocess.Popen:
-    return subprocess.Popen([str(BIN / "formation-run"), "--quiet", "--bag-dir", str(tmp_path),
-                             "--name", name, *args], env=_env(domain), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    """formation-run without the markers node (nothing here is about markers)."""
+    return subprocess.Popen([str(BIN / "formation-run"), "--quiet", "--no-markers", "--bag-dir",
+                             str(tmp_path), "--name", name, *args], env=_env(domain),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _holder(domain: int) -> subprocess.Popen:
@@ -299,7 +300,7 @@ def test_realtime_run_with_a_follower_stopped_mid_run_exits_1(tmp_path):
     total = build_setup("v_shape", None, {"t_end": t_end}).n_steps
     run = subprocess.Popen([str(BIN / "formation-run"), "--bag-dir", str(tmp_path), "--name",
                             "rt_lost", "v_shape", "--mode", "realtime", "--t-end", str(t_end),
-                            "--followers-per-process", "1"], env=_env(),
+                            "--followers-per-process", "1", "--no-markers"], env=_env(),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         progress = ProgressReader(run, total)

@@ -187,7 +187,7 @@ def _short_run(link: LinkSpec, tmp_path: Path, monkeypatch, t_end: float = 5.0,
     # real time on a shared 2-core machine: let the run's processes keep time (root may renice)
     with real_time_priority():
         return link_study.run_case(scenario, link, qos, t_end, tmp_path, "netns_run", t_from=t_from,
-                                   timeout=90.0)
+                                   timeout=90.0, markers=False)   # markers: test_markers.py
 
 
 def _held_or_caught(r: dict, bound: float, t_from: float, tmp_path: Path, case: str,
