@@ -126,8 +126,8 @@ class VirtualLeaderMotion:
         else:
             self.kappa = _num(cfg, "kappa", field, 1.0)
             x0 = [r1[0], r1[1], r1[2], psi1, phib]
-        self._fwd = [np.array(x0, float)]
-        self._bwd = [np.array(x0, float)]
+        self._fwd = [tuple(float(v) for v in x0)]
+        self._bwd = [tuple(float(v) for v in x0)]
 
     # -- dynamics ---------------------------------------------------------------------------
     def yaw_rate(self, t: float) -> tuple[float, float]:
@@ -135,7 +135,7 @@ class VirtualLeaderMotion:
         arg = self.freq * t + self.phase
         return (self.bias + self.amp * math.sin(arg), self.amp * self.freq * math.cos(arg))
 
-    def _literal_r2(self, x: np.ndarray, r1: float) -> float:
+    def _literal_r2(self, x: tuple[float, ...], r1: float) -> float:
         px, py = x[4] - x[0], x[5] - x[1]
         c1, s1, c2, s2 = math.cos(x[3]), math.sin(x[3]), math.cos(x[6]), math.sin(x[6])
         v1x, v1y = self.u1h * c1, self.u1h * s1
@@ -148,24 +148,29 @@ class VirtualLeaderMotion:
             raise DegenerateBaselineError("literal VS: p.n2 = 0, VL2 yaw rate (21) undefined")
         return (px * a1x + py * a1y - (pdx * pdx + pdy * pdy) - self.kb1 * gd - self.kb0 * g) / den
 
-    def _rhs(self, t: float, x: np.ndarray) -> np.ndarray:
+    def _rhs(self, t: float, x: tuple[float, ...]) -> tuple[float, ...]:
         r1, _ = self.yaw_rate(t)
         c1, s1 = math.cos(x[3]), math.sin(x[3])
         vz = self.u1 * math.sin(self.pitch)
         if self.kind == "literal":
             r2 = self._literal_r2(x, r1)
-            return np.array([self.u1h * c1, self.u1h * s1, vz, r1,
-                             self.u2 * math.cos(x[6]), self.u2 * math.sin(x[6]), r2])
-        return np.array([self.u1h * c1, self.u1h * s1, vz, r1, self.kappa * r1])
+            return (self.u1h * c1, self.u1h * s1, vz, r1,
+                    self.u2 * math.cos(x[6]), self.u2 * math.sin(x[6]), r2)
+        return (self.u1h * c1, self.u1h * s1, vz, r1, self.kappa * r1)
 
-    def _rk4(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
+    def _rk4(self, t: float, x: tuple[float, ...], h: float) -> tuple[float, ...]:
+        """One RK4 step of the state (floats: a state has 5 or 7 components, where numpy's
+        per-call cost exceeded the arithmetic; the same operations in the same order)."""
+        hh = 0.5 * h
         k1 = self._rhs(t, x)
-        k2 = self._rhs(t + 0.5 * h, x + 0.5 * h * k1)
-        k3 = self._rhs(t + 0.5 * h, x + 0.5 * h * k2)
-        k4 = self._rhs(t + h, x + h * k3)
-        return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        k2 = self._rhs(t + hh, tuple(a + hh * b for a, b in zip(x, k1)))
+        k3 = self._rhs(t + hh, tuple(a + hh * b for a, b in zip(x, k2)))
+        k4 = self._rhs(t + h, tuple(a + h * b for a, b in zip(x, k3)))
+        h6 = h / 6.0
+        return tuple(a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                     for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
 
-    def _x(self, t: float) -> np.ndarray:
+    def _x(self, t: float) -> tuple[float, ...]:
         """ODE state at time t (s)."""
         k = math.floor(t / self.H + 1e-9)
         table, sign = (self._fwd, 1) if k >= 0 else (self._bwd, -1)
