@@ -113,12 +113,18 @@ def unicycle_arc(state: np.ndarray, u: np.ndarray | float, r: np.ndarray | float
 def _unicycle_arc_one(state: np.ndarray, u: float, r: float, dt: float, v: float) -> np.ndarray:
     """:func:`unicycle_arc` of one state ``(3,)`` with scalar velocities (the same formula in
     ``math``: a follower's per-step predictions, where numpy's per-call cost dominates)."""
+    return np.array(unicycle_arc_floats(state[0], state[1], state[2], u, r, dt, v))
+
+
+def unicycle_arc_floats(x: float, y: float, psi: float, u: float, r: float, dt: float,
+                        v: float = 0.0) -> tuple[float, float, float]:
+    """:func:`unicycle_arc` of one state [x, y, psi] (m, m, rad) as floats, for loops that
+    chain many steps (no array per step); the same operations as the array form of one state."""
     th = r * dt
     half = 0.5 * th
     k = dt * (math.sin(half) / half if half != 0.0 else 1.0)
-    mid = state[2] + half
+    mid = psi + half
     c, s = math.cos(mid), math.sin(mid)
-    return np.array([state[0] + k * (c * u - s * v), state[1] + k * (s * u + c * v),
-                     state[2] + th])
+    return x + k * (c * u - s * v), y + k * (s * u + c * v), psi + th
 
 

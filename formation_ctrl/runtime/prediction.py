@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from formation_ctrl.geometry import unicycle_arc, wrap
+from formation_ctrl.geometry import unicycle_arc, unicycle_arc_floats, wrap
 from formation_ctrl.pose import euler_to_quat, quat_to_euler
 
 
@@ -135,14 +135,14 @@ class OwnMotionPredictor:
         if to_step <= from_step:
             return out
         roll, pitch, yaw = quat_to_euler(out[3:7])
-        state = np.array([out[0], out[1], yaw])
-        z = out[2]
+        x, y, psi, z = float(out[0]), float(out[1]), float(yaw), float(out[2])
+        dt = self.dt
         for step in range(from_step, to_step):
-            c = self.in_force(step)
-            state = unicycle_arc(state, c[0], c[5], self.dt, v=c[1])
-            z += c[2] * self.dt
-        out[0], out[1], out[2] = state[0], state[1], z
-        out[3:7] = euler_to_quat(roll, pitch, state[2])
+            u, v, w, _, _, r = self.in_force(step).tolist()
+            x, y, psi = unicycle_arc_floats(x, y, psi, u, r, dt, v)
+            z += w * dt
+        out[0], out[1], out[2] = x, y, z
+        out[3:7] = euler_to_quat(roll, pitch, psi)
         return out
 
 
