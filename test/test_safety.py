@@ -25,7 +25,10 @@ from sim_world.scenario import ScenarioError, load_scenario
 from sim_world.schemes.virtual_leader.builder import build_setup
 from sim_world.schemes.virtual_leader.studies import random_start_states, simulate_random_starts
 
-T_END_STEPS = 3000          # 30 s: every run here settles (< 0.1 m) before 27 s
+# 24 s: over 30 s every run here settled (< 0.1 m for good) by 21.1 s (literal_P filtered;
+# the others by 20.4 s), its closest pair before 7.2 s, the filter's last action before 9.4 s:
+# the same figures as over 30 s (a run not settled by 24 s fails its t_settle assertion)
+T_END_STEPS = 2400
 
 
 def _hexagon_states(sc: dict) -> np.ndarray:
@@ -250,12 +253,35 @@ def test_scenario_validation():
 # the hexagon and random starts
 # --------------------------------------------------------------------------------------------
 
+def _ten_random_starts() -> np.ndarray:
+    """10 seeded random starts (as the scaled scenarios draw them, min. separation 5 m)."""
+    return random_start_states(10, 6, seed=11, min_separation=5.0)
+
+
+@pytest.fixture(scope="module")
+def rigid_c_unfiltered() -> dict:
+    """rigid_C without the filter from the hexagon's start (run 0) and the ten random starts
+    (runs 1-10) as one batch: without the filter no sensor noise is drawn, so every run's
+    numbers are those of its own batch (byte-equal)."""
+    sc = load_scenario("hexagon_safe")
+    x0 = np.concatenate([_hexagon_states(sc), _ten_random_starts()])
+    return simulate_random_starts(build_setup(sc, "rigid_C"), x0, n_steps=T_END_STEPS,
+                                  safety=False)
+
+
+def _runs(res: dict, runs: slice) -> dict:
+    """The per-run series of :func:`simulate_random_starts`'s result ``res`` for ``runs``."""
+    return {"max_error": res["max_error"][:, runs], "min_pair_run": res["min_pair_run"][runs],
+            "t_settle": res["t_settle"][runs]}
+
+
 @pytest.mark.parametrize("preset", ["literal_P", "rigid_C", "rigid_P"])
-def test_hexagon_safe_no_pair_below_2m_and_convergence(preset):
+def test_hexagon_safe_no_pair_below_2m_and_convergence(preset, rigid_c_unfiltered):
     sc = load_scenario("hexagon_safe")
     setup = build_setup(sc, preset)
     x0 = _hexagon_states(sc)
-    off = simulate_random_starts(setup, x0, n_steps=T_END_STEPS, safety=False)
+    off = (_runs(rigid_c_unfiltered, slice(0, 1)) if preset == "rigid_C" else
+           simulate_random_starts(setup, x0, n_steps=T_END_STEPS, safety=False))
     on = simulate_random_starts(setup, x0, n_steps=T_END_STEPS)
     print(f"{preset}: min pair {off['min_pair_run'][0]:.3f} m -> {on['min_pair_run'][0]:.3f} m, "
           f"t(<0.1 m) {off['t_settle'][0]:.2f} s -> {on['t_settle'][0]:.2f} s")
@@ -289,13 +315,12 @@ def test_run_offline_reference_loop_equals_fast_path():
     assert np.linalg.norm(pos[:, iu] - pos[:, ju], axis=-1).min() > 2.0
 
 
-def test_ten_random_starts_with_and_without_filter():
+def test_ten_random_starts_with_and_without_filter(rigid_c_unfiltered):
     """10 seeded random starts (as the scaled scenarios draw them, minimum initial separation
     5 m), rigid_C: no pair below 2 m with the filter; the unfiltered runs are reported."""
     setup = build_setup(load_scenario("hexagon_safe"), "rigid_C")
-    x0 = random_start_states(10, 6, seed=11, min_separation=5.0)
-    off = simulate_random_starts(setup, x0, n_steps=T_END_STEPS, safety=False)
-    on = simulate_random_starts(setup, x0, n_steps=T_END_STEPS)
+    off = _runs(rigid_c_unfiltered, slice(1, None))
+    on = simulate_random_starts(setup, _ten_random_starts(), n_steps=T_END_STEPS)
     viol = np.nonzero(off["min_pair_run"] < 2.0)[0]
     print("unfiltered runs with a pair < 2 m:", viol.tolist(),
           np.round(off["min_pair_run"][viol], 3).tolist())
