@@ -434,7 +434,7 @@ def test_hexagon_never_trips_the_health_monitor(hexagon_run):
 def test_zero_initial_speed_converges_with_clamped_inverse():
     scen = load_scenario("hexagon")
     scen["followers"]["speed"][0] = 0.0
-    setup = build_setup(scen, "rigid_C", {"t_end": 40.0})
+    setup = build_setup(scen, "rigid_C", {"t_end": 30.0})     # settled (< 0.01 m) by 22.8 s
     res = simulate(setup)
     s = summarize(res)
     assert s["t_0.1m"] == pytest.approx(17.7, rel=0.1)
@@ -443,7 +443,9 @@ def test_zero_initial_speed_converges_with_clamped_inverse():
 
 
 def test_hexagon_3d_octahedron_converges():
-    setup = build_setup("hexagon_3d")
+    """40 s of the 60 s scenario: the fit of the rate ends where the error is below 1e-4 m
+    (32.6 s), the octahedron is read at 40 s (every figure as over 60 s)."""
+    setup = build_setup("hexagon_3d", None, {"t_end": 40.0})
     res = simulate(setup)
     s = summarize(res)
     print(f"\n3-D rigid: t(<0.1 m) = {s['t_0.1m']:.2f} s, t(<0.01 m) = {s['t_0.01m']:.2f} s, "
