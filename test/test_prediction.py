@@ -80,7 +80,8 @@ def test_predictor_keeps_the_formation_when_only_the_leader_is_late_and_lossy():
     constant-turn extrapolation of the leader over 100 ms, blind to its acceleration, costs
     the rest; without the predictor 3.9 m."""
     with_predictor = over_link(10, 0.2, own_over_link=False)
-    without = over_link(10, 0.2, own_over_link=False, max_prediction=0.0)
+    # t > 8 s of 10 s: a lower bound on the worst error of a shorter window (3.93 m, as of 16 s)
+    without = over_link(10, 0.2, own_over_link=False, max_prediction=0.0, t_end=10.0)
     assert with_predictor <= 0.08, with_predictor
     assert without > 10.0 * with_predictor  # the stale leader alone would break the formation
 
