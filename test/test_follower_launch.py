@@ -80,6 +80,10 @@ def test_robot_wiring_and_the_other_classes():
     assert CommandLimits.from_params(car).max_deceleration == 4.0
     boat = follower_launch({"vehicle_class": "boat"}).parameters
     assert boat["stale_timeout"] == pytest.approx(2.5)          # 1 Hz GNSS: 2.5 periods
+    nn_path = follower_launch({"scheme": "nn_leader_follower", "slot_kind": "path",
+                               "slot": "[-1.2, 0.4]"}).parameters
+    assert (nn_path["slot.kind"], nn_path["slot.path_step"]) == ("path", pytest.approx(0.15))
+    assert nn_path["slot.path_lead"] == pytest.approx(0.5 * math.hypot(1.2, 0.4))
 
 
 def test_a_robot_follower_gets_the_runtime_parameters_of_a_simulated_one():
@@ -126,7 +130,6 @@ def test_a_robot_follower_gets_the_gains_of_a_simulated_one(scheme, scenario):
     ({"slot": "behind"}, "slot"), ({"slot": "[0, 0]"}, "slot"), ({"slot": "[1, 2, 3]"}, "slot"),
     ({"slot_kind": "loose"}, "slot_kind"), ({"leader_type": "Pose"}, "leader_type"),
     ({"cmd_type": "Wrench"}, "cmd_type"), ({"leader_type": "tf"}, "tf for both"),
-    ({"scheme": "nn_leader_follower", "slot_kind": "path"}, "rigid"),
     ({"scheme": "multibody"}, "params_file"), ({"scheme": "nope"}, "scheme"),
     ({"use_sim_time": "maybe"}, "use_sim_time"), ({"params_file": "/nonexistent.yaml"},
                                                  "params_file")])
