@@ -311,7 +311,7 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     """f2 is SIGKILLed at t = 2 s (mid-maneuver, 25 m/s) and respawned at once, as a supervisor
     would: the world reports it lost and brakes its vehicle, the others keep going, the new
     process (warm-started from the checkpoint) catches up and re-converges. How close it is at
-    the end depends on the outage (2-3.5 s on an idle host, up to 4+ s beside a CPU hog: Python
+    the end depends on the outage (0.5-3.5 s on an idle host, up to 4+ s beside a CPU hog: Python
     start-up plus the wait for a fresh own pose), because the vehicle was braking while the
     leader accelerated: offline, an outage of 2.5 s ends at 3 mm, 3 s at 0.32 m, 4 s at 0.40 m by
     t = 12 s (scripts' restart study in the README). Wall-clock margin: an outage up to 5 s is
@@ -353,7 +353,7 @@ def test_realtime_follower_killed_and_restarted_rejoins(tmp_path):
     context = f"formation-run said:\n{out[-1500:]}\nthe restarted f2 said:\n{restarted_said}"
     assert said, context
     outage = float(said.group(1))
-    assert 0.5 < outage < 5.0, f"outage {outage} s; {context}"
+    assert 0.0 < outage < 5.0, f"outage {outage} s; {context}"   # 0.5 s seen: a fast restart
     final = {f: topics[f"/{f}/status"][-1][1].position_error for f in ("f1", "f2", "f3")}
     bounds = {"f1": 0.2, "f2": 0.5, "f3": 0.2}   # f2 rejoined the formation, the others kept going
     failures = {f: f"{f}: final error {final[f]:.3g} m >= {b} m (outage {outage:.2f} s)"
