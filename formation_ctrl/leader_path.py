@@ -12,8 +12,7 @@ turn in place that close moves the tip by at most twice that), negative in rever
 standing at its anchor so jitters its tip by the noise along h (the distance, never negative,
 with its sign following the noisy heading, swings it over 14 cm for 2 cm noise); one turning
 in place away from the anchor keeps it; on a curve the projection misses ``1 - cos`` of the
-turn over one step (0.03 % for 0.15 m on a 2 m radius).
-A forward anchor is a path point;
+turn over one step (0.03 % for 0.15 m on a 2 m radius). A forward anchor is a path point;
 in reverse the path is taken back (points beyond the tip are dropped). So pose noise on a
 standing leader moves nothing (a step of ``min_step``, 7 sigma of the noise, does not occur), a
 robot turning in place stays at its arc length, and one that turned around drives a new path

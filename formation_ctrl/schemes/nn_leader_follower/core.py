@@ -75,7 +75,7 @@ class NNAdaptiveBatch:
         specs = np.array(specs, dtype=float).reshape(-1, 2)
         b = len(specs)
         self.batch = b
-        self.precision: PrecisionLayer | None = None     # set below (feedforward.leader)
+        self.precision = PrecisionLayer(b, p) if p["feedforward.leader"] else None
         self.paths = ([LeaderPath(p["slot.path_step"]) for _ in range(b)]
                       if p["slot.kind"] == "path" else None)
         self.slot_xy = np.full((b, 2), np.nan)      # path slots: slot (m, map), last step
@@ -111,9 +111,6 @@ class NNAdaptiveBatch:
         self.u = np.zeros(b)
         self.r = np.zeros(b)
         self._poses: tuple[np.ndarray, np.ndarray] | None = None
-        self.precision = PrecisionLayer(b, p) if p["feedforward.leader"] else None
-        if self.precision is not None and self.paths is not None:
-            self.precision.lever = self.f_c[:, 0].copy()
         self.u_sat = self.r_sat = self.d_clamped = self.flip = np.zeros(b, dtype=bool)
 
     def _load(self, p: Mapping[str, Any]) -> None:

@@ -168,6 +168,7 @@ def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
     creeping or slowly starting leader does not turn on the pose noise."""
     g = gain_scaling(cls, spacing)
     length = spacing / 10.0
+    noise = (max(cls.pose_noise_position, 1e-4), max(cls.pose_noise_yaw, 1e-5))
     return {"gain.k1": g.gain(SPECS["gain.k1"].default),
             "filter.command_time_constant": g.time(SPECS["filter.command_time_constant"].default),
             "filter.yaw_time_constant": SPECS["filter.yaw_time_constant"].default
@@ -178,10 +179,8 @@ def class_parameters(cls: VehicleClass, spacing: float) -> dict[str, Any]:
             "limits.yaw_rate_max": cls.follower_max_yaw_rate(),
             "limits.speed_hold": HOLD_FRACTION * cls.max_speed,
             "limits.reverse_speed": cls.max_reverse_speed, "slot.path_lead": 0.5 * spacing,
-            "estimator.position_noise": max(cls.pose_noise_position, 1e-4),
-            "estimator.yaw_noise": max(cls.pose_noise_yaw, 1e-5),
-            "estimator.noise_floor_position": max(cls.pose_noise_position, 1e-4),
-            "estimator.noise_floor_yaw": max(cls.pose_noise_yaw, 1e-5),
+            "estimator.position_noise": noise[0], "estimator.yaw_noise": noise[1],
+            "estimator.noise_floor_position": noise[0], "estimator.noise_floor_yaw": noise[1],
             "estimator.along_heading": True, "estimator.speed_max": cls.max_speed,
             "estimator.reverse_max": cls.max_reverse_speed,
             "estimator.yaw_rate_max": cls.max_yaw_rate,
