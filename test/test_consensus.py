@@ -25,6 +25,7 @@ from sim_world.schemes import get_world
 from sim_world.vehicles import Unicycle
 
 from support.monitor import assert_never_trips
+from support.scripted import follow_kinematically
 
 NAMES = ["f1", "f2", "f3", "f4"]
 OFFSETS = np.array([[-2.0, 2.25], [-2.0, 0.75], [-2.0, -0.75], [-2.0, -2.25]])
@@ -242,22 +243,18 @@ def test_lockstep_dds_run_equals_offline_and_reruns_identically(consensus_bag):
 
 def _follow(slot_kind: str, leader: np.ndarray, offset=(-1.0, 0.0)) -> tuple[np.ndarray, list]:
     """One consensus follower (diff-drive limits 0.925 m/s, 1.85 rad/s) behind scripted leader
-    poses ``(m, 3)`` at 50 Hz, its unicycle integrated exactly; (own states, statuses)."""
+    poses ``(m, 3)`` at 50 Hz, its unicycle integrated (Euler); (own states, statuses)."""
     dt = 0.02
     ctrl = controller_from_params({
         "vehicle": "f1", "dt": dt, "graph.references": "leader,f1", "graph.offsets": list(offset),
         "spec.offset": [*offset, 0.0], "slot.kind": slot_kind, "limits.speed": 0.925,
         "limits.yaw_rate": 1.85, "gain.leader": 1.0})
-    x, y, psi = leader[0, 0] + offset[0], leader[0, 1] + offset[1], leader[0, 2]
-    own, statuses = [], []
-    for k, lead in enumerate(leader):
-        refs = np.stack([from_planar(lead), from_planar([x, y, psi])])
-        cmd = ctrl.step(k * dt, refs, from_planar([x, y, psi]))
-        statuses.append(ctrl.status())
-        own.append((x, y, psi))
-        v, w = cmd[0], cmd[5]
-        x, y, psi = x + v * dt * math.cos(psi), y + v * dt * math.sin(psi), psi + w * dt
-    return np.array(own), statuses
+
+    def command(k: int, lead: np.ndarray, own: tuple) -> tuple[np.ndarray, dict]:
+        refs = np.stack([from_planar(lead), from_planar(own)])
+        return ctrl.step(k * dt, refs, from_planar(own)), ctrl.status()
+    start = (leader[0, 0] + offset[0], leader[0, 1] + offset[1], leader[0, 2])
+    return follow_kinematically(command, leader, start, dt)
 
 
 def test_path_slots_hold_behind_a_robot_turning_in_place():

@@ -12,6 +12,8 @@ import pytest
 from formation_ctrl.leader_path import LeaderPath, path_slot_series
 from formation_ctrl.slots import BODY_OFFSET, PATH_OFFSET, body_offset_slot, formation_geometry
 
+from support.scripted import drive
+
 DT = 0.02
 
 
@@ -19,23 +21,6 @@ def turn(angle: float, rate: float = 1.0) -> tuple[float, float, float]:
     """A segment turning in place by ``angle`` (rad) at about ``rate`` (rad/s), whole steps."""
     n = round(abs(angle) / rate / DT)
     return n * DT, 0.0, angle / (n * DT)
-
-
-def drive(segments: list[tuple[float, float, float]], start=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Planar leader poses ``(m, 3)`` of a unicycle, exact arcs: segments of (duration s, surge
-    m/s, yaw rate rad/s) sampled every DT."""
-    x, y, psi = start
-    out = [(x, y, psi)]
-    for duration, u, r in segments:
-        for _ in range(round(duration / DT)):
-            if abs(r) < 1e-12:
-                x, y = x + u * DT * math.cos(psi), y + u * DT * math.sin(psi)
-            else:
-                x += u / r * (math.sin(psi + r * DT) - math.sin(psi))
-                y -= u / r * (math.cos(psi + r * DT) - math.cos(psi))
-            psi += r * DT
-            out.append((x, y, psi))
-    return np.array(out)
 
 
 def slots_of(leader: np.ndarray, offset, **kw) -> np.ndarray:

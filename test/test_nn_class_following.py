@@ -16,35 +16,26 @@ from formation_ctrl.schemes.nn_leader_follower.controller import (
 from formation_ctrl.slots import DISTANCE_BEARING, PATH_OFFSET, formation_geometry
 from formation_ctrl.vehicle_class import load_vehicle_class
 
+from support import scripted
+
 DD = load_vehicle_class("diff_drive")
 DT = 1.0 / DD.pose_rate[1]
 
 
 def drive(segments: list[tuple[float, float, float]]) -> np.ndarray:
-    """Leader poses ``(m, 3)`` of a unicycle from (0, 0, 0): (duration s, surge m/s, yaw rate
-    rad/s) segments sampled every DT (Euler; exact for straight lines and turns in place)."""
-    x = y = psi = 0.0
-    out = [(x, y, psi)]
-    for duration, u, r in segments:
-        for _ in range(round(duration / DT)):
-            x, y, psi = x + u * DT * math.cos(psi), y + u * DT * math.sin(psi), psi + r * DT
-            out.append((x, y, psi))
-    return np.array(out)
+    """Leader poses from (0, 0, 0) every DT (:func:`support.scripted.drive`)."""
+    return scripted.drive(segments, dt=DT)
 
 
 def follow(slot_kind: str, leader: np.ndarray, offset=(-1.0, 0.0)) -> tuple[np.ndarray, list]:
     """One follower with the robot parameters of a diff_drive (:func:`robot_params`) behind
     scripted leader poses, its unicycle integrated with the commands; (own states, statuses)."""
     ctrl = NNAdaptiveController(robot_params("f1", DD, offset, slot_kind))
-    x, y, psi = leader[0, 0] + offset[0], leader[0, 1] + offset[1], leader[0, 2]
-    own, statuses = [], []
-    for k, lead in enumerate(leader):
-        cmd = ctrl.step(k * DT, from_planar(lead)[None, :], from_planar([x, y, psi]))
-        statuses.append(ctrl.status())
-        own.append((x, y, psi))
-        u, r = cmd[0], cmd[5]
-        x, y, psi = x + u * DT * math.cos(psi), y + u * DT * math.sin(psi), psi + r * DT
-    return np.array(own), statuses
+
+    def command(k: int, lead: np.ndarray, own: tuple) -> tuple[np.ndarray, dict]:
+        return ctrl.step(k * DT, from_planar(lead)[None, :], from_planar(own)), ctrl.status()
+    start = (leader[0, 0] + offset[0], leader[0, 1] + offset[1], leader[0, 2])
+    return scripted.follow_kinematically(command, leader, start, DT)
 
 
 def test_a_path_slot_stands_while_the_leader_turns_in_place_and_the_evaluation_agrees():

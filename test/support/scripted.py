@@ -1,10 +1,12 @@
 """Scripted inputs for follower tests: what a careless or hostile sender does to a pose, a
-minimal straight-line world, and where a test finds MCAP records."""
+minimal straight-line world, a scripted unicycle leader and a kinematic follower behind it,
+and where a test finds MCAP records."""
 
 from __future__ import annotations
 
 import math
 import struct
+from typing import Any, Callable
 
 import numpy as np
 
@@ -79,3 +81,38 @@ class MiniWorld:
         """Move the follower by its command (m/s, rad/s) held over one step."""
         from formation_ctrl.geometry import unicycle_arc
         self.own = np.asarray(unicycle_arc(self.own, speed, yaw_rate, DT), dtype=float)
+
+
+def drive(segments: list[tuple[float, float, float]], start=(0.0, 0.0, 0.0),
+          dt: float = 0.02) -> np.ndarray:
+    """Planar leader poses ``(m, 3)`` of a unicycle, exact arcs: segments of (duration s, surge
+    m/s, yaw rate rad/s) sampled every ``dt`` (s)."""
+    x, y, psi = start
+    out = [(x, y, psi)]
+    for duration, u, r in segments:
+        for _ in range(round(duration / dt)):
+            if abs(r) < 1e-12:
+                x, y = x + u * dt * math.cos(psi), y + u * dt * math.sin(psi)
+            else:
+                x += u / r * (math.sin(psi + r * dt) - math.sin(psi))
+                y -= u / r * (math.cos(psi + r * dt) - math.cos(psi))
+            psi += r * dt
+            out.append((x, y, psi))
+    return np.array(out)
+
+
+def follow_kinematically(command: Callable[[int, np.ndarray, tuple], tuple[np.ndarray, Any]],
+                         leader: np.ndarray, start: tuple[float, float, float], dt: float
+                         ) -> tuple[np.ndarray, list]:
+    """A unicycle follower from ``start`` [x, y, psi] behind scripted leader poses ``(m, 3)``:
+    ``command(k, leader pose, own state) -> (twist (6,), status)`` each step, the surge and yaw
+    rate held over ``dt`` (Euler); (own states ``(m, 3)``, statuses)."""
+    x, y, psi = start
+    own, statuses = [], []
+    for k, lead in enumerate(leader):
+        cmd, status = command(k, lead, (x, y, psi))
+        statuses.append(status)
+        own.append((x, y, psi))
+        v, w = cmd[0], cmd[5]
+        x, y, psi = x + v * dt * math.cos(psi), y + v * dt * math.sin(psi), psi + w * dt
+    return np.array(own), statuses
